@@ -1,0 +1,146 @@
+"""The single-input control-affine system interface: x' = f(x) + g(x) u."""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch import Tensor
+
+__all__ = ["ControlAffineSystem", "ExperimentDefaults", "FunctionSystem"]
+
+
+@dataclass(frozen=True)
+class ExperimentDefaults:
+    """How the paper (or a user) generates training data for one system.
+
+    Attributes:
+        trajectories: number of training trajectories.
+        duration: length of each trajectory, seconds.
+        rate: sampling rate, Hz (the sampling period is ``1 / rate`` seconds).
+        state_weights: per-state weights of the trajectory loss L1 (length n).
+    """
+
+    trajectories: int
+    duration: float
+    rate: float
+    state_weights: tuple[float, ...] | None = None
+
+    @property
+    def dt(self) -> float:
+        """Sampling period, seconds."""
+        return 1.0 / self.rate
+
+
+class ControlAffineSystem(abc.ABC):
+    """A single-input control-affine system ``x' = f(x) + g(x) u``.
+
+    Conventions used everywhere in flinn:
+        * states are batched, ``x`` of shape ``(batch, n)``;
+        * inputs are batched scalars, ``u`` of shape ``(batch,)``;
+        * ``f(x)`` and ``g(x)`` return tensors of shape ``(batch, n)`` with the dtype and
+          device of ``x``; they must be written with differentiable torch operations, so
+          that Lie derivatives can be taken by automatic differentiation.
+
+    Subclasses are frozen dataclasses whose fields are the physical parameters, so that a
+    slightly wrong model is the same class with other numbers (``dataclasses.replace``).
+    """
+
+    #: Registry name (``"c1"``); empty for anonymous user systems.
+    name: ClassVar[str] = ""
+    #: One name per state, e.g. ``("x1", "x2")``.
+    state_names: ClassVar[tuple[str, ...]] = ()
+    #: One unit per state, used on plot axes ("" when dimensionless).
+    state_units: ClassVar[tuple[str, ...]] = ()
+    #: False where f or g is not continuously differentiable (e.g. Coulomb friction):
+    #: adaptive integrators then need care, and integration accuracy is limited.
+    smooth: ClassVar[bool] = True
+    #: Box from which initial states are drawn uniformly: (low, high), each of length n.
+    initial_box: ClassVar[tuple[tuple[float, ...], tuple[float, ...]]] = ((), ())
+    #: The paper's data-generation settings for this system, where it has them.
+    paper: ClassVar[ExperimentDefaults | None] = None
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return len(self.state_names)
+
+    @abc.abstractmethod
+    def f(self, x: Tensor) -> Tensor:
+        """Drift vector field, ``(batch, n) -> (batch, n)``."""
+
+    @abc.abstractmethod
+    def g(self, x: Tensor) -> Tensor:
+        """Input vector field, ``(batch, n) -> (batch, n)``."""
+
+    def dynamics(self, x: Tensor, u: Tensor) -> Tensor:
+        """State derivative ``f(x) + g(x) u`` for ``x`` (batch, n) and ``u`` (batch,)."""
+        return self.f(x) + self.g(x) * u.reshape(-1, 1)
+
+    def sample_initial_states(
+        self, count: int, generator: torch.Generator, dtype: torch.dtype = torch.float64
+    ) -> Tensor:
+        """Draw ``count`` initial states uniformly from :attr:`initial_box`, shape (count, n)."""
+        low = torch.tensor(self.initial_box[0], dtype=dtype)
+        high = torch.tensor(self.initial_box[1], dtype=dtype)
+        r = torch.rand(count, self.n, generator=generator, dtype=dtype)
+        return low + (high - low) * r
+
+    def describe(self) -> str:
+        """One line naming the system and its parameters."""
+        return repr(self)
+
+
+class FunctionSystem(ControlAffineSystem):
+    """A user system from two batched functions and a dimension.
+
+    Example:
+        >>> import torch
+        >>> pendulum = FunctionSystem(
+        ...     f=lambda x: torch.stack([x[:, 1], -torch.sin(x[:, 0])], dim=1),
+        ...     g=lambda x: torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1),
+        ...     dim=2,
+        ... )
+        >>> pendulum.dynamics(torch.zeros(3, 2), torch.ones(3)).shape
+        torch.Size([3, 2])
+    """
+
+    def __init__(
+        self,
+        f: Callable[[Tensor], Tensor],
+        g: Callable[[Tensor], Tensor],
+        dim: int,
+        names: Sequence[str] | None = None,
+        box: tuple[Sequence[float], Sequence[float]] | None = None,
+        name: str = "custom",
+        smooth: bool = True,
+    ) -> None:
+        if dim < 1:
+            raise ValueError(f"dim must be a positive state dimension, got {dim}")
+        names = tuple(names) if names is not None else tuple(f"x{i + 1}" for i in range(dim))
+        if len(names) != dim:
+            raise ValueError(f"names has {len(names)} entries but dim is {dim}")
+        if box is None:
+            box = ((-1.0,) * dim, (1.0,) * dim)
+        low, high = tuple(map(float, box[0])), tuple(map(float, box[1]))
+        if len(low) != dim or len(high) != dim:
+            raise ValueError(f"box bounds must each have {dim} entries")
+        self._f, self._g = f, g
+        # Instance attributes shadow the class-level conventions for this one system.
+        self.name = name  # type: ignore[misc]
+        self.state_names = names  # type: ignore[misc]
+        self.state_units = ("",) * dim  # type: ignore[misc]
+        self.initial_box = (low, high)  # type: ignore[misc]
+        self.smooth = smooth  # type: ignore[misc]
+
+    def f(self, x: Tensor) -> Tensor:
+        return self._f(x)
+
+    def g(self, x: Tensor) -> Tensor:
+        return self._g(x)
+
+    def __repr__(self) -> str:
+        return f"FunctionSystem(name={self.name!r}, dim={self.n})"

@@ -1,0 +1,37 @@
+"""Name -> system registry, so the command line can say ``--system c1``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .base import ControlAffineSystem
+from .paper import C1, C2, C3
+
+__all__ = ["SYSTEMS", "get_system", "register_system", "system_names"]
+
+#: Registered system factories; each is called with parameter overrides as keywords.
+SYSTEMS: dict[str, Callable[..., ControlAffineSystem]] = {"c1": C1, "c2": C2, "c3": C3}
+
+
+def register_system(name: str, factory: Callable[..., ControlAffineSystem]) -> None:
+    """Make ``factory`` available as ``get_system(name)`` (and to the CLI)."""
+    key = name.lower()
+    if key in SYSTEMS:
+        raise ValueError(f"a system named {name!r} is already registered")
+    SYSTEMS[key] = factory
+
+
+def system_names() -> list[str]:
+    """Registered names, sorted."""
+    return sorted(SYSTEMS)
+
+
+def get_system(name: str, **params: float) -> ControlAffineSystem:
+    """The registered system ``name``, with any parameters overridden by keyword."""
+    key = name.lower()
+    if key not in SYSTEMS:
+        raise KeyError(f"unknown system {name!r}; known systems: {', '.join(system_names())}")
+    try:
+        return SYSTEMS[key](**params)
+    except TypeError as exc:
+        raise ValueError(f"bad parameters for system {name!r}: {exc}") from None
