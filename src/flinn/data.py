@@ -1,0 +1,728 @@
+"""Datasets of sampled input/state trajectories: validation, subsets, and .npz/.csv I/O.
+
+A :class:`Dataset` holds N trajectories sampled at one period ``dt`` (seconds): per trajectory,
+states ``x`` of shape (K_i+1, n) and inputs ``u`` of shape (K_i+1,), sample k at time
+``k * dt``. All arrays are float64 and read-only. Trajectories may have different lengths
+(real logs are ragged); when they all have the same length the dataset is *dense* and
+``x`` (N, K+1, n), ``u`` (N, K+1) are available as single arrays.
+
+Example:
+    >>> import numpy as np
+    >>> ds = Dataset(np.zeros((3, 11, 2)), np.zeros((3, 11)), dt=0.01, system="c1")
+    >>> ds
+    Dataset(3 trajectories x 11 samples, dt=0.01 s (100 Hz), system='c1', states=('x1', 'x2'))
+    >>> train, validation = ds.split(0.3, seed=0)
+    >>> len(train), len(validation)
+    (2, 1)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import DataError
+
+__all__ = ["Dataset", "Trajectory"]
+
+FORMAT = "flinn.dataset"
+VERSION = 1
+#: Relative tolerance on the time steps of a CSV's ``t`` column.
+CSV_DT_RTOL = 1e-6
+_CSV_RESERVED = ("trajectory", "t", "u")
+
+PathLike = str | os.PathLike
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One trajectory: states ``x`` (K+1, n), inputs ``u`` (K+1,), sample k at ``k * dt`` s."""
+
+    x: np.ndarray
+    u: np.ndarray
+    dt: float
+
+    @property
+    def times(self) -> np.ndarray:
+        """Sample times ``k * dt``, seconds, shape (K+1,)."""
+        return np.arange(len(self.u)) * self.dt
+
+
+class Dataset:
+    """N trajectories of states and inputs at one sampling period, validated and immutable.
+
+    Args:
+        x: states, a dense array (N, K+1, n) or a list of N arrays (K_i+1, n).
+        u: inputs, a dense array (N, K+1) or a list of N arrays (K_i+1,).
+        dt: sampling period, seconds (positive, finite).
+        system: optional system name, e.g. ``"c1"``.
+        state_names: one name per state; default ``("x1", ..., "xn")``.
+        metadata: a JSON-serializable dict (how the data was made). It is stored as its JSON
+            round trip, so tuples become lists, exactly as after a save and load.
+
+    Raises:
+        DataError: naming the field and the problem, for any malformed input.
+    """
+
+    def __init__(
+        self,
+        x: Any,
+        u: Any,
+        dt: float,
+        system: str | None = None,
+        state_names: Sequence[str] | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        x_flat, x_lengths = _flatten(x, "x", sample_ndim=2)
+        u_flat, u_lengths = _flatten(u, "u", sample_ndim=1)
+        if len(x_lengths) != len(u_lengths):
+            raise DataError(f"x has {len(x_lengths)} trajectories but u has {len(u_lengths)}")
+        for i, (kx, ku) in enumerate(zip(x_lengths, u_lengths, strict=True)):
+            if kx != ku:
+                raise DataError(f"trajectory {i}: x has {kx} samples but u has {ku}")
+            if kx < 2:
+                raise DataError(f"trajectory {i} has {kx} sample(s); at least 2 are needed")
+        n = x_flat.shape[1]
+        if n == 0:
+            raise DataError("x has 0 states per sample; expected shape (N, K+1, n) with n >= 1")
+        self._offsets = np.concatenate([[0], np.cumsum(x_lengths)]).astype(np.int64)
+        self._state_names = _check_state_names(state_names, n)
+        self._check_finite(x_flat, "x")
+        self._check_finite(u_flat, "u")
+        self._x, self._u = x_flat, u_flat
+        self._x.flags.writeable = False
+        self._u.flags.writeable = False
+        self._dt = _check_dt(dt)
+        if system is not None and not isinstance(system, str):
+            raise DataError(f"system must be a string name or None, got {type(system).__name__}")
+        self._system = system
+        self._metadata_json = _metadata_to_json(metadata)
+
+    # ----- shape and properties -------------------------------------------------------------
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self._x.shape[1]
+
+    @property
+    def num_trajectories(self) -> int:
+        return len(self._offsets) - 1
+
+    def __len__(self) -> int:
+        return self.num_trajectories
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Samples per trajectory (K_i+1), int64, shape (N,)."""
+        return np.diff(self._offsets)
+
+    @property
+    def num_samples(self) -> int:
+        """Total samples over all trajectories."""
+        return self._x.shape[0]
+
+    @property
+    def is_dense(self) -> bool:
+        """True when every trajectory has the same number of samples."""
+        lengths = self.lengths
+        return bool(np.all(lengths == lengths[0]))
+
+    @property
+    def dt(self) -> float:
+        """Sampling period, seconds."""
+        return self._dt
+
+    @property
+    def rate(self) -> float:
+        """Sampling rate, Hz."""
+        return 1.0 / self._dt
+
+    @property
+    def system(self) -> str | None:
+        return self._system
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self._state_names
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """A fresh copy of the metadata dict (changing it does not change the dataset)."""
+        return json.loads(self._metadata_json)
+
+    @property
+    def x(self) -> np.ndarray:
+        """States, float64, shape (N, K+1, n); dense datasets only."""
+        return self._x.reshape(self.num_trajectories, self._dense_length("x"), self.n)
+
+    @property
+    def u(self) -> np.ndarray:
+        """Inputs, float64, shape (N, K+1); dense datasets only."""
+        return self._u.reshape(self.num_trajectories, self._dense_length("u"))
+
+    @property
+    def times(self) -> np.ndarray:
+        """Sample times ``k * dt``, seconds, shape (K+1,); dense datasets only."""
+        return np.arange(self._dense_length("times")) * self._dt
+
+    def trajectory(self, i: int) -> Trajectory:
+        """Trajectory ``i`` (negative indices count from the end), as read-only views."""
+        index = _check_index(i, self.num_trajectories)
+        start, stop = self._offsets[index], self._offsets[index + 1]
+        return Trajectory(x=self._x[start:stop], u=self._u[start:stop], dt=self._dt)
+
+    def trajectories(self) -> list[Trajectory]:
+        """Every trajectory, in order (works for ragged datasets too)."""
+        return [self.trajectory(i) for i in range(self.num_trajectories)]
+
+    def __iter__(self) -> Iterator[Trajectory]:
+        return iter(self.trajectories())
+
+    # ----- derived datasets -----------------------------------------------------------------
+
+    def subset(self, indices: Iterable[int]) -> Dataset:
+        """The trajectories at ``indices`` (in that order, repeats allowed), same metadata."""
+        chosen = [_check_index(i, self.num_trajectories) for i in indices]
+        if not chosen:
+            raise DataError("subset: indices is empty; a dataset needs at least one trajectory")
+        return self._like([self.trajectory(i) for i in chosen])
+
+    def split(
+        self, validation_fraction: float, seed: int | np.random.Generator
+    ) -> tuple[Dataset, Dataset]:
+        """Split by trajectory into (train, validation), at random but reproducibly.
+
+        ``round(validation_fraction * N)`` trajectories, clamped to [1, N-1], go to
+        validation; both parts keep the original order. ``seed`` is an int or a numpy
+        ``Generator`` (which is advanced).
+        """
+        fraction = float(validation_fraction)
+        if not 0.0 < fraction < 1.0:
+            raise DataError(f"validation_fraction must be in (0, 1), got {validation_fraction}")
+        count = self.num_trajectories
+        if count < 2:
+            raise DataError(
+                f"cannot split a dataset of {count} trajectory: train and validation "
+                "each need at least one"
+            )
+        n_val = min(max(round(fraction * count), 1), count - 1)
+        order = np.random.default_rng(seed).permutation(count)
+        validation, train = np.sort(order[:n_val]), np.sort(order[n_val:])
+        return self.subset(train.tolist()), self.subset(validation.tolist())
+
+    def concatenate(self, other: Dataset) -> Dataset:
+        """This dataset's trajectories followed by ``other``'s (same dt, n and state names).
+
+        The system name is kept where the two agree (or one is None); differing metadata is
+        kept as ``{"parts": [self.metadata, other.metadata]}``.
+        """
+        mismatches = []
+        if not abs(self.dt - other.dt) <= 1e-9 * self.dt:
+            mismatches.append(f"sampling periods {self.dt:g} s and {other.dt:g} s")
+        if self.state_names != other.state_names:
+            mismatches.append(f"states {self.state_names} and {other.state_names}")
+        if None not in (self.system, other.system) and self.system != other.system:
+            mismatches.append(f"systems {self.system!r} and {other.system!r}")
+        if mismatches:
+            raise DataError(f"cannot concatenate datasets with {'; '.join(mismatches)}")
+        metadata = self.metadata
+        if metadata != other.metadata:
+            metadata = {"parts": [metadata, other.metadata]}
+        trajs = self.trajectories() + other.trajectories()
+        system = self.system if self.system is not None else other.system
+        return self._like(trajs, system=system, metadata=metadata)
+
+    def with_metadata(self, entries: Mapping[str, Any]) -> Dataset:
+        """A copy whose metadata is this one's updated with ``entries``."""
+        return self._like(self.trajectories(), metadata={**self.metadata, **entries})
+
+    def check_compatible(
+        self,
+        n: int | None = None,
+        dt: float | None = None,
+        state_names: Sequence[str] | None = None,
+        rtol: float = 1e-9,
+    ) -> None:
+        """Raise DataError unless the dataset matches a model's n, dt and state names."""
+        if n is not None and n != self.n:
+            raise DataError(f"dataset has {self.n} states but the model expects {n}")
+        if dt is not None and not abs(self.dt - dt) <= rtol * abs(dt):
+            raise DataError(
+                f"dataset sampling period {self.dt:g} s does not match the model's {dt:g} s"
+            )
+        if state_names is not None and tuple(state_names) != self.state_names:
+            raise DataError(
+                f"dataset state names {self.state_names} do not match the model's "
+                f"{tuple(state_names)}"
+            )
+
+    # ----- description ----------------------------------------------------------------------
+
+    def __repr__(self) -> str:
+        lengths = self.lengths
+        if self.is_dense:
+            size = f"{self.num_trajectories} trajectories x {lengths[0]} samples"
+        else:
+            size = (
+                f"{self.num_trajectories} trajectories, {lengths.min()}-{lengths.max()} samples"
+                f" ({self.num_samples} in all)"
+            )
+        return (
+            f"Dataset({size}, dt={self.dt:g} s ({self.rate:g} Hz), system={self.system!r}, "
+            f"states={self.state_names})"
+        )
+
+    def summary(self) -> str:
+        """A few lines describing the dataset, for logs and the CLI."""
+        lengths = self.lengths
+        durations = (lengths - 1) * self.dt
+        lines = [
+            f"system:       {self.system or '-'}",
+            f"trajectories: {self.num_trajectories}" + ("" if self.is_dense else " (ragged)"),
+            f"samples:      {self.num_samples} ({lengths.min()}-{lengths.max()} per trajectory)",
+            f"duration:     {durations.min():g}-{durations.max():g} s per trajectory",
+            f"dt:           {self.dt:g} s ({self.rate:g} Hz)",
+            f"states:       {', '.join(self.state_names)}",
+            f"metadata:     {', '.join(self.metadata) or '-'}",
+        ]
+        return "\n".join(lines)
+
+    # ----- files ----------------------------------------------------------------------------
+
+    def save(self, path: PathLike) -> None:
+        """Write to ``path``, a ``.npz`` (everything) or ``.csv`` (arrays only), atomically."""
+        suffix = _suffix(path)
+        if suffix == ".csv":
+            self.to_csv(path)
+        else:
+            arrays = self._npz_arrays()
+            atomic_write(path, lambda tmp: _write_file(tmp, "wb", lambda f: np.savez(f, **arrays)))
+
+    @classmethod
+    def load(cls, path: PathLike) -> Dataset:
+        """Read a dataset written by :meth:`save` (or a plain .npz with x, u, dt, or a CSV)."""
+        if _suffix(path) == ".csv":
+            return cls.from_csv(path)
+        return cls._from_npz(path)
+
+    def to_csv(self, path: PathLike) -> None:
+        """Write columns ``trajectory,t,<state names>,u``, one row per sample, exact floats."""
+        for name in self.state_names:
+            if name in _CSV_RESERVED or name != name.strip():
+                raise DataError(
+                    f"state name {name!r} cannot be a CSV column: it is reserved "
+                    f"({', '.join(_CSV_RESERVED)}) or has surrounding whitespace"
+                )
+
+        def write_rows(f: IO[str]) -> None:
+            writer = csv.writer(f, lineterminator="\n")
+            writer.writerow(["trajectory", "t", *self.state_names, "u"])
+            for i, traj in enumerate(self):
+                # repr of a Python float is the shortest string that reads back exactly.
+                block = np.column_stack([traj.times, traj.x, traj.u]).tolist()
+                writer.writerows([i, *map(repr, row)] for row in block)
+
+        atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
+
+    @classmethod
+    def from_csv(
+        cls, path: PathLike, dt: float | None = None, system: str | None = None
+    ) -> Dataset:
+        """Read columns ``trajectory,t,<states>,u`` (header required) into a dataset.
+
+        The state columns are those between ``t`` and ``u``; rows of one trajectory must be
+        contiguous with evenly increasing ``t`` (relative tolerance 1e-6, the same step in
+        every trajectory). ``dt`` defaults to that step; if given, it must match it. Each
+        trajectory's times restart at 0 in the dataset.
+        """
+        try:
+            return _read_csv(Path(path), dt, system)
+        except OSError as error:
+            raise DataError(f"{path}: cannot read: {error.strerror or error}") from None
+        except UnicodeDecodeError:
+            raise DataError(f"{path}: not a UTF-8 text file") from None
+        except csv.Error as error:
+            raise DataError(f"{path}: not a readable CSV file ({error})") from None
+
+    # ----- internals ------------------------------------------------------------------------
+
+    def _like(self, trajs: list[Trajectory], **changes: Any) -> Dataset:
+        """A dataset of ``trajs`` with this one's dt, system, names and metadata, or ``changes``."""
+        fields = {
+            "dt": self.dt,
+            "system": self.system,
+            "state_names": self.state_names,
+            "metadata": self.metadata,
+            **changes,
+        }
+        return Dataset([t.x for t in trajs], [t.u for t in trajs], **fields)
+
+    def _dense_length(self, what: str) -> int:
+        if not self.is_dense:
+            lengths = self.lengths
+            raise DataError(
+                f"dataset.{what} needs trajectories of one length, but these have "
+                f"{lengths.min()}-{lengths.max()} samples; use dataset.trajectories()"
+            )
+        return int(self.lengths[0])
+
+    def _check_finite(self, flat: np.ndarray, field: str) -> None:
+        bad = np.flatnonzero(~np.isfinite(flat).reshape(len(flat), -1).all(axis=1))
+        if bad.size == 0:
+            return
+        row = int(bad[0])
+        traj = int(np.searchsorted(self._offsets, row, side="right") - 1)
+        where = f"trajectory {traj}, sample {row - self._offsets[traj]}"
+        if flat.ndim == 2:
+            j = int(np.flatnonzero(~np.isfinite(flat[row]))[0])
+            value, where = flat[row, j], f"{where}, state {self._state_names[j]!r}"
+        else:
+            value = flat[row]
+        raise DataError(f"{field} has a non-finite value ({value}) at {where}")
+
+    def _npz_arrays(self) -> dict[str, np.ndarray]:
+        header = {
+            "format": FORMAT,
+            "version": VERSION,
+            "system": self.system,
+            "state_names": list(self.state_names),
+            "metadata": self.metadata,
+        }
+        arrays = {
+            "dt": np.array(self.dt, dtype=np.float64),
+            "metadata": np.array(json.dumps(header)),
+        }
+        if self.is_dense:
+            return {"x": self.x, "u": self.u, **arrays}
+        return {"x": self._x, "u": self._u, "lengths": self.lengths, **arrays}
+
+    @classmethod
+    def _from_npz(cls, path: PathLike) -> Dataset:
+        arrays = _read_npz(path)
+        missing = [key for key in ("x", "u", "dt") if key not in arrays]
+        if missing:
+            raise DataError(
+                f"{path}: not a flinn dataset: missing array(s) {', '.join(missing)} "
+                f"(found: {', '.join(sorted(arrays)) or 'none'}; need x, u, dt)"
+            )
+        header = _parse_header(path, arrays.get("metadata"))
+        x, u, dt = arrays["x"], arrays["u"], arrays["dt"]
+        try:
+            if dt.size != 1:
+                raise DataError(f"dt must be a scalar, got shape {dt.shape}")
+            if "lengths" in arrays:
+                x, u = _unflatten(x, u, arrays["lengths"])
+            return cls(
+                x,
+                u,
+                dt=dt.reshape(()).item(),
+                system=header.get("system"),
+                state_names=header.get("state_names"),
+                metadata=header.get("metadata"),
+            )
+        except DataError as error:
+            raise DataError(f"{path}: {error}") from None
+
+
+# ----- validation helpers -------------------------------------------------------------------
+
+
+def _as_float_array(a: Any, field: str) -> np.ndarray:
+    """``a`` as a new float64 array; accepts numpy arrays, nested lists and CPU/GPU tensors."""
+    if hasattr(a, "detach"):  # a torch tensor, without importing torch
+        a = a.detach().cpu().numpy()
+    try:
+        arr = np.asarray(a)
+    except (TypeError, ValueError) as error:
+        raise DataError(f"{field} is not a numeric array: {error}") from None
+    if arr.dtype.kind not in "iuf":
+        raise DataError(f"{field} must hold real numbers, got dtype {arr.dtype}")
+    return np.array(arr, dtype=np.float64)
+
+
+def _flatten(a: Any, field: str, sample_ndim: int) -> tuple[np.ndarray, list[int]]:
+    """Dense (N, K+1[, n]) or list of (K_i+1[, n]) -> samples stacked along axis 0, lengths."""
+    per_sample = "(K+1, n)" if sample_ndim == 2 else "(K+1,)"
+    if isinstance(a, (list, tuple)):
+        if not a:
+            raise DataError(f"dataset is empty: {field} has no trajectories")
+        parts = [_as_float_array(item, f"{field}[{i}]") for i, item in enumerate(a)]
+        for i, part in enumerate(parts):
+            if part.ndim != sample_ndim:
+                raise DataError(
+                    f"{field}[{i}] must have shape {per_sample}, got shape {part.shape}"
+                )
+            if part.shape[1:] != parts[0].shape[1:]:
+                raise DataError(
+                    f"{field}[{i}] has {part.shape[1]} states but {field}[0] has "
+                    f"{parts[0].shape[1]}"
+                )
+        return np.concatenate(parts), [len(p) for p in parts]
+    arr = _as_float_array(a, field)
+    if arr.ndim != sample_ndim + 1:
+        expected = "(N, K+1, n)" if sample_ndim == 2 else "(N, K+1)"
+        hint = ""
+        if arr.ndim == sample_ndim:
+            hint = f"; for a single trajectory add a batch dimension ({field}[None])"
+        raise DataError(f"{field} must have shape {expected}, got shape {arr.shape}{hint}")
+    if arr.shape[0] == 0:
+        raise DataError(f"dataset is empty: {field} has shape {arr.shape}")
+    samples = arr.shape[0] * arr.shape[1]
+    return arr.reshape(samples, *arr.shape[2:]), [arr.shape[1]] * arr.shape[0]
+
+
+def _unflatten(
+    x: np.ndarray, u: np.ndarray, lengths: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Split the stacked arrays of a ragged .npz back into trajectories."""
+    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
+        raise DataError(f"lengths must be non-negative integers of shape (N,), got {lengths}")
+    total = int(lengths.sum())
+    if x.ndim != 2 or u.ndim != 1 or len(x) != total or len(u) != total:
+        raise DataError(
+            f"a ragged dataset needs x of shape ({total}, n) and u of shape ({total},) "
+            f"(the sum of lengths), got {x.shape} and {u.shape}"
+        )
+    cuts = np.cumsum(lengths)[:-1]
+    return np.split(x, cuts), np.split(u, cuts)
+
+
+def _check_dt(dt: Any) -> float:
+    try:
+        if isinstance(dt, (str, bytes, bool)):
+            raise TypeError
+        value = float(dt)
+    except (TypeError, ValueError):
+        raise DataError(f"dt must be a number of seconds, got {dt!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise DataError(f"dt must be a positive, finite sampling period in seconds, got {value}")
+    return value
+
+
+def _check_state_names(names: Sequence[str] | None, n: int) -> tuple[str, ...]:
+    if names is None:
+        return tuple(f"x{i + 1}" for i in range(n))
+    if isinstance(names, str):
+        raise DataError(f"state_names must be a sequence of {n} strings, got the string {names!r}")
+    names = tuple(names)
+    if len(names) != n:
+        raise DataError(f"state_names has {len(names)} entries but x has {n} states")
+    for name in names:
+        if not isinstance(name, str) or not name:
+            raise DataError(f"state_names must be non-empty strings, got {name!r}")
+    duplicates = sorted({name for name in names if names.count(name) > 1})
+    if duplicates:
+        raise DataError(f"state_names has duplicates: {', '.join(duplicates)}")
+    return names
+
+
+def _metadata_to_json(metadata: Mapping[str, Any] | None) -> str:
+    if metadata is None:
+        return "{}"
+    if not isinstance(metadata, Mapping):
+        raise DataError(f"metadata must be a dict, got {type(metadata).__name__}")
+    try:
+        return json.dumps(dict(metadata), allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise DataError(f"metadata is not JSON-serializable: {error}") from None
+
+
+def _check_index(i: Any, count: int) -> int:
+    if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        raise DataError(f"trajectory index must be an integer, got {i!r}")
+    if not -count <= i < count:
+        raise DataError(f"trajectory index {i} is out of range for {count} trajectories")
+    return int(i) % count
+
+
+# ----- file helpers -------------------------------------------------------------------------
+
+
+def _suffix(path: PathLike) -> str:
+    suffix = Path(path).suffix.lower()
+    if suffix not in (".npz", ".csv"):
+        raise DataError(
+            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz or .csv"
+        )
+    return suffix
+
+
+def _write_file(path: Path, mode: str, write: Callable[[IO[Any]], None]) -> None:
+    # A file object, not a name: np.savez would append ".npz" to the temporary name.
+    with open(path, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
+        write(f)
+
+
+def _read_npz(path: PathLike) -> dict[str, np.ndarray]:
+    """Every array of an .npz, refusing pickled objects; DataError for anything unreadable."""
+    try:
+        # Our own file object: np.load leaks its handle when a corrupt archive fails to open.
+        with open(path, "rb") as f:
+            archive = np.load(f, allow_pickle=False)
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise DataError(f"{path}: holds a single .npy array, not an .npz dataset")
+            with archive:
+                return {key: _read_member(path, archive, key) for key in archive.files}
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except DataError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+        raise DataError(f"{path}: not a readable .npz archive ({error})") from None
+
+
+def _read_member(path: PathLike, archive: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
+    try:
+        array = archive[key]
+    except ValueError as error:
+        if "pickle" in str(error):
+            raise DataError(
+                f"{path}: array {key!r} holds pickled Python objects, which flinn refuses "
+                "to load (unpickling can run code)"
+            ) from None
+        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
+        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
+    if not isinstance(array, np.ndarray):  # NpzFile hands back raw bytes for non-.npy members
+        raise DataError(f"{path}: array {key!r} is unreadable (not a .npy member)")
+    return array
+
+
+def _parse_header(path: PathLike, array: np.ndarray | None) -> dict[str, Any]:
+    if array is None:  # a plain x/u/dt archive from another tool
+        return {}
+    if array.dtype.kind != "U" or array.size != 1:
+        raise DataError(f"{path}: metadata must be a JSON string, got {array.dtype} {array.shape}")
+    try:
+        header = json.loads(array.reshape(()).item())
+    except json.JSONDecodeError as error:
+        raise DataError(f"{path}: metadata is not valid JSON ({error})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise DataError(f"{path}: metadata is not a {FORMAT} header")
+    if header.get("version") != VERSION:
+        raise DataError(
+            f"{path}: dataset format version {header.get('version')!r} is not supported "
+            f"(this flinn reads version {VERSION})"
+        )
+    return header
+
+
+def _read_csv(path: Path, dt: float | None, system: str | None) -> Dataset:
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        rows = [(line, row) for line, row in enumerate(csv.reader(f), start=1) if row]
+    if not rows:
+        raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
+    header = [cell.strip() for cell in rows[0][1]]
+    for column in _CSV_RESERVED:
+        if header.count(column) != 1:
+            problem = "missing" if column not in header else "repeated"
+            raise DataError(
+                f"{path}: column {column!r} is {problem} in the header {','.join(header)!r}; "
+                "expected trajectory,t,<states>,u"
+            )
+    label_col, t_col, u_col = (header.index(c) for c in _CSV_RESERVED)
+    if u_col <= t_col + 1:
+        raise DataError(f"{path}: no state columns between 't' and 'u' in the header")
+    numeric = list(range(t_col, u_col + 1))  # t, states..., u
+    if len(rows) == 1:
+        raise DataError(f"{path}: has a header but no data rows")
+
+    labels: list[str] = []
+    values = np.empty((len(rows) - 1, len(numeric)))
+    for r, (line, row) in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise DataError(
+                f"{path}: line {line} has {len(row)} fields but the header has {len(header)}"
+            )
+        labels.append(row[label_col].strip())
+        try:
+            values[r] = [float(row[col]) for col in numeric]
+        except ValueError:
+            col = next(col for col in numeric if not _is_float(row[col]))
+            raise DataError(
+                f"{path}: line {line}, column {header[col]!r}: {row[col]!r} is not a number"
+            ) from None
+    bad = np.argwhere(~np.isfinite(values))
+    if bad.size:
+        r, c = bad[0]
+        raise DataError(
+            f"{path}: line {rows[r + 1][0]}, column {header[numeric[c]]!r}: "
+            f"{values[r, c]} is not finite"
+        )
+
+    lines = [line for line, _ in rows[1:]]
+    starts = [0] + [r for r in range(1, len(labels)) if labels[r] != labels[r - 1]]
+    bounds = list(zip(starts, starts[1:] + [len(labels)], strict=True))
+    seen: set[str] = set()
+    for start, stop in bounds:
+        label = labels[start]
+        if label in seen:
+            raise DataError(
+                f"{path}: rows of trajectory {label!r} are not contiguous (again at line "
+                f"{lines[start]})"
+            )
+        seen.add(label)
+        if stop - start < 2:
+            raise DataError(
+                f"{path}: trajectory {label!r} has 1 sample (line {lines[start]}); "
+                "at least 2 are needed"
+            )
+    step = _infer_dt(path, values[:, 0], bounds, labels, lines)
+    if dt is not None and not abs(_check_dt(dt) - step) <= CSV_DT_RTOL * step:
+        raise DataError(f"{path}: dt={dt:g} s was given but the t column steps by {step:g} s")
+    try:
+        return Dataset(
+            [values[a:b, 1:-1] for a, b in bounds],
+            [values[a:b, -1] for a, b in bounds],
+            dt=dt if dt is not None else step,
+            system=system,
+            state_names=header[t_col + 1 : u_col],
+        )
+    except DataError as error:
+        raise DataError(f"{path}: {error}") from None
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _infer_dt(
+    path: Path, t: np.ndarray, bounds: list[tuple[int, int]], labels: list[str], lines: list[int]
+) -> float:
+    """The common time step of every trajectory's t column (relative tolerance 1e-6)."""
+    a, b = bounds[0]
+    if t[a] == 0.0:
+        # A grid k * dt written from float64 has t[1] == dt exactly: keep round trips exact.
+        step = float(t[a + 1])
+    else:
+        spans = sum(t[b - 1] - t[a] for a, b in bounds)
+        step = float(spans / sum(b - a - 1 for a, b in bounds))
+    for a, b in bounds:
+        steps = np.diff(t[a:b])
+        bad = np.flatnonzero(~(np.abs(steps - step) <= CSV_DT_RTOL * abs(step)))
+        if bad.size:
+            r = a + int(bad[0]) + 1
+            kind = "is not increasing" if steps[bad[0]] <= 0 else "is not evenly spaced"
+            raise DataError(
+                f"{path}: t {kind}: step {steps[bad[0]]:g} s at line {lines[r]} (trajectory "
+                f"{labels[r]!r}) differs from the sampling period {step:g} s by more than "
+                f"{CSV_DT_RTOL:g} relative"
+            )
+    if not step > 0:
+        raise DataError(f"{path}: t is not increasing (step {step:g} s)")
+    return step
