@@ -1,0 +1,67 @@
+"""Time batched RK4 data generation (the paper's C1 and C2 training sets) against a
+one-trajectory-at-a-time SciPy loop. Prints numbers; asserts nothing.
+
+    python benchmarks/bench_simulate.py [--quick] [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from flinn.runtime import set_threads
+from flinn.signals import MultiSine
+from flinn.simulate import generate, rk4, solve_reference
+from flinn.systems import C1, C2
+
+
+def bench_system(system, trajectories: int, reference_count: int, rtol: float) -> None:
+    paper = system.paper
+    steps = round(paper.duration * paper.rate)
+    start = time.perf_counter()
+    sim, signal = generate(system, trajectories, paper.duration, paper.rate, seed=0)
+    batch_s = time.perf_counter() - start
+    per_batch = batch_s / trajectories
+    print(
+        f"{system.name}: generate {trajectories} x {paper.duration:g} s at {paper.rate:g} Hz "
+        f"({trajectories * (steps + 1):,} samples, substeps 10): {batch_s:.2f} s, "
+        f"{trajectories / batch_s:,.0f} trajectories/s"
+    )
+
+    count = min(reference_count, trajectories)
+    x0 = torch.from_numpy(sim.x_true[:count, 0])
+    sub = MultiSine.sample(count, signal.duration, signal.config, seed=signal.seed)
+    start = time.perf_counter()
+    ref = solve_reference(system, x0, sub, sim.times, rtol=rtol, atol=1e-10)
+    ref_s = time.perf_counter() - start
+    per_ref = ref_s / count
+    # A smaller count re-draws different inputs than the batch's first `count`, so the
+    # accuracy check integrates the same subset with RK4 again.
+    err = np.abs(rk4(system, x0, sub, 1.0 / paper.rate, steps).numpy() - ref).max()
+    print(
+        f"{system.name}: solve_ivp DOP853 rtol {rtol:g}, one at a time, {count} trajectories: "
+        f"{ref_s:.2f} s, {count / ref_s:,.1f} trajectories/s; per-trajectory speed ratio "
+        f"(reference time / batch time) {per_ref / per_batch:,.3g}x; "
+        f"max |RK4 - reference| = {err:.2e}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a tenth of C2, fewer references")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    args = parser.parse_args(argv)
+    threads = set_threads(args.threads)
+    print(f"torch {torch.__version__}, intra-op threads: {threads}")
+    c2_count = 350 if args.quick else C2.paper.trajectories
+    reference_count = 5 if args.quick else 20
+    bench_system(C2(), c2_count, reference_count, rtol=1e-8)
+    bench_system(C1(), C1.paper.trajectories, reference_count, rtol=1e-8)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

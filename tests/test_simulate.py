@@ -1,0 +1,179 @@
+"""Tests for batched simulation: RK4 against solve_ivp, convergence, noise, argument checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from flinn.signals import ConstantInput, MultiSine
+from flinn.simulate import Simulation, generate, rk4, simulate, solve_reference
+from flinn.systems import C1, C2, C3, FunctionSystem
+
+
+def _random_case(system, count: int, duration: float, seed: int):
+    x0 = system.sample_initial_states(count, torch.Generator().manual_seed(seed))
+    return x0, MultiSine.sample(count, duration, seed=seed + 100)
+
+
+@pytest.mark.parametrize("system", [C1(), C2()], ids=["c1", "c2"])
+def test_rk4_matches_reference_on_smooth_systems(system):
+    rate = system.paper.rate
+    steps = round(2.0 * rate)
+    x0, u = _random_case(system, 3, 2.0, seed=1)
+    xs = rk4(system, x0, u, 1.0 / rate, steps)  # default substeps
+    assert xs.shape == (3, steps + 1, system.n) and xs.dtype == torch.float64
+    torch.testing.assert_close(xs[:, 0], x0, rtol=0, atol=0)
+    ref = solve_reference(system, x0, u, np.arange(steps + 1) / rate, rtol=1e-10)
+    assert np.abs(xs.numpy() - ref).max() < 1e-6
+
+
+def test_rk4_error_shrinks_with_substeps_on_discontinuous_c3():
+    # sgn(x4) in the friction makes the vector field discontinuous, so RK4 loses its order
+    # (the error falls roughly in proportion to the sub-step, not its fourth power). DOP853 at
+    # rtol 1e-10 takes under a second here; LSODA and Radau references agreed with it to ~1e-7,
+    # far below the RK4 errors compared.
+    system = C3()
+    x0, u = _random_case(system, 1, 1.0, seed=0)
+    dt, steps = 1.0 / 200.0, 200
+    ref = solve_reference(system, x0, u, np.arange(steps + 1) * dt, rtol=1e-10, atol=1e-12)
+    errors = [np.abs(rk4(system, x0, u, dt, steps, m).numpy() - ref).max() for m in (2, 8, 32)]
+    assert errors[0] < 1e-2
+    assert errors[1] < 0.8 * errors[0]
+    assert errors[2] < 0.8 * errors[1]
+
+
+def _linear_case():
+    """x' = A x + b u with constant u: exact x(t) = e^{At} x0 + A^{-1} (e^{At} - I) b u."""
+    a = torch.tensor([[0.0, 1.0], [-4.0, -0.5]], dtype=torch.float64)
+    b = torch.tensor([0.0, 1.0], dtype=torch.float64)
+    system = FunctionSystem(f=lambda x: x @ a.T, g=lambda x: b.expand_as(x), dim=2)
+    x0 = torch.tensor([[1.0, 0.0], [0.0, 2.0]], dtype=torch.float64)
+    levels = np.array([0.3, -1.0])
+
+    def exact(t: float) -> np.ndarray:
+        e = scipy.linalg.expm(a.numpy() * t)
+        forced = np.linalg.solve(a.numpy(), (e - np.eye(2)) @ b.numpy())
+        return x0.numpy() @ e.T + np.outer(levels, forced)
+
+    return system, x0, ConstantInput(2, levels), exact
+
+
+def test_rk4_is_fourth_order_on_a_linear_system():
+    system, x0, u, exact = _linear_case()
+    errs = [
+        np.abs(rk4(system, x0, u, 0.1, 10, m)[:, -1].numpy() - exact(1.0)).max() for m in (1, 2)
+    ]
+    assert errs[1] < 1e-5
+    assert 12.0 < errs[0] / errs[1] < 20.0  # ~2^4 when the step halves
+
+
+def test_solve_reference_matches_the_closed_form_across_breakpoints():
+    system, x0, u, exact = _linear_case()
+    times = np.array([0.0, 0.35, 1.0])
+    ref = solve_reference(system, x0, u, times, breakpoints=[0.5, 0.35, 7.0])
+    assert ref.shape == (2, 3, 2)
+    for k, t in enumerate(times):
+        np.testing.assert_allclose(ref[:, k], exact(t), rtol=0, atol=1e-9)
+
+
+def test_simulate_returns_numpy_and_inputs_at_sample_times():
+    system = C2()
+    x0, u = _random_case(system, 4, 0.5, seed=2)
+    sim = simulate(system, x0, u, 0.01, 50)
+    assert isinstance(sim, Simulation)
+    assert sim.times.shape == (51,) and sim.x_true.shape == (4, 51, 3) and sim.u.shape == (4, 51)
+    assert sim.dt == pytest.approx(0.01, abs=1e-15) and sim.trajectories == 4
+    np.testing.assert_allclose(sim.u, u.sample_at(sim.times).numpy(), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(sim.x_measured, sim.x_true)  # no noise: identical copies
+    np.testing.assert_allclose(sim.x_true, rk4(system, x0, u, 0.01, 50).numpy(), rtol=0, atol=0)
+
+
+def test_measurement_noise_has_the_requested_variance_and_leaves_x_true_alone():
+    system = C2()
+    x0, u = _random_case(system, 50, 0.5, seed=3)
+    clean = simulate(system, x0, u, 0.01, 50)
+    noisy = simulate(system, x0, u, 0.01, 50, measurement_noise_var=0.05, seed=9)
+    np.testing.assert_allclose(noisy.x_true, clean.x_true, rtol=0, atol=0)
+    resid = (noisy.x_measured - noisy.x_true).ravel()  # 50 * 51 * 3 = 7650 draws
+    # Standard error of a sample variance is var * sqrt(2 / n) ~ 8e-4; allow ~5 of them.
+    assert abs(resid.var() - 0.05) < 0.004
+    assert abs(resid.mean()) < 5 * np.sqrt(0.05 / resid.size)
+
+
+def test_process_noise_changes_x_true_and_is_seeded():
+    system = C2()
+    x0, u = _random_case(system, 5, 0.5, seed=4)
+    clean = simulate(system, x0, u, 0.01, 50)
+    noisy = simulate(system, x0, u, 0.01, 50, process_noise_var=0.05, seed=9)
+    np.testing.assert_allclose(noisy.x_true[:, 0], clean.x_true[:, 0], rtol=0, atol=0)
+    assert np.abs(noisy.x_true[:, 1:] - clean.x_true[:, 1:]).min(axis=2).max() > 1e-3
+    again = simulate(system, x0, u, 0.01, 50, process_noise_var=0.05, seed=9)
+    np.testing.assert_allclose(again.x_true, noisy.x_true, rtol=0, atol=0)
+    other = simulate(system, x0, u, 0.01, 50, process_noise_var=0.05, seed=10)
+    assert np.abs(other.x_true - noisy.x_true).max() > 1e-3
+    # The first period's increment is the noise-free one plus the noise draw: its spread
+    # over 5 x 3 components is of the requested scale.
+    first = noisy.x_true[:, 1] - clean.x_true[:, 1]
+    assert 0.05 / 10 < first.var() < 0.05 * 10
+
+
+def test_generate_is_reproducible_and_uses_the_box():
+    system = C1()
+    sim, u = generate(system, 6, 0.1, 1000.0, seed=5)
+    assert sim.x_true.shape == (6, 101, 2) and u.count == 6 and u.duration == pytest.approx(0.1)
+    low, high = np.array(system.initial_box[0]), np.array(system.initial_box[1])
+    assert (sim.x_true[:, 0] >= low - 1e-12).all() and (sim.x_true[:, 0] <= high + 1e-12).all()
+    again, u2 = generate(system, 6, 0.1, 1000.0, seed=5)
+    np.testing.assert_allclose(again.x_true, sim.x_true, rtol=0, atol=0)
+    assert u2.to_metadata() == u.to_metadata()
+    rebuilt = MultiSine.from_metadata(u.to_metadata())
+    np.testing.assert_allclose(rebuilt.sample_at(sim.times).numpy(), sim.u, rtol=0, atol=1e-14)
+    other, _ = generate(system, 6, 0.1, 1000.0, seed=6)
+    assert np.abs(other.x_true[:, 0] - sim.x_true[:, 0]).max() > 1e-3
+
+
+def test_blow_up_names_system_trajectory_and_time():
+    system = FunctionSystem(
+        f=lambda x: x**2, g=lambda x: torch.zeros_like(x), dim=1, name="quadratic"
+    )
+    x0 = torch.tensor([[0.1], [10.0]], dtype=torch.float64)  # the second escapes at t = 0.1 s
+    with pytest.raises(FloatingPointError, match=r"'quadratic'.*trajectory 1.*t = 0\.1"):
+        rk4(system, x0, ConstantInput(2), 0.01, 30)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"rate": 0.0}, "rate"),
+        ({"rate": -5.0}, "rate"),
+        ({"duration": 0.1005}, "whole number of sampling periods"),
+        ({"duration": 0.0}, "duration"),
+        ({"trajectories": 0}, "trajectories"),
+        ({"measurement_noise_var": -0.1}, "measurement_noise_var"),
+        ({"process_noise_var": -0.1}, "process_noise_var"),
+        ({"substeps": 0}, "substeps"),
+    ],
+)
+def test_generate_rejects_bad_arguments(kwargs, match):
+    args = {"trajectories": 2, "duration": 0.1, "rate": 100.0} | kwargs
+    with pytest.raises(ValueError, match=match):
+        generate(C1(), **args)
+
+
+def test_simulate_rejects_bad_arguments():
+    system = C1()
+    x0 = torch.zeros(2, 2, dtype=torch.float64)
+    with pytest.raises(ValueError, match="dt"):
+        rk4(system, x0, ConstantInput(2), 0.0, 5)
+    with pytest.raises(ValueError, match="steps"):
+        rk4(system, x0, ConstantInput(2), 0.1, 0)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(N, 2\)"):
+        rk4(system, torch.zeros(2, 3), ConstantInput(2), 0.1, 5)
+    with pytest.raises(ValueError, match=r"u_fn\(t\) must return shape \(2,\)"):
+        rk4(system, x0, ConstantInput(3), 0.1, 5)
+    with pytest.raises(ValueError, match="finite"):
+        simulate(system, torch.full((2, 2), float("nan")), ConstantInput(2), 0.1, 5)
+    with pytest.raises(ValueError, match="measurement_noise_var"):
+        simulate(system, x0, ConstantInput(2), 0.1, 5, measurement_noise_var=-1.0)
