@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .signals import InputSignal, MultiSine, MultiSineConfig
+from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
 from .systems.base import ControlAffineSystem
 
 __all__ = ["Simulation", "generate", "rk4", "simulate", "solve_reference"]
@@ -323,16 +323,17 @@ def generate(
     duration: float,
     rate: float,
     seed: int = 0,
-    excitation: MultiSineConfig = MultiSineConfig(),  # noqa: B008 (frozen, immutable)
+    excitation: MultiSineConfig | None = MultiSineConfig(),  # noqa: B008 (frozen, immutable)
     substeps: int = 10,
     measurement_noise_var: float = 0.0,
     process_noise_var: float = 0.0,
     progress: bool = False,
-) -> tuple[Simulation, MultiSine]:
+) -> tuple[Simulation, InputSignal]:
     """Generate training data the paper's way: random initial states, multi-sine inputs.
 
     Initial states are uniform on ``system.initial_box``; inputs are
-    ``MultiSine.sample(trajectories, duration, excitation, ...)``. Three sub-seeds (initial
+    ``MultiSine.sample(trajectories, duration, excitation, ...)``, or zero when
+    ``excitation`` is None (zero-input data for Remark 3's two-stage training). Three sub-seeds (initial
     states, excitation, noise) are spawned from ``numpy.random.SeedSequence(seed)``, so the
     whole set is re-created from ``seed`` and the arguments.
 
@@ -363,9 +364,13 @@ def generate(
     init_seq, excite_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
     gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
     x0 = system.sample_initial_states(int(trajectories), gen, dtype=torch.float64)
-    signal = MultiSine.sample(
-        int(trajectories), steps / rate, excitation, seed=int(excite_seq.generate_state(1)[0])
-    )
+    signal: InputSignal
+    if excitation is None:
+        signal = ConstantInput(int(trajectories), 0.0)
+    else:
+        signal = MultiSine.sample(
+            int(trajectories), steps / rate, excitation, seed=int(excite_seq.generate_state(1)[0])
+        )
     sim = simulate(
         system,
         x0,

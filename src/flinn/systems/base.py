@@ -99,11 +99,11 @@ class FunctionSystem(ControlAffineSystem):
 
     Example:
         >>> import torch
-        >>> pendulum = FunctionSystem(
-        ...     f=lambda x: torch.stack([x[:, 1], -torch.sin(x[:, 0])], dim=1),
-        ...     g=lambda x: torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1),
-        ...     dim=2,
-        ... )
+        >>> def f(x):  # a pendulum: x1' = x2, x2' = -sin(x1) + u
+        ...     return torch.stack([x[:, 1], -torch.sin(x[:, 0])], dim=1)
+        >>> def g(x):
+        ...     return torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1)
+        >>> pendulum = FunctionSystem(f, g, dim=2, name="pendulum")
         >>> pendulum.dynamics(torch.zeros(3, 2), torch.ones(3)).shape
         torch.Size([3, 2])
     """

@@ -1,0 +1,533 @@
+"""The ``flinn`` command line: parses arguments, calls the library, prints results."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import FlinnError
+
+__all__ = ["main"]
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be zero or positive, got {text}")
+    return value
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        help="torch threads (default: $FLINN_THREADS or 1)",
+    )
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flinn",
+        description="Learn feedback linearizations of unknown control-affine systems from data.",
+    )
+    parser.add_argument("--version", action="version", version=f"flinn {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("systems", help="list the built-in systems")
+    p.set_defaults(handler=_cmd_systems)
+
+    p = sub.add_parser("simulate", help="simulate a system with the paper's excitation")
+    p.add_argument("--system", required=True, help="system name (see `flinn systems`)")
+    p.add_argument("--trajectories", type=_positive_int, help="default: the paper's count")
+    p.add_argument("--duration", type=_positive_float, help="seconds (default: the paper's)")
+    p.add_argument("--rate", type=_positive_float, help="sampling rate in Hz (default: paper's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--substeps", type=_positive_int, default=10, help="RK4 steps per sample")
+    p.add_argument(
+        "--measurement-noise",
+        type=_nonnegative_float,
+        default=0.0,
+        metavar="VAR",
+        help="variance of Gaussian measurement noise",
+    )
+    p.add_argument(
+        "--process-noise",
+        type=_nonnegative_float,
+        default=0.0,
+        metavar="VAR",
+        help="variance of Gaussian process noise per sample",
+    )
+    p.add_argument("--out", required=True, help="output file, .npz or .csv")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_simulate)
+
+    p = sub.add_parser("baseline", help="errors of the analytic feedback linearization")
+    p.add_argument("--data", required=True, help="test data, .npz or .csv")
+    p.add_argument("--system", help="true system (default: the one the dataset names)")
+    p.add_argument(
+        "--exact",
+        action="store_true",
+        help="use the exact model instead of the paper's uncertain one",
+    )
+    p.add_argument(
+        "--horizons",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        metavar="SECONDS",
+        help="default: 0.1 0.5 1 2 (those within the data)",
+    )
+    p.add_argument("--json", help="write the results as JSON to this file")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_baseline)
+
+    p = sub.add_parser("train", help="learn a feedback linearization")
+    p.add_argument("--system", help="simulate this system's paper training set (no --data)")
+    p.add_argument("--data", help="training data, .npz or .csv")
+    p.add_argument("--config", help="TOML configuration (see a run folder's config.toml)")
+    p.add_argument("--out", help="run folder (default: a new dated folder under runs/)")
+    p.add_argument("--resume", metavar="RUN", help="continue an interrupted run")
+    p.add_argument("--epochs", type=_positive_int, help="override the config's epochs")
+    p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_train)
+
+    p = sub.add_parser("predict", help="open-loop predictions of a trained model")
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    p.add_argument("--data", required=True, help="data to predict, .npz or .csv")
+    p.add_argument("--out", required=True, help="predicted trajectories, .npz or .csv")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_predict)
+
+    p = sub.add_parser("evaluate", help="errors of a trained model next to the analytic one")
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    p.add_argument("--data", required=True, help="test data, .npz or .csv")
+    p.add_argument("--system", help="true system for the baseline (default: the data's)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the analytic baseline")
+    p.add_argument(
+        "--exact-baseline",
+        action="store_true",
+        help="baseline with the exact model instead of the paper's uncertain one",
+    )
+    p.add_argument(
+        "--horizons",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        metavar="SECONDS",
+        help="default: 0.1 0.5 1 2 (those within the data)",
+    )
+    p.add_argument("--json", help="write the results as JSON to this file")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_evaluate)
+
+    p = sub.add_parser("demo", help="the main job on built-in defaults")
+    p.add_argument("--out", help="run folder (default: runs/demo-<date>)")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_demo)
+    return parser
+
+
+def _cmd_systems(args: argparse.Namespace) -> int:
+    from .systems import get_system, system_names
+
+    for name in system_names():
+        system = get_system(name)
+        paper = system.paper
+        sizes = (
+            f"{paper.trajectories} x {paper.duration:g} s at {paper.rate:g} Hz" if paper else "-"
+        )
+        doc = (type(system).__doc__ or "").strip().splitlines()[0]
+        print(f"{name:6s} n={system.n}  paper data: {sizes:26s} {doc}")
+    return 0
+
+
+def _load_system(name: str | None, dataset_system: str | None = None):  # noqa: ANN202
+    from .systems import get_system
+
+    chosen = name or dataset_system
+    if not chosen:
+        raise FlinnError("the dataset names no system: give --system")
+    try:
+        return get_system(chosen)
+    except KeyError as exc:
+        raise FlinnError(exc.args[0]) from None
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .generation import simulate_dataset
+
+    system = _load_system(args.system)
+    out = Path(args.out)
+    if out.suffix not in (".npz", ".csv"):
+        raise FlinnError(f"--out must end in .npz or .csv, got {out.name!r}")
+    start = time.perf_counter()
+    dataset = simulate_dataset(
+        system,
+        trajectories=args.trajectories,
+        duration=args.duration,
+        rate=args.rate,
+        seed=args.seed,
+        substeps=args.substeps,
+        measurement_noise_var=args.measurement_noise,
+        process_noise_var=args.process_noise,
+        progress=True,
+    )
+    if out.suffix == ".csv":
+        dataset.to_csv(out)
+    else:
+        dataset.save(out)
+    print(f"{dataset.summary()}\nwrote {out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _default_horizons(dataset, horizons):  # noqa: ANN001, ANN202
+    from .evaluation import DEFAULT_HORIZONS
+
+    if horizons is not None:
+        return list(horizons)
+    length = (dataset.x.shape[1] - 1) * dataset.dt
+    return [h for h in DEFAULT_HORIZONS if h <= length + 1e-9] or [length]
+
+
+def run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
+    """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
+    from tqdm import tqdm
+
+    from .evaluation.baseline import evaluate_analytic
+
+    with tqdm(
+        total=dataset.num_trajectories,
+        desc="analytic baseline",
+        unit="traj",
+        file=sys.stderr,
+        leave=False,
+    ) as bar:
+        return evaluate_analytic(
+            dataset,
+            system,
+            model_system=system if exact else None,
+            horizons=horizons,
+            progress=lambda done: bar.update(done - bar.n),
+        )
+
+
+def baseline_json(dataset, system, evaluation) -> dict:  # noqa: ANN001
+    """The machine-readable results shared with ``flinn evaluate``."""
+    return {
+        "system": system.name,
+        "state_names": list(dataset.state_names),
+        "horizons": list(evaluation.stats.horizons),
+        "analytic": {
+            **evaluation.stats.to_json(),
+            "model": evaluation.model,
+            "input_source": evaluation.input_source,
+        },
+    }
+
+
+def _cmd_baseline(args: argparse.Namespace) -> int:
+    from .data import Dataset
+    from .evaluation import format_error_table
+
+    dataset = Dataset.load(args.data)
+    system = _load_system(args.system, dataset.system)
+    horizons = _default_horizons(dataset, args.horizons)
+    evaluation = run_baseline(dataset, system, args.exact, horizons)
+    label = "exact model" if args.exact else "paper's uncertain model"
+    print(
+        f"analytic baseline on {dataset.num_trajectories} trajectories of {args.data} "
+        f"({system.name}, {label}; input from {evaluation.input_source})"
+    )
+    print(format_error_table({"analytic": evaluation.stats}, dataset.state_names))
+    if evaluation.resimulation_error > 1e-3:
+        print(
+            f"warning: re-integrating {system.name} from the recorded initial states differs "
+            f"from the data by up to {evaluation.resimulation_error:.3g}: is --system right?"
+        )
+    if args.json:
+        _write_json(Path(args.json), baseline_json(dataset, system, evaluation))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .data import Dataset
+    from .generation import simulate_dataset
+    from .training import RunFolder, load_config, new_run_path
+    from .training import fit as train
+    from .training.recipes import default_config
+
+    if args.resume:
+        folder = RunFolder(Path(args.resume))
+        source = _read_source(folder)
+        data_path = args.data or source.get("data")
+        if not data_path:
+            raise FlinnError(f"{folder.root} does not say which data it trained on: give --data")
+        data_file = Path(data_path)
+        # Data that flinn simulated lives in the run folder and is recorded relative to it.
+        if not args.data and not data_file.is_absolute():
+            data_file = folder.root / data_file
+        dataset = Dataset.load(data_file)
+        zero = folder.root / "zero_input.npz"
+        system = _load_system(source.get("system")) if source.get("system") else None
+        result = train(
+            dataset,
+            None,
+            folder.root,
+            resume=True,
+            zero_input=Dataset.load(zero) if zero.is_file() else None,
+            default_state_weights=_paper_weights(system),
+            device=args.device,
+        )
+        return _report_training(result)
+
+    if not args.system and not args.data:
+        raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
+    system = _load_system(args.system) if args.system else None
+    config = load_config(args.config) if args.config else default_config(args.system)
+    overrides = {
+        k: v
+        for k, v in (
+            ("epochs", args.epochs),
+            ("max_minutes", args.max_minutes),
+            ("seed", args.seed),
+            ("strategy", args.strategy),
+        )
+        if v is not None
+    }
+    config = config.replace(**overrides)
+    out = Path(args.out) if args.out else new_run_path("runs", f"train-{args.system or 'data'}")
+    folder = RunFolder(out)
+    if folder.last.exists():
+        raise FlinnError(f"{out} already holds a training run: use --resume {out} or another --out")
+    print(f"run folder: {out}")
+    out.mkdir(parents=True, exist_ok=True)
+    if args.data:
+        dataset = Dataset.load(args.data)
+        source = {"data": str(Path(args.data).resolve())}
+        if system is None and dataset.system:
+            try:
+                system = _load_system(dataset.system)
+            except FlinnError:
+                system = None
+    else:
+        print(f"simulating the paper's training set for {system.name} ...")
+        dataset = simulate_dataset(system, seed=config.seed, progress=True)
+        dataset.save(folder.data)
+        source = {"data": folder.data.name}
+    if system is not None:
+        source["system"] = system.name
+    zero_input = None
+    if config.strategy == "two-stage":
+        if system is None:
+            raise FlinnError("two-stage training simulates zero-input data: give --system")
+        zero_input = simulate_dataset(
+            system,
+            trajectories=dataset.num_trajectories,
+            duration=(int(dataset.lengths.min()) - 1) * dataset.dt,
+            rate=dataset.rate,
+            seed=config.seed + 7919,
+            zero_input=True,
+            progress=True,
+        )
+        zero_input.save(out / "zero_input.npz")
+    _write_json(out / "source.json", source)
+    print(dataset.summary())
+    result = train(
+        dataset,
+        config,
+        out,
+        zero_input=zero_input,
+        default_state_weights=_paper_weights(system),
+        device=args.device,
+    )
+    return _report_training(result)
+
+
+def _paper_weights(system) -> tuple[float, ...] | None:  # noqa: ANN001
+    paper = getattr(system, "paper", None)
+    return paper.state_weights if paper is not None else None
+
+
+def _read_source(folder) -> dict:  # noqa: ANN001
+    path = folder.root / "source.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _report_training(result) -> int:  # noqa: ANN001
+    print(
+        f"training stopped ({result.stopped}) after {len(result.history)} epochs, "
+        f"{result.seconds:.0f} s; best validation error {result.best_validation_error:.4g} "
+        f"(mean |x_hat - x| / std_x) at epoch {result.best_epoch}"
+    )
+    print(f"results in {result.run_dir}")
+    return 130 if result.stopped == "interrupted" else 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from .api import load_run
+    from .data import Dataset
+    from .evaluation.prediction import predict_dataset
+
+    ckpt = load_run(args.model)
+    dataset = Dataset.load(args.data)
+    preds = predict_dataset(ckpt.model, dataset)
+    u = [t.u for t in dataset]
+    out = Dataset(
+        np.stack(preds) if dataset.is_dense else preds,
+        np.stack(u) if dataset.is_dense else u,
+        dataset.dt,
+        dataset.system,
+        dataset.state_names,
+        metadata={"prediction": {"model": str(args.model), "data": str(args.data)}},
+    )
+    if Path(args.out).suffix == ".csv":
+        out.to_csv(args.out)
+    else:
+        out.save(args.out)
+    print(f"wrote {args.out}: open-loop predictions of {len(preds)} trajectories")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .api import load_run
+    from .data import Dataset
+    from .evaluation import format_error_table
+    from .evaluation.evaluate import evaluate_model
+
+    ckpt = load_run(args.model)
+    dataset = Dataset.load(args.data)
+    system = None
+    if not args.no_baseline and (args.system or dataset.system):
+        system = _load_system(args.system, dataset.system)
+    with tqdm(
+        total=dataset.num_trajectories,
+        desc="analytic baseline",
+        unit="traj",
+        file=sys.stderr,
+        leave=False,
+        disable=system is None,
+    ) as bar:
+        ev = evaluate_model(
+            ckpt.model,
+            dataset,
+            system,
+            horizons=args.horizons,
+            exact_baseline=args.exact_baseline,
+            baseline_progress=lambda done: bar.update(done - bar.n),
+        )
+    results = {"learned": ev.learned}
+    if ev.analytic is not None:
+        results["analytic"] = ev.analytic.stats
+    print(
+        f"{args.model} on {dataset.num_trajectories} trajectories of {args.data}"
+        + (f" (analytic: {ev.analytic.model} model of {system.name})" if ev.analytic else "")
+    )
+    print(format_error_table(results, dataset.state_names))
+    single = ", ".join(
+        f"{name} {m:.3g}" for name, m in zip(dataset.state_names, ev.single_step.mean, strict=True)
+    )
+    print(f"single-step mean |error| over {ev.single_step.count} samples: {single}")
+    if args.json:
+        _write_json(Path(args.json), ev.to_json())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    from .atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(payload, indent=2) + "\n")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .evaluation import format_error_table
+    from .evaluation.plots import plot_dataset, plot_error_curves
+    from .generation import simulate_dataset
+    from .systems import get_system
+
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"run folder: {out}")
+    system = get_system("c1")
+    train = simulate_dataset(system, seed=0, progress=True)
+    train.save(out / "train.npz")
+    test = simulate_dataset(system, trajectories=50, seed=1, progress=True)
+    test.save(out / "test.npz")
+    print(f"training data: {train.summary()}\ntest data:     {test.summary()}")
+    horizons = _default_horizons(test, None)
+    uncertain = run_baseline(test, system, exact=False, horizons=horizons)
+    exact = run_baseline(test, system, exact=True, horizons=horizons)
+    print("analytic baseline on the test set (uncertain vs exact model):")
+    print(
+        format_error_table({"uncertain": uncertain.stats, "exact": exact.stats}, test.state_names)
+    )
+    _write_json(out / "baseline.json", baseline_json(test, system, uncertain))
+    figures = plot_dataset(train, out / "train_trajectories", state_units=system.state_units)
+    figures += plot_error_curves(
+        {"analytic": uncertain.curve},
+        test.state_names,
+        out / "baseline_error",
+        state_units=system.state_units,
+        title="C1: analytic baseline (paper's uncertain model), 50 test trajectories",
+    )
+    print(
+        "wrote "
+        + ", ".join(
+            str(p) for p in [out / "train.npz", out / "test.npz", out / "baseline.json", *figures]
+        )
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the process exit code (0 ok, 2 a user error, 130 interrupted)."""
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    from .runtime import set_threads
+
+    try:
+        set_threads(getattr(args, "threads", None))
+        return args.handler(args)
+    except (FlinnError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"flinn: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"flinn: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("flinn: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

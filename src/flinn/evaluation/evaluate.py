@@ -1,0 +1,127 @@
+"""Judge a learned model on test trajectories, side by side with the analytic baseline."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..data import Dataset
+from ..models import FLNet
+from ..systems import ControlAffineSystem
+from .baseline import BaselineEvaluation, evaluate_analytic
+from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
+from .prediction import predict_dataset, predict_single_step
+
+__all__ = ["Evaluation", "SingleStepError", "evaluate_model", "horizons_within"]
+
+
+@dataclass(frozen=True)
+class SingleStepError:
+    """|x_hat(t + T) - x(t + T)| over every recorded sample: mean and std per state (n,)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    count: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mean_abs_error": self.mean.tolist(),
+            "std_abs_error": self.std.tolist(),
+            "samples": self.count,
+        }
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A learned model's errors on one dataset, with the analytic baseline's where known."""
+
+    system: str | None
+    state_names: tuple[str, ...]
+    learned: ErrorStats
+    learned_curve: ErrorCurve
+    single_step: SingleStepError
+    analytic: BaselineEvaluation | None
+
+    @property
+    def horizons(self) -> tuple[float, ...]:
+        return self.learned.horizons
+
+    def to_json(self) -> dict[str, Any]:
+        """flinn's machine-readable results (the same layout as ``flinn baseline``'s)."""
+        out: dict[str, Any] = {
+            "system": self.system,
+            "state_names": list(self.state_names),
+            "horizons": list(self.horizons),
+            "learned": self.learned.to_json(),
+            "single_step": {"learned": self.single_step.to_json()},
+        }
+        if self.analytic is not None:
+            out["analytic"] = {
+                **self.analytic.stats.to_json(),
+                "model": self.analytic.model,
+                "input_source": self.analytic.input_source,
+            }
+        return out
+
+
+def horizons_within(dataset: Dataset, horizons: Sequence[float] | None = None) -> list[float]:
+    """The requested horizons (default 0.1, 0.5, 1, 2 s) that fit in the shortest trajectory."""
+    length = (int(dataset.lengths.min()) - 1) * dataset.dt
+    if horizons is not None:
+        return list(horizons)
+    return [h for h in DEFAULT_HORIZONS if h <= length + 1e-9] or [length]
+
+
+def evaluate_model(
+    model: FLNet,
+    dataset: Dataset,
+    system: ControlAffineSystem | None = None,
+    horizons: Sequence[float] | None = None,
+    exact_baseline: bool = False,
+    baseline_progress: Callable[[int], None] | None = None,
+) -> Evaluation:
+    """Long-horizon and single-step errors of ``model`` on ``dataset``; with a known
+    ``system``, the analytic baseline (paper's uncertain model unless ``exact_baseline``)
+    measured on the same trajectories."""
+    horizons = horizons_within(dataset, horizons)
+    # Long-horizon statistics on the common length (the shortest trajectory).
+    steps = int(dataset.lengths.min())
+    preds = predict_dataset(model, dataset)
+    x_hat = np.stack([p[:steps] for p in preds])
+    x = np.stack([t.x[:steps] for t in dataset])
+    learned = error_at_horizons(x_hat, x, dataset.dt, horizons)
+    curve = error_curve(x_hat, x, dataset.dt)
+    one_hat, one_x = predict_single_step(model, dataset)
+    err = np.abs(one_hat - one_x)
+    single = SingleStepError(mean=err.mean(axis=0), std=err.std(axis=0), count=len(err))
+    analytic = None
+    if system is not None:
+        dense = (
+            dataset
+            if dataset.is_dense
+            else Dataset(
+                x,
+                np.stack([t.u[:steps] for t in dataset]),
+                dataset.dt,
+                dataset.system,
+                dataset.state_names,
+            )
+        )
+        analytic = evaluate_analytic(
+            dense,
+            system,
+            model_system=system if exact_baseline else None,
+            horizons=horizons,
+            progress=baseline_progress,
+        )
+    return Evaluation(
+        system=system.name if system is not None else dataset.system,
+        state_names=dataset.state_names,
+        learned=learned,
+        learned_curve=curve,
+        single_step=single,
+        analytic=analytic,
+    )

@@ -1,0 +1,103 @@
+"""Figures (PNG and PDF) with matplotlib; imported lazily so import flinn stays light."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..data import Dataset
+from .metrics import ErrorCurve
+
+__all__ = ["plot_dataset", "plot_error_curves"]
+
+#: The paper's colours: green for the learned solution, red for the analytic one.
+METHOD_COLORS = {"learned": "tab:green", "analytic": "tab:red"}
+
+
+def _pyplot():  # noqa: ANN202 - matplotlib's module type
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _axis_label(name: str, unit: str) -> str:
+    return f"{name} ({unit})" if unit else name
+
+
+def _save(fig, path: Path) -> list[Path]:  # noqa: ANN001
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    outputs = [path.with_suffix(".png"), path.with_suffix(".pdf")]
+    for out in outputs:
+        fig.savefig(out, dpi=150, bbox_inches="tight")
+    _pyplot().close(fig)
+    return outputs
+
+
+def plot_dataset(
+    dataset: Dataset,
+    path: str | Path,
+    count: int = 5,
+    state_units: Sequence[str] | None = None,
+    title: str | None = None,
+) -> list[Path]:
+    """States and input of the first ``count`` trajectories over time; returns files written."""
+    plt = _pyplot()
+    n = dataset.n
+    units = list(state_units) if state_units is not None else [""] * n
+    fig, axes = plt.subplots(n + 1, 1, figsize=(7, 1.8 * (n + 1)), sharex=True)
+    for i in range(min(count, dataset.num_trajectories)):
+        traj = dataset.trajectory(i)
+        for j in range(n):
+            axes[j].plot(traj.times, traj.x[:, j], lw=1)
+        axes[n].plot(traj.times, traj.u, lw=1)
+    for j, name in enumerate(dataset.state_names):
+        axes[j].set_ylabel(_axis_label(name, units[j]))
+    axes[n].set_ylabel("u")
+    axes[n].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or f"{dataset.system or 'dataset'}: first {count} trajectories")
+    return _save(fig, Path(path))
+
+
+def plot_error_curves(
+    curves: Mapping[str, ErrorCurve],
+    state_names: Sequence[str],
+    path: str | Path,
+    state_units: Sequence[str] | None = None,
+    title: str = "",
+    log_scale: bool = True,
+) -> list[Path]:
+    """Mean and ±1 std band of |x_hat_i(t) - x_i(t)| per state, one line per method."""
+    plt = _pyplot()
+    n = len(state_names)
+    units = list(state_units) if state_units is not None else [""] * n
+    fig, axes = plt.subplots(n, 1, figsize=(7, 2.0 * n), sharex=True, squeeze=False)
+    for k, (label, curve) in enumerate(curves.items()):
+        color = METHOD_COLORS.get(label, f"C{k}")
+        # Sample 0 has zero error by construction: leave it off a log axis.
+        first = 1 if log_scale else 0
+        t = curve.times[first:]
+        for j in range(n):
+            ax = axes[j, 0]
+            mean, std = curve.mean[first:, j], curve.std[first:, j]
+            ax.plot(t, mean, color=color, label=f"{label} (mean)")
+            low = np.maximum(mean - std, mean * 1e-3) if log_scale else mean - std
+            ax.fill_between(t, low, mean + std, color=color, alpha=0.2, lw=0)
+    for j, name in enumerate(state_names):
+        ax = axes[j, 0]
+        ax.set_ylabel(f"|error {_axis_label(name, units[j])}|")
+        ax.grid(alpha=0.3, which="both")
+        if log_scale:
+            ax.set_yscale("log")
+    axes[0, 0].legend(loc="lower right", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, Path(path))

@@ -1,0 +1,100 @@
+"""Learned-model predictions on whole datasets: open-loop trajectories and single steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..data import Dataset
+from ..models import FLNet
+from ..signals import ConstantInput
+from ..simulate import rk4
+from ..systems import ControlAffineSystem
+
+__all__ = ["predict_dataset", "predict_single_step", "single_step_on_box"]
+
+
+def _check(model: FLNet, dataset: Dataset) -> None:
+    dataset.check_compatible(n=model.n, dt=model.dt)
+
+
+def predict_dataset(model: FLNet, dataset: Dataset, chunk: int = 64) -> list[np.ndarray]:
+    """Algorithm 1 over every whole trajectory, open loop from its first state.
+
+    Returns one float64 array per trajectory, shape (K_i+1, n), with row 0 the measured
+    initial state and row k the prediction of x(k dt) from x(0) and the inputs (v from the
+    measured states, as in Algorithm 1).
+    """
+    _check(model, dataset)
+    ref = next(model.parameters())
+    trajs = list(dataset)
+    by_length: dict[int, list[int]] = {}
+    for i, traj in enumerate(trajs):
+        by_length.setdefault(len(traj.u), []).append(i)
+    results: list[np.ndarray] = [np.empty(0)] * len(trajs)
+    with torch.no_grad():
+        for members in by_length.values():
+            for s in range(0, len(members), chunk):
+                idx = members[s : s + chunk]
+                x = np.stack([trajs[i].x for i in idx])
+                u = np.stack([trajs[i].u for i in idx])
+                x_hat = model.predict(
+                    torch.as_tensor(x, dtype=ref.dtype, device=ref.device),
+                    torch.as_tensor(u, dtype=ref.dtype, device=ref.device),
+                )
+                x_hat = x_hat.double().cpu().numpy()
+                for j, i in enumerate(idx):
+                    results[i] = np.concatenate([x[j, :1], x_hat[j]])
+    return results
+
+
+def predict_single_step(
+    model: FLNet, dataset: Dataset, chunk: int = 65536
+) -> tuple[np.ndarray, np.ndarray]:
+    """One-period predictions from every recorded sample.
+
+    Returns (x_hat, x): both (S, n) float64, S = all samples that have a successor; x_hat[s]
+    predicts x at the next sample from the current measured state and input.
+    """
+    _check(model, dataset)
+    ref = next(model.parameters())
+    starts = np.concatenate([t.x[:-1] for t in dataset])
+    inputs = np.concatenate([t.u[:-1] for t in dataset])
+    targets = np.concatenate([t.x[1:] for t in dataset])
+    preds = []
+    with torch.no_grad():
+        for s in range(0, len(starts), chunk):
+            x0 = torch.as_tensor(starts[s : s + chunk], dtype=ref.dtype, device=ref.device)
+            u0 = torch.as_tensor(inputs[s : s + chunk], dtype=ref.dtype, device=ref.device)
+            window_x = torch.stack([x0, x0], dim=1)  # the second sample is not used
+            window_u = torch.stack([u0, u0], dim=1)
+            preds.append(model.predict(window_x, window_u)[:, 0].double().cpu().numpy())
+    return np.concatenate(preds), targets
+
+
+def single_step_on_box(
+    model: FLNet,
+    system: ControlAffineSystem,
+    u_max: float,
+    count: int = 10000,
+    seed: int = 0,
+    substeps: int = 10,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One-period predictions from random states of ``system.initial_box``.
+
+    States are uniform on the box and inputs uniform on [-u_max, u_max], held constant over
+    the period; the truth comes from RK4 on the true system. The box holds states the data
+    never visits, so this is a harder test than :func:`predict_single_step`.
+
+    Returns (x0, u0, x_hat, x_next): (count, n), (count,), (count, n), (count, n).
+    """
+    gen = torch.Generator().manual_seed(seed)
+    x0 = system.sample_initial_states(count, gen)
+    u0 = (2 * torch.rand(count, generator=gen, dtype=torch.float64) - 1) * u_max
+    x_next = rk4(system, x0, ConstantInput(count, u0.numpy()), model.dt, 1, substeps)[:, 1]
+    ref = next(model.parameters())
+    with torch.no_grad():
+        xw = torch.stack([x0, x0], dim=1).to(ref)
+        uw = torch.stack([u0, u0], dim=1).to(ref)
+        x_hat = model.predict(xw, uw)[:, 0].double().cpu().numpy()
+    return x0.numpy(), u0.numpy(), x_hat, x_next.numpy()
