@@ -1,0 +1,189 @@
+"""The paper's training losses L1-L4 (section III.B) and their weighted sum."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .errors import FlinnError
+from .models.flnet import FLNet, Rollout
+from .models.linear import DiscreteLinearModel
+
+__all__ = [
+    "EPS2",
+    "LossTerms",
+    "LossWeights",
+    "controllability_loss",
+    "eps3_from_inputs",
+    "flinn_loss",
+    "input_bound_loss",
+    "pole_magnitude_loss",
+    "trajectory_loss",
+]
+
+#: Default floor of L2, as a fraction of the initial chain's controllability
+#: ``|det Gamma| / |det Gamma_0|``; for the chain with ``B_c`` scaled by mu the ratio is about
+#: ``mu^n``, so 1e-3 still allows B to shrink ~30x at n = 2 and ~5.6x at n = 4 untouched.
+EPS2 = 1e-3
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of ``L = a1 L1 + a2 L2 + a3 L3 + a4 L4``.
+
+    ``a2, a3 << a1`` as in the paper: L2 and L3 are barriers that are flat (constant,
+    zero gradient) in their good regimes and only steer when controllability collapses or
+    ``|v|`` exceeds ``eps3``. ``a4 = 0``: the paper adds L4 only to pull poles to the unit
+    circle, optionally.
+    """
+
+    a1: float = 1.0
+    a2: float = 1e-3
+    a3: float = 1e-2
+    a4: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("a1", "a2", "a3", "a4"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value < float("inf")):
+                raise FlinnError(f"LossWeights.{name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LossTerms:
+    """The loss of one batch of windows; every field a scalar tensor.
+
+    ``total`` carries the graph; the terms do too (for inspection). ``controllability`` is
+    ``|det Gamma| / |det Gamma_0|`` and ``max_abs_v`` the largest ``|v|``, both detached.
+    In their good regimes L2 and L3 are the constants ``1/eps2`` and ``eps3``.
+    """
+
+    total: Tensor
+    l1: Tensor
+    l2: Tensor
+    l3: Tensor
+    l4: Tensor
+    controllability: Tensor
+    max_abs_v: Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        """Every field as a Python float (for logging)."""
+        return {k: float(getattr(self, k).detach()) for k in self.__dataclass_fields__}
+
+
+def trajectory_loss(
+    x_hat: Tensor, x: Tensor, state_weights: Sequence[float] | Tensor | None = None
+) -> Tensor:
+    """L1: ``mean over batch and steps of sum_i w_i (x_hat_i - x_i)^2``.
+
+    Args:
+        x_hat: predicted states, ``(batch, m, n)``.
+        x: measured states at the same steps, ``(batch, m, n)``.
+        state_weights: per-state weights ``(n,)`` (C3 uses 4 on the angles); default 1.
+    """
+    err = (x_hat - x.to(x_hat)) ** 2
+    if state_weights is not None:
+        w = torch.as_tensor(state_weights).to(err)
+        if w.shape != err.shape[-1:]:
+            raise FlinnError(
+                f"state_weights must have {err.shape[-1]} entries, got {tuple(w.shape)}"
+            )
+        err = err * w
+    return err.sum(dim=-1).mean()
+
+
+def controllability_loss(linear: DiscreteLinearModel, eps2: float = EPS2) -> Tensor:
+    """L2: ``1 / min(c, eps2)`` with ``c = |det Gamma| / |det Gamma_0|`` (scale-aware).
+
+    The printed ``1 / min(|det Gamma|, eps2)`` is unusable for sampled chains
+    (``det Gamma_0 = dt^(n(n+1)/2)``, ~1e-23 for C3): any fixed ``eps2`` would be in units
+    of ``dt^10``. Using the ratio, ``eps2`` is a fraction of the initial controllability and
+    is meaningful in float32. Remark 1 holds exactly: for ``c >= eps2`` the loss is the
+    constant ``1/eps2`` and its gradient is zero (``torch.where`` routes no gradient to c).
+    """
+    return _inverse_floor(linear.controllability_ratio(), eps2)
+
+
+def _inverse_floor(c: Tensor, eps2: float) -> Tensor:
+    """``1 / min(c, eps2)`` with no gradient reaching ``c`` where ``c >= eps2``."""
+    return 1.0 / torch.where(c < eps2, c, torch.full_like(c, eps2))
+
+
+def input_bound_loss(v: Tensor, eps3: float) -> Tensor:
+    """L3: ``mean of max(|v|, eps3)`` over all new inputs ``v`` (any shape).
+
+    Remark 2 holds exactly: where ``|v| <= eps3`` the term is the constant ``eps3`` with zero
+    gradient (also at ``|v| == eps3``).
+    """
+    mag = v.abs()
+    return torch.where(mag > eps3, mag, torch.full_like(mag, eps3)).mean()
+
+
+def pole_magnitude_loss(linear: DiscreteLinearModel) -> Tensor:
+    """L4: ``| |det A| - 1 |``; ``det A = exp(dt tr A_c)`` is exact, so it is float32-safe."""
+    return (linear.det_A().abs() - 1.0).abs()
+
+
+def eps3_from_inputs(model: FLNet, u: Tensor, margin: float = 1.1) -> float:
+    """``eps3 = margin * max |u~|`` over training inputs ``u`` (any shape).
+
+    L3 bounds the raw ``v = (u - alpha) / beta``; because ``beta = std_u * p(b)`` carries the
+    input's scale, ``v = (u~ - a) / p(b)`` is in *normalised* input units, so the paper's
+    "just above the training input's max |u|" is taken on ``u~ = (u - mean_u) / std_u``.
+    Call after :meth:`FLNet.from_data_statistics`. With the default (identity) input
+    normaliser this is the paper's rule on physical ``u``.
+    """
+    if not margin > 0:
+        raise FlinnError(f"margin must be > 0, got {margin}")
+    with torch.no_grad():
+        u_tilde = model.u_norm(u.to(model.u_norm.mean).reshape(-1, 1))
+        return float(margin * u_tilde.abs().max())
+
+
+def flinn_loss(
+    model: FLNet,
+    x: Tensor,
+    u: Tensor,
+    *,
+    eps3: float,
+    weights: LossWeights | None = None,
+    state_weights: Sequence[float] | Tensor | None = None,
+    eps2: float = EPS2,
+    rollout: Rollout | None = None,
+) -> LossTerms:
+    """The paper's loss ``a1 L1 + a2 L2 + a3 L3 + a4 L4`` on windows ``x``, ``u``.
+
+    Args:
+        model: the model.
+        x: measured states, ``(batch, m + 1, n)``.
+        u: inputs, ``(batch, m + 1)``.
+        eps3: bound on ``|v|`` (see :func:`eps3_from_inputs`).
+        weights: ``a1..a4``; default :class:`LossWeights`.
+        state_weights: per-state weights of L1, ``(n,)``.
+        eps2: floor of L2 as a fraction of the initial controllability.
+        rollout: a precomputed ``model.rollout(x, u)`` to reuse.
+    """
+    if not eps3 > 0:
+        raise FlinnError(f"eps3 must be > 0, got {eps3}")
+    if not 0 < eps2 < float("inf"):
+        raise FlinnError(f"eps2 must be > 0, got {eps2}")
+    w = weights if weights is not None else LossWeights()
+    r = rollout if rollout is not None else model.rollout(x, u)
+    l1 = trajectory_loss(r.x_hat, x[:, 1:], state_weights)
+    ratio = model.linear.controllability_ratio()
+    l2 = _inverse_floor(ratio, eps2)
+    l3 = input_bound_loss(r.v, eps3)
+    l4 = pole_magnitude_loss(model.linear)
+    total = w.a1 * l1 + w.a2 * l2 + w.a3 * l3 + w.a4 * l4
+    return LossTerms(
+        total=total,
+        l1=l1,
+        l2=l2,
+        l3=l3,
+        l4=l4,
+        controllability=ratio.detach(),
+        max_abs_v=r.v.detach().abs().max(),
+    )

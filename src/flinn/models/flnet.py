@@ -1,0 +1,294 @@
+"""The whole learnable feedback linearisation: alpha, beta, phi and the linear pair (A, B)."""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import control
+import torch
+from torch import Tensor, nn
+
+from ..errors import DataError, FlinnError
+from .coupling import InvertibleMap
+from .linear import DiscreteLinearModel
+from .mlp import MLP
+from .normalization import Normalizer
+
+__all__ = ["FLNet", "ModelConfig", "Rollout"]
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of an :class:`FLNet`; ``dataclasses.asdict`` of it is JSON-ready.
+
+    Attributes:
+        alpha_hidden: hidden widths of the alpha network.
+        beta_hidden: hidden widths of the beta network.
+        coupling_hidden: hidden widths of every ``(s_i, t_i)`` network of phi.
+        blocks: coupling blocks in phi.
+        s_bound: bound on the coupling log-scales ``|s_i|``.
+        eps1: floor on the beta network's output magnitude, ``|beta| >= eps1 * std(u)``.
+            beta's scale is free (rescaling beta rescales v) and the network output starts
+            near 1, so 1e-3 never binds a reasonable solution while keeping
+            ``|v| <= ~1e3 |u~ - a|``.
+        rate_scale: continuous-time rate (1/s) per unit of the ``(A, B)`` parameters.
+        dtype: ``"float32"`` (default) or ``"float64"``.
+    """
+
+    alpha_hidden: tuple[int, ...] = (64, 64)
+    beta_hidden: tuple[int, ...] = (64, 64)
+    coupling_hidden: tuple[int, ...] = (64, 64)
+    blocks: int = 1
+    s_bound: float = 1.0
+    eps1: float = 1e-3
+    rate_scale: float = 1.0
+    dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
+            widths = getattr(self, name)
+            if isinstance(widths, int) or not all(
+                isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
+            ):
+                raise FlinnError(
+                    f"ModelConfig.{name} must be a sequence of positive ints, got {widths!r}"
+                )
+            object.__setattr__(self, name, tuple(widths))  # JSON gives lists
+        if not isinstance(self.blocks, int) or self.blocks < 1:
+            raise FlinnError(f"ModelConfig.blocks must be an int >= 1, got {self.blocks!r}")
+        for name in ("s_bound", "eps1", "rate_scale"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+                raise FlinnError(f"ModelConfig.{name} must be a positive number, got {value!r}")
+        if self.dtype not in _DTYPES:
+            raise FlinnError(
+                f"ModelConfig.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"
+            )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Rebuild from ``dataclasses.asdict(config)`` (or its JSON round trip)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise FlinnError(f"ModelConfig has no field(s) {', '.join(unknown)}")
+        return cls(**dict(data))
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        """:attr:`dtype` as a ``torch.dtype``."""
+        return _DTYPES[self.dtype]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """Algorithm 1's prediction over a batch of windows.
+
+    Attributes:
+        x_hat: predicted states at steps 1..m, ``(batch, m, n)``.
+        z: transformed states at steps 0..m, ``(batch, m + 1, n)``.
+        v: new inputs at steps 0..m-1, ``(batch, m)``.
+    """
+
+    x_hat: Tensor
+    z: Tensor
+    v: Tensor
+
+
+def _signed_floor(a: Tensor, eps: float) -> Tensor:
+    """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``."""
+    floor = torch.full_like(a, eps)
+    return torch.where(a.abs() >= eps, a, torch.where(a >= 0, floor, -floor))
+
+
+class FLNet(nn.Module):
+    """A learnable feedback linearisation ``u = alpha(x) + beta(x) v``, ``z = phi(x)``,
+    ``z[k+1] = A z[k] + B v[k]``.
+
+    Where normalisation enters (all of it fixed by :meth:`from_data_statistics`):
+
+    * networks see ``x~ = (x - mean_x) / std_x``;
+    * ``phi(x) = INN(x~)`` and ``phi^{-1}(z) = mean_x + std_x * INN^{-1}(z)``: still an exact
+      change of coordinates, and well scaled for states of very different sizes;
+    * ``alpha = mean_u + std_u * a(x~)`` and ``beta = std_u * p(b(x~))``, so
+      ``v = (u - alpha) / beta = (u~ - a) / p(b)`` lives in normalised-input units; the
+      beta network's output bias starts at 1, so initially ``beta ~ std_u`` and ``v ~ u~``.
+
+    All public methods accept any float dtype/device and cast to the model's. Rebuild a saved
+    model with ``FLNet(n, dt, ModelConfig.from_dict(asdict(config)))`` and ``load_state_dict``
+    (the normalisers are buffers, so they are in the ``state_dict``).
+
+    Args:
+        n: state dimension.
+        dt: sampling period of the data, seconds.
+        config: architecture (defaults: :class:`ModelConfig`); a mapping is accepted.
+
+    Example:
+        >>> import torch
+        >>> model = FLNet(2, 1e-3, ModelConfig(coupling_hidden=(8,), dtype="float64"))
+        >>> x, u = torch.randn(5, 11, 2), torch.randn(5, 11)
+        >>> model.predict(x, u).shape
+        torch.Size([5, 10, 2])
+    """
+
+    def __init__(
+        self, n: int, dt: float, config: ModelConfig | Mapping[str, Any] | None = None
+    ) -> None:
+        super().__init__()
+        if config is None:
+            config = ModelConfig()
+        elif not isinstance(config, ModelConfig):
+            config = ModelConfig.from_dict(config)
+        if not isinstance(n, numbers.Integral) or n < 1:
+            raise FlinnError(f"n must be a positive state dimension, got {n!r}")
+        if not (isinstance(dt, (int, float)) and 0 < dt < float("inf")):
+            raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+        self._n, self._dt, self._config = int(n), float(dt), config
+        self.x_norm = Normalizer(n)
+        self.u_norm = Normalizer(1)
+        self.alpha_net = MLP(n, 1, config.alpha_hidden)
+        self.beta_net = MLP(n, 1, config.beta_hidden)
+        with torch.no_grad():
+            # Start beta near +std_u: v then starts near the normalised input instead of
+            # ~10x it (default-initialised outputs are ~0.1), and far from the eps1 floor.
+            self.beta_net.net[-1].bias.fill_(1.0)
+        self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
+        self.linear = DiscreteLinearModel(n, dt, config.rate_scale)
+        self.to(config.torch_dtype)
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self._n
+
+    @property
+    def dt(self) -> float:
+        """Sampling period, seconds."""
+        return self._dt
+
+    @property
+    def config(self) -> ModelConfig:
+        """The architecture this model was built with."""
+        return self._config
+
+    @property
+    def A(self) -> Tensor:  # noqa: N802
+        """Learned discrete ``A``, ``(n, n)``."""
+        return self.linear.A
+
+    @property
+    def B(self) -> Tensor:  # noqa: N802
+        """Learned discrete ``B``, ``(n, 1)``."""
+        return self.linear.B
+
+    def _cast(self, t: Tensor) -> Tensor:
+        ref = self.linear.delta_a
+        return t.to(dtype=ref.dtype, device=ref.device)
+
+    def _check_state(self, x: Tensor, name: str = "x") -> Tensor:
+        if x.shape[-1:] != (self._n,):
+            raise DataError(f"{name} must have shape (..., {self._n}), got {tuple(x.shape)}")
+        return self._cast(x)
+
+    # -- the input transformation ------------------------------------------------------------
+
+    def _gains(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Normalised ``(a, p(b))`` of shapes ``(...)`` for states ``(..., n)``."""
+        x_tilde = self.x_norm(x)
+        a = self.alpha_net(x_tilde)[..., 0]
+        b = _signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
+        return a, b
+
+    def alpha(self, x: Tensor) -> Tensor:
+        """``alpha(x)`` in input units, ``(..., n) -> (...)``."""
+        x = self._check_state(x)
+        return self.u_norm.inverse(self._gains(x)[0][..., None])[..., 0]
+
+    def beta(self, x: Tensor) -> Tensor:
+        """``beta(x)`` in input units per unit v, ``(..., n) -> (...)``.
+
+        ``|beta| >= eps1 * std_u`` everywhere (``eps1`` itself before normalisation is set).
+        """
+        x = self._check_state(x)
+        return self._gains(x)[1] * self.u_norm.std[0]
+
+    def input_to_v(self, x: Tensor, u: Tensor) -> Tensor:
+        """``v = (u - alpha(x)) / beta(x)`` for ``x`` ``(..., n)`` and ``u`` ``(...)``."""
+        x = self._check_state(x)
+        a, b = self._gains(x)
+        return (self.u_norm(self._cast(u)[..., None])[..., 0] - a) / b
+
+    def v_to_input(self, x: Tensor, v: Tensor) -> Tensor:
+        """``u = alpha(x) + beta(x) v`` for ``x`` ``(..., n)`` and ``v`` ``(...)``."""
+        x = self._check_state(x)
+        a, b = self._gains(x)
+        return self.u_norm.inverse((a + b * self._cast(v))[..., None])[..., 0]
+
+    # -- the change of coordinates -----------------------------------------------------------
+
+    def phi(self, x: Tensor) -> Tensor:
+        """``z = phi(x)``, ``(..., n) -> (..., n)``."""
+        return self.inn(self.x_norm(self._check_state(x)))
+
+    def phi_inverse(self, z: Tensor) -> Tensor:
+        """``x = phi^{-1}(z)``, ``(..., n) -> (..., n)``."""
+        return self.x_norm.inverse(self.inn.inverse(self._check_state(z, "z")))
+
+    # -- prediction (Algorithm 1) ------------------------------------------------------------
+
+    def rollout(self, x: Tensor, u: Tensor) -> Rollout:
+        """Algorithm 1 over whole windows, without a loop over time.
+
+        ``z[0] = phi(x[:, 0])``; ``v[k]`` from the *measured* ``x[:, k]``, ``u[:, k]``;
+        ``z[k+1] = A z[k] + B v[k]``; ``x_hat[k] = phi^{-1}(z[k])`` for ``k = 1..m``.
+        alpha/beta and ``phi^{-1}`` each run once on all ``batch * m`` points, and the
+        linear recurrence is evaluated in closed form (:meth:`DiscreteLinearModel.response`).
+
+        Args:
+            x: measured states, ``(batch, m + 1, n)``.
+            u: applied inputs, ``(batch, m + 1)``; the last one is not used.
+        """
+        if x.ndim != 3 or x.shape[-1] != self._n or x.shape[1] < 2:
+            raise DataError(
+                f"x must have shape (batch, m + 1, {self._n}) with m >= 1, got {tuple(x.shape)}"
+            )
+        if u.shape != x.shape[:2]:
+            raise DataError(
+                f"u must have shape {tuple(x.shape[:2])} to match x, got {tuple(u.shape)}"
+            )
+        x, u = self._cast(x), self._cast(u)
+        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
+        z0 = self.phi(x[:, 0])
+        z_next = self.linear.response(z0, v)  # (batch, m, n)
+        x_hat = self.phi_inverse(z_next)
+        return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
+
+    def predict(self, x: Tensor, u: Tensor) -> Tensor:
+        """Predicted states ``(batch, m, n)`` at steps 1..m; see :meth:`rollout`."""
+        return self.rollout(x, u).x_hat
+
+    # -- set-up and export -------------------------------------------------------------------
+
+    def from_data_statistics(self, x: Tensor, u: Tensor) -> FLNet:
+        """Fix the normalisers from training states ``(..., n)`` and inputs ``(...)``.
+
+        Returns ``self``, so ``FLNet(n, dt).from_data_statistics(x, u)`` reads as one step.
+        """
+        if x.shape[-1:] != (self._n,):
+            raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
+        self.x_norm.fit(x)
+        self.u_norm.fit(u.reshape(-1, 1))
+        return self
+
+    def state_space(self) -> control.StateSpace:
+        """The learned ``(A, B)`` as ``control.StateSpace(A, B, I, 0, dt)`` (float64)."""
+        return self.linear.to_state_space()
+
+    def extra_repr(self) -> str:
+        return f"n={self._n}, dt={self._dt}"

@@ -1,0 +1,248 @@
+"""Linear parts of the model: an always-invertible layer W z + b, and the learned pair (A, B)."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import scipy.linalg
+import torch
+from torch import Tensor, nn
+
+__all__ = ["DiscreteLinearModel", "InvertibleLinear", "brunovsky_zoh"]
+
+
+class InvertibleLinear(nn.Module):
+    """``z_bar = W z + b`` with ``W = P L U`` invertible for every parameter value.
+
+    ``P`` is a fixed permutation (a buffer, identity by default), ``L`` unit lower
+    triangular, ``U`` upper triangular with diagonal ``sign * exp(log_diag)``, so
+    ``det W = det P * prod(sign) * exp(sum(log_diag))`` is never 0 for finite parameters.
+    Only the free entries are parameters (strictly-triangular parts stored as vectors), so
+    no parameter is dead. The inverse uses two triangular solves, never a general inverse.
+    Initialised to the identity.
+
+    Shapes: ``forward`` and ``inverse`` map ``(..., n) -> (..., n)``.
+    """
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.n = n
+        rows, cols = torch.tril_indices(n, n, offset=-1)
+        self.register_buffer("_lower_index", torch.stack([rows, cols]), persistent=False)
+        self.register_buffer("_upper_index", torch.stack([cols, rows]), persistent=False)
+        self.register_buffer("permutation", torch.eye(n))
+        self.register_buffer("sign", torch.ones(n))
+        k = n * (n - 1) // 2
+        self.lower = nn.Parameter(torch.zeros(k))
+        self.upper = nn.Parameter(torch.zeros(k))
+        self.log_diag = nn.Parameter(torch.zeros(n))
+        self.bias = nn.Parameter(torch.zeros(n))
+
+    def factors(self) -> tuple[Tensor, Tensor, Tensor]:
+        """``(P, L, U)``, each ``(n, n)``, with ``W = P @ L @ U``."""
+        n, dtype, device = self.n, self.log_diag.dtype, self.log_diag.device
+        zeros = torch.zeros(n, n, dtype=dtype, device=device)
+        eye = torch.eye(n, dtype=dtype, device=device)
+        lower = eye + zeros.index_put(tuple(self._lower_index), self.lower)
+        upper = torch.diag(self.sign * torch.exp(self.log_diag)) + zeros.index_put(
+            tuple(self._upper_index), self.upper
+        )
+        return self.permutation, lower, upper
+
+    @property
+    def weight(self) -> Tensor:
+        """``W``, shape ``(n, n)``."""
+        p, lower, upper = self.factors()
+        return p @ lower @ upper
+
+    def log_abs_det(self) -> Tensor:
+        """``log|det W|`` (a scalar tensor), ``sum(log_diag)``."""
+        return self.log_diag.sum()
+
+    def forward(self, z: Tensor) -> Tensor:
+        """``W z + b`` for ``z`` of shape ``(..., n)``."""
+        return z @ self.weight.T + self.bias
+
+    def inverse(self, z_bar: Tensor) -> Tensor:
+        """``W^{-1} (z_bar - b)`` by triangular solves; ``(..., n) -> (..., n)``."""
+        p, lower, upper = self.factors()
+        shape = z_bar.shape
+        rhs = p.T @ (z_bar - self.bias).reshape(-1, self.n).T  # (n, K)
+        y = torch.linalg.solve_triangular(lower, rhs, upper=False, unitriangular=True)
+        z = torch.linalg.solve_triangular(upper, y, upper=True)
+        return z.T.reshape(shape)
+
+
+def brunovsky_zoh(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of the Brunovsky chain at period ``dt`` (s).
+
+    ``A_c`` is the upper shift matrix and ``B_c = e_n``; returns float64 ``(A_d, B_d)`` of
+    shapes ``(n, n)`` and ``(n, 1)``, from ``expm`` of the augmented matrix
+    ``[[A_c, B_c], [0, 0]] dt``. Entries are ``A_d[i, j] = dt^(j-i) / (j-i)!`` and
+    ``B_d[i] = dt^(n-i) / (n-i)!`` (0-based ``i``): they span ``n`` powers of ``dt``.
+    """
+    aug = np.zeros((n + 1, n + 1))
+    aug[np.arange(n), np.arange(1, n + 1)] = 1.0
+    e = scipy.linalg.expm(aug * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def _powers(a: Tensor, m: int) -> Tensor:
+    """``[A^0, A^1, ..., A^m]`` of shape ``(m + 1, n, n)`` in ``ceil(log2 m)`` batched matmuls."""
+    p = torch.stack([torch.eye(a.shape[0], dtype=a.dtype, device=a.device), a])
+    while p.shape[0] < m + 1:
+        # p holds A^0..A^k; A^k @ [A^1..A^k] appends A^(k+1)..A^(2k).
+        p = torch.cat([p, p[-1] @ p[1:]])
+    return p[: m + 1]
+
+
+class DiscreteLinearModel(nn.Module):
+    """The learned discrete-time linear system ``z[k+1] = A z[k] + B v[k]``.
+
+    Parametrisation (why not learn ``A``, ``B`` entries directly): the entries of the
+    discretised chain span powers of ``dt`` (``B_d[0] = dt^4/24 ~ 3e-11`` for n = 4 at
+    5 ms), so an optimiser step of fixed size (Adam moves every entry by about ``lr``)
+    would mean wildly different things per entry: ``1e-3`` on ``B_d[0]`` multiplies it by
+    ~``4e7``, and on a diagonal entry of ``A_d`` it moves a pole by ``lr / dt`` = 1 /s per
+    step at 1 ms. Instead the parameters are *continuous-time* perturbations::
+
+        A_c = N + rate_scale * delta_a,    B_c = e_n + rate_scale * delta_b,
+        A = expm(A_c dt),    B = dt phi1(A_c dt) B_c        (exact zero-order hold)
+
+    with ``N`` the shift matrix and ``delta_a``, ``delta_b`` initialised to zero, so the
+    initial ``(A, B)`` is exactly the Brunovsky ZOH pair. A unit step in any entry of
+    ``delta_a`` changes the continuous-time rate ``A_c[i, j]`` by ``rate_scale`` (1/s),
+    the same physical meaning for every entry whatever ``dt`` and ``n``; to first order it
+    moves every entry of ``A`` by ``rate_scale * dt``, while the small higher-order ZOH
+    entries (``dt^k / k!``) follow consistently instead of being overwritten. Every
+    ``A = expm(X)`` near the identity is reachable (matrix ``exp`` is a local
+    diffeomorphism there), so nothing the paper's free ``A_theta`` would learn for a
+    sampled physical system is lost. A bonus: ``det A = exp(dt * trace A_c)`` exactly.
+    (The alternative ``A = A0 + S * dA`` with per-entry scales ``S ~ |A0|`` keeps relative
+    steps equal but cannot keep the ZOH entries consistent with each other, and has no
+    natural scale for the entries where ``A0`` is 0.) With Adam at ``lr`` a step moves a
+    rate by about ``lr * rate_scale`` per second; raise ``rate_scale`` to move ``A`` faster.
+
+    Args:
+        n: state dimension.
+        dt: sampling period, seconds (> 0).
+        rate_scale: continuous-time rate (1/s) per unit of parameter.
+
+    """
+
+    def __init__(self, n: int, dt: float, rate_scale: float = 1.0) -> None:
+        super().__init__()
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+        if not (math.isfinite(rate_scale) and rate_scale > 0):
+            raise ValueError(f"rate_scale must be > 0, got {rate_scale}")
+        self.n, self.dt, self.rate_scale = n, float(dt), float(rate_scale)
+        self.register_buffer("_shift", torch.diag(torch.ones(n - 1), 1), persistent=False)
+        e_n = torch.zeros(n)
+        e_n[-1] = 1.0
+        self.register_buffer("_e_n", e_n, persistent=False)
+        self.delta_a = nn.Parameter(torch.zeros(n, n))
+        self.delta_b = nn.Parameter(torch.zeros(n))
+
+    def continuous(self) -> tuple[Tensor, Tensor]:
+        """Continuous-time ``(A_c, B_c)`` of shapes ``(n, n)`` and ``(n, 1)``."""
+        a_c = self._shift + self.rate_scale * self.delta_a
+        b_c = self._e_n + self.rate_scale * self.delta_b
+        return a_c, b_c[:, None]
+
+    def _phi1(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(A_c, B_c, e^X, phi1(X))`` with ``X = A_c dt`` and ``phi1(X) = sum X^k / (k+1)!``.
+
+        One ``matrix_exp`` of ``[[X, I], [0, 0]]``, whose top blocks are ``e^X`` and
+        ``phi1(X)``; both are free of cancellation, unlike ``A - I`` formed from ``A``.
+        """
+        a_c, b_c = self.continuous()
+        n = self.n
+        eye = torch.eye(n, dtype=a_c.dtype, device=a_c.device)
+        top = torch.cat([a_c * self.dt, eye], dim=1)
+        e = torch.linalg.matrix_exp(torch.cat([top, torch.zeros_like(top)], dim=0))
+        return a_c, b_c, e[:n, :n], e[:n, n:]
+
+    def matrices(self) -> tuple[Tensor, Tensor]:
+        """Discrete ``(A, B)`` of shapes ``(n, n)`` and ``(n, 1)``: ``A = e^X``,
+        ``B = dt phi1(X) B_c`` (the exact zero-order hold), from one ``matrix_exp``."""
+        _, b_c, a, phi1 = self._phi1()
+        return a, self.dt * (phi1 @ b_c)
+
+    @property
+    def A(self) -> Tensor:  # noqa: N802 - the control-theory name
+        """Discrete ``A``, shape ``(n, n)``."""
+        return self.matrices()[0]
+
+    @property
+    def B(self) -> Tensor:  # noqa: N802
+        """Discrete ``B``, shape ``(n, 1)``."""
+        return self.matrices()[1]
+
+    def step(self, z: Tensor, v: Tensor) -> Tensor:
+        """One step ``A z + B v`` for ``z`` of shape ``(..., n)`` and ``v`` of shape ``(...)``."""
+        a, b = self.matrices()
+        return z @ a.T + v[..., None] * b[:, 0]
+
+    def response(self, z0: Tensor, v: Tensor) -> Tensor:
+        """States ``z[1..m]`` from ``z[0] = z0`` under inputs ``v[0..m-1]``, without a time loop.
+
+        ``z[k] = A^k z0 + sum_{j<k} A^(k-1-j) B v[j]``: the powers of ``A`` come from
+        ``log2 m`` doublings and the forced part is one matmul with the lower-triangular
+        Toeplitz matrix of the impulse response ``A^i B`` (memory ``O(m^2 n)``).
+
+        Args:
+            z0: initial states, ``(batch, n)``.
+            v: inputs, ``(batch, m)``.
+
+        Returns:
+            ``(batch, m, n)``.
+        """
+        a, b = self.matrices()
+        m = v.shape[-1]
+        powers = _powers(a, m)
+        free = torch.einsum("kij,bj->bki", powers[1:], z0)
+        impulse = powers[:m] @ b[:, 0]  # (m, n): A^i B
+        lag = torch.arange(m, device=v.device)
+        lag = lag[:, None] - lag[None, :]
+        toeplitz = torch.where((lag >= 0)[..., None], impulse[lag.clamp(min=0)], 0.0)
+        return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
+
+    def controllability_matrix(self) -> Tensor:
+        """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n)``."""
+        a, b = self.matrices()
+        return (_powers(a, self.n - 1) @ b).squeeze(-1).T
+
+    def controllability_ratio(self) -> Tensor:
+        """``|det Gamma| / |det Gamma_0|``: controllability relative to the initial chain.
+
+        ``det Gamma_0 = +-dt^(n(n+1)/2)`` (``~1e-23`` for n = 4 at 5 ms) and the raw
+        ``Gamma`` has condition number ~``1e8`` there: its float32 determinant is noise.
+        Unit-triangular column operations turn ``Gamma`` into
+        ``[B, (A-I)B, ..., (A-I)^(n-1)B]`` without changing its determinant, and with
+        ``A - I = dt M``, ``B = dt b`` (``M = A_c phi1(X)``, ``b = phi1(X) B_c``, both free of
+        cancellation) ``det Gamma = dt^(n(n+1)/2) det[b, Mb, ..., M^(n-1)b]``. The last
+        matrix tends to the continuous-time ``[B_c, A_c B_c, ...]`` as ``dt -> 0``, is
+        O(1) and well conditioned, and has ``|det| = 1`` for the chain; its ``|det|`` is the
+        returned scalar tensor, accurate in float32.
+        """
+        a_c, b_c, _, phi1 = self._phi1()
+        m, b = a_c @ phi1, phi1 @ b_c
+        scaled = (_powers(m, self.n - 1) @ b).squeeze(-1).T
+        return torch.linalg.det(scaled).abs()
+
+    def det_A(self) -> Tensor:  # noqa: N802
+        """``det A = exp(dt * trace A_c)`` (exact for the ZOH parametrisation), a scalar."""
+        return torch.exp(self.dt * torch.trace(self.continuous()[0]))
+
+    def to_state_space(self) -> control.StateSpace:
+        """``control.StateSpace(A, B, I, 0, dt)`` in float64 (output = the full state z)."""
+        with torch.no_grad():
+            a, b = (t.detach().cpu().double().numpy() for t in self.matrices())
+        return control.StateSpace(a, b, np.eye(self.n), np.zeros((self.n, 1)), self.dt)

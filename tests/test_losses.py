@@ -1,0 +1,118 @@
+"""Tests of the losses L1-L4, including the paper's Remarks 1 and 2 (flat barriers)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from flinn.errors import FlinnError
+from flinn.losses import (
+    EPS2,
+    LossWeights,
+    controllability_loss,
+    eps3_from_inputs,
+    flinn_loss,
+    input_bound_loss,
+    pole_magnitude_loss,
+    trajectory_loss,
+)
+from flinn.models import DiscreteLinearModel, FLNet, ModelConfig
+
+torch.set_num_threads(1)
+
+SMALL = ModelConfig(
+    alpha_hidden=(8,), beta_hidden=(8,), coupling_hidden=(8,), dtype="float64", blocks=2
+)
+
+
+def model_and_data(n: int = 3, dt: float = 5e-3) -> tuple[FLNet, torch.Tensor, torch.Tensor]:
+    torch.manual_seed(0)
+    model = FLNet(n, dt, SMALL)
+    gen = torch.Generator().manual_seed(1)
+    x = torch.randn(4, 9, n, generator=gen, dtype=torch.float64) * torch.arange(1.0, n + 1)
+    u = 3.0 + 2.0 * torch.randn(4, 9, generator=gen, dtype=torch.float64)
+    model.from_data_statistics(x, u)
+    return model, x, u
+
+
+def grads(value: torch.Tensor, model: torch.nn.Module) -> list[torch.Tensor]:
+    params = [p for p in model.parameters() if p.numel()]
+    found = torch.autograd.grad(value, params, allow_unused=True, retain_graph=True)
+    return [torch.zeros_like(p) if g is None else g for p, g in zip(params, found, strict=True)]
+
+
+def test_trajectory_loss_weights() -> None:
+    x = torch.zeros(2, 3, 2, dtype=torch.float64)
+    x_hat = torch.ones(2, 3, 2, dtype=torch.float64) * torch.tensor([1.0, 2.0])
+    # Per point: sum_i w_i e_i^2 = 4 * 1 + 1 * 4 = 8; mean over batch and steps.
+    assert float(trajectory_loss(x_hat, x, (4.0, 1.0))) == pytest.approx(8.0, abs=1e-14)
+    assert float(trajectory_loss(x_hat, x)) == pytest.approx(5.0, abs=1e-14)
+    with pytest.raises(FlinnError, match="state_weights"):
+        trajectory_loss(x_hat, x, (1.0, 1.0, 1.0))
+
+
+def test_remark_1_l2_is_flat_when_controllable() -> None:
+    linear = DiscreteLinearModel(4, 5e-3)  # float32, C3-like: det Gamma_0 ~ 1e-23
+    with torch.no_grad():
+        linear.delta_a.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(2))
+    l2 = controllability_loss(linear, eps2=EPS2)
+    assert float(l2.detach()) == pytest.approx(1.0 / EPS2, rel=1e-6)
+    assert all(float(g.abs().max()) == 0.0 for g in grads(l2, linear))
+
+
+def test_l2_pushes_back_when_controllability_collapses() -> None:
+    linear = DiscreteLinearModel(2, 1e-3).double()
+    with torch.no_grad():
+        linear.delta_b[-1] = -0.99  # B_c = 0.01 e_n: ratio ~ 1e-4 < eps2
+    ratio = float(linear.controllability_ratio().detach())
+    assert ratio == pytest.approx(1e-4, rel=1e-2)
+    l2 = controllability_loss(linear, eps2=1e-3)
+    assert float(l2.detach()) == pytest.approx(1.0 / ratio, rel=1e-12)
+    g_b = grads(l2, linear)[1]
+    assert float(g_b[-1]) < 0.0  # increasing B_c[n] restores controllability
+
+
+def test_remark_2_l3_is_flat_when_v_is_bounded() -> None:
+    model, x, u = model_and_data()
+    v = model.rollout(x, u).v
+    bound = float(v.detach().abs().max())
+    for eps3 in (10.0 * bound, bound):  # inside, and exactly at, the bound
+        l3 = input_bound_loss(v, eps3)
+        assert float(l3.detach()) == pytest.approx(eps3, rel=1e-14)
+        assert all(float(g.abs().max()) == 0.0 for g in grads(l3, model))
+    l3 = input_bound_loss(v, 0.1 * bound)
+    assert max(float(g.abs().max()) for g in grads(l3, model)) > 0.0
+
+
+def test_l4_measures_distance_of_det_a_from_one() -> None:
+    linear = DiscreteLinearModel(2, 0.01).double()
+    assert float(pole_magnitude_loss(linear).detach()) == 0.0
+    with torch.no_grad():
+        linear.delta_a.copy_(torch.diag(torch.tensor([-3.0, -1.0], dtype=torch.float64)))
+    expected = 1.0 - float(torch.linalg.det(linear.A.detach()))
+    assert float(pole_magnitude_loss(linear).detach()) == pytest.approx(expected, rel=1e-12)
+
+
+def test_flinn_loss_combines_terms() -> None:
+    model, x, u = model_and_data()
+    eps3 = eps3_from_inputs(model, u)
+    u_tilde = (u - model.u_norm.mean) / model.u_norm.std
+    assert eps3 == pytest.approx(1.1 * float(u_tilde.abs().max()), rel=1e-12)
+    w = LossWeights(a1=1.0, a2=0.1, a3=0.2, a4=0.3)
+    terms = flinn_loss(model, x, u, eps3=eps3, weights=w, state_weights=(4.0, 1.0, 4.0))
+    expected = terms.l1 + 0.1 * terms.l2 + 0.2 * terms.l3 + 0.3 * terms.l4
+    assert float((terms.total - expected).detach()) == pytest.approx(0.0, abs=1e-12)
+    x_hat = model.predict(x, u)
+    l1 = trajectory_loss(x_hat, x[:, 1:], (4.0, 1.0, 4.0))
+    assert float((terms.l1 - l1).detach()) == pytest.approx(0.0, abs=1e-12)
+    floats = terms.as_floats()
+    assert set(floats) >= {"total", "l1", "l2", "l3", "l4", "controllability", "max_abs_v"}
+    assert floats["controllability"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_invalid_loss_settings() -> None:
+    model, x, u = model_and_data()
+    with pytest.raises(FlinnError, match="eps3"):
+        flinn_loss(model, x, u, eps3=0.0)
+    with pytest.raises(FlinnError, match="LossWeights.a2"):
+        LossWeights(a2=-1.0)
