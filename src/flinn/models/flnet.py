@@ -6,7 +6,7 @@ import dataclasses
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import control
 import torch
@@ -18,9 +18,16 @@ from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
 
+if TYPE_CHECKING:
+    from ..control import LinearizingController
+
 __all__ = ["FLNet", "ModelConfig", "Rollout"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: "alpha-beta": the alpha network gives alpha, v = (u - alpha) / beta (the paper's main form).
+#: "gamma-beta": it gives gamma = -alpha / beta, v = u / beta + gamma (Remark 3's two-stage
+#: training, where gamma is learned on zero-input data and then held fixed).
+INPUT_FORMS = ("alpha-beta", "gamma-beta")
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,7 @@ class ModelConfig:
             near 1, so 1e-3 never binds a reasonable solution while keeping
             ``|v| <= ~1e3 |u~ - a|``.
         rate_scale: continuous-time rate (1/s) per unit of the ``(A, B)`` parameters.
+        input_form: what the alpha network represents, see :data:`INPUT_FORMS`.
         dtype: ``"float32"`` (default) or ``"float64"``.
     """
 
@@ -49,6 +57,7 @@ class ModelConfig:
     eps1: float = 1e-3
     rate_scale: float = 1.0
     dtype: str = "float32"
+    input_form: str = "alpha-beta"
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -66,6 +75,10 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not 0 < value < float("inf"):
                 raise FlinnError(f"ModelConfig.{name} must be a positive number, got {value!r}")
+        if self.input_form not in INPUT_FORMS:
+            raise FlinnError(
+                f"ModelConfig.input_form must be one of {INPUT_FORMS}, got {self.input_form!r}"
+            )
         if self.dtype not in _DTYPES:
             raise FlinnError(
                 f"ModelConfig.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"
@@ -203,6 +216,11 @@ class FLNet(nn.Module):
         x_tilde = self.x_norm(x)
         a = self.alpha_net(x_tilde)[..., 0]
         b = _signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
+        if self._config.input_form == "gamma-beta":
+            # The network gives gamma: v = u / beta + gamma = (u~ - a) / p(b) with
+            # a = -mean_u / std_u - gamma p(b), so u = 0 gives v = gamma whatever beta is.
+            u0 = -self.u_norm.mean[0] / self.u_norm.std[0]
+            a = u0 - a * b
         return a, b
 
     def alpha(self, x: Tensor) -> Tensor:
@@ -289,6 +307,24 @@ class FLNet(nn.Module):
     def state_space(self) -> control.StateSpace:
         """The learned ``(A, B)`` as ``control.StateSpace(A, B, I, 0, dt)`` (float64)."""
         return self.linear.to_state_space()
+
+    def controller(
+        self,
+        K: Any = None,  # noqa: N803
+        poles: Any = None,
+        x_eq: Any = None,
+        u_limit: float | None = None,
+    ) -> LinearizingController:
+        """The paper's ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` through this model.
+
+        Give a gain ``K`` ``(1, n)`` (acting as ``v = K (z - z_eq)``) or ``n`` discrete
+        ``poles`` for ``eig(A + B K)``; neither gives ``v = 0``, ``u = alpha(x)``. ``x_eq``
+        defaults to the origin. A sampled-data controller at :attr:`dt` (zero-order hold);
+        see :class:`flinn.control.LinearizingController`.
+        """
+        from ..control import LinearizingController
+
+        return LinearizingController(self, K, poles=poles, x_eq=x_eq, u_limit=u_limit)
 
     def extra_repr(self) -> str:
         return f"n={self._n}, dt={self._dt}"

@@ -127,5 +127,8 @@ def load_checkpoint(
             if key.startswith(_OPTIM):
                 idx, name = key[len(_OPTIM) :].split(".", 1)
                 state.setdefault(int(idx), {})[name] = value
-        optimizer_state = {"state": state, "param_groups": header["optimizer_param_groups"]}
+        optimizer_state = {
+            "state": dict(sorted(state.items())),
+            "param_groups": header["optimizer_param_groups"],
+        }
     return Checkpoint(model=model, info=header.get("info", {}), optimizer_state=optimizer_state)

@@ -39,7 +39,8 @@ class TrainConfig:
             (None: the whole trajectory).
         max_minutes: wall-clock budget; training stops cleanly when it is spent.
         seed: seeds the split, the initial weights and the window sampling.
-        strategy: "joint" or "two-stage" (Remark 3).
+        strategy: "joint" or "two-stage" (Remark 3; sets ``model.input_form`` to
+            "gamma-beta").
         stage1_fraction: share of the epochs spent on stage 1 of the two-stage strategy.
         grad_clip: maximum gradient norm.
         state_weights: per-state L1 weights (None: the system's paper weights, else 1).
@@ -99,6 +100,12 @@ class TrainConfig:
                 raise FlinnError(f"config {name} must be a positive number or unset")
         if self.strategy not in STRATEGIES:
             raise FlinnError(f"config strategy must be one of {STRATEGIES}, got {self.strategy!r}")
+        if self.strategy == "two-stage" and self.model.input_form != "gamma-beta":
+            # Remark 3 learns gamma = -alpha / beta first, then holds it: the model must
+            # represent gamma directly.
+            object.__setattr__(
+                self, "model", dataclasses.replace(self.model, input_form="gamma-beta")
+            )
         if self.state_weights is not None:
             object.__setattr__(self, "state_weights", tuple(float(w) for w in self.state_weights))
 

@@ -29,7 +29,7 @@ from .windows import WindowSampler
 __all__ = ["FitResult", "dataset_fingerprint", "fit"]
 
 #: Consecutive non-finite steps (each followed by a restore and a halved learning rate)
-#: after which training gives up.
+#: after which training gives up; an epoch without a single finite step also ends it.
 MAX_BAD_STEPS = 5
 
 
@@ -43,6 +43,7 @@ class FitResult:
         history: one dict per epoch (the rows of ``metrics.jsonl``).
         best_epoch: 0-based epoch of the best model.
         best_validation_error: its validation error (mean |x_hat - x| / std_x).
+        initial_validation_error: the validation error before the first step.
         stopped: why training ended: "epochs", "early-stop", "time-budget", "interrupted".
         seconds: training wall time, summed over resumed sessions.
     """
@@ -52,6 +53,7 @@ class FitResult:
     history: list[dict[str, Any]]
     best_epoch: int
     best_validation_error: float
+    initial_validation_error: float
     stopped: str
     seconds: float
 
@@ -243,6 +245,12 @@ def fit(
         folder.metrics.write_text("")
 
     history = folder.read_metrics() if folder is not None else []
+    if resume:
+        initial_val = float(folder.read_summary().get("initial_validation_error", math.nan))
+    else:
+        initial_val = _validation_error(model, x_val, u_val)
+        if folder is not None:
+            folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
     stopped = "epochs"
     bar = None
     if progress:
@@ -355,6 +363,7 @@ def fit(
                 "epochs_run": len(history),
                 "best_epoch": best_epoch,
                 "best_validation_error": best_val,
+                "initial_validation_error": initial_val,
                 "seconds": seconds,
                 "eps3": eps3,
                 "trajectories": {"train": len(train_set), "validation": len(val_set)},
@@ -374,6 +383,7 @@ def fit(
         history=history,
         best_epoch=best_epoch,
         best_validation_error=best_val,
+        initial_validation_error=initial_val,
         stopped=stopped,
         seconds=seconds,
     )
@@ -398,7 +408,7 @@ def _train_epoch(
     window = min(window, source.max_window())
     loss_weights: LossWeights = config.loss
     if stage == "stage1":
-        # beta plays no part with u = 0, so its L3 role is taken over by gamma alone.
+        # With u = 0, v = gamma(x) and beta plays no part; L4 waits for stage 2.
         loss_weights = LossWeights(loss_weights.a1, loss_weights.a2, loss_weights.a3, 0.0)
     sums: dict[str, float] = {}
     good = copy.deepcopy(model.state_dict()), copy.deepcopy(optimizer.state_dict())
@@ -439,7 +449,8 @@ def _train_epoch(
         for k, v in terms.as_floats().items():
             sums[k] = sums.get(k, 0.0) + v
     if not done:
-        return dict.fromkeys(
-            ("total", "l1", "l2", "l3", "l4", "controllability", "max_abs_v"), math.nan
+        raise TrainingDiverged(
+            f"training diverged: no finite step in a whole epoch at window m={window}; the "
+            "last good checkpoints are kept (try a smaller learning_rate or window)"
         )
     return {k: v / done for k, v in sums.items()}
