@@ -1,0 +1,316 @@
+"""Controllers through a learned feedback linearisation (the paper's section V).
+
+A learned :class:`~flinn.models.FLNet` turns the unknown system into the *discrete* linear
+system ``z[k+1] = A z[k] + B v[k]`` at the model's sampling period ``dt``. A state feedback
+designed for ``(A, B)`` becomes, through ``u = alpha(x) + beta(x) v``, the paper's law
+
+    ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))``.
+
+Conventions:
+
+* **Sign.** flinn's gain acts as ``v = K (z - z_eq)`` and places ``eig(A + B K)``.
+  python-control's ``place`` returns ``K_pc`` with ``eig(A - B K_pc)``; :func:`place_gain`
+  returns ``K = -K_pc``.
+* **Discrete poles.** Poles are discrete-time eigenvalues (inside the unit circle for
+  stability); :func:`poles_from_continuous` maps continuous-time poles ``s`` (1/s) to
+  ``exp(s dt)``.
+* **Sampled data.** Because ``(A, B)`` is discrete at ``dt``, the controller is a
+  sampled-data controller: ``u`` is computed from the state sampled at ``k dt`` and held
+  constant (zero-order hold) until ``(k + 1) dt``. Evaluating it continuously, or at
+  another period, is a different closed loop from the one the poles were placed for;
+  :func:`flinn.evaluation.closed_loop.simulate_closed_loop` applies it the intended way.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import control
+import numpy as np
+import torch
+from torch import Tensor
+
+from .errors import FlinnError
+
+__all__ = ["LinearizingController", "place_gain", "poles_from_continuous"]
+
+# Two requested poles closer than this (relative to 1) are treated as repeated, and a pole
+# with |Im p| below it as real.
+_POLE_TOL = 1e-10
+# Largest accepted error in the closed-loop characteristic-polynomial coefficients.
+# Coefficients, unlike the eigenvalues of a nearly defective matrix, are well conditioned,
+# so a miss here means the pair is (numerically) uncontrollable, not rounding.
+_POLY_TOL = 1e-6
+
+
+def _as_numpy(a: Any) -> np.ndarray:
+    if isinstance(a, Tensor):
+        a = a.detach().cpu().to(torch.float64).numpy()
+    return np.asarray(a, dtype=np.float64)
+
+
+def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
+    """Float64 ``(A, B)`` of shapes ``(n, n)`` and ``(n, 1)`` from a model, a
+    ``control.StateSpace`` or an ``(A, B)`` pair."""
+    if hasattr(model_or_AB, "A") and hasattr(model_or_AB, "B"):
+        dt = getattr(model_or_AB, "dt", None)
+        if dt is not None and (dt is True or dt == 0):
+            # A continuous (dt = 0) or unspecified-period (True) StateSpace: the poles
+            # would mean something else.
+            raise FlinnError(
+                f"model_or_AB must be discrete-time with a known sampling period, got dt = {dt!r}"
+            )
+        with torch.no_grad():
+            a, b = model_or_AB.A, model_or_AB.B
+    else:
+        try:
+            a, b = model_or_AB
+        except (TypeError, ValueError):
+            raise FlinnError(
+                "model_or_AB must be an FLNet, a discrete control.StateSpace or a pair (A, B), "
+                f"got {type(model_or_AB).__name__}"
+            ) from None
+    a, b = _as_numpy(a), _as_numpy(b)
+    if b.ndim == 1:
+        b = b[:, None]
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise FlinnError(f"A must be a square (n, n) matrix, got shape {a.shape}")
+    if b.shape != (a.shape[0], 1):
+        raise FlinnError(f"B must have shape ({a.shape[0]}, 1) (one input), got shape {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise FlinnError("A and B must be finite")
+    return a, b
+
+
+def _check_poles(poles: Sequence[complex] | np.ndarray, n: int, allow_unstable: bool) -> np.ndarray:
+    """Validated discrete poles ``(n,)``: conjugate pairs made exact, real dtype if all real."""
+    p = np.atleast_1d(np.asarray(poles)).astype(np.complex128)
+    if p.ndim != 1 or p.shape[0] != n:
+        raise FlinnError(f"poles must be {n} values (one per state), got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise FlinnError("poles must be finite")
+    p = np.where(np.abs(p.imag) <= _POLE_TOL * (1.0 + np.abs(p)), p.real + 0j, p)
+    unmatched = [i for i in range(n) if p[i].imag != 0]
+    while unmatched:
+        i = unmatched.pop(0)
+        partners = [j for j in unmatched if abs(p[j] - np.conj(p[i])) <= 1e-9 * (1 + abs(p[i]))]
+        if not partners:
+            raise FlinnError(
+                f"poles: complex pole {p[i]:.6g} has no conjugate partner "
+                "(complex poles must come in conjugate pairs)"
+            )
+        j = partners[0]
+        unmatched.remove(j)
+        p[j] = np.conj(p[i])  # exact pairs: the gain is then real
+    radius = np.abs(p)
+    if (radius >= 1.0).any():
+        message = (
+            f"poles must lie inside the unit circle (discrete time), got |p| = "
+            f"{radius.max():.6g}; for continuous-time poles use poles_from_continuous"
+        )
+        if not allow_unstable:
+            raise FlinnError(message)
+        warnings.warn(message, stacklevel=3)
+    return p.real.copy() if (p.imag == 0).all() else p
+
+
+def _has_repeats(p: np.ndarray) -> bool:
+    diff = np.abs(p[:, None] - p[None, :]) + np.eye(len(p))
+    return bool((diff <= _POLE_TOL * (1.0 + np.abs(p)[:, None])).any())
+
+
+def place_gain(
+    model_or_AB: Any,  # noqa: N803
+    poles: Sequence[complex] | np.ndarray,
+    allow_unstable: bool = False,
+) -> np.ndarray:
+    """State-feedback gain ``K`` with ``eig(A + B K) = poles`` for the discrete pair ``(A, B)``.
+
+    flinn's convention is ``v = K (z - z_eq)``, so the closed loop of the learned linear
+    model is ``z[k+1] = (A + B K) z[k] - B K z_eq``. (python-control's ``place`` returns
+    ``K_pc`` for ``A - B K_pc``; this is ``-K_pc``.) Distinct poles use ``control.place``
+    (Tits-Yang via SciPy); repeated poles, which it refuses for one input, use
+    ``control.acker`` (Ackermann's formula, exact for one input).
+
+    Args:
+        model_or_AB: an :class:`~flinn.models.FLNet` (its learned ``A``, ``B``), a discrete
+            ``control.StateSpace`` or a pair ``(A, B)`` of shapes ``(n, n)``, ``(n, 1)``.
+        poles: ``n`` discrete-time closed-loop poles; complex ones in conjugate pairs,
+            ``|p| < 1`` for a stable closed loop.
+        allow_unstable: accept ``|p| >= 1`` with a warning instead of an error.
+
+    Returns:
+        ``K``, float64 ``(1, n)``.
+
+    Raises:
+        FlinnError: wrong number of poles, unpaired complex poles, ``|p| >= 1``, a
+            malformed pair, or a pair that is not (numerically) controllable.
+
+    Example:
+        >>> import numpy as np
+        >>> from flinn.models import brunovsky_zoh
+        >>> A, B = brunovsky_zoh(2, 0.01)
+        >>> K = place_gain((A, B), [0.9, 0.8])
+        >>> np.sort(np.linalg.eigvals(A + B @ K).real).round(12).tolist()
+        [0.8, 0.9]
+    """
+    a, b = _pair(model_or_AB)
+    n = a.shape[0]
+    p = _check_poles(poles, n, allow_unstable)
+    try:
+        k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise FlinnError(f"pole placement failed (is (A, B) controllable?): {exc}") from None
+    k = -np.real(np.atleast_2d(np.asarray(k_pc, dtype=np.complex128))).astype(np.float64)
+    if k.shape != (1, n) or not np.isfinite(k).all():
+        raise FlinnError("pole placement failed (is (A, B) controllable?): non-finite gain")
+    achieved = np.real(np.poly(a + b @ k))
+    wanted = np.real(np.poly(p))
+    miss = np.abs(achieved - wanted).max() / (1.0 + np.abs(wanted).max())
+    if miss > _POLY_TOL:
+        raise FlinnError(
+            f"pole placement missed the poles by {miss:.3g} (characteristic polynomial); "
+            "(A, B) is not controllable enough for them"
+        )
+    return k
+
+
+def poles_from_continuous(poles_s: Sequence[complex] | np.ndarray, dt: float) -> np.ndarray:
+    """Discrete poles ``exp(s dt)`` for continuous-time poles ``s`` (1/s) at period ``dt`` (s).
+
+    A continuous pole ``-5`` (a 0.2 s time constant) at ``dt = 1e-3`` s becomes
+    ``exp(-0.005) ~ 0.995``. Returns a float64 array where all poles are real, else complex.
+
+    Example:
+        >>> poles_from_continuous([-5.0, -10.0], 0.1).round(4).tolist()
+        [0.6065, 0.3679]
+    """
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+    s = np.atleast_1d(np.asarray(poles_s)).astype(np.complex128)
+    if s.ndim != 1 or not np.isfinite(s).all():
+        raise FlinnError(f"poles_s must be a 1-D sequence of finite poles, got {poles_s!r}")
+    z = np.exp(s * dt)
+    return z.real.copy() if (s.imag == 0).all() else z
+
+
+class LinearizingController:
+    """The paper's law ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` for a learned model.
+
+    Through the model, the closed loop is (ideally) the linear
+    ``z[k+1] = (A + B K) z[k] - B K z_eq``. ``K = 0`` (the default) gives ``v = 0``, i.e.
+    ``u = alpha(x)``: the paper's "before" case, where the closed loop is the learned
+    ``z[k+1] = A z[k]``. It is a sampled-data controller: evaluate it on the state sampled
+    every :attr:`dt` seconds and hold ``u`` in between (zero-order hold).
+
+    Whether the true system then settles at ``x_eq`` depends on the model: the learned
+    linear loop settles where ``(I - A - B K) z = -B K z_eq``, which is ``z_eq`` only if
+    ``A z_eq = z_eq`` (with ``K = 0``: at ``z = 0``, i.e. ``phi^{-1}(0)``, whatever
+    ``x_eq``). :meth:`predicted_equilibrium` reports where the model says it settles.
+
+    Args:
+        model: a learned :class:`~flinn.models.FLNet`.
+        K: gain ``(1, n)`` (or ``(n,)``) acting as ``v = K (z - z_eq)``; exclusive with
+            ``poles``.
+        poles: ``n`` discrete poles to place with :func:`place_gain` on the model's ``(A, B)``.
+        x_eq: target state ``(n,)``, default the origin.
+        u_limit: optional symmetric input saturation, ``|u| <= u_limit`` (input units).
+
+    Attributes:
+        K: float64 ``(1, n)``.
+        x_eq, z_eq: float64 ``(n,)``, ``z_eq = phi(x_eq)``.
+        poles: eigenvalues of the learned ``A + B K`` ``(n,)`` (the requested poles when
+            placed, the learned ``A``'s when ``K = 0``).
+        u_limit: the saturation, or None.
+        dt: the model's sampling period, seconds (the hold period).
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        K: np.ndarray | Tensor | Sequence[float] | None = None,  # noqa: N803
+        *,
+        poles: Sequence[complex] | np.ndarray | None = None,
+        x_eq: np.ndarray | Tensor | Sequence[float] | None = None,
+        u_limit: float | None = None,
+    ) -> None:
+        n = int(model.n)
+        if K is not None and poles is not None:
+            raise FlinnError("give either K or poles, not both")
+        if poles is not None:
+            K = place_gain(model, poles)  # noqa: N806
+        if K is None:
+            gain = np.zeros((1, n))
+        else:
+            gain = _as_numpy(K)
+            if gain.shape == (n,):
+                gain = gain[None, :]
+            if gain.shape != (1, n) or not np.isfinite(gain).all():
+                raise FlinnError(f"K must be a finite (1, {n}) gain, got shape {gain.shape}")
+        eq = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
+        if eq.shape != (n,) or not np.isfinite(eq).all():
+            raise FlinnError(f"x_eq must be a finite state of {n} values, got shape {eq.shape}")
+        if u_limit is not None and not (
+            isinstance(u_limit, (int, float)) and math.isfinite(u_limit) and u_limit > 0
+        ):
+            raise FlinnError(f"u_limit must be a positive number or None, got {u_limit!r}")
+        self.model = model
+        self.K = gain
+        self.x_eq = eq
+        self.u_limit = None if u_limit is None else float(u_limit)
+        self.dt = float(model.dt)
+        a, b = _pair(model)
+        self._a, self._b = a, b
+        self.poles = np.linalg.eigvals(a + b @ gain)
+        with torch.no_grad():
+            ref = model.A  # the model's dtype and device
+            x_eq_t = torch.as_tensor(eq, dtype=ref.dtype, device=ref.device)[None]
+            self._z_eq = model.phi(x_eq_t)[0]
+        self._k = torch.as_tensor(gain[0], dtype=ref.dtype, device=ref.device)
+        self.z_eq = _as_numpy(self._z_eq)
+
+    def _states(self, x: Tensor | np.ndarray) -> Tensor:
+        x = torch.as_tensor(x)
+        if x.ndim != 2 or x.shape[1] != self.K.shape[1]:
+            raise FlinnError(f"x must have shape (batch, {self.K.shape[1]}), got {tuple(x.shape)}")
+        return x.to(dtype=self._k.dtype, device=self._k.device)
+
+    def v(self, x: Tensor | np.ndarray) -> Tensor:
+        """New input ``v = K (phi(x) - z_eq)``, float64 ``(batch,)`` for ``x`` ``(batch, n)``."""
+        x = self._states(x)
+        with torch.no_grad():
+            return ((self.model.phi(x) - self._z_eq) @ self._k).to(torch.float64)
+
+    def __call__(self, x: Tensor | np.ndarray) -> Tensor:
+        """Input ``u = alpha(x) + beta(x) v`` (saturated if ``u_limit``), float64 ``(batch,)``."""
+        x = self._states(x)
+        with torch.no_grad():
+            v = (self.model.phi(x) - self._z_eq) @ self._k
+            u = self.model.v_to_input(x, v).to(torch.float64)
+        if self.u_limit is not None:
+            u = u.clamp(-self.u_limit, self.u_limit)
+        return u
+
+    def predicted_equilibrium(self) -> np.ndarray | None:
+        """Where the learned closed loop settles, ``phi^{-1}(z*)`` float64 ``(n,)``, with
+        ``(I - A - B K) z* = -B K z_eq``; None if ``A + B K`` has an eigenvalue at 1 (no
+        unique equilibrium). Far from :attr:`x_eq` means the model does not hold ``x_eq``
+        still under ``v = 0``, and the true system will miss it too."""
+        n = self.K.shape[1]
+        m = np.eye(n) - self._a - self._b @ self.K
+        if np.linalg.cond(m) > 1e12:
+            return None
+        z_star = np.linalg.solve(m, -(self._b @ self.K @ self.z_eq))
+        with torch.no_grad():
+            z_t = torch.as_tensor(z_star, dtype=self._k.dtype, device=self._k.device)[None]
+            return _as_numpy(self.model.phi_inverse(z_t)[0])
+
+    def __repr__(self) -> str:
+        poles = ", ".join(f"{p:.4g}" for p in np.atleast_1d(self.poles))
+        return (
+            f"LinearizingController(n={self.K.shape[1]}, dt={self.dt:g}, poles=[{poles}], "
+            f"x_eq={self.x_eq.tolist()}, u_limit={self.u_limit})"
+        )

@@ -1,0 +1,375 @@
+"""Closed-loop runs of the true system under a sampled-data controller (the paper's Fig. 8).
+
+The controller is evaluated on the state sampled at ``k dt`` and its input held over
+``[k dt, (k + 1) dt)`` (zero-order hold); the *true* nonlinear system is integrated in between
+with :func:`flinn.simulate.rk4`. This is how a controller designed on the learned discrete
+linear model at period ``dt`` is meant to run (see :mod:`flinn.control`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..control import LinearizingController, place_gain
+from ..errors import FlinnError
+from ..simulate import rk4
+from ..systems.base import ControlAffineSystem
+
+__all__ = [
+    "ClosedLoopDiverged",
+    "ClosedLoopResult",
+    "ClosedLoopStudy",
+    "closed_loop_study",
+    "convergence_time",
+    "plot_closed_loop",
+    "simulate_closed_loop",
+]
+
+Controller = Callable[[Tensor], Tensor]
+_NORMS = {"inf": np.inf, "2": 2, "1": 1}
+
+
+class ClosedLoopDiverged(FlinnError, FloatingPointError):
+    """The closed loop's state (or the controller's input) became NaN or inf."""
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Sampled closed-loop trajectories, numpy float64.
+
+    Attributes:
+        times: sample times ``k * dt``, seconds, ``(K+1,)``.
+        x: true states, ``(N, K+1, n)``.
+        u: inputs applied (held) from each sample time, ``(N, K+1)``; the last is the
+            controller's value at the final state, never applied.
+    """
+
+    times: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        """Sampling (hold) period, seconds."""
+        return float(self.times[1] - self.times[0])
+
+
+def _steps(duration: float, dt: float) -> int:
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise FlinnError(f"duration must be a positive number of seconds, got {duration!r}")
+    steps = round(duration / dt)
+    if steps < 1 or abs(duration / dt - steps) > 1e-9 * max(1, steps):
+        raise FlinnError(
+            f"duration {duration} s is not a whole number of sampling periods dt = {dt:g} s"
+        )
+    return steps
+
+
+def _label(system: ControlAffineSystem) -> str:
+    return getattr(system, "name", "") or type(system).__name__
+
+
+def _held(u: Tensor) -> Callable[[float], Tensor]:
+    """The input held constant over one period (zero-order hold), as an ``u_fn(t)``."""
+    return lambda t: u
+
+
+def simulate_closed_loop(
+    system: ControlAffineSystem,
+    controller: Controller,
+    x0: Tensor | np.ndarray,
+    duration: float,
+    dt: float | None = None,
+    substeps: int = 10,
+) -> ClosedLoopResult:
+    """Run the true ``system`` under ``controller`` with a zero-order hold at period ``dt``.
+
+    At each sample ``k`` the controller sees the current true state ``x[k]`` (batched) and
+    returns ``u[k]``, which is held while RK4 integrates ``x' = f(x) + g(x) u[k]`` over
+    ``substeps`` sub-steps to ``x[k+1]``.
+
+    Args:
+        system: the true control-affine system.
+        controller: ``controller(x)`` for float64 ``x`` ``(N, n)`` returns ``u`` ``(N,)``,
+            e.g. a :class:`~flinn.control.LinearizingController`.
+        x0: initial states ``(N, n)``.
+        duration: run length, seconds; a whole number of periods.
+        dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
+            controller's warns: its poles were placed for its own period.
+        substeps: RK4 steps per period.
+
+    Raises:
+        ClosedLoopDiverged: a state or an input became NaN or inf (names the trajectory
+            and time); the run stops there.
+        FlinnError: bad ``x0``, ``duration`` or ``dt``, or ``u`` of the wrong shape.
+    """
+    own_dt = getattr(controller, "dt", None)
+    if dt is None:
+        if own_dt is None:
+            raise FlinnError("dt is required for a controller without a dt attribute")
+        dt = float(own_dt)
+    elif own_dt is not None and not math.isclose(dt, own_dt, rel_tol=1e-9):
+        warnings.warn(
+            f"simulating with dt = {dt:g} s but the controller was designed at "
+            f"dt = {own_dt:g} s: its poles do not hold at this period",
+            stacklevel=2,
+        )
+    steps = _steps(duration, dt)
+    x = torch.as_tensor(x0, dtype=torch.float64).detach().clone()
+    if x.ndim != 2 or x.shape[1] != system.n or x.shape[0] < 1:
+        raise FlinnError(f"x0 must have shape (N, {system.n}), got {tuple(x.shape)}")
+    if not bool(torch.isfinite(x).all()):
+        raise FlinnError("x0 must be finite")
+    count = x.shape[0]
+    xs = torch.empty(count, steps + 1, system.n, dtype=torch.float64)
+    us = torch.empty(count, steps + 1, dtype=torch.float64)
+    xs[:, 0] = x
+
+    def control_at(k: int, x: Tensor) -> Tensor:
+        u = torch.as_tensor(controller(x), dtype=torch.float64).detach()
+        if u.shape != (count,):
+            raise FlinnError(f"controller(x) must return shape ({count},), got {tuple(u.shape)}")
+        bad = ~torch.isfinite(u)
+        if bool(bad.any()):
+            raise ClosedLoopDiverged(
+                f"closed loop on {_label(system)!r}: the controller "
+                f"returned a non-finite input for trajectory {int(bad.int().argmax())} at "
+                f"t = {k * dt:.6g} s"
+            )
+        return u
+
+    for k in range(steps):
+        u = control_at(k, x)
+        us[:, k] = u
+        try:
+            x = rk4(system, x, _held(u), dt, 1, substeps)[:, 1]
+        except FloatingPointError as exc:
+            raise ClosedLoopDiverged(
+                f"closed loop on {_label(system)!r} blew up in the period "
+                f"[{k * dt:.6g}, {(k + 1) * dt:.6g}] s with |u| up to "
+                f"{float(u.abs().max()):.3g}: {exc}"
+            ) from None
+        xs[:, k + 1] = x
+    us[:, steps] = control_at(steps, x)
+    return ClosedLoopResult(times=np.arange(steps + 1) * float(dt), x=xs.numpy(), u=us.numpy())
+
+
+def convergence_time(
+    result: ClosedLoopResult,
+    x_eq: Sequence[float] | np.ndarray,
+    radius: float,
+    norm: str = "inf",
+) -> np.ndarray:
+    """First sample time after which each trajectory stays within ``radius`` of ``x_eq``.
+
+    The time ``t_k`` of the first sample of the final stretch with
+    ``||x[k] - x_eq|| <= radius`` ("inf": max-abs, "2": Euclidean, "1"); 0 if the whole
+    run is inside; ``np.inf`` if the last sample is outside (never settled within the run).
+    A run too short to show a trajectory leaving again reports it as settled.
+
+    Returns:
+        float64 ``(N,)``, seconds.
+    """
+    if norm not in _NORMS:
+        raise FlinnError(f"norm must be one of {sorted(_NORMS)}, got {norm!r}")
+    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
+        raise FlinnError(f"radius must be a positive number, got {radius!r}")
+    x = np.asarray(result.x, dtype=np.float64)
+    eq = np.asarray(x_eq, dtype=np.float64).reshape(-1)
+    if eq.shape != x.shape[-1:]:
+        raise FlinnError(f"x_eq must have {x.shape[-1]} values, got {eq.shape[0]}")
+    dist = np.linalg.norm(x - eq, ord=_NORMS[norm], axis=-1)  # (N, K+1)
+    outside = ~(dist <= radius)  # NaN counts as outside
+    samples = outside.shape[1]
+    # Index of the last sample outside the ball (-1 when there is none).
+    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
+    last_out = np.where(outside.any(axis=1), last_out, -1)
+    times = np.asarray(result.times, dtype=np.float64)
+    settled = last_out < samples - 1
+    return np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
+
+
+@dataclass(frozen=True)
+class ClosedLoopStudy:
+    """The paper's "before / after" experiment: ``v = 0`` against ``v = K (z - z_eq)``.
+
+    Attributes:
+        before: closed loop under ``u = alpha(x)`` (``v = 0``).
+        after: closed loop under ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))``.
+        convergence_before, convergence_after: :func:`convergence_time` of each, ``(N,)`` s.
+        K: the gain, ``(1, n)``.
+        poles: the requested discrete poles ``(n,)``, the eigenvalues of the learned ``A + B K``.
+        model_poles: eigenvalues of the learned ``A`` ``(n,)``, the ``v = 0`` loop's.
+        x_eq: target state ``(n,)``.
+        radius: radius of the convergence ball (``norm``).
+        norm: the norm of the ball, "inf", "2" or "1".
+    """
+
+    before: ClosedLoopResult
+    after: ClosedLoopResult
+    convergence_before: np.ndarray
+    convergence_after: np.ndarray
+    K: np.ndarray  # noqa: N815
+    poles: np.ndarray
+    model_poles: np.ndarray
+    x_eq: np.ndarray
+    radius: float
+    norm: str = "inf"
+
+
+def closed_loop_study(
+    model: Any,
+    system: ControlAffineSystem,
+    x_eq: Sequence[float] | np.ndarray,
+    poles: Sequence[complex] | np.ndarray,
+    x0: Tensor | np.ndarray,
+    duration: float,
+    radius: float,
+    substeps: int = 10,
+    norm: str = "inf",
+    u_limit: float | None = None,
+) -> ClosedLoopStudy:
+    """Run the true ``system`` from ``x0`` ``(N, n)`` under ``v = 0`` and under the placed
+    gain, both through ``model`` and sampled at ``model.dt``.
+
+    Args:
+        model: a learned :class:`~flinn.models.FLNet`.
+        system: the true system.
+        x_eq: target state ``(n,)``.
+        poles: ``n`` discrete poles for ``eig(A + B K)`` (see
+            :func:`~flinn.control.poles_from_continuous`).
+        x0: initial states ``(N, n)``.
+        duration: seconds; radius, norm: the convergence ball.
+        substeps, u_limit: see :func:`simulate_closed_loop` and
+            :class:`~flinn.control.LinearizingController`.
+    """
+    eq = np.asarray(x_eq, dtype=np.float64).reshape(-1)
+    gain = place_gain(model, poles)
+    free = LinearizingController(model, None, x_eq=eq, u_limit=u_limit)
+    placed = LinearizingController(model, gain, x_eq=eq, u_limit=u_limit)
+    before = simulate_closed_loop(system, free, x0, duration, substeps=substeps)
+    after = simulate_closed_loop(system, placed, x0, duration, substeps=substeps)
+    return ClosedLoopStudy(
+        before=before,
+        after=after,
+        convergence_before=convergence_time(before, eq, radius, norm),
+        convergence_after=convergence_time(after, eq, radius, norm),
+        K=gain,
+        poles=np.atleast_1d(np.asarray(poles)),
+        model_poles=free.poles,
+        x_eq=eq,
+        radius=float(radius),
+        norm=norm,
+    )
+
+
+def _format_poles(poles: np.ndarray) -> str:
+    def one(p: complex) -> str:
+        p = complex(p)
+        if p.imag == 0:
+            return f"{p.real:.4g}"
+        return f"{p.real:.4g}{p.imag:+.3g}j"
+
+    return "[" + ", ".join(one(p) for p in np.atleast_1d(poles)) + "]"
+
+
+def _median_time(times: np.ndarray) -> str:
+    if np.isinf(times).any():
+        return f"{int(np.isinf(times).sum())}/{len(times)} never settle"
+    return f"median settle {np.median(times):.3g} s"
+
+
+def plot_closed_loop(
+    study: ClosedLoopStudy,
+    state_names: Sequence[str],
+    path: str | Path,
+    state_units: Sequence[str] | None = None,
+    count: int = 6,
+    title: str | None = None,
+) -> list[Path]:
+    """States (and input) over time, without (grey, dashed) and with ``K`` (coloured).
+
+    One colour per initial state, the first ``count`` trajectories; a shaded band marks the
+    convergence ball ``x_eq_i +- radius`` per state, a dotted line each trajectory's
+    convergence time with ``K``. Writes ``path`` as PNG and PDF; returns the files.
+    """
+    from .plots import _axis_label, _pyplot, _save
+
+    plt = _pyplot()
+    n = study.x_eq.shape[0]
+    if len(state_names) != n:
+        raise FlinnError(f"state_names must have {n} entries, got {len(state_names)}")
+    units = list(state_units) if state_units is not None else [""] * n
+    if len(units) != n:
+        raise FlinnError(f"state_units must have {n} entries, got {len(units)}")
+    shown = min(int(count), study.before.x.shape[0])
+    colors = plt.get_cmap("tab10")
+    fig, axes = plt.subplots(
+        n + 1, 1, figsize=(7.5, 2.0 * (n + 1)), sharex=True, layout="constrained"
+    )
+    t_before, t_after = study.before.times, study.after.times
+    for j in range(n):
+        ax = axes[j]
+        ax.axhspan(
+            study.x_eq[j] - study.radius,
+            study.x_eq[j] + study.radius,
+            color="tab:green",
+            alpha=0.12,
+            lw=0,
+            label=f"convergence ball (radius {study.radius:g})" if j == 0 else None,
+        )
+        for i in range(shown):
+            first = j == 0 and i == 0
+            ax.plot(
+                t_before,
+                study.before.x[i, :, j],
+                ls="--",
+                color="0.55",
+                lw=1.0,
+                label=f"v = 0 ({_median_time(study.convergence_before)})" if first else None,
+            )
+            ax.plot(
+                t_after,
+                study.after.x[i, :, j],
+                color=colors(i % 10),
+                lw=1.4,
+                label=f"with K ({_median_time(study.convergence_after)})" if first else None,
+            )
+            settle = study.convergence_after[i]
+            if np.isfinite(settle) and settle > 0:
+                ax.axvline(settle, color=colors(i % 10), ls=":", lw=0.8)
+        ax.set_ylabel(_axis_label(state_names[j], units[j]))
+        ax.grid(alpha=0.3)
+    ax_u = axes[n]
+    for i in range(shown):
+        ax_u.plot(t_before, study.before.u[i], ls="--", color="0.55", lw=1.0)
+        ax_u.plot(t_after, study.after.u[i], color=colors(i % 10), lw=1.4)
+    ax_u.set_ylabel("u")
+    ax_u.set_xlabel("time (s)")
+    ax_u.grid(alpha=0.3)
+    if np.isfinite(study.convergence_after).any():
+        axes[0].plot([], [], color="0.3", ls=":", lw=0.8, label="settling time with K")
+    axes[0].legend(loc="upper right", fontsize=8)
+    dt = study.after.dt
+    fig.suptitle(
+        title
+        or (
+            f"closed loop to x_eq = {study.x_eq.tolist()}, ZOH at dt = {dt:g} s\n"
+            f"with K: poles z = {_format_poles(study.poles)} "
+            f"(s = {_format_poles(np.log(study.poles.astype(complex)) / dt)} 1/s); "
+            f"v = 0: eig A = {_format_poles(study.model_poles)}"
+        ),
+        fontsize=9,
+    )
+    return _save(fig, Path(path))
