@@ -51,8 +51,10 @@ def linear_flnet(
             aug[:2, :2], aug[:2, 2:] = x, np.eye(2)
             phi1 = scipy.linalg.expm(aug)[:2, 2:]
             b_c = np.linalg.solve(dt * phi1, b[:, 0])
-            model.linear.delta_a.copy_(torch.as_tensor(x / dt - np.diag([1.0], 1)))
-            model.linear.delta_b.copy_(torch.as_tensor(b_c - np.array([0.0, 1.0])))
+            # A_c = shift + rate_scale * delta_a, B_c = e_2 + rate_scale * delta_b.
+            scale = model.linear.rate_scale
+            model.linear.delta_a.copy_(torch.as_tensor((x / dt - np.diag([1.0], 1)) / scale))
+            model.linear.delta_b.copy_(torch.as_tensor((b_c - np.array([0.0, 1.0])) / scale))
     return model
 
 

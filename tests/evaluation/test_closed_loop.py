@@ -56,10 +56,14 @@ def c1_jacobian_model(dt: float = DT) -> FLNet:
         model.alpha_net.net[-1].bias.zero_()
         model.beta_net.net[-1].weight.zero_()
         model.beta_net.net[-1].bias.fill_(1.0)
-        # A = expm(A_c dt) with A_c = shift + delta_a; B_c = e2 already.
-        model.linear.delta_a.copy_(torch.as_tensor(a_c - np.diag([1.0], 1)))
+        # A = expm(A_c dt) with A_c = shift + rate_scale * delta_a; B_c = e2 already.
+        scale = model.linear.rate_scale
+        model.linear.delta_a.copy_(torch.as_tensor((a_c - np.diag([1.0], 1)) / scale))
     x = torch.randn(5, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     assert torch.equal(model.phi(x), x)
+    a, b = zoh(a_c, np.array([[0.0], [1.0]]), dt)
+    assert np.allclose(model.A.detach().numpy(), a, rtol=0, atol=1e-12)
+    assert np.allclose(model.B.detach().numpy(), b, rtol=0, atol=1e-12)
     return model
 
 
