@@ -43,19 +43,25 @@ def test_c1_matches_paper_equations() -> None:
     x = torch.tensor([[2.0, -1.5]], dtype=torch.float64)
     x1, x2 = 2.0, -1.5
     expected = [x2 - 0.25 * x1**3 - 0.01 * x1, 3.0 - 0.25 * x1 * math.sin(x2)]
-    assert torch.allclose(s.dynamics(x, torch.tensor([3.0], dtype=torch.float64))[0],
-                          torch.tensor(expected, dtype=torch.float64), atol=1e-14)
+    assert torch.allclose(
+        s.dynamics(x, torch.tensor([3.0], dtype=torch.float64))[0],
+        torch.tensor(expected, dtype=torch.float64),
+        atol=1e-14,
+    )
     assert (s.paper.trajectories, s.paper.duration, s.paper.rate) == (30, 2.0, 1000.0)
 
 
 def test_c2_matches_paper_equations() -> None:
     s = C2()
     x1, x2, x3, u = 0.7, -2.0, 1.3, 0.4
-    out = s.dynamics(torch.tensor([[x1, x2, x3]], dtype=torch.float64),
-                     torch.tensor([u], dtype=torch.float64))[0]
-    expected = [0.25 * x2 + math.sin(x1),
-                0.25 * x3 + 0.25 * math.sin(x1) * math.cos(x2),
-                u - x1 * x2 * math.cos(x3)]
+    out = s.dynamics(
+        torch.tensor([[x1, x2, x3]], dtype=torch.float64), torch.tensor([u], dtype=torch.float64)
+    )[0]
+    expected = [
+        0.25 * x2 + math.sin(x1),
+        0.25 * x3 + 0.25 * math.sin(x1) * math.cos(x2),
+        u - x1 * x2 * math.cos(x3),
+    ]
     assert torch.allclose(out, torch.tensor(expected, dtype=torch.float64), atol=1e-14)
     assert (s.paper.trajectories, s.paper.rate) == (3500, 200.0)
 
@@ -67,8 +73,10 @@ def test_c3_matches_paper_equations() -> None:
     tau_s = 5 * d + 2 * math.copysign(1, d) * d**2 + 1 * d**3
     tau_f = 0.2 * x4 + 0.7 * math.copysign(1, x4) + (0.9 - 0.2) * math.exp(-((x4 / 0.06) ** 2))
     expected = [x2, -9.8 * math.sin(x1) - tau_s, x4, (tau_s + u - tau_f) / 0.2]
-    out = s.dynamics(torch.tensor([[x1, x2, x3, x4]], dtype=torch.float64),
-                     torch.tensor([u], dtype=torch.float64))[0]
+    out = s.dynamics(
+        torch.tensor([[x1, x2, x3, x4]], dtype=torch.float64),
+        torch.tensor([u], dtype=torch.float64),
+    )[0]
     assert torch.allclose(out, torch.tensor(expected, dtype=torch.float64), atol=1e-12)
     assert s.paper.state_weights == (4.0, 1.0, 4.0, 1.0)
     assert s.smooth is False

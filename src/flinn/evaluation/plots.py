@@ -9,8 +9,9 @@ import numpy as np
 
 from ..data import Dataset
 from .metrics import ErrorCurve
+from .single_step import SingleStepSlice
 
-__all__ = ["plot_dataset", "plot_error_curves"]
+__all__ = ["plot_dataset", "plot_error_curves", "plot_single_step"]
 
 #: The paper's colours: green for the learned solution, red for the analytic one.
 METHOD_COLORS = {"learned": "tab:green", "analytic": "tab:red"}
@@ -100,4 +101,30 @@ def plot_error_curves(
     axes[-1, 0].set_xlabel("time (s)")
     if title:
         fig.suptitle(title)
+    return _save(fig, Path(path))
+
+
+def plot_single_step(
+    slices: Sequence[SingleStepSlice],
+    state_names: Sequence[str],
+    path: str | Path,
+    state_units: Sequence[str] | None = None,
+    title: str = "",
+) -> list[Path]:
+    """One panel per slice: ||x_hat(T) - x(T)|| against the swept state, a line per fixed value."""
+    plt = _pyplot()
+    units = list(state_units) if state_units is not None else [""] * len(state_names)
+    fig, axes = plt.subplots(len(slices), 1, figsize=(7, 2.8 * len(slices)), squeeze=False)
+    for ax, sl in zip(axes[:, 0], slices, strict=True):
+        fixed_name = state_names[sl.fixed_state]
+        for value, row in zip(sl.fixed_values, sl.errors, strict=True):
+            ax.plot(sl.varied_values, row, label=f"{fixed_name} = {value:.3g}")
+        ax.set_xlabel(_axis_label(state_names[sl.varied_state], units[sl.varied_state]))
+        ax.set_ylabel(f"||x_hat(T) - x(T)||, T = {sl.dt * 1e3:g} ms")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
     return _save(fig, Path(path))

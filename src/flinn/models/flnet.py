@@ -44,7 +44,10 @@ class ModelConfig:
             beta's scale is free (rescaling beta rescales v) and the network output starts
             near 1, so 1e-3 never binds a reasonable solution while keeping
             ``|v| <= ~1e3 |u~ - a|``.
-        rate_scale: continuous-time rate (1/s) per unit of the ``(A, B)`` parameters.
+        rate_scale: continuous-time rate (1/s) per unit of the ``(A, B)`` parameters; None
+            (default) means ``1 / dt``, so one unit moves a discrete entry of A by about 1
+            and Adam's 1e-3 steps can reach the fast stable poles the paper learned (0.75 at
+            1 ms is -288 /s) in hundreds of steps rather than hundreds of thousands.
         input_form: what the alpha network represents, see :data:`INPUT_FORMS`.
         dtype: ``"float32"`` (default) or ``"float64"``.
     """
@@ -55,7 +58,7 @@ class ModelConfig:
     blocks: int = 1
     s_bound: float = 1.0
     eps1: float = 1e-3
-    rate_scale: float = 1.0
+    rate_scale: float | None = None
     dtype: str = "float32"
     input_form: str = "alpha-beta"
 
@@ -73,6 +76,8 @@ class ModelConfig:
             raise FlinnError(f"ModelConfig.blocks must be an int >= 1, got {self.blocks!r}")
         for name in ("s_bound", "eps1", "rate_scale"):
             value = getattr(self, name)
+            if name == "rate_scale" and value is None:
+                continue
             if not isinstance(value, (int, float)) or not 0 < value < float("inf"):
                 raise FlinnError(f"ModelConfig.{name} must be a positive number, got {value!r}")
         if self.input_form not in INPUT_FORMS:
@@ -172,7 +177,8 @@ class FLNet(nn.Module):
             # ~10x it (default-initialised outputs are ~0.1), and far from the eps1 floor.
             self.beta_net.net[-1].bias.fill_(1.0)
         self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
-        self.linear = DiscreteLinearModel(n, dt, config.rate_scale)
+        rate_scale = config.rate_scale if config.rate_scale is not None else 1.0 / dt
+        self.linear = DiscreteLinearModel(n, dt, rate_scale)
         self.to(config.torch_dtype)
 
     @property
