@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -115,7 +117,8 @@ def test_simulate_errors_and_divergence() -> None:
     system = chain()
     cubic = FunctionSystem(lambda x: x**3, lambda x: torch.ones_like(x), dim=2, name="cubic")
     # x' = x^3 from 10 escapes to infinity at t = 1 / 200 s, inside the first period.
-    with pytest.raises(ClosedLoopDiverged, match=r"blew up in the period \[0, 0.1\] s"):
+    blew_up = r"trajectories \[0\] \(of 1\) blew up \(NaN/inf\) in the period \[0, 0.1\] s"
+    with pytest.raises(ClosedLoopDiverged, match=blew_up):
         simulate_closed_loop(cubic, lambda x: x[:, 0] * 0.0, [[10.0, 0.0]], 1.0, 0.1)
     with pytest.raises(ClosedLoopDiverged, match="non-finite input"):
         simulate_closed_loop(system, lambda x: 1e300 * x[:, 1], [[1.0, 1.0]], 1.0, 0.1)
@@ -132,6 +135,24 @@ def test_simulate_errors_and_divergence() -> None:
     model = c1_jacobian_model()
     with pytest.warns(UserWarning, match="designed at"):
         simulate_closed_loop(C1(), model.controller(), SMALL_X0[:1], 0.1, 0.02)
+
+
+def test_on_blowup_mark_keeps_the_others() -> None:
+    cubic = FunctionSystem(lambda x: x**3, lambda x: torch.ones_like(x), dim=2, name="cubic")
+    x0 = [[10.0, 0.0], [0.0, 0.0], [0.0, 0.5]]
+    result = simulate_closed_loop(cubic, lambda x: 0.0 * x[:, 0], x0, 1.0, 0.1, on_blowup="mark")
+    assert np.array_equal(result.diverged, [True, False, False])
+    assert np.isnan(result.x[0, 1:]).all() and np.isnan(result.u[0, 1:]).all()
+    assert result.u[0, 0] == 0.0
+    # The others are untouched by the blow-up: x2' = x2^3 from 0.5 is 0.5 / sqrt(1 - 0.5 t)
+    # (RK4 at h = 0.01, error ~1e-9).
+    exact = 0.5 / np.sqrt(1.0 - 0.5 * result.times)
+    assert np.allclose(result.x[2, :, 1], exact, rtol=1e-7, atol=0)
+    assert np.array_equal(result.x[1], np.zeros((11, 2)))
+    t = convergence_time(result, (0.0, 0.0), 0.1)
+    assert t[0] == np.inf and t[1] == 0.0 and t[2] == np.inf
+    with pytest.raises(FlinnError, match="on_blowup"):
+        simulate_closed_loop(cubic, lambda x: x[:, 0], x0, 1.0, 0.1, on_blowup="ignore")
 
 
 # -- convergence_time ----------------------------------------------------------------------
@@ -192,6 +213,14 @@ def test_study_converges_faster_with_k(study) -> None:  # noqa: ANN001
 def test_plot_closed_loop(study, tmp_path) -> None:  # noqa: ANN001
     files = plot_closed_loop(study, ("x1", "x2"), tmp_path / "c1_closed_loop")
     assert [f.suffix for f in files] == [".png", ".pdf"]
+    assert all(f.exists() and f.stat().st_size > 1000 for f in files)
+    # A v = 0 run that diverges (NaN from then on) still plots.
+    nan_x = study.before.x.copy()
+    nan_x[0, 300:] = np.nan
+    nan_x[0, 1:300] *= 1e6
+    before = ClosedLoopResult(study.before.times, nan_x, study.before.u)
+    bad = dataclasses.replace(study, before=before)
+    files = plot_closed_loop(bad, ("x1", "x2"), tmp_path / "diverged", state_units=("m", "m/s"))
     assert all(f.exists() and f.stat().st_size > 1000 for f in files)
     with pytest.raises(FlinnError, match="state_names"):
         plot_closed_loop(study, ("x1",), tmp_path / "bad")

@@ -50,7 +50,8 @@ class ClosedLoopResult:
         times: sample times ``k * dt``, seconds, ``(K+1,)``.
         x: true states, ``(N, K+1, n)``.
         u: inputs applied (held) from each sample time, ``(N, K+1)``; the last is the
-            controller's value at the final state, never applied.
+            controller's value at the final state, never applied. A trajectory that blew up
+            (``on_blowup="mark"``) is NaN in ``x`` and ``u`` from then on.
     """
 
     times: np.ndarray
@@ -61,6 +62,11 @@ class ClosedLoopResult:
     def dt(self) -> float:
         """Sampling (hold) period, seconds."""
         return float(self.times[1] - self.times[0])
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """``(N,)`` bool: the trajectory blew up (NaN from then on, ``on_blowup="mark"``)."""
+        return ~np.isfinite(self.x[:, -1]).all(axis=1)
 
 
 def _steps(duration: float, dt: float) -> int:
@@ -85,6 +91,25 @@ def _held(u: Tensor) -> Callable[[float], Tensor]:
     return lambda t: u
 
 
+def _integrate_period(
+    system: ControlAffineSystem, x: Tensor, u: Tensor, dt: float, substeps: int
+) -> tuple[Tensor, Tensor]:
+    """One held-input period for states ``(M, n)``: ``(x_next (M, n), blew_up (M,) bool)``."""
+    try:
+        return rk4(system, x, _held(u), dt, 1, substeps)[:, 1], torch.zeros(len(x), dtype=bool)
+    except FloatingPointError:
+        pass
+    # Rare path: redo the period one trajectory at a time to know which blew up.
+    out = torch.full_like(x, math.nan)
+    bad = torch.zeros(len(x), dtype=bool)
+    for i in range(len(x)):
+        try:
+            out[i] = rk4(system, x[i : i + 1], _held(u[i : i + 1]), dt, 1, substeps)[0, 1]
+        except FloatingPointError:
+            bad[i] = True
+    return out, bad
+
+
 def simulate_closed_loop(
     system: ControlAffineSystem,
     controller: Controller,
@@ -92,6 +117,7 @@ def simulate_closed_loop(
     duration: float,
     dt: float | None = None,
     substeps: int = 10,
+    on_blowup: str = "raise",
 ) -> ClosedLoopResult:
     """Run the true ``system`` under ``controller`` with a zero-order hold at period ``dt``.
 
@@ -101,19 +127,26 @@ def simulate_closed_loop(
 
     Args:
         system: the true control-affine system.
-        controller: ``controller(x)`` for float64 ``x`` ``(N, n)`` returns ``u`` ``(N,)``,
+        controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``,
             e.g. a :class:`~flinn.control.LinearizingController`.
         x0: initial states ``(N, n)``.
         duration: run length, seconds; a whole number of periods.
         dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
             controller's warns: its poles were placed for its own period.
         substeps: RK4 steps per period.
+        on_blowup: what to do when a trajectory's state or input becomes NaN or inf:
+            ``"raise"`` (stop there with :class:`ClosedLoopDiverged`) or ``"mark"`` (that
+            trajectory's ``x`` and ``u`` are NaN from then on, the others run to the end;
+            :func:`convergence_time` gives it ``inf``).
 
     Raises:
-        ClosedLoopDiverged: a state or an input became NaN or inf (names the trajectory
-            and time); the run stops there.
-        FlinnError: bad ``x0``, ``duration`` or ``dt``, or ``u`` of the wrong shape.
+        ClosedLoopDiverged: with ``on_blowup="raise"``, a state or an input became NaN or
+            inf (names the trajectories and the period).
+        FlinnError: bad ``x0``, ``duration``, ``dt`` or ``on_blowup``, or ``u`` of the wrong
+            shape.
     """
+    if on_blowup not in ("raise", "mark"):
+        raise FlinnError(f"on_blowup must be 'raise' or 'mark', got {on_blowup!r}")
     own_dt = getattr(controller, "dt", None)
     if dt is None:
         if own_dt is None:
@@ -132,36 +165,42 @@ def simulate_closed_loop(
     if not bool(torch.isfinite(x).all()):
         raise FlinnError("x0 must be finite")
     count = x.shape[0]
-    xs = torch.empty(count, steps + 1, system.n, dtype=torch.float64)
-    us = torch.empty(count, steps + 1, dtype=torch.float64)
+    xs = torch.full((count, steps + 1, system.n), math.nan, dtype=torch.float64)
+    us = torch.full((count, steps + 1), math.nan, dtype=torch.float64)
     xs[:, 0] = x
+    alive = torch.arange(count)  # trajectories still running
 
-    def control_at(k: int, x: Tensor) -> Tensor:
-        u = torch.as_tensor(controller(x), dtype=torch.float64).detach()
-        if u.shape != (count,):
-            raise FlinnError(f"controller(x) must return shape ({count},), got {tuple(u.shape)}")
-        bad = ~torch.isfinite(u)
-        if bool(bad.any()):
+    def blew_up(k: int, which: Tensor, what: str) -> None:
+        if on_blowup == "raise":
+            shown = which.tolist()[:10]
             raise ClosedLoopDiverged(
-                f"closed loop on {_label(system)!r}: the controller "
-                f"returned a non-finite input for trajectory {int(bad.int().argmax())} at "
-                f"t = {k * dt:.6g} s"
+                f"closed loop on {_label(system)!r}: trajectories {shown} (of {count}) {what} "
+                f"in the period [{k * dt:.6g}, {(k + 1) * dt:.6g}] s; |x| was up to "
+                f"{float(xs[which, k].abs().max()):.3g} at its start"
             )
+
+    def control(x: Tensor) -> Tensor:
+        u = torch.as_tensor(controller(x), dtype=torch.float64).detach()
+        if u.shape != (len(x),):
+            raise FlinnError(f"controller(x) must return shape ({len(x)},), got {tuple(u.shape)}")
         return u
 
-    for k in range(steps):
-        u = control_at(k, x)
-        us[:, k] = u
-        try:
-            x = rk4(system, x, _held(u), dt, 1, substeps)[:, 1]
-        except FloatingPointError as exc:
-            raise ClosedLoopDiverged(
-                f"closed loop on {_label(system)!r} blew up in the period "
-                f"[{k * dt:.6g}, {(k + 1) * dt:.6g}] s with |u| up to "
-                f"{float(u.abs().max()):.3g}: {exc}"
-            ) from None
-        xs[:, k + 1] = x
-    us[:, steps] = control_at(steps, x)
+    for k in range(steps + 1):
+        if len(alive) == 0:
+            break
+        u = control(x)
+        bad = ~torch.isfinite(u)
+        if bool(bad.any()):
+            blew_up(k, alive[bad], "got a non-finite input from the controller")
+            alive, x, u = alive[~bad], x[~bad], u[~bad]
+        us[alive, k] = u
+        if k == steps or len(alive) == 0:
+            break
+        x, bad = _integrate_period(system, x, u, dt, substeps)
+        if bool(bad.any()):
+            blew_up(k, alive[bad], "blew up (NaN/inf)")
+            alive, x = alive[~bad], x[~bad]
+        xs[alive, k + 1] = x
     return ClosedLoopResult(times=np.arange(steps + 1) * float(dt), x=xs.numpy(), u=us.numpy())
 
 
@@ -239,6 +278,7 @@ def closed_loop_study(
     substeps: int = 10,
     norm: str = "inf",
     u_limit: float | None = None,
+    on_blowup: str = "raise",
 ) -> ClosedLoopStudy:
     """Run the true ``system`` from ``x0`` ``(N, n)`` under ``v = 0`` and under the placed
     gain, both through ``model`` and sampled at ``model.dt``.
@@ -251,15 +291,21 @@ def closed_loop_study(
             :func:`~flinn.control.poles_from_continuous`).
         x0: initial states ``(N, n)``.
         duration: seconds; radius, norm: the convergence ball.
-        substeps, u_limit: see :func:`simulate_closed_loop` and
-            :class:`~flinn.control.LinearizingController`.
+        substeps, on_blowup, u_limit: see :func:`simulate_closed_loop` and
+            :class:`~flinn.control.LinearizingController`; ``on_blowup="mark"`` keeps a
+            study whose ``v = 0`` loop diverges (a learned ``A`` with a pole outside the
+            unit circle) instead of stopping it.
     """
     eq = np.asarray(x_eq, dtype=np.float64).reshape(-1)
     gain = place_gain(model, poles)
     free = LinearizingController(model, None, x_eq=eq, u_limit=u_limit)
     placed = LinearizingController(model, gain, x_eq=eq, u_limit=u_limit)
-    before = simulate_closed_loop(system, free, x0, duration, substeps=substeps)
-    after = simulate_closed_loop(system, placed, x0, duration, substeps=substeps)
+    before = simulate_closed_loop(
+        system, free, x0, duration, substeps=substeps, on_blowup=on_blowup
+    )
+    after = simulate_closed_loop(
+        system, placed, x0, duration, substeps=substeps, on_blowup=on_blowup
+    )
     return ClosedLoopStudy(
         before=before,
         after=after,
@@ -275,19 +321,45 @@ def closed_loop_study(
 
 
 def _format_poles(poles: np.ndarray) -> str:
+    # Discrete poles crowd near 1 at small dt (exp(-1 dt) = 0.999 at 1 ms): 6 digits.
     def one(p: complex) -> str:
         p = complex(p)
         if p.imag == 0:
-            return f"{p.real:.4g}"
-        return f"{p.real:.4g}{p.imag:+.3g}j"
+            return f"{p.real:.6g}"
+        return f"{p.real:.6g}{p.imag:+.4g}j"
 
     return "[" + ", ".join(one(p) for p in np.atleast_1d(poles)) + "]"
 
 
-def _median_time(times: np.ndarray) -> str:
-    if np.isinf(times).any():
-        return f"{int(np.isinf(times).sum())}/{len(times)} never settle"
-    return f"median settle {np.median(times):.3g} s"
+def _summary(result: ClosedLoopResult, times: np.ndarray) -> str:
+    """Legend text: median settling time, or how many never settle / diverge."""
+    diverged = result.diverged
+    unsettled = int((np.isinf(times) & ~diverged).sum())
+    parts = [f"{int(diverged.sum())}/{len(times)} diverge"] if diverged.any() else []
+    if unsettled:
+        parts.append(f"{unsettled}/{len(times)} never settle")
+    settled = times[np.isfinite(times) & ~diverged]
+    if not parts:
+        parts.append(f"median settle {np.median(settled):.3g} s")
+    elif settled.size:
+        parts.append(f"the rest median {np.median(settled):.3g} s")
+    return ", ".join(parts)
+
+
+def _limits(main: np.ndarray, other: np.ndarray) -> tuple[float, float] | None:
+    """y-limits showing all of ``main`` and ``other`` up to one span of ``main`` beyond it,
+    so that a diverging ``v = 0`` run does not flatten the controlled one."""
+    main = main[np.isfinite(main)]
+    other = other[np.isfinite(other)]
+    if main.size == 0:
+        return None
+    lo, hi = float(main.min()), float(main.max())
+    span = max(hi - lo, 1e-12 * (1.0 + abs(hi)))
+    if other.size:
+        lo = min(lo, max(float(other.min()), lo - span))
+        hi = max(hi, min(float(other.max()), hi + span))
+    pad = 0.05 * (hi - lo)
+    return lo - pad, hi + pad
 
 
 def plot_closed_loop(
@@ -302,7 +374,8 @@ def plot_closed_loop(
 
     One colour per initial state, the first ``count`` trajectories; a shaded band marks the
     convergence ball ``x_eq_i +- radius`` per state, a dotted line each trajectory's
-    convergence time with ``K``. Writes ``path`` as PNG and PDF; returns the files.
+    convergence time with ``K``. The y-range follows the controlled runs (``v = 0`` runs
+    that diverge leave the axes). Writes ``path`` as PNG and PDF; returns the files.
     """
     from .plots import _axis_label, _pyplot, _save
 
@@ -337,24 +410,34 @@ def plot_closed_loop(
                 ls="--",
                 color="0.55",
                 lw=1.0,
-                label=f"v = 0 ({_median_time(study.convergence_before)})" if first else None,
+                label=f"v = 0 ({_summary(study.before, study.convergence_before)})"
+                if first
+                else None,
             )
             ax.plot(
                 t_after,
                 study.after.x[i, :, j],
                 color=colors(i % 10),
                 lw=1.4,
-                label=f"with K ({_median_time(study.convergence_after)})" if first else None,
+                label=f"with K ({_summary(study.after, study.convergence_after)})"
+                if first
+                else None,
             )
             settle = study.convergence_after[i]
             if np.isfinite(settle) and settle > 0:
                 ax.axvline(settle, color=colors(i % 10), ls=":", lw=0.8)
+        limits = _limits(study.after.x[:shown, :, j], study.before.x[:shown, :, j])
+        if limits is not None:
+            ax.set_ylim(*limits)
         ax.set_ylabel(_axis_label(state_names[j], units[j]))
         ax.grid(alpha=0.3)
     ax_u = axes[n]
     for i in range(shown):
         ax_u.plot(t_before, study.before.u[i], ls="--", color="0.55", lw=1.0)
         ax_u.plot(t_after, study.after.u[i], color=colors(i % 10), lw=1.4)
+    limits = _limits(study.after.u[:shown], study.before.u[:shown])
+    if limits is not None:
+        ax_u.set_ylim(*limits)
     ax_u.set_ylabel("u")
     ax_u.set_xlabel("time (s)")
     ax_u.grid(alpha=0.3)
