@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 # Override with: make TORCH_SPEC='torch==X.Y' ...
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: demo test bench lint clean-venv
+.PHONY: reproduce test bench lint clean-venv
 
 $(BIN)/flinn: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,14 +16,16 @@ $(BIN)/flinn: pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	touch $(BIN)/flinn
 
-demo: $(BIN)/flinn
-	$(BIN)/flinn demo
+# The main job: the paper's C1 study on the quick budget (a few minutes on 2 CPU cores).
+reproduce: $(BIN)/flinn
+	$(BIN)/flinn reproduce c1 --budget quick
 
 test: $(BIN)/flinn
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/flinn
 	$(BIN)/python benchmarks/bench_simulate.py
+	$(BIN)/python benchmarks/bench_predict.py
 
 lint: $(BIN)/flinn
 	$(BIN)/ruff check src tests benchmarks

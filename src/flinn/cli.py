@@ -146,10 +146,19 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(handler=_cmd_evaluate)
 
-    p = sub.add_parser("demo", help="the main job on built-in defaults")
-    p.add_argument("--out", help="run folder (default: runs/demo-<date>)")
+    p = sub.add_parser("reproduce", help="the paper's studies for a system, as a report")
+    p.add_argument("system", nargs="?", default="c1", help="c1, c2, c3 or all (default c1)")
+    p.add_argument(
+        "--budget",
+        choices=["quick", "paper"],
+        default="quick",
+        help="quick: minutes, a first look (default); paper: full trainings",
+    )
+    p.add_argument("--out", help="report folder (default: reports/<system>-<budget>-<date>)")
+    p.add_argument("--model", help="reuse this trained run folder instead of training")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     _add_common(p)
-    p.set_defaults(handler=_cmd_demo)
+    p.set_defaults(handler=_cmd_reproduce)
     return parser
 
 
@@ -468,43 +477,20 @@ def _write_json(path: Path, payload: dict) -> None:
     atomic_write_text(path, json.dumps(payload, indent=2) + "\n")
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from .evaluation import format_error_table
-    from .evaluation.plots import plot_dataset, plot_error_curves
-    from .generation import simulate_dataset
-    from .systems import get_system
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
 
-    out = Path(args.out) if args.out else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"run folder: {out}")
-    system = get_system("c1")
-    train = simulate_dataset(system, seed=0, progress=True)
-    train.save(out / "train.npz")
-    test = simulate_dataset(system, trajectories=50, seed=1, progress=True)
-    test.save(out / "test.npz")
-    print(f"training data: {train.summary()}\ntest data:     {test.summary()}")
-    horizons = _default_horizons(test, None)
-    uncertain = run_baseline(test, system, exact=False, horizons=horizons)
-    exact = run_baseline(test, system, exact=True, horizons=horizons)
-    print("analytic baseline on the test set (uncertain vs exact model):")
-    print(
-        format_error_table({"uncertain": uncertain.stats, "exact": exact.stats}, test.state_names)
-    )
-    _write_json(out / "baseline.json", baseline_json(test, system, uncertain))
-    figures = plot_dataset(train, out / "train_trajectories", state_units=system.state_units)
-    figures += plot_error_curves(
-        {"analytic": uncertain.curve},
-        test.state_names,
-        out / "baseline_error",
-        state_units=system.state_units,
-        title="C1: analytic baseline (paper's uncertain model), 50 test trajectories",
-    )
-    print(
-        "wrote "
-        + ", ".join(
-            str(p) for p in [out / "train.npz", out / "test.npz", out / "baseline.json", *figures]
+    names = ["c1", "c2", "c3"] if args.system == "all" else [args.system]
+    if args.model and len(names) > 1:
+        raise FlinnError("--model names one trained run: reproduce one system with it")
+    for name in names:
+        _load_system(name)  # an unknown name fails before any work
+    for name in names:
+        out = Path(args.out) / name if args.out and len(names) > 1 else args.out
+        folder = reproduce(
+            name, args.budget, out, model_run=args.model, device=args.device, log=print
         )
-    )
+        print(f"open {folder / 'report.html'} (or report.md) to read the results")
     return 0
 
 

@@ -333,9 +333,10 @@ def generate(
 
     Initial states are uniform on ``system.initial_box``; inputs are
     ``MultiSine.sample(trajectories, duration, excitation, ...)``, or zero when
-    ``excitation`` is None (zero-input data for Remark 3's two-stage training). Three sub-seeds (initial
-    states, excitation, noise) are spawned from ``numpy.random.SeedSequence(seed)``, so the
-    whole set is re-created from ``seed`` and the arguments.
+    ``excitation`` is None (zero-input data for Remark 3's two-stage training). Three
+    sub-seeds (initial states, excitation, noise) are spawned from
+    ``numpy.random.SeedSequence(seed)``, so the whole set is re-created from ``seed`` and
+    the arguments.
 
     Args:
         trajectories: number of trajectories N.

@@ -69,6 +69,11 @@ def single_step_slice(
         pred = model.predict(xw, uw)[:, 0].double().cpu()
     errors = torch.linalg.vector_norm(pred - truth, dim=1).numpy().reshape(fixed_count, points)
     return SingleStepSlice(
-        fixed_state=fixed_state, varied_state=varied_state, fixed_values=fixed,
-        varied_values=varied, errors=errors, inputs=u0, dt=model.dt,
+        fixed_state=fixed_state,
+        varied_state=varied_state,
+        fixed_values=fixed,
+        varied_values=varied,
+        errors=errors,
+        inputs=u0,
+        dt=model.dt,
     )

@@ -1,0 +1,322 @@
+"""The reproduction report: report.md, report.html and metrics.json from one metrics dict.
+
+Every number in the report is formatted from ``metrics.json``'s values by :func:`fmt`, so the
+two always agree.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..atomic import atomic_write_text
+
+__all__ = ["fmt", "render_blocks", "write_report"]
+
+
+def fmt(value: float | None) -> str:
+    """How the report prints a number (4 significant digits; None: a time never reached)."""
+    if value is None or value == float("inf"):
+        return "never"
+    return f"{value:.4g}"
+
+
+@dataclass(frozen=True)
+class _Block:
+    kind: str  # "h1", "h2", "p", "table", "image", "quote"
+    text: str = ""
+    header: tuple[str, ...] = ()
+    rows: tuple[tuple[str, ...], ...] = ()
+
+
+def _error_table(
+    metrics: dict[str, Any], columns: dict[str, dict[str, Any]], ratio: bool = True
+) -> _Block:
+    """Per state and horizon, mean |error| of each method (and first/second ratio)."""
+    names, horizons = metrics["state_names"], metrics["horizons"]
+    labels = list(columns)
+    header = ["t (s)", "state", *[f"{k} mean \\|error\\|" for k in labels]]
+    show_ratio = ratio and len(labels) == 2
+    if show_ratio:
+        header.append(f"{labels[0]} / {labels[1]}")
+    rows = []
+    for h_i, h in enumerate(horizons):
+        for s_i, name in enumerate(names):
+            vals = [columns[k]["mean_abs_error"][h_i][s_i] for k in labels]
+            row = [fmt(h), name, *[fmt(v) for v in vals]]
+            if show_ratio:
+                row.append(fmt(vals[0] / vals[1]) if vals[1] > 0 else "-")
+            rows.append(tuple(row))
+    return _Block("table", header=tuple(header), rows=tuple(rows))
+
+
+def _eigen_text(eigs: Sequence[Sequence[float]]) -> str:
+    return ", ".join(
+        fmt(re) if abs(im) < 1e-12 else f"{fmt(re)}{'+' if im >= 0 else '-'}{fmt(abs(im))}j"
+        for re, im in eigs
+    )
+
+
+def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
+    """The report's content, in order, built only from ``metrics``."""
+    b: list[_Block] = []
+    system = metrics["system"].upper()
+    b.append(_Block("h1", f"flinn reproduction: {system} ({metrics['budget']} budget)"))
+    b.append(_Block("quote", metrics["budget_description"]))
+    figures = metrics.get("figures", {})
+
+    data, tr = metrics["data"], metrics["training"]
+    b.append(_Block("h2", "Configuration"))
+    rows = []
+    if data.get("train"):
+        d = data["train"]
+        rows.append(
+            (
+                "training data",
+                f"{d['trajectories']} trajectories x {fmt(d['duration_s'])}"
+                f" s at {fmt(d['rate_hz'])} Hz ({d['samples']} samples, seed {d['seed']})",
+            )
+        )
+    d = data["test"]
+    rows.append(
+        (
+            "test data",
+            f"{d['trajectories']} fresh trajectories x {fmt(d['duration_s'])} s"
+            f" at {fmt(d['rate_hz'])} Hz (seed {d['seed']})",
+        )
+    )
+    if "seconds" in tr:
+        rows += [
+            ("training time", f"{fmt(tr['seconds'])} s, {tr['epochs']} epochs ({tr['stopped']})"),
+            (
+                "validation error",
+                f"{fmt(tr['initial_validation_error'])} at start -> "
+                f"{fmt(tr['best_validation_error'])} best (mean \\|x_hat - x\\| / std_x)",
+            ),
+            ("final losses", ", ".join(f"{k} {fmt(v)}" for k, v in tr["final_losses"].items())),
+            ("run folder", tr["run"]),
+        ]
+    else:
+        rows.append(("model", f"reused from {tr['reused_run']}"))
+    rows += [
+        ("learned eigenvalues of A", _eigen_text(tr["eigenvalues_A"])),
+        (
+            "machine",
+            f"{metrics['device']}, {metrics['threads']} torch thread(s), flinn "
+            f"{metrics['flinn_version']}",
+        ),
+        ("wall time of the reproduction", f"{fmt(metrics['wall_time_s'])} s"),
+    ]
+    b.append(_Block("table", header=("item", "value"), rows=tuple(rows)))
+    if "training_data" in figures:
+        b.append(_Block("image", figures["training_data"]))
+
+    lh = metrics["long_horizon"]
+    b.append(_Block("h2", "Long-horizon error (learned vs analytic with the uncertain model)"))
+    b.append(
+        _Block(
+            "p",
+            "Open-loop prediction from each test trajectory's initial state, v from "
+            "the measured states (Algorithm 1); the analytic feedback linearization uses "
+            "the paper's slightly wrong model and adaptive integration. Below 1 in the "
+            "last column: the learned model is better.",
+        )
+    )
+    if "long_horizon" in figures:
+        b.append(_Block("image", figures["long_horizon"]))
+    b.append(_error_table(metrics, {"learned": lh["learned"], "analytic": lh["analytic"]}))
+
+    ss = metrics["single_step"]
+    b.append(_Block("h2", "Single-step error"))
+    b.append(
+        _Block(
+            "p",
+            "One sampling period ahead, mean \\|x_hat(T) - x(T)\\| per state: from "
+            "every sample of the test trajectories, and from random states and inputs "
+            "of the whole initial box (which holds states the data never visits).",
+        )
+    )
+    if "single_step" in figures:
+        b.append(_Block("image", figures["single_step"]))
+    b.append(
+        _Block(
+            "table",
+            header=("points", "samples", *metrics["state_names"]),
+            rows=(
+                (
+                    "test trajectories",
+                    str(ss["test_trajectories"]["samples"]),
+                    *[fmt(v) for v in ss["test_trajectories"]["mean_abs_error"]],
+                ),
+                (
+                    "initial box",
+                    str(ss["initial_box"]["samples"]),
+                    *[fmt(v) for v in ss["initial_box"]["mean_abs_error"]],
+                ),
+            ),
+        )
+    )
+
+    if "noise" in metrics:
+        nz = metrics["noise"]
+        b.append(_Block("h2", f"Noise study (variance {fmt(nz['variance'])})"))
+        b.append(
+            _Block(
+                "p",
+                "Gaussian noise in training and test data; errors against the true "
+                "state; the analytic solution knows the exact model apart from the noise.",
+            )
+        )
+        for kind in ("measurement", "process"):
+            if kind in nz:
+                b.append(_Block("p", f"**{kind.capitalize()} noise**"))
+                if f"noise_{kind}" in figures:
+                    b.append(_Block("image", figures[f"noise_{kind}"]))
+                b.append(
+                    _error_table(
+                        metrics, {"learned": nz[kind]["learned"], "analytic": nz[kind]["analytic"]}
+                    )
+                )
+
+    if "l4" in metrics:
+        l4 = metrics["l4"]
+        b.append(_Block("h2", f"L4 study (a4 = {fmt(l4['a4'])})"))
+        b.append(
+            _Block(
+                "p",
+                "Same data, seed and budget, with and without L4 = \\|\\|det A\\| - 1\\|. "
+                "The paper saw poles 0.9951 and 0.75 without, 0.9954 and 0.9881 with.",
+            )
+        )
+        b.append(
+            _Block(
+                "table",
+                header=("training", "eigenvalues of A"),
+                rows=(
+                    ("without L4", _eigen_text(l4["without"]["eigenvalues_A"])),
+                    ("with L4", _eigen_text(l4["with"]["eigenvalues_A"])),
+                ),
+            )
+        )
+        if "l4" in figures:
+            b.append(_Block("image", figures["l4"]))
+        b.append(
+            _error_table(
+                metrics, {"with L4": l4["with"]["learned"], "without L4": l4["without"]["learned"]}
+            )
+        )
+
+    if "two_stage" in metrics:
+        ts = metrics["two_stage"]
+        b.append(_Block("h2", "Two-stage training (Remark 3) vs joint training"))
+        b.append(
+            _Block(
+                "p",
+                f"Stage 1 learns gamma = -alpha/beta (with phi, A, B) on "
+                f"{ts['zero_input_trajectories']} zero-input trajectories; stage 2 holds "
+                "gamma and learns beta on the multi-sine data. Same budget as joint.",
+            )
+        )
+        b.append(_error_table(metrics, {"two-stage": ts["two_stage"], "joint": ts["joint"]}))
+
+    if "closed_loop" in metrics:
+        cl = metrics["closed_loop"]
+        b.append(_Block("h2", "Closed loop through the learned linearization (section V)"))
+        b.append(
+            _Block(
+                "p",
+                "u = alpha(x) + beta(x) K (phi(x) - phi(x_eq)) on the true system "
+                f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
+                "learned (A, B)'s poles at s = "
+                + ", ".join(fmt(p) for p in cl["poles_continuous"])
+                + " /s; convergence time: first time after which the state stays "
+                f"within {fmt(cl['radius'])} (max norm) of x_eq.",
+            )
+        )
+        if "error" in cl:
+            b.append(_Block("p", f"The closed loop diverged: {cl['error']}"))
+        else:
+            if "closed_loop" in figures:
+                b.append(_Block("image", figures["closed_loop"]))
+            rows = tuple(
+                (str(i + 1), ", ".join(fmt(v) for v in x0), fmt(t0), fmt(t1))
+                for i, (x0, t0, t1) in enumerate(
+                    zip(
+                        cl["initial_states"],
+                        cl["convergence_time_v0_s"],
+                        cl["convergence_time_K_s"],
+                        strict=True,
+                    )
+                )
+            )
+            b.append(_Block("table", header=("run", "x(0)", "v = 0 (s)", "with K (s)"), rows=rows))
+    return b
+
+
+def _markdown(blocks: list[_Block]) -> str:
+    out: list[str] = []
+    for blk in blocks:
+        if blk.kind == "h1":
+            out.append(f"# {blk.text}")
+        elif blk.kind == "h2":
+            out.append(f"## {blk.text}")
+        elif blk.kind == "quote":
+            out.append(f"> {blk.text}")
+        elif blk.kind == "p":
+            out.append(blk.text)
+        elif blk.kind == "image":
+            out.append(f"![{Path(blk.text).stem}]({blk.text})")
+        elif blk.kind == "table":
+            lines = ["| " + " | ".join(blk.header) + " |", "|" + "---|" * len(blk.header)]
+            lines += ["| " + " | ".join(r) + " |" for r in blk.rows]
+            out.append("\n".join(lines))
+    return "\n\n".join(out) + "\n"
+
+
+def _inline(text: str) -> str:
+    text = html.escape(text.replace("\\|", "|"))
+    while text.count("**") >= 2:
+        text = text.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    return text
+
+
+def _html(blocks: list[_Block], title: str) -> str:
+    out = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+        "</title><style>body{font-family:sans-serif;max-width:60em;margin:2em auto;}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:2px 8px;text-align:right}img{max-width:100%}blockquote{background:#fff3cd;"
+        "padding:0.5em 1em}</style></head><body>"
+    ]
+    for blk in blocks:
+        if blk.kind in ("h1", "h2"):
+            out.append(f"<{blk.kind}>{_inline(blk.text)}</{blk.kind}>")
+        elif blk.kind == "quote":
+            out.append(f"<blockquote>{_inline(blk.text)}</blockquote>")
+        elif blk.kind == "p":
+            out.append(f"<p>{_inline(blk.text)}</p>")
+        elif blk.kind == "image":
+            out.append(f"<p><img src='{html.escape(blk.text)}' alt=''></p>")
+        elif blk.kind == "table":
+            head = "".join(f"<th>{_inline(h)}</th>" for h in blk.header)
+            body = "".join(
+                "<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in blk.rows
+            )
+            out.append(f"<table><tr>{head}</tr>{body}</table>")
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def write_report(folder: str | Path, metrics: dict[str, Any]) -> list[Path]:
+    """Write ``metrics.json``, ``report.md`` and ``report.html`` into ``folder``."""
+    folder = Path(folder)
+    blocks = render_blocks(metrics)
+    paths = [folder / "metrics.json", folder / "report.md", folder / "report.html"]
+    atomic_write_text(paths[0], json.dumps(metrics, indent=2) + "\n")
+    atomic_write_text(paths[1], _markdown(blocks))
+    atomic_write_text(paths[2], _html(blocks, blocks[0].text))
+    return paths
