@@ -392,6 +392,10 @@ def plot_closed_loop(
         n + 1, 1, figsize=(7.5, 2.0 * (n + 1)), sharex=True, layout="constrained"
     )
     t_before, t_after = study.before.times, study.after.times
+    # Axis limits follow the runs that stayed bounded, so one blow-up does not flatten the rest.
+    calm = ~(study.before.diverged | study.after.diverged)[:shown]
+    if not calm.any():
+        calm = np.ones(shown, dtype=bool)
     for j in range(n):
         ax = axes[j]
         ax.axhspan(
@@ -426,7 +430,7 @@ def plot_closed_loop(
             settle = study.convergence_after[i]
             if np.isfinite(settle) and settle > 0:
                 ax.axvline(settle, color=colors(i % 10), ls=":", lw=0.8)
-        limits = _limits(study.after.x[:shown, :, j], study.before.x[:shown, :, j])
+        limits = _limits(study.after.x[calm, :, j], study.before.x[calm, :, j])
         if limits is not None:
             ax.set_ylim(*limits)
         ax.set_ylabel(_axis_label(state_names[j], units[j]))
@@ -435,7 +439,7 @@ def plot_closed_loop(
     for i in range(shown):
         ax_u.plot(t_before, study.before.u[i], ls="--", color="0.55", lw=1.0)
         ax_u.plot(t_after, study.after.u[i], color=colors(i % 10), lw=1.4)
-    limits = _limits(study.after.u[:shown], study.before.u[:shown])
+    limits = _limits(study.after.u[calm], study.before.u[calm])
     if limits is not None:
         ax_u.set_ylim(*limits)
     ax_u.set_ylabel("u")

@@ -237,23 +237,26 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 f"within {fmt(cl['radius'])} (max norm) of x_eq.",
             )
         )
-        if "error" in cl:
-            b.append(_Block("p", f"The closed loop diverged: {cl['error']}"))
-        else:
-            if "closed_loop" in figures:
-                b.append(_Block("image", figures["closed_loop"]))
-            rows = tuple(
-                (str(i + 1), ", ".join(fmt(v) for v in x0), fmt(t0), fmt(t1))
-                for i, (x0, t0, t1) in enumerate(
-                    zip(
-                        cl["initial_states"],
-                        cl["convergence_time_v0_s"],
-                        cl["convergence_time_K_s"],
-                        strict=True,
-                    )
-                )
-            )
-            b.append(_Block("table", header=("run", "x(0)", "v = 0 (s)", "with K (s)"), rows=rows))
+        if "closed_loop" in figures:
+            b.append(_Block("image", figures["closed_loop"]))
+
+        def settle(t: float | None, diverged: bool) -> str:
+            return "diverged" if diverged else fmt(t)
+
+        runs = zip(
+            cl["initial_states"],
+            cl["convergence_time_v0_s"],
+            cl["convergence_time_K_s"],
+            cl["diverged_v0"],
+            cl["diverged_K"],
+            strict=True,
+        )
+        rows = tuple(
+            (str(i + 1), ", ".join(fmt(v) for v in x0), settle(t0, d0), settle(t1, d1))
+            for i, (x0, t0, t1, d0, d1) in enumerate(runs)
+        )
+        header = ("run", "x(0)", "v = 0: settled at (s)", "with K: settled at (s)")
+        b.append(_Block("table", header=header, rows=rows))
     return b
 
 
