@@ -85,6 +85,20 @@ def _stats_json(stats: ErrorStats) -> dict[str, Any]:
     }
 
 
+def _ratio(a: dict[str, Any], b: dict[str, Any]) -> list[list[float | None]]:
+    """Element-wise ratio of two mean-error tables (None where the second is 0)."""
+    num, den = np.asarray(a["mean_abs_error"]), np.asarray(b["mean_abs_error"])
+    return [
+        [float(x / y) if y > 0 else None for x, y in zip(rn, rd, strict=True)]
+        for rn, rd in zip(num, den, strict=True)
+    ]
+
+
+def _compare(first: str, a: dict[str, Any], second: str, b: dict[str, Any]) -> dict[str, Any]:
+    """Two error tables and their ratio, as metrics.json stores every comparison."""
+    return {first: a, second: b, f"ratio_{first}_to_{second}": _ratio(a, b)}
+
+
 def _eigenvalues(model: FLNet) -> list[list[float]]:
     eig = np.linalg.eigvals(model.state_space().A)
     eig = eig[np.argsort(-np.abs(eig))]
@@ -266,8 +280,8 @@ def reproduce(
     box = single_step_on_box(main_model, system, u_max=u_max, seed=1)
     box_err = np.abs(box[2] - box[3])
     rep.metrics["long_horizon"] = {
-        "learned": _stats_json(ev.learned),
-        "analytic": {**_stats_json(ev.analytic.stats), "model": "uncertain"},
+        **_compare("learned", _stats_json(ev.learned), "analytic", _stats_json(ev.analytic.stats)),
+        "analytic_model": "uncertain",
     }
     rep.metrics["single_step"] = {
         "test_trajectories": {
@@ -371,8 +385,8 @@ def _noise_study(rep: _Reproduction, horizons: list[float]) -> dict[str, Any]:
         result = rep.train(f"noise-{kind}", train.dataset, rep.config(rep.budget.study_minutes))
         cmp = compare_under_noise(result.model, rep.system, test, horizons)
         out[kind] = {
-            "learned": _stats_json(cmp.learned),
-            "analytic": {**_stats_json(cmp.analytic), "model": "exact"},
+            **_compare("learned", _stats_json(cmp.learned), "analytic", _stats_json(cmp.analytic)),
+            "analytic_model": "exact",
             "training_seconds": result.seconds,
         }
         rep.figure(
@@ -405,24 +419,25 @@ def _l4_study(
     with_l4 = rep.train(
         "l4-with", train, base.replace(loss=dataclasses.replace(base.loss, a4=L4_WEIGHT))
     )
-    ev = evaluate_model(with_l4.model, test, None, horizons)
+    ev_with = evaluate_model(with_l4.model, test, None, horizons)
+    ev_without = evaluate_model(without.model, test, None, horizons)
     rep.figure(
         "l4",
         plot_error_curves(
-            {"learned": ev.learned_curve},
+            {"with L4": ev_with.learned_curve, "without L4": ev_without.learned_curve},
             list(rep.system.state_names),
             rep.out / "figures" / "l4",
             list(rep.system.state_units),
-            title=f"{rep.system.name.upper()}: trained with L4 (a4 = {L4_WEIGHT})",
+            title=f"{rep.system.name.upper()}: learned model trained with L4 (a4 = {L4_WEIGHT})"
+            " and without, same data, seed and budget",
         ),
     )
+    cmp = _compare("with", _stats_json(ev_with.learned), "without", _stats_json(ev_without.learned))
     return {
         "a4": L4_WEIGHT,
-        "without": {
-            "eigenvalues_A": _eigenvalues(without.model),
-            "learned": _evaluate(without.model, test, horizons),
-        },
-        "with": {"eigenvalues_A": _eigenvalues(with_l4.model), "learned": _stats_json(ev.learned)},
+        "eigenvalues_A_with": _eigenvalues(with_l4.model),
+        "eigenvalues_A_without": _eigenvalues(without.model),
+        **cmp,
     }
 
 
@@ -437,8 +452,12 @@ def _two_stage_study(
     joint = rep.reference(train)
     staged = rep.train("two-stage", train, rep.config(minutes, strategy="two-stage"), zero)
     return {
-        "joint": _evaluate(joint.model, test, horizons),
-        "two_stage": _evaluate(staged.model, test, horizons),
+        **_compare(
+            "two_stage",
+            _evaluate(staged.model, test, horizons),
+            "joint",
+            _evaluate(joint.model, test, horizons),
+        ),
         "zero_input_trajectories": zero.num_trajectories,
     }
 

@@ -34,13 +34,15 @@ class _Block:
 
 
 def _error_table(
-    metrics: dict[str, Any], columns: dict[str, dict[str, Any]], ratio: bool = True
+    metrics: dict[str, Any],
+    columns: dict[str, dict[str, Any]],
+    ratio: list[list[float | None]] | None = None,
 ) -> _Block:
-    """Per state and horizon, mean |error| of each method (and first/second ratio)."""
+    """Per state and horizon, mean |error| of each method, and the stored first/second ratio."""
     names, horizons = metrics["state_names"], metrics["horizons"]
     labels = list(columns)
     header = ["t (s)", "state", *[f"{k} mean \\|error\\|" for k in labels]]
-    show_ratio = ratio and len(labels) == 2
+    show_ratio = ratio is not None
     if show_ratio:
         header.append(f"{labels[0]} / {labels[1]}")
     rows = []
@@ -49,7 +51,8 @@ def _error_table(
             vals = [columns[k]["mean_abs_error"][h_i][s_i] for k in labels]
             row = [fmt(h), name, *[fmt(v) for v in vals]]
             if show_ratio:
-                row.append(fmt(vals[0] / vals[1]) if vals[1] > 0 else "-")
+                value = ratio[h_i][s_i]
+                row.append("-" if value is None else fmt(value))
             rows.append(tuple(row))
     return _Block("table", header=tuple(header), rows=tuple(rows))
 
@@ -128,7 +131,13 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
     )
     if "long_horizon" in figures:
         b.append(_Block("image", figures["long_horizon"]))
-    b.append(_error_table(metrics, {"learned": lh["learned"], "analytic": lh["analytic"]}))
+    b.append(
+        _error_table(
+            metrics,
+            {"learned": lh["learned"], "analytic": lh["analytic"]},
+            lh["ratio_learned_to_analytic"],
+        )
+    )
 
     ss = metrics["single_step"]
     b.append(_Block("h2", "Single-step error"))
@@ -178,7 +187,9 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                     b.append(_Block("image", figures[f"noise_{kind}"]))
                 b.append(
                     _error_table(
-                        metrics, {"learned": nz[kind]["learned"], "analytic": nz[kind]["analytic"]}
+                        metrics,
+                        {"learned": nz[kind]["learned"], "analytic": nz[kind]["analytic"]},
+                        nz[kind]["ratio_learned_to_analytic"],
                     )
                 )
 
@@ -197,8 +208,8 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 "table",
                 header=("training", "eigenvalues of A"),
                 rows=(
-                    ("without L4", _eigen_text(l4["without"]["eigenvalues_A"])),
-                    ("with L4", _eigen_text(l4["with"]["eigenvalues_A"])),
+                    ("without L4", _eigen_text(l4["eigenvalues_A_without"])),
+                    ("with L4", _eigen_text(l4["eigenvalues_A_with"])),
                 ),
             )
         )
@@ -206,7 +217,9 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             b.append(_Block("image", figures["l4"]))
         b.append(
             _error_table(
-                metrics, {"with L4": l4["with"]["learned"], "without L4": l4["without"]["learned"]}
+                metrics,
+                {"with L4": l4["with"], "without L4": l4["without"]},
+                l4["ratio_with_to_without"],
             )
         )
 
@@ -221,7 +234,13 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 "gamma and learns beta on the multi-sine data. Same budget as joint.",
             )
         )
-        b.append(_error_table(metrics, {"two-stage": ts["two_stage"], "joint": ts["joint"]}))
+        b.append(
+            _error_table(
+                metrics,
+                {"two-stage": ts["two_stage"], "joint": ts["joint"]},
+                ts["ratio_two_stage_to_joint"],
+            )
+        )
 
     if "closed_loop" in metrics:
         cl = metrics["closed_loop"]

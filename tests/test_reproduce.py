@@ -1,0 +1,99 @@
+"""flinn reproduce end to end on a tiny budget: every study returns well-formed results and
+the report shows exactly the numbers of metrics.json."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flinn.evaluation.report import fmt
+from flinn.reproduce import Budget, reproduce
+
+TINY = Budget(
+    "tiny",
+    {"c1": 0.04},
+    0.02,
+    "TINY test budget",
+    test_trajectories=3,
+    train_trajectories=4,
+    duration=0.3,
+)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    return reproduce("c1", TINY, out, log=lambda _: None)
+
+
+def _numbers(obj: object) -> list[float]:
+    if isinstance(obj, bool) or obj is None:
+        return []
+    if isinstance(obj, (int, float)):
+        return [float(obj)]
+    if isinstance(obj, dict):
+        return [v for value in obj.values() for v in _numbers(value)]
+    if isinstance(obj, list):
+        return [v for value in obj for v in _numbers(value)]
+    return []
+
+
+def test_every_study_is_well_formed(report: Path) -> None:
+    m = json.loads((report / "metrics.json").read_text())
+    h, n = len(m["horizons"]), len(m["state_names"])
+    assert m["horizons"] == [0.1]  # the only default horizon within 0.3 s
+    tables = [
+        m["long_horizon"]["learned"],
+        m["long_horizon"]["analytic"],
+        m["noise"]["measurement"]["learned"],
+        m["noise"]["process"]["analytic"],
+        m["l4"]["with"],
+        m["l4"]["without"],
+        m["two_stage"]["joint"],
+        m["two_stage"]["two_stage"],
+    ]
+    for table in tables:
+        mean = np.array(table["mean_abs_error"])
+        assert mean.shape == (h, n) and np.all(np.isfinite(mean)) and np.all(mean >= 0)
+    assert len(m["training"]["eigenvalues_A"]) == n
+    assert len(m["l4"]["eigenvalues_A_with"]) == n
+    cl = m["closed_loop"]
+    assert len(cl["convergence_time_v0_s"]) == len(cl["initial_states"]) == 6
+    for key, png in m["figures"].items():
+        assert (report / png).stat().st_size > 10_000, key
+    assert m["training"]["initial_validation_error"] > 0
+
+
+def test_report_lists_exactly_the_numbers_of_metrics_json(report: Path) -> None:
+    m = json.loads((report / "metrics.json").read_text())
+    text = (report / "report.md").read_text()
+    assert "TINY test budget" in text
+    # every entry of every error table is in the report, formatted by fmt
+    for section in (m["long_horizon"], m["noise"]["measurement"], m["noise"]["process"]):
+        for method in ("learned", "analytic"):
+            for row in section[method]["mean_abs_error"]:
+                for value in row:
+                    assert f"| {fmt(value)} |" in text
+    # and every number in the report's tables comes from metrics.json
+    known = {fmt(v) for v in _numbers(m)}
+    table_cells = [
+        c.strip()
+        for line in text.splitlines()
+        if line.startswith("| ")
+        for c in line.strip("|").split("|")
+    ]
+    for cell in table_cells:
+        for token in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", cell):
+            if (
+                cell.startswith(("x", "t (s)"))
+                or "/" in cell
+                or token in {"1", "2", "3", "4", "5", "6"}
+            ):
+                continue  # state names, headers, paths, row numbers
+            assert token in known or fmt(float(token)) in known, (cell, token)
+    html = (report / "report.html").read_text()
+    assert html.count("<img") == len(m["figures"])
