@@ -2,6 +2,10 @@
 
 __version__ = "0.1.0"
 
+from .api import fit, load, load_run  # noqa: E402
+from .data import Dataset  # noqa: E402
+from .errors import CheckpointError, DataError, FlinnError, TrainingDiverged  # noqa: E402
+from .models import FLNet, ModelConfig  # noqa: E402
 from .systems import (  # noqa: E402
     C1,
     C2,
@@ -11,14 +15,26 @@ from .systems import (  # noqa: E402
     get_system,
     register_system,
 )
+from .training import TrainConfig  # noqa: E402
 
 __all__ = [
     "C1",
     "C2",
     "C3",
+    "CheckpointError",
     "ControlAffineSystem",
+    "DataError",
+    "Dataset",
+    "FLNet",
+    "FlinnError",
     "FunctionSystem",
+    "ModelConfig",
+    "TrainConfig",
+    "TrainingDiverged",
     "__version__",
+    "fit",
     "get_system",
+    "load",
+    "load_run",
     "register_system",
 ]

@@ -8,7 +8,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import control
 import torch
 from torch import Tensor, nn
 
@@ -20,6 +19,9 @@ from .normalization import Normalizer
 
 if TYPE_CHECKING:
     from ..control import LinearizingController
+
+if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
+    import control
 
 __all__ = ["FLNet", "ModelConfig", "Rollout"]
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 import scipy.linalg
 import torch
 from torch import Tensor, nn
+
+if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
+    import control
 
 __all__ = ["DiscreteLinearModel", "InvertibleLinear", "brunovsky_zoh"]
 
@@ -245,4 +248,6 @@ class DiscreteLinearModel(nn.Module):
         """``control.StateSpace(A, B, I, 0, dt)`` in float64 (output = the full state z)."""
         with torch.no_grad():
             a, b = (t.detach().cpu().double().numpy() for t in self.matrices())
+        import control
+
         return control.StateSpace(a, b, np.eye(self.n), np.zeros((self.n, 1)), self.dt)
