@@ -47,6 +47,18 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_results(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--horizons",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        metavar="SECONDS",
+        help="default: 0.1 0.5 1 2 (those within the data)",
+    )
+    p.add_argument("--json", help="write the results as JSON to this file")
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flinn",
@@ -91,15 +103,7 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="use the exact model instead of the paper's uncertain one",
     )
-    p.add_argument(
-        "--horizons",
-        type=_positive_float,
-        nargs="+",
-        default=None,
-        metavar="SECONDS",
-        help="default: 0.1 0.5 1 2 (those within the data)",
-    )
-    p.add_argument("--json", help="write the results as JSON to this file")
+    _add_results(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_baseline)
 
@@ -134,15 +138,7 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="baseline with the exact model instead of the paper's uncertain one",
     )
-    p.add_argument(
-        "--horizons",
-        type=_positive_float,
-        nargs="+",
-        default=None,
-        metavar="SECONDS",
-        help="default: 0.1 0.5 1 2 (those within the data)",
-    )
-    p.add_argument("--json", help="write the results as JSON to this file")
+    _add_results(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_evaluate)
 
@@ -215,15 +211,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_horizons(dataset, horizons):  # noqa: ANN001, ANN202
-    from .evaluation import DEFAULT_HORIZONS
-
-    if horizons is not None:
-        return list(horizons)
-    length = (dataset.x.shape[1] - 1) * dataset.dt
-    return [h for h in DEFAULT_HORIZONS if h <= length + 1e-9] or [length]
-
-
 def run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
     """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
     from tqdm import tqdm
@@ -263,10 +250,11 @@ def baseline_json(dataset, system, evaluation) -> dict:  # noqa: ANN001
 def _cmd_baseline(args: argparse.Namespace) -> int:
     from .data import Dataset
     from .evaluation import format_error_table
+    from .evaluation.evaluate import horizons_within
 
     dataset = Dataset.load(args.data)
     system = _load_system(args.system, dataset.system)
-    horizons = _default_horizons(dataset, args.horizons)
+    horizons = horizons_within(dataset, args.horizons)
     evaluation = run_baseline(dataset, system, args.exact, horizons)
     label = "exact model" if args.exact else "paper's uncertain model"
     print(

@@ -89,8 +89,12 @@ def plot_error_curves(
             ax = axes[j, 0]
             mean, std = curve.mean[first:, j], curve.std[first:, j]
             ax.plot(t, mean, color=color, label=f"{label} (mean)")
-            low = np.maximum(mean - std, mean * 1e-3) if log_scale else mean - std
-            ax.fill_between(t, low, mean + std, color=color, alpha=0.2, lw=0)
+            # A log axis cannot show mean - std <= 0: the band's floor is then mean / 10.
+            low = np.maximum(mean - std, mean / 10) if log_scale else mean - std
+            band = "±1 std" + (", floor mean/10" if log_scale else "")
+            ax.fill_between(
+                t, low, mean + std, color=color, alpha=0.2, lw=0, label=f"{label} ({band})"
+            )
     for j, name in enumerate(state_names):
         ax = axes[j, 0]
         ax.set_ylabel(f"|error {_axis_label(name, units[j])}|")

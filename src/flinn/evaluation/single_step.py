@@ -5,12 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from ..models import FLNet
-from ..signals import ConstantInput
-from ..simulate import rk4
 from ..systems import ControlAffineSystem
+from .prediction import one_step_truth, predict_one_step
 
 __all__ = ["SingleStepSlice", "single_step_slice"]
 
@@ -59,15 +57,10 @@ def single_step_slice(
     x0[:, :, varied_state] = varied[None, :]
     rng = np.random.default_rng(seed)
     u0 = rng.uniform(-u_max, u_max, size=(fixed_count, points))
-    flat_x = torch.as_tensor(x0.reshape(-1, system.n))
-    flat_u = u0.reshape(-1)
-    truth = rk4(system, flat_x, ConstantInput(len(flat_u), flat_u), model.dt, 1, substeps)[:, 1]
-    ref = next(model.parameters())
-    with torch.no_grad():
-        xw = torch.stack([flat_x, flat_x], dim=1).to(ref)
-        uw = torch.as_tensor(np.stack([flat_u, flat_u], axis=1)).to(ref)
-        pred = model.predict(xw, uw)[:, 0].double().cpu()
-    errors = torch.linalg.vector_norm(pred - truth, dim=1).numpy().reshape(fixed_count, points)
+    flat_x, flat_u = x0.reshape(-1, system.n), u0.reshape(-1)
+    truth = one_step_truth(system, flat_x, flat_u, model.dt, substeps)
+    pred = predict_one_step(model, flat_x, flat_u)
+    errors = np.linalg.norm(pred - truth, axis=1).reshape(fixed_count, points)
     return SingleStepSlice(
         fixed_state=fixed_state,
         varied_state=varied_state,
