@@ -37,7 +37,8 @@ class TrainConfig:
         validation_fraction: share of trajectories held out for validation.
         validation_horizon: seconds of each validation trajectory predicted open loop
             (None: the whole trajectory).
-        max_minutes: wall-clock budget; training stops cleanly when it is spent.
+        max_minutes: training-time budget in minutes (summed over resumed sessions); training
+            stops cleanly after the epoch that spends it.
         seed: seeds the split, the initial weights and the window sampling.
         strategy: "joint" or "two-stage" (Remark 3; sets ``model.input_form`` to
             "gamma-beta").

@@ -223,9 +223,10 @@ def fit(
             )
         model.load_state_dict(ckpt.model.state_dict())
         start_epoch = int(info["epoch"]) + 1
-        stage = _stage_of(config, start_epoch)
+        # Continue in the checkpoint's stage: the loop switches stages exactly as it would have.
+        stage = str(info.get("stage", _stage_of(config, int(info["epoch"]))))
         optimizer, scheduler = _make_optimizer(model, stage, config.learning_rate, config)
-        if info.get("stage") == stage and ckpt.optimizer_state is not None:
+        if ckpt.optimizer_state is not None:
             optimizer.load_state_dict(ckpt.optimizer_state)
             scheduler.load_state_dict(info["scheduler"])
         rng.bit_generator.state = info["rng_state"]
@@ -264,7 +265,6 @@ def fit(
             file=sys.stderr,
             dynamic_ncols=True,
         )
-    session_start = time.perf_counter()
     epoch = start_epoch
     try:
         for epoch in range(start_epoch, config.epochs):
@@ -341,8 +341,9 @@ def fit(
             if bad_epochs >= config.early_stop_patience and stage != "stage1":
                 stopped = "early-stop"
                 break
-            elapsed_min = (time.perf_counter() - session_start) / 60.0
-            if config.max_minutes is not None and elapsed_min >= config.max_minutes:
+            # The budget counts training time over all sessions, so a resumed run stops
+            # where the uninterrupted one would have.
+            if config.max_minutes is not None and seconds / 60.0 >= config.max_minutes:
                 stopped = "time-budget"
                 break
     except KeyboardInterrupt:
