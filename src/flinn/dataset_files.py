@@ -1,0 +1,352 @@
+"""Dataset files: the .npz and .csv layouts, read into and written from plain arrays."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import DataError
+
+__all__ = [
+    "CSV_DT_RTOL",
+    "FORMAT",
+    "VERSION",
+    "FileContents",
+    "dataset_suffix",
+    "read_csv",
+    "read_npz",
+    "write_csv",
+    "write_npz",
+]
+
+FORMAT = "flinn.dataset"
+VERSION = 1
+#: Relative tolerance on the time steps of a CSV's ``t`` column.
+CSV_DT_RTOL = 1e-6
+_CSV_RESERVED = ("trajectory", "t", "u")
+
+PathLike = str | os.PathLike
+
+
+@dataclass(frozen=True)
+class FileContents:
+    """What a dataset file holds, not yet validated (``Dataset`` checks it).
+
+    ``x`` and ``u`` are dense arrays (N, K+1, n) and (N, K+1), or lists of N arrays
+    (K_i+1, n) and (K_i+1,). ``dt`` is seconds as stored (a CSV's is its ``t`` step).
+    ``system``, ``state_names`` and ``metadata`` are None where the file has none.
+    """
+
+    x: np.ndarray | list[np.ndarray]
+    u: np.ndarray | list[np.ndarray]
+    dt: Any
+    system: Any = None
+    state_names: Any = None
+    metadata: Any = None
+
+
+def dataset_suffix(path: PathLike) -> str:
+    """``".npz"`` or ``".csv"`` (lower case), from ``path``'s name; DataError for any other."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in (".npz", ".csv"):
+        raise DataError(
+            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz or .csv"
+        )
+    return suffix
+
+
+def _write_file(path: Path, mode: str, write: Callable[[IO[Any]], None]) -> None:
+    # A file object, not a name: np.savez would append ".npz" to the temporary name.
+    with open(path, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
+        write(f)
+
+
+# ----- .npz ---------------------------------------------------------------------------------
+
+
+def write_npz(
+    path: PathLike,
+    x: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    *,
+    lengths: np.ndarray | None,
+    system: str | None,
+    state_names: Sequence[str],
+    metadata: dict[str, Any],
+) -> None:
+    """Write an .npz atomically: ``x``, ``u`` (``lengths`` None), or stacked samples.
+
+    Dense: ``x`` (N, K+1, n), ``u`` (N, K+1). Ragged: ``x`` (sum K_i+1, n), ``u``
+    (sum K_i+1,) and ``lengths`` (N,) int64. Plus ``dt`` (float64 scalar) and ``metadata``,
+    a JSON header string holding the format, version, system, state names and metadata.
+    """
+    header = {
+        "format": FORMAT,
+        "version": VERSION,
+        "system": system,
+        "state_names": list(state_names),
+        "metadata": metadata,
+    }
+    arrays = {"x": x, "u": u} if lengths is None else {"x": x, "u": u, "lengths": lengths}
+    arrays["dt"] = np.array(dt, dtype=np.float64)
+    arrays["metadata"] = np.array(json.dumps(header))
+    atomic_write(path, lambda tmp: _write_file(tmp, "wb", lambda f: np.savez(f, **arrays)))
+
+
+def read_npz(path: PathLike) -> FileContents:
+    """Read a file written by :func:`write_npz`, or a plain .npz with x, u, dt."""
+    arrays = _npz_members(path)
+    missing = [key for key in ("x", "u", "dt") if key not in arrays]
+    if missing:
+        raise DataError(
+            f"{path}: not a flinn dataset: missing array(s) {', '.join(missing)} "
+            f"(found: {', '.join(sorted(arrays)) or 'none'}; need x, u, dt)"
+        )
+    header = _parse_header(path, arrays.get("metadata"))
+    x, u, dt = arrays["x"], arrays["u"], arrays["dt"]
+    try:
+        if dt.size != 1:
+            raise DataError(f"dt must be a scalar, got shape {dt.shape}")
+        if "lengths" in arrays:
+            x, u = _unflatten(x, u, arrays["lengths"])
+    except DataError as error:
+        raise DataError(f"{path}: {error}") from None
+    return FileContents(
+        x,
+        u,
+        dt=dt.reshape(()).item(),
+        system=header.get("system"),
+        state_names=header.get("state_names"),
+        metadata=header.get("metadata"),
+    )
+
+
+def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
+    """Every array of an .npz, refusing pickled objects; DataError for anything unreadable."""
+    try:
+        # Our own file object: np.load leaks its handle when a corrupt archive fails to open.
+        with open(path, "rb") as f:
+            archive = np.load(f, allow_pickle=False)
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise DataError(f"{path}: holds a single .npy array, not an .npz dataset")
+            with archive:
+                return {key: _read_member(path, archive, key) for key in archive.files}
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except DataError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+        raise DataError(f"{path}: not a readable .npz archive ({error})") from None
+
+
+def _read_member(path: PathLike, archive: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
+    try:
+        array = archive[key]
+    except ValueError as error:
+        if "pickle" in str(error):
+            raise DataError(
+                f"{path}: array {key!r} holds pickled Python objects, which flinn refuses "
+                "to load (unpickling can run code)"
+            ) from None
+        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
+        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
+    if not isinstance(array, np.ndarray):  # NpzFile hands back raw bytes for non-.npy members
+        raise DataError(f"{path}: array {key!r} is unreadable (not a .npy member)")
+    return array
+
+
+def _parse_header(path: PathLike, array: np.ndarray | None) -> dict[str, Any]:
+    if array is None:  # a plain x/u/dt archive from another tool
+        return {}
+    if array.dtype.kind != "U" or array.size != 1:
+        raise DataError(f"{path}: metadata must be a JSON string, got {array.dtype} {array.shape}")
+    try:
+        header = json.loads(array.reshape(()).item())
+    except json.JSONDecodeError as error:
+        raise DataError(f"{path}: metadata is not valid JSON ({error})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise DataError(f"{path}: metadata is not a {FORMAT} header")
+    if header.get("version") != VERSION:
+        raise DataError(
+            f"{path}: dataset format version {header.get('version')!r} is not supported "
+            f"(this flinn reads version {VERSION})"
+        )
+    return header
+
+
+def _unflatten(
+    x: np.ndarray, u: np.ndarray, lengths: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Split the stacked arrays of a ragged .npz back into trajectories."""
+    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
+        raise DataError(f"lengths must be non-negative integers of shape (N,), got {lengths}")
+    total = int(lengths.sum())
+    if x.ndim != 2 or u.ndim != 1 or len(x) != total or len(u) != total:
+        raise DataError(
+            f"a ragged dataset needs x of shape ({total}, n) and u of shape ({total},) "
+            f"(the sum of lengths), got {x.shape} and {u.shape}"
+        )
+    cuts = np.cumsum(lengths)[:-1]
+    return np.split(x, cuts), np.split(u, cuts)
+
+
+# ----- .csv ---------------------------------------------------------------------------------
+
+
+def write_csv(
+    path: PathLike,
+    state_names: Sequence[str],
+    trajectories: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+) -> None:
+    """Write columns ``trajectory,t,<state names>,u`` atomically, one row per sample.
+
+    ``trajectories`` yields, per trajectory, times (K+1,) s, states (K+1, n) and inputs
+    (K+1,); floats are written exactly.
+    """
+    for name in state_names:
+        if name in _CSV_RESERVED or name != name.strip():
+            raise DataError(
+                f"state name {name!r} cannot be a CSV column: it is reserved "
+                f"({', '.join(_CSV_RESERVED)}) or has surrounding whitespace"
+            )
+
+    def write_rows(f: IO[str]) -> None:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(["trajectory", "t", *state_names, "u"])
+        for i, (times, x, u) in enumerate(trajectories):
+            # repr of a Python float is the shortest string that reads back exactly.
+            block = np.column_stack([times, x, u]).tolist()
+            writer.writerows([i, *map(repr, row)] for row in block)
+
+    atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
+
+
+def read_csv(path: PathLike) -> FileContents:
+    """Read columns ``trajectory,t,<states>,u`` (header required): one list entry per label.
+
+    ``dt`` is the common step of ``t`` (see :data:`CSV_DT_RTOL`); the state names are the
+    columns between ``t`` and ``u``. Error messages name ``Path(path)``.
+    """
+    try:
+        return _parse_csv(Path(path))
+    except OSError as error:
+        raise DataError(f"{path}: cannot read: {error.strerror or error}") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: not a UTF-8 text file") from None
+    except csv.Error as error:
+        raise DataError(f"{path}: not a readable CSV file ({error})") from None
+
+
+def _parse_csv(path: Path) -> FileContents:
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        rows = [(line, row) for line, row in enumerate(csv.reader(f), start=1) if row]
+    if not rows:
+        raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
+    header = [cell.strip() for cell in rows[0][1]]
+    for column in _CSV_RESERVED:
+        if header.count(column) != 1:
+            problem = "missing" if column not in header else "repeated"
+            raise DataError(
+                f"{path}: column {column!r} is {problem} in the header {','.join(header)!r}; "
+                "expected trajectory,t,<states>,u"
+            )
+    label_col, t_col, u_col = (header.index(c) for c in _CSV_RESERVED)
+    if u_col <= t_col + 1:
+        raise DataError(f"{path}: no state columns between 't' and 'u' in the header")
+    numeric = list(range(t_col, u_col + 1))  # t, states..., u
+    if len(rows) == 1:
+        raise DataError(f"{path}: has a header but no data rows")
+
+    labels: list[str] = []
+    values = np.empty((len(rows) - 1, len(numeric)))
+    for r, (line, row) in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise DataError(
+                f"{path}: line {line} has {len(row)} fields but the header has {len(header)}"
+            )
+        labels.append(row[label_col].strip())
+        try:
+            values[r] = [float(row[col]) for col in numeric]
+        except ValueError:
+            col = next(col for col in numeric if not _is_float(row[col]))
+            raise DataError(
+                f"{path}: line {line}, column {header[col]!r}: {row[col]!r} is not a number"
+            ) from None
+    bad = np.argwhere(~np.isfinite(values))
+    if bad.size:
+        r, c = bad[0]
+        raise DataError(
+            f"{path}: line {rows[r + 1][0]}, column {header[numeric[c]]!r}: "
+            f"{values[r, c]} is not finite"
+        )
+
+    lines = [line for line, _ in rows[1:]]
+    starts = [0] + [r for r in range(1, len(labels)) if labels[r] != labels[r - 1]]
+    bounds = list(zip(starts, starts[1:] + [len(labels)], strict=True))
+    seen: set[str] = set()
+    for start, stop in bounds:
+        label = labels[start]
+        if label in seen:
+            raise DataError(
+                f"{path}: rows of trajectory {label!r} are not contiguous (again at line "
+                f"{lines[start]})"
+            )
+        seen.add(label)
+        if stop - start < 2:
+            raise DataError(
+                f"{path}: trajectory {label!r} has 1 sample (line {lines[start]}); "
+                "at least 2 are needed"
+            )
+    return FileContents(
+        [values[a:b, 1:-1] for a, b in bounds],
+        [values[a:b, -1] for a, b in bounds],
+        dt=_infer_dt(path, values[:, 0], bounds, labels, lines),
+        state_names=header[t_col + 1 : u_col],
+    )
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _infer_dt(
+    path: Path, t: np.ndarray, bounds: list[tuple[int, int]], labels: list[str], lines: list[int]
+) -> float:
+    """The common time step of every trajectory's t column (relative tolerance 1e-6)."""
+    a, b = bounds[0]
+    if t[a] == 0.0:
+        # A grid k * dt written from float64 has t[1] == dt exactly: keep round trips exact.
+        step = float(t[a + 1])
+    else:
+        spans = sum(t[b - 1] - t[a] for a, b in bounds)
+        step = float(spans / sum(b - a - 1 for a, b in bounds))
+    for a, b in bounds:
+        steps = np.diff(t[a:b])
+        bad = np.flatnonzero(~(np.abs(steps - step) <= CSV_DT_RTOL * abs(step)))
+        if bad.size:
+            r = a + int(bad[0]) + 1
+            kind = "is not increasing" if steps[bad[0]] <= 0 else "is not evenly spaced"
+            raise DataError(
+                f"{path}: t {kind}: step {steps[bad[0]]:g} s at line {lines[r]} (trajectory "
+                f"{labels[r]!r}) differs from the sampling period {step:g} s by more than "
+                f"{CSV_DT_RTOL:g} relative"
+            )
+    if not step > 0:
+        raise DataError(f"{path}: t is not increasing (step {step:g} s)")
+    return step
