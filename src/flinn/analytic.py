@@ -206,8 +206,11 @@ class AnalyticLinearization:
         values, grads, _ = _lie_chain(self.model, x, self.n - 1, self.output, gradients=self.n)
         return torch.stack(values, dim=1), torch.stack(grads, dim=1)
 
-    def phi_inverse(self, z: Tensor, x_guess: Tensor) -> Tensor:
+    def phi_inverse(self, z: Tensor, x_guess: Tensor, strict: bool = True) -> Tensor:
         """States ``x`` (batch, n) with ``phi(x) = z``, by damped Newton from ``x_guess``.
+
+        ``strict=False`` returns the last iterate where Newton did not converge instead of
+        raising (see :meth:`phi_inverse_residual` to know where).
 
         Batched: every row has its own Newton iteration, damped by halving the step until
         either the natural monotonicity test holds (Deuflhard: the simplified Newton
@@ -219,6 +222,20 @@ class AnalyticLinearization:
         the largest scaled residual ``|phi(x) - z| / (1 + |z|)`` when some point does not
         get below ``newton_tol`` within ``newton_max_iter`` iterations.
         """
+        x, res = self.phi_inverse_residual(z, x_guess)
+        failed = ~(res <= self.newton_tol)
+        if strict and bool(failed.any()):
+            count = int(failed.sum())
+            worst = float(res[failed].nan_to_num(nan=math.inf).max())
+            raise FlinnError(
+                f"phi_inverse did not converge at {count} of {z.shape[0]} points: max scaled "
+                f"residual |phi(x) - z| / (1 + |z|) = {worst:.3g} > newton_tol = "
+                f"{self.newton_tol:.3g} within {self.newton_max_iter} Newton iterations"
+            )
+        return x
+
+    def phi_inverse_residual(self, z: Tensor, x_guess: Tensor) -> tuple[Tensor, Tensor]:
+        """Newton's iterate (batch, n) and its scaled residual (batch,), without a verdict."""
         z = _as_states(z, self.n, "z")
         x = _as_states(x_guess, self.n, "x_guess").clone()
         if x.shape != z.shape:
@@ -263,16 +280,7 @@ class AnalyticLinearization:
             x[rows], res[rows] = x_new, res_new
             # Rows whose damping found no acceptable step stop too; the check below decides.
             active[rows] = accepted & ~(res_new <= stop)
-        failed = ~(res <= self.newton_tol)
-        if bool(failed.any()):
-            count = int(failed.sum())
-            worst = float(res[failed].nan_to_num(nan=math.inf).max())
-            raise FlinnError(
-                f"phi_inverse did not converge at {count} of {z.shape[0]} points: max scaled "
-                f"residual |phi(x) - z| / (1 + |z|) = {worst:.3g} > newton_tol = "
-                f"{self.newton_tol:.3g} within {self.newton_max_iter} Newton iterations"
-            )
-        return x
+        return x, res
 
     # -- input transformation ----------------------------------------------------------------
 
@@ -361,6 +369,8 @@ class BaselinePrediction:
         x_hat: states predicted through the linearization, ``phi^{-1}(z)``, (N, K, n).
         z: the Brunovsky chain's states, (N, K, n).
         method: the integrator that ran, "adaptive" or "rk4".
+        unconverged: samples where Newton did not reach ``newton_tol`` (x_hat there is the
+            last iterate); max_residual: the largest scaled residual among them.
     """
 
     times: np.ndarray
@@ -368,6 +378,8 @@ class BaselinePrediction:
     x_hat: np.ndarray
     z: np.ndarray
     method: str = ""
+    unconverged: int = 0
+    max_residual: float = 0.0
 
     @property
     def error(self) -> np.ndarray:
@@ -484,15 +496,26 @@ def baseline_predict(
     z = ys[:, :, n:]
     x_hat = torch.empty_like(z)
     guess = x0 + offsets[:, 0]
+    unconverged, worst = 0, 0.0
     for k in range(times.size):
-        guess = linearization.phi_inverse(z[:, k], guess)
-        x_hat[:, k] = guess
+        # The wrong model's chain can leave phi's range; one point that Newton does not
+        # settle must not void the whole evaluation: keep the iterate and count it.
+        x_k, res = linearization.phi_inverse_residual(z[:, k], guess)
+        bad = ~(res <= linearization.newton_tol)
+        if bool(bad.any()):
+            unconverged += int(bad.sum())
+            worst = max(worst, float(res[bad].nan_to_num(nan=math.inf).max()))
+        x_hat[:, k] = x_k
+        finite = torch.isfinite(x_k).all(dim=1, keepdim=True)
+        guess = torch.where(finite, x_k, guess)
     return BaselinePrediction(
         times=times.copy(),
         x_true=x_true.numpy().copy(),
         x_hat=x_hat.numpy(),
         z=z.numpy().copy(),
         method=method,
+        unconverged=unconverged,
+        max_residual=worst,
     )
 
 

@@ -262,6 +262,11 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
         f"({system.name}, {label}; input from {evaluation.input_source})"
     )
     print(format_error_table({"analytic": evaluation.stats}, dataset.state_names))
+    if evaluation.unconverged:
+        print(
+            f"note: mapping z back to x did not converge at {evaluation.unconverged} samples "
+            "(Newton's last iterate is used there)"
+        )
     if evaluation.resimulation_error > 1e-3:
         print(
             f"warning: re-integrating {system.name} from the recorded initial states differs "

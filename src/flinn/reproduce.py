@@ -27,7 +27,7 @@ from .evaluation.single_step import single_step_slice
 from .generation import simulate_dataset
 from .models import FLNet
 from .systems import ControlAffineSystem, get_system
-from .training import FitResult, TrainConfig, fit, load_checkpoint
+from .training import FitResult, RunFolder, TrainConfig, fit, load_checkpoint
 from .training.recipes import default_config
 
 __all__ = ["BUDGETS", "Budget", "reproduce"]
@@ -227,6 +227,8 @@ def reproduce(
     else:
         train = rep.simulate(paper.trajectories, seed=0, progress=True)
         main_result = rep.train("main", train, rep.config(plan.main_minutes[system.name]))
+        # Kept with the run, so that `--model` can reuse it with its data.
+        train.save(RunFolder(main_result.run_dir).data)
         main_model = main_result.model
     test = rep.simulate(plan.test_trajectories, seed=TEST_SEED, progress=True)
     horizons = [h for h in DEFAULT_HORIZONS if h <= paper.duration + 1e-9]
@@ -282,6 +284,7 @@ def reproduce(
     rep.metrics["long_horizon"] = {
         **_compare("learned", _stats_json(ev.learned), "analytic", _stats_json(ev.analytic.stats)),
         "analytic_model": "uncertain",
+        "analytic_unconverged_samples": ev.analytic.unconverged,
     }
     rep.metrics["single_step"] = {
         "test_trajectories": {
@@ -344,7 +347,24 @@ def _training_json(result: FitResult | None, model: FLNet, model_run: Any) -> di
         "model_config": dataclasses.asdict(model.config),
     }
     if result is None:
+        # A reused run: its own summary and metrics log say how it was trained.
+        folder = RunFolder(Path(model_run))
+        summary, history = folder.read_summary(), folder.read_metrics()
         out["reused_run"] = str(model_run)
+        if "seconds" in summary and history:
+            out.update(
+                {
+                    "run": str(model_run),
+                    "seconds": summary["seconds"],
+                    "epochs": summary["epochs_run"],
+                    "stopped": summary["stopped"],
+                    "initial_validation_error": summary["initial_validation_error"],
+                    "best_validation_error": summary["best_validation_error"],
+                    "final_losses": {
+                        k: float(history[-1][k]) for k in ("total", "l1", "l2", "l3", "l4")
+                    },
+                }
+            )
         return out
     out.update(
         {

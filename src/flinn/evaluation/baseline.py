@@ -31,6 +31,7 @@ class BaselineEvaluation:
             metadata) or "samples" (input linearly interpolated between logged samples).
         resimulation_error: max |x_true - x_data| between the re-integrated true system and
             the recorded states; large values mean the data did not come from that system.
+        unconverged: samples where mapping z back to x (Newton) did not converge.
     """
 
     model: str
@@ -38,6 +39,7 @@ class BaselineEvaluation:
     curve: ErrorCurve
     input_source: str
     resimulation_error: float
+    unconverged: int = 0
 
 
 def dataset_input(dataset: Dataset) -> tuple[Callable[[float], Tensor], str]:
@@ -88,6 +90,7 @@ def evaluate_analytic(
     x_data = dataset.x
     x_hat = np.empty_like(x_data)
     x_true = np.empty_like(x_data)
+    unconverged = 0
     for start in range(0, dataset.num_trajectories, batch_size):
         stop = min(start + batch_size, dataset.num_trajectories)
         rows = slice(start, stop)
@@ -98,6 +101,7 @@ def evaluate_analytic(
         x0 = torch.tensor(x_data[rows, 0], dtype=torch.float64)
         pred = baseline_predict(true_system, linearization, x0, u_fn, dataset.times, method=method)
         x_hat[rows], x_true[rows] = pred.x_hat, pred.x_true
+        unconverged += pred.unconverged
         if progress is not None:
             progress(stop)
     return BaselineEvaluation(
@@ -106,4 +110,5 @@ def evaluate_analytic(
         curve=error_curve(x_hat, x_data, dataset.dt),
         input_source=source,
         resimulation_error=float(np.abs(x_true - x_data).max()),
+        unconverged=unconverged,
     )

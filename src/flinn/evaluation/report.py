@@ -103,7 +103,7 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             ("final losses", ", ".join(f"{k} {fmt(v)}" for k, v in tr["final_losses"].items())),
             ("run folder", tr["run"]),
         ]
-    else:
+    if "reused_run" in tr:
         rows.append(("model", f"reused from {tr['reused_run']}"))
     rows += [
         ("learned eigenvalues of A", _eigen_text(tr["eigenvalues_A"])),
@@ -129,6 +129,15 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             "last column: the learned model is better.",
         )
     )
+    if lh.get("analytic_unconverged_samples"):
+        b.append(
+            _Block(
+                "p",
+                f"Mapping the analytic chain back to x did not converge at "
+                f"{lh['analytic_unconverged_samples']} samples (Newton's last iterate "
+                "is used there): the wrong model's z left phi's range.",
+            )
+        )
     if "long_horizon" in figures:
         b.append(_Block("image", figures["long_horizon"]))
     b.append(
