@@ -66,7 +66,7 @@ BUDGETS = {
     "paper": Budget(
         "paper",
         {"c1": 10.0, "c2": 15.0, "c3": 15.0},
-        10.0,
+        6.0,
         "PAPER budget: the paper's data sizes and a full training (wall-clock capped)",
     ),
 }
