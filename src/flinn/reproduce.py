@@ -285,6 +285,10 @@ def reproduce(
         **_compare("learned", _stats_json(ev.learned), "analytic", _stats_json(ev.analytic.stats)),
         "analytic_model": "uncertain",
         "analytic_unconverged_samples": ev.analytic.unconverged,
+        # evaluate_analytic's "auto": adaptive where f and g are smooth.
+        "analytic_integrator": "adaptive DOP853, rtol 1e-10"
+        if system.smooth
+        else "fixed-step RK4, 20 sub-steps per sample: the friction is discontinuous",
     }
     rep.metrics["single_step"] = {
         "test_trajectories": {

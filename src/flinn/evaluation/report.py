@@ -125,7 +125,9 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             "p",
             "Open-loop prediction from each test trajectory's initial state, v from "
             "the measured states (Algorithm 1); the analytic feedback linearization uses "
-            "the paper's slightly wrong model and adaptive integration. Below 1 in the "
+            "the paper's slightly wrong model, integrated together with the true system ("
+            + lh.get("analytic_integrator", "adaptive")
+            + "). Below 1 in the "
             "last column: the learned model is better.",
         )
     )
