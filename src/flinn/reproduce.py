@@ -76,6 +76,7 @@ C1_STUDIES = ("noise", "l4", "two-stage", "closed-loop")
 NOISE_VARIANCE = 0.05
 TEST_SEED = 1000
 L4_WEIGHT = 0.1
+CLOSED_LOOP_SECONDS = 4.0
 
 
 def _stats_json(stats: ErrorStats) -> dict[str, Any]:
@@ -495,17 +496,26 @@ def _closed_loop(rep: _Reproduction, model: FLNet) -> dict[str, Any]:
     poles = poles_from_continuous(poles_s, model.dt)
     low, high = (np.asarray(b) for b in system.initial_box)
     x0 = np.random.default_rng(5).uniform(0.5 * low, 0.5 * high, size=(6, system.n))
+    # The ball: 5 % of the largest half-width of the training box (0.5 for C1's +-10).
+    radius = 0.05 * float(np.max(high - low) / 2)
     out: dict[str, Any] = {
         "x_eq": x_eq.tolist(),
         "poles_continuous": poles_s.tolist(),
         "poles_discrete": np.real(poles).tolist(),
-        "radius": 0.1,
-        "duration_s": 3.0,
+        "radius": radius,
+        "duration_s": CLOSED_LOOP_SECONDS,
         "initial_states": x0.tolist(),
     }
     # Runs that blow up are marked (NaN from then on, never converged) so the others show.
     study = closed_loop_study(
-        model, system, x_eq, poles, x0, duration=3.0, radius=0.1, on_blowup="mark"
+        model,
+        system,
+        x_eq,
+        poles,
+        x0,
+        duration=CLOSED_LOOP_SECONDS,
+        radius=radius,
+        on_blowup="mark",
     )
     out["diverged_v0"] = study.before.diverged.tolist()
     out["diverged_K"] = study.after.diverged.tolist()
