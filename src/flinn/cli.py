@@ -211,7 +211,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
+def _run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
     """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
     from tqdm import tqdm
 
@@ -233,20 +233,6 @@ def run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN20
         )
 
 
-def baseline_json(dataset, system, evaluation) -> dict:  # noqa: ANN001
-    """The machine-readable results shared with ``flinn evaluate``."""
-    return {
-        "system": system.name,
-        "state_names": list(dataset.state_names),
-        "horizons": list(evaluation.stats.horizons),
-        "analytic": {
-            **evaluation.stats.to_json(),
-            "model": evaluation.model,
-            "input_source": evaluation.input_source,
-        },
-    }
-
-
 def _cmd_baseline(args: argparse.Namespace) -> int:
     from .data import Dataset
     from .evaluation import format_error_table
@@ -255,7 +241,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     dataset = Dataset.load(args.data)
     system = _load_system(args.system, dataset.system)
     horizons = horizons_within(dataset, args.horizons)
-    evaluation = run_baseline(dataset, system, args.exact, horizons)
+    evaluation = _run_baseline(dataset, system, args.exact, horizons)
     label = "exact model" if args.exact else "paper's uncertain model"
     print(
         f"analytic baseline on {dataset.num_trajectories} trajectories of {args.data} "
@@ -273,7 +259,13 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
             f"from the data by up to {evaluation.resimulation_error:.3g}: is --system right?"
         )
     if args.json:
-        _write_json(Path(args.json), baseline_json(dataset, system, evaluation))
+        payload = {
+            "system": system.name,
+            "state_names": list(dataset.state_names),
+            "horizons": list(evaluation.stats.horizons),
+            "analytic": evaluation.to_json(),
+        }
+        _write_json(Path(args.json), payload)
         print(f"wrote {args.json}")
     return 0
 

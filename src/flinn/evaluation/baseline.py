@@ -41,6 +41,15 @@ class BaselineEvaluation:
     resimulation_error: float
     unconverged: int = 0
 
+    def to_json(self) -> dict[str, object]:
+        """The ``"analytic"`` block of flinn's JSON results (``baseline`` and ``evaluate``)."""
+        return {
+            **self.stats.to_json(),
+            "model": self.model,
+            "input_source": self.input_source,
+            "unconverged_samples": self.unconverged,
+        }
+
 
 def dataset_input(dataset: Dataset) -> tuple[Callable[[float], Tensor], str]:
     """The continuous-time input behind a dense dataset, as ``u_fn(t) -> (N,)``.

@@ -59,11 +59,7 @@ class Evaluation:
             "single_step": {"learned": self.single_step.to_json()},
         }
         if self.analytic is not None:
-            out["analytic"] = {
-                **self.analytic.stats.to_json(),
-                "model": self.analytic.model,
-                "input_source": self.analytic.input_source,
-            }
+            out["analytic"] = self.analytic.to_json()
         return out
 
 
