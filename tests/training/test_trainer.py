@@ -167,3 +167,12 @@ def test_two_stage_trains_gamma_first_then_beta(tmp_path: Path, c1_data: Dataset
     )
     assert [r["stage"] for r in result.history] == ["stage1", "stage1", "stage2", "stage2"]
     assert result.model.config.input_form == "gamma-beta"
+    # Under a time budget, stage 2 starts when stage 1 has spent its share of it.
+    timed = fit(
+        c1_data,
+        _tiny(strategy="two-stage", epochs=1000, stage1_fraction=0.5, max_minutes=0.02),
+        zero_input=zero,
+        progress=False,
+    )
+    stages = [r["stage"] for r in timed.history]
+    assert stages[0] == "stage1" and stages[-1] == "stage2" and len(stages) < 1000

@@ -42,7 +42,8 @@ class TrainConfig:
         seed: seeds the split, the initial weights and the window sampling.
         strategy: "joint" or "two-stage" (Remark 3; sets ``model.input_form`` to
             "gamma-beta").
-        stage1_fraction: share of the epochs spent on stage 1 of the two-stage strategy.
+        stage1_fraction: share of the epochs (and of ``max_minutes``, if set) spent on stage 1
+            of the two-stage strategy.
         grad_clip: maximum gradient norm.
         state_weights: per-state L1 weights (None: the system's paper weights, else 1).
         normalize_loss: divide L1's per-state errors by the training variance of each state.

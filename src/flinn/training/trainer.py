@@ -129,10 +129,19 @@ def _make_optimizer(
     return optimizer, scheduler
 
 
-def _stage_of(config: TrainConfig, epoch: int) -> str:
+def _stage_of(config: TrainConfig, epoch: int, seconds: float = 0.0) -> str:
+    """The strategy's stage for an epoch: stage 1 takes ``stage1_fraction`` of the epochs
+    and, under a time budget, of the budget too (whichever ends first)."""
     if config.strategy == "joint":
         return "joint"
-    return "stage1" if epoch < int(round(config.stage1_fraction * config.epochs)) else "stage2"
+    if epoch >= int(round(config.stage1_fraction * config.epochs)):
+        return "stage2"
+    if (
+        config.max_minutes is not None
+        and seconds >= config.stage1_fraction * config.max_minutes * 60
+    ):
+        return "stage2"
+    return "stage1"
 
 
 def fit(
@@ -224,7 +233,7 @@ def fit(
         model.load_state_dict(ckpt.model.state_dict())
         start_epoch = int(info["epoch"]) + 1
         # Continue in the checkpoint's stage: the loop switches stages exactly as it would have.
-        stage = str(info.get("stage", _stage_of(config, int(info["epoch"]))))
+        stage = str(info.get("stage", _stage_of(config, int(info["epoch"]), info["seconds"])))
         optimizer, scheduler = _make_optimizer(model, stage, config.learning_rate, config)
         if ckpt.optimizer_state is not None:
             optimizer.load_state_dict(ckpt.optimizer_state)
@@ -268,7 +277,7 @@ def fit(
     epoch = start_epoch
     try:
         for epoch in range(start_epoch, config.epochs):
-            new_stage = _stage_of(config, epoch)
+            new_stage = "stage2" if stage == "stage2" else _stage_of(config, epoch, seconds)
             if new_stage != stage:
                 # Stage 2 starts from the best stage-1 model with a fresh optimizer.
                 model.load_state_dict(best_state)
