@@ -57,6 +57,20 @@ def _error_table(
     return _Block("table", header=tuple(header), rows=tuple(rows))
 
 
+def _comparison_table(
+    metrics: dict[str, Any],
+    block: dict[str, Any],
+    first: str,
+    second: str,
+    labels: tuple[str, str] | None = None,
+) -> _Block:
+    """The table of one stored comparison ``{first, second, ratio_<first>_to_<second>}``."""
+    a, b = labels or (first, second)
+    return _error_table(
+        metrics, {a: block[first], b: block[second]}, block[f"ratio_{first}_to_{second}"]
+    )
+
+
 def _eigen_text(eigs: Sequence[Sequence[float]]) -> str:
     return ", ".join(
         fmt(re) if abs(im) < 1e-12 else f"{fmt(re)}{'+' if im >= 0 else '-'}{fmt(abs(im))}j"
@@ -142,13 +156,7 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         )
     if "long_horizon" in figures:
         b.append(_Block("image", figures["long_horizon"]))
-    b.append(
-        _error_table(
-            metrics,
-            {"learned": lh["learned"], "analytic": lh["analytic"]},
-            lh["ratio_learned_to_analytic"],
-        )
-    )
+    b.append(_comparison_table(metrics, lh, "learned", "analytic"))
 
     ss = metrics["single_step"]
     b.append(_Block("h2", "Single-step error"))
@@ -196,13 +204,7 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 b.append(_Block("p", f"**{kind.capitalize()} noise**"))
                 if f"noise_{kind}" in figures:
                     b.append(_Block("image", figures[f"noise_{kind}"]))
-                b.append(
-                    _error_table(
-                        metrics,
-                        {"learned": nz[kind]["learned"], "analytic": nz[kind]["analytic"]},
-                        nz[kind]["ratio_learned_to_analytic"],
-                    )
-                )
+                b.append(_comparison_table(metrics, nz[kind], "learned", "analytic"))
 
     if "l4" in metrics:
         l4 = metrics["l4"]
@@ -226,13 +228,7 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         )
         if "l4" in figures:
             b.append(_Block("image", figures["l4"]))
-        b.append(
-            _error_table(
-                metrics,
-                {"with L4": l4["with"], "without L4": l4["without"]},
-                l4["ratio_with_to_without"],
-            )
-        )
+        b.append(_comparison_table(metrics, l4, "with", "without", ("with L4", "without L4")))
 
     if "two_stage" in metrics:
         ts = metrics["two_stage"]
@@ -245,13 +241,7 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 "gamma and learns beta on the multi-sine data. Same budget as joint.",
             )
         )
-        b.append(
-            _error_table(
-                metrics,
-                {"two-stage": ts["two_stage"], "joint": ts["joint"]},
-                ts["ratio_two_stage_to_joint"],
-            )
-        )
+        b.append(_comparison_table(metrics, ts, "two_stage", "joint", ("two-stage", "joint")))
 
     if "closed_loop" in metrics:
         cl = metrics["closed_loop"]
