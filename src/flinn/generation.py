@@ -5,11 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict
 
 from .data import Dataset
-from .signals import MultiSineConfig
-from .simulate import generate
+from .signals import InputSignal, MultiSineConfig
+from .simulate import Simulation, generate
 from .systems import ControlAffineSystem
 
-__all__ = ["simulate_dataset"]
+__all__ = ["simulate_dataset", "simulate_with_truth"]
 
 
 def simulate_dataset(
@@ -34,6 +34,36 @@ def simulate_dataset(
     The stored states are the measured ones (true states plus measurement noise, if any).
     ``zero_input=True`` applies u = 0 instead (zero-input data for two-stage training).
     """
+    return simulate_with_truth(
+        system,
+        trajectories,
+        duration,
+        rate,
+        seed,
+        excitation,
+        zero_input,
+        substeps,
+        measurement_noise_var,
+        process_noise_var,
+        progress,
+    )[0]
+
+
+def simulate_with_truth(
+    system: ControlAffineSystem,
+    trajectories: int | None = None,
+    duration: float | None = None,
+    rate: float | None = None,
+    seed: int = 0,
+    excitation: MultiSineConfig | None = None,
+    zero_input: bool = False,
+    substeps: int = 10,
+    measurement_noise_var: float = 0.0,
+    process_noise_var: float = 0.0,
+    progress: bool = False,
+) -> tuple[Dataset, Simulation, InputSignal]:
+    """:func:`simulate_dataset`, also returning what only a simulation knows: the
+    :class:`~flinn.simulate.Simulation` (true states) and the input signal."""
     defaults = system.paper
     if defaults is None and None in (trajectories, duration, rate):
         raise ValueError(
@@ -67,7 +97,7 @@ def simulate_dataset(
         },
         "excitation": signal.to_metadata(),
     }
-    return Dataset(
+    dataset = Dataset(
         sim.x_measured,
         sim.u,
         dt=1.0 / rate,
@@ -75,3 +105,4 @@ def simulate_dataset(
         state_names=system.state_names,
         metadata=metadata,
     )
+    return dataset, sim, signal

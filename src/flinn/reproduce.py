@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from . import __version__
+from .api import load_run
 from .data import Dataset
 from .errors import FlinnError
 from .evaluation.closed_loop import closed_loop_study, plot_closed_loop
@@ -27,7 +28,7 @@ from .evaluation.single_step import single_step_slice
 from .generation import simulate_dataset
 from .models import FLNet
 from .systems import ControlAffineSystem, get_system
-from .training import FitResult, RunFolder, TrainConfig, fit, load_checkpoint
+from .training import FitResult, RunFolder, TrainConfig, fit
 from .training.recipes import default_config
 
 __all__ = ["BUDGETS", "Budget", "reproduce"]
@@ -221,7 +222,7 @@ def reproduce(
     # -- data: the paper's training set, and fresh test trajectories (other seeds) ---------
     if model_run is not None:
         source = Path(model_run)
-        main_model = load_checkpoint(source / "best.safetensors").model
+        main_model = load_run(source).model
         train = Dataset.load(source / "data.npz") if (source / "data.npz").is_file() else None
         main_result = None
         say(f"[{system.name}] reusing the trained model in {source}")

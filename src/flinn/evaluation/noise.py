@@ -10,9 +10,9 @@ import torch
 
 from ..analytic import AnalyticLinearization, baseline_predict
 from ..data import Dataset
+from ..generation import simulate_with_truth
 from ..models import FLNet
 from ..signals import InputSignal, MultiSineConfig
-from ..simulate import generate
 from ..systems import ControlAffineSystem
 from .metrics import ErrorCurve, ErrorStats, error_at_horizons, error_curve
 from .prediction import predict_dataset
@@ -53,23 +53,15 @@ def noisy_set(
     """Simulate ``trajectories`` runs with Gaussian ``kind`` noise of the given variance."""
     if kind not in NOISE_KINDS:
         raise ValueError(f"noise kind must be one of {NOISE_KINDS}, got {kind!r}")
-    sim, signal = generate(
+    data, sim, signal = simulate_with_truth(
         system,
         trajectories,
         duration,
         rate,
         seed=seed,
-        excitation=excitation or MultiSineConfig(),
+        excitation=excitation,
         measurement_noise_var=variance if kind == "measurement" else 0.0,
         process_noise_var=variance if kind == "process" else 0.0,
-    )
-    data = Dataset(
-        sim.x_measured,
-        sim.u,
-        dt=1.0 / rate,
-        system=system.name or None,
-        state_names=system.state_names,
-        metadata={"noise": {"kind": kind, "variance": variance, "seed": seed}},
     )
     return NoisySet(dataset=data, x_true=sim.x_true, signal=signal, kind=kind, variance=variance)
 
