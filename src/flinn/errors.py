@@ -1,21 +1,56 @@
-"""The exceptions flinn raises for a user's mistake (bad data, bad config, bad files)."""
+"""The exceptions flinn raises for a user's mistake (bad data, bad config, bad files).
+
+Every class derives from :class:`FlinnError`, which the CLI prints as one line (exit 2).
+Classes that replace a former ``ValueError`` still derive from ``ValueError`` so that
+callers' ``except ValueError`` keeps working.
+"""
 
 from __future__ import annotations
 
-__all__ = ["CheckpointError", "DataError", "FlinnError", "TrainingDiverged"]
+__all__ = [
+    "ArgumentError",
+    "CheckpointError",
+    "ConfigError",
+    "ControlError",
+    "DataError",
+    "FlinnError",
+    "RunFolderError",
+    "RunLockedError",
+    "TrainingDiverged",
+]
 
 
 class FlinnError(Exception):
     """A problem with what the user gave flinn; the CLI prints it as one line."""
 
 
+class ArgumentError(FlinnError, ValueError):
+    """An argument to a library function is out of its range (a count, a period, a width...)."""
+
+
 class DataError(FlinnError, ValueError):
     """A dataset (array, .npz or .csv) is malformed: shape, finiteness, sampling period..."""
+
+
+class ConfigError(FlinnError, ValueError):
+    """A training configuration (TOML file or options) has a bad field, type or value."""
 
 
 class CheckpointError(FlinnError):
     """A checkpoint file is missing, corrupt, not flinn's, or for another model shape."""
 
 
+class RunFolderError(FlinnError):
+    """A run folder cannot be used: not a flinn run, would overwrite a user's files..."""
+
+
+class RunLockedError(RunFolderError):
+    """Another live process holds the run folder's lock."""
+
+
+class ControlError(FlinnError, ValueError):
+    """A controller cannot be designed or run as asked (poles, gain shape, sampling period)."""
+
+
 class TrainingDiverged(FlinnError):
-    """The loss became NaN or inf and could not be recovered."""
+    """The loss became NaN or inf and could not be recovered, or nothing was learned."""
