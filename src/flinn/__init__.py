@@ -1,10 +1,10 @@
 """flinn: learn feedback linearizations of unknown control-affine systems from data."""
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .api import fit, load, load_run  # noqa: E402
 from .data import Dataset  # noqa: E402
 from .errors import CheckpointError, DataError, FlinnError, TrainingDiverged  # noqa: E402
+from .feedback import LinearizingController  # noqa: E402  (registers FLNet.controller)
 from .models import FLNet, ModelConfig  # noqa: E402
 from .systems import (  # noqa: E402
     C1,
@@ -28,6 +28,7 @@ __all__ = [
     "FLNet",
     "FlinnError",
     "FunctionSystem",
+    "LinearizingController",
     "ModelConfig",
     "TrainConfig",
     "TrainingDiverged",

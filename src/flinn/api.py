@@ -6,9 +6,8 @@ from pathlib import Path
 from typing import Any
 
 from .data import Dataset
-from .errors import CheckpointError
 from .models import FLNet
-from .training import Checkpoint, RunFolder, TrainConfig, load_checkpoint
+from .training import TrainConfig, load_run
 from .training import fit as _fit
 
 __all__ = ["fit", "load", "load_run"]
@@ -29,22 +28,6 @@ def fit(
         >>> x_hat = model.predict(x_windows, u_windows)            # doctest: +SKIP
     """
     return _fit(dataset, config, run_dir, **options).model
-
-
-def _checkpoint_path(path: str | Path, which: str = "best") -> Path:
-    path = Path(path)
-    if path.is_dir():
-        folder = RunFolder(path)
-        chosen = folder.best if which == "best" else folder.last
-        if not chosen.is_file():
-            raise CheckpointError(f"{path} is not a flinn run folder (no {chosen.name})")
-        return chosen
-    return path
-
-
-def load_run(path: str | Path, device: str = "cpu", which: str = "best") -> Checkpoint:
-    """The checkpoint (model + metadata) of a run folder (``which``: best/last) or file."""
-    return load_checkpoint(_checkpoint_path(path, which), device=device)
 
 
 def load(path: str | Path, device: str = "cpu") -> FLNet:

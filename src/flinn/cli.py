@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .errors import FlinnError
 
 __all__ = ["main"]
@@ -385,7 +385,7 @@ def _report_training(result) -> int:  # noqa: ANN001
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from .api import load_run
+    from .training import load_run
     from .data import Dataset
     from .evaluation.prediction import predict_dataset
 
@@ -412,7 +412,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .api import load_run
+    from .training import load_run
     from .data import Dataset
     from .evaluation import format_error_table
     from .evaluation.evaluate import evaluate_model

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import __version__
-from .api import load_run
+from ._version import __version__
+from .training import load_run
 from .data import Dataset
 from .errors import FlinnError
 from .evaluation.closed_loop import closed_loop_study, plot_closed_loop
@@ -492,7 +492,7 @@ def _closed_loop(rep: _Reproduction, model: FLNet) -> dict[str, Any]:
     system = rep.system
     x_eq = np.zeros(system.n)
     poles_s = -10.0 * (1.0 + 0.2 * np.arange(system.n))  # continuous-time, 1/s
-    from .control import poles_from_continuous
+    from .feedback import poles_from_continuous
 
     poles = poles_from_continuous(poles_s, model.dt)
     low, high = (np.asarray(b) for b in system.initial_box)

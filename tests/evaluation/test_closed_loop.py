@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 import torch
 
-from flinn.control import poles_from_continuous
+from flinn.feedback import poles_from_continuous
 from flinn.errors import FlinnError
 from flinn.evaluation.closed_loop import (
     ClosedLoopDiverged,

@@ -3,7 +3,7 @@
 The controller is evaluated on the state sampled at ``k dt`` and its input held over
 ``[k dt, (k + 1) dt)`` (zero-order hold); the *true* nonlinear system is integrated in between
 with :func:`flinn.simulate.rk4`. This is how a controller designed on the learned discrete
-linear model at period ``dt`` is meant to run (see :mod:`flinn.control`).
+linear model at period ``dt`` is meant to run (see :mod:`flinn.feedback`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..control import LinearizingController, place_gain
+from ..feedback import LinearizingController, place_gain
 from ..errors import FlinnError
 from ..simulate import rk4
 from ..systems.base import ControlAffineSystem
@@ -128,7 +128,7 @@ def simulate_closed_loop(
     Args:
         system: the true control-affine system.
         controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``,
-            e.g. a :class:`~flinn.control.LinearizingController`.
+            e.g. a :class:`~flinn.feedback.LinearizingController`.
         x0: initial states ``(N, n)``.
         duration: run length, seconds; a whole number of periods.
         dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
@@ -288,11 +288,11 @@ def closed_loop_study(
         system: the true system.
         x_eq: target state ``(n,)``.
         poles: ``n`` discrete poles for ``eig(A + B K)`` (see
-            :func:`~flinn.control.poles_from_continuous`).
+            :func:`~flinn.feedback.poles_from_continuous`).
         x0: initial states ``(N, n)``.
         duration: seconds; radius, norm: the convergence ball.
         substeps, on_blowup, u_limit: see :func:`simulate_closed_loop` and
-            :class:`~flinn.control.LinearizingController`; ``on_blowup="mark"`` keeps a
+            :class:`~flinn.feedback.LinearizingController`; ``on_blowup="mark"`` keeps a
             study whose ``v = 0`` loop diverges (a learned ``A`` with a pole outside the
             unit circle) instead of stopping it.
     """

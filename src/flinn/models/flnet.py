@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -17,13 +17,20 @@ from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
 
-if TYPE_CHECKING:
-    from ..control import LinearizingController
-
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
-__all__ = ["FLNet", "ModelConfig", "Rollout"]
+__all__ = ["FLNet", "ModelConfig", "Rollout", "set_controller_factory"]
+
+# Builds FLNet.controller's result. The control layer (flinn.feedback) registers it on import,
+# so that this module never imports the layer above it.
+_controller_factory: Callable[..., Any] | None = None
+
+
+def set_controller_factory(factory: Callable[..., Any]) -> None:
+    """Register ``factory(model, K, **options)`` as what :meth:`FLNet.controller` returns."""
+    global _controller_factory
+    _controller_factory = factory
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: "alpha-beta": the alpha network gives alpha, v = (u - alpha) / beta (the paper's main form).
@@ -316,23 +323,18 @@ class FLNet(nn.Module):
         """The learned ``(A, B)`` as ``control.StateSpace(A, B, I, 0, dt)`` (float64)."""
         return self.linear.to_state_space()
 
-    def controller(
-        self,
-        K: Any = None,  # noqa: N803
-        poles: Any = None,
-        x_eq: Any = None,
-        u_limit: float | None = None,
-    ) -> LinearizingController:
+    def controller(self, K: Any = None, **options: Any) -> Any:  # noqa: N803
         """The paper's ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` through this model.
 
         Give a gain ``K`` ``(1, n)`` (acting as ``v = K (z - z_eq)``) or ``n`` discrete
         ``poles`` for ``eig(A + B K)``; neither gives ``v = 0``, ``u = alpha(x)``. ``x_eq``
         defaults to the origin. A sampled-data controller at :attr:`dt` (zero-order hold);
-        see :class:`flinn.control.LinearizingController`.
+        ``options`` and the result are those of :class:`flinn.feedback.LinearizingController`,
+        which the control layer registers (this module never imports it).
         """
-        from ..control import LinearizingController
-
-        return LinearizingController(self, K, poles=poles, x_eq=x_eq, u_limit=u_limit)
+        if _controller_factory is None:
+            raise FlinnError("no controller factory registered: import flinn.feedback first")
+        return _controller_factory(self, K, **options)
 
     def extra_repr(self) -> str:
         return f"n={self._n}, dt={self._dt}"

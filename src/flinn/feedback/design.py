@@ -1,4 +1,4 @@
-"""Controllers through a learned feedback linearisation (the paper's section V).
+"""Linear design on a learned pair (A, B): pole placement, continuous-to-discrete poles.
 
 A learned :class:`~flinn.models.FLNet` turns the unknown system into the *discrete* linear
 system ``z[k+1] = A z[k] + B v[k]`` at the model's sampling period ``dt``. A state feedback
@@ -28,14 +28,13 @@ import warnings
 from collections.abc import Sequence
 from typing import Any
 
-import control
 import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import FlinnError
+from ..errors import ControlError
 
-__all__ = ["LinearizingController", "place_gain", "poles_from_continuous"]
+__all__ = ["place_gain", "poles_from_continuous"]
 
 # Two requested poles closer than this (relative to 1) are treated as repeated, and a pole
 # with |Im p| below it as real.
@@ -60,7 +59,7 @@ def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
         if dt is not None and (dt is True or dt == 0):
             # A continuous (dt = 0) or unspecified-period (True) StateSpace: the poles
             # would mean something else.
-            raise FlinnError(
+            raise ControlError(
                 f"model_or_AB must be discrete-time with a known sampling period, got dt = {dt!r}"
             )
         with torch.no_grad():
@@ -69,7 +68,7 @@ def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
         try:
             a, b = model_or_AB
         except (TypeError, ValueError):
-            raise FlinnError(
+            raise ControlError(
                 "model_or_AB must be an FLNet, a discrete control.StateSpace or a pair (A, B), "
                 f"got {type(model_or_AB).__name__}"
             ) from None
@@ -77,11 +76,11 @@ def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
     if b.ndim == 1:
         b = b[:, None]
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
-        raise FlinnError(f"A must be a square (n, n) matrix, got shape {a.shape}")
+        raise ControlError(f"A must be a square (n, n) matrix, got shape {a.shape}")
     if b.shape != (a.shape[0], 1):
-        raise FlinnError(f"B must have shape ({a.shape[0]}, 1) (one input), got shape {b.shape}")
+        raise ControlError(f"B must have shape ({a.shape[0]}, 1) (one input), got shape {b.shape}")
     if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise FlinnError("A and B must be finite")
+        raise ControlError("A and B must be finite")
     return a, b
 
 
@@ -89,16 +88,16 @@ def _check_poles(poles: Sequence[complex] | np.ndarray, n: int, allow_unstable: 
     """Validated discrete poles ``(n,)``: conjugate pairs made exact, real dtype if all real."""
     p = np.atleast_1d(np.asarray(poles)).astype(np.complex128)
     if p.ndim != 1 or p.shape[0] != n:
-        raise FlinnError(f"poles must be {n} values (one per state), got shape {p.shape}")
+        raise ControlError(f"poles must be {n} values (one per state), got shape {p.shape}")
     if not np.isfinite(p).all():
-        raise FlinnError("poles must be finite")
+        raise ControlError("poles must be finite")
     p = np.where(np.abs(p.imag) <= _POLE_TOL * (1.0 + np.abs(p)), p.real + 0j, p)
     unmatched = [i for i in range(n) if p[i].imag != 0]
     while unmatched:
         i = unmatched.pop(0)
         partners = [j for j in unmatched if abs(p[j] - np.conj(p[i])) <= 1e-9 * (1 + abs(p[i]))]
         if not partners:
-            raise FlinnError(
+            raise ControlError(
                 f"poles: complex pole {p[i]:.6g} has no conjugate partner "
                 "(complex poles must come in conjugate pairs)"
             )
@@ -112,7 +111,7 @@ def _check_poles(poles: Sequence[complex] | np.ndarray, n: int, allow_unstable: 
             f"{radius.max():.6g}; for continuous-time poles use poles_from_continuous"
         )
         if not allow_unstable:
-            raise FlinnError(message)
+            raise ControlError(message)
         warnings.warn(message, stacklevel=3)
     return p.real.copy() if (p.imag == 0).all() else p
 
@@ -146,7 +145,7 @@ def place_gain(
         ``K``, float64 ``(1, n)``.
 
     Raises:
-        FlinnError: wrong number of poles, unpaired complex poles, ``|p| >= 1``, a
+        ControlError: wrong number of poles, unpaired complex poles, ``|p| >= 1``, a
             malformed pair, or a pair that is not (numerically) controllable.
 
     Example:
@@ -157,21 +156,23 @@ def place_gain(
         >>> np.sort(np.linalg.eigvals(A + B @ K).real).round(12).tolist()
         [0.8, 0.9]
     """
+    import control  # python-control imports matplotlib: load it only when used
+
     a, b = _pair(model_or_AB)
     n = a.shape[0]
     p = _check_poles(poles, n, allow_unstable)
     try:
         k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
     except (ValueError, np.linalg.LinAlgError) as exc:
-        raise FlinnError(f"pole placement failed (is (A, B) controllable?): {exc}") from None
+        raise ControlError(f"pole placement failed (is (A, B) controllable?): {exc}") from None
     k = -np.real(np.atleast_2d(np.asarray(k_pc, dtype=np.complex128))).astype(np.float64)
     if k.shape != (1, n) or not np.isfinite(k).all():
-        raise FlinnError("pole placement failed (is (A, B) controllable?): non-finite gain")
+        raise ControlError("pole placement failed (is (A, B) controllable?): non-finite gain")
     achieved = np.real(np.poly(a + b @ k))
     wanted = np.real(np.poly(p))
     miss = np.abs(achieved - wanted).max() / (1.0 + np.abs(wanted).max())
     if miss > _POLY_TOL:
-        raise FlinnError(
+        raise ControlError(
             f"pole placement missed the poles by {miss:.3g} (characteristic polynomial); "
             "(A, B) is not controllable enough for them"
         )
@@ -189,128 +190,9 @@ def poles_from_continuous(poles_s: Sequence[complex] | np.ndarray, dt: float) ->
         [0.6065, 0.3679]
     """
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+        raise ControlError(f"dt must be a positive sampling period in seconds, got {dt!r}")
     s = np.atleast_1d(np.asarray(poles_s)).astype(np.complex128)
     if s.ndim != 1 or not np.isfinite(s).all():
-        raise FlinnError(f"poles_s must be a 1-D sequence of finite poles, got {poles_s!r}")
+        raise ControlError(f"poles_s must be a 1-D sequence of finite poles, got {poles_s!r}")
     z = np.exp(s * dt)
     return z.real.copy() if (s.imag == 0).all() else z
-
-
-class LinearizingController:
-    """The paper's law ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` for a learned model.
-
-    Through the model, the closed loop is (ideally) the linear
-    ``z[k+1] = (A + B K) z[k] - B K z_eq``. ``K = 0`` (the default) gives ``v = 0``, i.e.
-    ``u = alpha(x)``: the paper's "before" case, where the closed loop is the learned
-    ``z[k+1] = A z[k]``. It is a sampled-data controller: evaluate it on the state sampled
-    every :attr:`dt` seconds and hold ``u`` in between (zero-order hold).
-
-    Whether the true system then settles at ``x_eq`` depends on the model: the learned
-    linear loop settles where ``(I - A - B K) z = -B K z_eq``, which is ``z_eq`` only if
-    ``A z_eq = z_eq`` (with ``K = 0``: at ``z = 0``, i.e. ``phi^{-1}(0)``, whatever
-    ``x_eq``). :meth:`predicted_equilibrium` reports where the model says it settles.
-
-    Args:
-        model: a learned :class:`~flinn.models.FLNet`.
-        K: gain ``(1, n)`` (or ``(n,)``) acting as ``v = K (z - z_eq)``; exclusive with
-            ``poles``.
-        poles: ``n`` discrete poles to place with :func:`place_gain` on the model's ``(A, B)``.
-        x_eq: target state ``(n,)``, default the origin.
-        u_limit: optional symmetric input saturation, ``|u| <= u_limit`` (input units).
-
-    Attributes:
-        K: float64 ``(1, n)``.
-        x_eq, z_eq: float64 ``(n,)``, ``z_eq = phi(x_eq)``.
-        poles: eigenvalues of the learned ``A + B K`` ``(n,)`` (the requested poles when
-            placed, the learned ``A``'s when ``K = 0``).
-        u_limit: the saturation, or None.
-        dt: the model's sampling period, seconds (the hold period).
-    """
-
-    def __init__(
-        self,
-        model: Any,
-        K: np.ndarray | Tensor | Sequence[float] | None = None,  # noqa: N803
-        *,
-        poles: Sequence[complex] | np.ndarray | None = None,
-        x_eq: np.ndarray | Tensor | Sequence[float] | None = None,
-        u_limit: float | None = None,
-    ) -> None:
-        n = int(model.n)
-        if K is not None and poles is not None:
-            raise FlinnError("give either K or poles, not both")
-        if poles is not None:
-            K = place_gain(model, poles)  # noqa: N806
-        if K is None:
-            gain = np.zeros((1, n))
-        else:
-            gain = _as_numpy(K)
-            if gain.shape == (n,):
-                gain = gain[None, :]
-            if gain.shape != (1, n) or not np.isfinite(gain).all():
-                raise FlinnError(f"K must be a finite (1, {n}) gain, got shape {gain.shape}")
-        eq = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
-        if eq.shape != (n,) or not np.isfinite(eq).all():
-            raise FlinnError(f"x_eq must be a finite state of {n} values, got shape {eq.shape}")
-        if u_limit is not None and not (
-            isinstance(u_limit, (int, float)) and math.isfinite(u_limit) and u_limit > 0
-        ):
-            raise FlinnError(f"u_limit must be a positive number or None, got {u_limit!r}")
-        self.model = model
-        self.K = gain
-        self.x_eq = eq
-        self.u_limit = None if u_limit is None else float(u_limit)
-        self.dt = float(model.dt)
-        a, b = _pair(model)
-        self._a, self._b = a, b
-        self.poles = np.linalg.eigvals(a + b @ gain)
-        with torch.no_grad():
-            ref = model.A  # the model's dtype and device
-            x_eq_t = torch.as_tensor(eq, dtype=ref.dtype, device=ref.device)[None]
-            self._z_eq = model.phi(x_eq_t)[0]
-        self._k = torch.as_tensor(gain[0], dtype=ref.dtype, device=ref.device)
-        self.z_eq = _as_numpy(self._z_eq)
-
-    def _states(self, x: Tensor | np.ndarray) -> Tensor:
-        x = torch.as_tensor(x)
-        if x.ndim != 2 or x.shape[1] != self.K.shape[1]:
-            raise FlinnError(f"x must have shape (batch, {self.K.shape[1]}), got {tuple(x.shape)}")
-        return x.to(dtype=self._k.dtype, device=self._k.device)
-
-    def v(self, x: Tensor | np.ndarray) -> Tensor:
-        """New input ``v = K (phi(x) - z_eq)``, float64 ``(batch,)`` for ``x`` ``(batch, n)``."""
-        x = self._states(x)
-        with torch.no_grad():
-            return ((self.model.phi(x) - self._z_eq) @ self._k).to(torch.float64)
-
-    def __call__(self, x: Tensor | np.ndarray) -> Tensor:
-        """Input ``u = alpha(x) + beta(x) v`` (saturated if ``u_limit``), float64 ``(batch,)``."""
-        x = self._states(x)
-        with torch.no_grad():
-            v = (self.model.phi(x) - self._z_eq) @ self._k
-            u = self.model.v_to_input(x, v).to(torch.float64)
-        if self.u_limit is not None:
-            u = u.clamp(-self.u_limit, self.u_limit)
-        return u
-
-    def predicted_equilibrium(self) -> np.ndarray | None:
-        """Where the learned closed loop settles, ``phi^{-1}(z*)`` float64 ``(n,)``, with
-        ``(I - A - B K) z* = -B K z_eq``; None if ``A + B K`` has an eigenvalue at 1 (no
-        unique equilibrium). Far from :attr:`x_eq` means the model does not hold ``x_eq``
-        still under ``v = 0``, and the true system will miss it too."""
-        n = self.K.shape[1]
-        m = np.eye(n) - self._a - self._b @ self.K
-        if np.linalg.cond(m) > 1e12:
-            return None
-        z_star = np.linalg.solve(m, -(self._b @ self.K @ self.z_eq))
-        with torch.no_grad():
-            z_t = torch.as_tensor(z_star, dtype=self._k.dtype, device=self._k.device)[None]
-            return _as_numpy(self.model.phi_inverse(z_t)[0])
-
-    def __repr__(self) -> str:
-        poles = ", ".join(f"{p:.4g}" for p in np.atleast_1d(self.poles))
-        return (
-            f"LinearizingController(n={self.K.shape[1]}, dt={self.dt:g}, poles=[{poles}], "
-            f"x_eq={self.x_eq.tolist()}, u_limit={self.u_limit})"
-        )
