@@ -385,9 +385,9 @@ def _report_training(result) -> int:  # noqa: ANN001
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from .training import load_run
     from .data import Dataset
     from .evaluation.prediction import predict_dataset
+    from .training import load_run
 
     ckpt = load_run(args.model)
     dataset = Dataset.load(args.data)
@@ -412,10 +412,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .training import load_run
     from .data import Dataset
     from .evaluation import format_error_table
     from .evaluation.evaluate import evaluate_model
+    from .training import load_run
 
     ckpt = load_run(args.model)
     dataset = Dataset.load(args.data)

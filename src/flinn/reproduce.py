@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from ._version import __version__
-from .training import load_run
 from .data import Dataset
 from .errors import FlinnError
 from .evaluation.closed_loop import closed_loop_study, plot_closed_loop
@@ -28,7 +27,7 @@ from .evaluation.single_step import single_step_slice
 from .generation import simulate_dataset
 from .models import FLNet
 from .systems import ControlAffineSystem, get_system
-from .training import FitResult, RunFolder, TrainConfig, fit
+from .training import FitResult, RunFolder, TrainConfig, fit, load_run
 from .training.recipes import default_config
 
 __all__ = ["BUDGETS", "Budget", "reproduce"]

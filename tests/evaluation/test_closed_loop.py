@@ -9,7 +9,6 @@ import pytest
 import scipy.linalg
 import torch
 
-from flinn.feedback import poles_from_continuous
 from flinn.errors import FlinnError
 from flinn.evaluation.closed_loop import (
     ClosedLoopDiverged,
@@ -19,6 +18,7 @@ from flinn.evaluation.closed_loop import (
     plot_closed_loop,
     simulate_closed_loop,
 )
+from flinn.feedback import poles_from_continuous
 from flinn.models import FLNet, ModelConfig
 from flinn.systems import C1, FunctionSystem
 

@@ -8,9 +8,9 @@ import pytest
 import scipy.linalg
 import torch
 
-from flinn.feedback import LinearizingController, place_gain, poles_from_continuous
 from flinn.errors import FlinnError
 from flinn.evaluation.closed_loop import simulate_closed_loop
+from flinn.feedback import LinearizingController, place_gain, poles_from_continuous
 from flinn.models import FLNet, ModelConfig, brunovsky_zoh
 from flinn.systems import FunctionSystem
 

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..feedback import LinearizingController, place_gain
 from ..errors import FlinnError
+from ..feedback import LinearizingController, place_gain
 from ..simulate import rk4
 from ..systems.base import ControlAffineSystem
 

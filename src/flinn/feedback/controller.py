@@ -94,7 +94,8 @@ class LinearizingController:
     def _states(self, x: Tensor | np.ndarray) -> Tensor:
         x = torch.as_tensor(x)
         if x.ndim != 2 or x.shape[1] != self.K.shape[1]:
-            raise ControlError(f"x must have shape (batch, {self.K.shape[1]}), got {tuple(x.shape)}")
+            n = self.K.shape[1]
+            raise ControlError(f"x must have shape (batch, {n}), got {tuple(x.shape)}")
         return x.to(dtype=self._k.dtype, device=self._k.device)
 
     def v(self, x: Tensor | np.ndarray) -> Tensor:
