@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from flinn.errors import ArgumentError
 from flinn.models import CoordinateCoupling, InvertibleMap
 
 torch.set_num_threads(1)
@@ -85,8 +86,12 @@ def test_batched_leading_dimensions() -> None:
     assert torch.allclose(phi.inverse(z), x, rtol=0, atol=1e-12)
 
 
-def test_invalid_arguments() -> None:
-    with pytest.raises(ValueError, match="s_bound"):
+def test_invalid_arguments_raise_argument_error() -> None:
+    with pytest.raises(ArgumentError, match="s_bound"):
         CoordinateCoupling(2, s_bound=0.0)
-    with pytest.raises(ValueError, match="blocks"):
+    with pytest.raises(ArgumentError, match="n must be >= 1"):
+        CoordinateCoupling(0)
+    with pytest.raises(ArgumentError, match="blocks"):
+        InvertibleMap(2, blocks=0)
+    with pytest.raises(ValueError, match="blocks"):  # still a ValueError for old callers
         InvertibleMap(2, blocks=0)

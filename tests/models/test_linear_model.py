@@ -10,6 +10,7 @@ import pytest
 import scipy.linalg
 import torch
 
+from flinn.errors import ArgumentError
 from flinn.models import DiscreteLinearModel, InvertibleLinear, brunovsky_zoh
 
 torch.set_num_threads(1)
@@ -160,8 +161,12 @@ def test_parameters_move_continuous_rates() -> None:
     np.testing.assert_allclose(model.A.detach().numpy(), a_ref, rtol=1e-12)
 
 
-def test_invalid_arguments() -> None:
-    with pytest.raises(ValueError, match="dt"):
+def test_invalid_arguments_raise_argument_error() -> None:
+    with pytest.raises(ArgumentError, match="dt"):
         DiscreteLinearModel(2, 0.0)
-    with pytest.raises(ValueError, match="n must"):
+    with pytest.raises(ArgumentError, match="n must"):
+        DiscreteLinearModel(0, 1e-3)
+    with pytest.raises(ArgumentError, match="rate_scale"):
+        DiscreteLinearModel(2, 1e-3, rate_scale=0.0)
+    with pytest.raises(ArgumentError, match="n must"):
         InvertibleLinear(0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from flinn.errors import DataError
+from flinn.errors import ArgumentError, DataError
 from flinn.models import Normalizer
 
 torch.set_num_threads(1)
@@ -37,6 +37,11 @@ def test_statistics_are_saved_buffers() -> None:
     other.load_state_dict(state)
     assert torch.equal(other.mean, norm.mean) and torch.equal(other.std, norm.std)
     assert not list(norm.parameters())
+
+
+def test_bad_size_is_an_argument_error() -> None:
+    with pytest.raises(ArgumentError, match="size must be >= 1"):
+        Normalizer(0)
 
 
 def test_bad_data() -> None:

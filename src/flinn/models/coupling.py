@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from ..errors import ArgumentError
 from .linear import InvertibleLinear
 from .mlp import MLP
 
@@ -42,9 +43,9 @@ class CoordinateCoupling(nn.Module):
     def __init__(self, n: int, hidden: Sequence[int] = (64, 64), s_bound: float = 1.0) -> None:
         super().__init__()
         if n < 1:
-            raise ValueError(f"n must be >= 1, got {n}")
+            raise ArgumentError(f"n must be >= 1, got {n}")
         if not s_bound > 0:
-            raise ValueError(f"s_bound must be > 0, got {s_bound}")
+            raise ArgumentError(f"s_bound must be > 0, got {s_bound}")
         self.n = n
         self.s_bound = float(s_bound)
         if n == 1:
@@ -117,7 +118,7 @@ class InvertibleMap(nn.Module):
     ) -> None:
         super().__init__()
         if blocks < 1:
-            raise ValueError(f"blocks must be >= 1, got {blocks}")
+            raise ArgumentError(f"blocks must be >= 1, got {blocks}")
         self.n = n
         self.blocks = nn.ModuleList(CoordinateCoupling(n, hidden, s_bound) for _ in range(blocks))
         self.linear = InvertibleLinear(n)

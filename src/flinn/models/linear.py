@@ -10,6 +10,8 @@ import scipy.linalg
 import torch
 from torch import Tensor, nn
 
+from ..errors import ArgumentError
+
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
@@ -32,7 +34,7 @@ class InvertibleLinear(nn.Module):
     def __init__(self, n: int) -> None:
         super().__init__()
         if n < 1:
-            raise ValueError(f"n must be >= 1, got {n}")
+            raise ArgumentError(f"n must be >= 1, got {n}")
         self.n = n
         rows, cols = torch.tril_indices(n, n, offset=-1)
         self.register_buffer("_lower_index", torch.stack([rows, cols]), persistent=False)
@@ -140,11 +142,11 @@ class DiscreteLinearModel(nn.Module):
     def __init__(self, n: int, dt: float, rate_scale: float = 1.0) -> None:
         super().__init__()
         if n < 1:
-            raise ValueError(f"n must be >= 1, got {n}")
+            raise ArgumentError(f"n must be >= 1, got {n}")
         if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+            raise ArgumentError(f"dt must be a positive number of seconds, got {dt}")
         if not (math.isfinite(rate_scale) and rate_scale > 0):
-            raise ValueError(f"rate_scale must be > 0, got {rate_scale}")
+            raise ArgumentError(f"rate_scale must be > 0, got {rate_scale}")
         self.n, self.dt, self.rate_scale = n, float(dt), float(rate_scale)
         self.register_buffer("_shift", torch.diag(torch.ones(n - 1), 1), persistent=False)
         e_n = torch.zeros(n)

@@ -6,6 +6,8 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
+from ..errors import ArgumentError
+
 __all__ = ["MLP"]
 
 
@@ -37,10 +39,12 @@ class MLP(nn.Module):
     ) -> None:
         super().__init__()
         if in_features < 1 or out_features < 1:
-            raise ValueError(f"MLP widths must be >= 1, got in={in_features}, out={out_features}")
+            raise ArgumentError(
+                f"MLP widths must be >= 1, got in={in_features}, out={out_features}"
+            )
         widths = [in_features, *(int(h) for h in hidden), out_features]
         if min(widths) < 1:
-            raise ValueError(f"hidden widths must be >= 1, got {tuple(hidden)}")
+            raise ArgumentError(f"hidden widths must be >= 1, got {tuple(hidden)}")
         layers: list[nn.Module] = []
         for k, (a, b) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
             layers.append(nn.Linear(a, b))

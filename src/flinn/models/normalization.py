@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..errors import DataError
+from ..errors import ArgumentError, DataError
 
 __all__ = ["Normalizer"]
 
@@ -32,7 +32,7 @@ class Normalizer(nn.Module):
     def __init__(self, size: int) -> None:
         super().__init__()
         if size < 1:
-            raise ValueError(f"size must be >= 1, got {size}")
+            raise ArgumentError(f"size must be >= 1, got {size}")
         self.size = size
         self.register_buffer("mean", torch.zeros(size))
         self.register_buffer("std", torch.ones(size))
