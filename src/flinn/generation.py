@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 from .data import Dataset
+from .errors import ArgumentError
 from .signals import InputSignal, MultiSineConfig
 from .simulate import Simulation, generate
 from .systems import ControlAffineSystem
@@ -66,7 +67,7 @@ def simulate_with_truth(
     :class:`~flinn.simulate.Simulation` (true states) and the input signal."""
     defaults = system.paper
     if defaults is None and None in (trajectories, duration, rate):
-        raise ValueError(
+        raise ArgumentError(
             f"system {system.name or type(system).__name__!r} has no paper defaults: "
             "give trajectories, duration and rate"
         )

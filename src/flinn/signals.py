@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .errors import ArgumentError
+
 __all__ = [
     "ConstantInput",
     "InputSignal",
@@ -41,7 +43,7 @@ def _as_time(t: float | Tensor) -> float:
     """A python float from a float or a 0-d tensor (seconds)."""
     if isinstance(t, Tensor):
         if t.numel() != 1:
-            raise ValueError(f"t must be a scalar time, got a tensor of shape {tuple(t.shape)}")
+            raise ArgumentError(f"t must be a scalar time, got a tensor of shape {tuple(t.shape)}")
         return float(t.item())
     return float(t)
 
@@ -52,7 +54,7 @@ def _as_times(times: Sequence[float] | np.ndarray | Tensor) -> np.ndarray:
         times = times.detach().cpu().numpy()
     arr = np.asarray(times, dtype=np.float64)
     if arr.ndim != 1:
-        raise ValueError(f"times must be 1-D, got shape {arr.shape}")
+        raise ArgumentError(f"times must be 1-D, got shape {arr.shape}")
     return arr
 
 
@@ -89,7 +91,7 @@ class InputSignal(abc.ABC):
         """Largest ``|u|`` over all signals on the grid ``0, step, ..., duration`` (and at
         ``duration``); used to bound the input, e.g. for the paper's eps3."""
         if step <= 0:
-            raise ValueError(f"step must be positive, got {step}")
+            raise ArgumentError(f"step must be positive, got {step}")
         grid = np.append(np.arange(0.0, duration, step), duration)
         return float(self.sample_at(grid).abs().max())
 
@@ -121,22 +123,22 @@ class MultiSineConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.n_sines, bool) or not isinstance(self.n_sines, int | np.integer):
-            raise ValueError(f"n_sines must be an integer, got {self.n_sines!r}")
+            raise ArgumentError(f"n_sines must be an integer, got {self.n_sines!r}")
         if self.n_sines < 1:
-            raise ValueError(f"n_sines must be >= 1, got {self.n_sines}")
+            raise ArgumentError(f"n_sines must be >= 1, got {self.n_sines}")
         for name in ("amplitude_mean", "amplitude_std", "freq_low", "freq_high"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+                raise ArgumentError(f"{name} must be finite, got {getattr(self, name)}")
         if self.amplitude_std < 0:
-            raise ValueError(f"amplitude_std must be >= 0, got {self.amplitude_std}")
+            raise ArgumentError(f"amplitude_std must be >= 0, got {self.amplitude_std}")
         if not self.freq_low < self.freq_high:
-            raise ValueError(
+            raise ArgumentError(
                 f"freq_low must be below freq_high, got {self.freq_low} >= {self.freq_high}"
             )
         if not (math.isfinite(self.resample_period) and self.resample_period > 0):
-            raise ValueError(f"resample_period must be positive, got {self.resample_period}")
+            raise ArgumentError(f"resample_period must be positive, got {self.resample_period}")
         if not (math.isfinite(self.filter_tau) and self.filter_tau >= 0):
-            raise ValueError(f"filter_tau must be >= 0 (0: no filter), got {self.filter_tau}")
+            raise ArgumentError(f"filter_tau must be >= 0 (0: no filter), got {self.filter_tau}")
 
 
 class MultiSine(InputSignal):
@@ -173,13 +175,13 @@ class MultiSine(InputSignal):
         frequencies = np.asarray(frequencies, dtype=np.float64)
         phases = np.asarray(phases, dtype=np.float64)
         if not (amplitudes.shape == frequencies.shape == phases.shape) or amplitudes.ndim != 3:
-            raise ValueError(
+            raise ArgumentError(
                 "amplitudes, frequencies and phases must share a shape (count, segments, "
                 f"n_sines), got {amplitudes.shape}, {frequencies.shape}, {phases.shape}"
             )
         segments = _segment_count(duration, config.resample_period)
         if amplitudes.shape[1] != segments or amplitudes.shape[2] != config.n_sines:
-            raise ValueError(
+            raise ArgumentError(
                 f"parameters have shape {amplitudes.shape} but duration {duration} s and the "
                 f"config need (count, {segments}, {config.n_sines})"
             )
@@ -242,7 +244,7 @@ class MultiSine(InputSignal):
         ``uniform(-pi, pi, same shape)``. The draws do not depend on ``filter_tau``.
         """
         if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
-            raise ValueError(f"count must be a positive integer, got {count!r}")
+            raise ArgumentError(f"count must be a positive integer, got {count!r}")
         segments = _segment_count(duration, config.resample_period)
         shape = (int(count), segments, config.n_sines)
         rng = np.random.default_rng(seed)
@@ -300,7 +302,7 @@ class MultiSine(InputSignal):
         signal exactly through :meth:`from_metadata` (only for signals made by
         :meth:`sample`)."""
         if self.seed is None:
-            raise ValueError("this MultiSine was built from explicit parameters, not a seed")
+            raise ArgumentError("this MultiSine was built from explicit parameters, not a seed")
         return {
             "kind": self.kind,
             "seed": self.seed,
@@ -317,7 +319,7 @@ class MultiSine(InputSignal):
         raw = dict(meta.get("config", {}))
         unknown = set(raw) - known
         if unknown:
-            raise ValueError(f"unknown multi-sine config fields: {', '.join(sorted(unknown))}")
+            raise ArgumentError(f"unknown multi-sine config fields: {', '.join(sorted(unknown))}")
         return cls.sample(
             int(meta["count"]), float(meta["duration"]), MultiSineConfig(**raw), int(meta["seed"])
         )
@@ -339,7 +341,7 @@ class ConstantInput(InputSignal):
 
     def __init__(self, count: int, value: float | Sequence[float] | np.ndarray = 0.0) -> None:
         if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
-            raise ValueError(f"count must be a positive integer, got {count!r}")
+            raise ArgumentError(f"count must be a positive integer, got {count!r}")
         vals = np.broadcast_to(np.asarray(value, dtype=np.float64), (int(count),))
         self.count = int(count)
         self._value = torch.tensor(vals, dtype=torch.float64)
@@ -378,16 +380,16 @@ class SampledInput(InputSignal):
         if vals.ndim == 1:
             vals = vals.reshape(1, -1)
         if vals.ndim != 2 or vals.shape[1] != len(arr):
-            raise ValueError(
+            raise ArgumentError(
                 f"values must have shape (count, {len(arr)}) to match times, "
                 f"got {tuple(vals.shape)}"
             )
         if len(arr) < 1:
-            raise ValueError("times must hold at least one sample")
+            raise ArgumentError("times must hold at least one sample")
         if not (np.isfinite(arr).all() and bool(torch.isfinite(vals).all())):
-            raise ValueError("times and values must be finite")
+            raise ArgumentError("times and values must be finite")
         if len(arr) > 1 and not (np.diff(arr) > 0).all():
-            raise ValueError("times must be strictly increasing")
+            raise ArgumentError("times must be strictly increasing")
         self.count = vals.shape[0]
         self.times = arr
         self._times_list = arr.tolist()
@@ -449,17 +451,19 @@ def signal_from_metadata(meta: dict[str, Any]) -> InputSignal:
     """Rebuild any signal from its ``to_metadata()`` dict, dispatching on ``kind``."""
     kind = meta.get("kind")
     if kind not in _KINDS:
-        raise ValueError(f"unknown signal kind {kind!r}; known kinds: {', '.join(sorted(_KINDS))}")
+        raise ArgumentError(
+            f"unknown signal kind {kind!r}; known kinds: {', '.join(sorted(_KINDS))}"
+        )
     return _KINDS[kind].from_metadata(meta)  # type: ignore[attr-defined]
 
 
 def _check_kind(meta: dict[str, Any], kind: str) -> None:
     if meta.get("kind") != kind:
-        raise ValueError(f"metadata describes a {meta.get('kind')!r} signal, not {kind!r}")
+        raise ArgumentError(f"metadata describes a {meta.get('kind')!r} signal, not {kind!r}")
 
 
 def _segment_count(duration: float, period: float) -> int:
     """Segments covering ``[0, duration]``: ``floor(duration / period) + 1``."""
     if not (math.isfinite(duration) and duration >= 0):
-        raise ValueError(f"duration must be a finite number of seconds >= 0, got {duration}")
+        raise ArgumentError(f"duration must be a finite number of seconds >= 0, got {duration}")
     return int(duration // period) + 1

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .errors import ArgumentError
 from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
 from .systems.base import ControlAffineSystem
 
@@ -57,37 +58,37 @@ def _system_label(system: ControlAffineSystem) -> str:
 
 def _check_positive_int(name: str, value: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        raise ArgumentError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _check_dt(dt: float) -> None:
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+        raise ArgumentError(f"dt must be a positive number of seconds, got {dt}")
 
 
 def _check_variance(name: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be a finite variance >= 0, got {value}")
+        raise ArgumentError(f"{name} must be a finite variance >= 0, got {value}")
 
 
 def _initial_states(system: ControlAffineSystem, x0: Tensor | np.ndarray) -> Tensor:
     x = torch.as_tensor(x0, dtype=torch.float64).detach()
     if x.ndim != 2 or x.shape[1] != system.n:
-        raise ValueError(
+        raise ArgumentError(
             f"x0 must have shape (N, {system.n}) for system {_system_label(system)!r}, "
             f"got {tuple(x.shape)}"
         )
     if x.shape[0] < 1:
-        raise ValueError("x0 must hold at least one initial state")
+        raise ArgumentError("x0 must hold at least one initial state")
     if not bool(torch.isfinite(x).all()):
-        raise ValueError("x0 must be finite")
+        raise ArgumentError("x0 must be finite")
     return x.clone()
 
 
 def _input(u_fn: InputFn, t: float, count: int) -> Tensor:
     u = torch.as_tensor(u_fn(t), dtype=torch.float64)
     if u.shape != (count,):
-        raise ValueError(f"u_fn(t) must return shape ({count},), got {tuple(u.shape)}")
+        raise ArgumentError(f"u_fn(t) must return shape ({count},), got {tuple(u.shape)}")
     return u
 
 
@@ -225,7 +226,7 @@ def solve_reference(
     x = _initial_states(system, x0)
     times = np.asarray(times, dtype=np.float64)
     if times.ndim != 1 or len(times) < 1 or (np.diff(times) <= 0).any():
-        raise ValueError("times must be a non-empty, strictly increasing 1-D array")
+        raise ArgumentError("times must be a non-empty, strictly increasing 1-D array")
     if breakpoints is None:
         breakpoints = u_fn.breakpoints if isinstance(u_fn, InputSignal) else ()
     inner = np.asarray(breakpoints, dtype=np.float64).ravel()
@@ -349,12 +350,12 @@ def generate(
     """
     _check_positive_int("trajectories", trajectories)
     if not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"rate must be a positive number of Hz, got {rate}")
+        raise ArgumentError(f"rate must be a positive number of Hz, got {rate}")
     if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+        raise ArgumentError(f"duration must be a positive number of seconds, got {duration}")
     steps = round(duration * rate)
     if steps < 1 or abs(duration * rate - steps) > 1e-9 * max(1, steps):
-        raise ValueError(
+        raise ArgumentError(
             f"duration {duration} s is not a whole number of sampling periods 1/rate = "
             f"{1.0 / rate:g} s"
         )

@@ -10,6 +10,8 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
+from ..errors import ArgumentError
+
 __all__ = ["ControlAffineSystem", "ExperimentDefaults", "FunctionSystem"]
 
 
@@ -119,15 +121,15 @@ class FunctionSystem(ControlAffineSystem):
         smooth: bool = True,
     ) -> None:
         if dim < 1:
-            raise ValueError(f"dim must be a positive state dimension, got {dim}")
+            raise ArgumentError(f"dim must be a positive state dimension, got {dim}")
         names = tuple(names) if names is not None else tuple(f"x{i + 1}" for i in range(dim))
         if len(names) != dim:
-            raise ValueError(f"names has {len(names)} entries but dim is {dim}")
+            raise ArgumentError(f"names has {len(names)} entries but dim is {dim}")
         if box is None:
             box = ((-1.0,) * dim, (1.0,) * dim)
         low, high = tuple(map(float, box[0])), tuple(map(float, box[1]))
         if len(low) != dim or len(high) != dim:
-            raise ValueError(f"box bounds must each have {dim} entries")
+            raise ArgumentError(f"box bounds must each have {dim} entries")
         self._f, self._g = f, g
         # Instance attributes shadow the class-level conventions for this one system.
         self.name = name  # type: ignore[misc]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from ..errors import ArgumentError
 from .base import ControlAffineSystem
 from .paper import C1, C2, C3
 
@@ -17,7 +18,7 @@ def register_system(name: str, factory: Callable[..., ControlAffineSystem]) -> N
     """Make ``factory`` available as ``get_system(name)`` (and to the CLI)."""
     key = name.lower()
     if key in SYSTEMS:
-        raise ValueError(f"a system named {name!r} is already registered")
+        raise ArgumentError(f"a system named {name!r} is already registered")
     SYSTEMS[key] = factory
 
 
@@ -34,4 +35,4 @@ def get_system(name: str, **params: float) -> ControlAffineSystem:
     try:
         return SYSTEMS[key](**params)
     except TypeError as exc:
-        raise ValueError(f"bad parameters for system {name!r}: {exc}") from None
+        raise ArgumentError(f"bad parameters for system {name!r}: {exc}") from None
