@@ -20,7 +20,7 @@ from .errors import ArgumentError
 from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
 from .systems.base import ControlAffineSystem
 
-__all__ = ["Simulation", "generate", "rk4", "simulate", "solve_reference"]
+__all__ = ["Simulation", "generate", "rk4", "rk4_step", "simulate", "solve_reference"]
 
 InputFn = Callable[[float], Tensor]
 
@@ -142,21 +142,29 @@ def _integrate(
                 t = t0 + j * h
                 # u at the end of a sub-step is u at the start of the next: two input
                 # evaluations per sub-step instead of four.
-                um = u_fn(t + 0.5 * h)
-                u1 = u_fn(t + h)
-                k1 = dyn(x, u0)
-                k2 = dyn(torch.add(x, k1, alpha=0.5 * h), um)
-                k3 = dyn(torch.add(x, k2, alpha=0.5 * h), um)
-                k4 = dyn(torch.add(x, k3, alpha=h), u1)
-                k2.add_(k3).mul_(2.0).add_(k1).add_(k4)
-                x = torch.add(x, k2, alpha=h / 6.0)
-                u0 = u1
+                inputs = {t: u0, t + 0.5 * h: u_fn(t + 0.5 * h), t + h: u_fn(t + h)}
+                x = rk4_step(lambda tt, xx, inputs=inputs: dyn(xx, inputs[tt]), t, x, h)
+                u0 = inputs[t + h]
             if after_period is not None:
                 x = after_period(k + 1, x)
             xs[:, k + 1] = x
         us[:, steps] = _input(u_fn, steps * dt, n_traj)
     _check_finite(system, xs, dt)
     return xs, us
+
+
+def rk4_step(rhs: Callable[[float, Tensor], Tensor], t: float, y: Tensor, h: float) -> Tensor:
+    """One classic fourth-order Runge-Kutta step of ``y' = rhs(t, y)`` from ``t`` to ``t + h``.
+
+    The package's one RK4: the simulator, the analytic baseline and the closed loop all call
+    it. ``rhs`` is evaluated at ``t``, twice at ``t + 0.5 * h`` and at ``t + h`` (written so,
+    which lets a caller key cached inputs by those times); ``y`` is any batched tensor.
+    """
+    k1 = rhs(t, y)
+    k2 = rhs(t + 0.5 * h, torch.add(y, k1, alpha=0.5 * h))
+    k3 = rhs(t + 0.5 * h, torch.add(y, k2, alpha=0.5 * h))
+    k4 = rhs(t + h, torch.add(y, k3, alpha=h))
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def rk4(

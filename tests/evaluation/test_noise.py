@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from flinn.analytic import AnalyticLinearization, baseline_predict
+from flinn.analytic import AnalyticLinearization
+from flinn.evaluation.analytic_prediction import baseline_predict
 from flinn.evaluation.noise import noisy_set
 from flinn.systems import C1
 

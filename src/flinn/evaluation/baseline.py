@@ -9,11 +9,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic import AnalyticLinearization, baseline_predict
+from ..analytic import AnalyticLinearization
 from ..data import Dataset
 from ..errors import DataError
 from ..signals import MultiSine, SampledInput
 from ..systems import ControlAffineSystem
+from .analytic_prediction import baseline_predict
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
 
 __all__ = ["BaselineEvaluation", "dataset_input", "evaluate_analytic"]

@@ -8,12 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..analytic import AnalyticLinearization, baseline_predict
+from ..analytic import AnalyticLinearization
 from ..data import Dataset
 from ..generation import simulate_with_truth
 from ..models import FLNet
 from ..signals import InputSignal, MultiSineConfig
 from ..systems import ControlAffineSystem
+from .analytic_prediction import baseline_predict
 from .metrics import ErrorCurve, ErrorStats, error_at_horizons, error_curve
 from .prediction import predict_dataset
 
