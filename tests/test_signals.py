@@ -10,6 +10,7 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
+from flinn.errors import ArgumentError
 from flinn.signals import (
     ConstantInput,
     MultiSine,
@@ -182,3 +183,22 @@ def test_bad_arguments_are_rejected():
         signal_from_metadata({"kind": "chirp"})
     with pytest.raises(ValueError, match="scalar"):
         MultiSine.sample(2, 1.0)(torch.zeros(3))
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: MultiSineConfig(n_sines=0),
+        lambda: MultiSineConfig(freq_low=2.0, freq_high=1.0),
+        lambda: MultiSine.sample(0, 1.0, seed=0),
+        lambda: ConstantInput(0),
+        lambda: SampledInput([0.0, 0.0], np.zeros(2)),
+        lambda: signal_from_metadata({"kind": "nope"}),
+    ],
+    ids=["n_sines", "band", "count", "constant_count", "times", "kind"],
+)
+def test_bad_arguments_raise_argument_error(make):
+    # ArgumentError is a FlinnError (one CLI line, exit 2) and still a ValueError.
+    with pytest.raises(ArgumentError) as info:
+        make()
+    assert isinstance(info.value, ValueError) and "\n" not in str(info.value)

@@ -7,6 +7,8 @@ import pytest
 import scipy.linalg
 import torch
 
+from flinn.errors import ArgumentError
+from flinn.generation import simulate_dataset
 from flinn.signals import ConstantInput, MultiSine
 from flinn.simulate import Simulation, generate, rk4, simulate, solve_reference
 from flinn.systems import C1, C2, C3, FunctionSystem
@@ -177,3 +179,23 @@ def test_simulate_rejects_bad_arguments():
         simulate(system, torch.full((2, 2), float("nan")), ConstantInput(2), 0.1, 5)
     with pytest.raises(ValueError, match="measurement_noise_var"):
         simulate(system, x0, ConstantInput(2), 0.1, 5, measurement_noise_var=-1.0)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: rk4(C1(), torch.zeros(1, 3), ConstantInput(1), 0.1, 1),
+        lambda: rk4(C1(), torch.full((1, 2), float("nan")), ConstantInput(1), 0.1, 1),
+        lambda: rk4(C1(), torch.zeros(1, 2), ConstantInput(1), -0.1, 1),
+        lambda: rk4(C1(), torch.zeros(1, 2), ConstantInput(1), 0.1, 0),
+        lambda: generate(C1(), trajectories=1, duration=1.0, rate=0.0),
+        lambda: generate(C1(), trajectories=1, duration=0.15, rate=10.0),
+        lambda: simulate_dataset(FunctionSystem(lambda x: x, lambda x: x, dim=1)),
+    ],
+    ids=["x0_shape", "x0_nan", "dt", "steps", "rate", "duration_grid", "no_defaults"],
+)
+def test_bad_arguments_raise_argument_error(call):
+    # ArgumentError is a FlinnError (one CLI line, exit 2) and still a ValueError.
+    with pytest.raises(ArgumentError) as info:
+        call()
+    assert isinstance(info.value, ValueError) and "\n" not in str(info.value)

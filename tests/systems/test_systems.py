@@ -8,6 +8,7 @@ from dataclasses import FrozenInstanceError
 import pytest
 import torch
 
+from flinn.errors import ArgumentError
 from flinn.systems import C1, C2, C3, FunctionSystem, get_system, register_system, system_names
 from flinn.systems.registry import SYSTEMS
 
@@ -123,3 +124,21 @@ def test_user_system_in_a_few_lines_and_registry() -> None:
         SYSTEMS.pop("pendulum", None)
     with pytest.raises(ValueError, match="names has 1 entries"):
         FunctionSystem(f=pendulum.f, g=pendulum.g, dim=2, names=["a"])
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: FunctionSystem(lambda x: x, lambda x: x, dim=0),
+        lambda: FunctionSystem(lambda x: x, lambda x: x, dim=2, names=("a",)),
+        lambda: FunctionSystem(lambda x: x, lambda x: x, dim=2, box=((0.0,), (1.0,))),
+        lambda: register_system("c1", C1),
+        lambda: get_system("c1", no_such_parameter=1.0),
+    ],
+    ids=["dim", "names", "box", "registered", "parameters"],
+)
+def test_bad_arguments_raise_argument_error(call):
+    # ArgumentError is a FlinnError (one CLI line, exit 2) and still a ValueError.
+    with pytest.raises(ArgumentError) as info:
+        call()
+    assert isinstance(info.value, ValueError) and "\n" not in str(info.value)
