@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from flinn.errors import FlinnError
+from flinn.errors import ArgumentError, ConfigError, FlinnError
 from flinn.losses import (
     EPS2,
     LossWeights,
@@ -116,3 +116,43 @@ def test_invalid_loss_settings() -> None:
         flinn_loss(model, x, u, eps3=0.0)
     with pytest.raises(FlinnError, match="LossWeights.a2"):
         LossWeights(a2=-1.0)
+
+
+def test_flinn_loss_l2_is_controllability_loss(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One L2: flinn_loss calls controllability_loss, with the same value and gradient."""
+    import flinn.losses as losses
+
+    model, x, u = model_and_data(n=2, dt=1e-3)
+    with torch.no_grad():
+        # B_c = 0.01 e_n: the controllability ratio collapses to ~1e-4, L2 is active
+        model.linear.delta_b[-1] = -0.99 / model.linear.rate_scale
+    calls: list[float] = []
+
+    def spy(linear: DiscreteLinearModel, eps2: float = EPS2) -> torch.Tensor:
+        calls.append(eps2)
+        return controllability_loss(linear, eps2)
+
+    monkeypatch.setattr(losses, "controllability_loss", spy)
+    terms = losses.flinn_loss(model, x, u, eps3=10.0, eps2=1e-3)
+    assert calls == [1e-3]
+    direct = controllability_loss(model.linear, 1e-3)
+    assert float(direct.detach()) > 1e3  # the barrier is active (ratio < eps2)
+    assert float((terms.l2 - direct).detach()) == pytest.approx(0.0, abs=1e-12)
+    for g_terms, g_direct in zip(grads(terms.l2, model), grads(direct, model), strict=True):
+        assert torch.allclose(g_terms, g_direct, rtol=0, atol=1e-12)
+    ratio = float(model.linear.controllability_ratio().detach())
+    assert float(terms.controllability) == pytest.approx(ratio, rel=1e-12)
+
+
+def test_loss_argument_errors_are_flinn_and_value_errors() -> None:
+    model, x, u = model_and_data()
+    with pytest.raises(ArgumentError, match="eps2"):
+        controllability_loss(model.linear, eps2=0.0)
+    with pytest.raises(ArgumentError, match="eps2"):
+        flinn_loss(model, x, u, eps3=1.0, eps2=float("nan"))
+    with pytest.raises(ArgumentError, match="margin"):
+        eps3_from_inputs(model, u, margin=0.0)
+    with pytest.raises(ConfigError, match="LossWeights.a1"):
+        LossWeights(a1=True)  # a bool is not a weight (bool is an int in Python)
+    with pytest.raises(ValueError, match="LossWeights.a4"):
+        LossWeights(a4=float("inf"))

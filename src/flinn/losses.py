@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .errors import FlinnError
+from .errors import ArgumentError, ConfigError
 from .models.flnet import FLNet, Rollout
 from .models.linear import DiscreteLinearModel
 
@@ -48,8 +48,9 @@ class LossWeights:
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "a3", "a4"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0 <= value < float("inf")):
-                raise FlinnError(f"LossWeights.{name} must be a finite number >= 0, got {value!r}")
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (ok and 0 <= value < float("inf")):
+                raise ConfigError(f"LossWeights.{name} must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ def trajectory_loss(
     if state_weights is not None:
         w = torch.as_tensor(state_weights).to(err)
         if w.shape != err.shape[-1:]:
-            raise FlinnError(
+            raise ArgumentError(
                 f"state_weights must have {err.shape[-1]} entries, got {tuple(w.shape)}"
             )
         err = err * w
@@ -104,12 +105,19 @@ def controllability_loss(linear: DiscreteLinearModel, eps2: float = EPS2) -> Ten
     is meaningful in float32. Remark 1 holds exactly: for ``c >= eps2`` the loss is the
     constant ``1/eps2`` and its gradient is zero (``torch.where`` routes no gradient to c).
     """
+    if not (isinstance(eps2, (int, float)) and 0 < eps2 < float("inf")):
+        raise ArgumentError(f"eps2 must be > 0, got {eps2!r}")
     return _inverse_floor(linear.controllability_ratio(), eps2)
 
 
 def _inverse_floor(c: Tensor, eps2: float) -> Tensor:
     """``1 / min(c, eps2)`` with no gradient reaching ``c`` where ``c >= eps2``."""
     return 1.0 / torch.where(c < eps2, c, torch.full_like(c, eps2))
+
+
+def _detached_ratio(linear: DiscreteLinearModel) -> Tensor:
+    with torch.no_grad():
+        return linear.controllability_ratio()
 
 
 def input_bound_loss(v: Tensor, eps3: float) -> Tensor:
@@ -137,7 +145,7 @@ def eps3_from_inputs(model: FLNet, u: Tensor, margin: float = 1.1) -> float:
     normaliser this is the paper's rule on physical ``u``.
     """
     if not margin > 0:
-        raise FlinnError(f"margin must be > 0, got {margin}")
+        raise ArgumentError(f"margin must be > 0, got {margin}")
     with torch.no_grad():
         u_tilde = model.u_norm(u.to(model.u_norm.mean).reshape(-1, 1))
         return float(margin * u_tilde.abs().max())
@@ -167,14 +175,11 @@ def flinn_loss(
         rollout: a precomputed ``model.rollout(x, u)`` to reuse.
     """
     if not eps3 > 0:
-        raise FlinnError(f"eps3 must be > 0, got {eps3}")
-    if not 0 < eps2 < float("inf"):
-        raise FlinnError(f"eps2 must be > 0, got {eps2}")
+        raise ArgumentError(f"eps3 must be > 0, got {eps3}")
     w = weights if weights is not None else LossWeights()
     r = rollout if rollout is not None else model.rollout(x, u)
     l1 = trajectory_loss(r.x_hat, x[:, 1:], state_weights)
-    ratio = model.linear.controllability_ratio()
-    l2 = _inverse_floor(ratio, eps2)
+    l2 = controllability_loss(model.linear, eps2)
     l3 = input_bound_loss(r.v, eps3)
     l4 = pole_magnitude_loss(model.linear)
     total = w.a1 * l1 + w.a2 * l2 + w.a3 * l3 + w.a4 * l4
@@ -184,6 +189,7 @@ def flinn_loss(
         l2=l2,
         l3=l3,
         l4=l4,
-        controllability=ratio.detach(),
+        # Reported, not trained: a second small matrix_exp is cheaper than two code paths.
+        controllability=_detached_ratio(model.linear),
         max_abs_v=r.v.detach().abs().max(),
     )
