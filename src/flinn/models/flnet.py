@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import Tensor, nn
 
-from ..errors import DataError, FlinnError
+from ..errors import ArgumentError, ConfigError, DataError, FlinnError
 from .coupling import InvertibleMap
 from .linear import DiscreteLinearModel
 from .mlp import MLP
@@ -74,37 +74,40 @@ class ModelConfig:
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
             widths = getattr(self, name)
-            if isinstance(widths, int) or not all(
+            if not isinstance(widths, (list, tuple)) or not all(
                 isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
             ):
-                raise FlinnError(
+                raise ConfigError(
                     f"ModelConfig.{name} must be a sequence of positive ints, got {widths!r}"
                 )
             object.__setattr__(self, name, tuple(widths))  # JSON gives lists
-        if not isinstance(self.blocks, int) or self.blocks < 1:
-            raise FlinnError(f"ModelConfig.blocks must be an int >= 1, got {self.blocks!r}")
+        if not isinstance(self.blocks, int) or isinstance(self.blocks, bool) or self.blocks < 1:
+            raise ConfigError(f"ModelConfig.blocks must be an int >= 1, got {self.blocks!r}")
         for name in ("s_bound", "eps1", "rate_scale"):
             value = getattr(self, name)
             if name == "rate_scale" and value is None:
                 continue
-            if not isinstance(value, (int, float)) or not 0 < value < float("inf"):
-                raise FlinnError(f"ModelConfig.{name} must be a positive number, got {value!r}")
-        if self.input_form not in INPUT_FORMS:
-            raise FlinnError(
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not number or not 0 < value < float("inf"):
+                raise ConfigError(f"ModelConfig.{name} must be a positive number, got {value!r}")
+        if not isinstance(self.input_form, str) or self.input_form not in INPUT_FORMS:
+            raise ConfigError(
                 f"ModelConfig.input_form must be one of {INPUT_FORMS}, got {self.input_form!r}"
             )
-        if self.dtype not in _DTYPES:
-            raise FlinnError(
+        if not isinstance(self.dtype, str) or self.dtype not in _DTYPES:
+            raise ConfigError(
                 f"ModelConfig.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"
             )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
         """Rebuild from ``dataclasses.asdict(config)`` (or its JSON round trip)."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"ModelConfig must be a table of fields, got {type(data).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(str(k) for k in set(data) - known)
         if unknown:
-            raise FlinnError(f"ModelConfig has no field(s) {', '.join(unknown)}")
+            raise ConfigError(f"ModelConfig has no field(s) {', '.join(unknown)}")
         return cls(**dict(data))
 
     @property
@@ -172,10 +175,10 @@ class FLNet(nn.Module):
             config = ModelConfig()
         elif not isinstance(config, ModelConfig):
             config = ModelConfig.from_dict(config)
-        if not isinstance(n, numbers.Integral) or n < 1:
-            raise FlinnError(f"n must be a positive state dimension, got {n!r}")
-        if not (isinstance(dt, (int, float)) and 0 < dt < float("inf")):
-            raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+        if not isinstance(n, numbers.Integral) or isinstance(n, bool) or n < 1:
+            raise ArgumentError(f"n must be a positive state dimension, got {n!r}")
+        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt < float("inf")):
+            raise ArgumentError(f"dt must be a positive sampling period in seconds, got {dt!r}")
         self._n, self._dt, self._config = int(n), float(dt), config
         self.x_norm = Normalizer(n)
         self.u_norm = Normalizer(1)
