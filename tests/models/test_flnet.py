@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from flinn.errors import DataError, FlinnError
+from flinn.errors import ArgumentError, ConfigError, DataError, FlinnError
 from flinn.losses import eps3_from_inputs, flinn_loss
 from flinn.models import FLNet, ModelConfig
 
@@ -218,3 +218,33 @@ def test_user_errors() -> None:
         ModelConfig.from_dict({"width": 3})
     with pytest.raises(FlinnError, match="dt"):
         FLNet(2, -1.0)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"blocks": True}, "ModelConfig.blocks"),  # bool is an int subclass in Python
+        ({"blocks": 2.0}, "ModelConfig.blocks"),
+        ({"s_bound": True}, "ModelConfig.s_bound"),
+        ({"eps1": "0.1"}, "ModelConfig.eps1"),
+        ({"rate_scale": float("nan")}, "ModelConfig.rate_scale"),
+        ({"dtype": ["float32"]}, "ModelConfig.dtype"),  # unhashable: was a TypeError
+        ({"input_form": {"a": 1}}, "ModelConfig.input_form"),
+        ({"coupling_hidden": "64"}, "ModelConfig.coupling_hidden"),
+        ({"beta_hidden": 64}, "ModelConfig.beta_hidden"),
+        ({"alpha_hidden": [8, True]}, "ModelConfig.alpha_hidden"),
+    ],
+)
+def test_model_config_rejects_wrong_types(fields: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        ModelConfig.from_dict(fields)
+    assert "\n" not in str(info.value)
+
+
+def test_model_config_from_a_non_mapping_and_bad_model_arguments() -> None:
+    with pytest.raises(ConfigError, match="table of fields"):
+        ModelConfig.from_dict([("blocks", 2)])  # type: ignore[arg-type]
+    with pytest.raises(ArgumentError, match="n must be"):
+        FLNet(True, 1e-3)  # type: ignore[arg-type]
+    with pytest.raises(ArgumentError, match="dt must be"):
+        FLNet(2, True)  # type: ignore[arg-type]
