@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
-from flinn.errors import FlinnError
+from flinn.errors import ConfigError, FlinnError
 from flinn.models import ModelConfig
 from flinn.training import TrainConfig, load_config, save_config
 
@@ -63,3 +64,77 @@ def test_curriculum_then_final_window() -> None:
 def test_two_stage_switches_the_input_form() -> None:
     assert TrainConfig(strategy="two-stage").model.input_form == "gamma-beta"
     assert TrainConfig().model.input_form == "alpha-beta"
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("state_weights = [1.0, -1.0]\n", "state_weights"),  # training would maximise x2's error
+        ("state_weights = [0.0, 0.0]\n", "state_weights"),
+        ("state_weights = []\n", "state_weights"),
+        ("state_weights = [1.0, nan]\n", "state_weights"),
+        ("state_weights = [true, 1.0]\n", "state_weights"),
+        ("state_weights = 2.0\n", "state_weights"),
+        ("plateau_patience = 0\n", "plateau_patience"),
+        ("early_stop_patience = -3\n", "early_stop_patience"),
+        ("early_stop_patience = 2.5\n", "early_stop_patience"),
+        ('normalize_loss = "true"\n', "normalize_loss"),
+        ("normalize_loss = 1\n", "normalize_loss"),
+        ("curriculum = [10.0, 25]\n", "curriculum"),
+        ("curriculum = [10.5]\n", "curriculum"),
+        ("curriculum = [true]\n", "curriculum"),
+        ('curriculum = "10"\n', "curriculum"),
+        ("curriculum = 10\n", "curriculum"),
+        ('seed = "1"\n', "seed"),
+        ("seed = 1.0\n", "seed"),
+        ("seed = true\n", "seed"),  # bool is an int subclass in Python
+        ("seed = -1\n", "seed"),
+        ("seed = 1979-05-27\n", "seed"),
+        ("epochs = true\n", "epochs"),
+        ("batch_size = 1.0e2\n", "batch_size"),
+        ('learning_rate = "1e-3"\n', "learning_rate"),
+        ("learning_rate = true\n", "learning_rate"),
+        ('plateau_factor = "0.5"\n', "plateau_factor"),  # was an uncaught TypeError
+        ("validation_fraction = false\n", "validation_fraction"),
+        ("stage1_fraction = [0.4]\n", "stage1_fraction"),
+        ("max_minutes = true\n", "max_minutes"),
+        ("eps3 = 0\n", "eps3"),
+        ("strategy = 2\n", "strategy"),
+        ("strategy = ['joint']\n", "strategy"),
+        ("loss = 3\n", "loss"),
+        ("[loss]\na5 = 1.0\n", "loss.a5"),
+        ("[loss]\na1 = true\n", "LossWeights.a1"),
+        ("[loss]\na2 = -1.0\n", "LossWeights.a2"),
+        ("model = 3\n", "config model must be a table"),
+        ("[model]\nblocks = true\n", "ModelConfig.blocks"),
+        ("[model]\ndtype = ['float32']\n", "ModelConfig.dtype"),
+        ('[model]\ncoupling_hidden = "64"\n', "ModelConfig.coupling_hidden"),
+        ('"a\\nb" = 1\n', "unknown config key"),
+    ],
+)
+def test_wrong_types_and_values_are_one_line_config_errors(
+    tmp_path: Path, text: str, field: str
+) -> None:
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(ConfigError, match=re.escape(field)) as info:
+        load_config(tmp_path / "bad.toml")
+    assert "\n" not in str(info.value)
+
+
+def test_direct_construction_is_validated_too() -> None:
+    with pytest.raises(ConfigError, match="state_weights"):
+        TrainConfig(state_weights=(1.0, -0.5))
+    with pytest.raises(ConfigError, match="seed"):
+        TrainConfig(seed=True)
+    with pytest.raises(ConfigError, match="bad config change"):
+        TrainConfig().replace(epochz=3)
+    assert TrainConfig(model={"blocks": 2}).model == ModelConfig(blocks=2)
+    assert TrainConfig(curriculum=[3, 5]).curriculum == (3, 5)
+
+
+def test_written_strings_read_back() -> None:
+    """json.dumps wrote DEL raw and astral characters as surrogate pairs: not TOML."""
+    from flinn.training import toml_format
+
+    for text in ['quote " and \\ back', "del \x7f, nul \x00, newline \n", "astral \U0001f600"]:
+        assert toml_format.tomllib.loads(toml_format.dumps({"key": text})) == {"key": text}

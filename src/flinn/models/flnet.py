@@ -105,7 +105,7 @@ class ModelConfig:
         if not isinstance(data, Mapping):
             raise ConfigError(f"ModelConfig must be a table of fields, got {type(data).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(str(k) for k in set(data) - known)
+        unknown = sorted(k if str(k).isidentifier() else repr(k) for k in set(data) - known)
         if unknown:
             raise ConfigError(f"ModelConfig has no field(s) {', '.join(unknown)}")
         return cls(**dict(data))

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import FlinnError
+from ..errors import ConfigError
 from ..losses import EPS2, LossWeights
 from ..models import ModelConfig
 from .toml_format import dumps, load_toml
@@ -79,37 +79,63 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        positive_ints = ("epochs", "steps_per_epoch", "batch_size", "window", "curriculum_epochs")
-        for name in positive_ints:
+        # Types are checked, not coerced: a TOML "true" or 2.5 where an integer belongs is a
+        # typo to report, and bool is an int subclass in Python, so it is excluded by hand.
+        for name in _POSITIVE_INTS:
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise FlinnError(f"config {name} must be a positive integer, got {value!r}")
-        object.__setattr__(self, "curriculum", tuple(int(w) for w in self.curriculum))
-        if any(w < 1 for w in self.curriculum):
-            raise FlinnError(f"config curriculum windows must be >= 1, got {self.curriculum}")
+            if not (_is_int(value) and 1 <= value <= _MAX_INT):
+                raise ConfigError(f"config {name} must be a positive integer, got {_show(value)}")
+        if not (_is_int(self.seed) and 0 <= self.seed <= _MAX_INT):
+            raise ConfigError(
+                f"config seed must be an integer in [0, 2**63), got {_show(self.seed)}"
+            )
+        if not (
+            isinstance(self.curriculum, (list, tuple))
+            and all(_is_int(w) and 1 <= w <= _MAX_INT for w in self.curriculum)
+        ):
+            raise ConfigError(
+                "config curriculum must be a list of positive integer window lengths, "
+                f"got {_show(self.curriculum)}"
+            )
+        object.__setattr__(self, "curriculum", tuple(self.curriculum))
         for name in ("learning_rate", "min_learning_rate", "grad_clip", "eps2"):
-            if not _positive(getattr(self, name)):
-                raise FlinnError(f"config {name} must be a positive number")
-        if not 0 < self.plateau_factor < 1:
-            raise FlinnError("config plateau_factor must be in (0, 1)")
-        if not 0 < self.validation_fraction < 1:
-            raise FlinnError("config validation_fraction must be in (0, 1)")
-        if not 0 < self.stage1_fraction < 1:
-            raise FlinnError("config stage1_fraction must be in (0, 1)")
+            value = getattr(self, name)
+            if not _positive(value):
+                raise ConfigError(f"config {name} must be a positive number, got {_show(value)}")
+        for name in ("plateau_factor", "validation_fraction", "stage1_fraction"):
+            value = getattr(self, name)
+            if not (_is_number(value) and 0 < value < 1):
+                raise ConfigError(f"config {name} must be a number in (0, 1), got {_show(value)}")
         for name in ("validation_horizon", "max_minutes", "eps3"):
             value = getattr(self, name)
             if value is not None and not _positive(value):
-                raise FlinnError(f"config {name} must be a positive number or unset")
-        if self.strategy not in STRATEGIES:
-            raise FlinnError(f"config strategy must be one of {STRATEGIES}, got {self.strategy!r}")
+                raise ConfigError(
+                    f"config {name} must be a positive number or unset, got {_show(value)}"
+                )
+        if not isinstance(self.strategy, str) or self.strategy not in STRATEGIES:
+            raise ConfigError(
+                f"config strategy must be one of {STRATEGIES}, got {_show(self.strategy)}"
+            )
+        if not isinstance(self.normalize_loss, bool):
+            raise ConfigError(
+                f"config normalize_loss must be true or false, got {_show(self.normalize_loss)}"
+            )
+        if self.state_weights is not None:
+            object.__setattr__(self, "state_weights", _state_weights(self.state_weights))
+        if isinstance(self.loss, Mapping):
+            object.__setattr__(self, "loss", _loss_weights(self.loss))
+        elif not isinstance(self.loss, LossWeights):
+            raise ConfigError(f"config loss must be a table of a1..a4, got {_show(self.loss)}")
+        if isinstance(self.model, Mapping):
+            object.__setattr__(self, "model", ModelConfig.from_dict(self.model))
+        elif not isinstance(self.model, ModelConfig):
+            raise ConfigError(f"config model must be a table of fields, got {_show(self.model)}")
         if self.strategy == "two-stage" and self.model.input_form != "gamma-beta":
             # Remark 3 learns gamma = -alpha / beta first, then holds it: the model must
             # represent gamma directly.
             object.__setattr__(
                 self, "model", dataclasses.replace(self.model, input_form="gamma-beta")
             )
-        if self.state_weights is not None:
-            object.__setattr__(self, "state_weights", tuple(float(w) for w in self.state_weights))
 
     def window_for_epoch(self, epoch: int) -> int:
         """Window length m used in ``epoch`` (0-based) under the curriculum."""
@@ -124,27 +150,81 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
         """Build from a (possibly partial) nested dict; unknown keys are an error."""
-        data = dict(data)
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"a config must be a table of fields, got {type(data).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(_key(k) for k in set(data) - known)
         if unknown:
-            raise FlinnError(f"unknown config key(s): {', '.join(unknown)}")
+            raise ConfigError(f"unknown config key(s): {', '.join(unknown)}")
         try:
-            if "loss" in data:
-                data["loss"] = LossWeights(**data["loss"])
-            if "model" in data:
-                data["model"] = ModelConfig.from_dict(data["model"])
-            return cls(**data)
-        except TypeError as exc:
-            raise FlinnError(f"bad config: {exc}") from None
+            return cls(**dict(data))
+        except TypeError as exc:  # a safety net: every field is checked above
+            raise ConfigError(f"bad config: {_one_line(exc)}") from None
 
     def replace(self, **changes: Any) -> TrainConfig:
-        """A copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
+        """A copy with some fields changed (validated like a new config)."""
+        try:
+            return dataclasses.replace(self, **changes)
+        except TypeError as exc:  # an unknown field name
+            raise ConfigError(f"bad config change: {_one_line(exc)}") from None
+
+
+_POSITIVE_INTS = (
+    "epochs",
+    "steps_per_epoch",
+    "batch_size",
+    "window",
+    "curriculum_epochs",
+    "plateau_patience",
+    "early_stop_patience",
+)
+_MAX_INT = 2**63 - 1  # TOML integers are 64-bit: larger ones would not read back
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _positive(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < 1e300
+    return _is_number(value) and 0 < value < 1e300
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """A short one-line ``repr`` of a user's value for an error message."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _key(key: Any) -> str:
+    return key if isinstance(key, str) and key.isidentifier() else _show(key, 40)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def _state_weights(weights: Any) -> tuple[float, ...]:
+    """Per-state L1 weights: finite, >= 0 (a negative one would maximise that error), not all 0."""
+    ok = isinstance(weights, (list, tuple)) and len(weights) > 0
+    ok = ok and all(_is_number(w) and 0 <= w < float("inf") for w in weights)
+    if not ok or not any(w > 0 for w in weights):
+        raise ConfigError(
+            "config state_weights must be a list of finite numbers >= 0, not all 0, "
+            f"got {_show(weights)}"
+        )
+    return tuple(float(w) for w in weights)
+
+
+def _loss_weights(table: Mapping[str, Any]) -> LossWeights:
+    known = {f.name for f in dataclasses.fields(LossWeights)}
+    unknown = sorted(_key(k) for k in set(table) - known)
+    if unknown:
+        raise ConfigError(f"unknown config key(s): {', '.join('loss.' + k for k in unknown)}")
+    return LossWeights(**dict(table))
 
 
 def _plain(value: Any) -> Any:
@@ -170,9 +250,9 @@ def load_config(path: str | Path) -> TrainConfig:
     """Read a TOML file written by :func:`save_config` (any subset of keys)."""
     path = Path(path)
     if not path.is_file():
-        raise FlinnError(f"config file {path} does not exist")
+        raise ConfigError(f"config file {path} does not exist")
     try:
         data = load_toml(path)
-    except Exception as exc:  # tomllib.TOMLDecodeError and friends
-        raise FlinnError(f"config file {path} is not valid TOML: {exc}") from None
+    except Exception as exc:  # tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError...
+        raise ConfigError(f"config file {path} is not valid TOML: {_one_line(exc)}") from None
     return TrainConfig.from_dict(data)

@@ -6,7 +6,6 @@ standard library has no writer, and flinn's configs need only this small subset.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from collections.abc import Mapping
@@ -21,6 +20,23 @@ else:  # pragma: no cover
 __all__ = ["dumps", "load_toml"]
 
 
+def _string(s: str) -> str:
+    """A TOML basic string. Not ``json.dumps``: it writes characters beyond the BMP as
+    surrogate pairs and DEL raw, neither of which TOML accepts."""
+    out = []
+    for ch in s:
+        code = ord(ch)
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif code < 0x20 or code == 0x7F:
+            out.append(f"\\u{code:04x}")
+        elif 0xD800 <= code <= 0xDFFF:
+            raise TypeError("cannot write a lone surrogate to TOML")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def _value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -33,7 +49,7 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
+        return _string(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
