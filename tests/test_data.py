@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import re
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from flinn import dataset_files
 from flinn.data import Dataset, Trajectory
 from flinn.errors import DataError
 
@@ -443,6 +447,174 @@ def test_zip_that_is_not_numpy(tmp_path):
         Dataset.load(path)
 
 
+def npy_bytes(array: np.ndarray | None = None, *, header: dict | None = None) -> bytes:
+    """The bytes of a .npy file: ``array`` saved by numpy, or ``header`` with no data."""
+    buf = io.BytesIO()
+    if array is not None:
+        np.save(buf, array, allow_pickle=False)
+    else:
+        np.lib.format.write_array_header_1_0(buf, header)
+    return buf.getvalue()
+
+
+def write_npz_members(path: Path, members: dict[str, bytes], compress: bool = False) -> Path:
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(path, "w", compression=method) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def valid_members(**replace: bytes) -> dict[str, bytes]:
+    members = {
+        "x.npy": npy_bytes(np.zeros((1, 2, 1))),
+        "u.npy": npy_bytes(np.zeros((1, 2))),
+        "dt.npy": npy_bytes(np.array(0.1)),
+    }
+    return {**members, **replace}
+
+
+@pytest.mark.parametrize("compress", [False, True])
+@pytest.mark.parametrize("shape", [(10**6, 10**6), (2**40,), (3, 2**62, 1)])
+def test_npz_header_claiming_a_huge_array_is_refused_before_reading(tmp_path, shape, compress):
+    # A 100-byte member whose header claims terabytes: numpy would allocate first (MemoryError).
+    lie = npy_bytes(header={"descr": "<f8", "fortran_order": False, "shape": shape})
+    path = write_npz_members(tmp_path / "big.npz", valid_members(**{"x.npy": lie}), compress)
+    with pytest.raises(DataError) as info:
+        Dataset.load(path)
+    message = str(info.value)
+    assert "\n" not in message
+    assert re.search(
+        r"big\.npz: array 'x': its header claims shape .* bytes\) but the member holds \d+ bytes",
+        message,
+    )
+
+
+def test_npz_member_size_is_capped(tmp_path, monkeypatch):
+    path = tmp_path / "d.npz"
+    dense().save(path)
+    monkeypatch.setattr(dataset_files, "MAX_ARRAY_BYTES", 100)
+    with pytest.raises(DataError, match=r"d\.npz: array 'x' is 384 bytes, above flinn's limit"):
+        Dataset.load(path)
+
+
+@pytest.mark.parametrize(
+    ("member", "match"),
+    [
+        (npy_bytes(np.zeros((1, 2, 1)))[:-3], "its header claims shape"),
+        (npy_bytes(np.zeros((1, 2, 1)))[:40], "is unreadable"),
+        (b"\x93NUMPY\x01\x00\xff\xff" + b" " * 100, "is unreadable"),
+        (
+            npy_bytes(header={"descr": "<f8", "fortran_order": False, "shape": (-2, 1, 1)}),
+            "has an invalid header",
+        ),
+        (npy_bytes(header={"descr": "|V0", "fortran_order": False, "shape": (1, 2, 1)}), "invalid"),
+        (npy_bytes(header={"descr": "|O", "fortran_order": False, "shape": (1,)}), "pickled"),
+    ],
+    ids=["short_data", "cut_header", "huge_header", "negative_dim", "empty_dtype", "object"],
+)
+def test_npz_bad_member_headers(tmp_path, member, match):
+    path = write_npz_members(tmp_path / "bad.npz", valid_members(**{"x.npy": member}))
+    with pytest.raises(DataError, match=rf"bad\.npz: array 'x'.*{match}") as info:
+        Dataset.load(path)
+    assert "\n" not in str(info.value)
+
+
+def test_npz_fortran_order_and_compressed_members_load(tmp_path):
+    x = np.asfortranarray(np.arange(12.0).reshape(2, 3, 2))
+    path = tmp_path / "f.npz"
+    np.savez_compressed(path, x=x, u=np.ones((2, 3)), dt=0.5)
+    np.testing.assert_array_equal(Dataset.load(path).x, x)
+
+
+def test_npz_loading_never_unpickles(tmp_path, monkeypatch):
+    import pickle
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("flinn tried to unpickle")
+
+    for name in ("load", "loads", "Unpickler"):
+        monkeypatch.setattr(pickle, name, refuse)
+    planted = np.empty(1, dtype=object)
+    planted[0] = {"a": 1}
+    buf = io.BytesIO()
+    np.save(buf, planted, allow_pickle=True)
+    path = write_npz_members(tmp_path / "p.npz", valid_members(**{"u.npy": buf.getvalue()}))
+    with pytest.raises(DataError, match="array 'u' holds pickled Python objects"):
+        Dataset.load(path)
+    path.write_bytes(b"\x80\x04K\x01.")  # a pickle stream, not a zip
+    with pytest.raises(DataError, match="not a readable .npz archive"):
+        Dataset.load(path)
+
+
+@pytest.mark.parametrize("value", [1e300, -3.5e38, 1e39])
+@pytest.mark.parametrize("field", ["x", "u"])
+def test_values_beyond_float32_are_refused(tmp_path, field, value):
+    x, u = np.zeros((2, 3, 2)), np.zeros((2, 3))
+    if field == "x":
+        x[1, 2, 1] = value
+        where = "trajectory 1, sample 2, state 'x2'"
+    else:
+        u[1, 2] = value
+        where = "trajectory 1, sample 2"
+    number = re.escape(f"{value:g}")
+    expected = rf"{field} has a value beyond float32's range \({number}, .*\) at {where}$"
+    with pytest.raises(DataError, match=expected):
+        Dataset(x, u, dt=0.1)
+    path = tmp_path / "big.npz"
+    np.savez(path, x=x, u=u, dt=0.1)
+    with pytest.raises(DataError, match=rf"big\.npz: {expected}"):
+        Dataset.load(path)
+
+
+def test_float32_extremes_are_accepted():
+    top = float(np.finfo(np.float32).max)
+    ds = Dataset(np.array([[[top], [-top]]]), np.array([[-top, 5e-324]]), dt=1.0)
+    assert ds.x.max() == top and ds.u[0, 1] == 5e-324
+
+
+def test_csv_value_beyond_float32_names_line_and_column(tmp_path):
+    path = tmp_path / "big.csv"
+    path.write_text("trajectory,t,x1,u\n0,0,1,1\n0,0.1,2,1e300\n")
+    with pytest.raises(
+        DataError, match=r"big\.csv: line 3, column 'u': 1e\+300 is beyond float32's range"
+    ):
+        Dataset.load(path)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_permission_error_is_reported_as_such(tmp_path, monkeypatch, suffix):
+    path = tmp_path / f"locked{suffix}"
+    dense().save(path)
+
+    def denied(file, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(file))
+
+    # Tests run as root here, where chmod does not deny reads: make open() deny instead.
+    monkeypatch.setattr(dataset_files, "open", denied, raising=False)
+    with pytest.raises(DataError, match=rf"locked\{suffix}: cannot read: permission denied$"):
+        Dataset.load(path)
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root reads any file")
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_unreadable_file_mode(tmp_path, suffix):
+    path = tmp_path / f"locked{suffix}"
+    dense().save(path)
+    path.chmod(0)
+    with pytest.raises(DataError, match="cannot read: permission denied$"):
+        Dataset.load(path)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_folder_or_missing_file(tmp_path, suffix):
+    (tmp_path / f"folder{suffix}").mkdir()
+    with pytest.raises(DataError, match=rf"folder\{suffix}: cannot read: is a directory$"):
+        Dataset.load(tmp_path / f"folder{suffix}")
+    with pytest.raises(DataError, match=rf"gone\{suffix}: cannot read: no such file$"):
+        Dataset.load(tmp_path / f"gone{suffix}")
+
+
 # ----- .csv files ---------------------------------------------------------------------------
 
 
@@ -476,15 +648,13 @@ def write_csv(tmp_path: Path, text: str) -> Path:
     return path
 
 
-def test_csv_labels_spacing_and_extra_columns(tmp_path):
+def test_csv_labels_and_spacing(tmp_path):
     path = write_csv(
         tmp_path,
-        "run, t, theta, omega, u, note\n"
-        "run_a, 10.0, 1, 2, 3, hi\nrun_a, 10.5, 4, 5, 6, \n"
+        "trajectory, t, theta, omega, u\n"
+        "run_a, 10.0, 1, 2, 3\nrun_a, 10.5, 4, 5, 6\n"
         "\n"
-        "run_b, 0, 7, 8, 9, x\nrun_b, 0.5, 1, 1, 1, y\nrun_b, 1.0, 2, 2, 2, z\n".replace(
-            "run,", "trajectory,"
-        ),
+        "run_b, 0, 7, 8, 9\nrun_b, 0.5, 1, 1, 1\nrun_b, 1.0, 2, 2, 2\n",
     )
     ds = Dataset.from_csv(path)
     assert ds.state_names == ("theta", "omega") and ds.dt == 0.5
@@ -526,6 +696,13 @@ def test_csv_labels_spacing_and_extra_columns(tmp_path):
         ),
         ("trajectory,t,x1,u\na,0,1,1\na,1,1,1\nb,0,1,1\n", "trajectory 'b' has 1 sample"),
         ("trajectory,t,x,x,u\n0,0,1,1,1\n0,1,1,1,1\n", "state_names has duplicates: x"),
+        (
+            "trajectory,t,x1,u,note\n0,0,1,1,a\n0,1,1,1,b\n",
+            r"column 'note' after 'u' is not part of the layout trajectory,t,<states>,u",
+        ),
+        ("trajectory,t,x1,u,u2\n0,0,1,1,1\n0,1,1,1,1\n", "column 'u2' after 'u'"),
+        ("id,trajectory,t,x1,u\n7,0,0,1,1\n7,0,1,1,1\n", "column 'id' before 't'"),
+        ("t,x1,trajectory,u\n0,1,0,1\n1,1,0,1\n", "'trajectory' is among the state columns"),
     ],
 )
 def test_bad_csv(tmp_path, text, match):

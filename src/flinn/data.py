@@ -29,6 +29,7 @@ import numpy as np
 
 from .dataset_files import (
     CSV_DT_RTOL,
+    FLOAT32_MAX,
     FileContents,
     dataset_suffix,
     read_csv,
@@ -62,7 +63,9 @@ class Dataset:
 
     Args:
         x: states, a dense array (N, K+1, n) or a list of N arrays (K_i+1, n).
-        u: inputs, a dense array (N, K+1) or a list of N arrays (K_i+1,).
+        u: inputs, a dense array (N, K+1) or a list of N arrays (K_i+1,). Every value of
+            ``x`` and ``u`` must be finite and within float32's range (|value| <= 3.4e38),
+            since learning runs in float32.
         dt: sampling period, seconds (positive, finite).
         system: optional system name, e.g. ``"c1"``.
         state_names: one name per state; default ``("x1", ..., "xn")``.
@@ -96,8 +99,8 @@ class Dataset:
             raise DataError("x has 0 states per sample; expected shape (N, K+1, n) with n >= 1")
         self._offsets = np.concatenate([[0], np.cumsum(x_lengths)]).astype(np.int64)
         self._state_names = _check_state_names(state_names, n)
-        self._check_finite(x_flat, "x")
-        self._check_finite(u_flat, "u")
+        self._check_values(x_flat, "x")
+        self._check_values(u_flat, "u")
         self._x, self._u = x_flat, u_flat
         self._x.flags.writeable = False
         self._u.flags.writeable = False
@@ -367,18 +370,27 @@ class Dataset:
             )
         return int(self.lengths[0])
 
-    def _check_finite(self, flat: np.ndarray, field: str) -> None:
-        bad = np.flatnonzero(~np.isfinite(flat).reshape(len(flat), -1).all(axis=1))
+    def _check_values(self, flat: np.ndarray, field: str) -> None:
+        """DataError at the first sample that is not finite or is beyond float32's range."""
+        # Learning runs in float32 by default: a finite 1e300 would become inf there and
+        # surface epochs later as a NaN loss, far from its cause.
+        bad_values = ~(np.abs(flat) <= FLOAT32_MAX)  # also True for NaN
+        bad = np.flatnonzero(bad_values.reshape(len(flat), -1).any(axis=1))
         if bad.size == 0:
             return
         row = int(bad[0])
         traj = int(np.searchsorted(self._offsets, row, side="right") - 1)
         where = f"trajectory {traj}, sample {row - self._offsets[traj]}"
         if flat.ndim == 2:
-            j = int(np.flatnonzero(~np.isfinite(flat[row]))[0])
+            j = int(np.flatnonzero(bad_values[row])[0])
             value, where = flat[row, j], f"{where}, state {self._state_names[j]!r}"
         else:
             value = flat[row]
+        if np.isfinite(value):
+            raise DataError(
+                f"{field} has a value beyond float32's range ({value:g}, |value| must be <= "
+                f"{FLOAT32_MAX:g}) at {where}"
+            )
         raise DataError(f"{field} has a non-finite value ({value}) at {where}")
 
     @classmethod

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import zipfile
 import zlib
@@ -19,8 +20,10 @@ from .errors import DataError
 
 __all__ = [
     "CSV_DT_RTOL",
+    "FLOAT32_MAX",
     "FORMAT",
     "VERSION",
+    "MAX_ARRAY_BYTES",
     "FileContents",
     "dataset_suffix",
     "read_csv",
@@ -34,6 +37,13 @@ VERSION = 1
 #: Relative tolerance on the time steps of a CSV's ``t`` column.
 CSV_DT_RTOL = 1e-6
 _CSV_RESERVED = ("trajectory", "t", "u")
+#: The largest array (bytes of data) an .npz member may declare: far above any dataset flinn
+#: trains on, far below what a header that lies about its shape could make numpy allocate.
+MAX_ARRAY_BYTES = 8 * 2**30
+#: The largest magnitude a state or input may have: float32's largest finite value.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_NPY_MAGIC = b"\x93NUMPY"
+_CHUNK_BYTES = 2**24
 
 PathLike = str | os.PathLike
 
@@ -133,38 +143,124 @@ def read_npz(path: PathLike) -> FileContents:
 
 
 def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
-    """Every array of an .npz, refusing pickled objects; DataError for anything unreadable."""
+    """Every array of an .npz; DataError for anything unreadable, pickled or oversized.
+
+    The archive is read with :mod:`zipfile` and each member's .npy header is checked before
+    any of its data is read, so a file that lies about its shapes cannot make flinn allocate
+    memory it does not hold, and nothing is ever unpickled.
+    """
     try:
-        # Our own file object: np.load leaks its handle when a corrupt archive fails to open.
         with open(path, "rb") as f:
-            archive = np.load(f, allow_pickle=False)
-            if not isinstance(archive, np.lib.npyio.NpzFile):
+            if f.read(len(_NPY_MAGIC)) == _NPY_MAGIC:
                 raise DataError(f"{path}: holds a single .npy array, not an .npz dataset")
-            with archive:
-                return {key: _read_member(path, archive, key) for key in archive.files}
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
+            f.seek(0)
+            with zipfile.ZipFile(f) as archive:
+                members: dict[str, np.ndarray] = {}
+                for info in archive.infolist():
+                    key = info.filename.removesuffix(".npy")
+                    if key in members:
+                        raise DataError(f"{path}: array {key!r} appears twice in the archive")
+                    members[key] = _read_member(path, archive, info, key)
+                return members
     except DataError:
         raise
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
-        raise DataError(f"{path}: not a readable .npz archive ({error})") from None
+    except OSError as error:
+        raise _unreadable_file(path, error) from None
+    except (ValueError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError) as error:
+        raise DataError(f"{path}: not a readable .npz archive ({_one_line(error)})") from None
 
 
-def _read_member(path: PathLike, archive: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
+def _unreadable_file(path: PathLike, error: OSError) -> DataError:
+    """A one-line DataError for a file the OS will not give us (missing, denied, a folder)."""
+    if isinstance(error, FileNotFoundError):
+        return DataError(f"{path}: cannot read: no such file")
+    if isinstance(error, PermissionError):
+        return DataError(f"{path}: cannot read: permission denied")
+    if isinstance(error, IsADirectoryError):
+        return DataError(f"{path}: cannot read: is a directory")
+    reason = (error.strerror or str(error) or type(error).__name__).lower()
+    return DataError(f"{path}: cannot read: {reason}")
+
+
+def _read_member(
+    path: PathLike, archive: zipfile.ZipFile, info: zipfile.ZipInfo, key: str
+) -> np.ndarray:
+    """One .npy member; its header is checked against the member's size before reading."""
+    where = f"{path}: array {key!r}"
+    if not info.filename.endswith(".npy"):
+        raise DataError(f"{where} is unreadable (not a .npy member)")
     try:
-        array = archive[key]
-    except ValueError as error:
-        if "pickle" in str(error):
-            raise DataError(
-                f"{path}: array {key!r} holds pickled Python objects, which flinn refuses "
-                "to load (unpickling can run code)"
-            ) from None
-        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
-    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
-        raise DataError(f"{path}: array {key!r} is unreadable ({error})") from None
-    if not isinstance(array, np.ndarray):  # NpzFile hands back raw bytes for non-.npy members
-        raise DataError(f"{path}: array {key!r} is unreadable (not a .npy member)")
-    return array
+        with archive.open(info) as fp:
+            shape, fortran_order, dtype = _read_npy_header(fp, where)
+            offset = fp.tell()
+            if dtype.hasobject:
+                raise DataError(
+                    f"{where} holds pickled Python objects, which flinn refuses to load "
+                    "(unpickling can run code)"
+                )
+            if dtype.itemsize == 0 or any(d < 0 for d in shape):
+                raise DataError(f"{where} has an invalid header (dtype {dtype}, shape {shape})")
+            nbytes = math.prod(shape) * dtype.itemsize
+            held = info.file_size - offset
+            if nbytes > held:
+                raise DataError(
+                    f"{where}: its header claims shape {shape} of {dtype} ({nbytes} bytes) "
+                    f"but the member holds {max(held, 0)} bytes"
+                )
+            if nbytes > MAX_ARRAY_BYTES:
+                raise DataError(
+                    f"{where} is {nbytes} bytes, above flinn's limit of {MAX_ARRAY_BYTES} "
+                    "bytes per array"
+                )
+            data = _read_exactly(fp, nbytes)
+            if len(data) < nbytes:
+                raise DataError(
+                    f"{where} is truncated: its header claims {nbytes} bytes of data, "
+                    f"the member holds {len(data)}"
+                )
+            fp.read(1)  # reaching the end makes zipfile check the member's CRC
+            array = np.frombuffer(data, dtype=dtype)
+            if fortran_order:
+                return array.reshape(shape[::-1]).transpose()
+            return array.reshape(shape)
+    except DataError:
+        raise
+    except (
+        ValueError,
+        OSError,
+        EOFError,
+        zipfile.BadZipFile,
+        zlib.error,
+        NotImplementedError,
+        RuntimeError,
+    ) as error:
+        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+
+
+def _read_npy_header(fp: IO[bytes], where: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """The (shape, fortran_order, dtype) of a .npy stream, through numpy's public readers."""
+    version = np.lib.format.read_magic(fp)
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(fp)
+    if version == (2, 0):
+        return np.lib.format.read_array_header_2_0(fp)
+    # Version 3.0 only adds UTF-8 field names of structured dtypes, which a dataset never has.
+    raise DataError(f"{where} uses .npy format version {version[0]}.{version[1]}, not 1.0 or 2.0")
+
+
+def _read_exactly(fp: IO[bytes], nbytes: int) -> bytearray:
+    """Up to ``nbytes`` from ``fp``, in chunks: memory grows only with data actually there."""
+    data = bytearray()
+    while len(data) < nbytes:
+        chunk = fp.read(min(_CHUNK_BYTES, nbytes - len(data)))
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split()) or type(error).__name__
 
 
 def _parse_header(path: PathLike, array: np.ndarray | None) -> dict[str, Any]:
@@ -242,7 +338,7 @@ def read_csv(path: PathLike) -> FileContents:
     try:
         return _parse_csv(Path(path))
     except OSError as error:
-        raise DataError(f"{path}: cannot read: {error.strerror or error}") from None
+        raise _unreadable_file(path, error) from None
     except UnicodeDecodeError:
         raise DataError(f"{path}: not a UTF-8 text file") from None
     except csv.Error as error:
@@ -265,6 +361,15 @@ def _parse_csv(path: Path) -> FileContents:
     label_col, t_col, u_col = (header.index(c) for c in _CSV_RESERVED)
     if u_col <= t_col + 1:
         raise DataError(f"{path}: no state columns between 't' and 'u' in the header")
+    if t_col < label_col < u_col:
+        raise DataError(f"{path}: column 'trajectory' is among the state columns (t to u)")
+    for col, name in enumerate(header):
+        if col != label_col and not t_col <= col <= u_col:
+            place = "after 'u'" if col > u_col else "before 't'"
+            raise DataError(
+                f"{path}: column {name!r} {place} is not part of the layout "
+                "trajectory,t,<states>,u; remove it"
+            )
     numeric = list(range(t_col, u_col + 1))  # t, states..., u
     if len(rows) == 1:
         raise DataError(f"{path}: has a header but no data rows")
@@ -290,6 +395,14 @@ def _parse_csv(path: Path) -> FileContents:
         raise DataError(
             f"{path}: line {rows[r + 1][0]}, column {header[numeric[c]]!r}: "
             f"{values[r, c]} is not finite"
+        )
+    # States and inputs are learned in float32: a larger magnitude would turn into inf there.
+    bad = np.argwhere(np.abs(values[:, 1:]) > FLOAT32_MAX)
+    if bad.size:
+        r, c = bad[0]
+        raise DataError(
+            f"{path}: line {rows[r + 1][0]}, column {header[numeric[c + 1]]!r}: "
+            f"{values[r, c + 1]:g} is beyond float32's range (|value| <= {FLOAT32_MAX:g})"
         )
 
     lines = [line for line, _ in rows[1:]]
