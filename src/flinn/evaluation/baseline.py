@@ -11,7 +11,7 @@ from torch import Tensor
 
 from ..analytic import AnalyticLinearization
 from ..data import Dataset
-from ..errors import DataError
+from ..errors import ArgumentError, DataError
 from ..signals import MultiSine, SampledInput
 from ..systems import ControlAffineSystem
 from .analytic_prediction import baseline_predict
@@ -92,7 +92,7 @@ def evaluate_analytic(
     if model_system is None:
         uncertain = getattr(true_system, "uncertain", None)
         if uncertain is None:
-            raise ValueError("the system has no uncertain model: pass model_system")
+            raise ArgumentError("the system has no uncertain model: pass model_system")
         model_system = uncertain()
     exact = model_system == true_system
     linearization = AnalyticLinearization(model_system)

@@ -13,25 +13,10 @@ from ..models import FLNet
 from ..systems import ControlAffineSystem
 from .baseline import BaselineEvaluation, evaluate_analytic
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
-from .prediction import predict_dataset, predict_single_step
+from .prediction import predict_dataset
+from .single_step import SingleStepError, single_step_on_dataset
 
-__all__ = ["Evaluation", "SingleStepError", "evaluate_model", "horizons_within"]
-
-
-@dataclass(frozen=True)
-class SingleStepError:
-    """|x_hat(t + T) - x(t + T)| over every recorded sample: mean and std per state (n,)."""
-
-    mean: np.ndarray
-    std: np.ndarray
-    count: int
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "mean_abs_error": self.mean.tolist(),
-            "std_abs_error": self.std.tolist(),
-            "samples": self.count,
-        }
+__all__ = ["Evaluation", "evaluate_model", "horizons_within"]
 
 
 @dataclass(frozen=True)
@@ -90,9 +75,7 @@ def evaluate_model(
     x = np.stack([t.x[:steps] for t in dataset])
     learned = error_at_horizons(x_hat, x, dataset.dt, horizons)
     curve = error_curve(x_hat, x, dataset.dt)
-    one_hat, one_x = predict_single_step(model, dataset)
-    err = np.abs(one_hat - one_x)
-    single = SingleStepError(mean=err.mean(axis=0), std=err.std(axis=0), count=len(err))
+    single = single_step_on_dataset(model, dataset)
     analytic = None
     if system is not None:
         dense = (
@@ -104,6 +87,8 @@ def evaluate_model(
                 dataset.dt,
                 dataset.system,
                 dataset.state_names,
+                # The excitation in the metadata lets the baseline rebuild the exact input.
+                metadata=dataset.metadata,
             )
         )
         analytic = evaluate_analytic(

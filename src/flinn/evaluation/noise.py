@@ -10,6 +10,7 @@ import torch
 
 from ..analytic import AnalyticLinearization
 from ..data import Dataset
+from ..errors import ArgumentError
 from ..generation import simulate_with_truth
 from ..models import FLNet
 from ..signals import InputSignal, MultiSineConfig
@@ -53,7 +54,7 @@ def noisy_set(
 ) -> NoisySet:
     """Simulate ``trajectories`` runs with Gaussian ``kind`` noise of the given variance."""
     if kind not in NOISE_KINDS:
-        raise ValueError(f"noise kind must be one of {NOISE_KINDS}, got {kind!r}")
+        raise ArgumentError(f"noise kind must be one of {NOISE_KINDS}, got {kind!r}")
     data, sim, signal = simulate_with_truth(
         system,
         trajectories,

@@ -1,16 +1,50 @@
-"""Single-step prediction error on a grid over the training domain (the paper's Fig. 3)."""
+"""Single-step (one sampling period) prediction errors: on data, on the box, on a grid (Fig. 3)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import torch
 
+from ..data import Dataset
 from ..models import FLNet
+from ..signals import ConstantInput
+from ..simulate import rk4
 from ..systems import ControlAffineSystem
-from .prediction import one_step_truth, predict_one_step
 
-__all__ = ["SingleStepSlice", "single_step_slice"]
+__all__ = [
+    "SingleStepError",
+    "SingleStepSlice",
+    "predict_single_step",
+    "single_step_on_box",
+    "single_step_on_dataset",
+    "single_step_slice",
+    "single_step_truth",
+]
+
+
+@dataclass(frozen=True)
+class SingleStepError:
+    """|x_hat(t + T) - x(t + T)| over a set of samples: mean and std per state (n,)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    count: int
+
+    @classmethod
+    def of(cls, x_hat: np.ndarray, x: np.ndarray) -> SingleStepError:
+        """The statistics of predictions ``x_hat`` against truths ``x``, both (S, n)."""
+        err = np.abs(np.asarray(x_hat) - np.asarray(x))
+        return cls(mean=err.mean(axis=0), std=err.std(axis=0), count=len(err))
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mean_abs_error": self.mean.tolist(),
+            "std_abs_error": self.std.tolist(),
+            "samples": self.count,
+        }
 
 
 @dataclass(frozen=True)
@@ -58,8 +92,8 @@ def single_step_slice(
     rng = np.random.default_rng(seed)
     u0 = rng.uniform(-u_max, u_max, size=(fixed_count, points))
     flat_x, flat_u = x0.reshape(-1, system.n), u0.reshape(-1)
-    truth = one_step_truth(system, flat_x, flat_u, model.dt, substeps)
-    pred = predict_one_step(model, flat_x, flat_u)
+    truth = single_step_truth(system, flat_x, flat_u, model.dt, substeps)
+    pred = predict_single_step(model, flat_x, flat_u)
     errors = np.linalg.norm(pred - truth, axis=1).reshape(fixed_count, points)
     return SingleStepSlice(
         fixed_state=fixed_state,
@@ -69,4 +103,62 @@ def single_step_slice(
         errors=errors,
         inputs=u0,
         dt=model.dt,
+    )
+
+
+def predict_single_step(
+    model: FLNet, x0: np.ndarray, u0: np.ndarray, chunk: int = 65536
+) -> np.ndarray:
+    """Algorithm 1 for one period: x_hat(T) from states (S, n) and inputs (S,), as (S, n)."""
+    ref = next(model.parameters())
+    preds = []
+    with torch.no_grad():
+        for s in range(0, len(x0), chunk):
+            x = torch.as_tensor(x0[s : s + chunk], dtype=ref.dtype, device=ref.device)
+            u = torch.as_tensor(u0[s : s + chunk], dtype=ref.dtype, device=ref.device)
+            # A window of m = 1 step; its second sample is not used.
+            x_hat = model.predict(torch.stack([x, x], dim=1), torch.stack([u, u], dim=1))
+            preds.append(x_hat[:, 0].double().cpu().numpy())
+    return np.concatenate(preds)
+
+
+def single_step_truth(
+    system: ControlAffineSystem, x0: np.ndarray, u0: np.ndarray, dt: float, substeps: int = 10
+) -> np.ndarray:
+    """The true x(T) from states (S, n) under inputs (S,) held for one period dt (RK4)."""
+    start = torch.as_tensor(np.asarray(x0, dtype=np.float64))
+    return rk4(system, start, ConstantInput(len(u0), u0), dt, 1, substeps)[:, 1].numpy()
+
+
+def single_step_on_dataset(model: FLNet, dataset: Dataset) -> SingleStepError:
+    """One-period prediction errors from every recorded sample that has a successor.
+
+    x_hat predicts x at the next sample from the current measured state and input.
+    """
+    dataset.check_compatible(n=model.n, dt=model.dt)
+    starts = np.concatenate([t.x[:-1] for t in dataset])
+    inputs = np.concatenate([t.u[:-1] for t in dataset])
+    targets = np.concatenate([t.x[1:] for t in dataset])
+    return SingleStepError.of(predict_single_step(model, starts, inputs), targets)
+
+
+def single_step_on_box(
+    model: FLNet,
+    system: ControlAffineSystem,
+    u_max: float,
+    count: int = 10000,
+    seed: int = 0,
+    substeps: int = 10,
+) -> SingleStepError:
+    """One-period prediction errors from random states of ``system.initial_box``.
+
+    States are uniform on the box and inputs uniform on [-u_max, u_max], held constant over
+    the period; the truth comes from RK4 on the true system. The box holds states the data
+    never visits, so this is a harder test than :func:`single_step_on_dataset`.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    x0 = system.sample_initial_states(count, gen).numpy()
+    u0 = np.random.default_rng(seed).uniform(-u_max, u_max, size=count)
+    return SingleStepError.of(
+        predict_single_step(model, x0, u0), single_step_truth(system, x0, u0, model.dt, substeps)
     )

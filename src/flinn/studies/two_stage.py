@@ -1,0 +1,35 @@
+"""The paper's Remark 3: two-stage training (gamma on zero-input data first) against joint."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..data import Dataset
+from ..evaluation.evaluate import evaluate_model
+from .context import StudyContext, compare
+
+__all__ = ["ZERO_INPUT_SEED", "two_stage_study"]
+
+#: Seed of the zero-input trajectories (other than the training and test seeds).
+ZERO_INPUT_SEED = 7919
+
+
+def two_stage_study(
+    ctx: StudyContext, train: Dataset, test: Dataset, horizons: list[float]
+) -> dict[str, Any]:
+    """Two-stage and joint training at the study budget, compared on ``test``. Returns the
+    ``two_stage`` block of metrics.json."""
+    zero = ctx.simulate(ctx.paper.trajectories, seed=ZERO_INPUT_SEED, zero_input=True)
+    joint = ctx.reference(train)
+    staged = ctx.train(
+        "two-stage", train, ctx.config(ctx.budget.study_minutes, strategy="two-stage"), zero
+    )
+    return {
+        **compare(
+            "two_stage",
+            evaluate_model(staged.model, test, None, horizons).learned,
+            "joint",
+            evaluate_model(joint.model, test, None, horizons).learned,
+        ),
+        "zero_input_trajectories": zero.num_trajectories,
+    }

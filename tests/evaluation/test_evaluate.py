@@ -1,0 +1,50 @@
+"""evaluate_model: learned and analytic errors on the same trajectories, dense or ragged."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from flinn.data import Dataset
+from flinn.evaluation.evaluate import evaluate_model
+from flinn.evaluation.prediction import predict_dataset
+from flinn.generation import simulate_dataset
+from flinn.models import FLNet
+from flinn.systems import C1
+
+torch.set_num_threads(1)
+
+
+def _ragged(dense: Dataset, cut: int) -> Dataset:
+    """The same trajectories, the last one ``cut`` samples shorter, the metadata kept."""
+    xs = [t.x for t in dense]
+    us = [t.u for t in dense]
+    xs[-1], us[-1] = xs[-1][:-cut], us[-1][:-cut]
+    return Dataset(xs, us, dense.dt, dense.system, dense.state_names, metadata=dense.metadata)
+
+
+def test_ragged_data_keeps_the_exact_input_for_the_baseline() -> None:
+    dense = simulate_dataset(C1(), trajectories=3, duration=0.2, rate=1000.0, seed=4)
+    ragged = _ragged(dense, cut=50)
+    model = FLNet(2, dense.dt).double()
+    on_dense = evaluate_model(model, dense, C1(), horizons=[0.1])
+    on_ragged = evaluate_model(model, ragged, C1(), horizons=[0.1])
+    # Before the fix the ragged set lost its metadata, so the baseline interpolated samples.
+    assert on_dense.analytic.input_source == "excitation"
+    assert on_ragged.analytic.input_source == "excitation"
+    np.testing.assert_allclose(
+        on_ragged.analytic.stats.mean_abs_error,
+        on_dense.analytic.stats.mean_abs_error,
+        rtol=1e-9,
+        atol=1e-12,
+    )
+
+
+def test_predictions_of_ragged_data_match_the_dense_ones() -> None:
+    dense = simulate_dataset(C1(), trajectories=3, duration=0.1, rate=1000.0, seed=5)
+    ragged = _ragged(dense, cut=20)
+    model = FLNet(2, dense.dt).double()
+    full, part = predict_dataset(model, dense), predict_dataset(model, ragged)
+    assert [len(p) for p in part] == [101, 101, 81]
+    for a, b in zip(full, part, strict=True):
+        np.testing.assert_allclose(b, a[: len(b)], rtol=0, atol=1e-10)
