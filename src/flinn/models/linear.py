@@ -6,10 +6,10 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg
 import torch
 from torch import Tensor, nn
 
+from ..brunovsky import brunovsky, brunovsky_zoh
 from ..errors import ArgumentError
 
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
@@ -82,20 +82,6 @@ class InvertibleLinear(nn.Module):
         return z.T.reshape(shape)
 
 
-def brunovsky_zoh(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation of the Brunovsky chain at period ``dt`` (s).
-
-    ``A_c`` is the upper shift matrix and ``B_c = e_n``; returns float64 ``(A_d, B_d)`` of
-    shapes ``(n, n)`` and ``(n, 1)``, from ``expm`` of the augmented matrix
-    ``[[A_c, B_c], [0, 0]] dt``. Entries are ``A_d[i, j] = dt^(j-i) / (j-i)!`` and
-    ``B_d[i] = dt^(n-i) / (n-i)!`` (0-based ``i``): they span ``n`` powers of ``dt``.
-    """
-    aug = np.zeros((n + 1, n + 1))
-    aug[np.arange(n), np.arange(1, n + 1)] = 1.0
-    e = scipy.linalg.expm(aug * dt)
-    return e[:n, :n], e[:n, n:]
-
-
 def _powers(a: Tensor, m: int) -> Tensor:
     """``[A^0, A^1, ..., A^m]`` of shape ``(m + 1, n, n)`` in ``ceil(log2 m)`` batched matmuls."""
     p = torch.stack([torch.eye(a.shape[0], dtype=a.dtype, device=a.device), a])
@@ -148,10 +134,9 @@ class DiscreteLinearModel(nn.Module):
         if not (math.isfinite(rate_scale) and rate_scale > 0):
             raise ArgumentError(f"rate_scale must be > 0, got {rate_scale}")
         self.n, self.dt, self.rate_scale = n, float(dt), float(rate_scale)
-        self.register_buffer("_shift", torch.diag(torch.ones(n - 1), 1), persistent=False)
-        e_n = torch.zeros(n)
-        e_n[-1] = 1.0
-        self.register_buffer("_e_n", e_n, persistent=False)
+        shift, e_n = (torch.from_numpy(m).to(torch.get_default_dtype()) for m in brunovsky(n))
+        self.register_buffer("_shift", shift, persistent=False)
+        self.register_buffer("_e_n", e_n[:, 0], persistent=False)
         self.delta_a = nn.Parameter(torch.zeros(n, n))
         self.delta_b = nn.Parameter(torch.zeros(n))
 
@@ -245,6 +230,13 @@ class DiscreteLinearModel(nn.Module):
     def det_A(self) -> Tensor:  # noqa: N802
         """``det A = exp(dt * trace A_c)`` (exact for the ZOH parametrisation), a scalar."""
         return torch.exp(self.dt * torch.trace(self.continuous()[0]))
+
+    def eigenvalues(self) -> list[list[float]]:
+        """Eigenvalues of ``A`` as ``[[re, im], ...]`` (JSON-ready), largest magnitude first."""
+        with torch.no_grad():
+            eig = np.linalg.eigvals(self.matrices()[0].detach().cpu().double().numpy())
+        eig = eig[np.argsort(-np.abs(eig), kind="stable")]
+        return [[float(e.real), float(e.imag)] for e in eig]
 
     def to_state_space(self) -> control.StateSpace:
         """``control.StateSpace(A, B, I, 0, dt)`` in float64 (output = the full state z)."""
