@@ -11,32 +11,58 @@ from ..data import Dataset
 from .metrics import ErrorCurve
 from .single_step import SingleStepSlice
 
-__all__ = ["plot_dataset", "plot_error_curves", "plot_single_step"]
+__all__ = [
+    "axis_label",
+    "colormap",
+    "new_figure",
+    "plot_dataset",
+    "plot_error_curves",
+    "plot_single_step",
+    "save_figure",
+]
 
 #: The paper's colours: green for the learned solution, red for the analytic one.
 METHOD_COLORS = {"learned": "tab:green", "analytic": "tab:red"}
 
 
-def _pyplot():  # noqa: ANN202 - matplotlib's module type
+def new_figure(  # noqa: ANN201 - matplotlib's types
+    rows: int,
+    cols: int = 1,
+    figsize: tuple[float, float] = (7, 4),
+    layout: str | None = None,
+    **options,  # noqa: ANN003
+):
+    """A matplotlib ``Figure`` (``layout``: None, "constrained"...) and its axes
+    (``Figure.subplots`` ``options``).
+
+    The figure is not registered with pyplot, and the caller's matplotlib backend is never
+    changed: saving renders through the Agg canvas whatever the backend in force.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout=layout)
+    return fig, fig.subplots(rows, cols, **options)
+
+
+def colormap(name: str):  # noqa: ANN201 - matplotlib's Colormap
+    """A named matplotlib colormap (``"tab10"``...)."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return matplotlib.colormaps[name]
 
 
-def _axis_label(name: str, unit: str) -> str:
+def axis_label(name: str, unit: str) -> str:
+    """``"name (unit)"``, or the name alone when there is no unit."""
     return f"{name} ({unit})" if unit else name
 
 
-def _save(fig, path: Path) -> list[Path]:  # noqa: ANN001
+def save_figure(fig, path: str | Path) -> list[Path]:  # noqa: ANN001
+    """Write ``fig`` as ``path``.png and ``path``.pdf (folders made); returns both paths."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     outputs = [path.with_suffix(".png"), path.with_suffix(".pdf")]
     for out in outputs:
         fig.savefig(out, dpi=150, bbox_inches="tight")
-    _pyplot().close(fig)
     return outputs
 
 
@@ -48,23 +74,22 @@ def plot_dataset(
     title: str | None = None,
 ) -> list[Path]:
     """States and input of the first ``count`` trajectories over time; returns files written."""
-    plt = _pyplot()
     n = dataset.n
     units = list(state_units) if state_units is not None else [""] * n
-    fig, axes = plt.subplots(n + 1, 1, figsize=(7, 1.8 * (n + 1)), sharex=True)
+    fig, axes = new_figure(n + 1, 1, figsize=(7, 1.8 * (n + 1)), sharex=True)
     for i in range(min(count, dataset.num_trajectories)):
         traj = dataset.trajectory(i)
         for j in range(n):
             axes[j].plot(traj.times, traj.x[:, j], lw=1)
         axes[n].plot(traj.times, traj.u, lw=1)
     for j, name in enumerate(dataset.state_names):
-        axes[j].set_ylabel(_axis_label(name, units[j]))
+        axes[j].set_ylabel(axis_label(name, units[j]))
     axes[n].set_ylabel("u")
     axes[n].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(title or f"{dataset.system or 'dataset'}: first {count} trajectories")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def plot_error_curves(
@@ -76,10 +101,9 @@ def plot_error_curves(
     log_scale: bool = True,
 ) -> list[Path]:
     """Mean and ±1 std band of |x_hat_i(t) - x_i(t)| per state, one line per method."""
-    plt = _pyplot()
     n = len(state_names)
     units = list(state_units) if state_units is not None else [""] * n
-    fig, axes = plt.subplots(n, 1, figsize=(7, 2.0 * n), sharex=True, squeeze=False)
+    fig, axes = new_figure(n, 1, figsize=(7, 2.0 * n), sharex=True, squeeze=False)
     for k, (label, curve) in enumerate(curves.items()):
         color = METHOD_COLORS.get(label, f"C{k}")
         # Sample 0 has zero error by construction: leave it off a log axis.
@@ -97,7 +121,7 @@ def plot_error_curves(
             )
     for j, name in enumerate(state_names):
         ax = axes[j, 0]
-        ax.set_ylabel(f"|error {_axis_label(name, units[j])}|")
+        ax.set_ylabel(f"|error {axis_label(name, units[j])}|")
         ax.grid(alpha=0.3, which="both")
         if log_scale:
             ax.set_yscale("log")
@@ -105,7 +129,7 @@ def plot_error_curves(
     axes[-1, 0].set_xlabel("time (s)")
     if title:
         fig.suptitle(title)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def plot_single_step(
@@ -116,14 +140,15 @@ def plot_single_step(
     title: str = "",
 ) -> list[Path]:
     """One panel per slice: ||x_hat(T) - x(T)|| against the swept state, a line per fixed value."""
-    plt = _pyplot()
     units = list(state_units) if state_units is not None else [""] * len(state_names)
-    fig, axes = plt.subplots(len(slices), 1, figsize=(7, 2.8 * len(slices)), squeeze=False)
+    fig, axes = new_figure(
+        len(slices), 1, figsize=(7, 2.8 * len(slices)), squeeze=False
+    )
     for ax, sl in zip(axes[:, 0], slices, strict=True):
         fixed_name = state_names[sl.fixed_state]
         for value, row in zip(sl.fixed_values, sl.errors, strict=True):
             ax.plot(sl.varied_values, row, label=f"{fixed_name} = {value:.3g}")
-        ax.set_xlabel(_axis_label(state_names[sl.varied_state], units[sl.varied_state]))
+        ax.set_xlabel(axis_label(state_names[sl.varied_state], units[sl.varied_state]))
         ax.set_ylabel(f"||x_hat(T) - x(T)||, T = {sl.dt * 1e3:g} ms")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
@@ -131,4 +156,4 @@ def plot_single_step(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
