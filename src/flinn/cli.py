@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         default=None,
         help="torch threads (default: $FLINN_THREADS or 1)",
     )
+
+
+def _add_device(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda[:N]")
 
 
 def _add_results(p: argparse.ArgumentParser) -> None:
@@ -117,7 +122,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
-    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_train)
 
@@ -152,7 +157,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="report folder (default: reports/<system>-<budget>-<date>)")
     p.add_argument("--model", help="reuse this trained run folder instead of training")
-    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_reproduce)
     return parser
@@ -211,25 +216,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
-    """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
+@contextlib.contextmanager
+def _progress(total: int, desc: str, enabled: bool = True) -> Iterator[Callable[[int], None]]:
+    """A tqdm bar on stderr; yields ``done(count)``, to call with the count finished so far."""
     from tqdm import tqdm
 
+    with tqdm(
+        total=total, desc=desc, unit="traj", file=sys.stderr, leave=False, disable=not enabled
+    ) as bar:
+        yield lambda done: bar.update(done - bar.n)
+
+
+def _run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN201
+    """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
     from .evaluation.baseline import evaluate_analytic
 
-    with tqdm(
-        total=dataset.num_trajectories,
-        desc="analytic baseline",
-        unit="traj",
-        file=sys.stderr,
-        leave=False,
-    ) as bar:
+    with _progress(dataset.num_trajectories, "analytic baseline") as done:
         return evaluate_analytic(
             dataset,
             system,
             model_system=system if exact else None,
             horizons=horizons,
-            progress=lambda done: bar.update(done - bar.n),
+            progress=done,
         )
 
 
@@ -410,8 +418,6 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from .data import Dataset
     from .evaluation import format_error_table
     from .evaluation.evaluate import evaluate_model
@@ -422,21 +428,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     system = None
     if not args.no_baseline and (args.system or dataset.system):
         system = _load_system(args.system, dataset.system)
-    with tqdm(
-        total=dataset.num_trajectories,
-        desc="analytic baseline",
-        unit="traj",
-        file=sys.stderr,
-        leave=False,
-        disable=system is None,
-    ) as bar:
+    with _progress(dataset.num_trajectories, "analytic baseline", system is not None) as done:
         ev = evaluate_model(
             ckpt.model,
             dataset,
             system,
             horizons=args.horizons,
             exact_baseline=args.exact_baseline,
-            baseline_progress=lambda done: bar.update(done - bar.n),
+            baseline_progress=done,
         )
     results = {"learned": ev.learned}
     if ev.analytic is not None:
@@ -488,16 +487,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         set_threads(getattr(args, "threads", None))
         return args.handler(args)
-    except (FlinnError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f"flinn: error: {exc}", file=sys.stderr)
-        return 2
-    except (ValueError, KeyError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"flinn: error: {message}", file=sys.stderr)
-        return 2
+    except FlinnError as exc:
+        return _user_error(str(exc))
+    except OSError as exc:
+        # A full disk, a file-size limit, a missing or unreadable file: the user's to fix.
+        return _user_error(_os_error_line(exc))
     except KeyboardInterrupt:
         print("flinn: interrupted", file=sys.stderr)
         return 130
+
+
+def _user_error(message: str) -> int:
+    """Print a user's mistake as one line on stderr; the exit code for it (2)."""
+    line = " ".join(message.split()) or "unknown error"
+    print(f"flinn: error: {line}", file=sys.stderr)
+    return 2
+
+
+def _os_error_line(exc: OSError) -> str:
+    """``cannot write runs/x/last.safetensors: No space left on device`` and the like."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return reason
+    return f"{exc.filename}: {reason}"
 
 
 if __name__ == "__main__":  # pragma: no cover
