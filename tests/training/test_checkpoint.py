@@ -102,3 +102,130 @@ def test_a_planted_pickle_is_not_executed(tmp_path: Path) -> None:
     with open(payload, "rb") as fh:
         pickle.load(fh)  # noqa: S301 - deliberately, to prove the payload works
     assert (tmp_path / "pwned").exists()
+
+
+def _rewrite(src: Path, dst: Path, edit_header=None, edit_tensors=None, raw_header=None) -> Path:
+    """Copy checkpoint ``src`` to ``dst`` with its JSON header and/or tensors edited."""
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    tensors = load_file(str(src))
+    with safe_open(str(src), framework="pt") as fh:
+        meta = dict(fh.metadata())
+    if edit_header is not None:
+        header = json.loads(meta["header"])
+        edit_header(header)
+        meta["header"] = json.dumps(header)
+    if raw_header is not None:
+        meta["header"] = raw_header
+    if edit_tensors is not None:
+        edit_tensors(tensors)
+    save_file(tensors, str(dst), metadata=meta)
+    return dst
+
+
+def _set_config(**fields):
+    return lambda header: header["model_config"].update(fields)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (_set_config(alpha_hidden=[200000, 200000]), "alpha_hidden must have at most"),  # 160 GB
+        (_set_config(coupling_hidden=[8] * 100), "coupling_hidden must have at most"),
+        (_set_config(blocks=10_000_000), "blocks for 2 states"),  # used to hang building it
+        (_set_config(blocks=1e7), "ModelConfig.blocks"),
+        (_set_config(blocks=True), "ModelConfig.blocks"),
+        (_set_config(alpha_hidden=[4096, 4096]), "needs at least"),  # within limits, not in file
+        (_set_config(blocks=3), "needs at least"),
+        (_set_config(dtype=["float32"]), "ModelConfig.dtype"),
+        (_set_config(magic=1), "no field"),
+        (lambda h: h.update(n=10**9), "n must be an int"),
+        (lambda h: h.update(n=True), "n must be an int"),
+        (lambda h: h.update(n="2"), "n must be an int"),
+        (lambda h: h.update(dt="0.01"), "dt must be a positive number"),
+        (lambda h: h.update(dt=float("nan")), "dt must be a positive number"),
+        (lambda h: h.update(dt=-1.0), "dt must be a positive number"),
+        (lambda h: h.update(model_config=[1, 2]), "table of fields"),
+        (lambda h: h.pop("model_config"), "incomplete model description"),
+        (lambda h: h.update(info=[1]), "info is not a JSON object"),
+    ],
+)
+def test_hostile_architectures_are_refused_before_building(
+    tmp_path: Path, edit, message: str
+) -> None:
+    import time
+
+    save_checkpoint(tmp_path / "m.safetensors", _model())
+    bad = _rewrite(tmp_path / "m.safetensors", tmp_path / "bad.safetensors", edit_header=edit)
+    start = time.perf_counter()
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_checkpoint(bad)
+    assert time.perf_counter() - start < 5.0
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ("[" * 100_000 + "]" * 100_000, "damaged header"),  # was a RecursionError
+        ('{"n": ' + "[" * 40 + "]" * 40 + "}", "nested deeper"),
+        ('{"n": ' + "1" * 5000 + "}", "damaged header"),  # int too long to convert
+        ('{"n": "' + "x" * (2**20 + 10) + '"}', "header of"),
+        ("[1, 2]", "not a JSON object"),
+        ("{not json", "damaged header"),
+    ],
+)
+def test_bounded_json_header(tmp_path: Path, raw: str, message: str) -> None:
+    save_checkpoint(tmp_path / "m.safetensors", _model())
+    bad = _rewrite(tmp_path / "m.safetensors", tmp_path / "bad.safetensors", raw_header=raw)
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_checkpoint(bad)
+    assert "\n" not in str(info.value)
+
+
+def test_a_huge_file_header_length_is_refused_unread(tmp_path: Path) -> None:
+    save_checkpoint(tmp_path / "m.safetensors", _model())
+    data = bytearray((tmp_path / "m.safetensors").read_bytes())
+    data[:8] = (2**62).to_bytes(8, "little")
+    (tmp_path / "bad.safetensors").write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="a header of 4611686018427387904 bytes"):
+        load_checkpoint(tmp_path / "bad.safetensors")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda t: t.update({"model.linear.delta_a": t["model.linear.delta_a"].double()}), "F64"),
+        (lambda t: t.pop("model.linear.delta_b"), "Missing key"),
+        (lambda t: t.update({"model.extra": torch.zeros(3)}), "Unexpected key"),
+        (lambda t: t.update({"optim.x.exp_avg": torch.zeros(3)}), "damaged optimizer state"),
+        (lambda t: t.update({"optim.99.exp_avg": torch.zeros(3)}), "damaged optimizer state"),
+    ],
+)
+def test_tensors_that_do_not_fit_are_one_line_errors(tmp_path: Path, edit, message: str) -> None:
+    model = _model()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model.predict(torch.randn(2, 4, 2), torch.randn(2, 4)).sum().backward()
+    opt.step()
+    save_checkpoint(tmp_path / "m.safetensors", model, optimizer=opt)
+    bad = _rewrite(tmp_path / "m.safetensors", tmp_path / "bad.safetensors", edit_tensors=edit)
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_checkpoint(bad)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_optimizer_groups(tmp_path: Path) -> None:
+    model = _model()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    save_checkpoint(tmp_path / "m.safetensors", model, optimizer=opt)
+    for groups in ({"params": [0]}, [{"params": [0, 0]}], [{"params": [10**6]}], [3]):
+        bad = _rewrite(
+            tmp_path / "m.safetensors",
+            tmp_path / "bad.safetensors",
+            edit_header=lambda h, g=groups: h.update(optimizer_param_groups=g),
+        )
+        with pytest.raises(CheckpointError, match="bad parameter groups"):
+            load_checkpoint(bad)
