@@ -4,7 +4,9 @@ from ._version import __version__
 from .api import fit, load, load_run  # noqa: E402
 from .data import Dataset  # noqa: E402
 from .errors import CheckpointError, DataError, FlinnError, TrainingDiverged  # noqa: E402
+from .evaluation.evaluate import evaluate_model  # noqa: E402
 from .feedback import LinearizingController  # noqa: E402  (registers FLNet.controller)
+from .generation import simulate_dataset  # noqa: E402
 from .models import FLNet, ModelConfig  # noqa: E402
 from .systems import (  # noqa: E402
     C1,
@@ -33,9 +35,11 @@ __all__ = [
     "TrainConfig",
     "TrainingDiverged",
     "__version__",
+    "evaluate_model",
     "fit",
     "get_system",
     "load",
     "load_run",
     "register_system",
+    "simulate_dataset",
 ]
