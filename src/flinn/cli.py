@@ -279,39 +279,16 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .data import Dataset
-    from .generation import simulate_dataset
-    from .training import RunFolder, load_config, new_run_path
-    from .training import fit as train
-    from .training.recipes import default_config
+    from .training.run import resume_run, start_run
 
     if args.resume:
-        folder = RunFolder(Path(args.resume))
-        source = _read_source(folder)
-        data_path = args.data or source.get("data")
-        if not data_path:
-            raise FlinnError(f"{folder.root} does not say which data it trained on: give --data")
-        data_file = Path(data_path)
-        # Data that flinn simulated lives in the run folder and is recorded relative to it.
-        if not args.data and not data_file.is_absolute():
-            data_file = folder.root / data_file
-        dataset = Dataset.load(data_file)
-        zero = folder.root / "zero_input.npz"
-        system = _load_system(source.get("system")) if source.get("system") else None
-        result = train(
-            dataset,
-            None,
-            folder.root,
-            resume=True,
-            zero_input=Dataset.load(zero) if zero.is_file() else None,
-            default_state_weights=_paper_weights(system),
-            device=args.device,
-        )
+        result = resume_run(args.resume, data=args.data, device=args.device, log=print)
         return _report_training(result)
-
     if not args.system and not args.data:
         raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
-    system = _load_system(args.system) if args.system else None
+    from .training import load_config
+    from .training.recipes import default_config
+
     config = load_config(args.config) if args.config else default_config(args.system)
     overrides = {
         k: v
@@ -323,63 +300,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
-    config = config.replace(**overrides)
-    out = Path(args.out) if args.out else new_run_path("runs", f"train-{args.system or 'data'}")
-    folder = RunFolder(out)
-    if folder.last.exists():
-        raise FlinnError(f"{out} already holds a training run: use --resume {out} or another --out")
-    print(f"run folder: {out}")
-    out.mkdir(parents=True, exist_ok=True)
-    if args.data:
-        dataset = Dataset.load(args.data)
-        source = {"data": str(Path(args.data).resolve())}
-        if system is None and dataset.system:
-            try:
-                system = _load_system(dataset.system)
-            except FlinnError:
-                system = None
-    else:
-        print(f"simulating the paper's training set for {system.name} ...")
-        dataset = simulate_dataset(system, seed=config.seed, progress=True)
-        dataset.save(folder.data)
-        source = {"data": folder.data.name}
-    if system is not None:
-        source["system"] = system.name
-    zero_input = None
-    if config.strategy == "two-stage":
-        if system is None:
-            raise FlinnError("two-stage training simulates zero-input data: give --system")
-        zero_input = simulate_dataset(
-            system,
-            trajectories=dataset.num_trajectories,
-            duration=(int(dataset.lengths.min()) - 1) * dataset.dt,
-            rate=dataset.rate,
-            seed=config.seed + 7919,
-            zero_input=True,
-            progress=True,
-        )
-        zero_input.save(out / "zero_input.npz")
-    _write_json(out / "source.json", source)
-    print(dataset.summary())
-    result = train(
-        dataset,
-        config,
-        out,
-        zero_input=zero_input,
-        default_state_weights=_paper_weights(system),
+    result = start_run(
+        config.replace(**overrides),
+        args.out,
+        data=args.data,
+        system=args.system,
         device=args.device,
+        log=print,
     )
     return _report_training(result)
-
-
-def _paper_weights(system) -> tuple[float, ...] | None:  # noqa: ANN001
-    paper = getattr(system, "paper", None)
-    return paper.state_weights if paper is not None else None
-
-
-def _read_source(folder) -> dict:  # noqa: ANN001
-    path = folder.root / "source.json"
-    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def _report_training(result) -> int:  # noqa: ANN001

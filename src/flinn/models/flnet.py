@@ -33,6 +33,7 @@ def set_controller_factory(factory: Callable[..., Any]) -> None:
     _controller_factory = factory
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_FLOAT_MAX = torch.finfo(torch.float64).max
 #: "alpha-beta": the alpha network gives alpha, v = (u - alpha) / beta (the paper's main form).
 #: "gamma-beta": it gives gamma = -alpha / beta, v = u / beta + gamma (Remark 3's two-stage
 #: training, where gamma is learned on zero-input data and then held fixed).
@@ -88,7 +89,7 @@ class ModelConfig:
             if name == "rate_scale" and value is None:
                 continue
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not number or not 0 < value < float("inf"):
+            if not number or not 0 < value <= _FLOAT_MAX:  # a huge int: no float
                 raise ConfigError(f"ModelConfig.{name} must be a positive number, got {value!r}")
         if not isinstance(self.input_form, str) or self.input_form not in INPUT_FORMS:
             raise ConfigError(
@@ -177,7 +178,7 @@ class FLNet(nn.Module):
             config = ModelConfig.from_dict(config)
         if not isinstance(n, numbers.Integral) or isinstance(n, bool) or n < 1:
             raise ArgumentError(f"n must be a positive state dimension, got {n!r}")
-        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt < float("inf")):
+        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= _FLOAT_MAX):
             raise ArgumentError(f"dt must be a positive sampling period in seconds, got {dt!r}")
         self._n, self._dt, self._config = int(n), float(dt), config
         self.x_norm = Normalizer(n)

@@ -1,16 +1,33 @@
-"""The layout of a training run folder, so every part of flinn names files the same way."""
+"""The layout of a training run folder, so every part of flinn names files the same way.
+
+Also what keeps a run folder sound: a new run only goes into an empty folder, one process
+at a time writes it (:mod:`~flinn.training.lock`), every write that fails (a full disk, a
+file-size limit) is one clear error, and what it reads back is checked, since anyone can
+edit the files.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..atomic import atomic_write_text
+from ..atomic import atomic_write_text, remove_orphan_temporaries, temporary_files
+from ..errors import RunFolderError
+from .lock import LOCK_NAME, assert_unlocked, hold_run_lock
 
-__all__ = ["RunFolder", "new_run_path"]
+__all__ = ["RunFolder", "finite_json", "new_run_path"]
+
+#: Largest summary.json / source.json flinn reads back (they are a few hundred bytes).
+MAX_JSON_BYTES = 1 << 20
+
+#: What a run may find in its folder before it starts: the files flinn writes for it first.
+_RUN_INPUTS = frozenset({LOCK_NAME, "source.json", "data.npz", "zero_input.npz"})
 
 
 def new_run_path(root: str | Path = "runs", prefix: str = "train") -> Path:
@@ -24,13 +41,29 @@ def new_run_path(root: str | Path = "runs", prefix: str = "train") -> Path:
     return path
 
 
+def finite_json(payload: Any, indent: int | None = None) -> str:
+    """``json.dumps`` that always gives valid JSON: NaN and infinities become ``null``."""
+    return json.dumps(_finite(payload), indent=indent, allow_nan=False)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 @dataclass(frozen=True)
 class RunFolder:
-    """Paths inside a run folder.
+    """Paths inside a run folder, and its safe use.
 
     ``config.toml``: the resolved configuration; ``metrics.jsonl``: one JSON line per epoch;
     ``best.safetensors`` / ``last.safetensors``: checkpoints; ``summary.json``: the outcome;
-    ``data.npz``: the training data when flinn simulated it.
+    ``source.json``: where the data came from; ``data.npz``: the training data when flinn
+    simulated it; ``zero_input.npz``: stage 1's data (two-stage); ``.lock``: the lock.
     """
 
     root: Path
@@ -59,22 +92,224 @@ class RunFolder:
     def data(self) -> Path:
         return self.root / "data.npz"
 
+    @property
+    def source(self) -> Path:
+        return self.root / "source.json"
+
+    @property
+    def zero_input(self) -> Path:
+        return self.root / "zero_input.npz"
+
+    # -- starting a run ------------------------------------------------------------------------
+
+    def check_new(self, allow_inputs: bool = True) -> None:
+        """Raise RunFolderError unless a new run may use this folder: it does not exist yet
+        (and does not lie under a file), or it is an empty folder that nobody is using.
+
+        ``allow_inputs``: also accept the files a run writes first (``source.json``,
+        ``data.npz``, ``zero_input.npz``), as :func:`~flinn.training.fit` must when the CLI
+        has written them.
+        """
+        root = self.root
+        if root.is_dir():
+            assert_unlocked(root)
+            self._check_contents(allow_inputs)
+        elif root.exists() or root.is_symlink():
+            raise RunFolderError(f"{root} is a file, not a run folder: choose another --out")
+        else:
+            for parent in root.parents:
+                if parent.is_dir():
+                    break
+                if parent.exists() or parent.is_symlink():
+                    raise RunFolderError(
+                        f"{root} cannot be a run folder: {parent} is a file, not a folder"
+                    )
+
+    def _check_contents(self, allow_inputs: bool) -> None:
+        root = self.root
+        if self.last.exists():
+            raise RunFolderError(
+                f"{root} already holds a training run: use --resume {root} or another --out"
+            )
+        names = {p.name for p in root.iterdir()} - {p.name for p in temporary_files(root)}
+        extra = sorted(names - (_RUN_INPUTS if allow_inputs else {LOCK_NAME}))
+        if not extra:
+            return
+        if self.summary.exists() or self.config.exists():
+            raise RunFolderError(
+                f"{root} holds a flinn run that saved no checkpoint, so there is nothing to "
+                "resume: delete it or choose another --out"
+            )
+        shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
+        raise RunFolderError(
+            f"{root} is not empty and not a flinn run ({shown}): refusing to overwrite its "
+            "files; choose a new or empty folder for --out"
+        )
+
+    @contextmanager
+    def hold(self, *, new: bool, allow_inputs: bool = True) -> Iterator[RunFolder]:
+        """Lock the folder for the block (creating it when ``new``) and tidy it up.
+
+        A new run's folder is checked with :meth:`check_new` before and again once locked,
+        since another process may have started in it meanwhile. Temporary files that a
+        killed process left behind are removed.
+        """
+        if new:
+            self.check_new(allow_inputs)
+            with self.writing(self.root):
+                self.root.mkdir(parents=True, exist_ok=True)
+        elif not self.root.is_dir():
+            raise RunFolderError(f"{self.root} is not a run folder")
+        with hold_run_lock(self.root):
+            if new:
+                self._check_contents(allow_inputs)
+            remove_orphan_temporaries(self.root)
+            yield self
+
+    @contextmanager
+    def writing(self, path: Path) -> Iterator[None]:
+        """Turn a failed write (full disk, file-size limit, read-only folder) into one line."""
+        try:
+            yield
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise RunFolderError(
+                f"cannot write {path}: {reason} (free some space or choose another --out; a "
+                f"run that saved a checkpoint continues with --resume {self.root})"
+            ) from None
+
+    # -- files ---------------------------------------------------------------------------------
+
+    def write(self, path: Path, write: Callable[[Path], Any]) -> None:
+        """``write(path)`` with failures as RunFolderError."""
+        with self.writing(path):
+            write(path)
+
+    def write_json(self, path: Path, payload: dict[str, Any]) -> None:
+        """Write ``payload`` as valid JSON (non-finite numbers as null), atomically."""
+        with self.writing(path):
+            atomic_write_text(path, finite_json(payload, indent=2) + "\n")
+
     def write_summary(self, summary: dict[str, Any]) -> None:
-        atomic_write_text(self.summary, json.dumps(summary, indent=2) + "\n")
+        self.write_json(self.summary, summary)
+
+    def write_summary_best_effort(self, summary: dict[str, Any]) -> None:
+        """Try hard to record an outcome after a failure, never raise: when the disk is full
+        the atomic write's temporary file may not fit, so fall back to writing in place."""
+        text = finite_json(summary, indent=2) + "\n"
+        try:
+            atomic_write_text(self.summary, text)
+        except OSError:
+            try:
+                with open(self.summary, "w", encoding="utf-8") as fh:
+                    fh.write(text)
+            except OSError:
+                pass
+
+    def read_json(self, path: Path) -> dict[str, Any]:
+        """A JSON object file of this folder ({} when absent); RunFolderError if damaged."""
+        if not path.is_file():
+            return {}
+        try:
+            if path.stat().st_size > MAX_JSON_BYTES:
+                raise RunFolderError(
+                    f"{path} is larger than {MAX_JSON_BYTES} bytes: not a file flinn wrote"
+                )
+            payload = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise RunFolderError(f"{path} is not readable JSON: {exc}") from None
+        if not isinstance(payload, dict):
+            raise RunFolderError(f"{path} must hold a JSON object, not {type(payload).__name__}")
+        return payload
 
     def read_summary(self) -> dict[str, Any]:
-        return json.loads(self.summary.read_text()) if self.summary.is_file() else {}
+        """summary.json, checked: its known numbers are numbers (or null)."""
+        summary = self.read_json(self.summary)
+        for key in ("initial_validation_error", "best_validation_error", "seconds"):
+            value = summary.get(key)
+            if value is not None and not _is_number(value):
+                raise RunFolderError(f"{self.summary}: {key} must be a number or null")
+        return summary
+
+    def read_source(self) -> dict[str, str]:
+        """source.json, checked: ``data`` and ``system`` are strings when present."""
+        source = self.read_json(self.source)
+        for key in ("data", "system"):
+            value = source.get(key)
+            if value is not None and not (isinstance(value, str) and 0 < len(value) < 4096):
+                raise RunFolderError(f"{self.source}: {key} must be a file name or system name")
+        return source
 
     def read_metrics(self) -> list[dict[str, Any]]:
+        """The rows of metrics.jsonl; RunFolderError names a damaged line."""
+        rows, damaged = self._metrics_rows()
+        if damaged is not None:
+            raise RunFolderError(f"{self.metrics} is damaged at line {damaged}")
+        return rows
+
+    def _metrics_rows(self) -> tuple[list[dict[str, Any]], int | None]:
+        """The rows up to the first damaged line, and that line's number (None: none)."""
         if not self.metrics.is_file():
-            return []
-        return [json.loads(line) for line in self.metrics.read_text().splitlines() if line]
+            return [], None
+        try:
+            lines = self.metrics.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError):
+            return [], 1
+        rows = []
+        for number, line in enumerate(lines, start=1):
+            if not line:
+                continue
+            try:
+                row = json.loads(line)
+            except (json.JSONDecodeError, RecursionError):
+                return rows, number
+            if not isinstance(row, dict):
+                return rows, number
+            rows.append(row)
+        return rows, None
+
+    def repair_metrics(self, epochs: int, last_row: dict[str, Any] | None) -> list[str]:
+        """Make metrics.jsonl hold exactly epochs ``0 .. epochs - 1``, the epochs the last
+        checkpoint has seen, and return what could not be recovered (as messages).
+
+        Rows past the checkpoint go (those epochs run again); a row the log lost when the
+        process died after saving the checkpoint comes back from the checkpoint
+        (``last_row``); a damaged tail is cut.
+        """
+        rows, _ = self._metrics_rows()
+        good = []
+        for row in rows:
+            if row.get("epoch") != len(good) or len(good) == epochs:
+                break
+            good.append(row)
+        if len(good) == epochs - 1 and last_row is not None and last_row.get("epoch") == epochs - 1:
+            good.append(last_row)
+        notes = []
+        if len(good) < epochs:
+            notes.append(
+                f"{self.metrics} lacks epochs {len(good)}..{epochs - 1}: their rows are lost "
+                "(training resumes where the checkpoint stopped)"
+            )
+        self._write_rows(good)
+        return notes
+
+    def start_metrics(self) -> None:
+        self._write_rows([])
 
     def truncate_metrics(self, epochs: int) -> None:
         """Keep the first ``epochs`` lines (the epochs the last checkpoint has seen)."""
-        rows = self.read_metrics()[:epochs]
-        atomic_write_text(self.metrics, "".join(json.dumps(r) + "\n" for r in rows))
+        self._write_rows(self.read_metrics()[:epochs])
+
+    def _write_rows(self, rows: list[dict[str, Any]]) -> None:
+        with self.writing(self.metrics):
+            atomic_write_text(self.metrics, "".join(finite_json(r) + "\n" for r in rows))
 
     def append_metrics(self, row: dict[str, Any]) -> None:
-        with open(self.metrics, "a", encoding="utf-8") as fh:
-            fh.write(json.dumps(row) + "\n")
+        line = finite_json(row) + "\n"
+        with self.writing(self.metrics), open(self.metrics, "a", encoding="utf-8") as fh:
+            fh.write(line)
+            fh.flush()
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

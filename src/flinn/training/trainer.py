@@ -1,36 +1,46 @@
-"""Training (Algorithm 1 with Adam): one explicit loop, checkpoints, resume, divergence guard."""
+"""Training (Algorithm 1 with Adam): one explicit loop of short named steps.
+
+:func:`fit` prepares the problem (:mod:`~flinn.training.problem`), opens the run folder,
+starts or resumes the state (:mod:`~flinn.training.state`), then for every epoch enters its
+stage, trains, validates and saves; at the end it writes the summary and returns the best
+model. A step whose loss, gradient or weights are not finite is undone: the weights and
+Adam go back to the last good step and the learning rate halves (again on every failure).
+"""
 
 from __future__ import annotations
 
 import copy
-import hashlib
 import math
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from ..data import Dataset
-from ..errors import DataError, FlinnError, TrainingDiverged
-from ..losses import LossWeights, eps3_from_inputs, flinn_loss
+from ..errors import RunFolderError, TrainingDiverged
+from ..losses import LossWeights, flinn_loss
 from ..models import FLNet
-from ..runtime import resolve_device
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, load_config, save_config
+from .problem import Problem, dataset_fingerprint, prepare, validation_error
 from .run_folder import RunFolder
-from .windows import WindowSampler
+from .state import Snapshot, TrainState, initial_state, make_optimizer, resume_state, stage_of
 
 __all__ = ["FitResult", "dataset_fingerprint", "fit"]
 
-#: Consecutive non-finite steps (each followed by a restore and a halved learning rate)
-#: after which training gives up; an epoch without a single finite step also ends it.
+#: Consecutive non-finite steps (each undone, with the learning rate halved) after which
+#: training gives up; an epoch without a single finite step also ends it.
 MAX_BAD_STEPS = 5
+
+Say = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -58,92 +68,6 @@ class FitResult:
     seconds: float
 
 
-def dataset_fingerprint(dataset: Dataset) -> str:
-    """SHA-256 of a dataset's arrays and sampling period (to check a resume uses the same data)."""
-    h = hashlib.sha256()
-    h.update(np.float64(dataset.dt).tobytes())
-    for traj in dataset:
-        h.update(np.ascontiguousarray(traj.x).tobytes())
-        h.update(np.ascontiguousarray(traj.u).tobytes())
-    return h.hexdigest()
-
-
-def _validation_windows(
-    dataset: Dataset, horizon: float | None, dtype: torch.dtype, device: torch.device
-) -> tuple[Tensor, Tensor]:
-    """Open-loop validation batch: the first H+1 samples of every validation trajectory."""
-    steps = int(dataset.lengths.min()) - 1
-    if horizon is not None:
-        steps = min(steps, max(1, int(round(horizon / dataset.dt))))
-    x = np.stack([t.x[: steps + 1] for t in dataset])
-    u = np.stack([t.u[: steps + 1] for t in dataset])
-    return (
-        torch.as_tensor(x, dtype=dtype, device=device),
-        torch.as_tensor(u, dtype=dtype, device=device),
-    )
-
-
-def _validation_error(model: FLNet, x: Tensor, u: Tensor, chunk: int = 64) -> float:
-    """Mean over trajectories, steps and states of |x_hat - x| / std_x (scale-free)."""
-    total, count = 0.0, 0
-    with torch.no_grad():
-        for start in range(0, x.shape[0], chunk):
-            xb, ub = x[start : start + chunk], u[start : start + chunk]
-            err = (model.predict(xb, ub) - xb[:, 1:]).abs() / model.x_norm.std
-            if not torch.isfinite(err).all():
-                return math.inf
-            total += float(err.sum())
-            count += err.numel()
-    return total / count
-
-
-def _state_weights(config: TrainConfig, model: FLNet, default: tuple[float, ...] | None) -> Tensor:
-    weights = config.state_weights if config.state_weights is not None else default
-    w = torch.ones(model.n) if weights is None else torch.tensor(weights, dtype=torch.float64)
-    if w.shape != (model.n,):
-        raise FlinnError(f"state_weights must have {model.n} entries, got {len(w)}")
-    if config.normalize_loss:
-        w = w / model.x_norm.std.detach().cpu().double() ** 2
-    return w
-
-
-def _trainable(model: FLNet, stage: str) -> list[torch.nn.Parameter]:
-    """Parameters updated in a stage of the two-stage strategy (all of them when joint)."""
-    if stage == "stage1":  # gamma, phi, A, B on zero-input data; beta plays no part
-        return [p for name, p in model.named_parameters() if not name.startswith("beta_net.")]
-    if stage == "stage2":  # gamma fixed
-        return [p for name, p in model.named_parameters() if not name.startswith("alpha_net.")]
-    return list(model.parameters())
-
-
-def _make_optimizer(
-    model: FLNet, stage: str, lr: float, config: TrainConfig
-) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.ReduceLROnPlateau]:
-    optimizer = torch.optim.Adam(_trainable(model, stage), lr=lr)
-    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        optimizer,
-        factor=config.plateau_factor,
-        patience=config.plateau_patience,
-        min_lr=config.min_learning_rate,
-    )
-    return optimizer, scheduler
-
-
-def _stage_of(config: TrainConfig, epoch: int, seconds: float = 0.0) -> str:
-    """The strategy's stage for an epoch: stage 1 takes ``stage1_fraction`` of the epochs
-    and, under a time budget, of the budget too (whichever ends first)."""
-    if config.strategy == "joint":
-        return "joint"
-    if epoch >= int(round(config.stage1_fraction * config.epochs)):
-        return "stage2"
-    if (
-        config.max_minutes is not None
-        and seconds >= config.stage1_fraction * config.max_minutes * 60
-    ):
-        return "stage2"
-    return "stage1"
-
-
 def fit(
     dataset: Dataset,
     config: TrainConfig | None = None,
@@ -154,7 +78,7 @@ def fit(
     default_state_weights: tuple[float, ...] | None = None,
     device: str = "auto",
     progress: bool = True,
-    log: Callable[[str], None] | None = None,
+    log: Say | None = None,
 ) -> FitResult:
     """Learn a feedback linearization of the system behind ``dataset``.
 
@@ -163,7 +87,8 @@ def fit(
         config: the training configuration (default :class:`TrainConfig`). Ignored when
             resuming: the run folder's ``config.toml`` is used.
         run_dir: run folder for config, metrics, checkpoints and summary (None: none written,
-            no resume possible).
+            no resume possible). A new run needs a new or empty folder; the folder is locked
+            while training (a second writer gets :class:`~flinn.errors.RunLockedError`).
         resume: continue from ``run_dir``'s last checkpoint; with the same data the loss
             curve continues exactly as if never interrupted.
         zero_input: zero-input trajectories for stage 1 of the two-stage strategy.
@@ -172,6 +97,10 @@ def fit(
         progress: show a progress bar with loss and ETA on stderr.
         log: where to send one-line messages (default: stderr).
 
+    Raises:
+        TrainingDiverged: the loss stayed non-finite, or the NaN guard had to step in and
+            nothing was learned (the summary says so; the last good checkpoints are kept).
+
     Ctrl-C stops after saving nothing partial: ``last.safetensors`` holds the last finished
     epoch, so ``resume`` continues from there.
     """
@@ -179,208 +108,320 @@ def fit(
     folder = RunFolder(Path(run_dir)) if run_dir is not None else None
     if resume:
         if folder is None or not folder.last.is_file():
-            raise FlinnError(f"cannot resume: {run_dir} holds no last.safetensors checkpoint")
-        config = load_config(folder.config)
+            raise RunFolderError(f"cannot resume: {run_dir} holds no last.safetensors checkpoint")
+        with folder.hold(new=False):
+            config = load_config(folder.config)
+            problem, model = prepare(dataset, config, zero_input, default_state_weights, device)
+            return _run(problem, model, folder, resume=True, progress=progress, say=say)
     config = config or TrainConfig()
-    dev = resolve_device(device)
-    dtype = config.model.torch_dtype
-    if dataset.num_trajectories < 2:
-        raise DataError("training needs at least 2 trajectories (one is held out for validation)")
-    if config.strategy == "two-stage":
-        if zero_input is None:
-            raise FlinnError(
-                "the two-stage strategy needs zero-input trajectories (Remark 3): pass "
-                "zero_input data, or train with --system so flinn can simulate them"
-            )
-        zero_input.check_compatible(n=dataset.n, dt=dataset.dt)
-    train_set, val_set = dataset.split(config.validation_fraction, config.seed)
+    # Everything about the data is checked before the run folder is created.
+    problem, model = prepare(dataset, config, zero_input, default_state_weights, device)
+    if folder is None:
+        return _run(problem, model, None, resume=False, progress=progress, say=say)
+    with folder.hold(new=True):
+        return _run(problem, model, folder, resume=False, progress=progress, say=say)
 
-    # Initial weights from the seed, without touching the caller's global RNG.
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        model = FLNet(dataset.n, dataset.dt, config.model)
-    flat_x = np.concatenate([t.x for t in train_set])
-    flat_u = np.concatenate([t.u for t in train_set])
-    model.from_data_statistics(torch.as_tensor(flat_x), torch.as_tensor(flat_u))
-    model.to(dev)
-    eps3 = config.eps3 or eps3_from_inputs(model, torch.as_tensor(flat_u))
-    weights = _state_weights(config, model, default_state_weights)
-    sampler = WindowSampler(train_set, dtype=dtype, device=dev)
-    zero_sampler = WindowSampler(zero_input, dtype=dtype, device=dev) if zero_input else None
-    x_val, u_val = _validation_windows(val_set, config.validation_horizon, dtype, dev)
-    fingerprint = dataset_fingerprint(dataset)
-    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
 
-    stage = _stage_of(config, 0)
-    optimizer, scheduler = _make_optimizer(model, stage, config.learning_rate, config)
-    start_epoch, best_val, best_epoch, bad_epochs, seconds = 0, math.inf, -1, 0, 0.0
-    best_state = copy.deepcopy(model.state_dict())
-    info_base = {
-        "state_names": list(dataset.state_names),
-        "system": dataset.system,
-        "eps3": eps3,
-        "data_fingerprint": fingerprint,
-    }
-
-    if resume:
-        ckpt = load_checkpoint(folder.last, device=dev, expect_n=dataset.n)
-        info = ckpt.info
-        if info.get("data_fingerprint") != fingerprint:
-            raise DataError(
-                f"the data differs from the data {folder.root} was trained on: resume with "
-                "the same dataset"
-            )
-        model.load_state_dict(ckpt.model.state_dict())
-        start_epoch = int(info["epoch"]) + 1
-        # Continue in the checkpoint's stage: the loop switches stages exactly as it would have.
-        stage = str(info.get("stage", _stage_of(config, int(info["epoch"]), info["seconds"])))
-        optimizer, scheduler = _make_optimizer(model, stage, config.learning_rate, config)
-        if ckpt.optimizer_state is not None:
-            optimizer.load_state_dict(ckpt.optimizer_state)
-            scheduler.load_state_dict(info["scheduler"])
-        rng.bit_generator.state = info["rng_state"]
-        best_val, best_epoch = float(info["best_val"]), int(info["best_epoch"])
-        bad_epochs, seconds = int(info["bad_epochs"]), float(info["seconds"])
-        if folder.best.is_file():
-            best_state = load_checkpoint(folder.best, device=dev).model.state_dict()
-        folder.truncate_metrics(start_epoch)
-        say(f"resuming {folder.root} at epoch {start_epoch}")
-    elif folder is not None:
-        if folder.last.exists():
-            raise FlinnError(
-                f"{folder.root} already holds a training run: use --resume or another --out"
-            )
-        folder.root.mkdir(parents=True, exist_ok=True)
-        save_config(config, folder.config)
-        folder.metrics.write_text("")
-
-    history = folder.read_metrics() if folder is not None else []
-    if resume:
-        initial_val = float(folder.read_summary().get("initial_validation_error", math.nan))
-    else:
-        initial_val = _validation_error(model, x_val, u_val)
-        if folder is not None:
-            folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
-    stopped = "epochs"
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=config.epochs,
-            initial=start_epoch,
-            desc="training",
-            unit="epoch",
-            file=sys.stderr,
-            dynamic_ncols=True,
-        )
-    epoch = start_epoch
+def _run(
+    problem: Problem,
+    model: FLNet,
+    folder: RunFolder | None,
+    *,
+    resume: bool,
+    progress: bool,
+    say: Say,
+) -> FitResult:
+    """Start or resume, train, finish; a failure leaves a summary that says what happened."""
+    state: TrainState | None = None
+    initial_val = math.nan
     try:
-        for epoch in range(start_epoch, config.epochs):
-            new_stage = "stage2" if stage == "stage2" else _stage_of(config, epoch, seconds)
-            if new_stage != stage:
-                # Stage 2 starts from the best stage-1 model with a fresh optimizer.
-                model.load_state_dict(best_state)
-                stage = new_stage
-                optimizer, scheduler = _make_optimizer(model, stage, config.learning_rate, config)
-                best_val, bad_epochs = math.inf, 0
-            epoch_start = time.perf_counter()
-            window = min(config.window_for_epoch(epoch), sampler.max_window())
-            terms = _train_epoch(
-                model,
-                optimizer,
-                config,
-                stage,
-                sampler,
-                zero_sampler,
-                window,
-                rng,
-                eps3,
-                weights,
-                say,
+        if resume:
+            state, initial_val = _resume(problem, model, folder, say)
+        else:
+            state, initial_val = _start(problem, model, folder)
+        state, stopped = _train(state, problem, folder, progress, say)
+        _check_learned(state, initial_val, stopped, say)
+        return _finish(state, problem, folder, initial_val, stopped)
+    except BaseException as exc:
+        if folder is not None:
+            folder.write_summary_best_effort(_failure_summary(state, initial_val, exc))
+        raise
+
+
+def _start(problem: Problem, model: FLNet, folder: RunFolder | None) -> tuple[TrainState, float]:
+    """A new run: the initial state and validation error; the folder's first files."""
+    state = initial_state(model, problem.config)
+    initial_val = validation_error(model, problem.x_val, problem.u_val)
+    if folder is not None:
+        folder.write(folder.config, lambda path: save_config(problem.config, path))
+        folder.start_metrics()
+        folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
+    return state, initial_val
+
+
+def _resume(
+    problem: Problem, model: FLNet, folder: RunFolder, say: Say
+) -> tuple[TrainState, float]:
+    """The state of the last checkpoint; the metrics log made to match it."""
+    last = load_checkpoint(folder.last, device=problem.device, expect_n=problem.dataset.n)
+    best = load_checkpoint(folder.best, device=problem.device) if folder.best.is_file() else None
+    state = resume_state(model, problem.config, last, best, problem.fingerprint)
+    row = last.info.get("row")
+    for note in folder.repair_metrics(state.epoch, row if isinstance(row, dict) else None):
+        say(f"warning: {note}")
+    state.history = folder.read_metrics()
+    initial = folder.read_summary().get("initial_validation_error")
+    say(f"resuming {folder.root} at epoch {state.epoch}")
+    return state, math.nan if initial is None else float(initial)
+
+
+def _train(
+    state: TrainState, problem: Problem, folder: RunFolder | None, progress: bool, say: Say
+) -> tuple[TrainState, str]:
+    """Epochs until the budget, early stopping or Ctrl-C; returns the last saved state."""
+    config = problem.config
+    with _progress_bar(config.epochs, state.epoch, progress) as bar:
+        try:
+            while state.epoch < config.epochs:
+                state = _enter_stage(state, problem)
+                new, row, improved = _run_epoch(state, problem, say)
+                if folder is not None:
+                    _save_epoch(folder, problem, new, row, improved)
+                state = new  # adopted only once saved: an interruption reports what is on disk
+                state.history.append(row)
+                if bar is not None:
+                    bar.set_postfix(
+                        loss=f"{row['total']:.3g}",
+                        val=f"{row['val_error']:.3g}",
+                        best=f"{state.best_val:.3g}",
+                        m=row["window"],
+                    )
+                    bar.update(1)
+                stopped = _stop_reason(state, config)
+                if stopped:
+                    return state, stopped
+        except KeyboardInterrupt:
+            say(
+                "interrupted: the last finished epoch is saved"
+                + (f"; continue with: flinn train --resume {folder.root}" if folder else "")
             )
-            val = _validation_error(model, x_val, u_val)
-            if not math.isfinite(val):
+            return state, "interrupted"
+        except TrainingDiverged as exc:
+            raise TrainingDiverged(f"{exc}; {_what_is_kept(state, folder)}") from None
+    return state, "epochs"
+
+
+def _enter_stage(state: TrainState, problem: Problem) -> TrainState:
+    """The state for the next epoch's stage: stage 2 starts from the best stage-1 model
+    with a fresh optimizer."""
+    config = problem.config
+    stage = "stage2" if state.stage == "stage2" else stage_of(config, state.epoch, state.seconds)
+    if stage == state.stage:
+        return state
+    state.model.load_state_dict(state.best_state)
+    optimizer, scheduler = make_optimizer(state.model, stage, config.learning_rate, config)
+    return state.replace(
+        stage=stage, optimizer=optimizer, scheduler=scheduler, best_val=math.inf, bad_epochs=0
+    )
+
+
+def _run_epoch(
+    state: TrainState, problem: Problem, say: Say
+) -> tuple[TrainState, dict[str, Any], bool]:
+    """Train and validate one epoch: the state after it (not yet saved), its metrics row
+    and whether it improved on the best validation error."""
+    config, epoch = problem.config, state.epoch
+    start = time.perf_counter()
+    window = min(config.window_for_epoch(epoch), problem.sampler.max_window())
+    terms, undone = _train_epoch(state, problem, window, say)
+    val = validation_error(state.model, problem.x_val, problem.u_val)
+    if not math.isfinite(val):
+        raise TrainingDiverged(f"validation error is not finite at epoch {epoch}")
+    state.scheduler.step(val)
+    improved = val < state.best_val
+    new = state.replace(
+        epoch=epoch + 1,
+        best_val=val if improved else state.best_val,
+        best_epoch=epoch if improved else state.best_epoch,
+        best_state=copy.deepcopy(state.model.state_dict()) if improved else state.best_state,
+        bad_epochs=0 if improved else state.bad_epochs + 1,
+        seconds=state.seconds + time.perf_counter() - start,
+        undone_steps=state.undone_steps + undone,
+    )
+    row = {
+        "epoch": epoch,
+        "stage": state.stage,
+        "window": window,
+        "lr": state.optimizer.param_groups[0]["lr"],
+        **{k: terms[k] for k in ("total", "l1", "l2", "l3", "l4")},
+        "controllability": terms["controllability"],
+        "max_abs_v": terms["max_abs_v"],
+        "val_error": val,
+        "best_val_error": new.best_val,
+        "seconds": new.seconds,
+    }
+    return new, row, improved
+
+
+def _train_epoch(
+    state: TrainState, problem: Problem, window: int, say: Say
+) -> tuple[dict[str, float], int]:
+    """``steps_per_epoch`` Adam steps: the mean of each loss term over the good steps, and
+    how many steps were undone."""
+    config, model, optimizer = problem.config, state.model, state.optimizer
+    model.train()
+    source = problem.zero_sampler if state.stage == "stage1" else problem.sampler
+    window = min(window, source.max_window())
+    loss_weights: LossWeights = config.loss
+    if state.stage == "stage1":
+        # With u = 0, v = gamma(x) and beta plays no part; L4 waits for stage 2.
+        loss_weights = LossWeights(loss_weights.a1, loss_weights.a2, loss_weights.a3, 0.0)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    last_good = Snapshot(optimizer)
+    sums: dict[str, float] = {}
+    done = undone = streak = 0
+    for _ in range(config.steps_per_epoch):
+        x, u = source.sample(config.batch_size, window, state.rng)
+        terms = _step(model, optimizer, params, x, u, problem, loss_weights)
+        if terms is None:
+            undone, streak = undone + 1, streak + 1
+            last_good.restore(lr_factor=0.5)
+            say(
+                f"non-finite loss or weights at window m={window}: restored the last good "
+                f"state and halved the learning rate to {optimizer.param_groups[0]['lr']:.2g}"
+            )
+            if streak >= MAX_BAD_STEPS:
                 raise TrainingDiverged(
-                    f"validation error is not finite at epoch {epoch}; the last good "
-                    "checkpoints are kept"
+                    f"training diverged: {streak} non-finite steps in a row at window "
+                    f"m={window} (try a smaller learning_rate or window)"
                 )
-            scheduler.step(val)
-            improved = val < best_val
-            if improved:
-                best_val, best_epoch, bad_epochs = val, epoch, 0
-                best_state = copy.deepcopy(model.state_dict())
-            else:
-                bad_epochs += 1
-            seconds += time.perf_counter() - epoch_start
-            row = {
-                "epoch": epoch,
-                "stage": stage,
-                "window": window,
-                "lr": optimizer.param_groups[0]["lr"],
-                **{k: terms[k] for k in ("total", "l1", "l2", "l3", "l4")},
-                "controllability": terms["controllability"],
-                "max_abs_v": terms["max_abs_v"],
-                "val_error": val,
-                "best_val_error": best_val,
-                "seconds": seconds,
-            }
-            history.append(row)
-            if folder is not None:
-                info = {
-                    **info_base,
-                    "epoch": epoch,
-                    "stage": stage,
-                    "best_val": best_val,
-                    "best_epoch": best_epoch,
-                    "bad_epochs": bad_epochs,
-                    "seconds": seconds,
-                    "rng_state": rng.bit_generator.state,
-                    "scheduler": scheduler.state_dict(),
-                }
-                if improved:
-                    save_checkpoint(folder.best, model, {**info, "kind": "best"})
-                save_checkpoint(folder.last, model, {**info, "kind": "last"}, optimizer)
-                folder.append_metrics(row)
-            if bar is not None:
-                bar.set_postfix(
-                    loss=f"{terms['total']:.3g}", val=f"{val:.3g}", best=f"{best_val:.3g}", m=window
-                )
-                bar.update(1)
-            if bad_epochs >= config.early_stop_patience and stage != "stage1":
-                stopped = "early-stop"
-                break
-            # The budget counts training time over all sessions, so a resumed run stops
-            # where the uninterrupted one would have.
-            if config.max_minutes is not None and seconds / 60.0 >= config.max_minutes:
-                stopped = "time-budget"
-                break
-    except KeyboardInterrupt:
-        stopped = "interrupted"
-        say(
-            "interrupted: the last finished epoch is saved"
-            + (f"; continue with: flinn train --resume {folder.root}" if folder else "")
+            continue
+        last_good.take()
+        done, streak = done + 1, 0
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v
+    if not done:
+        raise TrainingDiverged(
+            f"training diverged: no finite step in a whole epoch at window m={window} "
+            "(try a smaller learning_rate or window)"
         )
-    finally:
-        if bar is not None:
-            bar.close()
-    model.load_state_dict(best_state)
+    return {k: v / done for k, v in sums.items()}, undone
+
+
+def _step(
+    model: FLNet,
+    optimizer: torch.optim.Optimizer,
+    params: list[torch.nn.Parameter],
+    x: torch.Tensor,
+    u: torch.Tensor,
+    problem: Problem,
+    loss_weights: LossWeights,
+) -> dict[str, float] | None:
+    """One Adam step on a batch: the loss terms, or None when the loss, the gradient or the
+    new weights are not finite (the weights may then be spoiled: restore them)."""
+    config = problem.config
+    terms = flinn_loss(
+        model,
+        x,
+        u,
+        eps3=problem.eps3,
+        weights=loss_weights,
+        state_weights=problem.weights,
+        eps2=config.eps2,
+    )
+    optimizer.zero_grad(set_to_none=True)
+    if not bool(torch.isfinite(terms.total)):
+        return None
+    terms.total.backward()
+    norm = torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+    if not bool(torch.isfinite(norm)):
+        return None
+    optimizer.step()
+    if not all(bool(torch.isfinite(p).all()) for p in params):
+        return None
+    return terms.as_floats()
+
+
+def _save_epoch(
+    folder: RunFolder, problem: Problem, state: TrainState, row: dict[str, Any], improved: bool
+) -> None:
+    """Log the row, then save the last and (if better) the best checkpoint.
+
+    The row goes first: if the process dies before the checkpoint, resuming drops it and
+    runs that epoch again; the last checkpoint also carries it, to repair a log that lost
+    it. Ctrl-C waits until all three are written.
+    """
+    info = {
+        "state_names": list(problem.dataset.state_names),
+        "system": problem.dataset.system,
+        "eps3": problem.eps3,
+        "data_fingerprint": problem.fingerprint,
+        **state.info(),
+        "row": row,
+    }
+    with _sigint_deferred():
+        folder.append_metrics(row)
+        with folder.writing(folder.last):
+            save_checkpoint(folder.last, state.model, {**info, "kind": "last"}, state.optimizer)
+        if improved:
+            with folder.writing(folder.best):
+                save_checkpoint(folder.best, state.model, {**info, "kind": "best"})
+
+
+def _stop_reason(state: TrainState, config: TrainConfig) -> str | None:
+    if state.bad_epochs >= config.early_stop_patience and state.stage != "stage1":
+        return "early-stop"
+    # The budget counts training time over all sessions, so a resumed run stops where the
+    # uninterrupted one would have.
+    if config.max_minutes is not None and state.seconds / 60.0 >= config.max_minutes:
+        return "time-budget"
+    return None
+
+
+def _check_learned(state: TrainState, initial_val: float, stopped: str, say: Say) -> None:
+    """Fail loudly when the NaN guard stepped in and the model is no better than untrained;
+    warn when the run simply did not improve on it."""
+    if stopped == "interrupted" or state.best_epoch < 0 or not math.isfinite(initial_val):
+        return
+    if state.best_val < initial_val:
+        return
+    if state.undone_steps:
+        raise TrainingDiverged(
+            f"nothing was learned: {state.undone_steps} non-finite steps were undone and the "
+            f"best validation error {state.best_val:.4g} is no better than the untrained "
+            f"model's {initial_val:.4g} (try a smaller learning_rate)"
+        )
+    say(
+        f"warning: the validation error never fell below the untrained model's "
+        f"({initial_val:.4g}): train longer, or check the data and the learning_rate"
+    )
+
+
+def _finish(
+    state: TrainState,
+    problem: Problem,
+    folder: RunFolder | None,
+    initial_val: float,
+    stopped: str,
+) -> FitResult:
+    """The best model, in eval mode, and the run's summary."""
+    model = state.model
+    model.load_state_dict(state.best_state)
     model.eval()
     if folder is not None:
         folder.write_summary(
             {
                 "stopped": stopped,
-                "epochs_run": len(history),
-                "best_epoch": best_epoch,
-                "best_validation_error": best_val,
-                "initial_validation_error": initial_val,
-                "seconds": seconds,
-                "eps3": eps3,
-                "trajectories": {"train": len(train_set), "validation": len(val_set)},
-                "system": dataset.system,
-                "state_names": list(dataset.state_names),
-                "dt": dataset.dt,
-                "device": str(dev),
+                **_progress_summary(state, initial_val),
+                "eps3": problem.eps3,
+                "trajectories": {
+                    "train": len(problem.train_set),
+                    "validation": len(problem.val_set),
+                },
+                "system": problem.dataset.system,
+                "state_names": list(problem.dataset.state_names),
+                "dt": problem.dataset.dt,
+                "device": str(problem.device),
                 "threads": torch.get_num_threads(),
                 "eigenvalues_A": [
                     [float(e.real), float(e.imag)] for e in np.linalg.eigvals(model.state_space().A)
@@ -390,77 +431,83 @@ def fit(
     return FitResult(
         model=model,
         run_dir=folder.root if folder else None,
-        history=history,
-        best_epoch=best_epoch,
-        best_validation_error=best_val,
+        history=state.history,
+        best_epoch=state.best_epoch,
+        best_validation_error=state.best_val,
         initial_validation_error=initial_val,
         stopped=stopped,
-        seconds=seconds,
+        seconds=state.seconds,
     )
 
 
-def _train_epoch(
-    model: FLNet,
-    optimizer: torch.optim.Optimizer,
-    config: TrainConfig,
-    stage: str,
-    sampler: WindowSampler,
-    zero_sampler: WindowSampler | None,
-    window: int,
-    rng: np.random.Generator,
-    eps3: float,
-    weights: Tensor,
-    say: Callable[[str], None],
-) -> dict[str, float]:
-    """``steps_per_epoch`` Adam steps; returns the mean of each loss term over the epoch."""
-    model.train()
-    source = zero_sampler if stage == "stage1" else sampler
-    window = min(window, source.max_window())
-    loss_weights: LossWeights = config.loss
-    if stage == "stage1":
-        # With u = 0, v = gamma(x) and beta plays no part; L4 waits for stage 2.
-        loss_weights = LossWeights(loss_weights.a1, loss_weights.a2, loss_weights.a3, 0.0)
-    sums: dict[str, float] = {}
-    good = copy.deepcopy(model.state_dict()), copy.deepcopy(optimizer.state_dict())
-    bad_streak, done = 0, 0
-    params = [p for group in optimizer.param_groups for p in group["params"]]
-    for _ in range(config.steps_per_epoch):
-        x, u = source.sample(config.batch_size, window, rng)
-        terms = flinn_loss(
-            model, x, u, eps3=eps3, weights=loss_weights, state_weights=weights, eps2=config.eps2
-        )
-        optimizer.zero_grad(set_to_none=True)
-        ok = bool(torch.isfinite(terms.total))
-        if ok:
-            terms.total.backward()
-            norm = torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
-            ok = bool(torch.isfinite(norm))
-        if ok:
-            optimizer.step()
-            ok = all(bool(torch.isfinite(p).all()) for p in params)
-        if not ok:
-            bad_streak += 1
-            model.load_state_dict(good[0])
-            optimizer.load_state_dict(good[1])
-            for group in optimizer.param_groups:
-                group["lr"] *= 0.5
-            say(
-                f"non-finite loss or weights at window m={window}: restored the last good "
-                f"state and halved the learning rate to {optimizer.param_groups[0]['lr']:.2g}"
-            )
-            if bad_streak >= MAX_BAD_STEPS:
-                raise TrainingDiverged(
-                    f"training diverged: {bad_streak} non-finite steps in a row; the last good "
-                    "checkpoints are kept (try a smaller learning_rate or window)"
-                )
-            continue
-        bad_streak = 0
-        done += 1
-        for k, v in terms.as_floats().items():
-            sums[k] = sums.get(k, 0.0) + v
-    if not done:
-        raise TrainingDiverged(
-            f"training diverged: no finite step in a whole epoch at window m={window}; the "
-            "last good checkpoints are kept (try a smaller learning_rate or window)"
-        )
-    return {k: v / done for k, v in sums.items()}
+def _progress_summary(state: TrainState | None, initial_val: float) -> dict[str, Any]:
+    if state is None:
+        return {"initial_validation_error": initial_val}
+    return {
+        "epochs_run": len(state.history),
+        "best_epoch": state.best_epoch,
+        "best_validation_error": state.best_val,
+        "initial_validation_error": initial_val,
+        "seconds": state.seconds,
+    }
+
+
+def _failure_summary(
+    state: TrainState | None, initial_val: float, exc: BaseException
+) -> dict[str, Any]:
+    """What summary.json says after a run failed: how, why, and how far it got."""
+    if isinstance(exc, TrainingDiverged):
+        stopped = "diverged"
+    elif isinstance(exc, KeyboardInterrupt):
+        stopped = "interrupted"
+    else:
+        stopped = "failed"
+    lines = str(exc).strip().splitlines()
+    reason = lines[0] if lines else type(exc).__name__
+    return {"stopped": stopped, "error": reason, **_progress_summary(state, initial_val)}
+
+
+def _what_is_kept(state: TrainState, folder: RunFolder | None) -> str:
+    if folder is None:
+        return "no run folder was written"
+    if state.epoch == 0:
+        return "no checkpoint was saved (nothing was learned)"
+    return f"the last good checkpoints are kept (epoch {state.epoch - 1})"
+
+
+@contextmanager
+def _progress_bar(total: int, initial: int, show: bool) -> Iterator[Any]:
+    if not show:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(
+        total=total,
+        initial=initial,
+        desc="training",
+        unit="epoch",
+        file=sys.stderr,
+        dynamic_ncols=True,
+    ) as bar:
+        yield bar
+
+
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C back until the block is done (so an epoch's files are all written or
+    none is); the interrupt then happens as usual."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[tuple[int, Any]] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append((signum, frame)))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
+        if caught:
+            if callable(previous):
+                previous(*caught[0])
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)

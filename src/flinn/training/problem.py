@@ -1,0 +1,175 @@
+"""What a training run learns from, fixed from its first step to its last.
+
+:func:`prepare` checks the data and builds everything a run needs before it touches the
+disk: the train/validation split, the initial model with its normalisers, the window
+samplers, the validation batch, ``eps3`` and the L1 weights.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..data import Dataset
+from ..errors import ConfigError, DataError
+from ..losses import eps3_from_inputs
+from ..models import FLNet
+from ..runtime import resolve_device
+from .config import TrainConfig
+from .windows import WindowSampler
+
+__all__ = ["Problem", "check_training_data", "dataset_fingerprint", "prepare", "validation_error"]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The data side of a run (immutable; the model and optimizer live in the state).
+
+    Attributes:
+        config: the training configuration.
+        dataset: all trajectories; ``train_set`` and ``val_set`` are its split.
+        sampler: training windows; ``zero_sampler``: stage 1's zero-input windows (or None).
+        x_val, u_val: the validation batch, ``(N_val, H+1, n)`` and ``(N_val, H+1)``.
+        eps3: L3's bound on ``|v|``.
+        weights: L1's per-state weights ``(n,)``, float64.
+        fingerprint: :func:`dataset_fingerprint` of ``dataset``.
+        device: where training runs.
+    """
+
+    config: TrainConfig
+    dataset: Dataset
+    train_set: Dataset
+    val_set: Dataset
+    sampler: WindowSampler
+    zero_sampler: WindowSampler | None
+    x_val: Tensor
+    u_val: Tensor
+    eps3: float
+    weights: Tensor
+    fingerprint: str
+    device: torch.device
+
+
+def dataset_fingerprint(dataset: Dataset) -> str:
+    """SHA-256 of a dataset's arrays and sampling period (to check a resume uses the same data)."""
+    h = hashlib.sha256()
+    h.update(np.float64(dataset.dt).tobytes())
+    for traj in dataset:
+        h.update(np.ascontiguousarray(traj.x).tobytes())
+        h.update(np.ascontiguousarray(traj.u).tobytes())
+    return h.hexdigest()
+
+
+def check_training_data(
+    dataset: Dataset, config: TrainConfig, zero_input: Dataset | None = None
+) -> tuple[Dataset, Dataset]:
+    """Raise DataError (or ConfigError) for data a run cannot learn from; return the
+    (train, validation) split.
+
+    Cheap, and run before any run folder is created, so a rejected dataset leaves nothing
+    behind. The training inputs must vary: with a constant ``u`` nothing shows how the input
+    acts on the state. Stage 1 of the two-stage strategy uses zero-input data on purpose;
+    that set is only checked for shape and sampling period.
+    """
+    if dataset.num_trajectories < 2:
+        raise DataError("training needs at least 2 trajectories (one is held out for validation)")
+    if config.strategy == "two-stage":
+        if zero_input is None:
+            raise ConfigError(
+                "the two-stage strategy needs zero-input trajectories (Remark 3): pass "
+                "zero_input data, or train with --system so flinn can simulate them"
+            )
+        zero_input.check_compatible(n=dataset.n, dt=dataset.dt)
+    train_set, val_set = dataset.split(config.validation_fraction, config.seed)
+    u = np.concatenate([t.u for t in train_set])
+    spread, level = float(u.max() - u.min()), float(np.abs(u).max())
+    if not spread > 1e-9 * (1.0 + level):
+        raise DataError(
+            f"the training input u is constant ({float(u[0]):g} in every sample), so it does "
+            "not excite the system and how u acts on the state cannot be learned: record "
+            "data under a varying input"
+        )
+    return train_set, val_set
+
+
+def prepare(
+    dataset: Dataset,
+    config: TrainConfig,
+    zero_input: Dataset | None = None,
+    default_state_weights: tuple[float, ...] | None = None,
+    device: str = "auto",
+) -> tuple[Problem, FLNet]:
+    """The run's :class:`Problem` and its initial model (weights from ``config.seed``)."""
+    train_set, val_set = check_training_data(dataset, config, zero_input)
+    dev = resolve_device(device)
+    dtype = config.model.torch_dtype
+    # Initial weights from the seed, without touching the caller's global RNG.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        model = FLNet(dataset.n, dataset.dt, config.model)
+    flat_x = np.concatenate([t.x for t in train_set])
+    flat_u = np.concatenate([t.u for t in train_set])
+    model.from_data_statistics(torch.as_tensor(flat_x), torch.as_tensor(flat_u))
+    model.to(dev)
+    eps3 = config.eps3 or eps3_from_inputs(model, torch.as_tensor(flat_u))
+    x_val, u_val = _validation_windows(val_set, config.validation_horizon, dtype, dev)
+    problem = Problem(
+        config=config,
+        dataset=dataset,
+        train_set=train_set,
+        val_set=val_set,
+        sampler=WindowSampler(train_set, dtype=dtype, device=dev),
+        zero_sampler=WindowSampler(zero_input, dtype=dtype, device=dev) if zero_input else None,
+        x_val=x_val,
+        u_val=u_val,
+        eps3=eps3,
+        weights=_state_weights(config, model, default_state_weights),
+        fingerprint=dataset_fingerprint(dataset),
+        device=dev,
+    )
+    return problem, model
+
+
+def validation_error(model: FLNet, x: Tensor, u: Tensor, chunk: int = 64) -> float:
+    """Mean over trajectories, steps and states of |x_hat - x| / std_x (scale-free);
+    inf when a prediction is not finite."""
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for start in range(0, x.shape[0], chunk):
+            xb, ub = x[start : start + chunk], u[start : start + chunk]
+            err = (model.predict(xb, ub) - xb[:, 1:]).abs() / model.x_norm.std
+            if not torch.isfinite(err).all():
+                return math.inf
+            total += float(err.sum())
+            count += err.numel()
+    return total / count
+
+
+def _validation_windows(
+    dataset: Dataset, horizon: float | None, dtype: torch.dtype, device: torch.device
+) -> tuple[Tensor, Tensor]:
+    """Open-loop validation batch: the first H+1 samples of every validation trajectory."""
+    steps = int(dataset.lengths.min()) - 1
+    if horizon is not None:
+        steps = min(steps, max(1, int(round(horizon / dataset.dt))))
+    x = np.stack([t.x[: steps + 1] for t in dataset])
+    u = np.stack([t.u[: steps + 1] for t in dataset])
+    return (
+        torch.as_tensor(x, dtype=dtype, device=device),
+        torch.as_tensor(u, dtype=dtype, device=device),
+    )
+
+
+def _state_weights(config: TrainConfig, model: FLNet, default: tuple[float, ...] | None) -> Tensor:
+    weights = config.state_weights if config.state_weights is not None else default
+    w = torch.ones(model.n) if weights is None else torch.tensor(weights, dtype=torch.float64)
+    if w.shape != (model.n,):
+        raise ConfigError(f"state_weights must have {model.n} entries, got {len(w)}")
+    if config.normalize_loss:
+        w = w / model.x_norm.std.detach().cpu().double() ** 2
+    return w

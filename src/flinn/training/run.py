@@ -1,0 +1,171 @@
+"""A training run as ``flinn train`` starts and resumes it: data, run folder, provenance.
+
+:func:`start_run` loads the user's data (or simulates the paper's training set), simulates
+the zero-input set a two-stage run needs, checks it all before creating the run folder, then
+records where the data came from (``source.json``) and trains. :func:`resume_run` reads that
+record back and continues.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from ..data import Dataset
+from ..errors import ArgumentError, ConfigError, RunFolderError
+from ..systems import ControlAffineSystem, get_system
+from .config import TrainConfig
+from .problem import check_training_data
+from .run_folder import RunFolder, new_run_path
+from .trainer import FitResult, fit
+from .zero_input import simulate_zero_input
+
+__all__ = ["resume_run", "start_run"]
+
+# The zero-input set's seed is the training seed shifted by this (any fixed offset would do:
+# it only has to differ from the training set's seed, and stay put so runs reproduce).
+_ZERO_INPUT_SEED_OFFSET = 7919
+
+Say = Callable[[str], None]
+
+
+def start_run(
+    config: TrainConfig,
+    out: str | Path | None = None,
+    *,
+    data: str | Path | None = None,
+    system: str | ControlAffineSystem | None = None,
+    device: str = "auto",
+    progress: bool = True,
+    log: Say | None = None,
+) -> FitResult:
+    """Train a new run into the folder ``out`` (default: a new dated folder under runs/).
+
+    Args:
+        config: the training configuration.
+        out: a new or empty folder; anything else is refused (RunFolderError).
+        data: a ``.npz`` / ``.csv`` file of logged trajectories. Without it, the paper's
+            training set of ``system`` is simulated (with ``config.seed``) and saved in the
+            run folder as ``data.npz``.
+        system: a built-in system name or a system: without ``data``, what to simulate;
+            with it, the system the data came from (default: the one the data names), for
+            the paper's L1 weights and the zero-input data of two-stage training.
+        device, progress: as for :func:`~flinn.training.fit`.
+        log: where progress messages go (default: stderr).
+    """
+    say = log or _stderr
+    if data is None and system is None:
+        raise ArgumentError("give data (a file of logged trajectories) or a system to simulate")
+    chosen = _system(system) if system is not None else None
+    name = chosen.name if chosen is not None else "data"
+    folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
+    folder.check_new(allow_inputs=False)  # before minutes of simulation
+    say(f"run folder: {folder.root}")
+    if data is not None:
+        dataset = Dataset.load(data)
+        source = {"data": str(Path(data).resolve())}
+        if chosen is None and dataset.system:
+            chosen = _known_system(dataset.system)
+    else:
+        say(f"simulating the paper's training set for {chosen.name} ...")
+        from ..generation import simulate_dataset
+
+        dataset = simulate_dataset(chosen, seed=config.seed, progress=progress)
+        source = {"data": folder.data.name}  # relative: the folder can move
+    if chosen is not None:
+        source["system"] = chosen.name
+    zero_input = None
+    if config.strategy == "two-stage":
+        if chosen is None:
+            raise ConfigError("two-stage training simulates zero-input data: give --system")
+        zero_input = simulate_zero_input(
+            chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
+        )
+    check_training_data(dataset, config, zero_input)
+    with folder.hold(new=True, allow_inputs=False):
+        if data is None:
+            folder.write(folder.data, dataset.save)
+        if zero_input is not None:
+            folder.write(folder.zero_input, zero_input.save)
+        folder.write_json(folder.source, source)
+        say(dataset.summary())
+        return fit(
+            dataset,
+            config,
+            folder.root,
+            zero_input=zero_input,
+            default_state_weights=_paper_weights(chosen),
+            device=device,
+            progress=progress,
+            log=log,
+        )
+
+
+def resume_run(
+    run: str | Path,
+    *,
+    data: str | Path | None = None,
+    device: str = "auto",
+    progress: bool = True,
+    log: Say | None = None,
+) -> FitResult:
+    """Continue the interrupted run in folder ``run`` on the data its ``source.json`` names
+    (or ``data``, if that file moved); the result is as if it had never stopped."""
+    folder = RunFolder(Path(run))
+    if not folder.last.is_file():
+        raise RunFolderError(f"cannot resume: {run} holds no last.safetensors checkpoint")
+    with folder.hold(new=False):
+        source = folder.read_source()
+        data_path = data if data is not None else source.get("data")
+        if not data_path:
+            raise RunFolderError(
+                f"{folder.root} does not say which data it trained on: give --data"
+            )
+        data_file = Path(data_path)
+        # Data that flinn simulated lives in the run folder and is recorded relative to it.
+        if data is None and not data_file.is_absolute():
+            data_file = folder.root / data_file
+        dataset = Dataset.load(data_file)
+        zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
+        system = _known_system(source["system"], strict=True) if source.get("system") else None
+        return fit(
+            dataset,
+            None,
+            folder.root,
+            resume=True,
+            zero_input=zero,
+            default_state_weights=_paper_weights(system),
+            device=device,
+            progress=progress,
+            log=log,
+        )
+
+
+def _system(system: str | ControlAffineSystem) -> ControlAffineSystem:
+    if isinstance(system, str):
+        try:
+            return get_system(system)
+        except KeyError as exc:
+            raise ArgumentError(exc.args[0] if exc.args else f"unknown system {system!r}") from None
+    return system
+
+
+def _known_system(name: str, strict: bool = False) -> ControlAffineSystem | None:
+    """The built-in system a dataset or run names; None (or, if ``strict``, an error) when
+    flinn does not know it."""
+    try:
+        return get_system(name)
+    except KeyError:
+        if strict:
+            raise RunFolderError(f"source.json names an unknown system {name!r}") from None
+        return None
+
+
+def _paper_weights(system: ControlAffineSystem | None) -> tuple[float, ...] | None:
+    paper = getattr(system, "paper", None)
+    return paper.state_weights if paper is not None else None
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr)
