@@ -28,6 +28,7 @@ __all__ = [
 #: ``|det Gamma| / |det Gamma_0|``; for the chain with ``B_c`` scaled by mu the ratio is about
 #: ``mu^n``, so 1e-3 still allows B to shrink ~30x at n = 2 and ~5.6x at n = 4 untouched.
 EPS2 = 1e-3
+_FLOAT_MAX = torch.finfo(torch.float64).max  # a larger int has no float
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class LossWeights:
         for name in ("a1", "a2", "a3", "a4"):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not (ok and 0 <= value < float("inf")):
+            if not (ok and 0 <= value <= _FLOAT_MAX):
                 raise ConfigError(f"LossWeights.{name} must be a finite number >= 0, got {value!r}")
 
 
@@ -105,7 +106,7 @@ def controllability_loss(linear: DiscreteLinearModel, eps2: float = EPS2) -> Ten
     is meaningful in float32. Remark 1 holds exactly: for ``c >= eps2`` the loss is the
     constant ``1/eps2`` and its gradient is zero (``torch.where`` routes no gradient to c).
     """
-    if not (isinstance(eps2, (int, float)) and 0 < eps2 < float("inf")):
+    if not (isinstance(eps2, (int, float)) and 0 < eps2 <= _FLOAT_MAX):
         raise ArgumentError(f"eps2 must be > 0, got {eps2!r}")
     return _inverse_floor(linear.controllability_ratio(), eps2)
 

@@ -35,6 +35,7 @@ LIMITS = {"n": 64, "width": 4096, "hidden_layers": 8, "blocks": 64, "networks": 
 _MAX_FILE_HEADER = 8 * 2**20  # bytes of safetensors' own JSON header (tensor table + metadata)
 _MAX_JSON_HEADER = 2**20  # characters of flinn's JSON header (architecture, info, optimizer)
 _MAX_JSON_DEPTH = 32
+_FLOAT_MAX = torch.finfo(torch.float64).max  # a JSON int beyond it has no float
 _DTYPES = {
     "BOOL": torch.bool,
     "U8": torch.uint8,
@@ -218,7 +219,7 @@ def _architecture(
     n, dt = header["n"], header["dt"]
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= LIMITS["n"]:
         raise bad(f"n must be an int in [1, {LIMITS['n']}], got {_one_line(repr(n), 40)}")
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0 < dt < math.inf:
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0 < dt <= _FLOAT_MAX:
         raise bad(f"dt must be a positive number, got {_one_line(repr(dt), 40)}")
     try:
         config = ModelConfig.from_dict(header["model_config"])

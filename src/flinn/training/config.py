@@ -210,7 +210,7 @@ def _one_line(exc: BaseException) -> str:
 def _state_weights(weights: Any) -> tuple[float, ...]:
     """Per-state L1 weights: finite, >= 0 (a negative one would maximise that error), not all 0."""
     ok = isinstance(weights, (list, tuple)) and len(weights) > 0
-    ok = ok and all(_is_number(w) and 0 <= w < float("inf") for w in weights)
+    ok = ok and all(_is_number(w) and 0 <= w < 1e300 for w in weights)
     if not ok or not any(w > 0 for w in weights):
         raise ConfigError(
             "config state_weights must be a list of finite numbers >= 0, not all 0, "
