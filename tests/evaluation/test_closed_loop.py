@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 import torch
 
-from flinn.errors import FlinnError
+from flinn.errors import ControlError, FlinnError
 from flinn.evaluation.closed_loop import (
     ClosedLoopDiverged,
     ClosedLoopResult,
@@ -133,8 +133,11 @@ def test_simulate_errors_and_divergence() -> None:
     with pytest.raises(FlinnError, match="dt is required"):
         simulate_closed_loop(system, lambda x: x[:, 0], [[1.0, 0.0]], 1.0)
     model = c1_jacobian_model()
-    with pytest.warns(UserWarning, match="designed at"):
+    # A controller is refused at another period than the one it was designed for.
+    with pytest.raises(ControlError, match="designed at"):
         simulate_closed_loop(C1(), model.controller(), SMALL_X0[:1], 0.1, 0.02)
+    with pytest.raises(ControlError, match="dt = 0.02"):
+        model.controller(poles=[0.9, 0.8], dt=0.02)
 
 
 def test_on_blowup_mark_keeps_the_others() -> None:

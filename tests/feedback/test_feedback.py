@@ -186,7 +186,8 @@ def test_hand_built_model_is_the_exact_chain_linearisation() -> None:
 def test_controller_drives_chain_at_placed_rate(x_eq: tuple[float, float]) -> None:
     dt, poles = 0.01, np.array([0.9, 0.8])
     model = linear_flnet(dt)
-    ctrl = model.controller(poles=poles, x_eq=x_eq)
+    # The paper's law without the integrator: its closed loop is exactly linear here.
+    ctrl = model.controller(poles=poles, x_eq=x_eq, integral=False)
     assert isinstance(ctrl, LinearizingController)
     assert matched(ctrl.poles, poles) < 1e-8
     assert np.array_equal(ctrl.z_eq, np.asarray(x_eq))
@@ -225,7 +226,7 @@ def test_controller_uses_alpha_and_beta() -> None:
     model = linear_flnet(dt, pair, alpha_gain=tuple(f_gain[0]), beta=beta)
     assert np.allclose(model.A.detach().numpy(), pair[0], rtol=0, atol=1e-12)
     assert np.allclose(model.B.detach().numpy(), pair[1], rtol=0, atol=1e-12)
-    ctrl = model.controller(poles=[0.9, 0.85], x_eq=(1.0, 0.0))
+    ctrl = model.controller(poles=[0.9, 0.85], x_eq=(1.0, 0.0), integral=False)
     x0 = np.array([[2.0, -1.0], [0.0, 1.0]])
     result = simulate_closed_loop(chain_system((-3.0, 0.5), gain=2.0), ctrl, x0, 1.0)
     closed = pair[0] + pair[1] @ ctrl.K
@@ -236,7 +237,7 @@ def test_controller_uses_alpha_and_beta() -> None:
         assert np.allclose(err[:, k], expected, rtol=0, atol=1e-10)
     # x_eq = (1, 0) is held by u = -(-3 * 1) / 2 = 1.5 = alpha(x_eq), what the law gives there.
     u_eq = ctrl(np.array([[1.0, 0.0]]))
-    assert torch.allclose(u_eq, torch.tensor([1.5], dtype=torch.float64), rtol=0, atol=1e-12)
+    assert np.allclose(u_eq, [1.5], rtol=0, atol=1e-12)
     assert np.allclose(ctrl.predicted_equilibrium(), (1.0, 0.0), rtol=0, atol=1e-10)
 
 
@@ -247,7 +248,8 @@ def test_controller_zero_gain_is_alpha() -> None:
     assert np.array_equal(ctrl.K, np.zeros((1, 2)))
     assert torch.allclose(ctrl(x), model.alpha(x), rtol=0, atol=1e-15)
     assert torch.equal(ctrl.v(x), torch.zeros(2, dtype=torch.float64))
-    assert ctrl(x.numpy()).dtype == torch.float64
+    u_np = ctrl(x.numpy())  # numpy in, numpy out
+    assert isinstance(u_np, np.ndarray) and u_np.dtype == np.float64
     # The chain's A has a double eigenvalue 1: no unique equilibrium of z[k+1] = A z.
     assert ctrl.predicted_equilibrium() is None
 
@@ -258,10 +260,10 @@ def test_controller_saturation_and_errors() -> None:
     ctrl = LinearizingController(model, k, u_limit=2.0)
     x = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.01, 0.0]], dtype=torch.float64)
     assert torch.allclose(ctrl(x), torch.tensor([-2.0, 2.0, -0.5], dtype=torch.float64), atol=1e-12)
-    with pytest.raises(FlinnError, match="either K or poles"):
+    with pytest.raises(FlinnError, match="at most one of K, poles and lqr"):
         model.controller(K=k, poles=[0.9, 0.8])
     with pytest.raises(FlinnError, match=r"\(1, 2\)"):
-        LinearizingController(model, np.ones(3))
+        LinearizingController(model, np.ones(4))
     with pytest.raises(FlinnError, match="x_eq"):
         model.controller(x_eq=(1.0, 2.0, 3.0))
     with pytest.raises(FlinnError, match="u_limit"):
@@ -272,7 +274,7 @@ def test_controller_saturation_and_errors() -> None:
 
 def test_controller_on_float32_model() -> None:
     model = linear_flnet(0.01).float()
-    ctrl = model.controller(poles=[0.9, 0.8])
+    ctrl = model.controller(poles=[0.9, 0.8], integral=False)
     assert matched(ctrl.poles, [0.9, 0.8]) < 1e-8
-    u = ctrl(np.array([[1.0, 0.0]]))
+    u = ctrl(torch.tensor([[1.0, 0.0]], dtype=torch.float64))
     assert u.dtype == torch.float64 and u.shape == (1,)

@@ -9,7 +9,6 @@ linear model at period ``dt`` is meant to run (see :mod:`flinn.feedback`).
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..errors import FlinnError
+from ..errors import ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
 from ..simulate import rk4
 from ..systems.base import ControlAffineSystem
@@ -52,11 +51,17 @@ class ClosedLoopResult:
         u: inputs applied (held) from each sample time, ``(N, K+1)``; the last is the
             controller's value at the final state, never applied. A trajectory that blew up
             (``on_blowup="mark"``) is NaN in ``x`` and ``u`` from then on.
+        out_of_domain: ``(N, K+1)`` bool, the controller's trust-region flag at each sample
+            (state outside the training box or input outside the training range), or None
+            for a controller without ``last_flags``.
+        saturated: ``(N, K+1)`` bool, the controller clipped its input, or None.
     """
 
     times: np.ndarray
     x: np.ndarray
     u: np.ndarray
+    out_of_domain: np.ndarray | None = None
+    saturated: np.ndarray | None = None
 
     @property
     def dt(self) -> float:
@@ -132,7 +137,7 @@ def simulate_closed_loop(
         x0: initial states ``(N, n)``.
         duration: run length, seconds; a whole number of periods.
         dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
-            controller's warns: its poles were placed for its own period.
+            controller's is refused: its poles were placed for its own period.
         substeps: RK4 steps per period.
         on_blowup: what to do when a trajectory's state or input becomes NaN or inf:
             ``"raise"`` (stop there with :class:`ClosedLoopDiverged`) or ``"mark"`` (that
@@ -153,10 +158,9 @@ def simulate_closed_loop(
             raise FlinnError("dt is required for a controller without a dt attribute")
         dt = float(own_dt)
     elif own_dt is not None and not math.isclose(dt, own_dt, rel_tol=1e-9):
-        warnings.warn(
+        raise ControlError(
             f"simulating with dt = {dt:g} s but the controller was designed at "
-            f"dt = {own_dt:g} s: its poles do not hold at this period",
-            stacklevel=2,
+            f"dt = {own_dt:g} s: its poles do not hold at this period"
         )
     steps = _steps(duration, dt)
     x = torch.as_tensor(x0, dtype=torch.float64).detach().clone()
@@ -168,7 +172,13 @@ def simulate_closed_loop(
     xs = torch.full((count, steps + 1, system.n), math.nan, dtype=torch.float64)
     us = torch.full((count, steps + 1), math.nan, dtype=torch.float64)
     xs[:, 0] = x
+    x0_rows = x.clone()
     alive = torch.arange(count)  # trajectories still running
+    if callable(getattr(controller, "reset", None)):
+        controller.reset(count)
+    flagged = getattr(controller, "last_flags", False) is not False
+    out_dom = np.zeros((count, steps + 1), dtype=bool) if flagged else None
+    sat = np.zeros((count, steps + 1), dtype=bool) if flagged else None
 
     def blew_up(k: int, which: Tensor, what: str) -> None:
         if on_blowup == "raise":
@@ -179,16 +189,26 @@ def simulate_closed_loop(
                 f"{float(xs[which, k].abs().max()):.3g} at its start"
             )
 
-    def control(x: Tensor) -> Tensor:
-        u = torch.as_tensor(controller(x), dtype=torch.float64).detach()
-        if u.shape != (len(x),):
-            raise FlinnError(f"controller(x) must return shape ({len(x)},), got {tuple(u.shape)}")
-        return u
+    def control(x: Tensor, k: int) -> Tensor:
+        # The controller always sees all `count` loops (its internal state, e.g. an
+        # integrator, is per loop); a loop that blew up is shown its finite initial state
+        # and its input ignored.
+        full = x0_rows.clone()
+        full[alive] = x
+        u = torch.as_tensor(controller(full), dtype=torch.float64).detach()
+        if u.shape != (count,):
+            raise FlinnError(f"controller(x) must return shape ({count},), got {tuple(u.shape)}")
+        flags = getattr(controller, "last_flags", None)
+        if flags is not None and out_dom is not None and sat is not None:
+            idx = alive.numpy()
+            out_dom[idx, k] = np.asarray(flags.out_of_domain)[idx]
+            sat[idx, k] = np.asarray(flags.saturated)[idx]
+        return u[alive]
 
     for k in range(steps + 1):
         if len(alive) == 0:
             break
-        u = control(x)
+        u = control(x, k)
         bad = ~torch.isfinite(u)
         if bool(bad.any()):
             blew_up(k, alive[bad], "got a non-finite input from the controller")
@@ -201,7 +221,13 @@ def simulate_closed_loop(
             blew_up(k, alive[bad], "blew up (NaN/inf)")
             alive, x = alive[~bad], x[~bad]
         xs[alive, k + 1] = x
-    return ClosedLoopResult(times=np.arange(steps + 1) * float(dt), x=xs.numpy(), u=us.numpy())
+    return ClosedLoopResult(
+        times=np.arange(steps + 1) * float(dt),
+        x=xs.numpy(),
+        u=us.numpy(),
+        out_of_domain=out_dom,
+        saturated=sat,
+    )
 
 
 def convergence_time(
@@ -377,9 +403,8 @@ def plot_closed_loop(
     convergence time with ``K``. The y-range follows the controlled runs (``v = 0`` runs
     that diverge leave the axes). Writes ``path`` as PNG and PDF; returns the files.
     """
-    from .plots import _axis_label, _pyplot, _save
+    from .plots import axis_label, colormap, new_figure, save_figure
 
-    plt = _pyplot()
     n = study.x_eq.shape[0]
     if len(state_names) != n:
         raise FlinnError(f"state_names must have {n} entries, got {len(state_names)}")
@@ -387,8 +412,8 @@ def plot_closed_loop(
     if len(units) != n:
         raise FlinnError(f"state_units must have {n} entries, got {len(units)}")
     shown = min(int(count), study.before.x.shape[0])
-    colors = plt.get_cmap("tab10")
-    fig, axes = plt.subplots(
+    colors = colormap("tab10")
+    fig, axes = new_figure(
         n + 1, 1, figsize=(7.5, 2.0 * (n + 1)), sharex=True, layout="constrained"
     )
     t_before, t_after = study.before.times, study.after.times
@@ -433,7 +458,7 @@ def plot_closed_loop(
         limits = _limits(study.after.x[calm, :, j], study.before.x[calm, :, j])
         if limits is not None:
             ax.set_ylim(*limits)
-        ax.set_ylabel(_axis_label(state_names[j], units[j]))
+        ax.set_ylabel(axis_label(state_names[j], units[j]))
         ax.grid(alpha=0.3)
     ax_u = axes[n]
     for i in range(shown):
@@ -459,4 +484,4 @@ def plot_closed_loop(
         ),
         fontsize=9,
     )
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))

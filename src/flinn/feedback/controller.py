@@ -1,8 +1,9 @@
-"""The linearizing controller: a linear state feedback on (A, B) run through a learned model."""
+"""The linearizing controller: a linear servo on the learned (A, B) run through a learned model."""
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,39 +12,58 @@ import torch
 from torch import Tensor
 
 from ..errors import ControlError
-from .design import _as_numpy, _pair, place_gain
+from .design import _as_numpy, _pair
+from .servo import ServoController
+from .trust_region import TrustRegion
 
 __all__ = ["LinearizingController"]
 
 
-class LinearizingController:
-    """The paper's law ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` for a learned model.
+class LinearizingController(ServoController):
+    """``u = sat(alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq)) + k_i q))`` for a learned
+    model, with ``q`` the integral of the output error ``x_out - x_eq,out`` (default ``x1``).
 
-    Through the model, the closed loop is (ideally) the linear
-    ``z[k+1] = (A + B K) z[k] - B K z_eq``. ``K = 0`` (the default) gives ``v = 0``, i.e.
-    ``u = alpha(x)``: the paper's "before" case, where the closed loop is the learned
-    ``z[k+1] = A z[k]``. It is a sampled-data controller: evaluate it on the state sampled
-    every :attr:`dt` seconds and hold ``u`` in between (zero-order hold).
+    Through the model the closed loop is the linear ``z[k+1] = A z[k] + B v[k]`` under the
+    designed state feedback; see :class:`~flinn.feedback.servo.ServoController` for the
+    design options (``K``, ``poles``, ``lqr``), the call contract (``reset``, ``ctrl(x)``,
+    :attr:`last_flags`) and why each part is there. It is a sampled-data controller at the
+    model's period :attr:`dt`: evaluate it on the state sampled every ``dt`` seconds and hold
+    ``u`` in between (zero-order hold).
 
-    Whether the true system then settles at ``x_eq`` depends on the model: the learned
-    linear loop settles where ``(I - A - B K) z = -B K z_eq``, which is ``z_eq`` only if
-    ``A z_eq = z_eq`` (with ``K = 0``: at ``z = 0``, i.e. ``phi^{-1}(0)``, whatever
-    ``x_eq``). :meth:`predicted_equilibrium` reports where the model says it settles.
+    With ``integral=False`` and ``feedforward=False`` it is the paper's section V law
+    ``u = alpha + beta K (phi(x) - phi(x_eq))``, which settles wherever the learned loop's
+    fixed point is (:meth:`predicted_equilibrium`), not necessarily at ``x_eq``.
+
+    **Trust region.** The model stores the box of its training states and the range of its
+    training inputs (:meth:`FLNet.training_domain`). By default ``u`` is saturated to that
+    input range (``u_limit=None``); a number ``L`` gives ``|u| <= L``, a pair ``(lo, hi)``
+    those bounds and ``math.inf`` no saturation. After every call :attr:`last_flags` has,
+    per loop, the state components outside the training box, whether the law asked for an
+    input outside the training range, and whether ``u`` was clipped.
 
     Args:
         model: a learned :class:`~flinn.models.FLNet`.
-        K: gain ``(1, n)`` (or ``(n,)``) acting as ``v = K (z - z_eq)``; exclusive with
-            ``poles``.
-        poles: ``n`` discrete poles to place with :func:`place_gain` on the model's ``(A, B)``.
-        x_eq: target state ``(n,)``, default the origin.
-        u_limit: optional symmetric input saturation, ``|u| <= u_limit`` (input units).
+        K: gain ``(1, n)`` acting as ``v = K (z - z_eq)`` (``(1, n + 1)``: ``[K, k_i]``).
+        poles: discrete poles (``n``, or ``n + 1`` with the integrator's).
+        lqr: ``(Q, R)`` weights on ``x - x_eq`` (and the integrator) and ``u - u_eq``.
+        x_eq: the target equilibrium ``(n,)`` of the plant, default the origin. A warning
+            when it lies outside the training box.
+        u_limit: the saturation, see above.
+        integral: integral action on the output (default: on for ``poles`` and ``lqr``, off
+            for a ``(1, n)`` ``K``).
+        integral_pole: the integrator's discrete pole when only ``n`` poles (or a
+            ``(1, n)`` ``K``) are given; default the mean continuous rate of the others.
+        integral_weight: ``Q`` weight of the integrator relative to ``Q[out, out]`` when
+            ``lqr``'s ``Q`` is ``(n, n)``.
+        output: index of the integrated output, default 0 (``h = x1``).
+        feedforward: the least-squares equilibrium (and reference) feed-forward ``v_eq``.
+        dt: the period the caller will sample at; refused unless it is the model's.
 
     Attributes:
-        K: float64 ``(1, n)``.
-        x_eq, z_eq: float64 ``(n,)``, ``z_eq = phi(x_eq)``.
-        poles: eigenvalues of the learned ``A + B K`` ``(n,)`` (the requested poles when
-            placed, the learned ``A``'s when ``K = 0``).
-        u_limit: the saturation, or None.
+        K: float64 ``(1, n)``; k_i: the integrator gain (0 without one).
+        x_eq, z_eq: float64 ``(n,)``, ``z_eq = phi(x_eq)``; v_eq: the feed-forward.
+        poles: eigenvalues of the designed (augmented) learned loop.
+        u_bounds: the saturation ``(lo, hi)``; region: the :class:`TrustRegion`.
         dt: the model's sampling period, seconds (the hold period).
     """
 
@@ -53,84 +73,86 @@ class LinearizingController:
         K: np.ndarray | Tensor | Sequence[float] | None = None,  # noqa: N803
         *,
         poles: Sequence[complex] | np.ndarray | None = None,
+        lqr: tuple[Any, Any] | None = None,
         x_eq: np.ndarray | Tensor | Sequence[float] | None = None,
-        u_limit: float | None = None,
+        u_limit: float | Sequence[float] | None = None,
+        integral: bool | None = None,
+        integral_pole: complex | None = None,
+        integral_weight: float = 1.0,
+        output: int = 0,
+        feedforward: bool = True,
+        dt: float | None = None,
     ) -> None:
-        n = int(model.n)
-        if K is not None and poles is not None:
-            raise ControlError("give either K or poles, not both")
-        if poles is not None:
-            K = place_gain(model, poles)  # noqa: N806
-        if K is None:
-            gain = np.zeros((1, n))
-        else:
-            gain = _as_numpy(K)
-            if gain.shape == (n,):
-                gain = gain[None, :]
-            if gain.shape != (1, n) or not np.isfinite(gain).all():
-                raise ControlError(f"K must be a finite (1, {n}) gain, got shape {gain.shape}")
-        eq = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
-        if eq.shape != (n,) or not np.isfinite(eq).all():
-            raise ControlError(f"x_eq must be a finite state of {n} values, got shape {eq.shape}")
-        if u_limit is not None and not (
-            isinstance(u_limit, (int, float)) and math.isfinite(u_limit) and u_limit > 0
-        ):
-            raise ControlError(f"u_limit must be a positive number or None, got {u_limit!r}")
+        if dt is not None and not math.isclose(float(dt), float(model.dt), rel_tol=1e-9):
+            raise ControlError(
+                f"the model was learned at dt = {model.dt:g} s; a controller at dt = {dt:g} s "
+                "is a different loop (its (A, B) holds only at the model's period)"
+            )
         self.model = model
-        self.K = gain
-        self.x_eq = eq
-        self.u_limit = None if u_limit is None else float(u_limit)
-        self.dt = float(model.dt)
-        a, b = _pair(model)
-        self._a, self._b = a, b
-        self.poles = np.linalg.eigvals(a + b @ gain)
-        with torch.no_grad():
-            ref = model.A  # the model's dtype and device
-            x_eq_t = torch.as_tensor(eq, dtype=ref.dtype, device=ref.device)[None]
-            self._z_eq = model.phi(x_eq_t)[0]
-        self._k = torch.as_tensor(gain[0], dtype=ref.dtype, device=ref.device)
-        self.z_eq = _as_numpy(self._z_eq)
+        ref = model.A
+        self._dtype, self._device = ref.dtype, ref.device
+        region = TrustRegion.of_model(model)
+        super().__init__(
+            _pair(model),
+            float(model.dt),
+            region,
+            K,
+            poles=poles,
+            lqr=lqr,
+            x_eq=x_eq,
+            u_limit=u_limit,
+            integral=integral,
+            integral_pole=integral_pole,
+            integral_weight=integral_weight,
+            output=output,
+            feedforward=feedforward,
+        )
+        if region.known and region.outside(self.x_eq[None]).any():
+            warnings.warn(
+                f"x_eq = {self.x_eq.tolist()} lies outside the model's training box "
+                f"[{region.x_min.tolist()}, {region.x_max.tolist()}]",
+                stacklevel=2,
+            )
 
-    def _states(self, x: Tensor | np.ndarray) -> Tensor:
-        x = torch.as_tensor(x)
-        if x.ndim != 2 or x.shape[1] != self.K.shape[1]:
-            n = self.K.shape[1]
-            raise ControlError(f"x must have shape (batch, {n}), got {tuple(x.shape)}")
-        return x.to(dtype=self._k.dtype, device=self._k.device)
+    def _cast(self, x: Tensor) -> Tensor:
+        return x.to(dtype=self._dtype, device=self._device)
+
+    def _phi(self, x: Tensor) -> Tensor:
+        with torch.no_grad():
+            return self.model.phi(self._cast(x)).to(device="cpu", dtype=torch.float64)
+
+    def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        with torch.no_grad():
+            xm = self._cast(x)
+            out = (self.model.alpha(xm), self.model.beta(xm))
+        return tuple(t.to(device="cpu", dtype=torch.float64) for t in out)  # type: ignore[return-value]
+
+    def _jacobian(self, x: np.ndarray) -> np.ndarray:
+        xt = self._cast(torch.as_tensor(x))
+        with torch.enable_grad():
+            jac = torch.autograd.functional.jacobian(lambda v: self.model.phi(v[None])[0], xt)
+        return _as_numpy(jac)
+
+    def _phi_inverse(self, z: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            zt = self._cast(torch.as_tensor(z))[None]
+            return _as_numpy(self.model.phi_inverse(zt)[0])
 
     def v(self, x: Tensor | np.ndarray) -> Tensor:
-        """New input ``v = K (phi(x) - z_eq)``, float64 ``(batch,)`` for ``x`` ``(batch, n)``."""
-        x = self._states(x)
-        with torch.no_grad():
-            return ((self.model.phi(x) - self._z_eq) @ self._k).to(torch.float64)
-
-    def __call__(self, x: Tensor | np.ndarray) -> Tensor:
-        """Input ``u = alpha(x) + beta(x) v`` (saturated if ``u_limit``), float64 ``(batch,)``."""
-        x = self._states(x)
-        with torch.no_grad():
-            v = (self.model.phi(x) - self._z_eq) @ self._k
-            u = self.model.v_to_input(x, v).to(torch.float64)
-        if self.u_limit is not None:
-            u = u.clamp(-self.u_limit, self.u_limit)
-        return u
-
-    def predicted_equilibrium(self) -> np.ndarray | None:
-        """Where the learned closed loop settles, ``phi^{-1}(z*)`` float64 ``(n,)``, with
-        ``(I - A - B K) z* = -B K z_eq``; None if ``A + B K`` has an eigenvalue at 1 (no
-        unique equilibrium). Far from :attr:`x_eq` means the model does not hold ``x_eq``
-        still under ``v = 0``, and the true system will miss it too."""
-        n = self.K.shape[1]
-        m = np.eye(n) - self._a - self._b @ self.K
-        if np.linalg.cond(m) > 1e12:
-            return None
-        z_star = np.linalg.solve(m, -(self._b @ self.K @ self.z_eq))
-        with torch.no_grad():
-            z_t = torch.as_tensor(z_star, dtype=self._k.dtype, device=self._k.device)[None]
-            return _as_numpy(self.model.phi_inverse(z_t)[0])
+        """New input ``v`` (before saturation) for ``x`` ``(batch, n)``, float64 ``(batch,)``,
+        without advancing the integrator."""
+        xt = self._states(x)
+        z = self._phi(xt)
+        q = self._q if self._q is not None and self._q.shape[0] == xt.shape[0] else 0.0
+        return (
+            torch.as_tensor(self.v_eq).reshape(1)
+            + (z - torch.as_tensor(self.z_eq)) @ torch.as_tensor(self.K[0])
+            + self.k_i * q
+        )
 
     def __repr__(self) -> str:
         poles = ", ".join(f"{p:.4g}" for p in np.atleast_1d(self.poles))
         return (
-            f"LinearizingController(n={self.K.shape[1]}, dt={self.dt:g}, poles=[{poles}], "
-            f"x_eq={self.x_eq.tolist()}, u_limit={self.u_limit})"
+            f"LinearizingController(n={self.n}, dt={self.dt:g}, poles=[{poles}], "
+            f"integral={self.integral}, x_eq={self.x_eq.tolist()}, u_bounds={self.u_bounds})"
         )

@@ -34,7 +34,13 @@ from torch import Tensor
 
 from ..errors import ControlError
 
-__all__ = ["place_gain", "poles_from_continuous"]
+__all__ = [
+    "augment_integral",
+    "controllability_rank",
+    "lqr_gain",
+    "place_gain",
+    "poles_from_continuous",
+]
 
 # Two requested poles closer than this (relative to 1) are treated as repeated, and a pole
 # with |Im p| below it as real.
@@ -196,3 +202,104 @@ def poles_from_continuous(poles_s: Sequence[complex] | np.ndarray, dt: float) ->
         raise ControlError(f"poles_s must be a 1-D sequence of finite poles, got {poles_s!r}")
     z = np.exp(s * dt)
     return z.real.copy() if (s.imag == 0).all() else z
+
+
+def controllability_rank(model_or_AB: Any, rtol: float = 1e-9) -> int:  # noqa: N803
+    """Numerical rank of ``control.ctrb(A, B)`` (singular values above ``rtol`` times the
+    largest): ``n`` for a controllable pair."""
+    import control
+
+    a, b = _pair(model_or_AB)
+    sv = np.linalg.svd(control.ctrb(a, b), compute_uv=False)
+    return int((sv > rtol * sv[0]).sum()) if sv[0] > 0 else 0
+
+
+def augment_integral(
+    model_or_AB: Any,  # noqa: N803
+    c: Sequence[float] | np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The servo augmentation of ``(A, B)`` with one integrator of the output ``y = c z``.
+
+    The integrator is ``q[k+1] = q[k] + dt * y[k]`` (forward Euler of ``q' = y``, so ``q``
+    is in output-seconds whatever ``dt``), and the augmented state ``(z, q)`` obeys
+
+        ``[z; q][k+1] = [[A, 0], [dt c, 1]] [z; q][k] + [B; 0] v[k]``.
+
+    A gain ``K_a = [K, k_i]`` ``(1, n + 1)`` for it (from :func:`place_gain` or
+    :func:`lqr_gain`) gives ``v = K z + k_i q``; with the loop stable, ``q`` settles only
+    where ``y = 0``: no steady-state offset on the output, whatever constant disturbance
+    or model error (the internal-model principle). The pair is controllable iff ``(A, B)``
+    is and the plant has no zero at ``z = 1``, i.e. ``c (I - A)^{-1} B != 0`` (a steady
+    input moves the output).
+
+    Args:
+        model_or_AB: a model, a discrete ``control.StateSpace`` or a pair ``(A, B)``.
+        c: output row ``(n,)`` (or ``(1, n)``).
+        dt: sampling period, seconds.
+
+    Returns:
+        ``(A_a (n+1, n+1), B_a (n+1, 1))``, float64.
+
+    Example:
+        >>> from flinn.models import brunovsky_zoh
+        >>> A_a, B_a = augment_integral(brunovsky_zoh(2, 0.1), [1.0, 0.0], 0.1)
+        >>> A_a.round(3).tolist()
+        [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.1, 0.0, 1.0]]
+    """
+    a, b = _pair(model_or_AB)
+    n = a.shape[0]
+    row = _as_numpy(c).reshape(-1)
+    if row.shape != (n,) or not np.isfinite(row).all():
+        raise ControlError(f"c must be a finite output row of {n} values, got shape {row.shape}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ControlError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+    a_aug = np.zeros((n + 1, n + 1))
+    a_aug[:n, :n] = a
+    a_aug[n, :n] = dt * row
+    a_aug[n, n] = 1.0
+    b_aug = np.vstack([b, np.zeros((1, 1))])
+    return a_aug, b_aug
+
+
+def lqr_gain(
+    model_or_AB: Any,  # noqa: N803
+    q: np.ndarray | Sequence[Sequence[float]],
+    r: float | np.ndarray,
+) -> np.ndarray:
+    """Discrete LQR gain ``K`` ``(1, n)`` for ``(A, B)``, in flinn's sign (``v = K z``).
+
+    Minimises ``sum_k z[k]' Q z[k] + R v[k]^2`` with ``control.dlqr`` (python-control
+    returns ``K_pc`` for ``v = -K_pc z``; this is ``-K_pc``).
+
+    Args:
+        model_or_AB: a model, a discrete ``control.StateSpace`` or a pair ``(A, B)``.
+        q: symmetric positive semi-definite ``(n, n)`` state weight.
+        r: positive input weight (a number or ``(1, 1)``).
+
+    Raises:
+        ControlError: malformed or indefinite weights, or a pair the Riccati equation has no
+            stabilising solution for (not stabilisable / detectable).
+    """
+    import control
+
+    a, b = _pair(model_or_AB)
+    n = a.shape[0]
+    q_m = _as_numpy(q)
+    r_m = _as_numpy(r).reshape(1, 1) if np.size(r) == 1 else _as_numpy(r)
+    if q_m.shape != (n, n) or not np.isfinite(q_m).all():
+        raise ControlError(f"Q must be a finite ({n}, {n}) matrix, got shape {q_m.shape}")
+    if not np.allclose(q_m, q_m.T, rtol=1e-12, atol=1e-12 * (1 + np.abs(q_m).max())):
+        raise ControlError("Q must be symmetric")
+    if np.linalg.eigvalsh(q_m).min() < -1e-12 * (1 + np.abs(q_m).max()):
+        raise ControlError("Q must be positive semi-definite")
+    if r_m.shape != (1, 1) or not (np.isfinite(r_m).all() and r_m[0, 0] > 0):
+        raise ControlError(f"R must be one positive number (one input), got {r!r}")
+    try:
+        k_pc, _, _ = control.dlqr(a, b, q_m, r_m)
+    except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
+        raise ControlError(f"dlqr failed (is (A, B) stabilisable?): {exc}") from None
+    k = -np.asarray(k_pc, dtype=np.float64).reshape(1, n)
+    if not np.isfinite(k).all():
+        raise ControlError("dlqr failed (is (A, B) stabilisable?): non-finite gain")
+    return k

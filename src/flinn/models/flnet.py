@@ -32,6 +32,16 @@ def set_controller_factory(factory: Callable[..., Any]) -> None:
     global _controller_factory
     _controller_factory = factory
 
+_DOMAIN = ("x_min", "x_max", "u_min", "u_max")
+
+
+def _default_domain(module: nn.Module, state_dict: dict, prefix: str, *args: Any) -> None:
+    """Load-state-dict pre-hook: a state dict without the training domain (saved before it
+    was stored) loads with the domain unknown, ``+-inf``, instead of failing ``strict``."""
+    for name in _DOMAIN:
+        state_dict.setdefault(prefix + name, getattr(module, name).detach().clone())
+
+
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _FLOAT_MAX = torch.finfo(torch.float64).max
 #: "alpha-beta": the alpha network gives alpha, v = (u - alpha) / beta (the paper's main form).
@@ -192,6 +202,14 @@ class FLNet(nn.Module):
         self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
         rate_scale = config.rate_scale if config.rate_scale is not None else 1.0 / dt
         self.linear = DiscreteLinearModel(n, dt, rate_scale)
+        # The training domain (a controller's trust region): the box of the training states
+        # and the range of the training inputs, set by from_data_statistics. +-inf until then,
+        # and for checkpoints saved before these buffers existed (see _default_domain).
+        self.register_buffer("x_min", torch.full((n,), -torch.inf))
+        self.register_buffer("x_max", torch.full((n,), torch.inf))
+        self.register_buffer("u_min", torch.tensor(-torch.inf))
+        self.register_buffer("u_max", torch.tensor(torch.inf))
+        self.register_load_state_dict_pre_hook(_default_domain)
         self.to(config.torch_dtype)
 
     @property
@@ -321,7 +339,20 @@ class FLNet(nn.Module):
             raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
         self.x_norm.fit(x)
         self.u_norm.fit(u.reshape(-1, 1))
+        with torch.no_grad():
+            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
+            flat_u = u.detach().reshape(-1).to(self.u_min)
+            self.x_min.copy_(flat_x.amin(dim=0))
+            self.x_max.copy_(flat_x.amax(dim=0))
+            self.u_min.copy_(flat_u.amin())
+            self.u_max.copy_(flat_u.amax())
         return self
+
+    def training_domain(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(x_min (n,), x_max (n,), u_min (), u_max ())``: the box of the training states
+        and the range of the training inputs (``+-inf`` where unknown: a model whose
+        normalisers were never fitted, or a checkpoint saved before the domain was stored)."""
+        return self.x_min, self.x_max, self.u_min, self.u_max
 
     def state_space(self) -> control.StateSpace:
         """The learned ``(A, B)`` as ``control.StateSpace(A, B, I, 0, dt)`` (float64)."""

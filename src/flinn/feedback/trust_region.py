@@ -1,0 +1,128 @@
+"""The trust region of a learned controller: the states and inputs its model was trained on.
+
+A learned linearisation is only evidence inside the data it was fitted to. A controller that
+must be trusted on hardware therefore knows that domain, saturates its input to the training
+range by default, and says, sample by sample, when the loop has left it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import ControlError
+
+__all__ = ["DomainFlags", "TrustRegion", "input_bounds"]
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """The training domain: a box of states and an input range (``+-inf`` where unknown).
+
+    Attributes:
+        x_min, x_max: float64 ``(n,)``, the smallest and largest training state per component.
+        u_min, u_max: the smallest and largest training input (input units).
+    """
+
+    x_min: np.ndarray
+    x_max: np.ndarray
+    u_min: float
+    u_max: float
+
+    @classmethod
+    def unbounded(cls, n: int) -> TrustRegion:
+        """No known domain: every state and input is inside."""
+        return cls(np.full(n, -np.inf), np.full(n, np.inf), -math.inf, math.inf)
+
+    @classmethod
+    def of_model(cls, model: Any) -> TrustRegion:
+        """The domain a model stores (``FLNet.training_domain``), unbounded if it has none
+        (a model built by hand, or a checkpoint saved before the domain was stored)."""
+        if not hasattr(model, "training_domain"):
+            return cls.unbounded(int(model.n))
+        x_min, x_max, u_min, u_max = (
+            t.detach().cpu().to(torch.float64).numpy() for t in model.training_domain()
+        )
+        return cls(x_min.reshape(-1), x_max.reshape(-1), float(u_min), float(u_max))
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return int(self.x_min.shape[0])
+
+    @property
+    def known(self) -> bool:
+        """True when the state box is finite (the model stored its training domain)."""
+        return bool(np.isfinite(self.x_min).all() and np.isfinite(self.x_max).all())
+
+    def outside(self, x: np.ndarray) -> np.ndarray:
+        """``(batch, n)`` bool: which components of states ``x`` ``(batch, n)`` leave the box."""
+        return (x < self.x_min) | (x > self.x_max)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (``None`` for an unknown bound)."""
+
+        def bound(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+
+        return {
+            "x_min": [bound(v) for v in self.x_min],
+            "x_max": [bound(v) for v in self.x_max],
+            "u_min": bound(self.u_min),
+            "u_max": bound(self.u_max),
+        }
+
+
+@dataclass(frozen=True)
+class DomainFlags:
+    """Where one controller call left the trust region, per parallel loop.
+
+    Attributes:
+        x_outside: ``(batch, n)`` bool, state component outside the training box.
+        u_outside: ``(batch,)`` bool, the input the law asked for (before saturation) is
+            outside the training input range.
+        saturated: ``(batch,)`` bool, the applied input was clipped to the limits.
+    """
+
+    x_outside: np.ndarray
+    u_outside: np.ndarray
+    saturated: np.ndarray
+
+    @property
+    def out_of_domain(self) -> np.ndarray:
+        """``(batch,)`` bool: the state left the box or the input left the training range."""
+        return self.x_outside.any(axis=1) | self.u_outside
+
+
+def input_bounds(
+    u_limit: float | Sequence[float] | None, region: TrustRegion
+) -> tuple[float, float]:
+    """The saturation ``(lo, hi)`` for a controller's ``u_limit``.
+
+    * ``None`` (the default): the training input range ``[u_min, u_max]`` (no saturation
+      when the model does not know it);
+    * a positive number ``L``: ``[-L, L]``; ``math.inf`` switches saturation off;
+    * a pair ``(lo, hi)`` with ``lo < hi``.
+    """
+    if u_limit is None:
+        return float(region.u_min), float(region.u_max)
+    if isinstance(u_limit, (int, float)) and not isinstance(u_limit, bool):
+        if not (u_limit > 0 and not math.isnan(u_limit)):
+            raise ControlError(
+                f"u_limit must be a positive number, a pair or None, got {u_limit!r}"
+            )
+        return -float(u_limit), float(u_limit)
+    try:
+        lo, hi = (float(v) for v in u_limit)
+    except (TypeError, ValueError):
+        raise ControlError(
+            f"u_limit must be a positive number, a pair (lo, hi) or None, got {u_limit!r}"
+        ) from None
+    if not lo < hi:
+        raise ControlError(f"u_limit (lo, hi) needs lo < hi, got ({lo:g}, {hi:g})")
+    return lo, hi
