@@ -160,6 +160,41 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_reproduce)
+
+    p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    p.add_argument("--system", required=True, help="the true system to run the loops on")
+    design = p.add_mutually_exclusive_group()
+    design.add_argument(
+        "--poles",
+        type=float,
+        nargs="+",
+        metavar="S",
+        help="n continuous-time poles, 1/s (default: per system); the learned controller "
+        "adds its integrator pole",
+    )
+    design.add_argument(
+        "--lqr",
+        type=float,
+        nargs="+",
+        metavar="W",
+        help="LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
+    )
+    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="non-zero equilibrium")
+    p.add_argument("--duration", type=_positive_float, default=5.0, help="seconds (default 5)")
+    p.add_argument("--starts", type=_positive_int, default=20, help="initial states (20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial states")
+    p.add_argument(
+        "--u-limit",
+        type=_positive_float,
+        default=None,
+        help="symmetric input limit (default: the model's training input range)",
+    )
+    p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
+    p.add_argument("--json", help="write the results as JSON to this file")
+    p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_control)
     return parser
 
 
@@ -405,6 +440,69 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
         print(f"open {folder / 'report.html'} (or report.md) to read the results")
     return 0
+
+
+def _cmd_control(args: argparse.Namespace) -> int:
+    from .evaluation.control_benchmark import (
+        BenchmarkConfig,
+        plot_benchmark,
+        run_control_benchmark,
+        save_figure,
+    )
+    from .training import load_run
+
+    system = _load_system(args.system)
+    model = load_run(args.model).model
+    model.eval()
+    lqr = None
+    if args.lqr is not None:
+        if len(args.lqr) != system.n + 1:
+            raise FlinnError(
+                f"--lqr needs {system.n} diagonal entries of Q and R ({system.n + 1} numbers), "
+                f"got {len(args.lqr)}"
+            )
+        lqr = (np.diag(args.lqr[:-1]), args.lqr[-1])
+    config = BenchmarkConfig(
+        poles=args.poles,
+        lqr=lqr,
+        x_eq=args.x_eq,
+        duration=args.duration,
+        starts=args.starts,
+        seed=args.seed,
+        u_limit=args.u_limit,
+        tracking=not args.no_tracking,
+    )
+    bench = run_control_benchmark(model, system, config, progress=print)
+    result = bench.to_dict()
+    for name, entry in result["scenarios"].items():
+        print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
+        for key in ("learned", "analytic_exact", "analytic_wrong"):
+            if key in entry:
+                print(f"  {key:15s} {_control_line(entry[key])}")
+    if args.plots:
+        for sc in bench.scenarios:
+            path = save_figure(
+                plot_benchmark(bench, sc.name, system.state_names), Path(args.plots) / sc.name
+            )
+            print(f"wrote {path}")
+    if args.json:
+        _write_json(Path(args.json), result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _control_line(m: dict) -> str:
+    def num(v: float | None, fmt: str) -> str:
+        return "never" if v is None else format(v, fmt)
+
+    line = (
+        f"settled {m['settled_fraction']:.0%}, settling median "
+        f"{num(m['settling_time_median_s'], '.3g')} s / max {num(m['settling_time_max_s'], '.3g')}"
+        f" s, offset {num(m['offset_max'], '.2g')} box, peak |u| {num(m['peak_u_max'], '.3g')}"
+    )
+    if "rms_tracking_median" in m:
+        line += f", RMS tracking {num(m['rms_tracking_median'], '.3g')}"
+    return line
 
 
 def main(argv: Sequence[str] | None = None) -> int:

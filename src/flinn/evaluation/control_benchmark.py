@@ -62,27 +62,47 @@ def equilibrium_at(
     unknowns) by damped Gauss-Newton with autograd Jacobians, from ``guess`` (default:
     ``value`` in the output, 0 elsewhere). Raises :class:`FlinnError` if it does not converge.
     """
-    from scipy.optimize import least_squares
-
     n = system.n
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(p[:n])[None]
-        u = torch.as_tensor(p[n:])
-        r = system.dynamics(x, u)[0].detach().numpy()
-        return np.append(r, p[output] - value)
+    def equations(p: torch.Tensor) -> torch.Tensor:
+        r = system.dynamics(p[:n][None], p[n:])[0]
+        return torch.cat([r, (p[output] - value)[None]])
 
-    start = np.zeros(n + 1)
+    def residual(p: np.ndarray) -> np.ndarray:
+        return equations(torch.as_tensor(p)).detach().numpy()
+
+    def jacobian(p: np.ndarray) -> np.ndarray:
+        # Autograd, not finite differences: these step across a kink such as C3's sgn(x4).
+        return torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
+
+    p = np.zeros(n + 1)
     if guess is not None:
-        start[:n] = np.asarray(guess, dtype=np.float64)
-    start[output] = value
-    sol = least_squares(residual, start, xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    if not sol.success or np.abs(sol.fun).max() > 1e-9 * (1 + abs(value)):
+        p[:n] = np.asarray(guess, dtype=np.float64)
+    p[output] = value
+    res = residual(p)
+    for _ in range(100):
+        if np.abs(res).max() <= 1e-12 * (1 + abs(value)):
+            break
+        step = np.linalg.lstsq(jacobian(p), -res, rcond=None)[0]
+        t = 1.0
+        while t > 1e-6:  # halve the step until the residual decreases
+            cand = p + t * step
+            # A component zero to rounding is set to zero: at a kink (C3's sgn(x4)) the
+            # equilibrium sits exactly on it, and 1e-17 would switch the friction on.
+            cand[np.abs(cand) < 1e-13] = 0.0
+            r_new = residual(cand)
+            if np.linalg.norm(r_new) < np.linalg.norm(res):
+                p, res = cand, r_new
+                break
+            t *= 0.5
+        else:
+            break
+    if not np.abs(res).max() <= 1e-9 * (1 + abs(value)):
         raise FlinnError(
             f"no equilibrium of {system!r} with x[{output}] = {value} found "
-            f"(residual {np.abs(sol.fun).max():.3g})"
+            f"(residual {np.abs(res).max():.3g})"
         )
-    return sol.x[:n].copy(), float(sol.x[n])
+    return p[:n].copy(), float(p[n])
 
 
 @dataclass(frozen=True)
