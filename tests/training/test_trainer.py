@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -176,3 +179,188 @@ def test_two_stage_trains_gamma_first_then_beta(tmp_path: Path, c1_data: Dataset
     )
     stages = [r["stage"] for r in timed.history]
     assert stages[0] == "stage1" and stages[-1] == "stage2" and len(stages) < 1000
+
+
+# -- the NaN guard ---------------------------------------------------------------------------
+
+
+def _nan_on_calls(monkeypatch: pytest.MonkeyPatch, bad: set[int]) -> None:
+    """Make flinn_loss return NaN on the given (1-based) calls."""
+    real = trainer_module.flinn_loss
+    calls = {"n": 0}
+
+    def patched(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        terms = real(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] in bad:
+            return type(terms)(**{**terms.__dict__, "total": terms.total * math.nan})
+        return terms
+
+    monkeypatch.setattr(trainer_module, "flinn_loss", patched)
+
+
+def _strict_json(path: Path) -> dict:
+    def refuse(name: str) -> None:
+        raise ValueError(f"{path} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_a_bad_step_rolls_back_to_the_last_good_step(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    two_steps = fit(c1_data, _tiny(epochs=1, steps_per_epoch=2), progress=False)
+    _nan_on_calls(monkeypatch, {3})  # the third step of the epoch fails and is undone
+    undone = fit(c1_data, _tiny(epochs=1, steps_per_epoch=3), progress=False, log=lambda _: None)
+    # Back to the weights after step 2 (not to the start of the epoch), Adam's state too.
+    for a, b in zip(two_steps.model.parameters(), undone.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_learning_rate_halvings_compound(
+    c1_data: Dataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _nan_on_calls(monkeypatch, {2, 3})
+    result = fit(c1_data, _tiny(epochs=1, steps_per_epoch=4), progress=False, log=lambda _: None)
+    assert result.history[0]["lr"] == pytest.approx(1e-3 / 4, rel=1e-12)
+
+
+def test_a_huge_learning_rate_fails_loudly(c1_data: Dataset, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    with pytest.raises(TrainingDiverged) as info:
+        fit(c1_data, _tiny(learning_rate=1000.0), run, progress=False, log=lambda _: None)
+    message = str(info.value)
+    assert "\n" not in message and "checkpoints are kept" not in message
+    summary = _strict_json(run / "summary.json")
+    assert summary["stopped"] == "diverged" and summary["error"] == message
+    assert not (run / "best.safetensors").exists()
+
+
+def test_nothing_learned_after_undone_steps_is_an_error(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A validation error that never improves on the untrained model's...
+    monkeypatch.setattr(trainer_module, "validation_error", lambda *args: 1.0)
+    messages: list[str] = []
+    fit(c1_data, _tiny(epochs=2), tmp_path / "plain", progress=False, log=messages.append)
+    assert any("never fell below the untrained model's" in m for m in messages)  # a warning
+    # ... is an error when the NaN guard had to step in.
+    _nan_on_calls(monkeypatch, {2})
+    with pytest.raises(TrainingDiverged, match="nothing was learned"):
+        fit(c1_data, _tiny(epochs=2), tmp_path / "run", progress=False, log=lambda _: None)
+    assert _strict_json(tmp_path / "run" / "summary.json")["stopped"] == "diverged"
+
+
+def test_summary_is_valid_json_when_no_epoch_finished(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def interrupt(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer_module, "_train_epoch", interrupt)
+    result = fit(c1_data, _tiny(), tmp_path / "run", progress=False, log=lambda _: None)
+    assert result.stopped == "interrupted" and result.best_validation_error == math.inf
+    summary = _strict_json(tmp_path / "run" / "summary.json")
+    assert summary["best_validation_error"] is None and summary["best_epoch"] == -1
+
+
+# -- the run folder stays consistent -----------------------------------------------------------
+
+
+def test_ctrl_c_while_saving_leaves_summary_and_best_checkpoint_agreeing(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    errors = iter([10.0, 5.0, 4.0, 3.0, 2.0, 1.0])  # every epoch improves
+    monkeypatch.setattr(trainer_module, "validation_error", lambda *args: next(errors))
+    real = trainer_module.save_checkpoint
+
+    def ctrl_c_during_best_of_epoch_1(path, model, info, *rest):  # noqa: ANN001, ANN002, ANN202
+        if info["kind"] == "best" and info["epoch"] == 1:
+            signal.raise_signal(signal.SIGINT)  # a real Ctrl-C, in the middle of the saves
+        return real(path, model, info, *rest)
+
+    monkeypatch.setattr(trainer_module, "save_checkpoint", ctrl_c_during_best_of_epoch_1)
+    run = tmp_path / "run"
+    result = fit(c1_data, _tiny(), run, progress=False, log=lambda _: None)
+    assert result.stopped == "interrupted"
+    summary = _strict_json(run / "summary.json")
+    best = load_checkpoint(run / "best.safetensors")
+    assert summary["best_epoch"] == best.info["epoch"] == result.best_epoch
+    last = load_checkpoint(run / "last.safetensors")
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == list(range(last.info["epoch"] + 1))
+    x, u = torch.randn(2, 5, 2), torch.randn(2, 5)
+    assert torch.equal(best.model.predict(x, u), result.model.predict(x, u))
+
+
+_KILLED_CHILD = """
+import os, signal, sys
+from flinn.atomic import atomic_write
+from flinn.generation import simulate_dataset
+from flinn.models import ModelConfig
+from flinn.systems import C1
+from flinn.training import RunFolder, TrainConfig, fit
+
+small = ModelConfig(alpha_hidden=(16, 16), beta_hidden=(16, 16), coupling_hidden=(16, 16))
+config = TrainConfig(epochs=5, steps_per_epoch=3, batch_size=16, window=8, curriculum=(4,),
+                     curriculum_epochs=1, model=small, validation_fraction=0.25)
+data = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=0)
+real_append = RunFolder.append_metrics
+
+def append_then_die(self, row):
+    if row["epoch"] == 2:
+        # SIGKILL halfway through writing epoch 2's files: a temporary file stays behind.
+        def die(tmp):
+            tmp.write_bytes(b"half a checkpoint")
+            os.kill(os.getpid(), signal.SIGKILL)
+        atomic_write(self.last, die)
+    real_append(self, row)
+
+RunFolder.append_metrics = append_then_die
+fit(data, config, sys.argv[1], progress=False)
+"""
+
+
+def test_a_run_killed_while_saving_resumes_with_every_metrics_row(
+    c1_data: Dataset, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    child = subprocess.run(
+        [sys.executable, "-c", _KILLED_CHILD, str(run)], capture_output=True, timeout=300
+    )
+    assert child.returncode == -signal.SIGKILL, child.stderr.decode()[-2000:]
+    assert list(run.glob(".last.safetensors.*.tmp")), "the kill should leave a temporary file"
+    resumed = fit(c1_data, None, run, resume=True, progress=False, log=lambda _: None)
+    assert not list(run.glob("*.tmp")), "resuming cleans up temporary files"
+    full = fit(c1_data, _tiny(epochs=5), tmp_path / "full", progress=False)
+    keys = ("epoch", "window", "lr", "total", "val_error", "best_val_error")
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    expected = [{k: r[k] for k in keys} for r in full.history]
+    assert [{k: r[k] for k in keys} for r in rows] == expected
+    assert [{k: r[k] for k in keys} for r in resumed.history] == expected
+
+
+def test_a_lost_metrics_row_comes_back_from_the_checkpoint(
+    c1_data: Dataset, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    fit(c1_data, _tiny(epochs=3), run, progress=False)
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    (run / "metrics.jsonl").write_text("\n".join(lines[:2]) + "\n")  # the log lost epoch 2
+    config = _tiny(epochs=4)
+    (run / "config.toml").write_text(
+        (run / "config.toml").read_text().replace("epochs = 3", "epochs = 4")
+    )
+    resumed = fit(c1_data, config, run, resume=True, progress=False, log=lambda _: None)
+    assert [r["epoch"] for r in resumed.history] == [0, 1, 2, 3]
+    assert json.loads(lines[2]) == resumed.history[2]
+
+
+def test_constant_input_does_not_excite_the_system(c1_data: Dataset, tmp_path: Path) -> None:
+    constant = Dataset(c1_data.x, np.full_like(c1_data.u, 0.5), dt=c1_data.dt)
+    with pytest.raises(DataError, match="does not excite the system"):
+        fit(constant, _tiny(), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+    # Two-stage training's stage-1 data has u = 0 on purpose.
+    zero = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=3, zero_input=True)
+    fit(c1_data, _tiny(strategy="two-stage", epochs=2), zero_input=zero, progress=False)

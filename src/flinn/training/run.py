@@ -8,6 +8,7 @@ record back and continues.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -16,6 +17,7 @@ from ..data import Dataset
 from ..errors import ArgumentError, ConfigError, RunFolderError
 from ..systems import ControlAffineSystem, get_system
 from .config import TrainConfig
+from .lock import LOCK_NAME
 from .problem import check_training_data
 from .run_folder import RunFolder, new_run_path
 from .trainer import FitResult, fit
@@ -83,23 +85,30 @@ def start_run(
             chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
         )
     check_training_data(dataset, config, zero_input)
-    with folder.hold(new=True, allow_inputs=False):
-        if data is None:
-            folder.write(folder.data, dataset.save)
-        if zero_input is not None:
-            folder.write(folder.zero_input, zero_input.save)
-        folder.write_json(folder.source, source)
-        say(dataset.summary())
-        return fit(
-            dataset,
-            config,
-            folder.root,
-            zero_input=zero_input,
-            default_state_weights=_paper_weights(chosen),
-            device=device,
-            progress=progress,
-            log=log,
-        )
+    created, held = not folder.root.exists(), False
+    try:
+        with folder.hold(new=True, allow_inputs=False):
+            held = True
+            if data is None:
+                folder.write(folder.data, dataset.save)
+            if zero_input is not None:
+                folder.write(folder.zero_input, zero_input.save)
+            folder.write_json(folder.source, source)
+            say(dataset.summary())
+            return fit(
+                dataset,
+                config,
+                folder.root,
+                zero_input=zero_input,
+                default_state_weights=_paper_weights(chosen),
+                device=device,
+                progress=progress,
+                log=log,
+            )
+    except BaseException:
+        if created and held and not folder.config.exists():
+            _discard(folder)  # refused before training began (a bad device, say): leave nothing
+        raise
 
 
 def resume_run(
@@ -117,10 +126,11 @@ def resume_run(
         raise RunFolderError(f"cannot resume: {run} holds no last.safetensors checkpoint")
     with folder.hold(new=False):
         source = folder.read_source()
+        system = _known_system(source["system"], strict=True) if source.get("system") else None
         data_path = data if data is not None else source.get("data")
         if not data_path:
             raise RunFolderError(
-                f"{folder.root} does not say which data it trained on: give --data"
+                f"{folder.source} does not say which data it trained on: give --data"
             )
         data_file = Path(data_path)
         # Data that flinn simulated lives in the run folder and is recorded relative to it.
@@ -128,7 +138,6 @@ def resume_run(
             data_file = folder.root / data_file
         dataset = Dataset.load(data_file)
         zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
-        system = _known_system(source["system"], strict=True) if source.get("system") else None
         return fit(
             dataset,
             None,
@@ -140,6 +149,14 @@ def resume_run(
             progress=progress,
             log=log,
         )
+
+
+def _discard(folder: RunFolder) -> None:
+    """Remove a run folder this run created, holding only what this run wrote into it."""
+    for path in (folder.source, folder.data, folder.zero_input, folder.root / LOCK_NAME):
+        path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # not empty after all: leave it
+        folder.root.rmdir()
 
 
 def _system(system: str | ControlAffineSystem) -> ControlAffineSystem:

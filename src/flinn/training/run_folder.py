@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from safetensors import SafetensorError
+
 from ..atomic import atomic_write_text, remove_orphan_temporaries, temporary_files
 from ..errors import RunFolderError
 from .lock import LOCK_NAME, assert_unlocked, hold_run_lock
@@ -135,7 +137,7 @@ class RunFolder:
         extra = sorted(names - (_RUN_INPUTS if allow_inputs else {LOCK_NAME}))
         if not extra:
             return
-        if self.summary.exists() or self.config.exists():
+        if (root / LOCK_NAME).exists() and self.metrics.exists():  # what every run writes
             raise RunFolderError(
                 f"{root} holds a flinn run that saved no checkpoint, so there is nothing to "
                 "resume: delete it or choose another --out"
@@ -171,8 +173,9 @@ class RunFolder:
         """Turn a failed write (full disk, file-size limit, read-only folder) into one line."""
         try:
             yield
-        except OSError as exc:
-            reason = exc.strerror or str(exc) or type(exc).__name__
+        except (OSError, SafetensorError) as exc:
+            # safetensors reports a failed write as "I/O error: File too large (os error 27)".
+            reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
             raise RunFolderError(
                 f"cannot write {path}: {reason} (free some space or choose another --out; a "
                 f"run that saved a checkpoint continues with --resume {self.root})"

@@ -185,10 +185,13 @@ def _train(
             while state.epoch < config.epochs:
                 state = _enter_stage(state, problem)
                 new, row, improved = _run_epoch(state, problem, say)
-                if folder is not None:
-                    _save_epoch(folder, problem, new, row, improved)
-                state = new  # adopted only once saved: an interruption reports what is on disk
-                state.history.append(row)
+                # Ctrl-C waits until the epoch's files are written and its state adopted; a
+                # failed save keeps the old state, so the summary only reports what is on disk.
+                with _sigint_deferred():
+                    if folder is not None:
+                        _save_epoch(folder, problem, new, row, improved)
+                    state = new
+                    state.history.append(row)
                 if bar is not None:
                     bar.set_postfix(
                         loss=f"{row['total']:.3g}",
@@ -236,7 +239,10 @@ def _run_epoch(
     terms, undone = _train_epoch(state, problem, window, say)
     val = validation_error(state.model, problem.x_val, problem.u_val)
     if not math.isfinite(val):
-        raise TrainingDiverged(f"validation error is not finite at epoch {epoch}")
+        raise TrainingDiverged(
+            f"training diverged: the validation error is not finite at epoch {epoch} (try a "
+            "smaller learning_rate or window)"
+        )
     state.scheduler.step(val)
     improved = val < state.best_val
     new = state.replace(
@@ -349,7 +355,8 @@ def _save_epoch(
 
     The row goes first: if the process dies before the checkpoint, resuming drops it and
     runs that epoch again; the last checkpoint also carries it, to repair a log that lost
-    it. Ctrl-C waits until all three are written.
+    it. The last checkpoint goes before the best: resuming takes the best weights from the
+    last one when the best checkpoint is older than the best epoch it records.
     """
     info = {
         "state_names": list(problem.dataset.state_names),
@@ -359,13 +366,12 @@ def _save_epoch(
         **state.info(),
         "row": row,
     }
-    with _sigint_deferred():
-        folder.append_metrics(row)
-        with folder.writing(folder.last):
-            save_checkpoint(folder.last, state.model, {**info, "kind": "last"}, state.optimizer)
-        if improved:
-            with folder.writing(folder.best):
-                save_checkpoint(folder.best, state.model, {**info, "kind": "best"})
+    folder.append_metrics(row)
+    with folder.writing(folder.last):
+        save_checkpoint(folder.last, state.model, {**info, "kind": "last"}, state.optimizer)
+    if improved:
+        with folder.writing(folder.best):
+            save_checkpoint(folder.best, state.model, {**info, "kind": "best"})
 
 
 def _stop_reason(state: TrainState, config: TrainConfig) -> str | None:
