@@ -217,9 +217,7 @@ def test_a_bad_step_rolls_back_to_the_last_good_step(
         assert torch.equal(a, b)
 
 
-def test_learning_rate_halvings_compound(
-    c1_data: Dataset, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_learning_rate_halvings_compound(c1_data: Dataset, monkeypatch: pytest.MonkeyPatch) -> None:
     _nan_on_calls(monkeypatch, {2, 3})
     result = fit(c1_data, _tiny(epochs=1, steps_per_epoch=4), progress=False, log=lambda _: None)
     assert result.history[0]["lr"] == pytest.approx(1e-3 / 4, rel=1e-12)
