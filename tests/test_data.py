@@ -191,7 +191,7 @@ def test_bad_dt(dt):
     ("names", "match"),
     [
         (("a",), "state_names has 1 entries but x has 2 states"),
-        (("a", "a"), "state_names has duplicates: a"),
+        (("a", "a"), "state_names has duplicates: 'a'"),
         ("ab", "sequence of 2 strings"),
         (("a", 3), "non-empty strings"),
     ],
@@ -503,7 +503,7 @@ def test_npz_member_size_is_capped(tmp_path, monkeypatch):
     [
         (npy_bytes(np.zeros((1, 2, 1)))[:-3], "its header claims shape"),
         (npy_bytes(np.zeros((1, 2, 1)))[:40], "is unreadable"),
-        (b"\x93NUMPY\x01\x00\xff\xff" + b" " * 100, "is unreadable"),
+        (b"\x93NUMPY\x01\x00\xff\xff" + b" " * 100, "has a 65535-byte .npy header"),
         (
             npy_bytes(header={"descr": "<f8", "fortran_order": False, "shape": (-2, 1, 1)}),
             "has an invalid header",
@@ -695,7 +695,12 @@ def test_csv_labels_and_spacing(tmp_path):
             r"rows of trajectory 'a' are not contiguous \(again at line 6\)",
         ),
         ("trajectory,t,x1,u\na,0,1,1\na,1,1,1\nb,0,1,1\n", "trajectory 'b' has 1 sample"),
-        ("trajectory,t,x,x,u\n0,0,1,1,1\n0,1,1,1,1\n", "state_names has duplicates: x"),
+        ("trajectory,t,x,x,u\n0,0,1,1,1\n0,1,1,1,1\n", "state_names has duplicates: 'x'"),
+        (
+            'trajectory,t,"a\nb","a\nb",u\n0,0,1,1,1\n0,1,1,1,1\n',
+            r"state_names has duplicates: 'a\\nb'$",
+        ),
+        (f"trajectory,t,x1,u,{'n' * 500}\n0,0,1,1,1\n", r"column 'nnnn*\.\.\.' after 'u'"),
         (
             "trajectory,t,x1,u,note\n0,0,1,1,a\n0,1,1,1,b\n",
             r"column 'note' after 'u' is not part of the layout trajectory,t,<states>,u",

@@ -19,6 +19,7 @@ Example:
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -105,6 +106,12 @@ class Dataset:
         self._x.flags.writeable = False
         self._u.flags.writeable = False
         self._dt = _check_dt(dt)
+        longest = int(self.lengths.max())
+        if not math.isfinite((longest - 1) * self._dt):
+            raise DataError(
+                f"dt={self._dt:g} s times {longest - 1} steps overflows: sample times "
+                "must be finite"
+            )
         if system is not None and not isinstance(system, str):
             raise DataError(f"system must be a string name or None, got {type(system).__name__}")
         self._system = system
@@ -471,8 +478,10 @@ def _check_dt(dt: Any) -> float:
 def _check_state_names(names: Sequence[str] | None, n: int) -> tuple[str, ...]:
     if names is None:
         return tuple(f"x{i + 1}" for i in range(n))
-    if isinstance(names, str):
-        raise DataError(f"state_names must be a sequence of {n} strings, got the string {names!r}")
+    if isinstance(names, str) or not isinstance(names, Sequence):
+        # A file's header may hold any JSON value here: a number or an object is no list.
+        kind = "the string" if isinstance(names, str) else type(names).__name__
+        raise DataError(f"state_names must be a sequence of {n} strings, got {kind} {names!r}")
     names = tuple(names)
     if len(names) != n:
         raise DataError(f"state_names has {len(names)} entries but x has {n} states")
@@ -481,7 +490,7 @@ def _check_state_names(names: Sequence[str] | None, n: int) -> tuple[str, ...]:
             raise DataError(f"state_names must be non-empty strings, got {name!r}")
     duplicates = sorted({name for name in names if names.count(name) > 1})
     if duplicates:
-        raise DataError(f"state_names has duplicates: {', '.join(duplicates)}")
+        raise DataError(f"state_names has duplicates: {', '.join(map(repr, duplicates))}")
     return names
 
 
@@ -494,6 +503,8 @@ def _metadata_to_json(metadata: Mapping[str, Any] | None) -> str:
         return json.dumps(dict(metadata), allow_nan=False)
     except (TypeError, ValueError) as error:
         raise DataError(f"metadata is not JSON-serializable: {error}") from None
+    except RecursionError:
+        raise DataError("metadata is nested too deeply to store as JSON") from None
 
 
 def _check_index(i: Any, count: int) -> int:

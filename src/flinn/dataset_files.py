@@ -44,6 +44,8 @@ MAX_ARRAY_BYTES = 8 * 2**30
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 _NPY_MAGIC = b"\x93NUMPY"
 _CHUNK_BYTES = 2**24
+_MAX_NPY_HEADER = 10_000  # numpy's own default limit; real headers are about 100 bytes
+_MAX_QUOTE = 60
 
 PathLike = str | os.PathLike
 
@@ -128,6 +130,8 @@ def read_npz(path: PathLike) -> FileContents:
     try:
         if dt.size != 1:
             raise DataError(f"dt must be a scalar, got shape {dt.shape}")
+        if dt.dtype.kind not in "iuf":
+            raise DataError(f"dt must be a real number of seconds, got dtype {dt.dtype}")
         if "lengths" in arrays:
             x, u = _unflatten(x, u, arrays["lengths"])
     except DataError as error:
@@ -166,7 +170,14 @@ def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
         raise
     except OSError as error:
         raise _unreadable_file(path, error) from None
-    except (ValueError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError) as error:
+    except (
+        ValueError,
+        EOFError,
+        OverflowError,
+        zipfile.BadZipFile,
+        NotImplementedError,
+        RuntimeError,
+    ) as error:
         raise DataError(f"{path}: not a readable .npz archive ({_one_line(error)})") from None
 
 
@@ -229,6 +240,7 @@ def _read_member(
         ValueError,
         OSError,
         EOFError,
+        OverflowError,
         zipfile.BadZipFile,
         zlib.error,
         NotImplementedError,
@@ -240,12 +252,23 @@ def _read_member(
 def _read_npy_header(fp: IO[bytes], where: str) -> tuple[tuple[int, ...], bool, np.dtype]:
     """The (shape, fortran_order, dtype) of a .npy stream, through numpy's public readers."""
     version = np.lib.format.read_magic(fp)
+    if version not in ((1, 0), (2, 0)):
+        # Version 3.0 only adds UTF-8 field names of structured dtypes, which no dataset has.
+        raise DataError(
+            f"{where} uses .npy format version {version[0]}.{version[1]}, not 1.0 or 2.0"
+        )
+    # The header's length first, to refuse a huge one in our words rather than numpy's.
+    start = fp.tell()
+    length = int.from_bytes(fp.read(2 if version == (1, 0) else 4), "little")
+    if length > _MAX_NPY_HEADER:
+        raise DataError(
+            f"{where} has a {length}-byte .npy header; flinn reads headers of at most "
+            f"{_MAX_NPY_HEADER} bytes"
+        )
+    fp.seek(start)
     if version == (1, 0):
-        return np.lib.format.read_array_header_1_0(fp)
-    if version == (2, 0):
-        return np.lib.format.read_array_header_2_0(fp)
-    # Version 3.0 only adds UTF-8 field names of structured dtypes, which a dataset never has.
-    raise DataError(f"{where} uses .npy format version {version[0]}.{version[1]}, not 1.0 or 2.0")
+        return np.lib.format.read_array_header_1_0(fp, max_header_size=_MAX_NPY_HEADER)
+    return np.lib.format.read_array_header_2_0(fp, max_header_size=_MAX_NPY_HEADER)
 
 
 def _read_exactly(fp: IO[bytes], nbytes: int) -> bytearray:
@@ -272,6 +295,8 @@ def _parse_header(path: PathLike, array: np.ndarray | None) -> dict[str, Any]:
         header = json.loads(array.reshape(()).item())
     except json.JSONDecodeError as error:
         raise DataError(f"{path}: metadata is not valid JSON ({error})") from None
+    except RecursionError:
+        raise DataError(f"{path}: metadata is JSON nested too deeply to read") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise DataError(f"{path}: metadata is not a {FORMAT} header")
     if header.get("version") != VERSION:
@@ -287,8 +312,12 @@ def _unflatten(
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Split the stacked arrays of a ragged .npz back into trajectories."""
     if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
-        raise DataError(f"lengths must be non-negative integers of shape (N,), got {lengths}")
-    total = int(lengths.sum())
+        # Shape and dtype, not the values: an array's str spans lines and can be huge.
+        raise DataError(
+            f"lengths must be non-negative integers of shape (N,), got {lengths.dtype} "
+            f"of shape {lengths.shape}" + (" with negative entries" if lengths.ndim == 1 else "")
+        )
+    total = sum(int(k) for k in lengths)  # Python ints: an int64 sum could wrap around
     if x.ndim != 2 or u.ndim != 1 or len(x) != total or len(u) != total:
         raise DataError(
             f"a ragged dataset needs x of shape ({total}, n) and u of shape ({total},) "
@@ -312,10 +341,13 @@ def write_csv(
     (K+1,); floats are written exactly.
     """
     for name in state_names:
-        if name in _CSV_RESERVED or name != name.strip():
+        # csv quotes "\n" but not a lone "\r", and a reader strips header cells: such names
+        # would not read back as written.
+        if name in _CSV_RESERVED or name != name.strip() or not name.isprintable():
             raise DataError(
                 f"state name {name!r} cannot be a CSV column: it is reserved "
-                f"({', '.join(_CSV_RESERVED)}) or has surrounding whitespace"
+                f"({', '.join(_CSV_RESERVED)}), has surrounding whitespace or unprintable "
+                "characters"
             )
 
     def write_rows(f: IO[str]) -> None:
@@ -355,7 +387,7 @@ def _parse_csv(path: Path) -> FileContents:
         if header.count(column) != 1:
             problem = "missing" if column not in header else "repeated"
             raise DataError(
-                f"{path}: column {column!r} is {problem} in the header {','.join(header)!r}; "
+                f"{path}: column {column!r} is {problem} in the header {_quote(','.join(header))}; "
                 "expected trajectory,t,<states>,u"
             )
     label_col, t_col, u_col = (header.index(c) for c in _CSV_RESERVED)
@@ -367,7 +399,7 @@ def _parse_csv(path: Path) -> FileContents:
         if col != label_col and not t_col <= col <= u_col:
             place = "after 'u'" if col > u_col else "before 't'"
             raise DataError(
-                f"{path}: column {name!r} {place} is not part of the layout "
+                f"{path}: column {_quote(name)} {place} is not part of the layout "
                 "trajectory,t,<states>,u; remove it"
             )
     numeric = list(range(t_col, u_col + 1))  # t, states..., u
@@ -387,13 +419,14 @@ def _parse_csv(path: Path) -> FileContents:
         except ValueError:
             col = next(col for col in numeric if not _is_float(row[col]))
             raise DataError(
-                f"{path}: line {line}, column {header[col]!r}: {row[col]!r} is not a number"
+                f"{path}: line {line}, column {_quote(header[col])}: {_quote(row[col])} "
+                "is not a number"
             ) from None
     bad = np.argwhere(~np.isfinite(values))
     if bad.size:
         r, c = bad[0]
         raise DataError(
-            f"{path}: line {rows[r + 1][0]}, column {header[numeric[c]]!r}: "
+            f"{path}: line {rows[r + 1][0]}, column {_quote(header[numeric[c]])}: "
             f"{values[r, c]} is not finite"
         )
     # States and inputs are learned in float32: a larger magnitude would turn into inf there.
@@ -401,7 +434,7 @@ def _parse_csv(path: Path) -> FileContents:
     if bad.size:
         r, c = bad[0]
         raise DataError(
-            f"{path}: line {rows[r + 1][0]}, column {header[numeric[c + 1]]!r}: "
+            f"{path}: line {rows[r + 1][0]}, column {_quote(header[numeric[c + 1]])}: "
             f"{values[r, c + 1]:g} is beyond float32's range (|value| <= {FLOAT32_MAX:g})"
         )
 
@@ -428,6 +461,12 @@ def _parse_csv(path: Path) -> FileContents:
         dt=_infer_dt(path, values[:, 0], bounds, labels, lines),
         state_names=header[t_col + 1 : u_col],
     )
+
+
+def _quote(text: str) -> str:
+    """``repr(text)``, shortened: a CSV cell or header can be as long as a whole file."""
+    quoted = repr(text)
+    return quoted if len(quoted) <= _MAX_QUOTE else f"{quoted[: _MAX_QUOTE - 4]}...{quoted[-1]}"
 
 
 def _is_float(text: str) -> bool:
