@@ -615,6 +615,43 @@ def test_folder_or_missing_file(tmp_path, suffix):
         Dataset.load(tmp_path / f"gone{suffix}")
 
 
+def flinn_header(**fields) -> bytes:
+    header = {"format": "flinn.dataset", "version": 1, "state_names": None, **fields}
+    return npy_bytes(np.array(json.dumps(header)))
+
+
+@pytest.mark.parametrize(
+    ("members", "match"),
+    [
+        ({"metadata.npy": flinn_header(state_names=5)}, "state_names must be a sequence"),
+        ({"metadata.npy": flinn_header(state_names={"a": 1})}, "state_names must be a seq"),
+        ({"metadata.npy": npy_bytes(np.array("[" * 5000 + "]" * 5000))}, "nested too deeply"),
+        (
+            {"dt.npy": npy_bytes(np.array(5, dtype="datetime64[ns]"))},
+            "dt must be a real number of seconds, got dtype datetime64",
+        ),
+        (
+            {"lengths.npy": npy_bytes(np.array([[1, 1], [1, 1]]))},
+            r"lengths must be non-negative integers of shape \(N,\), got int64 of shape \(2, 2\)$",
+        ),
+        (
+            {
+                "x.npy": npy_bytes(np.zeros((1, 3, 1))),
+                "u.npy": npy_bytes(np.zeros((1, 3))),
+                "dt.npy": npy_bytes(np.array(1e308)),
+            },
+            r"dt=1e\+308 s times 2 steps overflows",
+        ),
+    ],
+    ids=["names_number", "names_object", "deep_json", "datetime_dt", "lengths_2d", "dt_overflow"],
+)
+def test_npz_fields_of_the_wrong_kind(tmp_path, members, match):
+    path = write_npz_members(tmp_path / "odd.npz", valid_members(**members))
+    with pytest.raises(DataError, match=rf"odd\.npz: .*{match}") as info:
+        Dataset.load(path)
+    assert "\n" not in str(info.value)
+
+
 # ----- .csv files ---------------------------------------------------------------------------
 
 
@@ -735,7 +772,7 @@ def test_csv_missing_or_binary_file(tmp_path):
         Dataset.load(path)
 
 
-@pytest.mark.parametrize("name", ["u", "t", "trajectory", " x"])
+@pytest.mark.parametrize("name", ["u", "t", "trajectory", " x", "a\rb", "a\nb", "\ud800"])
 def test_to_csv_refuses_unwritable_state_names(tmp_path, name):
     ds = Dataset(np.zeros((1, 2, 2)), np.zeros((1, 2)), dt=1.0, state_names=(name, "b"))
     with pytest.raises(DataError, match="cannot be a CSV column"):
