@@ -286,6 +286,9 @@ def _optimizer_state(
                     f"{path} has a damaged optimizer state: tensor {_one_line(repr(key), 80)}"
                 )
             state.setdefault(int(idx), {})[name] = value
+    for group in groups:  # JSON has no tuples; Adam's betas is one
+        if isinstance(group.get("betas"), list):
+            group["betas"] = tuple(group["betas"])
     return {"state": dict(sorted(state.items())), "param_groups": groups}
 
 
