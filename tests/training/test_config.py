@@ -138,3 +138,14 @@ def test_written_strings_read_back() -> None:
 
     for text in ['quote " and \\ back', "del \x7f, nul \x00, newline \n", "astral \U0001f600"]:
         assert toml_format.tomllib.loads(toml_format.dumps({"key": text})) == {"key": text}
+
+
+def test_recipes() -> None:
+    from flinn.errors import ArgumentError
+    from flinn.training.recipes import RECIPES, default_config
+
+    for name in RECIPES:
+        assert isinstance(default_config(name.upper()), TrainConfig)
+    assert default_config(None) == default_config("unknown-system") == TrainConfig()
+    with pytest.raises(ArgumentError, match="system must be a name"):
+        default_config(3)  # type: ignore[arg-type]

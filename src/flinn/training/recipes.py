@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..errors import ArgumentError
 from .config import TrainConfig
 
 __all__ = ["RECIPES", "default_config"]
@@ -16,4 +17,6 @@ RECIPES: dict[str, dict] = {
 
 def default_config(system: str | None) -> TrainConfig:
     """The recipe for a registered system name, or the generic default."""
+    if system is not None and not isinstance(system, str):
+        raise ArgumentError(f"system must be a name or None, got {type(system).__name__}")
     return TrainConfig.from_dict(RECIPES.get((system or "").lower(), {}))
