@@ -17,11 +17,9 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from ..data import Dataset
@@ -30,6 +28,7 @@ from ..losses import LossWeights, flinn_loss
 from ..models import FLNet
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, load_config, save_config
+from .outcome import FitResult, check_learned, failure_summary, run_summary, what_is_kept
 from .problem import Problem, dataset_fingerprint, prepare, validation_error
 from .run_folder import RunFolder
 from .state import Snapshot, TrainState, initial_state, make_optimizer, resume_state, stage_of
@@ -41,31 +40,6 @@ __all__ = ["FitResult", "dataset_fingerprint", "fit"]
 MAX_BAD_STEPS = 5
 
 Say = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class FitResult:
-    """The outcome of :func:`fit`.
-
-    Attributes:
-        model: the best model (lowest validation error), in eval mode.
-        run_dir: the run folder, or None when training ran without one.
-        history: one dict per epoch (the rows of ``metrics.jsonl``).
-        best_epoch: 0-based epoch of the best model.
-        best_validation_error: its validation error (mean |x_hat - x| / std_x).
-        initial_validation_error: the validation error before the first step.
-        stopped: why training ended: "epochs", "early-stop", "time-budget", "interrupted".
-        seconds: training wall time, summed over resumed sessions.
-    """
-
-    model: FLNet
-    run_dir: Path | None
-    history: list[dict[str, Any]]
-    best_epoch: int
-    best_validation_error: float
-    initial_validation_error: float
-    stopped: str
-    seconds: float
 
 
 def fit(
@@ -140,11 +114,11 @@ def _run(
         else:
             state, initial_val = _start(problem, model, folder)
         state, stopped = _train(state, problem, folder, progress, say)
-        _check_learned(state, initial_val, stopped, say)
+        check_learned(state, initial_val, stopped, say)
         return _finish(state, problem, folder, initial_val, stopped)
     except BaseException as exc:
         if folder is not None:
-            folder.write_summary_best_effort(_failure_summary(state, initial_val, exc))
+            folder.write_summary_best_effort(failure_summary(state, initial_val, exc))
         raise
 
 
@@ -210,7 +184,7 @@ def _train(
             )
             return state, "interrupted"
         except TrainingDiverged as exc:
-            raise TrainingDiverged(f"{exc}; {_what_is_kept(state, folder)}") from None
+            raise TrainingDiverged(f"{exc}; {what_is_kept(state, folder)}") from None
     return state, "epochs"
 
 
@@ -384,25 +358,6 @@ def _stop_reason(state: TrainState, config: TrainConfig) -> str | None:
     return None
 
 
-def _check_learned(state: TrainState, initial_val: float, stopped: str, say: Say) -> None:
-    """Fail loudly when the NaN guard stepped in and the model is no better than untrained;
-    warn when the run simply did not improve on it."""
-    if stopped == "interrupted" or state.best_epoch < 0 or not math.isfinite(initial_val):
-        return
-    if state.best_val < initial_val:
-        return
-    if state.undone_steps:
-        raise TrainingDiverged(
-            f"nothing was learned: {state.undone_steps} non-finite steps were undone and the "
-            f"best validation error {state.best_val:.4g} is no better than the untrained "
-            f"model's {initial_val:.4g} (try a smaller learning_rate)"
-        )
-    say(
-        f"warning: the validation error never fell below the untrained model's "
-        f"({initial_val:.4g}): train longer, or check the data and the learning_rate"
-    )
-
-
 def _finish(
     state: TrainState,
     problem: Problem,
@@ -411,31 +366,12 @@ def _finish(
     stopped: str,
 ) -> FitResult:
     """The best model, in eval mode, and the run's summary."""
-    model = state.model
-    model.load_state_dict(state.best_state)
-    model.eval()
+    state.model.load_state_dict(state.best_state)
+    state.model.eval()
     if folder is not None:
-        folder.write_summary(
-            {
-                "stopped": stopped,
-                **_progress_summary(state, initial_val),
-                "eps3": problem.eps3,
-                "trajectories": {
-                    "train": len(problem.train_set),
-                    "validation": len(problem.val_set),
-                },
-                "system": problem.dataset.system,
-                "state_names": list(problem.dataset.state_names),
-                "dt": problem.dataset.dt,
-                "device": str(problem.device),
-                "threads": torch.get_num_threads(),
-                "eigenvalues_A": [
-                    [float(e.real), float(e.imag)] for e in np.linalg.eigvals(model.state_space().A)
-                ],
-            }
-        )
+        folder.write_summary(run_summary(state, problem, initial_val, stopped))
     return FitResult(
-        model=model,
+        model=state.model,
         run_dir=folder.root if folder else None,
         history=state.history,
         best_epoch=state.best_epoch,
@@ -444,41 +380,6 @@ def _finish(
         stopped=stopped,
         seconds=state.seconds,
     )
-
-
-def _progress_summary(state: TrainState | None, initial_val: float) -> dict[str, Any]:
-    if state is None:
-        return {"initial_validation_error": initial_val}
-    return {
-        "epochs_run": len(state.history),
-        "best_epoch": state.best_epoch,
-        "best_validation_error": state.best_val,
-        "initial_validation_error": initial_val,
-        "seconds": state.seconds,
-    }
-
-
-def _failure_summary(
-    state: TrainState | None, initial_val: float, exc: BaseException
-) -> dict[str, Any]:
-    """What summary.json says after a run failed: how, why, and how far it got."""
-    if isinstance(exc, TrainingDiverged):
-        stopped = "diverged"
-    elif isinstance(exc, KeyboardInterrupt):
-        stopped = "interrupted"
-    else:
-        stopped = "failed"
-    lines = str(exc).strip().splitlines()
-    reason = lines[0] if lines else type(exc).__name__
-    return {"stopped": stopped, "error": reason, **_progress_summary(state, initial_val)}
-
-
-def _what_is_kept(state: TrainState, folder: RunFolder | None) -> str:
-    if folder is None:
-        return "no run folder was written"
-    if state.epoch == 0:
-        return "no checkpoint was saved (nothing was learned)"
-    return f"the last good checkpoints are kept (epoch {state.epoch - 1})"
 
 
 @contextmanager
