@@ -85,7 +85,8 @@ def test_cli_reports_a_bad_device_in_one_line(tmp_path, capsys, device):
     from flinn.data import Dataset
 
     data = tmp_path / "d.npz"
-    Dataset(np.zeros((3, 5, 2)), np.zeros((3, 5)), dt=0.1).save(data)
+    rng = np.random.default_rng(0)  # varying data, so that only the device is wrong
+    Dataset(rng.standard_normal((3, 5, 2)), rng.standard_normal((3, 5)), dt=0.1).save(data)
     argv = ["train", "--data", str(data), "--device", device, "--out", str(tmp_path / "run")]
     assert main(argv) == 2
     err = capsys.readouterr().err
