@@ -12,9 +12,10 @@ import time
 import numpy as np
 import torch
 
+from flinn.generation import simulate_experiment
 from flinn.runtime import set_threads
 from flinn.signals import MultiSine
-from flinn.simulate import generate, rk4, solve_reference
+from flinn.simulate import rk4, solve_reference
 from flinn.systems import C1, C2
 
 
@@ -22,11 +23,13 @@ def bench_system(system, trajectories: int, reference_count: int, rtol: float) -
     paper = system.paper
     steps = round(paper.duration * paper.rate)
     start = time.perf_counter()
-    sim, signal = generate(system, trajectories, paper.duration, paper.rate, seed=0)
+    exp = simulate_experiment(system, trajectories, paper.duration, paper.rate, seed=0)
+    sim, signal = exp.simulation, exp.signal
     batch_s = time.perf_counter() - start
     per_batch = batch_s / trajectories
     print(
-        f"{system.name}: generate {trajectories} x {paper.duration:g} s at {paper.rate:g} Hz "
+        f"{system.name}: simulate_experiment {trajectories} x {paper.duration:g} s "
+        f"at {paper.rate:g} Hz "
         f"({trajectories * (steps + 1):,} samples, substeps 10): {batch_s:.2f} s, "
         f"{trajectories / batch_s:,.0f} trajectories/s"
     )

@@ -10,7 +10,7 @@ import torch
 from flinn.errors import ArgumentError
 from flinn.generation import simulate_dataset
 from flinn.signals import ConstantInput, MultiSine
-from flinn.simulate import Simulation, generate, rk4, simulate, solve_reference
+from flinn.simulate import Simulation, rk4, sampling_periods, simulate, solve_reference
 from flinn.systems import C1, C2, C3, FunctionSystem
 
 
@@ -121,21 +121,6 @@ def test_process_noise_changes_x_true_and_is_seeded():
     assert 0.05 / 10 < first.var() < 0.05 * 10
 
 
-def test_generate_is_reproducible_and_uses_the_box():
-    system = C1()
-    sim, u = generate(system, 6, 0.1, 1000.0, seed=5)
-    assert sim.x_true.shape == (6, 101, 2) and u.count == 6 and u.duration == pytest.approx(0.1)
-    low, high = np.array(system.initial_box[0]), np.array(system.initial_box[1])
-    assert (sim.x_true[:, 0] >= low - 1e-12).all() and (sim.x_true[:, 0] <= high + 1e-12).all()
-    again, u2 = generate(system, 6, 0.1, 1000.0, seed=5)
-    np.testing.assert_allclose(again.x_true, sim.x_true, rtol=0, atol=0)
-    assert u2.to_metadata() == u.to_metadata()
-    rebuilt = MultiSine.from_metadata(u.to_metadata())
-    np.testing.assert_allclose(rebuilt.sample_at(sim.times).numpy(), sim.u, rtol=0, atol=1e-14)
-    other, _ = generate(system, 6, 0.1, 1000.0, seed=6)
-    assert np.abs(other.x_true[:, 0] - sim.x_true[:, 0]).max() > 1e-3
-
-
 def test_blow_up_names_system_trajectory_and_time():
     system = FunctionSystem(
         f=lambda x: x**2, g=lambda x: torch.zeros_like(x), dim=1, name="quadratic"
@@ -143,25 +128,6 @@ def test_blow_up_names_system_trajectory_and_time():
     x0 = torch.tensor([[0.1], [10.0]], dtype=torch.float64)  # the second escapes at t = 0.1 s
     with pytest.raises(FloatingPointError, match=r"'quadratic'.*trajectory 1.*t = 0\.1"):
         rk4(system, x0, ConstantInput(2), 0.01, 30)
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"rate": 0.0}, "rate"),
-        ({"rate": -5.0}, "rate"),
-        ({"duration": 0.1005}, "whole number of sampling periods"),
-        ({"duration": 0.0}, "duration"),
-        ({"trajectories": 0}, "trajectories"),
-        ({"measurement_noise_var": -0.1}, "measurement_noise_var"),
-        ({"process_noise_var": -0.1}, "process_noise_var"),
-        ({"substeps": 0}, "substeps"),
-    ],
-)
-def test_generate_rejects_bad_arguments(kwargs, match):
-    args = {"trajectories": 2, "duration": 0.1, "rate": 100.0} | kwargs
-    with pytest.raises(ValueError, match=match):
-        generate(C1(), **args)
 
 
 def test_simulate_rejects_bad_arguments():
@@ -188,8 +154,8 @@ def test_simulate_rejects_bad_arguments():
         lambda: rk4(C1(), torch.full((1, 2), float("nan")), ConstantInput(1), 0.1, 1),
         lambda: rk4(C1(), torch.zeros(1, 2), ConstantInput(1), -0.1, 1),
         lambda: rk4(C1(), torch.zeros(1, 2), ConstantInput(1), 0.1, 0),
-        lambda: generate(C1(), trajectories=1, duration=1.0, rate=0.0),
-        lambda: generate(C1(), trajectories=1, duration=0.15, rate=10.0),
+        lambda: simulate_dataset(C1(), trajectories=1, duration=1.0, rate=0.0),
+        lambda: simulate_dataset(C1(), trajectories=1, duration=0.15, rate=10.0),
         lambda: simulate_dataset(FunctionSystem(lambda x: x, lambda x: x, dim=1)),
     ],
     ids=["x0_shape", "x0_nan", "dt", "steps", "rate", "duration_grid", "no_defaults"],
@@ -199,3 +165,14 @@ def test_bad_arguments_raise_argument_error(call):
     with pytest.raises(ArgumentError) as info:
         call()
     assert isinstance(info.value, ValueError) and "\n" not in str(info.value)
+
+
+def test_sampling_periods_counts_whole_periods_only():
+    assert sampling_periods(0.1, 0.001) == 100
+    assert sampling_periods(2.0, 1 / 200) == 400
+    with pytest.raises(ArgumentError, match="whole number of sampling periods"):
+        sampling_periods(0.1005, 0.001)
+    with pytest.raises(ArgumentError, match="dt"):
+        sampling_periods(1.0, 0.0)
+    with pytest.raises(ArgumentError, match="duration"):
+        sampling_periods(float("nan"), 0.1)

@@ -1,19 +1,43 @@
-"""Simulated datasets: a system, the paper's excitation and batched integration -> Dataset."""
+"""Simulated experiments: a system, the paper's excitation and batched integration -> Dataset.
+
+One maker, :func:`simulate_experiment`, draws an experiment the paper's way (random initial
+states, multi-sine inputs, noise) and returns everything a simulation knows;
+:func:`simulate_dataset` is its dataset alone, what a user would have logged.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
 
 from .data import Dataset
 from .errors import ArgumentError
-from .signals import InputSignal, MultiSineConfig
-from .simulate import Simulation, generate
+from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
+from .simulate import Simulation, sampling_periods, simulate
 from .systems import ControlAffineSystem
 
-__all__ = ["simulate_dataset", "simulate_with_truth"]
+__all__ = ["Experiment", "simulate_dataset", "simulate_experiment"]
 
 
-def simulate_dataset(
+@dataclass(frozen=True)
+class Experiment:
+    """One simulated experiment.
+
+    Attributes:
+        dataset: the logged data (measured states, inputs, metadata that rebuilds the input).
+        simulation: the true states as well as the measured ones.
+        signal: the continuous-time input that drove it, ``signal(t) -> (N,)``.
+    """
+
+    dataset: Dataset
+    simulation: Simulation
+    signal: InputSignal
+
+
+def simulate_experiment(
     system: ControlAffineSystem,
     trajectories: int | None = None,
     duration: float | None = None,
@@ -25,72 +49,48 @@ def simulate_dataset(
     measurement_noise_var: float = 0.0,
     process_noise_var: float = 0.0,
     progress: bool = False,
-) -> Dataset:
-    """Simulate ``trajectories`` runs of ``duration`` s sampled at ``rate`` Hz into a Dataset.
+) -> Experiment:
+    """Simulate ``trajectories`` runs of ``duration`` s sampled at ``rate`` Hz.
 
     Unset sizes take the paper's values for the system (``system.paper``). Initial states are
-    uniform on ``system.initial_box``; inputs are the paper's filtered multi-sine. The
-    dataset's metadata records the generator (system parameters, excitation seed and
-    configuration, noise), so the exact continuous-time input can be rebuilt later.
-    The stored states are the measured ones (true states plus measurement noise, if any).
-    ``zero_input=True`` applies u = 0 instead (zero-input data for two-stage training).
+    uniform on ``system.initial_box``; inputs are the paper's filtered multi-sine
+    (``excitation``, default :class:`~flinn.signals.MultiSineConfig`), or u = 0 with
+    ``zero_input`` (zero-input data for two-stage training). Three sub-seeds (initial states,
+    excitation, noise) are spawned from ``numpy.random.SeedSequence(seed)``, so the whole
+    experiment is re-created from ``seed`` and the arguments; the dataset's metadata records
+    them. The dataset holds the measured states (true states plus measurement noise).
+    Noise and ``substeps`` are as in :func:`flinn.simulate.simulate`.
     """
-    return simulate_with_truth(
-        system,
-        trajectories,
-        duration,
-        rate,
-        seed,
-        excitation,
-        zero_input,
-        substeps,
-        measurement_noise_var,
-        process_noise_var,
-        progress,
-    )[0]
-
-
-def simulate_with_truth(
-    system: ControlAffineSystem,
-    trajectories: int | None = None,
-    duration: float | None = None,
-    rate: float | None = None,
-    seed: int = 0,
-    excitation: MultiSineConfig | None = None,
-    zero_input: bool = False,
-    substeps: int = 10,
-    measurement_noise_var: float = 0.0,
-    process_noise_var: float = 0.0,
-    progress: bool = False,
-) -> tuple[Dataset, Simulation, InputSignal]:
-    """:func:`simulate_dataset`, also returning what only a simulation knows: the
-    :class:`~flinn.simulate.Simulation` (true states) and the input signal."""
-    defaults = system.paper
-    if defaults is None and None in (trajectories, duration, rate):
-        raise ArgumentError(
-            f"system {system.name or type(system).__name__!r} has no paper defaults: "
-            "give trajectories, duration and rate"
+    trajectories, duration, rate = _sizes(system, trajectories, duration, rate)
+    steps = sampling_periods(duration, 1.0 / rate)
+    init_seq, excite_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
+    gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
+    x0 = system.sample_initial_states(trajectories, gen, dtype=torch.float64)
+    signal: InputSignal
+    if zero_input:
+        signal = ConstantInput(trajectories, 0.0)
+    else:
+        signal = MultiSine.sample(
+            trajectories,
+            steps / rate,
+            excitation or MultiSineConfig(),
+            seed=int(excite_seq.generate_state(1)[0]),
         )
-    trajectories = trajectories if trajectories is not None else defaults.trajectories
-    duration = duration if duration is not None else defaults.duration
-    rate = rate if rate is not None else defaults.rate
-    excitation = None if zero_input else (excitation or MultiSineConfig())
-    sim, signal = generate(
+    sim = simulate(
         system,
-        trajectories=trajectories,
-        duration=duration,
-        rate=rate,
-        seed=seed,
-        excitation=excitation,
+        x0,
+        signal,
+        1.0 / rate,
+        steps,
         substeps=substeps,
         measurement_noise_var=measurement_noise_var,
         process_noise_var=process_noise_var,
+        seed=int(noise_seq.generate_state(1)[0]),
         progress=progress,
     )
-    params = asdict(system) if hasattr(system, "__dataclass_fields__") else {}
     metadata = {
         "generator": {
-            "system_parameters": params,
+            "system_parameters": asdict(system) if hasattr(system, "__dataclass_fields__") else {},
             "seed": seed,
             "substeps": substeps,
             "measurement_noise_var": measurement_noise_var,
@@ -106,4 +106,58 @@ def simulate_with_truth(
         state_names=system.state_names,
         metadata=metadata,
     )
-    return dataset, sim, signal
+    return Experiment(dataset=dataset, simulation=sim, signal=signal)
+
+
+def simulate_dataset(
+    system: ControlAffineSystem,
+    trajectories: int | None = None,
+    duration: float | None = None,
+    rate: float | None = None,
+    seed: int = 0,
+    excitation: MultiSineConfig | None = None,
+    zero_input: bool = False,
+    substeps: int = 10,
+    measurement_noise_var: float = 0.0,
+    process_noise_var: float = 0.0,
+    progress: bool = False,
+) -> Dataset:
+    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log."""
+    return simulate_experiment(
+        system,
+        trajectories,
+        duration,
+        rate,
+        seed,
+        excitation,
+        zero_input,
+        substeps,
+        measurement_noise_var,
+        process_noise_var,
+        progress,
+    ).dataset
+
+
+def _sizes(
+    system: ControlAffineSystem,
+    trajectories: int | None,
+    duration: float | None,
+    rate: float | None,
+) -> tuple[int, float, float]:
+    """Trajectory count, duration (s) and rate (Hz): the given ones, else the paper's."""
+    defaults = system.paper
+    if defaults is None and None in (trajectories, duration, rate):
+        raise ArgumentError(
+            f"system {system.name or type(system).__name__!r} has no paper defaults: "
+            "give trajectories, duration and rate"
+        )
+    trajectories = trajectories if trajectories is not None else defaults.trajectories
+    duration = duration if duration is not None else defaults.duration
+    rate = rate if rate is not None else defaults.rate
+    if isinstance(trajectories, bool) or not isinstance(trajectories, (int, np.integer)):
+        raise ArgumentError(f"trajectories must be a positive integer, got {trajectories!r}")
+    if trajectories < 1:
+        raise ArgumentError(f"trajectories must be >= 1, got {trajectories}")
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise ArgumentError(f"rate must be a positive number of Hz, got {rate}")
+    return int(trajectories), float(duration), float(rate)

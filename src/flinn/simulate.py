@@ -17,10 +17,17 @@ import torch
 from torch import Tensor
 
 from .errors import ArgumentError
-from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
+from .signals import InputSignal
 from .systems.base import ControlAffineSystem
 
-__all__ = ["Simulation", "generate", "rk4", "rk4_step", "simulate", "solve_reference"]
+__all__ = [
+    "Simulation",
+    "rk4",
+    "rk4_step",
+    "sampling_periods",
+    "simulate",
+    "solve_reference",
+]
 
 InputFn = Callable[[float], Tensor]
 
@@ -151,6 +158,22 @@ def _integrate(
         us[:, steps] = _input(u_fn, steps * dt, n_traj)
     _check_finite(system, xs, dt)
     return xs, us
+
+
+def sampling_periods(duration: float, dt: float) -> int:
+    """The number of sampling periods ``dt`` (s) in ``duration`` (s), which must be whole."""
+    if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ArgumentError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+    if isinstance(duration, bool) or not (
+        isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0
+    ):
+        raise ArgumentError(f"duration must be a positive number of seconds, got {duration!r}")
+    steps = round(duration / dt)
+    if steps < 1 or abs(duration / dt - steps) > 1e-9 * max(1, steps):
+        raise ArgumentError(
+            f"duration {duration} s is not a whole number of sampling periods dt = {dt:g} s"
+        )
+    return steps
 
 
 def rk4_step(rhs: Callable[[float, Tensor], Tensor], t: float, y: Tensor, h: float) -> Tensor:
@@ -324,73 +347,3 @@ def simulate(
         x_measured=x_measured,
         u=us.numpy(),
     )
-
-
-def generate(
-    system: ControlAffineSystem,
-    trajectories: int,
-    duration: float,
-    rate: float,
-    seed: int = 0,
-    excitation: MultiSineConfig | None = MultiSineConfig(),  # noqa: B008 (frozen, immutable)
-    substeps: int = 10,
-    measurement_noise_var: float = 0.0,
-    process_noise_var: float = 0.0,
-    progress: bool = False,
-) -> tuple[Simulation, InputSignal]:
-    """Generate training data the paper's way: random initial states, multi-sine inputs.
-
-    Initial states are uniform on ``system.initial_box``; inputs are
-    ``MultiSine.sample(trajectories, duration, excitation, ...)``, or zero when
-    ``excitation`` is None (zero-input data for Remark 3's two-stage training). Three
-    sub-seeds (initial states, excitation, noise) are spawned from
-    ``numpy.random.SeedSequence(seed)``, so the whole set is re-created from ``seed`` and
-    the arguments.
-
-    Args:
-        trajectories: number of trajectories N.
-        duration: trajectory length, seconds; a multiple of ``1 / rate``.
-        rate: sampling rate, Hz.
-        seed, excitation, substeps, noise variances, progress: see :func:`simulate`.
-
-    Returns:
-        The :class:`Simulation` (K = duration * rate) and the excitation that drove it.
-    """
-    _check_positive_int("trajectories", trajectories)
-    if not (math.isfinite(rate) and rate > 0):
-        raise ArgumentError(f"rate must be a positive number of Hz, got {rate}")
-    if not (math.isfinite(duration) and duration > 0):
-        raise ArgumentError(f"duration must be a positive number of seconds, got {duration}")
-    steps = round(duration * rate)
-    if steps < 1 or abs(duration * rate - steps) > 1e-9 * max(1, steps):
-        raise ArgumentError(
-            f"duration {duration} s is not a whole number of sampling periods 1/rate = "
-            f"{1.0 / rate:g} s"
-        )
-    _check_positive_int("substeps", substeps)
-    _check_variance("measurement_noise_var", measurement_noise_var)
-    _check_variance("process_noise_var", process_noise_var)
-
-    init_seq, excite_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
-    gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
-    x0 = system.sample_initial_states(int(trajectories), gen, dtype=torch.float64)
-    signal: InputSignal
-    if excitation is None:
-        signal = ConstantInput(int(trajectories), 0.0)
-    else:
-        signal = MultiSine.sample(
-            int(trajectories), steps / rate, excitation, seed=int(excite_seq.generate_state(1)[0])
-        )
-    sim = simulate(
-        system,
-        x0,
-        signal,
-        1.0 / rate,
-        steps,
-        substeps=substeps,
-        measurement_noise_var=measurement_noise_var,
-        process_noise_var=process_noise_var,
-        seed=int(noise_seq.generate_state(1)[0]),
-        progress=progress,
-    )
-    return sim, signal

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from ..errors import ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
-from ..simulate import rk4
+from ..simulate import rk4, sampling_periods
 from ..systems.base import ControlAffineSystem
 
 __all__ = [
@@ -72,19 +72,6 @@ class ClosedLoopResult:
     def diverged(self) -> np.ndarray:
         """``(N,)`` bool: the trajectory blew up (NaN from then on, ``on_blowup="mark"``)."""
         return ~np.isfinite(self.x[:, -1]).all(axis=1)
-
-
-def _steps(duration: float, dt: float) -> int:
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise FlinnError(f"dt must be a positive sampling period in seconds, got {dt!r}")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise FlinnError(f"duration must be a positive number of seconds, got {duration!r}")
-    steps = round(duration / dt)
-    if steps < 1 or abs(duration / dt - steps) > 1e-9 * max(1, steps):
-        raise FlinnError(
-            f"duration {duration} s is not a whole number of sampling periods dt = {dt:g} s"
-        )
-    return steps
 
 
 def _label(system: ControlAffineSystem) -> str:
@@ -162,7 +149,7 @@ def simulate_closed_loop(
             f"simulating with dt = {dt:g} s but the controller was designed at "
             f"dt = {own_dt:g} s: its poles do not hold at this period"
         )
-    steps = _steps(duration, dt)
+    steps = sampling_periods(duration, dt)
     x = torch.as_tensor(x0, dtype=torch.float64).detach().clone()
     if x.ndim != 2 or x.shape[1] != system.n or x.shape[0] < 1:
         raise FlinnError(f"x0 must have shape (N, {system.n}), got {tuple(x.shape)}")

@@ -11,7 +11,7 @@ import torch
 from ..analytic import AnalyticLinearization
 from ..data import Dataset
 from ..errors import ArgumentError
-from ..generation import simulate_with_truth
+from ..generation import simulate_experiment
 from ..models import FLNet
 from ..signals import InputSignal, MultiSineConfig
 from ..systems import ControlAffineSystem
@@ -55,7 +55,7 @@ def noisy_set(
     """Simulate ``trajectories`` runs with Gaussian ``kind`` noise of the given variance."""
     if kind not in NOISE_KINDS:
         raise ArgumentError(f"noise kind must be one of {NOISE_KINDS}, got {kind!r}")
-    data, sim, signal = simulate_with_truth(
+    exp = simulate_experiment(
         system,
         trajectories,
         duration,
@@ -65,7 +65,13 @@ def noisy_set(
         measurement_noise_var=variance if kind == "measurement" else 0.0,
         process_noise_var=variance if kind == "process" else 0.0,
     )
-    return NoisySet(dataset=data, x_true=sim.x_true, signal=signal, kind=kind, variance=variance)
+    return NoisySet(
+        dataset=exp.dataset,
+        x_true=exp.simulation.x_true,
+        signal=exp.signal,
+        kind=kind,
+        variance=variance,
+    )
 
 
 @dataclass(frozen=True)

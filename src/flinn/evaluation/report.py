@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import html
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Any
 
 from ..atomic import atomic_write_text
 
-__all__ = ["fmt", "render_blocks", "write_report"]
+__all__ = ["fmt", "render_blocks", "results_table", "update_results_tables", "write_report"]
 
 
 def fmt(value: float | None) -> str:
@@ -23,6 +24,41 @@ def fmt(value: float | None) -> str:
     if value is None or value == float("inf"):
         return "never"
     return f"{value:.4g}"
+
+
+def results_table(metrics: dict[str, Any]) -> str:
+    """The long-horizon comparison of a metrics.json as one markdown table.
+
+    One row per horizon; per state the learned and the analytic mean |x_hat - x| over the
+    test trajectories, formatted by :func:`fmt`.
+    """
+    block, names = metrics["long_horizon"], metrics["state_names"]
+    header = ["t (s)"] + [f"{n} {m}" for n in names for m in ("learned", "analytic")]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for h_i, h in enumerate(metrics["horizons"]):
+        cells = [fmt(h)]
+        for s_i in range(len(names)):
+            cells += [fmt(block[k]["mean_abs_error"][h_i][s_i]) for k in ("learned", "analytic")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+#: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH.
+_RESULTS_MARK = re.compile(r"<!-- results: (\S+) -->\n\n((?:\|.*\|\n)*)")
+
+
+def update_results_tables(text: str, root: str | Path) -> str:
+    """``text`` (a markdown file) with every marked table re-rendered from its metrics.json.
+
+    A table follows its marker ``<!-- results: docs/results/c1-paper/metrics.json -->`` after
+    one blank line; ``PATH`` is relative to ``root``.
+    """
+
+    def render(match: re.Match[str]) -> str:
+        metrics = json.loads((Path(root) / match.group(1)).read_text(encoding="utf-8"))
+        return f"<!-- results: {match.group(1)} -->\n\n{results_table(metrics)}\n"
+
+    return _RESULTS_MARK.sub(render, text)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ from typing import Any
 
 from ..data import Dataset
 from ..evaluation.evaluate import evaluate_model
+from ..training.zero_input import simulate_zero_input
 from .context import StudyContext, compare
 
 __all__ = ["ZERO_INPUT_SEED", "two_stage_study"]
@@ -19,7 +20,7 @@ def two_stage_study(
 ) -> dict[str, Any]:
     """Two-stage and joint training at the study budget, compared on ``test``. Returns the
     ``two_stage`` block of metrics.json."""
-    zero = ctx.simulate(ctx.paper.trajectories, seed=ZERO_INPUT_SEED, zero_input=True)
+    zero = simulate_zero_input(ctx.system, like=train, seed=ZERO_INPUT_SEED)
     joint = ctx.reference(train)
     staged = ctx.train(
         "two-stage", train, ctx.config(ctx.budget.study_minutes, strategy="two-stage"), zero
