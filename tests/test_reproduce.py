@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,11 @@ TINY = Budget(
 @pytest.fixture(scope="module")
 def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("report")
-    return reproduce("c1", TINY, out, log=lambda _: None)
+    with warnings.catch_warnings():
+        # Four 0.3 s trajectories cover a small box: the controller rightly warns that the
+        # origin lies outside it, and that such a short training may learn nothing.
+        warnings.filterwarnings("ignore", message=r"x_eq = .* outside", category=UserWarning)
+        return reproduce("c1", TINY, out, log=lambda _: None)
 
 
 def _numbers(obj: object) -> list[float]:
