@@ -1,0 +1,511 @@
+"""The probe: careless and hostile invocations of the CLI, each answered by one error line and
+exit 2, with nothing already saved lost or changed.
+
+In the suite every case runs in-process through ``flinn.cli.main``. Run as a script,
+``python tests/test_probe.py``, each runs as a real ``flinn`` process and a table is printed
+(also a file-size limit, which only a separate process can have).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flinn.data import Dataset
+from flinn.generation import simulate_dataset
+from flinn.systems import C1
+
+TINY_TOML = """
+epochs = 2
+steps_per_epoch = 2
+batch_size = 8
+window = 8
+curriculum = [4]
+curriculum_epochs = 1
+validation_fraction = 0.25
+
+[model]
+alpha_hidden = [8]
+beta_hidden = [8]
+coupling_hidden = [8]
+"""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One probe: the arguments, given the fixture folder; what must stay untouched."""
+
+    name: str
+    argv: Callable[[Path], list[str]]
+    keep: tuple[str, ...] = ()
+    mention: str = ""
+
+
+def _write(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _config(root: Path, name: str, extra: str) -> str:
+    return str(
+        _write(root / f"{name}.toml", TINY_TOML.replace("epochs = 2", extra + "\nepochs = 2"))
+    )
+
+
+def _hostile_checkpoint(root: Path) -> str:
+    """The trained run's best checkpoint with a header claiming huge hidden layers."""
+    raw = (root / "run" / "best.safetensors").read_bytes()
+    size = struct.unpack("<Q", raw[:8])[0]
+    header = json.loads(raw[8 : 8 + size])
+    meta = header["__metadata__"]
+    key = next(k for k, v in meta.items() if "alpha_hidden" in v)
+    meta[key] = meta[key].replace('"alpha_hidden": [8]', '"alpha_hidden": [200000, 200000]')
+    body = json.dumps(header).encode()
+    path = root / "hostile.safetensors"
+    path.write_bytes(struct.pack("<Q", len(body)) + body + raw[8 + size :])
+    return str(path)
+
+
+def _npz_with(root: Path, name: str, x: np.ndarray, u: np.ndarray) -> str:
+    path = root / f"{name}.npz"
+    np.savez(path, x=x, u=u, dt=np.float64(1e-3))
+    return str(path)
+
+
+def _huge_header_npz(root: Path) -> str:
+    path = root / "huge.npz"
+    import zipfile
+
+    header = "{'descr': '<f8', 'fortran_order': False, 'shape': (1000000, 1000000), }"
+    header = header.ljust(118) + "\n"
+    member = b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode()
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("x.npy", member + b"\0" * 64)
+        z.writestr("u.npy", member + b"\0" * 64)
+    return str(path)
+
+
+def _csv_extra_column(root: Path) -> str:
+    text = "trajectory,t,x1,x2,u,extra\n" + "".join(
+        f"0,{k * 1e-3:.3f},0.1,0.2,0.5,9\n" for k in range(20)
+    )
+    return str(_write(root / "extra.csv", text))
+
+
+def _data(root: Path) -> str:
+    return str(root / "data.npz")
+
+
+CASES = [
+    Case(
+        "out is a user's folder",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "mine"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        keep=("mine/config.toml", "mine/notes.txt"),
+        mention="refusing",
+    ),
+    Case(
+        "out is a file",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "afile"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        keep=("afile",),
+    ),
+    Case(
+        "out under a file",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "afile" / "run"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        keep=("afile",),
+    ),
+    Case(
+        "out is a finished run",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "run"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        keep=("run/best.safetensors", "run/metrics.jsonl"),
+    ),
+    Case(
+        "device foo",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--device",
+            "foo",
+            "--out",
+            str(r / "dev1"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        mention="device",
+    ),
+    Case(
+        "device meta",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--device",
+            "meta",
+            "--out",
+            str(r / "dev2"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        mention="device",
+    ),
+    Case(
+        "seed of the wrong type",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "c1"),
+            "--config",
+            _config(r, "seed", 'seed = "seven"'),
+        ],
+        mention="seed",
+    ),
+    Case(
+        "negative state weights",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "c2"),
+            "--config",
+            _config(r, "weights", "state_weights = [1.0, -1.0]"),
+        ],
+        mention="state_weights",
+    ),
+    Case(
+        "patience 0",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "c3"),
+            "--config",
+            _config(r, "pat", "early_stop_patience = 0"),
+        ],
+        mention="patience",
+    ),
+    Case(
+        "a string for a boolean",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "c4"),
+            "--config",
+            _config(r, "bool", 'normalize_loss = "true"'),
+        ],
+        mention="normalize_loss",
+    ),
+    Case(
+        "floats in the curriculum",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "c5"),
+            "--config",
+            str(
+                _write(r / "cur.toml", TINY_TOML.replace("curriculum = [4]", "curriculum = [4.5]"))
+            ),
+        ],
+        mention="curriculum",
+    ),
+    Case(
+        "a value beyond float32",
+        lambda r: [
+            "train",
+            "--out",
+            str(r / "d1"),
+            "--data",
+            _npz_with(r, "big", np.full((2, 20, 2), 1e300), np.ones((2, 20))),
+        ],
+    ),
+    Case(
+        "NaN in the data",
+        lambda r: [
+            "evaluate",
+            "--model",
+            str(r / "run"),
+            "--data",
+            _npz_with(r, "nan", np.full((2, 20, 2), np.nan), np.ones((2, 20))),
+        ],
+    ),
+    Case(
+        "a CSV column after u",
+        lambda r: ["evaluate", "--model", str(r / "run"), "--data", _csv_extra_column(r)],
+        mention="extra",
+    ),
+    Case(
+        "an npz header claiming 1e12 numbers",
+        lambda r: ["evaluate", "--model", str(r / "run"), "--data", _huge_header_npz(r)],
+    ),
+    Case(
+        "constant input",
+        lambda r: [
+            "train",
+            "--out",
+            str(r / "d2"),
+            "--config",
+            str(r / "tiny.toml"),
+            "--data",
+            _npz_with(
+                r, "const", np.random.default_rng(0).normal(size=(4, 50, 2)), np.ones((4, 50))
+            ),
+        ],
+        mention="excite",
+    ),
+    Case(
+        "wrong state count",
+        lambda r: [
+            "evaluate",
+            "--model",
+            str(r / "run"),
+            "--data",
+            _npz_with(r, "n3", np.zeros((2, 20, 3)), np.ones((2, 20))),
+        ],
+    ),
+    Case(
+        "another sampling period",
+        lambda r: ["evaluate", "--model", str(r / "run"), "--data", str(r / "slow.npz")],
+        mention="sampling period",
+    ),
+    Case(
+        "a missing data file",
+        lambda r: ["evaluate", "--model", str(r / "run"), "--data", str(r / "nowhere.npz")],
+    ),
+    Case(
+        "a corrupt checkpoint",
+        lambda r: [
+            "evaluate",
+            "--model",
+            str(_write(r / "bad.safetensors", "not a checkpoint")),
+            "--data",
+            _data(r),
+        ],
+    ),
+    Case(
+        "a hostile checkpoint header",
+        lambda r: [
+            "predict",
+            "--model",
+            _hostile_checkpoint(r),
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "p.npz"),
+        ],
+    ),
+    Case(
+        "a folder that is not a run",
+        lambda r: ["evaluate", "--model", str(r / "mine"), "--data", _data(r)],
+        keep=("mine/config.toml",),
+    ),
+    Case(
+        "resume with an edited architecture",
+        lambda r: ["train", "--resume", str(_edited_run(r))],
+        keep=("edited/best.safetensors",),
+        mention="model",
+    ),
+    Case(
+        "resume with hostile summary JSON",
+        lambda r: ["train", "--resume", str(_hostile_summary_run(r))],
+        keep=("hostile-run/best.safetensors",),
+    ),
+    Case(
+        "a learning rate of 1000",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--out",
+            str(r / "lr"),
+            "--config",
+            _config(r, "lr", "learning_rate = 1000.0"),
+        ],
+    ),
+    Case("unknown system", lambda r: ["simulate", "--system", "c9", "--out", str(r / "s.npz")]),
+    Case(
+        "simulate to a bad suffix",
+        lambda r: ["simulate", "--system", "c1", "--out", str(r / "s.txt")],
+    ),
+]
+
+
+def _copy_run(root: Path, name: str) -> Path:
+    import shutil
+
+    target = root / name
+    if not target.exists():
+        shutil.copytree(root / "run", target)
+    return target
+
+
+def _edited_run(root: Path) -> Path:
+    run = _copy_run(root, "edited")
+    cfg = run / "config.toml"
+    cfg.write_text(cfg.read_text().replace("alpha_hidden = [8]", "alpha_hidden = [16]"))
+    return run
+
+
+def _hostile_summary_run(root: Path) -> Path:
+    run = _copy_run(root, "hostile-run")
+    (run / "summary.json").write_text('{"epochs_run": "many", "seconds": [1e999]')
+    (run / "source.json").write_text("[" * 100000)
+    return run
+
+
+def prepare(root: Path) -> None:
+    """The fixtures the cases use: data, a tiny trained run, a user's folder, a plain file."""
+    from flinn import cli
+
+    data = simulate_dataset(C1(), trajectories=4, duration=0.1, rate=1000.0, seed=0)
+    data.save(root / "data.npz")
+    slow = simulate_dataset(C1(), trajectories=2, duration=0.1, rate=500.0, seed=1)
+    slow.save(root / "slow.npz")
+    _write(root / "tiny.toml", TINY_TOML)
+    _write(root / "mine" / "config.toml", "my own settings\n")
+    _write(root / "mine" / "notes.txt", "my notes\n")
+    _write(root / "afile", "a file\n")
+    code = cli.main(
+        [
+            "train",
+            "--data",
+            str(root / "data.npz"),
+            "--out",
+            str(root / "run"),
+            "--config",
+            str(root / "tiny.toml"),
+        ]
+    )
+    assert code == 0, "the probe's fixture run did not train"
+    assert isinstance(Dataset.load(root / "data.npz"), Dataset)
+
+
+def _digest(root: Path, names: tuple[str, ...]) -> dict[str, str]:
+    return {n: hashlib.sha256((root / n).read_bytes()).hexdigest() for n in names}
+
+
+def _check(case: Case, code: int, err: str, before: dict[str, str], after: dict[str, str]) -> str:
+    """Empty when the case behaved, else what went wrong."""
+    lines = [ln for ln in err.splitlines() if ln.startswith("flinn: error:")]
+    if code != 2:
+        return f"exit {code}"
+    if "Traceback" in err or len(lines) != 1:
+        return f"not one error line: {err[-300:]!r}"
+    if case.mention and case.mention.lower() not in lines[0].lower():
+        return f"the error does not mention {case.mention!r}: {lines[0]}"
+    if before != after:
+        return "a saved file changed"
+    return ""
+
+
+def test_every_probe_case_is_one_line_and_loses_nothing(tmp_path, capsys) -> None:  # noqa: ANN001
+    from flinn import cli
+
+    prepare(tmp_path)
+    capsys.readouterr()
+    failures = []
+    for case in CASES:
+        argv = case.argv(tmp_path)
+        before = _digest(tmp_path, case.keep)
+        code = cli.main(argv)
+        err = capsys.readouterr().err
+        problem = _check(case, code, err, before, _digest(tmp_path, case.keep))
+        if problem:
+            failures.append(f"{case.name}: {problem}")
+    assert not failures, "\n".join(failures)
+
+
+def _main() -> int:
+    """Every case as a separate ``flinn`` process, plus a file-size limit; prints a table."""
+    flinn = [sys.executable, "-m", "flinn.cli"]
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        prepare(root)
+        cases = [
+            *CASES,
+            Case(
+                "a file-size limit (RLIMIT_FSIZE 64 KiB)",
+                lambda r: [
+                    "simulate",
+                    "--system",
+                    "c1",
+                    "--trajectories",
+                    "50",
+                    "--out",
+                    str(r / "big.npz"),
+                ],
+            ),
+        ]
+        bad = 0
+        for case in cases:
+            argv = case.argv(root)
+            before = _digest(root, case.keep)
+            limit = "ulimit -f 64; " if "RLIMIT" in case.name else ""
+            cmd = limit + " ".join(f"'{a}'" for a in [*flinn, *argv])
+            proc = subprocess.run(
+                ["bash", "-c", cmd],
+                capture_output=True,
+                text=True,
+                env={**os.environ, "PYTHONWARNINGS": "ignore"},
+            )
+            problem = _check(case, proc.returncode, proc.stderr, before, _digest(root, case.keep))
+            last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
+            print(
+                f"{'FAIL' if problem else 'ok  '} exit {proc.returncode}  {case.name:42s} {last[:90]}"
+            )
+            bad += bool(problem)
+        print(f"{len(cases) - bad} of {len(cases)} cases answered with one line and exit 2")
+        return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())
