@@ -499,9 +499,8 @@ def _main() -> int:
             )
             problem = _check(case, proc.returncode, proc.stderr, before, _digest(root, case.keep))
             last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
-            print(
-                f"{'FAIL' if problem else 'ok  '} exit {proc.returncode}  {case.name:42s} {last[:90]}"
-            )
+            mark = "FAIL" if problem else "ok  "
+            print(f"{mark} exit {proc.returncode}  {case.name:42s} {last[:90]}")
             bad += bool(problem)
         print(f"{len(cases) - bad} of {len(cases)} cases answered with one line and exit 2")
         return 1 if bad else 0
