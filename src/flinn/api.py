@@ -7,8 +7,7 @@ from typing import Any
 
 from .data import Dataset
 from .models import FLNet
-from .training import TrainConfig, load_run
-from .training import fit as _fit
+from .training import TrainConfig, load_run, train
 
 __all__ = ["fit", "load", "load_run"]
 
@@ -21,17 +20,20 @@ def fit(
 ) -> FLNet:
     """Learn a feedback linearization from ``dataset``; returns the best model.
 
-    ``options`` go to :func:`flinn.training.fit` (``device``, ``progress``, ``zero_input``...).
+    ``options`` go to :func:`flinn.training.train` (``device``, ``progress``, ``zero_input``...),
+    which returns the whole :class:`~flinn.training.TrainingResult` (history, run folder).
 
     Example:
         >>> model = flinn.fit(dataset, TrainConfig(epochs=50))      # doctest: +SKIP
         >>> x_hat = model.predict(x_windows, u_windows)            # doctest: +SKIP
     """
-    return _fit(dataset, config, run_dir, **options).model
+    return train(dataset, config, run_dir, **options).model
 
 
 def load(path: str | Path, device: str = "cpu") -> FLNet:
-    """The best model of a run folder, or the model in a ``.safetensors`` checkpoint."""
+    """The best model of a run folder, or the model in a ``.safetensors`` checkpoint, in
+    eval mode: ready to predict and control. :func:`load_run` gives the whole checkpoint
+    (the model with its training metadata, ``which="last"`` for the last one)."""
     model = load_run(path, device).model
     model.eval()
     return model

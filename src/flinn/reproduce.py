@@ -33,7 +33,7 @@ from .studies import (
     two_stage_study,
 )
 from .systems import get_system
-from .training import FitResult, RunFolder, load_run
+from .training import RunFolder, TrainingResult, load_run
 
 __all__ = ["BUDGETS", "C1_STUDIES", "Budget", "reproduce"]
 
@@ -116,7 +116,7 @@ def _needs(train: Dataset | None, study: str) -> Dataset:
 
 def _main_model(
     ctx: StudyContext, model_run: str | Path | None
-) -> tuple[FLNet, FitResult | None, Dataset | None]:
+) -> tuple[FLNet, TrainingResult | None, Dataset | None]:
     """The main model (trained on the paper's set, or a reused run), its result and data."""
     if model_run is not None:
         source = RunFolder(Path(model_run))
@@ -163,7 +163,7 @@ def _header(
 _LOSSES = ("total", "l1", "l2", "l3", "l4")
 
 
-def _training_json(result: FitResult | None, model: FLNet, model_run: Any) -> dict[str, Any]:
+def _training_json(result: TrainingResult | None, model: FLNet, model_run: Any) -> dict[str, Any]:
     out: dict[str, Any] = {
         "eigenvalues_A": model.linear.eigenvalues(),
         "model_config": dataclasses.asdict(model.config),

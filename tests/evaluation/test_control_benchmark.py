@@ -23,7 +23,7 @@ from flinn.evaluation.control_benchmark import (
 from flinn.feedback import poles_from_continuous
 from flinn.generation import simulate_dataset
 from flinn.systems import C1, C3
-from flinn.training import TrainConfig, fit
+from flinn.training import TrainConfig, train
 
 torch.set_num_threads(1)
 
@@ -76,7 +76,7 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
         curriculum=(10, 25),
         curriculum_epochs=2,
     )
-    model = fit(data, config, folder, progress=False, log=lambda _: None).model
+    model = train(data, config, folder, progress=False, log=lambda _: None).model
     model.eval()
     return model, folder
 

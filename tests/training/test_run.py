@@ -143,7 +143,7 @@ def test_a_rejected_start_leaves_no_folder(
     )
     assert "does not excite the system" in _one_error_line(capsys)
     assert not out.exists()
-    assert _train(files, out, "--device", "nonsense") == 2  # refused inside fit
+    assert _train(files, out, "--device", "nonsense") == 2  # refused inside train
     _one_error_line(capsys)
     assert not out.exists()
 

@@ -25,7 +25,7 @@ def test_a_new_run_needs_a_new_or_empty_folder(tmp_path: Path) -> None:
     (user / "data.npz").write_text("my data")
     with pytest.raises(RunFolderError, match="not empty and not a flinn run \\(data.npz\\)"):
         RunFolder(user).check_new(allow_inputs=False)
-    RunFolder(user).check_new(allow_inputs=True)  # fit does not write data.npz
+    RunFolder(user).check_new(allow_inputs=True)  # train does not write data.npz
     (user / "summary.json").write_text("{}")
     with pytest.raises(RunFolderError, match="not empty and not a flinn run"):
         RunFolder(user).check_new()

@@ -19,7 +19,7 @@ from flinn.errors import DataError, FlinnError, TrainingDiverged
 from flinn.generation import simulate_dataset
 from flinn.models import ModelConfig
 from flinn.systems import C1
-from flinn.training import TrainConfig, fit, load_checkpoint
+from flinn.training import TrainConfig, load_checkpoint, train
 
 SMALL = ModelConfig(alpha_hidden=(16, 16), beta_hidden=(16, 16), coupling_hidden=(16, 16))
 
@@ -45,7 +45,7 @@ def _tiny(**changes) -> TrainConfig:  # noqa: ANN003
 
 
 def test_run_folder_contents(c1_data: Dataset, tmp_path: Path) -> None:
-    result = fit(c1_data, _tiny(), tmp_path / "run", progress=False)
+    result = train(c1_data, _tiny(), tmp_path / "run", progress=False)
     run = tmp_path / "run"
     for name in (
         "config.toml",
@@ -70,7 +70,7 @@ def test_interrupted_and_resumed_run_matches_the_uninterrupted_one(
     c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     config = _tiny(epochs=5)
-    full = fit(c1_data, config, tmp_path / "full", progress=False)
+    full = train(c1_data, config, tmp_path / "full", progress=False)
 
     original = trainer_module._train_epoch
     calls = {"n": 0}
@@ -82,10 +82,10 @@ def test_interrupted_and_resumed_run_matches_the_uninterrupted_one(
         return original(*args, **kwargs)
 
     monkeypatch.setattr(trainer_module, "_train_epoch", interrupting)
-    part = fit(c1_data, config, tmp_path / "part", progress=False)
+    part = train(c1_data, config, tmp_path / "part", progress=False)
     assert part.stopped == "interrupted" and len(part.history) == 3
     monkeypatch.setattr(trainer_module, "_train_epoch", original)
-    resumed = fit(c1_data, None, tmp_path / "part", resume=True, progress=False)
+    resumed = train(c1_data, None, tmp_path / "part", resume=True, progress=False)
     keys = ("epoch", "window", "lr", "total", "l1", "val_error", "best_val_error")
     assert [{k: r[k] for k in keys} for r in resumed.history] == [
         {k: r[k] for k in keys} for r in full.history
@@ -109,7 +109,7 @@ def test_a_non_finite_step_is_undone(
 
     monkeypatch.setattr(trainer_module, "flinn_loss", sometimes_nan)
     messages: list[str] = []
-    result = fit(c1_data, _tiny(), tmp_path / "run", progress=False, log=messages.append)
+    result = train(c1_data, _tiny(), tmp_path / "run", progress=False, log=messages.append)
     assert any("restored the last good state" in m for m in messages)
     assert result.history[0]["lr"] == pytest.approx(5e-4)
     for p in load_checkpoint(tmp_path / "run" / "last.safetensors").model.parameters():
@@ -131,7 +131,9 @@ def test_persistent_nan_stops_and_keeps_the_good_checkpoints(
 
     monkeypatch.setattr(trainer_module, "flinn_loss", nan_after_first_epoch)
     with pytest.raises(TrainingDiverged, match="last good checkpoints are kept"):
-        fit(c1_data, _tiny(steps_per_epoch=3), tmp_path / "run", progress=False, log=lambda _: None)
+        train(
+            c1_data, _tiny(steps_per_epoch=3), tmp_path / "run", progress=False, log=lambda _: None
+        )
     ckpt = load_checkpoint(tmp_path / "run" / "last.safetensors")
     assert ckpt.info["epoch"] == 0
     assert all(torch.isfinite(p).all() for p in ckpt.model.parameters())
@@ -139,21 +141,21 @@ def test_persistent_nan_stops_and_keeps_the_good_checkpoints(
 
 def test_bad_inputs(c1_data: Dataset, tmp_path: Path) -> None:
     with pytest.raises(DataError, match="at least 2 trajectories"):
-        fit(c1_data.subset([0]), _tiny(), progress=False)
+        train(c1_data.subset([0]), _tiny(), progress=False)
     with pytest.raises(FlinnError, match="needs zero-input trajectories"):
-        fit(c1_data, _tiny(strategy="two-stage"), progress=False)
+        train(c1_data, _tiny(strategy="two-stage"), progress=False)
     with pytest.raises(FlinnError, match="cannot resume"):
-        fit(c1_data, None, tmp_path / "empty", resume=True, progress=False)
-    fit(c1_data, _tiny(epochs=1), tmp_path / "run", progress=False)
+        train(c1_data, None, tmp_path / "empty", resume=True, progress=False)
+    train(c1_data, _tiny(epochs=1), tmp_path / "run", progress=False)
     with pytest.raises(FlinnError, match="already holds a training run"):
-        fit(c1_data, _tiny(epochs=1), tmp_path / "run", progress=False)
+        train(c1_data, _tiny(epochs=1), tmp_path / "run", progress=False)
     other = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=1)
     with pytest.raises(DataError, match="differs from the data"):
-        fit(other, None, tmp_path / "run", resume=True, progress=False)
+        train(other, None, tmp_path / "run", resume=True, progress=False)
     wrong_dt = Dataset(c1_data.x, c1_data.u, dt=0.001)
     zero = Dataset(np.zeros((2, 5, 2)), np.zeros((2, 5)), dt=0.001)
     with pytest.raises(DataError, match="sampling period"):
-        fit(c1_data, _tiny(strategy="two-stage"), zero_input=zero, progress=False)
+        train(c1_data, _tiny(strategy="two-stage"), zero_input=zero, progress=False)
     with pytest.raises(DataError, match="sampling period"):
         from flinn.evaluation.prediction import predict_dataset
 
@@ -162,7 +164,7 @@ def test_bad_inputs(c1_data: Dataset, tmp_path: Path) -> None:
 
 def test_two_stage_trains_gamma_first_then_beta(tmp_path: Path, c1_data: Dataset) -> None:
     zero = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=3, zero_input=True)
-    result = fit(
+    result = train(
         c1_data,
         _tiny(strategy="two-stage", epochs=4, stage1_fraction=0.5),
         zero_input=zero,
@@ -171,7 +173,7 @@ def test_two_stage_trains_gamma_first_then_beta(tmp_path: Path, c1_data: Dataset
     assert [r["stage"] for r in result.history] == ["stage1", "stage1", "stage2", "stage2"]
     assert result.model.config.input_form == "gamma-beta"
     # Under a time budget, stage 2 starts when stage 1 has spent its share of it.
-    timed = fit(
+    timed = train(
         c1_data,
         _tiny(strategy="two-stage", epochs=1000, stage1_fraction=0.5, max_minutes=0.02),
         zero_input=zero,
@@ -209,9 +211,9 @@ def _strict_json(path: Path) -> dict:
 def test_a_bad_step_rolls_back_to_the_last_good_step(
     c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    two_steps = fit(c1_data, _tiny(epochs=1, steps_per_epoch=2), progress=False)
+    two_steps = train(c1_data, _tiny(epochs=1, steps_per_epoch=2), progress=False)
     _nan_on_calls(monkeypatch, {3})  # the third step of the epoch fails and is undone
-    undone = fit(c1_data, _tiny(epochs=1, steps_per_epoch=3), progress=False, log=lambda _: None)
+    undone = train(c1_data, _tiny(epochs=1, steps_per_epoch=3), progress=False, log=lambda _: None)
     # Back to the weights after step 2 (not to the start of the epoch), Adam's state too.
     for a, b in zip(two_steps.model.parameters(), undone.model.parameters(), strict=True):
         assert torch.equal(a, b)
@@ -219,14 +221,14 @@ def test_a_bad_step_rolls_back_to_the_last_good_step(
 
 def test_learning_rate_halvings_compound(c1_data: Dataset, monkeypatch: pytest.MonkeyPatch) -> None:
     _nan_on_calls(monkeypatch, {2, 3})
-    result = fit(c1_data, _tiny(epochs=1, steps_per_epoch=4), progress=False, log=lambda _: None)
+    result = train(c1_data, _tiny(epochs=1, steps_per_epoch=4), progress=False, log=lambda _: None)
     assert result.history[0]["lr"] == pytest.approx(1e-3 / 4, rel=1e-12)
 
 
 def test_a_huge_learning_rate_fails_loudly(c1_data: Dataset, tmp_path: Path) -> None:
     run = tmp_path / "run"
     with pytest.raises(TrainingDiverged) as info:
-        fit(c1_data, _tiny(learning_rate=1000.0), run, progress=False, log=lambda _: None)
+        train(c1_data, _tiny(learning_rate=1000.0), run, progress=False, log=lambda _: None)
     message = str(info.value)
     assert "\n" not in message and "checkpoints are kept" not in message
     summary = _strict_json(run / "summary.json")
@@ -240,12 +242,12 @@ def test_nothing_learned_after_undone_steps_is_an_error(
     # A validation error that never improves on the untrained model's...
     monkeypatch.setattr(trainer_module, "validation_error", lambda *args: 1.0)
     messages: list[str] = []
-    fit(c1_data, _tiny(epochs=2), tmp_path / "plain", progress=False, log=messages.append)
+    train(c1_data, _tiny(epochs=2), tmp_path / "plain", progress=False, log=messages.append)
     assert any("never fell below the untrained model's" in m for m in messages)  # a warning
     # ... is an error when the NaN guard had to step in.
     _nan_on_calls(monkeypatch, {2})
     with pytest.raises(TrainingDiverged, match="nothing was learned"):
-        fit(c1_data, _tiny(epochs=2), tmp_path / "run", progress=False, log=lambda _: None)
+        train(c1_data, _tiny(epochs=2), tmp_path / "run", progress=False, log=lambda _: None)
     assert _strict_json(tmp_path / "run" / "summary.json")["stopped"] == "diverged"
 
 
@@ -256,7 +258,7 @@ def test_summary_is_valid_json_when_no_epoch_finished(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(trainer_module, "_train_epoch", interrupt)
-    result = fit(c1_data, _tiny(), tmp_path / "run", progress=False, log=lambda _: None)
+    result = train(c1_data, _tiny(), tmp_path / "run", progress=False, log=lambda _: None)
     assert result.stopped == "interrupted" and result.best_validation_error == math.inf
     summary = _strict_json(tmp_path / "run" / "summary.json")
     assert summary["best_validation_error"] is None and summary["best_epoch"] == -1
@@ -279,7 +281,7 @@ def test_ctrl_c_while_saving_leaves_summary_and_best_checkpoint_agreeing(
 
     monkeypatch.setattr(trainer_module, "save_checkpoint", ctrl_c_during_best_of_epoch_1)
     run = tmp_path / "run"
-    result = fit(c1_data, _tiny(), run, progress=False, log=lambda _: None)
+    result = train(c1_data, _tiny(), run, progress=False, log=lambda _: None)
     assert result.stopped == "interrupted"
     summary = _strict_json(run / "summary.json")
     best = load_checkpoint(run / "best.safetensors")
@@ -297,7 +299,7 @@ from flinn.atomic import atomic_write
 from flinn.generation import simulate_dataset
 from flinn.models import ModelConfig
 from flinn.systems import C1
-from flinn.training import RunFolder, TrainConfig, fit
+from flinn.training import RunFolder, TrainConfig, train
 
 small = ModelConfig(alpha_hidden=(16, 16), beta_hidden=(16, 16), coupling_hidden=(16, 16))
 config = TrainConfig(epochs=5, steps_per_epoch=3, batch_size=16, window=8, curriculum=(4,),
@@ -315,7 +317,7 @@ def append_then_die(self, row):
     real_append(self, row)
 
 RunFolder.append_metrics = append_then_die
-fit(data, config, sys.argv[1], progress=False)
+train(data, config, sys.argv[1], progress=False)
 """
 
 
@@ -328,9 +330,9 @@ def test_a_run_killed_while_saving_resumes_with_every_metrics_row(
     )
     assert child.returncode == -signal.SIGKILL, child.stderr.decode()[-2000:]
     assert list(run.glob(".last.safetensors.*.tmp")), "the kill should leave a temporary file"
-    resumed = fit(c1_data, None, run, resume=True, progress=False, log=lambda _: None)
+    resumed = train(c1_data, None, run, resume=True, progress=False, log=lambda _: None)
     assert not list(run.glob("*.tmp")), "resuming cleans up temporary files"
-    full = fit(c1_data, _tiny(epochs=5), tmp_path / "full", progress=False)
+    full = train(c1_data, _tiny(epochs=5), tmp_path / "full", progress=False)
     keys = ("epoch", "window", "lr", "total", "val_error", "best_val_error")
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     expected = [{k: r[k] for k in keys} for r in full.history]
@@ -342,14 +344,14 @@ def test_a_lost_metrics_row_comes_back_from_the_checkpoint(
     c1_data: Dataset, tmp_path: Path
 ) -> None:
     run = tmp_path / "run"
-    fit(c1_data, _tiny(epochs=3), run, progress=False)
+    train(c1_data, _tiny(epochs=3), run, progress=False)
     lines = (run / "metrics.jsonl").read_text().splitlines()
     (run / "metrics.jsonl").write_text("\n".join(lines[:2]) + "\n")  # the log lost epoch 2
     config = _tiny(epochs=4)
     (run / "config.toml").write_text(
         (run / "config.toml").read_text().replace("epochs = 3", "epochs = 4")
     )
-    resumed = fit(c1_data, config, run, resume=True, progress=False, log=lambda _: None)
+    resumed = train(c1_data, config, run, resume=True, progress=False, log=lambda _: None)
     assert [r["epoch"] for r in resumed.history] == [0, 1, 2, 3]
     assert json.loads(lines[2]) == resumed.history[2]
 
@@ -357,8 +359,8 @@ def test_a_lost_metrics_row_comes_back_from_the_checkpoint(
 def test_constant_input_does_not_excite_the_system(c1_data: Dataset, tmp_path: Path) -> None:
     constant = Dataset(c1_data.x, np.full_like(c1_data.u, 0.5), dt=c1_data.dt)
     with pytest.raises(DataError, match="does not excite the system"):
-        fit(constant, _tiny(), tmp_path / "run", progress=False)
+        train(constant, _tiny(), tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
     # Two-stage training's stage-1 data has u = 0 on purpose.
     zero = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=3, zero_input=True)
-    fit(c1_data, _tiny(strategy="two-stage", epochs=2), zero_input=zero, progress=False)
+    train(c1_data, _tiny(strategy="two-stage", epochs=2), zero_input=zero, progress=False)

@@ -14,7 +14,7 @@ from ..data import Dataset
 from ..evaluation.metrics import ErrorStats
 from ..generation import simulate_dataset
 from ..systems import ControlAffineSystem
-from ..training import FitResult, TrainConfig, fit
+from ..training import TrainConfig, TrainingResult, train
 from ..training.recipes import default_config
 
 __all__ = ["BUDGETS", "TEST_SEED", "Budget", "StudyContext", "compare"]
@@ -105,7 +105,7 @@ class StudyContext:
             trajectories=budget.train_trajectories or system.paper.trajectories,
             duration=budget.duration or system.paper.duration,
         )
-        self._reference: FitResult | None = None
+        self._reference: TrainingResult | None = None
 
     @property
     def state_names(self) -> list[str]:
@@ -130,13 +130,13 @@ class StudyContext:
 
     def train(
         self, name: str, data: Dataset, config: TrainConfig, zero_input: Dataset | None = None
-    ) -> FitResult:
+    ) -> TrainingResult:
         """Train into ``runs/<name>`` of the report folder."""
         self.say(
             f"[{self.system.name}] training '{name}' "
             f"({config.max_minutes:g} min budget, {config.strategy})"
         )
-        return fit(
+        return train(
             data,
             config,
             self.out / "runs" / name,
@@ -145,7 +145,7 @@ class StudyContext:
             device=self.device,
         )
 
-    def reference(self, train: Dataset) -> FitResult:
+    def reference(self, train: Dataset) -> TrainingResult:
         """Joint training without L4 at the study budget: the L4 and two-stage reference."""
         if self._reference is None:
             self._reference = self.train("joint", train, self.config(self.budget.study_minutes))

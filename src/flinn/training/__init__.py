@@ -5,18 +5,17 @@ from .config import TrainConfig, load_config, save_config
 from .loading import load_run
 from .run import resume_run, start_run
 from .run_folder import RunFolder, new_run_path
-from .trainer import FitResult, dataset_fingerprint, fit
+from .trainer import TrainingResult, dataset_fingerprint, train
 from .windows import WindowSampler
 from .zero_input import simulate_zero_input
 
 __all__ = [
     "Checkpoint",
-    "FitResult",
     "RunFolder",
     "TrainConfig",
+    "TrainingResult",
     "WindowSampler",
     "dataset_fingerprint",
-    "fit",
     "load_checkpoint",
     "load_config",
     "load_run",
@@ -26,4 +25,5 @@ __all__ = [
     "save_config",
     "simulate_zero_input",
     "start_run",
+    "train",
 ]

@@ -17,12 +17,12 @@ from .problem import Problem
 from .run_folder import RunFolder
 from .state import TrainState
 
-__all__ = ["FitResult", "check_learned", "failure_summary", "run_summary", "what_is_kept"]
+__all__ = ["TrainingResult", "check_learned", "failure_summary", "run_summary", "what_is_kept"]
 
 
 @dataclass(frozen=True)
-class FitResult:
-    """The outcome of :func:`~flinn.training.fit`.
+class TrainingResult:
+    """The outcome of :func:`~flinn.training.train`.
 
     Attributes:
         model: the best model (lowest validation error), in eval mode.

@@ -20,7 +20,7 @@ from .config import TrainConfig
 from .lock import LOCK_NAME
 from .problem import check_training_data
 from .run_folder import RunFolder, new_run_path
-from .trainer import FitResult, fit
+from .trainer import TrainingResult, train
 from .zero_input import simulate_zero_input
 
 __all__ = ["resume_run", "start_run"]
@@ -41,7 +41,7 @@ def start_run(
     device: str = "auto",
     progress: bool = True,
     log: Say | None = None,
-) -> FitResult:
+) -> TrainingResult:
     """Train a new run into the folder ``out`` (default: a new dated folder under runs/).
 
     Args:
@@ -53,7 +53,7 @@ def start_run(
         system: a built-in system name or a system: without ``data``, what to simulate;
             with it, the system the data came from (default: the one the data names), for
             the paper's L1 weights and the zero-input data of two-stage training.
-        device, progress: as for :func:`~flinn.training.fit`.
+        device, progress: as for :func:`~flinn.training.train`.
         log: where progress messages go (default: stderr).
     """
     say = log or _stderr
@@ -95,7 +95,7 @@ def start_run(
                 folder.write(folder.zero_input, zero_input.save)
             folder.write_json(folder.source, source)
             say(dataset.summary())
-            return fit(
+            return train(
                 dataset,
                 config,
                 folder.root,
@@ -118,7 +118,7 @@ def resume_run(
     device: str = "auto",
     progress: bool = True,
     log: Say | None = None,
-) -> FitResult:
+) -> TrainingResult:
     """Continue the interrupted run in folder ``run`` on the data its ``source.json`` names
     (or ``data``, if that file moved); the result is as if it had never stopped."""
     folder = RunFolder(Path(run))
@@ -138,7 +138,7 @@ def resume_run(
             data_file = folder.root / data_file
         dataset = Dataset.load(data_file)
         zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
-        return fit(
+        return train(
             dataset,
             None,
             folder.root,

@@ -109,7 +109,7 @@ class RunFolder:
         (and does not lie under a file), or it is an empty folder that nobody is using.
 
         ``allow_inputs``: also accept the files a run writes first (``source.json``,
-        ``data.npz``, ``zero_input.npz``), as :func:`~flinn.training.fit` must when the CLI
+        ``data.npz``, ``zero_input.npz``), as :func:`~flinn.training.train` must when the CLI
         has written them.
         """
         root = self.root

@@ -1,6 +1,6 @@
 """Training (Algorithm 1 with Adam): one explicit loop of short named steps.
 
-:func:`fit` prepares the problem (:mod:`~flinn.training.problem`), opens the run folder,
+:func:`train` prepares the problem (:mod:`~flinn.training.problem`), opens the run folder,
 starts or resumes the state (:mod:`~flinn.training.state`), then for every epoch enters its
 stage, trains, validates and saves; at the end it writes the summary and returns the best
 model. A step whose loss, gradient or weights are not finite is undone: the weights and
@@ -28,12 +28,12 @@ from ..losses import LossWeights, flinn_loss
 from ..models import FLNet
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, load_config, save_config
-from .outcome import FitResult, check_learned, failure_summary, run_summary, what_is_kept
+from .outcome import TrainingResult, check_learned, failure_summary, run_summary, what_is_kept
 from .problem import Problem, dataset_fingerprint, prepare, validation_error
 from .run_folder import RunFolder
 from .state import Snapshot, TrainState, initial_state, make_optimizer, resume_state, stage_of
 
-__all__ = ["FitResult", "dataset_fingerprint", "fit"]
+__all__ = ["TrainingResult", "dataset_fingerprint", "train"]
 
 #: Consecutive non-finite steps (each undone, with the learning rate halved) after which
 #: training gives up; an epoch without a single finite step also ends it.
@@ -42,7 +42,7 @@ MAX_BAD_STEPS = 5
 Say = Callable[[str], None]
 
 
-def fit(
+def train(
     dataset: Dataset,
     config: TrainConfig | None = None,
     run_dir: str | Path | None = None,
@@ -53,7 +53,7 @@ def fit(
     device: str = "auto",
     progress: bool = True,
     log: Say | None = None,
-) -> FitResult:
+) -> TrainingResult:
     """Learn a feedback linearization of the system behind ``dataset``.
 
     Args:
@@ -104,7 +104,7 @@ def _run(
     resume: bool,
     progress: bool,
     say: Say,
-) -> FitResult:
+) -> TrainingResult:
     """Start or resume, train, finish; a failure leaves a summary that says what happened."""
     state: TrainState | None = None
     initial_val = math.nan
@@ -364,13 +364,13 @@ def _finish(
     folder: RunFolder | None,
     initial_val: float,
     stopped: str,
-) -> FitResult:
+) -> TrainingResult:
     """The best model, in eval mode, and the run's summary."""
     state.model.load_state_dict(state.best_state)
     state.model.eval()
     if folder is not None:
         folder.write_summary(run_summary(state, problem, initial_val, stopped))
-    return FitResult(
+    return TrainingResult(
         model=state.model,
         run_dir=folder.root if folder else None,
         history=state.history,
