@@ -297,17 +297,19 @@ class FLNet(nn.Module):
 
     # -- prediction (Algorithm 1) ------------------------------------------------------------
 
-    def rollout(self, x: Tensor, u: Tensor) -> Rollout:
+    def rollout(self, x: Tensor, u: Tensor, block: int | None = None) -> Rollout:
         """Algorithm 1 over whole windows, without a loop over time.
 
         ``z[0] = phi(x[:, 0])``; ``v[k]`` from the *measured* ``x[:, k]``, ``u[:, k]``;
         ``z[k+1] = A z[k] + B v[k]``; ``x_hat[k] = phi^{-1}(z[k])`` for ``k = 1..m``.
         alpha/beta and ``phi^{-1}`` each run once on all ``batch * m`` points, and the
-        linear recurrence is evaluated in closed form (:meth:`DiscreteLinearModel.response`).
+        linear recurrence is evaluated in closed form, in blocks of ``block`` steps for long
+        horizons, so memory stays linear in m (:meth:`DiscreteLinearModel.response`).
 
         Args:
             x: measured states, ``(batch, m + 1, n)``.
             u: applied inputs, ``(batch, m + 1)``; the last one is not used.
+            block: block length of the linear recurrence; ``None`` (default) picks it from m.
         """
         if x.ndim != 3 or x.shape[-1] != self._n or x.shape[1] < 2:
             raise DataError(
@@ -320,13 +322,13 @@ class FLNet(nn.Module):
         x, u = self._cast(x), self._cast(u)
         v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
         z0 = self.phi(x[:, 0])
-        z_next = self.linear.response(z0, v)  # (batch, m, n)
+        z_next = self.linear.response(z0, v, block)  # (batch, m, n)
         x_hat = self.phi_inverse(z_next)
         return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
 
-    def predict(self, x: Tensor, u: Tensor) -> Tensor:
+    def predict(self, x: Tensor, u: Tensor, block: int | None = None) -> Tensor:
         """Predicted states ``(batch, m, n)`` at steps 1..m; see :meth:`rollout`."""
-        return self.rollout(x, u).x_hat
+        return self.rollout(x, u, block).x_hat
 
     # -- set-up and export -------------------------------------------------------------------
 

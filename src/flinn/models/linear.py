@@ -15,7 +15,13 @@ from ..errors import ArgumentError
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
-__all__ = ["DiscreteLinearModel", "InvertibleLinear", "brunovsky_zoh"]
+__all__ = [
+    "CLOSED_FORM_MAX_STEPS",
+    "DiscreteLinearModel",
+    "InvertibleLinear",
+    "block_length",
+    "brunovsky_zoh",
+]
 
 
 class InvertibleLinear(nn.Module):
@@ -89,6 +95,60 @@ def _powers(a: Tensor, m: int) -> Tensor:
         # p holds A^0..A^k; A^k @ [A^1..A^k] appends A^(k+1)..A^(2k).
         p = torch.cat([p, p[-1] @ p[1:]])
     return p[: m + 1]
+
+
+#: Horizons up to this many steps use the single-block closed form: measured fastest for
+#: training windows (benchmarks/RESULTS.md), and its ``(m, m, n)`` Toeplitz tensor is small.
+CLOSED_FORM_MAX_STEPS = 256
+
+
+def block_length(m: int) -> int:
+    """The block length :meth:`DiscreteLinearModel.response` uses for ``m`` steps.
+
+    ``m`` itself (one block, the closed form) up to :data:`CLOSED_FORM_MAX_STEPS`; beyond,
+    about ``sqrt(m)`` (between 64 and 256), which balances the ``O(m L n)`` work inside the
+    blocks against the ``m / L`` sequential carry steps.
+    """
+    if m <= CLOSED_FORM_MAX_STEPS:
+        return max(int(m), 1)
+    return min(max(math.isqrt(m - 1) + 1, 64), 256)
+
+
+def _toeplitz(impulse: Tensor) -> Tensor:
+    """``T[k, j] = impulse[k - j]`` for ``j <= k``, else 0: ``(L, n) -> (L, L, n)``."""
+    steps = impulse.shape[0]
+    lag = torch.arange(steps, device=impulse.device)
+    lag = lag[:, None] - lag[None, :]
+    return torch.where((lag >= 0)[..., None], impulse[lag.clamp(min=0)], 0.0)
+
+
+def _closed_form(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
+    """All ``m`` steps at once: ``z0`` ``(batch, n)``, ``v`` ``(batch, m)``, ``b`` ``(n,)``;
+    returns ``(batch, m, n)``."""
+    m = v.shape[-1]
+    powers = _powers(a, m)
+    free = torch.einsum("kij,bj->bki", powers[1:], z0)
+    toeplitz = _toeplitz(powers[:m] @ b)  # (m, m, n) from the impulse response A^i B
+    return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
+
+
+def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
+    """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
+    batch, m = v.shape
+    count = -(-m // block)
+    # Zero inputs after step m only change states after m, which are cut off below.
+    v = torch.nn.functional.pad(v, (0, count * block - m)).reshape(batch, count, block)
+    powers = _powers(a, block)  # A^0 .. A^L
+    toeplitz = _toeplitz(powers[:block] @ b)  # (L, L, n)
+    # The response of every block from a zero state at its start, all blocks at once.
+    forced = torch.einsum("kjn,bcj->bckn", toeplitz, v)  # (batch, count, L, n)
+    a_block = powers[block]
+    starts = [z0]
+    for c in range(count - 1):
+        starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
+    start = torch.stack(starts, dim=1)  # (batch, count, n): z at each block's first step
+    free = torch.einsum("kij,bcj->bcki", powers[1:], start)
+    return (free + forced).reshape(batch, count * block, -1)[:, :m]
 
 
 class DiscreteLinearModel(nn.Module):
@@ -180,29 +240,35 @@ class DiscreteLinearModel(nn.Module):
         a, b = self.matrices()
         return z @ a.T + v[..., None] * b[:, 0]
 
-    def response(self, z0: Tensor, v: Tensor) -> Tensor:
+    def response(self, z0: Tensor, v: Tensor, block: int | None = None) -> Tensor:
         """States ``z[1..m]`` from ``z[0] = z0`` under inputs ``v[0..m-1]``, without a time loop.
 
-        ``z[k] = A^k z0 + sum_{j<k} A^(k-1-j) B v[j]``: the powers of ``A`` come from
-        ``log2 m`` doublings and the forced part is one matmul with the lower-triangular
-        Toeplitz matrix of the impulse response ``A^i B`` (memory ``O(m^2 n)``).
+        ``z[k] = A^k z0 + sum_{j<k} A^(k-1-j) B v[j]``. Inside a block of ``L`` steps this is
+        evaluated in parallel: the powers of ``A`` come from ``log2 L`` doublings and the
+        forced part is one matmul with the ``(L, L, n)`` lower-triangular Toeplitz tensor of
+        the impulse response ``A^i B``. Across blocks the state is carried, one ``A^L``
+        product per block. Memory ``O(m L n)``, time ``O(m L n)`` plus ``m / L`` small carry
+        steps; ``L >= m`` is the single-block closed form (memory ``O(m^2 n)``, the fastest
+        for training windows).
 
         Args:
             z0: initial states, ``(batch, n)``.
             v: inputs, ``(batch, m)``.
+            block: the block length ``L`` (>= 1); ``None`` picks it from ``m``
+                (:func:`block_length`).
 
         Returns:
             ``(batch, m, n)``.
         """
         a, b = self.matrices()
         m = v.shape[-1]
-        powers = _powers(a, m)
-        free = torch.einsum("kij,bj->bki", powers[1:], z0)
-        impulse = powers[:m] @ b[:, 0]  # (m, n): A^i B
-        lag = torch.arange(m, device=v.device)
-        lag = lag[:, None] - lag[None, :]
-        toeplitz = torch.where((lag >= 0)[..., None], impulse[lag.clamp(min=0)], 0.0)
-        return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
+        if block is None:
+            block = block_length(m)
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise ArgumentError(f"block must be a positive int, got {block!r}")
+        if block >= m:
+            return _closed_form(a, b[:, 0], z0, v)
+        return _blocked(a, b[:, 0], z0, v, block)
 
     def controllability_matrix(self) -> Tensor:
         """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n)``."""
