@@ -8,7 +8,7 @@ import scipy.linalg
 import torch
 
 from flinn.errors import ArgumentError
-from flinn.generation import simulate_dataset
+from flinn.generation import simulate_dataset, simulate_experiment
 from flinn.signals import ConstantInput, MultiSine
 from flinn.simulate import Simulation, rk4, sampling_periods, simulate, solve_reference
 from flinn.systems import C1, C2, C3, FunctionSystem
@@ -176,3 +176,60 @@ def test_sampling_periods_counts_whole_periods_only():
         sampling_periods(1.0, 0.0)
     with pytest.raises(ArgumentError, match="duration"):
         sampling_periods(float("nan"), 0.1)
+
+
+# Values produced by the simulator before its fast paths (commit 54dccab, the one-torch-path
+# RK4), pinned so that any change of the integrator shows: generated data must stay within
+# 1e-12 of them. Case: (system, trajectories, duration s, rate Hz, options), seed 7.
+PINNED = {
+    "c1": (
+        (C1(), 3, 0.3, 1000.0, {}),
+        [
+            [1.9952308854806733, -3.232729718343524],
+            [1.3327248235053106, -1.3835274694373236],
+            [0.984841403157697, -3.319778211729088],
+        ],
+        [-2.3391981395218067, 0.4985539900637285, 0.6964702839464624],
+    ),
+    "c1_noise": (
+        (C1(), 2, 0.2, 1000.0, {"measurement_noise_var": 0.01, "process_noise_var": 1e-4}),
+        [[2.795554381487421, -2.3170575550989927], [1.7830743757298666, -1.471001235385836]],
+        [0.9968882435276298, -0.04420096978305871],
+    ),
+    "c2": (
+        (C2(), 4, 1.0, 200.0, {}),
+        [
+            [7.599700327757841, -2.434172072647496, 1.6988064372971574],
+            [-2.0976948199059273, 1.4335130426705336, -4.7775783764166295],
+            [2.3364114541349976, 4.241000256786391, -1.603724950244772],
+            [-2.745269819086032, -1.0465694020146554, 4.1896831104787955],
+        ],
+        [0.7046404122110321, 1.4931172680428417, -1.1362978296769002, -1.5760809791648307],
+    ),
+    "c3": (
+        (C3(), 3, 1.0, 200.0, {}),
+        [
+            [-1.175513270443101, -2.282448976181879, -1.83030291787844, 2.259712462191313],
+            [-0.48968405530969794, -0.38276338863689946, -1.1330646515091412, 1.426664093960613],
+            [0.6205312491012951, 0.1435965417786643, 1.2693280125725033, 5.535661841295989],
+        ],
+        [-0.9189926312150927, -0.29957828835498795, 0.7912125535775322],
+    ),
+    "c1_zero": (
+        (C1(), 2, 0.2, 1000.0, {"zero_input": True}),
+        [[2.649642445244363, -2.5487863232764933], [1.5403123379356827, -1.5408311408583257]],
+        [0.0, 0.0],
+    ),
+}
+PINNED_MEASURED = [2.972923859761165, -2.3082680292240103]  # c1_noise, trajectory 0, last
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_generated_data_is_pinned(name):
+    (system, count, duration, rate, options), last, u57 = PINNED[name]
+    exp = simulate_experiment(system, count, duration, rate, seed=7, **options)
+    sim = exp.simulation
+    np.testing.assert_allclose(sim.x_true[:, -1], last, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sim.u[:, 57], u57, rtol=1e-12, atol=1e-12)
+    if name == "c1_noise":
+        np.testing.assert_allclose(sim.x_measured[0, -1], PINNED_MEASURED, rtol=1e-12, atol=1e-12)
