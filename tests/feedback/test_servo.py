@@ -234,3 +234,16 @@ def test_analytic_controller_matches_the_exact_learned_one() -> None:
     b = simulate_closed_loop(chain_system(), analytic, x0, 0.5)
     assert np.allclose(a.u, b.u, rtol=0, atol=1e-9)
     assert not AnalyticController(chain_system(), DT, poles=poles).integral
+
+
+def test_trust_region_flags_of_logged_samples() -> None:
+    region = TrustRegion.of_model(bounded_model())
+    x = np.array([[[0.0, 0.0], [2.0, 0.0]], [[0.0, -2.5], [0.5, 0.5]]])  # (2, 2, n)
+    u = np.array([[0.0, 0.0], [0.0, 1.5]])
+    flags = region.flags(x, u)
+    assert np.array_equal(flags.out_of_domain, [[False, True], [True, True]])
+    assert np.array_equal(flags.u_outside, [[False, False], [False, True]])
+    assert region.to_dict()["u_min"] == -0.5
+    assert TrustRegion.unbounded(2).to_dict()["x_max"] == [None, None]
+    with pytest.raises(ControlError, match="leading shape"):
+        region.flags(x, u[:, :1])

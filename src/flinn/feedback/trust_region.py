@@ -64,6 +64,22 @@ class TrustRegion:
         """``(batch, n)`` bool: which components of states ``x`` ``(batch, n)`` leave the box."""
         return (x < self.x_min) | (x > self.x_max)
 
+    def flags(self, x: Any, u: Any) -> DomainFlags:
+        """Trust-region flags of logged or predicted samples: states ``x`` ``(..., n)`` and
+        inputs ``u`` ``(...)`` (e.g. ``flinn predict``'s), nothing saturated."""
+        xa = np.asarray(torch.as_tensor(x).detach().cpu().to(torch.float64))
+        ua = np.asarray(torch.as_tensor(u).detach().cpu().to(torch.float64))
+        if xa.shape[-1:] != (self.n,) or ua.shape != xa.shape[:-1]:
+            raise ControlError(
+                f"x must have shape (..., {self.n}) and u its leading shape, got "
+                f"{xa.shape} and {ua.shape}"
+            )
+        return DomainFlags(
+            x_outside=self.outside(xa),
+            u_outside=(ua < self.u_min) | (ua > self.u_max),
+            saturated=np.zeros(ua.shape, dtype=bool),
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (``None`` for an unknown bound)."""
 
@@ -96,7 +112,7 @@ class DomainFlags:
     @property
     def out_of_domain(self) -> np.ndarray:
         """``(batch,)`` bool: the state left the box or the input left the training range."""
-        return self.x_outside.any(axis=1) | self.u_outside
+        return self.x_outside.any(axis=-1) | self.u_outside
 
 
 def input_bounds(
