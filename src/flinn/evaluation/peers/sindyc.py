@@ -1,0 +1,244 @@
+"""SINDYc from pysindy 2.x with a control-affine library, rolled out by flinn's batched RK4.
+
+The library is control-affine by construction, ``x' = Theta_f(x) xi_f + (Theta_g(x) xi_g) u``,
+with ``Theta_f`` the monomials of x up to ``degree`` (plus ``sin(k x_i)``, ``cos(k x_i)`` for
+k <= ``fourier``) and ``Theta_g`` the monomials up to ``degree - 1``: the systems flinn learns
+are control-affine, and the identified ``f`` and ``g`` then feed the analytic feedback
+linearization (:mod:`flinn.evaluation.peers.linearization`). pysindy builds the library
+(``GeneralizedLibrary``) and runs the sparse regression (``STLSQ``); flinn evaluates the same
+features in torch, checked against pysindy's own at every fit, so that every trajectory of a
+dataset rolls out at once in :func:`flinn.simulate.rk4_step` with the logged inputs held over
+each period. (``SINDy.simulate`` integrates one trajectory at a time with LSODA, interpolates
+an input array cubically and drops the last sample: 3-60 s per trajectory.)
+
+Things a pysindy user meets, handled here:
+
+* ``STLSQ``'s threshold acts on the raw coefficients. Continuous time: coefficients of
+  ``x'``. :class:`DiscreteSINDYc` (``ps.DiscreteSINDy``, the former ``discrete_time=True``)
+  regresses the scaled increment ``(x[k+1] - x[k]) / dt`` rather than ``x[k+1]``, so that its
+  coefficients, and the thresholds that act on them, do not scale with dt; the model is
+  ``x[k+1] = x[k] + dt Theta(x[k], u[k]) xi``.
+* pysindy is optional (``pip install flinn[peers]``) and imported only when a fit starts.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ...data import Dataset
+from ...errors import ArgumentError
+from ...systems import ControlAffineSystem, FunctionSystem
+from .base import MissingExtra, Peer, PeerPrediction
+from .rollout import guard_bound, rollout_map, rollout_ode
+
+__all__ = ["AffineFeatures", "DiscreteSINDYc", "SINDYc", "require_pysindy"]
+
+
+def require_pysindy() -> Any:
+    """The ``pysindy`` module, or :class:`MissingExtra` naming the extra that installs it."""
+    try:
+        import pysindy
+    except ImportError:
+        raise MissingExtra("SINDYc needs pysindy 2.x: pip install flinn[peers]") from None
+    return pysindy
+
+
+@dataclass(frozen=True)
+class AffineFeatures:
+    """The control-affine library in torch, in pysindy's column order.
+
+    ``Theta(x, u) = [poly_f(x), fourier(x), poly_g(x) * u]`` where ``poly_*`` are pysindy's
+    ``PolynomialLibrary`` columns (``powers_f`` (m_f, n), ``powers_g`` (m_g, n), constant
+    included) and ``fourier(x)`` is, for k = 1..``fourier``, for each state i,
+    ``sin(k x_i), cos(k x_i)``.
+    """
+
+    powers_f: np.ndarray
+    powers_g: np.ndarray
+    fourier: int
+
+    @property
+    def drift_size(self) -> int:
+        """Number of columns of the drift part ``[poly_f, fourier]``."""
+        return len(self.powers_f) + 2 * self.fourier * self.powers_f.shape[1]
+
+    def drift(self, x: Tensor) -> Tensor:
+        """``[poly_f(x), fourier(x)]`` for states (batch, n)."""
+        cols = [x.unsqueeze(1).pow(torch.from_numpy(self.powers_f)).prod(dim=-1)]
+        for k in range(1, self.fourier + 1):
+            sin, cos = torch.sin(k * x), torch.cos(k * x)
+            cols.append(torch.stack([sin, cos], dim=2).reshape(x.shape[0], -1))
+        return torch.cat(cols, dim=1)
+
+    def gain(self, x: Tensor) -> Tensor:
+        """``poly_g(x)`` for states (batch, n); the input columns are these times u."""
+        return x.unsqueeze(1).pow(torch.from_numpy(self.powers_g)).prod(dim=-1)
+
+    def __call__(self, x: Tensor, u: Tensor) -> Tensor:
+        """``Theta(x, u)`` for states (batch, n) and inputs (batch,)."""
+        return torch.cat([self.drift(x), self.gain(x) * u[:, None]], dim=1)
+
+
+def _library(ps: Any, n: int, degree: int, fourier: int) -> Any:
+    """pysindy's control-affine library on inputs ``[x_1..x_n, u]``."""
+    libs = [ps.PolynomialLibrary(degree=degree)]
+    inputs = [list(range(n))]
+    if fourier:
+        libs.append(ps.FourierLibrary(n_frequencies=fourier))
+        inputs.append(list(range(n)))
+    libs += [
+        ps.PolynomialLibrary(degree=degree - 1),
+        ps.PolynomialLibrary(degree=1, include_bias=False),
+    ]
+    inputs += [list(range(n)), [n]]
+    tensor = [0] * (len(libs) - 2) + [1, 1]
+    return ps.GeneralizedLibrary(
+        libs,
+        tensor_array=[tensor],
+        inputs_per_library=inputs,
+        exclude_libraries=[len(libs) - 2, len(libs) - 1],
+    )
+
+
+class SINDYc(Peer):
+    """Sparse identification of ``x' = f(x) + g(x) u`` (pysindy's ``SINDy`` with ``STLSQ``).
+
+    Hyper-parameters: ``degree`` (monomials of f up to it, of g up to ``degree - 1``),
+    ``fourier`` (sin/cos frequencies of each state in f, 0 for none), ``threshold`` (STLSQ,
+    on raw coefficients of ``x'``) and ``alpha`` (STLSQ's ridge, default 1e-6). Derivatives
+    are pysindy's default centred finite differences.
+
+    Args:
+        grid: hyper-parameter settings to choose from (default: :meth:`candidates`).
+        substeps: RK4 steps per sampling period in rollouts; default: enough for steps of at
+            most 1 ms.
+
+    Attributes (after fit): ``model`` (the fitted pysindy estimator), ``features``
+    (:class:`AffineFeatures`), ``coefficients`` (n, columns), ``equations`` (pysindy's).
+    """
+
+    name = "sindyc"
+    extra = "peers"
+    discrete: ClassVar[bool] = False
+
+    def __init__(self, grid: Any = None, substeps: int | None = None) -> None:
+        super().__init__(grid)
+        if substeps is not None and (isinstance(substeps, bool) or int(substeps) < 1):
+            raise ArgumentError(f"{self.name}: substeps must be a positive integer")
+        self.substeps = substeps
+
+    @classmethod
+    def check_available(cls) -> None:
+        require_pysindy()
+
+    def candidates(self, train: Dataset) -> list[dict[str, Any]]:
+        return [
+            {"degree": d, "fourier": f, "threshold": t}
+            for d in (2, 3, 4)
+            for f in (0, 1)
+            for t in (0.0, 0.01, 0.1)
+        ]
+
+    def _fit(self, train: Dataset, hyperparameters: Mapping[str, Any]) -> None:
+        ps = require_pysindy()
+        hp = dict(hyperparameters)
+        degree, fourier = int(hp.get("degree", 3)), int(hp.get("fourier", 0))
+        threshold, alpha = float(hp.get("threshold", 0.0)), float(hp.get("alpha", 1e-6))
+        if degree < 1 or fourier < 0 or not threshold >= 0 or not alpha >= 0:
+            raise ArgumentError(
+                f"{self.name}: need degree >= 1, fourier >= 0, threshold >= 0 and alpha >= 0, "
+                f"got {hp}"
+            )
+        n, dt = train.n, train.dt
+        library = _library(ps, n, degree, fourier)
+        optimizer = ps.STLSQ(threshold=threshold, alpha=alpha)
+        xs = [np.array(t.x) for t in train]
+        us = [np.array(t.u).reshape(-1, 1) for t in train]
+        with warnings.catch_warnings():
+            # STLSQ warns when a threshold removes every term: that candidate simply scores
+            # badly on validation, which is the verdict that matters.
+            warnings.simplefilter("ignore", UserWarning)
+            if self.discrete:
+                model = ps.DiscreteSINDy(optimizer=optimizer, feature_library=library)
+                model.fit(
+                    [x[:-1] for x in xs],
+                    t=dt,
+                    x_next=[(x[1:] - x[:-1]) / dt for x in xs],
+                    u=[u[:-1] for u in us],
+                )
+            else:
+                model = ps.SINDy(optimizer=optimizer, feature_library=library)
+                model.fit(xs, t=dt, u=us)
+        lib0 = library.libraries
+        features = AffineFeatures(
+            powers_f=np.asarray(lib0[0].powers_, dtype=np.int64),
+            powers_g=np.asarray(lib0[-2].powers_, dtype=np.int64),
+            fourier=fourier,
+        )
+        _check_features(features, library, xs[0][:64], us[0][:64, 0])
+        self.model = model
+        self.features = features
+        self.coefficients = np.asarray(model.coefficients(), dtype=np.float64)
+        self._coef_t = torch.from_numpy(self.coefficients.T.copy())
+        self._bound = guard_bound(train)
+        self._dt = dt
+        self._fitted = True
+
+    @property
+    def equations(self) -> list[str]:
+        """pysindy's printed right-hand sides (``x0, x1, ..., u0`` for the states and u)."""
+        self._require_fit()
+        return self.model.equations()
+
+    def rhs(self, x: Tensor, u: Tensor) -> Tensor:
+        """The identified ``x' = Theta(x, u) xi`` (discrete: the scaled increment), (batch, n)."""
+        return self.features(x, u) @ self._coef_t
+
+    def f(self, x: Tensor) -> Tensor:
+        """The identified drift ``f(x)`` for states (batch, n), (batch, n)."""
+        return self.features.drift(x) @ self._coef_t[: self.features.drift_size]
+
+    def g(self, x: Tensor) -> Tensor:
+        """The identified input field ``g(x)`` for states (batch, n), (batch, n)."""
+        return self.features.gain(x) @ self._coef_t[self.features.drift_size :]
+
+    def identified_system(self) -> FunctionSystem:
+        """The identified model as a :class:`~flinn.systems.FunctionSystem` (float64 torch)."""
+        self._require_fit()
+        box = (-self._bound / 100.0, self._bound / 100.0)
+        return FunctionSystem(self.f, self.g, dim=len(self._bound), box=box, name=self.name)
+
+    def predict(
+        self, dataset: Dataset, system: ControlAffineSystem | None = None
+    ) -> PeerPrediction:
+        self._require_fit()
+        if self.discrete:
+            dt = dataset.dt
+            return rollout_map(dataset, lambda x, u: x + dt * self.rhs(x, u), self._bound)
+        substeps = self.substeps or max(1, math.ceil(dataset.dt / 1e-3 - 1e-9))
+        return rollout_ode(dataset, self.rhs, self._bound, substeps)
+
+
+class DiscreteSINDYc(SINDYc):
+    """SINDYc in discrete time (``ps.DiscreteSINDy``) on the scaled increment, see above."""
+
+    name = "sindyc-discrete"
+    discrete = True
+
+
+def _check_features(features: AffineFeatures, library: Any, x: np.ndarray, u: np.ndarray) -> None:
+    """flinn's torch columns must equal pysindy's; anything else is our bug, not the user's."""
+    ours = features(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    theirs = np.asarray(library.transform(np.column_stack([x, u])), dtype=np.float64)
+    if ours.shape != theirs.shape or not np.allclose(ours, theirs, rtol=1e-10, atol=1e-12):
+        raise RuntimeError(
+            f"SINDYc: flinn's library columns {ours.shape} differ from pysindy's {theirs.shape}"
+        )
