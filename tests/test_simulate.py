@@ -7,6 +7,7 @@ import pytest
 import scipy.linalg
 import torch
 
+import flinn.simulate
 from flinn.errors import ArgumentError
 from flinn.generation import simulate_dataset, simulate_experiment
 from flinn.signals import ConstantInput, MultiSine
@@ -224,8 +225,11 @@ PINNED = {
 PINNED_MEASURED = [2.972923859761165, -2.3082680292240103]  # c1_noise, trajectory 0, last
 
 
+@pytest.mark.parametrize("path", ["scalar", "torch"])
 @pytest.mark.parametrize("name", sorted(PINNED))
-def test_generated_data_is_pinned(name):
+def test_generated_data_is_pinned(name, path, monkeypatch):
+    if path == "torch":  # the batched path, whatever the batch size
+        monkeypatch.setattr(flinn.simulate, "SCALAR_MAX_BATCH", 0)
     (system, count, duration, rate, options), last, u57 = PINNED[name]
     exp = simulate_experiment(system, count, duration, rate, seed=7, **options)
     sim = exp.simulation
@@ -233,3 +237,54 @@ def test_generated_data_is_pinned(name):
     np.testing.assert_allclose(sim.u[:, 57], u57, rtol=1e-12, atol=1e-12)
     if name == "c1_noise":
         np.testing.assert_allclose(sim.x_measured[0, -1], PINNED_MEASURED, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("system", [C1(), C2(), C3(), C1().uncertain(), C3().uncertain()])
+def test_scalar_twin_matches_the_torch_dynamics(system):
+    gen = torch.Generator().manual_seed(0)
+    low, high = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
+    x = 1.5 * (low + (high - low) * torch.rand(500, system.n, generator=gen, dtype=torch.float64))
+    x[:3, 0] = x[:3, system.n // 2]  # C3: x1 = x3 puts the spring's sgn at 0
+    x[3:6, -1] = 0.0  # C3: sgn(x4) = 0
+    u = 5.0 * torch.randn(500, generator=gen, dtype=torch.float64)
+    torch_rhs = system.dynamics(x, u)
+    twin = torch.tensor(
+        [system.scalar_dynamics(xi, ui) for xi, ui in zip(x.tolist(), u.tolist(), strict=True)],
+        dtype=torch.float64,
+    )
+    # The same operations in the same order; only libm's last bit may differ.
+    torch.testing.assert_close(twin, torch_rhs, rtol=1e-14, atol=1e-14)
+
+
+def test_scalar_twin_is_not_used_by_a_subclass_that_changes_the_dynamics():
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Faster(C1):
+        def f(self, x):
+            return 2.0 * super().f(x)
+
+    assert flinn.simulate._scalar_twin(C1()) is not None
+    assert flinn.simulate._scalar_twin(Faster()) is None
+    x0 = torch.tensor([[1.0, -2.0]], dtype=torch.float64)
+    u = MultiSine.sample(1, 0.05, seed=2)
+    fast, torch_path = rk4(Faster(), x0, u, 1e-3, 50), rk4(C1(), x0, u, 1e-3, 50)
+    assert float((fast - torch_path).abs().max()) > 1e-3  # it integrated its own f
+
+
+@pytest.mark.parametrize("system", [C1(), C3()])
+def test_scalar_and_torch_paths_agree_with_noise_and_plain_callables(system, monkeypatch):
+    x0 = system.sample_initial_states(3, torch.Generator().manual_seed(4))
+    signal = MultiSine.sample(3, 0.5, seed=5)
+
+    def plain(t):  # not an InputSignal: evaluated time by time
+        return signal(t)
+
+    options = dict(measurement_noise_var=1e-3, process_noise_var=1e-5, seed=6)
+    runs = {}
+    for path, limit in (("scalar", 32), ("torch", 0)):
+        monkeypatch.setattr(flinn.simulate, "SCALAR_MAX_BATCH", limit)
+        runs[path] = simulate(system, x0, plain, 0.01, 50, **options)
+    for field in ("x_true", "x_measured", "u"):
+        a, b = getattr(runs["scalar"], field), getattr(runs["torch"], field)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=field)

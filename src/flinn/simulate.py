@@ -11,6 +11,7 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -114,6 +115,66 @@ def _check_finite(system: ControlAffineSystem, x: Tensor, dt: float) -> None:
     )
 
 
+#: Batches up to this many trajectories take the scalar path when the system has a
+#: ``scalar_dynamics`` twin: python floats cost ~0.1 us an operation where a torch operation
+#: on a tiny tensor costs ~1.5 us, so one trajectory integrates 25-60x faster; one batched
+#: torch operation per RK4 stage wins from about 32-48 trajectories on (benchmarks/RESULTS.md).
+SCALAR_MAX_BATCH = 32
+# Elements of the per-chunk input grid (trajectories x periods x sub-step times): 2 MiB.
+_GRID_ELEMENTS = 1 << 18
+
+
+def _defining_class(cls: type, name: str) -> type:
+    return next(c for c in cls.__mro__ if name in c.__dict__)
+
+
+def _scalar_twin(system: ControlAffineSystem) -> Callable | None:
+    """``system.scalar_dynamics`` where it describes the same system as its torch methods.
+
+    A built-in system may define ``scalar_dynamics(x: Sequence[float], u: float) ->
+    tuple[float, ...]``, its ``f(x) + g(x) u`` for one state in python floats. A subclass that
+    overrides ``f``, ``g`` or ``dynamics`` but not the twin must not use it.
+    """
+    twin = getattr(system, "scalar_dynamics", None)
+    if twin is None:
+        return None
+    owner = _defining_class(type(system), "scalar_dynamics")
+    for name in ("f", "g", "dynamics"):
+        if not issubclass(owner, _defining_class(type(system), name)):
+            return None
+    return twin
+
+
+def _grid_times(first: int, last: int, dt: float, substeps: int) -> np.ndarray:
+    """Input times of periods ``first..last-1``, ``(periods, 2 substeps + 1)`` seconds.
+
+    Row k holds ``t0 = k dt``, then per sub-step j (``t = t0 + j h``) ``t + h/2`` and
+    ``t + h``: the times of RK4's stages, computed with the float operations of a
+    sub-step-by-sub-step loop. The input at ``t + h`` also starts sub-step ``j + 1``.
+    """
+    h = dt / substeps
+    t0 = np.arange(first, last, dtype=np.float64) * dt
+    starts = t0[:, None] + np.arange(substeps, dtype=np.float64) * h  # (periods, substeps)
+    times = np.empty((last - first, 2 * substeps + 1))
+    times[:, 0] = t0
+    times[:, 1::2] = starts + 0.5 * h
+    times[:, 2::2] = starts + h
+    return times
+
+
+def _input_grid(u_fn: InputFn, times: np.ndarray, count: int) -> Tensor:
+    """Inputs at ``times`` (P, S): ``(count, P, S)`` float64, one vectorized call for a signal."""
+    if isinstance(u_fn, InputSignal):
+        values = torch.as_tensor(u_fn.sample_at(times.reshape(-1)), dtype=torch.float64)
+        if values.shape != (count, times.size):
+            raise ArgumentError(
+                f"u_fn(t) must return shape ({count},), got {tuple(values.shape[:1])}"
+            )
+        return values.reshape(count, *times.shape)
+    flat = [_input(u_fn, float(t), count) for t in times.reshape(-1).tolist()]
+    return torch.stack(flat, dim=1).reshape(count, *times.shape)
+
+
 def _integrate(
     system: ControlAffineSystem,
     x0: Tensor,
@@ -126,38 +187,120 @@ def _integrate(
 ) -> tuple[Tensor, Tensor]:
     """RK4 over ``steps`` periods; returns states (N, steps+1, n) and inputs (N, steps+1).
 
-    ``after_period(k, x)`` may replace the state reached at sample k (process noise).
+    ``after_period(k, x)`` may replace the state reached at sample k (process noise). A
+    small batch of a system with a scalar twin integrates in python floats, its inputs
+    evaluated for a chunk of periods in one call (:func:`_periods_scalar`); otherwise one
+    batched torch operation per RK4 stage.
     """
     n_traj = x0.shape[0]
     xs = torch.empty(n_traj, steps + 1, x0.shape[1], dtype=torch.float64)
     us = torch.empty(n_traj, steps + 1, dtype=torch.float64)
-    h = dt / substeps
-    dyn = system.dynamics
-    x = x0
-    xs[:, 0] = x
-    periods = range(steps)
+    xs[:, 0] = x0
+    twin = _scalar_twin(system) if n_traj <= SCALAR_MAX_BATCH else None
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        periods = tqdm(periods, desc=f"simulating {_system_label(system)}", file=sys.stderr)
-    with torch.no_grad():
-        for k in periods:
-            t0 = k * dt
-            u0 = _input(u_fn, t0, n_traj)
-            us[:, k] = u0
-            for j in range(substeps):
-                t = t0 + j * h
-                # u at the end of a sub-step is u at the start of the next: two input
-                # evaluations per sub-step instead of four.
-                inputs = {t: u0, t + 0.5 * h: u_fn(t + 0.5 * h), t + h: u_fn(t + h)}
-                x = rk4_step(lambda tt, xx, inputs=inputs: dyn(xx, inputs[tt]), t, x, h)
-                u0 = inputs[t + h]
-            if after_period is not None:
-                x = after_period(k + 1, x)
-            xs[:, k + 1] = x
+        bar = tqdm(total=steps, desc=f"simulating {_system_label(system)}", file=sys.stderr)
+    with torch.inference_mode():
+        if twin is not None:
+            chunk = max(1, _GRID_ELEMENTS // (n_traj * (2 * substeps + 1)))
+            x = x0
+            for first in range(0, steps, chunk):
+                last = min(steps, first + chunk)
+                grid = _input_grid(u_fn, _grid_times(first, last, dt, substeps), n_traj)
+                us[:, first:last] = grid[:, :, 0]
+                x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
+                if bar is not None:
+                    bar.update(last - first)
+        else:
+            _periods_torch(system, x0, u_fn, dt, steps, substeps, xs, us, after_period, bar)
         us[:, steps] = _input(u_fn, steps * dt, n_traj)
+    if bar is not None:
+        bar.close()
     _check_finite(system, xs, dt)
     return xs, us
+
+
+def _periods_torch(
+    system: ControlAffineSystem,
+    x: Tensor,
+    u_fn: InputFn,
+    dt: float,
+    steps: int,
+    substeps: int,
+    xs: Tensor,
+    us: Tensor,
+    after_period: Callable[[int, Tensor], Tensor] | None,
+    bar: Any,
+) -> None:
+    """Batched RK4, one torch operation per stage for the whole batch; fills ``xs``, ``us``."""
+    n_traj = x.shape[0]
+    h = dt / substeps
+    dyn = system.dynamics
+    for k in range(steps):
+        t0 = k * dt
+        u0 = _input(u_fn, t0, n_traj)
+        us[:, k] = u0
+        for j in range(substeps):
+            t = t0 + j * h
+            # u at the end of a sub-step is u at the start of the next: two input
+            # evaluations per sub-step instead of four.
+            inputs = {t: u0, t + 0.5 * h: u_fn(t + 0.5 * h), t + h: u_fn(t + h)}
+            x = rk4_step(lambda tt, xx, inputs=inputs: dyn(xx, inputs[tt]), t, x, h)
+            u0 = inputs[t + h]
+        if after_period is not None:
+            x = after_period(k + 1, x)
+        xs[:, k + 1] = x
+        if bar is not None:
+            bar.update(1)
+
+
+def _periods_scalar(
+    twin: Callable,
+    x: Tensor,
+    grid: Tensor,
+    first: int,
+    h: float,
+    xs: Tensor,
+    after_period: Callable[[int, Tensor], Tensor] | None,
+) -> Tensor:
+    """:func:`_periods_torch` for a few trajectories, one at a time in python floats.
+
+    The arithmetic is :func:`rk4_step`'s, operation for operation; only the libm of the
+    elementary functions and the rounding of fused multiply-adds can differ (the last bit).
+    """
+    half, sixth = 0.5 * h, h / 6.0
+    substeps = grid.shape[2] // 2
+    states = x.tolist()
+    rows = grid.tolist()  # (N, P, S) nested lists
+    out = xs.numpy()
+    periods = grid.shape[1]
+    # Without process noise every trajectory runs through the chunk on its own.
+    span = 1 if after_period is not None else periods
+    for p0 in range(0, periods, span):
+        for i, y in enumerate(states):
+            traj, period_rows = out[i], rows[i]
+            for p in range(p0, p0 + span):
+                u = period_rows[p]
+                for j in range(substeps):
+                    u0, um, u1 = u[2 * j], u[2 * j + 1], u[2 * j + 2]
+                    k1 = twin(y, u0)
+                    k2 = twin([a + half * b for a, b in zip(y, k1, strict=True)], um)
+                    k3 = twin([a + half * b for a, b in zip(y, k2, strict=True)], um)
+                    k4 = twin([a + h * b for a, b in zip(y, k3, strict=True)], u1)
+                    y = [
+                        a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                        for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)
+                    ]
+                traj[first + p + 1] = y
+            states[i] = y
+        if after_period is not None:
+            k = first + p0 + 1
+            noisy = after_period(k, torch.tensor(states, dtype=torch.float64))
+            out[:, k] = noisy.numpy()
+            states = noisy.tolist()
+    return torch.tensor(states, dtype=torch.float64)
 
 
 def sampling_periods(duration: float, dt: float) -> int:

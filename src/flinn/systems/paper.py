@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import torch
@@ -11,6 +12,11 @@ from torch import Tensor
 from .base import ControlAffineSystem, ExperimentDefaults
 
 __all__ = ["C1", "C2", "C3"]
+
+
+def _sign(a: float) -> float:
+    """``torch.sign`` for a python float (0 at 0, NaN stays NaN)."""
+    return a if a != a else float((a > 0) - (a < 0))
 
 
 def _unit(x: Tensor, index: int, scale: float = 1.0) -> Tensor:
@@ -45,6 +51,12 @@ class C1(ControlAffineSystem):
 
     def g(self, x: Tensor) -> Tensor:
         return _unit(x, 1)
+
+    def scalar_dynamics(self, x: Sequence[float], u: float) -> tuple[float, ...]:
+        """``f(x) + g(x) u`` for one state of python floats (the simulator's fast path for
+        small batches; the same operations in the same order as :meth:`dynamics`)."""
+        x1, x2 = x
+        return x2 + self.d1 * (x1 * x1 * x1) + self.d2 * x1, self.d3 * x1 * math.sin(x2) + u
 
     def uncertain(self) -> C1:
         """The paper's analytic-baseline model: d1 = d3 = -0.255 and the d2 x1 term unknown."""
@@ -81,6 +93,15 @@ class C2(ControlAffineSystem):
 
     def g(self, x: Tensor) -> Tensor:
         return _unit(x, 2)
+
+    def scalar_dynamics(self, x: Sequence[float], u: float) -> tuple[float, ...]:
+        """``f(x) + g(x) u`` for one state of python floats (see :meth:`C1.scalar_dynamics`)."""
+        x1, x2, x3 = x
+        return (
+            self.d1 * x2 + math.sin(x1),
+            self.d2 * x3 + self.d3 * math.sin(x1) * math.cos(x2),
+            -x1 * x2 * math.cos(x3) + u,
+        )
 
     def uncertain(self) -> C2:
         """The paper's analytic-baseline model: d1 = d2 = 0.27 and the d3 term unknown."""
@@ -154,6 +175,21 @@ class C3(ControlAffineSystem):
 
     def g(self, x: Tensor) -> Tensor:
         return _unit(x, 3, 1.0 / self.inertia_motor)
+
+    def scalar_dynamics(self, x: Sequence[float], u: float) -> tuple[float, ...]:
+        """``f(x) + g(x) u`` for one state of python floats (see :meth:`C1.scalar_dynamics`)."""
+        x1, x2, x3, x4 = x
+        d = x1 - x3
+        tau_s = self.k1 * d + self.k2 * _sign(d) * (d * d) + self.k3 * (d * d * d)
+        q = x4 / self.w_s
+        tau_f = self.f_v * x4 + self.f_c * _sign(x4) + (self.f_s - self.f_v) * math.exp(-(q * q))
+        mgl = self.mass * self.gravity * self.length
+        return (
+            x2,
+            -mgl / self.inertia_link * math.sin(x1) - tau_s / self.inertia_link,
+            x4,
+            (tau_s - tau_f) / self.inertia_motor + (1.0 / self.inertia_motor) * u,
+        )
 
     def uncertain(self) -> C3:
         """The paper's analytic-baseline model: joint friction assumed zero."""
