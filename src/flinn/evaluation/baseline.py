@@ -66,7 +66,8 @@ def dataset_input(dataset: Dataset) -> tuple[Callable[[float], Tensor], str]:
                 return signal, "excitation"
         except (KeyError, TypeError, ValueError):
             pass
-    return SampledInput(dataset.times, dataset.u), "samples"
+    # A copy: the dataset's arrays are read-only, which torch warns about.
+    return SampledInput(dataset.times, np.array(dataset.u)), "samples"
 
 
 def evaluate_analytic(

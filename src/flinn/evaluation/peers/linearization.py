@@ -112,7 +112,7 @@ class SINDYcLinearization(Peer):
                     x0,
                     u_fn,
                     dataset.times,
-                    restart=None if system is not None else x_data[rows],
+                    restart=None if system is not None else np.array(x_data[rows]),
                 )
             except FlinnError:
                 continue  # the integration failed: this batch counts as blown up
