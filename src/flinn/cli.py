@@ -143,6 +143,17 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="baseline with the exact model instead of the paper's uncertain one",
     )
+    p.add_argument(
+        "--baselines",
+        metavar="LIST",
+        help="comma-separated: analytic, dmdc, edmdc, edmdc-lifted, sindyc, sindyc-discrete, "
+        "sindyc-fl (default: analytic when the system is known)",
+    )
+    p.add_argument(
+        "--train-data",
+        metavar="FILE",
+        help="training data for the peers (default: the model run's own data.npz)",
+    )
     _add_results(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_evaluate)
@@ -387,11 +398,29 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation.evaluate import evaluate_model
     from .training import load_run
 
+    analytic, peers = _baselines(args.baselines)
     ckpt = load_run(args.model)
     dataset = Dataset.load(args.data)
     system = None
-    if not args.no_baseline and (args.system or dataset.system):
-        system = _load_system(args.system, dataset.system)
+    if analytic and not args.no_baseline:
+        if args.system or dataset.system:
+            system = _load_system(args.system, dataset.system)
+        elif args.baselines:
+            raise FlinnError("the analytic baseline needs a system: give --system")
+    known = system
+    if known is None and "sindyc-fl" in peers and (args.system or dataset.system):
+        # sindyc-fl runs like the analytic baseline where the true system is known; with
+        # logs of an unknown system it uses the recorded states instead.
+        with contextlib.suppress(FlinnError):
+            known = _load_system(args.system, dataset.system)
+    train = _peer_training_data(args.train_data, args.model) if peers else None
+    if peers:
+        count = train.num_trajectories
+        print(f"fitting {', '.join(peers)} on {count} training trajectories", file=sys.stderr)
+
+    def skipped(name: str, message: str) -> None:
+        print(f"skipping {name}: {message}", file=sys.stderr)
+
     with _progress(dataset.num_trajectories, "analytic baseline", system is not None) as done:
         ev = evaluate_model(
             ckpt.model,
@@ -400,10 +429,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             horizons=args.horizons,
             exact_baseline=args.exact_baseline,
             baseline_progress=done,
+            peers=peers,
+            train=train,
+            on_missing_extra=skipped,
+            peer_system=known,
         )
     results = {"learned": ev.learned}
     if ev.analytic is not None:
         results["analytic"] = ev.analytic.stats
+    results.update({name: p.stats for name, p in ev.peers.items() if p.stats is not None})
     print(
         f"{args.model} on {dataset.num_trajectories} trajectories of {args.data}"
         + (f" (analytic: {ev.analytic.model} model of {system.name})" if ev.analytic else "")
@@ -413,10 +447,45 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         f"{name} {m:.3g}" for name, m in zip(dataset.state_names, ev.single_step.mean, strict=True)
     )
     print(f"single-step mean |error| over {ev.single_step.count} samples: {single}")
+    for name, p in ev.peers.items():
+        chosen = ", ".join(f"{k}={v}" for k, v in p.hyperparameters.items()) or "-"
+        print(
+            f"{name}: fit {p.fit_seconds:.3g} s (search {p.selection_seconds:.3g} s), "
+            f"blown up {p.blown_up_fraction:.0%}, chosen on validation: {chosen}"
+        )
     if args.json:
         _write_json(Path(args.json), ev.to_json())
         print(f"wrote {args.json}")
     return 0
+
+
+def _baselines(text: str | None) -> tuple[bool, list[str]]:
+    """``--baselines``: (run the analytic baseline?, peer names); default analytic only."""
+    from .evaluation.peers import peer_names
+
+    if text is None:
+        return True, []
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    known = ["analytic", *peer_names()]
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise FlinnError(
+            f"--baselines: unknown {', '.join(map(repr, unknown)) or 'empty list'}; "
+            f"choose from {', '.join(known)}"
+        )
+    return "analytic" in names, list(dict.fromkeys(n for n in names if n != "analytic"))
+
+
+def _peer_training_data(path: str | None, model: str):  # noqa: ANN202
+    """The peers' training data: ``--train-data``, else the run folder's own data.npz."""
+    from .data import Dataset
+
+    if path:
+        return Dataset.load(path)
+    own = Path(model) / "data.npz"
+    if Path(model).is_dir() and own.is_file():
+        return Dataset.load(own)
+    raise FlinnError(f"the peers need training data: give --train-data ({model} has no data.npz)")
 
 
 def _write_json(path: Path, payload: dict) -> None:

@@ -48,3 +48,19 @@ def test_predictions_of_ragged_data_match_the_dense_ones() -> None:
     assert [len(p) for p in part] == [101, 101, 81]
     for a, b in zip(full, part, strict=True):
         np.testing.assert_allclose(b, a[: len(b)], rtol=0, atol=1e-10)
+
+
+def test_peers_are_measured_on_the_same_trajectories_and_horizons() -> None:
+    train = simulate_dataset(C1(), trajectories=4, duration=0.2, rate=200.0, seed=0)
+    test = simulate_dataset(C1(), trajectories=3, duration=0.2, rate=200.0, seed=1000)
+    model = FLNet(2, test.dt).double()
+    plain = evaluate_model(model, test, horizons=[0.1, 0.2])
+    assert plain.peers == {} and "peers" not in plain.to_json()
+    ev = evaluate_model(model, test, horizons=[0.1, 0.2], peers=["dmdc"], train=train)
+    out = ev.to_json()
+    assert out["peers"] == ["dmdc"]
+    assert set(out["learned"]) <= set(out["dmdc"])
+    assert ev.peers["dmdc"].stats.horizons == ev.learned.horizons
+    assert ev.peers["dmdc"].stats.count == ev.learned.count == 3
+    # The learned block is unchanged by asking for peers.
+    np.testing.assert_array_equal(ev.learned.mean_abs_error, plain.learned.mean_abs_error)

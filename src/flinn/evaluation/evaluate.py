@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..data import Dataset
+from ..errors import ArgumentError
 from ..models import FLNet
 from ..systems import ControlAffineSystem
 from .baseline import BaselineEvaluation, evaluate_analytic
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
+from .peers import PeerEvaluation, evaluate_peers
 from .prediction import predict_dataset
 from .single_step import SingleStepError, single_step_on_dataset
 
@@ -21,7 +23,11 @@ __all__ = ["Evaluation", "evaluate_model", "horizons_within"]
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A learned model's errors on one dataset, with the analytic baseline's where known."""
+    """A learned model's errors on one dataset, with the analytic baseline's where known.
+
+    ``peers`` holds the peer models' errors (DMDc, EDMDc, SINDYc...) by name, measured on the
+    same trajectories and horizons; empty unless peers were asked for.
+    """
 
     system: str | None
     state_names: tuple[str, ...]
@@ -29,6 +35,7 @@ class Evaluation:
     learned_curve: ErrorCurve
     single_step: SingleStepError
     analytic: BaselineEvaluation | None
+    peers: Mapping[str, PeerEvaluation] = field(default_factory=dict)
 
     @property
     def horizons(self) -> tuple[float, ...]:
@@ -45,6 +52,10 @@ class Evaluation:
         }
         if self.analytic is not None:
             out["analytic"] = self.analytic.to_json()
+        if self.peers:
+            # One block per peer, named like "learned" and "analytic", with the same keys.
+            out["peers"] = list(self.peers)
+            out.update({name: peer.to_json() for name, peer in self.peers.items()})
         return out
 
 
@@ -63,10 +74,21 @@ def evaluate_model(
     horizons: Sequence[float] | None = None,
     exact_baseline: bool = False,
     baseline_progress: Callable[[int], None] | None = None,
+    peers: Sequence[str] = (),
+    train: Dataset | None = None,
+    on_missing_extra: Callable[[str, str], None] | None = None,
+    peer_options: Mapping[str, Mapping[str, object]] | None = None,
+    peer_system: ControlAffineSystem | None = None,
 ) -> Evaluation:
     """Long-horizon and single-step errors of ``model`` on ``dataset``; with a known
     ``system``, the analytic baseline (paper's uncertain model unless ``exact_baseline``)
-    measured on the same trajectories."""
+    measured on the same trajectories.
+
+    ``peers`` names peer models (:func:`flinn.evaluation.peers.peer_names`) to fit on
+    ``train`` (hyper-parameters chosen on its validation split) and measure on the same
+    trajectories; see :func:`flinn.evaluation.peers.evaluate_peers` for ``on_missing_extra``
+    and ``peer_options``. ``peer_system`` is the true system for the peers that use one
+    (``sindyc-fl``, run like the analytic baseline); default ``system``."""
     horizons = horizons_within(dataset, horizons)
     # Long-horizon statistics on the common length (the shortest trajectory).
     steps = int(dataset.lengths.min())
@@ -77,7 +99,8 @@ def evaluate_model(
     curve = error_curve(x_hat, x, dataset.dt)
     single = single_step_on_dataset(model, dataset)
     analytic = None
-    if system is not None:
+    dense = dataset
+    if system is not None or peers:
         dense = (
             dataset
             if dataset.is_dense
@@ -91,12 +114,26 @@ def evaluate_model(
                 metadata=dataset.metadata,
             )
         )
+    if system is not None:
         analytic = evaluate_analytic(
             dense,
             system,
             model_system=system if exact_baseline else None,
             horizons=horizons,
             progress=baseline_progress,
+        )
+    peer_results: dict[str, PeerEvaluation] = {}
+    if peers:
+        if train is None:
+            raise ArgumentError("peers need training data: pass train")
+        peer_results = evaluate_peers(
+            list(peers),
+            train,
+            dense,
+            horizons,
+            peer_system if peer_system is not None else system,
+            on_missing_extra=on_missing_extra,
+            options=peer_options,
         )
     return Evaluation(
         system=system.name if system is not None else dataset.system,
@@ -105,4 +142,5 @@ def evaluate_model(
         learned_curve=curve,
         single_step=single,
         analytic=analytic,
+        peers=peer_results,
     )
