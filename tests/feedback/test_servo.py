@@ -94,7 +94,8 @@ def test_default_integral_pole_and_design_options() -> None:
     model = linear_flnet(DT)
     ctrl = model.controller(poles=[0.9, 0.8])  # n poles: integrator added
     s = np.log(np.sort(ctrl.poles.real)) / DT
-    assert np.allclose(s, np.log([0.8, np.sqrt(0.72), 0.9]) / DT, rtol=1e-8, atol=0)
+    # The integrator at three times the fastest plant rate: 0.8^3.
+    assert np.allclose(s, np.log([0.8**3, 0.8, 0.9]) / DT, rtol=1e-8, atol=0)
     k_only = model.controller(K=np.array([[-50.0, -10.0]]), integral=True, integral_pole=0.5)
     plant = np.linalg.eigvals(
         model.A.detach().numpy() + model.B.detach().numpy() @ [[-50.0, -10.0]]

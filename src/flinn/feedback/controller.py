@@ -52,7 +52,8 @@ class LinearizingController(ServoController):
         integral: integral action on the output (default: on for ``poles`` and ``lqr``, off
             for a ``(1, n)`` ``K``).
         integral_pole: the integrator's discrete pole when only ``n`` poles (or a
-            ``(1, n)`` ``K``) are given; default the mean continuous rate of the others.
+            ``(1, n)`` ``K``) are given; default three times the fastest continuous rate
+            of the others (``exp(3 min Re(s) dt)``).
         integral_weight: ``Q`` weight of the integrator relative to ``Q[out, out]`` when
             ``lqr``'s ``Q`` is ``(n, n)``.
         output: index of the integrated output, default 0 (``h = x1``).

@@ -155,11 +155,13 @@ class ServoController:
     # -- design -----------------------------------------------------------------------------
 
     def _default_integral_pole(self, plant_poles: np.ndarray) -> complex:
-        # The mean continuous rate of the plant poles: the integrator then neither lags the
-        # loop (a slower pole would set the settling time) nor dominates it (a faster one
-        # needs a large k_i, and overshoot under saturation).
+        # Three times the fastest plant rate. Measured on C1 (docs/closed_loop_notes.md): an
+        # integrator as slow as the plant poles leaves a slow tail that sets the settling
+        # time and the offset at 5 s; -12 to -15 /s with plant poles -3, -4 halved the
+        # offset and cut the median settling time by a quarter, and the anti-windup keeps
+        # the overshoot under saturation small.
         s = np.log(np.asarray(plant_poles, dtype=complex)) / self.dt
-        return complex(np.exp(np.mean(s.real) * self.dt))
+        return complex(np.exp(3.0 * np.min(s.real) * self.dt))
 
     def _design(
         self,
