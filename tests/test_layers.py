@@ -19,7 +19,7 @@ LAYERS = [
     {"models", "analytic"},
     {"losses"},
     {"training", "feedback"},
-    {"evaluation"},
+    {"evaluation", "export"},
     {"studies"},
     {"reproduce"},
     {"api"},

@@ -59,7 +59,8 @@ class InvertibleLinear(nn.Module):
         zeros = torch.zeros(n, n, dtype=dtype, device=device)
         eye = torch.eye(n, dtype=dtype, device=device)
         lower = eye + zeros.index_put(tuple(self._lower_index), self.lower)
-        upper = torch.diag(self.sign * torch.exp(self.log_diag)) + zeros.index_put(
+        # eye * d, not torch.diag(d): the same matrix, and ONNX can export it.
+        upper = eye * (self.sign * torch.exp(self.log_diag)) + zeros.index_put(
             tuple(self._upper_index), self.upper
         )
         return self.permutation, lower, upper

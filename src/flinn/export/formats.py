@@ -1,0 +1,199 @@
+"""Write a controller (or a model's parts) as ONNX, TorchScript or a self-contained numpy file."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from ..atomic import atomic_write
+from ..errors import ArgumentError, FlinnError
+from .graph import INPUTS, OUTPUTS, ControllerGraph, controller_constants
+from .numpy_runtime import FORMAT, VERSION
+
+__all__ = ["FORMATS", "OnnxController", "export_controller", "export_model_parts"]
+
+FORMATS = ("onnx", "torchscript", "numpy")
+#: The ONNX signature of the model's parts: inputs x (B, n), z (B, n).
+PART_OUTPUTS = ("phi", "phi_inverse", "alpha", "beta", "A", "B")
+_OPSET = 18
+
+
+class _ModelParts(nn.Module):
+    """``(x, z) -> (phi(x), phi^{-1}(z), alpha(x), beta(x), A, B)`` of one model."""
+
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.model = model
+        with torch.no_grad():
+            a, b = model.linear.matrices()
+            w_inv = torch.linalg.inv(model.inn.linear.weight)
+        self.register_buffer("a", a.detach().clone())
+        self.register_buffer("b", b.detach().clone())
+        self.register_buffer("w_inv", w_inv.detach().clone())
+
+    def _phi_inverse(self, z: Tensor) -> Tensor:
+        # The model's inverse solves triangular systems, which ONNX has no operator for; the
+        # export multiplies by W^-1 computed once here instead (the same map, to rounding).
+        inn = self.model.inn
+        y = (z - inn.linear.bias) @ self.w_inv.T
+        for block in reversed(inn.blocks):
+            y = block.inverse(y)
+        return self.model.x_norm.inverse(y)
+
+    def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, ...]:
+        m = self.model
+        return m.phi(x), self._phi_inverse(z), m.alpha(x), m.beta(x), self.a, self.b
+
+
+def _onnx_extra() -> None:
+    try:
+        import onnx  # noqa: F401
+    except ImportError:
+        raise FlinnError("ONNX export needs onnx: pip install 'flinn[export]'") from None
+
+
+def _example(n: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    # A batch of 2: torch.export specialises a dimension of size 1, the batch must stay free.
+    return torch.zeros(2, n, dtype=dtype), torch.zeros(2, dtype=dtype)
+
+
+def _write_onnx(module: nn.Module, args: tuple, inputs: tuple, outputs: tuple, path: Path) -> None:
+    _onnx_extra()
+    axes = {name: {0: "batch"} for name in inputs}
+    axes.update({name: {0: "batch"} for name in outputs if name not in ("A", "B")})
+
+    def write(tmp: Path) -> None:
+        # The TorchScript-based exporter. torch 2.13 deprecates it, but its torch.export-based
+        # successor failed to decompose this graph ("Failed to decompose the FX graph"), took
+        # 15 s where this takes 2 s, and needs onnxscript as well.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # its own, and its internals
+            # The model's shape checks are Python bools on static shapes: right to trace.
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            torch.onnx.export(
+                module,
+                args,
+                str(tmp),
+                input_names=list(inputs),
+                output_names=list(outputs),
+                dynamic_axes=axes,
+                opset_version=_OPSET,
+                dynamo=False,
+            )
+
+    atomic_write(path, write)
+
+
+def _write_torchscript(module: nn.Module, args: tuple, path: Path) -> None:
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # static shape checks
+        # torch 2.13 deprecates TorchScript; the format is kept for C++ targets (libtorch).
+        warnings.simplefilter("ignore", DeprecationWarning)
+        traced = torch.jit.trace(module, args, check_trace=False)
+    atomic_write(path, lambda tmp: traced.save(str(tmp)))
+
+
+def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, np.ndarray]:
+    with torch.no_grad():
+        a, b = (t.detach().double().cpu().numpy() for t in model.linear.matrices())
+        weights = {k: v.detach().double().cpu().numpy() for k, v in model.state_dict().items()}
+    meta = {
+        "format": FORMAT,
+        "version": VERSION,
+        "n": int(model.n),
+        "dt": float(model.dt),
+        "model_config": dataclasses.asdict(model.config),
+        "A": a.tolist(),
+        "B": b.tolist(),
+        "controller": controller,
+    }
+    return {**weights, "__meta__": np.array(json.dumps(meta))}
+
+
+def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **payload)
+
+    atomic_write(path, write)
+
+
+def _check_format(fmt: str, path: str | Path) -> Path:
+    if fmt not in FORMATS:
+        raise ArgumentError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    return Path(path)
+
+
+def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
+    """Write a :class:`~flinn.feedback.LinearizingController` (regulation to its ``x_eq``).
+
+    ONNX and TorchScript: inputs ``x (B, n)`` and the integrator ``q (B,)``; outputs
+    ``u (B,)``, ``q_next (B,)``, ``x_outside (B, n)``, ``u_outside (B,)``, ``saturated (B,)``
+    (flags as 0/1), in the model's dtype. Feed ``q_next`` back as ``q`` at the next sample
+    (start from zeros). numpy: weights plus constants, read by
+    :class:`~flinn.export.numpy_runtime.NumpyController`. Returns the path written.
+    """
+    path = _check_format(fmt, path)
+    if fmt == "numpy":
+        _write_numpy(_numpy_payload(ctrl.model, controller_constants(ctrl)), path)
+        return path
+    graph = ControllerGraph(ctrl).eval()
+    example = _example(ctrl.n, ctrl.model.A.dtype)
+    if fmt == "onnx":
+        _write_onnx(graph, example, INPUTS, OUTPUTS, path)
+    else:
+        _write_torchscript(graph, example, path)
+    return path
+
+
+def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
+    """Write a model's ``phi``, ``phi_inverse``, ``alpha``, ``beta`` and ``(A, B)``.
+
+    ONNX and TorchScript: one graph ``(x (B, n), z (B, n)) -> (phi(x), phi_inverse(z),
+    alpha(x), beta(x), A (n, n), B (n, 1))``. numpy: the same file as a controller export,
+    without the controller (:class:`~flinn.export.numpy_runtime.NumpyModel`).
+    """
+    path = _check_format(fmt, path)
+    if fmt == "numpy":
+        _write_numpy(_numpy_payload(model, None), path)
+        return path
+    parts = _ModelParts(model).eval()
+    x = _example(model.n, model.A.dtype)[0]
+    if fmt == "onnx":
+        _write_onnx(parts, (x, x.clone()), ("x", "z"), PART_OUTPUTS, path)
+    else:
+        _write_torchscript(parts, (x, x.clone()), path)
+    return path
+
+
+class OnnxController:
+    """Run an exported ONNX controller with onnxruntime: ``u, q_next, *flags = step(x, q)``.
+
+    ``x`` float ``(B, n)`` and ``q`` ``(B,)`` numpy arrays (cast to the graph's float type).
+    """
+
+    def __init__(self, path: str | Path, threads: int = 1) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise FlinnError(
+                "running ONNX needs onnxruntime: pip install 'flinn[export]'"
+            ) from None
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        kind = self.session.get_inputs()[0].type
+        self.dtype = np.float64 if "double" in kind else np.float32
+
+    def step(self, x: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
+        """``[u, q_next, x_outside, u_outside, saturated]``."""
+        feed = {"x": np.asarray(x, self.dtype), "q": np.asarray(q, self.dtype)}
+        return self.session.run(None, feed)
