@@ -206,6 +206,33 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
     _add_common(p)
     p.set_defaults(handler=_cmd_control)
+
+    p = sub.add_parser("export", help="write a controller or the model's parts for a target")
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy"])
+    p.add_argument("--out", required=True, help="file to write (.onnx, .pt, .npz)")
+    p.add_argument(
+        "--what",
+        choices=["controller", "model"],
+        default="controller",
+        help="controller: u from x (default); model: phi, phi_inverse, alpha, beta, A, B",
+    )
+    design = p.add_mutually_exclusive_group()
+    design.add_argument(
+        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+    )
+    design.add_argument(
+        "--lqr", type=float, nargs="+", metavar="W", help="n diagonal entries of Q, then R"
+    )
+    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="equilibrium to hold")
+    p.add_argument(
+        "--u-limit",
+        type=_positive_float,
+        default=None,
+        help="symmetric input limit (default: the model's training input range)",
+    )
+    _add_common(p)
+    p.set_defaults(handler=_cmd_export)
     return parser
 
 
@@ -557,6 +584,35 @@ def _cmd_control(args: argparse.Namespace) -> int:
     if args.json:
         _write_json(Path(args.json), result)
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import export_controller, export_model_parts
+    from .feedback import poles_from_continuous
+    from .training import load_run
+
+    model = load_run(args.model).model.eval()
+    if args.what == "model":
+        path = export_model_parts(model, args.format, args.out)
+        print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
+        return 0
+    if args.poles is None and args.lqr is None:
+        raise FlinnError("a controller needs a design: give --poles (1/s) or --lqr")
+    options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
+    if args.poles is not None:
+        options["poles"] = poles_from_continuous(args.poles, model.dt)
+    else:
+        if len(args.lqr) != model.n + 1:
+            raise FlinnError(f"--lqr needs {model.n} entries of Q and R, got {len(args.lqr)}")
+        options["lqr"] = (np.diag(args.lqr[:-1]), args.lqr[-1])
+    ctrl = model.controller(**options)
+    path = export_controller(ctrl, args.format, args.out)
+    lo, hi = ctrl.u_bounds
+    print(
+        f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
+        f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
+    )
     return 0
 
 

@@ -168,3 +168,22 @@ def test_missing_export_extra_is_one_clear_error(
 def test_unknown_format_is_refused(tmp_path: Path) -> None:
     with pytest.raises(FlinnError, match="format"):
         export_controller(_controller(_model()), "pickle", tmp_path / "c.pkl")
+
+
+@pytest.mark.filterwarnings("ignore:x_eq = .* outside:UserWarning")  # a tiny training box
+def test_cli_export_writes_a_controller_that_runs(tmp_path: Path) -> None:
+    from flinn import cli
+    from flinn.training import save_checkpoint
+
+    model = _model()
+    save_checkpoint(tmp_path / "m.safetensors", model)
+    out = tmp_path / "ctrl.npz"
+    argv = ["export", "--model", str(tmp_path / "m.safetensors"), "--format", "numpy"]
+    assert cli.main([*argv, "--out", str(out)]) == 2  # no design given
+    assert cli.main([*argv, "--out", str(out), "--poles", "-3", "-4"]) == 0
+    runner = NumpyController.load(out)
+    runner.reset(3)
+    assert runner(_states(model, 3, seed=1)).shape == (3,)
+    parts = tmp_path / "parts.onnx"
+    assert cli.main([*argv[:4], "onnx", "--what", "model", "--out", str(parts)]) == 0
+    assert parts.stat().st_size > 1000

@@ -1,0 +1,87 @@
+"""Latency of one controller call at batch 1 (median, p99) and throughput at batch 1024, for
+the Python controller and each export format, default widths, n = 2 and n = 4, one thread.
+
+Prints; asserts nothing. Run: ``python benchmarks/bench_export.py``.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from flinn.export import NumpyController, OnnxController, export_controller
+from flinn.feedback import poles_from_continuous
+from flinn.models import FLNet
+
+
+def _controller(n: int):  # noqa: ANN202
+    model = FLNet(n, 1e-3).eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        poles = poles_from_continuous([-3.0 - k for k in range(n)], 1e-3)
+        return model.controller(poles=poles, u_limit=10.0)
+
+
+def _time(call, reps: int) -> np.ndarray:  # noqa: ANN001
+    for _ in range(20):
+        call()
+    out = np.empty(reps)
+    for i in range(reps):
+        t = time.perf_counter()
+        call()
+        out[i] = time.perf_counter() - t
+    return out
+
+
+def _report(name: str, one: np.ndarray, many: np.ndarray) -> None:
+    print(
+        f"  {name:12s} batch 1: median {np.median(one) * 1e6:8.1f} us, p99 "
+        f"{np.percentile(one, 99) * 1e6:8.1f} us;  batch 1024: "
+        f"{1024 / np.median(many):12,.0f} states/s"
+    )
+
+
+def bench(n: int, reps: int = 2000) -> None:
+    torch.set_num_threads(1)
+    ctrl = _controller(n)
+    x1, x_many = np.zeros((1, n)), np.random.default_rng(0).normal(size=(1024, n))
+    q1, q_many = np.zeros(1), np.zeros(1024)
+    print(f"n = {n} (default widths 64x64, one coupling block)")
+    ctrl.reset(1)
+    one = _time(lambda: ctrl(x1), reps)
+    ctrl.reset(1024)
+    many = _time(lambda: ctrl(x_many), 50)
+    _report("python", one, many)
+    with tempfile.TemporaryDirectory() as tmp:
+        ts = torch.jit.load(str(export_controller(ctrl, "torchscript", Path(tmp) / "c.pt")))
+        t1, tq1 = torch.zeros(1, n), torch.zeros(1)
+        tm, tqm = torch.as_tensor(x_many, dtype=torch.float32), torch.zeros(1024)
+        with torch.no_grad():
+            _report("torchscript", _time(lambda: ts(t1, tq1), reps), _time(lambda: ts(tm, tqm), 50))
+        onnx = OnnxController(export_controller(ctrl, "onnx", Path(tmp) / "c.onnx"))
+        x1f, xmf = x1.astype(np.float32), x_many.astype(np.float32)
+        q1f, qmf = q1.astype(np.float32), q_many.astype(np.float32)
+        feed1, feedm = {"x": x1f, "q": q1f}, {"x": xmf, "q": qmf}
+        session = onnx.session
+        _report(
+            "onnxruntime",
+            _time(lambda: session.run(None, feed1), reps),
+            _time(lambda: session.run(None, feedm), 50),
+        )
+        npc = NumpyController.load(export_controller(ctrl, "numpy", Path(tmp) / "c.npz"))
+        _report(
+            "numpy",
+            _time(lambda: npc.step(x1, q1), reps),
+            _time(lambda: npc.step(x_many, q_many), 50),
+        )
+
+
+if __name__ == "__main__":
+    warnings.simplefilter("ignore", DeprecationWarning)
+    for n in (2, 4):
+        bench(n)
