@@ -188,3 +188,72 @@ def test_baseline_rejects_bad_arguments() -> None:
         baseline_predict(system, lin, x0, lambda t: torch.zeros(3), times)
     with pytest.raises(FlinnError, match="linearization has n = 3"):
         baseline_predict(system, AnalyticLinearization(C2()), x0, u, times)
+
+
+# -- the fast paths: split RK4 and blocked Newton -----------------------------------------------
+
+
+def _joint_rk4(system, lin, x0, u, times, substeps, restart, offsets):
+    """The joint [x | z] RK4 the split one replaces: one ODE, v computed inside every stage."""
+    from flinn.evaluation.analytic_prediction import _integrate
+
+    n = system.n
+    interval = {"k": 0}
+
+    def rhs(t: float, y: Tensor) -> Tensor:
+        x, z = y[:, :n], y[:, n:]
+        ut = u(t)
+        v = lin.input_to_v(x + offsets[:, interval["k"]], ut)
+        return torch.cat([system.dynamics(x, ut), z[:, 1:], v[:, None]], dim=1)
+
+    y0 = torch.cat([torch.from_numpy(restart[:, 0]), lin.phi(x0 + offsets[:, 0])], dim=1)
+    return _integrate(
+        rhs, y0, times, "rk4", 0, 0, substeps, restart, True, lambda k: interval.update(k=k)
+    )
+
+
+def test_split_rk4_is_the_joint_rk4() -> None:
+    system = C3()
+    x0 = _states(system, 2, seed=40)
+    u = _multisine(2, seed=41)
+    times = np.linspace(0.0, 0.1, 11)
+    lin = AnalyticLinearization(system.uncertain())
+    rng = np.random.default_rng(42)
+    restart = baseline_predict(system, lin, x0, u, times, substeps=4).x_true
+    restart = restart + rng.normal(0.0, 1e-2, restart.shape) * (np.arange(11) > 0)[:, None]
+    offsets = rng.normal(0.0, 1e-3, restart.shape)
+    split = baseline_predict(
+        system,
+        lin,
+        x0,
+        u,
+        times,
+        method="rk4",
+        substeps=4,
+        restart=restart,
+        measurement_offsets=offsets,
+    )
+    joint = _joint_rk4(system, lin, x0, u, times, 4, restart, torch.from_numpy(offsets))
+    # The same arithmetic, part by part: equal to the last bit (asserted at 1e-13).
+    np.testing.assert_allclose(split.z, joint[:, :, 4:].numpy(), rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(split.x_true, restart)
+
+
+def test_blocked_newton_equals_one_sample_at_a_time() -> None:
+    system = C3()
+    x0 = _states(system, 2, seed=43)
+    u = _multisine(2, seed=44)
+    times = np.linspace(0.0, 0.2, 41)
+    for max_iter in (50, 2):  # 2: the blocks' far guesses fail and are solved again
+        lin = AnalyticLinearization(system.uncertain(), newton_max_iter=max_iter)
+        preds = [
+            baseline_predict(system, lin, x0, u, times, substeps=2, newton_block=block)
+            for block in (1, 16)
+        ]
+        for pred in preds[1:]:
+            assert pred.unconverged == preds[0].unconverged
+            scale = float(np.abs(preds[0].x_hat).max())
+            assert float(np.abs(pred.x_hat - preds[0].x_hat).max()) <= 1e-10 * scale
+    assert preds[0].unconverged > 0
+    with pytest.raises(FlinnError, match="newton_block"):
+        baseline_predict(system, lin, x0, u, times, newton_block=0)

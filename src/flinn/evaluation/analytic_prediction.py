@@ -25,6 +25,10 @@ from ..systems.base import ControlAffineSystem
 __all__ = ["BaselinePrediction", "baseline_predict"]
 
 _METHODS = ("auto", "adaptive", "rk4")
+# States per batched evaluation of v (Lie derivatives by nested autograd): per-call overhead
+# dominates below a few thousand states, memory above ~10^5 (C3: 84 us per state at 50 states
+# a call, 1.5 us at 8,000-32,000, 2.7 us at 128,000).
+_STATES_PER_CALL = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,7 @@ def baseline_predict(
     substeps: int = 20,
     restart: np.ndarray | None = None,
     measurement_offsets: np.ndarray | None = None,
+    newton_block: int = 32,
 ) -> BaselinePrediction:
     """The paper's analytic baseline (section IV.B) for N trajectories.
 
@@ -97,6 +102,8 @@ def baseline_predict(
         measurement_offsets: optional measurement noise (N, K, n): the linearization sees
             ``x + measurement_offsets[:, k]`` during sample interval k (a sampled sensor
             held between samples), and starts from ``phi(x0 + measurement_offsets[:, 0])``.
+        newton_block: samples mapped back through ``phi^{-1}`` together (see
+            :func:`_map_back`); 1 is one sample at a time.
 
     Returns:
         A :class:`BaselinePrediction`.
@@ -159,23 +166,19 @@ def baseline_predict(
     def on_interval(k: int) -> None:
         interval["k"] = k
 
-    ys = _integrate(rhs, y0, times, method, rtol, atol, substeps, restart, per_sample, on_interval)
-    x_true = ys[:, :, :n] if restart is None else torch.from_numpy(restart)
-    z = ys[:, :, n:]
-    x_hat = torch.empty_like(z)
-    guess = x0 + offsets[:, 0]
-    unconverged, worst = 0, 0.0
-    for k in range(times.size):
-        # The wrong model's chain can leave phi's range; one point that Newton does not
-        # settle must not void the whole evaluation: keep the iterate and count it.
-        x_k, res = linearization.phi_inverse_residual(z[:, k], guess)
-        bad = ~(res <= linearization.newton_tol)
-        if bool(bad.any()):
-            unconverged += int(bad.sum())
-            worst = max(worst, float(res[bad].nan_to_num(nan=math.inf).max()))
-        x_hat[:, k] = x_k
-        finite = torch.isfinite(x_k).all(dim=1, keepdim=True)
-        guess = torch.where(finite, x_k, guess)
+    if method == "rk4":
+        # v depends on x and u only, never on z: integrate x, evaluate v at every RK4 stage in
+        # large batches, then integrate z (the same arithmetic as one joint RK4).
+        xs, z = _rk4_split(
+            true_system, linearization, y0, input_at, times, substeps, restart, offsets
+        )
+    else:
+        ys = _integrate(
+            rhs, y0, times, method, rtol, atol, substeps, restart, per_sample, on_interval
+        )
+        xs, z = ys[:, :, :n], ys[:, :, n:]
+    x_true = xs if restart is None else torch.from_numpy(restart)
+    x_hat, unconverged, worst = _map_back(linearization, z, x0 + offsets[:, 0], newton_block)
     return BaselinePrediction(
         times=times.copy(),
         x_true=x_true.numpy().copy(),
@@ -185,6 +188,53 @@ def baseline_predict(
         unconverged=unconverged,
         max_residual=worst,
     )
+
+
+def _map_back(
+    linearization: AnalyticLinearization, z: Tensor, first_guess: Tensor, block: int
+) -> tuple[Tensor, int, float]:
+    """``x_hat = phi^{-1}(z)`` at every sample (N, K, n), Newton from the previous sample.
+
+    One sample at a time, Newton starts from the previous sample's ``x_hat`` (``first_guess``
+    at the first), never from the true state. ``phi`` is a diffeomorphism where the
+    linearization is valid, so Newton's root does not depend on where it starts: the samples
+    of a block of ``block`` are solved together from the last ``x_hat`` before the block (one
+    batched Newton instead of ``block`` sequential ones, whose cost is per call), and only a
+    point that does not converge so is solved again from its previous sample's ``x_hat``, the
+    one-at-a-time rule. The wrong model's chain can leave phi's range; a point Newton does
+    not settle must not void the evaluation: its last iterate is kept and counted.
+
+    Returns ``(x_hat, unconverged count, largest scaled residual among them)``.
+    """
+    if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+        raise FlinnError(f"newton_block must be a positive int, got {block!r}")
+    count, samples, n = z.shape
+    tol = linearization.newton_tol
+    x_hat = torch.empty_like(z)
+    guess = first_guess
+    unconverged, worst = 0, 0.0
+    for b0 in range(0, samples, block):
+        zb = z[:, b0 : b0 + block]  # (N, B, n)
+        width = zb.shape[1]
+        starts = guess[:, None].expand_as(zb).reshape(-1, n)
+        xb, rb = linearization.phi_inverse_residual(zb.reshape(-1, n), starts)
+        xb, rb = xb.reshape(zb.shape), rb.reshape(count, width)
+        for j in range(width):
+            x_k, res = xb[:, j], rb[:, j]
+            retry = ~(res <= tol)
+            if j > 0 and bool(retry.any()):
+                rows = retry.nonzero().squeeze(1)
+                x_r, res_r = linearization.phi_inverse_residual(zb[rows, j], guess[rows])
+                x_k, res = x_k.clone(), res.clone()
+                x_k[rows], res[rows] = x_r, res_r
+            bad = ~(res <= tol)
+            if bool(bad.any()):
+                unconverged += int(bad.sum())
+                worst = max(worst, float(res[bad].nan_to_num(nan=math.inf).max()))
+            x_hat[:, b0 + j] = x_k
+            finite = torch.isfinite(x_k).all(dim=1, keepdim=True)
+            guess = torch.where(finite, x_k, guess)
+    return x_hat, unconverged, worst
 
 
 def _integrate(
@@ -252,3 +302,89 @@ def _integrate(
             y = rk4_step(rhs, t0 + s * h, y, h)
         out[:, k + 1] = y
     return out
+
+
+def _rk4_split(
+    true_system: ControlAffineSystem,
+    linearization: AnalyticLinearization,
+    y0: Tensor,
+    input_at: Callable[[float], Tensor],
+    times: np.ndarray,
+    substeps: int,
+    restart: np.ndarray | None,
+    offsets: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """Fixed-step RK4 of the joint ``[x | z]`` ODE, states ``(N, K, n)`` each, in three passes.
+
+    The joint right-hand side is ``(f(x) + g(x) u, z[1:], v(x + offset, u))``: z never feeds
+    back into x or v. So, per chunk of sample intervals: (1) RK4 on x alone, recording every
+    stage's state and input; (2) v at all of them in a few large batched calls (the Lie
+    derivatives' autograd cost is per call, not per state); (3) RK4 on z with those v. Each
+    pass does the joint RK4's arithmetic on its own part of the state (RK4 is elementwise
+    across the state), so the result is the joint integration's.
+    """
+    count, width = y0.shape
+    n = width // 2
+    xs = torch.empty(count, times.size, n, dtype=torch.float64)
+    zs = torch.empty(count, times.size, n, dtype=torch.float64)
+    xs[:, 0], zs[:, 0] = y0[:, :n], y0[:, n:]
+    x, z = y0[:, :n].clone(), y0[:, n:].clone()
+    intervals = times.size - 1
+    chunk = max(1, _STATES_PER_CALL // (4 * substeps * count))
+    for first in range(0, intervals, chunk):
+        span = range(first, min(intervals, first + chunk))
+        stages = _StageRecorder(true_system, input_at)
+        for k in span:
+            if restart is not None:
+                x = torch.from_numpy(restart[:, k]).clone()
+            stages.interval = k
+            t0, h = float(times[k]), float(times[k + 1] - times[k]) / substeps
+            for s in range(substeps):
+                x = rk4_step(stages, t0 + s * h, x, h)
+            xs[:, k + 1] = x
+        seen = torch.stack(stages.x) + offsets[:, stages.k].transpose(0, 1)  # (S, N, n)
+        u_seen = torch.stack(stages.u)  # (S, N)
+        parts = zip(
+            seen.reshape(-1, n).split(_STATES_PER_CALL),
+            u_seen.reshape(-1).split(_STATES_PER_CALL),
+            strict=True,
+        )
+        v = torch.cat([linearization.input_to_v(xb, ub) for xb, ub in parts])
+        chain = _Chain(v.reshape(u_seen.shape))
+        for k in span:
+            t0, h = float(times[k]), float(times[k + 1] - times[k]) / substeps
+            for s in range(substeps):
+                z = rk4_step(chain, t0 + s * h, z, h)
+            zs[:, k + 1] = z
+    return xs, zs
+
+
+class _StageRecorder:
+    """``rhs(t, x) = f(x) + g(x) u(t)`` that records each stage's state, input and interval."""
+
+    def __init__(self, system: ControlAffineSystem, input_at: Callable[[float], Tensor]) -> None:
+        self.dynamics, self.input_at = system.dynamics, input_at
+        self._t, self._u = math.nan, torch.empty(0)
+        self.interval = 0
+        self.x: list[Tensor] = []
+        self.u: list[Tensor] = []
+        self.k: list[int] = []
+
+    def __call__(self, t: float, x: Tensor) -> Tensor:
+        if t != self._t:  # rk4_step asks twice for t + h/2: one evaluation
+            self._t, self._u = t, self.input_at(t)
+        u = self._u
+        self.x.append(x)
+        self.u.append(u)
+        self.k.append(self.interval)
+        return self.dynamics(x, u)
+
+
+class _Chain:
+    """``rhs(t, z) = (z[1:], v)`` of the Brunovsky chain, v taken stage by stage in order."""
+
+    def __init__(self, v: Tensor) -> None:
+        self._v = iter(v.unbind(0))
+
+    def __call__(self, t: float, z: Tensor) -> Tensor:
+        return torch.cat([z[:, 1:], next(self._v)[:, None]], dim=1)
