@@ -227,3 +227,19 @@ def test_plot_closed_loop(study, tmp_path) -> None:  # noqa: ANN001
     assert all(f.exists() and f.stat().st_size > 1000 for f in files)
     with pytest.raises(FlinnError, match="state_names"):
         plot_closed_loop(study, ("x1",), tmp_path / "bad")
+
+
+def test_dithered_closed_loop_data() -> None:
+    from flinn.evaluation.closed_loop import dithered_closed_loop_data
+
+    model = c1_jacobian_model()
+    ctrl = model.controller(poles=poles_from_continuous([-3.0, -4.0], DT), u_limit=1.0)
+    data = dithered_closed_loop_data(C1(), ctrl, SMALL_X0[:3], 0.5, dither_rms=0.3, seed=0)
+    assert data.num_trajectories == 3 and data.dt == DT and data.is_dense
+    u = np.stack([t.u for t in data])
+    assert np.abs(u).max() <= 1.0 + 1e-12  # the dither is clipped with the controller
+    # The dither makes the inputs differ from the controller's alone, reproducibly.
+    again = dithered_closed_loop_data(C1(), ctrl, SMALL_X0[:3], 0.5, dither_rms=0.3, seed=0)
+    assert np.array_equal(u, np.stack([t.u for t in again]))
+    plain = simulate_closed_loop(C1(), ctrl, SMALL_X0[:3], 0.5)
+    assert np.abs(u[:, :-1] - plain.u[:, :-1]).max() > 0.05

@@ -28,6 +28,7 @@ __all__ = [
     "ClosedLoopResult",
     "ClosedLoopStudy",
     "closed_loop_study",
+    "dithered_closed_loop_data",
     "convergence_time",
     "plot_closed_loop",
     "simulate_closed_loop",
@@ -472,3 +473,100 @@ def plot_closed_loop(
         fontsize=9,
     )
     return save_figure(fig, Path(path))
+
+
+class _Dithered:
+    """A controller plus a seeded multi-sine dither, clipped to the controller's bounds."""
+
+    def __init__(self, controller: Any, dither: np.ndarray, bounds: tuple[float, float]) -> None:
+        self.controller, self.dither, self.bounds = controller, dither, bounds
+        self.dt = getattr(controller, "dt", None)
+        self.k = 0
+
+    @property
+    def last_flags(self) -> Any:
+        return getattr(self.controller, "last_flags", None)
+
+    def reset(self, batch: int) -> None:
+        if callable(getattr(self.controller, "reset", None)):
+            self.controller.reset(batch)
+        self.k = 0
+
+    def __call__(self, x: Tensor) -> Tensor:
+        u = torch.as_tensor(self.controller(x), dtype=torch.float64)
+        d = torch.as_tensor(self.dither[:, min(self.k, self.dither.shape[1] - 1)])
+        self.k += 1
+        return (u + d).clamp(*self.bounds)
+
+
+def dithered_closed_loop_data(
+    system: ControlAffineSystem,
+    controller: Any,
+    x0: Tensor | np.ndarray,
+    duration: float,
+    dither_rms: float,
+    seed: int,
+    substeps: int = 10,
+    band: tuple[float, float] = (0.2, 5.0),
+) -> Any:
+    """Closed-loop logs for "identification for control": the plant under ``controller``
+    plus a dither, as a :class:`~flinn.data.Dataset` to fine-tune the model on.
+
+    Data from the paper's open-loop excitation rarely visits the equilibria a controller
+    holds, and there the drift is small and the input effect is what matters. Running the
+    current controller with a dither puts samples exactly where the loop lives and excites
+    the input there. The dither per loop is a sum of 8 sines, with frequencies uniform in
+    ``band`` (Hz), random phases and total rms ``dither_rms`` (input units). ``controller``
+    plus dither is clipped to the controller's ``u_bounds`` (default: unbounded). Loops
+    that blow up are dropped.
+
+    Args:
+        system: the plant (a simulator; on hardware, log the same signals instead).
+        controller: e.g. ``model.controller(poles=..., x_eq=...)``; its ``dt`` is the period.
+        x0: initial states ``(N, n)``.
+        duration: seconds per loop; seed: the dither's seed.
+
+    Returns:
+        A dense Dataset ``x (N', K+1, n)``, ``u (N', K+1)`` (the last input repeats the one
+        before it; it is never applied), ``dt = controller.dt``.
+    """
+    from ..data import Dataset
+
+    dt = float(controller.dt)
+    steps = sampling_periods(duration, dt)
+    x0 = np.asarray(torch.as_tensor(x0, dtype=torch.float64))
+    count = x0.shape[0]
+    rng = np.random.default_rng(seed)
+    freqs = rng.uniform(band[0], band[1], size=(count, 8))
+    phases = rng.uniform(0.0, 2 * np.pi, size=(count, 8))
+    t = np.arange(steps + 1) * dt
+    waves = np.sin(2 * np.pi * freqs[:, None, :] * t[None, :, None] + phases[:, None, :])
+    dither = waves.sum(axis=-1) * (dither_rms * np.sqrt(2.0 / 8.0))
+    bounds = tuple(getattr(controller, "u_bounds", (-math.inf, math.inf)))
+    run = simulate_closed_loop(
+        system,
+        _Dithered(controller, dither, bounds),
+        x0,
+        duration,
+        substeps=substeps,
+        on_blowup="mark",
+    )
+    keep = ~run.diverged
+    u = run.u[keep].copy()
+    u[:, -1] = u[:, -2]
+    return Dataset(
+        run.x[keep],
+        u,
+        dt,
+        getattr(system, "name", None) or None,
+        metadata={
+            "generator": {
+                "kind": "closed-loop with dither",
+                "controller": repr(controller),
+                "dither_rms": float(dither_rms),
+                "dither_band_hz": list(band),
+                "seed": int(seed),
+                "substeps": int(substeps),
+            }
+        },
+    )

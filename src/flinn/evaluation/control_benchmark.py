@@ -50,7 +50,7 @@ EQUILIBRIUM_OUTPUT = {"c1": 2.0, "c2": 0.5, "c3": 0.2}
 #: Continuous poles (1/s) per system. C1: the issue's -3, -4 /s. C2, C3: a few times slower
 #: than the data's fastest content (the multi-sine excitation) and within what +-4.5 of input
 #: can deliver from half the box (see docs/closed_loop_notes.md).
-DEFAULT_POLES = {"c1": (-3.0, -4.0), "c2": (-2.0, -2.5, -3.0), "c3": (-2.0, -2.5, -3.0, -3.5)}
+DEFAULT_POLES = {"c1": (-3.0, -4.0), "c2": (-2.0, -2.5, -3.0), "c3": (-4.0, -5.0, -6.0, -7.0)}
 
 
 def equilibrium_at(
