@@ -123,3 +123,27 @@ def test_flnet_long_rollout_uses_blocks_and_matches_closed_form() -> None:
     closed = model.rollout(x, u, block=m)
     for a, c in ((auto.z, closed.z), (auto.x_hat, closed.x_hat)):
         assert float((a - c).detach().abs().max()) <= 1e-10 * float(c.detach().abs().max())
+
+
+def test_checkpoint_saved_before_blocked_prediction_predicts_the_same() -> None:
+    # Saved, with its predictions, by the code before the blocked scan (commit f626d2a): the
+    # training-window horizon (closed form, unchanged) must match bit for bit, the long one
+    # (now blocked) to float64 rounding.
+    from pathlib import Path
+
+    import numpy as np
+
+    from flinn.training.checkpoint import load_checkpoint
+
+    data = Path(__file__).parent / "data"
+    model = load_checkpoint(data / "flnet_f626d2a.safetensors").model
+    saved = np.load(data / "flnet_f626d2a_predictions.npz")
+    with torch.no_grad():
+        for m in (10, 700):
+            x, u = (torch.from_numpy(saved[f"{k}{m}"]) for k in ("x", "u"))
+            x_hat = model.predict(x, u).numpy()
+            expected = saved[f"x_hat{m}"]
+            if m <= CLOSED_FORM_MAX_STEPS:
+                np.testing.assert_array_equal(x_hat, expected)
+            else:
+                np.testing.assert_allclose(x_hat, expected, rtol=1e-11, atol=1e-12)
