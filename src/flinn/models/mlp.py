@@ -4,11 +4,19 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import torch
 from torch import Tensor, nn
 
 from ..errors import ArgumentError
 
 __all__ = ["MLP"]
+
+#: Rows of one pass through the layers. A (25,600 x 64) float32 activation (a training batch
+#: of 256 windows of 100 steps) is 6.5 MB and leaves the caches between layers; in blocks
+#: of 4,096 rows each layer's output is still cached when the next reads it. Rows are
+#: independent, so the output is bit-identical; forward + backward of a default-width MLP on
+#: 25,600 rows measured 1.37x faster (the training step 1.25x; benchmarks/RESULTS.md).
+CHUNK_ROWS = 4096
 
 
 class MLP(nn.Module):
@@ -55,5 +63,10 @@ class MLP(nn.Module):
         self.out_features = out_features
 
     def forward(self, x: Tensor) -> Tensor:
-        """``(..., in_features) -> (..., out_features)``."""
-        return self.net(x)
+        """``(..., in_features) -> (..., out_features)``, in blocks of :data:`CHUNK_ROWS` rows."""
+        rows = x.numel() // max(x.shape[-1], 1)
+        if rows <= CHUNK_ROWS:
+            return self.net(x)
+        flat = x.reshape(rows, x.shape[-1])
+        out = torch.cat([self.net(part) for part in flat.split(CHUNK_ROWS)])
+        return out.reshape(*x.shape[:-1], self.out_features)
