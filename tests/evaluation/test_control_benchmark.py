@@ -61,6 +61,7 @@ def test_loop_metrics_hand_made() -> None:
     assert m.settling_time[0] == 1.0 and m.settled_fraction == 1.0
     assert math.isclose(m.offset[0], 0.001, rel_tol=1e-12)
     assert math.isclose(m.ise[0], (0.04 + 0.01 + 0.005**2 + 0.001**2) * 0.5, rel_tol=1e-12)
+    assert math.isclose(m.ise_output[0], (0.04 + 0.01 + 0.005**2 + 0.001**2) * 0.5, rel_tol=1e-12)
     assert m.peak_u[0] == 3.0
 
 

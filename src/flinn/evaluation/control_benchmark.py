@@ -149,7 +149,10 @@ class LoopMetrics:
     Attributes:
         settling_time: first time after which the loop stays in the ball, s (inf: never).
         offset: steady-state offset, the mean distance over the last 10 % of the run.
-        ise: integral of the squared (box-width) distance over the run, s.
+        ise: integral of the squared (box-width) distance over the run, s (the whole
+            state: on C3 the motor speed's excursions dominate it).
+        ise_output: the same for the output error ``(x1 - r1) / width1`` alone, the
+            classic servo ISE.
         peak_u: largest |u| applied.
         rms_tracking: RMS of ``x1 - r`` (state units) over the run (tracking only).
         rms_tracking_late: the same over the second half (after the transient).
@@ -161,6 +164,7 @@ class LoopMetrics:
     settling_time: np.ndarray
     offset: np.ndarray
     ise: np.ndarray
+    ise_output: np.ndarray
     peak_u: np.ndarray
     diverged: np.ndarray
     out_of_domain: np.ndarray
@@ -186,6 +190,7 @@ class LoopMetrics:
             "offset_median": num(float(np.nanmedian(self.offset))),
             "offset_max": num(float(np.nanmax(self.offset))),
             "ise_median": num(float(np.nanmedian(self.ise))),
+            "ise_output_median": num(float(np.nanmedian(self.ise_output))),
             "peak_u_max": num(float(np.nanmax(self.peak_u))),
             "diverged": int(self.diverged.sum()),
             "out_of_domain_fraction": float(np.mean(self.out_of_domain)),
@@ -221,6 +226,8 @@ def loop_metrics(
     diverged = result.diverged
     offset = np.where(diverged, np.inf, offset)
     ise = np.where(diverged, np.inf, np.nansum(dist[:, :-1] ** 2, axis=1) * result.dt)
+    out_err = (x[:, :-1, 0] - ref[None, :-1, 0]) / width[0]
+    ise_output = np.where(diverged, np.inf, np.nansum(out_err**2, axis=1) * result.dt)
     peak_u = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
     od = result.out_of_domain if result.out_of_domain is not None else np.zeros(x.shape[:2], bool)
     sat = result.saturated if result.saturated is not None else np.zeros(x.shape[:2], bool)
@@ -235,6 +242,7 @@ def loop_metrics(
         settling_time=settling,
         offset=offset,
         ise=ise,
+        ise_output=ise_output,
         peak_u=peak_u,
         diverged=diverged,
         out_of_domain=od.mean(axis=1),
