@@ -24,7 +24,6 @@ def test_experiment_is_reproducible_and_uses_the_box():
     other = simulate_experiment(system, 6, 0.1, 1000.0, seed=6).simulation
     assert np.abs(other.x_true[:, 0] - sim.x_true[:, 0]).max() > 1e-3
 
-
     np.testing.assert_array_equal(exp.dataset.x, sim.x_measured)
     np.testing.assert_array_equal(simulate_dataset(system, 6, 0.1, 1000.0, seed=5).x, exp.dataset.x)
 

@@ -141,9 +141,7 @@ def plot_single_step(
 ) -> list[Path]:
     """One panel per slice: ||x_hat(T) - x(T)|| against the swept state, a line per fixed value."""
     units = list(state_units) if state_units is not None else [""] * len(state_names)
-    fig, axes = new_figure(
-        len(slices), 1, figsize=(7, 2.8 * len(slices)), squeeze=False
-    )
+    fig, axes = new_figure(len(slices), 1, figsize=(7, 2.8 * len(slices)), squeeze=False)
     for ax, sl in zip(axes[:, 0], slices, strict=True):
         fixed_name = state_names[sl.fixed_state]
         for value, row in zip(sl.fixed_values, sl.errors, strict=True):
