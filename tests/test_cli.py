@@ -111,6 +111,17 @@ def test_train_predict_evaluate(
     assert main(["predict", "--model", str(run), "--data", str(c1_file), "--out", str(pred)]) == 0
     predicted = Dataset.load(pred)
     assert predicted.x.shape == Dataset.load(c1_file).x.shape
+    # Its data lies mostly inside the training domain (the validation trajectories can leave
+    # the box of the training ones); the same states doubled lie far more outside it.
+    domain = predicted.metadata["out_of_domain"]
+    assert domain["known"] and domain["samples_fraction"] < 0.5
+    assert "outside the model's training domain:" in capsys.readouterr().out
+    data = Dataset.load(c1_file)
+    far = tmp_path / "far.npz"
+    Dataset(2.0 * data.x, data.u, data.dt, data.system, data.state_names).save(far)
+    assert main(["predict", "--model", str(run), "--data", str(far), "--out", str(pred)]) == 0
+    far_fraction = Dataset.load(pred).metadata["out_of_domain"]["samples_fraction"]
+    assert far_fraction > domain["samples_fraction"] + 0.2
     report = tmp_path / "eval.json"
     assert (
         main(["evaluate", "--model", str(run), "--data", str(c1_file), "--json", str(report)]) == 0

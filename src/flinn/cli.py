@@ -397,26 +397,52 @@ def _report_training(result) -> int:  # noqa: ANN001
 def _cmd_predict(args: argparse.Namespace) -> int:
     from .data import Dataset
     from .evaluation.prediction import predict_dataset
+    from .feedback import TrustRegion
     from .training import load_run
 
     ckpt = load_run(args.model)
     dataset = Dataset.load(args.data)
     preds = predict_dataset(ckpt.model, dataset)
     u = [t.u for t in dataset]
+    domain = _domain_report(TrustRegion.of_model(ckpt.model), dataset)
     out = Dataset(
         np.stack(preds) if dataset.is_dense else preds,
         np.stack(u) if dataset.is_dense else u,
         dataset.dt,
         dataset.system,
         dataset.state_names,
-        metadata={"prediction": {"model": str(args.model), "data": str(args.data)}},
+        metadata={
+            "prediction": {"model": str(args.model), "data": str(args.data)},
+            "out_of_domain": domain,
+        },
     )
     if Path(args.out).suffix == ".csv":
         out.to_csv(args.out)
     else:
         out.save(args.out)
     print(f"wrote {args.out}: open-loop predictions of {len(preds)} trajectories")
+    outside = ", ".join(
+        f"{name} {f:.1%}" for name, f in zip(dataset.state_names, domain["x_fraction"], strict=True)
+    )
+    print(
+        f"outside the model's training domain: {domain['samples_fraction']:.1%} of samples "
+        f"(states: {outside}; input {domain['u_fraction']:.1%})"
+    )
     return 0
+
+
+def _domain_report(region, dataset) -> dict:  # noqa: ANN001
+    """Fractions of the logged samples outside the training domain (the trust region)."""
+    x = np.concatenate([t.x for t in dataset])
+    u = np.concatenate([t.u for t in dataset])
+    flags = region.flags(x, u)
+    return {
+        "known": region.known,
+        "samples_fraction": float(flags.out_of_domain.mean()),
+        "x_fraction": flags.x_outside.mean(axis=0).tolist(),
+        "u_fraction": float(flags.u_outside.mean()),
+        "domain": region.to_dict(),
+    }
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
