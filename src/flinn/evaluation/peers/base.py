@@ -93,13 +93,10 @@ class Peer(abc.ABC):
     Attributes:
         name: the registry name (``"dmdc"``, ``"edmdc"``, ...).
         extra: the optional extra that installs its dependencies, or None.
-        needs_system: True for peers that need the true system to predict (the analytic
-            feedback linearization of an identified model, run like the paper's baseline).
     """
 
     name: ClassVar[str]
     extra: ClassVar[str | None] = None
-    needs_system: ClassVar[bool] = False
 
     def __init__(self, grid: Iterable[Mapping[str, Any]] | None = None) -> None:
         self._grid = None if grid is None else [dict(g) for g in grid]
