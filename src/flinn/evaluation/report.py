@@ -285,7 +285,9 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         b.append(
             _Block(
                 "p",
-                "u = alpha(x) + beta(x) K (phi(x) - phi(x_eq)) on the true system "
+                "u = alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq))), the paper's law "
+                "with the least-squares equilibrium feed-forward v_eq, no integrator, saturated "
+                "to the training input range, on the true system "
                 f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
                 "learned (A, B)'s poles at s = "
                 + ", ".join(fmt(p) for p in cl["poles_continuous"])
