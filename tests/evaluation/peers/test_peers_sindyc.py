@@ -41,16 +41,38 @@ def fitted(data: Dataset) -> SINDYc:
     return SINDYc(grid=[EXACT]).fit(data)
 
 
-def test_torch_library_is_pysindys_column_for_column() -> None:
+@pytest.mark.parametrize("products", [False, True])
+def test_torch_library_is_pysindys_column_for_column(products: bool) -> None:
     rng = np.random.default_rng(0)
     x, u = rng.normal(size=(50, 3)), rng.normal(size=50)
-    library = _library(ps, 3, degree=3, fourier=2)
+    library = _library(ps, 3, degree=3, fourier=2, products=products)
     library.fit(np.column_stack([x, u]))
     libs = library.libraries
-    features = AffineFeatures(libs[0].powers_, libs[-2].powers_, fourier=2)
+    features = AffineFeatures(
+        libs[0].powers_, libs[-2].powers_, fourier=2, powers_p=libs[2].powers_ if products else None
+    )
     ours = features(torch.from_numpy(x), torch.from_numpy(u)).numpy()
     theirs = np.asarray(library.transform(np.column_stack([x, u])))
+    # 20 monomials, 12 waves (+ 12 x 9 products), 10 input gains.
+    assert ours.shape == (50, 20 + 12 + (108 if products else 0) + 10)
     np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-12)
+
+
+def test_products_identify_a_state_times_a_sine() -> None:
+    # C1's structure, x2' = u + d x1 sin(x2): outside polynomials, inside the products.
+    def f(x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([x[:, 1] - 0.25 * x[:, 0] ** 3, -0.25 * x[:, 0] * torch.sin(x[:, 1])], 1)
+
+    def g(x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1)
+
+    system = FunctionSystem(f, g, dim=2, box=([-3, -3], [3, 3]))
+    data = simulate_dataset(system, trajectories=10, duration=1.0, rate=500.0, seed=2)
+    hp = {"degree": 3, "fourier": 1, "products": True, "threshold": 0.05}
+    peer = SINDYc(grid=[hp]).fit(data)
+    x = torch.tensor(np.random.default_rng(4).uniform(-3, 3, size=(20, 2)))
+    np.testing.assert_allclose(peer.f(x).numpy(), f(x).numpy(), rtol=0, atol=5e-3)
+    assert sum(c != 0 for c in peer.coefficients.ravel()) == 4  # x2, x1^3, x1 sin(x2), u
 
 
 def test_recovers_a_polynomial_control_affine_system(fitted: SINDYc) -> None:

@@ -2,14 +2,16 @@
 
 The library is control-affine by construction, ``x' = Theta_f(x) xi_f + (Theta_g(x) xi_g) u``,
 with ``Theta_f`` the monomials of x up to ``degree`` (plus ``sin(k x_i)``, ``cos(k x_i)`` for
-k <= ``fourier``) and ``Theta_g`` the monomials up to ``degree - 1``: the systems flinn learns
-are control-affine, and the identified ``f`` and ``g`` then feed the analytic feedback
-linearization (:mod:`flinn.evaluation.peers.linearization`). pysindy builds the library
-(``GeneralizedLibrary``) and runs the sparse regression (``STLSQ``); flinn evaluates the same
-features in torch, checked against pysindy's own at every fit, so that every trajectory of a
-dataset rolls out at once in :func:`flinn.simulate.rk4_step` with the logged inputs held over
-each period. (``SINDy.simulate`` integrates one trajectory at a time with LSODA, interpolates
-an input array cubically and drops the last sample: 3-60 s per trajectory.)
+k <= ``fourier``, and with ``products`` those times every monomial of degree 1 to
+``degree - 1``, as ``x1 sin(x2)``) and ``Theta_g`` the monomials up to ``degree - 1``: the
+systems flinn learns are control-affine, and the identified ``f`` and ``g`` then feed the
+analytic feedback linearization (:mod:`flinn.evaluation.peers.linearization`). pysindy builds
+the library (``GeneralizedLibrary``) and runs the sparse regression (``STLSQ``); flinn
+evaluates the same features in torch, checked against pysindy's own at every fit, so that
+every trajectory of a dataset rolls out at once in :func:`flinn.simulate.rk4_step` with the
+logged inputs held over each period. (``SINDy.simulate`` integrates one trajectory at a time
+with LSODA, interpolates an input array cubically and drops the last sample: 3-60 s per
+trajectory.)
 
 Things a pysindy user meets, handled here:
 
@@ -55,56 +57,76 @@ def require_pysindy() -> Any:
 class AffineFeatures:
     """The control-affine library in torch, in pysindy's column order.
 
-    ``Theta(x, u) = [poly_f(x), fourier(x), poly_g(x) * u]`` where ``poly_*`` are pysindy's
-    ``PolynomialLibrary`` columns (``powers_f`` (m_f, n), ``powers_g`` (m_g, n), constant
-    included) and ``fourier(x)`` is, for k = 1..``fourier``, for each state i,
-    ``sin(k x_i), cos(k x_i)``.
+    ``Theta(x, u) = [poly_f(x), fourier(x), fourier(x) (x) poly_p(x), poly_g(x) * u]`` where
+    ``poly_*`` are pysindy's ``PolynomialLibrary`` columns (``powers_f`` (m_f, n),
+    ``powers_g`` (m_g, n) with the constant, ``powers_p`` (m_p, n) without it, or None for no
+    products), ``fourier(x)`` is, for k = 1..``fourier``, for each state i,
+    ``sin(k x_i), cos(k x_i)``, and the products run over the Fourier columns (outer) and the
+    ``poly_p`` columns (inner), pysindy's ``TensoredLibrary`` order.
     """
 
     powers_f: np.ndarray
     powers_g: np.ndarray
     fourier: int
+    powers_p: np.ndarray | None = None
 
     @property
     def drift_size(self) -> int:
-        """Number of columns of the drift part ``[poly_f, fourier]``."""
-        return len(self.powers_f) + 2 * self.fourier * self.powers_f.shape[1]
+        """Number of columns of the drift part ``[poly_f, fourier, products]``."""
+        waves = 2 * self.fourier * self.powers_f.shape[1]
+        products = waves * len(self.powers_p) if self.powers_p is not None else 0
+        return len(self.powers_f) + waves + products
 
     def drift(self, x: Tensor) -> Tensor:
-        """``[poly_f(x), fourier(x)]`` for states (batch, n)."""
-        cols = [x.unsqueeze(1).pow(torch.from_numpy(self.powers_f)).prod(dim=-1)]
+        """``[poly_f(x), fourier(x), products]`` for states (batch, n)."""
+        cols = [_monomials(x, self.powers_f)]
         for k in range(1, self.fourier + 1):
             sin, cos = torch.sin(k * x), torch.cos(k * x)
             cols.append(torch.stack([sin, cos], dim=2).reshape(x.shape[0], -1))
+        if self.powers_p is not None and self.fourier:
+            waves = torch.cat(cols[1:], dim=1)
+            poly = _monomials(x, self.powers_p)
+            cols.append((waves.unsqueeze(2) * poly.unsqueeze(1)).reshape(x.shape[0], -1))
         return torch.cat(cols, dim=1)
 
     def gain(self, x: Tensor) -> Tensor:
         """``poly_g(x)`` for states (batch, n); the input columns are these times u."""
-        return x.unsqueeze(1).pow(torch.from_numpy(self.powers_g)).prod(dim=-1)
+        return _monomials(x, self.powers_g)
 
     def __call__(self, x: Tensor, u: Tensor) -> Tensor:
         """``Theta(x, u)`` for states (batch, n) and inputs (batch,)."""
         return torch.cat([self.drift(x), self.gain(x) * u[:, None]], dim=1)
 
 
-def _library(ps: Any, n: int, degree: int, fourier: int) -> Any:
-    """pysindy's control-affine library on inputs ``[x_1..x_n, u]``."""
-    libs = [ps.PolynomialLibrary(degree=degree)]
-    inputs = [list(range(n))]
+def _monomials(x: Tensor, powers: np.ndarray) -> Tensor:
+    return x.unsqueeze(1).pow(torch.from_numpy(powers)).prod(dim=-1)
+
+
+def _library(ps: Any, n: int, degree: int, fourier: int, products: bool = False) -> Any:
+    """pysindy's control-affine library on inputs ``[x_1..x_n, u]``.
+
+    Libraries: poly_f, [fourier, [poly_p]], poly_g, u; the tensor products fourier x poly_p
+    and poly_g x u are kept, poly_p, poly_g and u alone are not.
+    """
+    states = list(range(n))
+    libs, inputs, tensors = [ps.PolynomialLibrary(degree=degree)], [states], []
     if fourier:
         libs.append(ps.FourierLibrary(n_frequencies=fourier))
-        inputs.append(list(range(n)))
+        inputs.append(states)
+        if products and degree > 1:
+            libs.append(ps.PolynomialLibrary(degree=degree - 1, include_bias=False))
+            inputs.append(states)
+            tensors.append([len(libs) - 2, len(libs) - 1])
     libs += [
         ps.PolynomialLibrary(degree=degree - 1),
         ps.PolynomialLibrary(degree=1, include_bias=False),
     ]
-    inputs += [list(range(n)), [n]]
-    tensor = [0] * (len(libs) - 2) + [1, 1]
+    inputs += [states, [n]]
+    tensors.append([len(libs) - 2, len(libs) - 1])
+    rows = [[int(i in pair) for i in range(len(libs))] for pair in tensors]
+    excluded = [pair[1] for pair in tensors[:-1]] + tensors[-1]
     return ps.GeneralizedLibrary(
-        libs,
-        tensor_array=[tensor],
-        inputs_per_library=inputs,
-        exclude_libraries=[len(libs) - 2, len(libs) - 1],
+        libs, tensor_array=rows, inputs_per_library=inputs, exclude_libraries=excluded
     )
 
 
@@ -112,7 +134,8 @@ class SINDYc(Peer):
     """Sparse identification of ``x' = f(x) + g(x) u`` (pysindy's ``SINDy`` with ``STLSQ``).
 
     Hyper-parameters: ``degree`` (monomials of f up to it, of g up to ``degree - 1``),
-    ``fourier`` (sin/cos frequencies of each state in f, 0 for none), ``threshold`` (STLSQ,
+    ``fourier`` (sin/cos frequencies of each state in f, 0 for none), ``products`` (also the
+    Fourier terms times the monomials up to ``degree - 1``), ``threshold`` (STLSQ,
     on raw coefficients of ``x'``) and ``alpha`` (STLSQ's ridge, default 1e-6). Derivatives
     are pysindy's default centred finite differences.
 
@@ -140,10 +163,11 @@ class SINDYc(Peer):
         require_pysindy()
 
     def candidates(self, train: Dataset) -> list[dict[str, Any]]:
+        libraries = [(0, False), (1, False), (1, True)]  # (fourier, products)
         return [
-            {"degree": d, "fourier": f, "threshold": t}
+            {"degree": d, "fourier": f, "products": p, "threshold": t}
             for d in (2, 3, 4)
-            for f in (0, 1)
+            for f, p in libraries
             for t in (0.0, 0.01, 0.1)
         ]
 
@@ -151,6 +175,7 @@ class SINDYc(Peer):
         ps = require_pysindy()
         hp = dict(hyperparameters)
         degree, fourier = int(hp.get("degree", 3)), int(hp.get("fourier", 0))
+        products = bool(hp.get("products", False)) and fourier > 0 and degree > 1
         threshold, alpha = float(hp.get("threshold", 0.0)), float(hp.get("alpha", 1e-6))
         if degree < 1 or fourier < 0 or not threshold >= 0 or not alpha >= 0:
             raise ArgumentError(
@@ -158,7 +183,7 @@ class SINDYc(Peer):
                 f"got {hp}"
             )
         n, dt = train.n, train.dt
-        library = _library(ps, n, degree, fourier)
+        library = _library(ps, n, degree, fourier, products)
         optimizer = ps.STLSQ(threshold=threshold, alpha=alpha)
         xs = [np.array(t.x) for t in train]
         us = [np.array(t.u).reshape(-1, 1) for t in train]
@@ -182,6 +207,7 @@ class SINDYc(Peer):
             powers_f=np.asarray(lib0[0].powers_, dtype=np.int64),
             powers_g=np.asarray(lib0[-2].powers_, dtype=np.int64),
             fourier=fourier,
+            powers_p=np.asarray(lib0[2].powers_, dtype=np.int64) if products else None,
         )
         _check_features(features, library, xs[0][:64], us[0][:64, 0])
         self.model = model
