@@ -1,4 +1,4 @@
-"""Tests of the losses L1-L4, including the paper's Remarks 1 and 2 (flat barriers)."""
+"""Tests of the losses L1-L5, including the paper's Remarks 1 and 2 (flat barriers)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from flinn.losses import (
     controllability_loss,
     eps3_from_inputs,
     flinn_loss,
+    increment_scale,
     input_bound_loss,
+    one_step_loss,
     pole_magnitude_loss,
     trajectory_loss,
 )
@@ -98,16 +100,52 @@ def test_flinn_loss_combines_terms() -> None:
     eps3 = eps3_from_inputs(model, u)
     u_tilde = (u - model.u_norm.mean) / model.u_norm.std
     assert eps3 == pytest.approx(1.1 * float(u_tilde.abs().max()), rel=1e-12)
-    w = LossWeights(a1=1.0, a2=0.1, a3=0.2, a4=0.3)
+    w = LossWeights(a1=1.0, a2=0.1, a3=0.2, a4=0.3, a5=0.4)
     terms = flinn_loss(model, x, u, eps3=eps3, weights=w, state_weights=(4.0, 1.0, 4.0))
-    expected = terms.l1 + 0.1 * terms.l2 + 0.2 * terms.l3 + 0.3 * terms.l4
+    expected = terms.l1 + 0.1 * terms.l2 + 0.2 * terms.l3 + 0.3 * terms.l4 + 0.4 * terms.l5
+    assert float(terms.l5.detach()) > 0
     assert float((terms.total - expected).detach()) == pytest.approx(0.0, abs=1e-12)
     x_hat = model.predict(x, u)
     l1 = trajectory_loss(x_hat, x[:, 1:], (4.0, 1.0, 4.0))
     assert float((terms.l1 - l1).detach()) == pytest.approx(0.0, abs=1e-12)
     floats = terms.as_floats()
-    assert set(floats) >= {"total", "l1", "l2", "l3", "l4", "controllability", "max_abs_v"}
+    assert set(floats) >= {"total", "l1", "l2", "l3", "l4", "l5", "controllability", "max_abs_v"}
     assert floats["controllability"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_one_step_loss_matches_a_per_sample_loop() -> None:
+    """L5 against its formula, evaluated sample by sample with the model's public maps."""
+    model, x, u = model_and_data()
+    model.requires_grad_(False)
+    v = model.input_to_v(x[:, :-1], u[:, :-1])
+    scale = increment_scale(x, model.dt)
+    w = torch.tensor([4.0, 1.0, 2.0], dtype=torch.float64)
+    total, count = 0.0, 0
+    a, b = model.A, model.B[:, 0]
+    for i in range(x.shape[0]):
+        for k in range(x.shape[1] - 1):  # m = 8 < 16: every step is used
+            z1 = a @ model.phi(x[i, k]) + b * v[i, k]
+            err = (model.phi_inverse(z1) - x[i, k + 1]) / model.dt
+            rate = (x[i, k + 1] - x[i, k]) / model.dt
+            total += float((w * err**2 / (scale + rate**2)).sum())
+            count += 1
+    got = one_step_loss(model, x, v, scale, w).detach()
+    assert float(got) == pytest.approx(total / count, rel=1e-10)
+    rates = torch.diff(x, dim=1) / model.dt
+    assert torch.allclose(scale, (rates**2).mean(dim=(0, 1)))
+
+
+def test_one_step_loss_reaches_the_input_gain_and_a5_zero_is_the_paper_loss() -> None:
+    """L5 trains beta (how the input acts in one step); with a5 = 0 it is not computed."""
+    model, x, u = model_and_data()
+    eps3 = eps3_from_inputs(model, u)
+    terms = flinn_loss(model, x, u, eps3=eps3, weights=LossWeights(a1=0.0, a5=1.0))
+    beta_grad = torch.autograd.grad(terms.l5, model.beta_net.net[-1].bias)[0]
+    assert float(beta_grad.abs().sum()) > 0
+    paper = flinn_loss(model, x, u, eps3=eps3, weights=LossWeights(a5=0.0))
+    assert float(paper.l5.detach()) == 0.0
+    expected = paper.l1 + 1e-3 * paper.l2 + 1e-2 * paper.l3
+    assert float((paper.total - expected).detach()) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_invalid_loss_settings() -> None:

@@ -1,4 +1,5 @@
-"""The paper's training losses L1-L4 (section III.B) and their weighted sum."""
+"""The paper's training losses L1-L4 (section III.B), flinn's one-step term L5, and their
+weighted sum."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ __all__ = [
     "controllability_loss",
     "eps3_from_inputs",
     "flinn_loss",
+    "increment_scale",
     "input_bound_loss",
+    "one_step_loss",
     "pole_magnitude_loss",
     "trajectory_loss",
 ]
@@ -33,21 +36,25 @@ _FLOAT_MAX = torch.finfo(torch.float64).max  # a larger int has no float
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of ``L = a1 L1 + a2 L2 + a3 L3 + a4 L4``.
+    """Weights of ``L = a1 L1 + a2 L2 + a3 L3 + a4 L4 + a5 L5``.
 
     ``a2, a3 << a1`` as in the paper: L2 and L3 are barriers that are flat (constant,
     zero gradient) in their good regimes and only steer when controllability collapses or
     ``|v|`` exceeds ``eps3``. ``a4 = 0``: the paper adds L4 only to pull poles to the unit
-    circle, optionally.
+    circle, optionally. ``a5`` weighs flinn's one-step term (:func:`one_step_loss`), which
+    the paper does not have: it makes the learned input gain right, so that a loop designed
+    on ``(A, B)`` holds on the plant (docs/closed_loop_notes.md). ``a5 = 0`` is the paper's
+    loss exactly.
     """
 
     a1: float = 1.0
     a2: float = 1e-3
     a3: float = 1e-2
     a4: float = 0.0
+    a5: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("a1", "a2", "a3", "a4"):
+        for name in ("a1", "a2", "a3", "a4", "a5"):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (ok and 0 <= value <= _FLOAT_MAX):
@@ -58,7 +65,8 @@ class LossWeights:
 class LossTerms:
     """The loss of one batch of windows; every field a scalar tensor.
 
-    ``total`` carries the graph; the terms do too (for inspection). ``controllability`` is
+    ``total`` carries the graph; the terms do too (for inspection). ``l5`` is 0 (and not
+    computed) when ``a5 = 0``. ``controllability`` is
     ``|det Gamma| / |det Gamma_0|`` and ``max_abs_v`` the largest ``|v|``, both detached.
     In their good regimes L2 and L3 are the constants ``1/eps2`` and ``eps3``.
     """
@@ -68,6 +76,7 @@ class LossTerms:
     l2: Tensor
     l3: Tensor
     l4: Tensor
+    l5: Tensor
     controllability: Tensor
     max_abs_v: Tensor
 
@@ -136,6 +145,54 @@ def pole_magnitude_loss(linear: DiscreteLinearModel) -> Tensor:
     return (linear.det_A().abs() - 1.0).abs()
 
 
+#: Steps per window at which L5 is evaluated (evenly strided): neighbouring steps of one
+#: window carry nearly the same information, and each point costs a pass of phi and phi^-1.
+STEP_POINTS_PER_WINDOW = 16
+
+
+def increment_scale(x: Tensor, dt: float) -> Tensor:
+    """Mean squared rate of the data's increments per state, ``(n,)``: the ``s^2`` of
+    :func:`one_step_loss`, from trajectories ``x`` of shape ``(..., K, n)`` (float64)."""
+    rate = torch.diff(x.detach().double(), dim=-2) / dt
+    return (rate**2).reshape(-1, x.shape[-1]).mean(dim=0)
+
+
+def one_step_loss(
+    model: FLNet,
+    x: Tensor,
+    v: Tensor,
+    scale: Tensor,
+    state_weights: Sequence[float] | Tensor | None = None,
+) -> Tensor:
+    """L5: the one-step error from *measured* states, in units of the data's increments.
+
+    ``x_hat1[k] = phi^-1(A phi(x[k]) + B v[k])`` and, per state ``i``,
+    ``L5 = mean_k sum_i w_i ((x_hat1[k]_i - x[k+1]_i) / dt)^2 / (s_i^2 + r_ki^2)``, where
+    ``r_k = (x[k+1] - x[k]) / dt`` is the sample's own rate and ``s_i^2`` the data's mean
+    squared rate (:func:`increment_scale`). The ``r^2`` term keeps large increments (C1's
+    cubic at ``|x1| ~ 10``) from swamping those near the equilibria, where a controller
+    works. Evaluated at :data:`STEP_POINTS_PER_WINDOW` evenly strided steps of each window.
+
+    Args:
+        model: the model.
+        x: measured states, ``(batch, m + 1, n)``.
+        v: new inputs from the measured states, ``(batch, m)`` (``Rollout.v``).
+        scale: ``s^2``, ``(n,)``.
+        state_weights: per-state weights ``(n,)`` (the unnormalised L1 weights); default 1.
+    """
+    m = v.shape[1]
+    stride = max(1, -(-m // STEP_POINTS_PER_WINDOW))
+    ks = torch.arange(0, m, stride, device=x.device)
+    x = x.to(v)
+    x_k, x_next = x[:, ks], x[:, ks + 1]
+    x_hat = model.phi_inverse(model.linear.step(model.phi(x_k), v[:, ks]))
+    rate = (x_next - x_k) / model.dt
+    err = ((x_hat - x_next) / model.dt) ** 2 / (scale.to(x_hat) + rate**2)
+    if state_weights is not None:
+        err = err * torch.as_tensor(state_weights).to(x_hat)
+    return err.sum(dim=-1).mean()
+
+
 def eps3_from_inputs(model: FLNet, u: Tensor, margin: float = 1.1) -> float:
     """``eps3 = margin * max |u~|`` over training inputs ``u`` (any shape).
 
@@ -162,8 +219,10 @@ def flinn_loss(
     state_weights: Sequence[float] | Tensor | None = None,
     eps2: float = EPS2,
     rollout: Rollout | None = None,
+    step_scale: Tensor | None = None,
+    step_weights: Sequence[float] | Tensor | None = None,
 ) -> LossTerms:
-    """The paper's loss ``a1 L1 + a2 L2 + a3 L3 + a4 L4`` on windows ``x``, ``u``.
+    """The loss ``a1 L1 + a2 L2 + a3 L3 + a4 L4 + a5 L5`` on windows ``x``, ``u``.
 
     Args:
         model: the model.
@@ -174,6 +233,9 @@ def flinn_loss(
         state_weights: per-state weights of L1, ``(n,)``.
         eps2: floor of L2 as a fraction of the initial controllability.
         rollout: a precomputed ``model.rollout(x, u)`` to reuse.
+        step_scale: L5's ``s^2`` ``(n,)`` (:func:`increment_scale` of the training data);
+            default: that of the batch ``x``.
+        step_weights: L5's per-state weights ``(n,)``; default 1.
     """
     if not eps3 > 0:
         raise ArgumentError(f"eps3 must be > 0, got {eps3}")
@@ -184,12 +246,18 @@ def flinn_loss(
     l3 = input_bound_loss(r.v, eps3)
     l4 = pole_magnitude_loss(model.linear)
     total = w.a1 * l1 + w.a2 * l2 + w.a3 * l3 + w.a4 * l4
+    l5 = torch.zeros_like(l1)
+    if w.a5 > 0:
+        scale = step_scale if step_scale is not None else increment_scale(x, model.dt)
+        l5 = one_step_loss(model, x, r.v, scale, step_weights)
+        total = total + w.a5 * l5
     return LossTerms(
         total=total,
         l1=l1,
         l2=l2,
         l3=l3,
         l4=l4,
+        l5=l5,
         # Reported, not trained: a second small matrix_exp is cheaper than two code paths.
         controllability=_detached_ratio(model.linear),
         max_abs_v=r.v.detach().abs().max(),

@@ -96,7 +96,7 @@ def test_valid_checkpoints_round_trip_exactly(spec: dict, info: dict) -> None:
     saved, loaded = model.state_dict(), ckpt.model.state_dict()
     assert saved.keys() == loaded.keys()
     for key, value in saved.items():
-        assert loaded[key].dtype == value.dtype and torch.equal(loaded[key], value), key
+        assert loaded[key].dtype == value.dtype and _same_bits(loaded[key], value), key
     if optimizer is None:
         assert ckpt.optimizer_state is None
     else:
@@ -106,7 +106,15 @@ def test_valid_checkpoints_round_trip_exactly(spec: dict, info: dict) -> None:
         assert original["param_groups"] == again["param_groups"]
         for idx, entries in original["state"].items():
             for name, value in entries.items():
-                assert torch.equal(again["state"][idx][name], value), (idx, name)
+                assert _same_bits(again["state"][idx][name], value), (idx, name)
+
+
+def _same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Bit-for-bit equal, NaN included (an Adam step at a large rate can make NaN weights,
+    and those must round-trip too)."""
+    return torch.equal(torch.isnan(a), torch.isnan(b)) and torch.equal(
+        torch.nan_to_num(a, nan=0.0), torch.nan_to_num(b, nan=0.0)
+    )
 
 
 # -- mutations ---------------------------------------------------------------------------

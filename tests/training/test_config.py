@@ -33,6 +33,18 @@ def test_partial_file_takes_defaults(tmp_path: Path) -> None:
     assert config.batch_size == TrainConfig().batch_size
 
 
+def test_a_config_written_before_the_one_step_term_keeps_the_paper_loss(tmp_path: Path) -> None:
+    """A full a1..a4 table (what save_config wrote before L5) reads as a5 = 0, so such a
+    run resumes with the loss it started with; a partial table takes the new default."""
+    old = "[loss]\na1 = 1.0\na2 = 0.001\na3 = 0.01\na4 = 0.0\n"
+    (tmp_path / "old.toml").write_text(old)
+    assert load_config(tmp_path / "old.toml").loss.a5 == 0.0
+    (tmp_path / "partial.toml").write_text("[loss]\na4 = 0.1\n")
+    assert load_config(tmp_path / "partial.toml").loss.a5 == TrainConfig().loss.a5 == 1.0
+    save_config(TrainConfig(), tmp_path / "new.toml")
+    assert "a5 = 1.0" in (tmp_path / "new.toml").read_text()
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -102,7 +114,8 @@ def test_two_stage_switches_the_input_form() -> None:
         ("strategy = 2\n", "strategy"),
         ("strategy = ['joint']\n", "strategy"),
         ("loss = 3\n", "loss"),
-        ("[loss]\na5 = 1.0\n", "loss.a5"),
+        ("[loss]\na6 = 1.0\n", "loss.a6"),
+        ("[loss]\na5 = -1.0\n", "LossWeights.a5"),
         ("[loss]\na1 = true\n", "LossWeights.a1"),
         ("[loss]\na2 = -1.0\n", "LossWeights.a2"),
         ("model = 3\n", "config model must be a table"),

@@ -49,7 +49,8 @@ class TrainConfig:
         normalize_loss: divide L1's per-state errors by the training variance of each state.
         eps2: L2 floor as a fraction of the initial controllability.
         eps3: L3 bound on |v| (None: 1.1 x the largest normalized training input).
-        loss: the weights a1..a4.
+        loss: the weights a1..a5 (a5 = 0: the paper's loss; a table of exactly a1..a4, as
+            written before L5 existed, reads as a5 = 0).
         model: the architecture.
     """
 
@@ -219,12 +220,21 @@ def _state_weights(weights: Any) -> tuple[float, ...]:
     return tuple(float(w) for w in weights)
 
 
+#: The loss table of every config file written before L5 existed (all four weights).
+_PAPER_LOSS_KEYS = frozenset({"a1", "a2", "a3", "a4"})
+
+
 def _loss_weights(table: Mapping[str, Any]) -> LossWeights:
     known = {f.name for f in dataclasses.fields(LossWeights)}
     unknown = sorted(_key(k) for k in set(table) - known)
     if unknown:
         raise ConfigError(f"unknown config key(s): {', '.join('loss.' + k for k in unknown)}")
-    return LossWeights(**dict(table))
+    table = dict(table)
+    if set(table) == _PAPER_LOSS_KEYS:
+        # A complete a1..a4 table without a5 was written before L5 existed: that run trained
+        # the paper's loss, and resuming or re-running it must keep doing so.
+        table["a5"] = 0.0
+    return LossWeights(**table)
 
 
 def _plain(value: Any) -> Any:
@@ -241,7 +251,10 @@ def save_config(config: TrainConfig, path: str | Path) -> None:
 
     text = "# flinn training configuration (edit and pass back with --config)\n" + dumps(
         config.to_dict(),
-        comments={"loss": "L = a1 L1 + a2 L2 + a3 L3 + a4 L4", "model": "architecture"},
+        comments={
+            "loss": "L = a1 L1 + a2 L2 + a3 L3 + a4 L4 + a5 L5 (L5: one-step term)",
+            "model": "architecture",
+        },
     )
     atomic_write_text(path, text)
 

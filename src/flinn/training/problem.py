@@ -17,7 +17,7 @@ from torch import Tensor
 
 from ..data import Dataset
 from ..errors import ConfigError, DataError
-from ..losses import eps3_from_inputs
+from ..losses import eps3_from_inputs, increment_scale
 from ..models import FLNet
 from ..runtime import resolve_device
 from .config import TrainConfig
@@ -37,6 +37,8 @@ class Problem:
         x_val, u_val: the validation batch, ``(N_val, H+1, n)`` and ``(N_val, H+1)``.
         eps3: L3's bound on ``|v|``.
         weights: L1's per-state weights ``(n,)``, float64.
+        step_scale: L5's mean squared increment rate per state ``(n,)``, float64.
+        step_weights: L5's per-state weights ``(n,)`` (L1's before normalisation), float64.
         fingerprint: :func:`dataset_fingerprint` of ``dataset``.
         device: where training runs.
     """
@@ -51,6 +53,8 @@ class Problem:
     u_val: Tensor
     eps3: float
     weights: Tensor
+    step_scale: Tensor
+    step_weights: Tensor
     fingerprint: str
     device: torch.device
 
@@ -129,6 +133,8 @@ def prepare(
         u_val=u_val,
         eps3=eps3,
         weights=_state_weights(config, model, default_state_weights),
+        step_scale=_increment_scale(train_set),
+        step_weights=_state_weights(config, model, default_state_weights, normalize=False),
         fingerprint=dataset_fingerprint(dataset),
         device=dev,
     )
@@ -165,11 +171,26 @@ def _validation_windows(
     )
 
 
-def _state_weights(config: TrainConfig, model: FLNet, default: tuple[float, ...] | None) -> Tensor:
+def _increment_scale(dataset: Dataset) -> Tensor:
+    """L5's ``s^2``: the mean squared increment rate per state over every trajectory."""
+    moving = [t.x for t in dataset if len(t.x) > 1]
+    sums = sum(increment_scale(torch.tensor(x), dataset.dt) * (len(x) - 1) for x in moving)
+    scale = sums / float(sum(len(x) - 1 for x in moving))
+    # A state that never moves in the data would divide by 0 wherever its rate is 0.
+    return torch.clamp(scale, min=1e-12 * float(scale.max()) + 1e-300)
+
+
+def _state_weights(
+    config: TrainConfig,
+    model: FLNet,
+    default: tuple[float, ...] | None,
+    normalize: bool = True,
+) -> Tensor:
     weights = config.state_weights if config.state_weights is not None else default
     w = torch.ones(model.n) if weights is None else torch.tensor(weights, dtype=torch.float64)
     if w.shape != (model.n,):
         raise ConfigError(f"state_weights must have {model.n} entries, got {len(w)}")
-    if config.normalize_loss:
+    w = w.double()
+    if normalize and config.normalize_loss:
         w = w / model.x_norm.std.detach().cpu().double() ** 2
     return w

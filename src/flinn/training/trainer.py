@@ -10,6 +10,7 @@ Adam go back to the last good step and the learning rate halves (again on every 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import signal
 import sys
@@ -233,7 +234,7 @@ def _run_epoch(
         "stage": state.stage,
         "window": window,
         "lr": state.optimizer.param_groups[0]["lr"],
-        **{k: terms[k] for k in ("total", "l1", "l2", "l3", "l4")},
+        **{k: terms[k] for k in ("total", "l1", "l2", "l3", "l4", "l5")},
         "controllability": terms["controllability"],
         "max_abs_v": terms["max_abs_v"],
         "val_error": val,
@@ -255,7 +256,7 @@ def _train_epoch(
     loss_weights: LossWeights = config.loss
     if state.stage == "stage1":
         # With u = 0, v = gamma(x) and beta plays no part; L4 waits for stage 2.
-        loss_weights = LossWeights(loss_weights.a1, loss_weights.a2, loss_weights.a3, 0.0)
+        loss_weights = dataclasses.replace(loss_weights, a4=0.0)
     params = [p for group in optimizer.param_groups for p in group["params"]]
     last_good = Snapshot(optimizer)
     sums: dict[str, float] = {}
@@ -308,6 +309,8 @@ def _step(
         weights=loss_weights,
         state_weights=problem.weights,
         eps2=config.eps2,
+        step_scale=problem.step_scale,
+        step_weights=problem.step_weights,
     )
     optimizer.zero_grad(set_to_none=True)
     if not bool(torch.isfinite(terms.total)):
