@@ -114,11 +114,23 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="learn a feedback linearization")
     p.add_argument("--system", help="simulate this system's paper training set (no --data)")
-    p.add_argument("--data", help="training data, .npz or .csv")
+    p.add_argument(
+        "--data",
+        action="append",
+        help="training data, .npz or .csv (repeat to train on several files together)",
+    )
     p.add_argument("--config", help="TOML configuration (see a run folder's config.toml)")
     p.add_argument("--out", help="run folder (default: a new dated folder under runs/)")
     p.add_argument("--resume", metavar="RUN", help="continue an interrupted run")
+    p.add_argument(
+        "--init",
+        metavar="RUN",
+        help="fine-tune this trained run (or checkpoint) on its own data plus --data",
+    )
     p.add_argument("--epochs", type=_positive_int, help="override the config's epochs")
+    p.add_argument(
+        "--learning-rate", type=_positive_float, help="override the config's learning rate"
+    )
     p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
@@ -355,9 +367,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from .training.run import resume_run, start_run
 
     if args.resume:
-        result = resume_run(args.resume, data=args.data, device=args.device, log=print)
+        if args.init or (args.data and len(args.data) > 1):
+            raise FlinnError(
+                "--resume continues a run as it was: give at most one --data, no --init"
+            )
+        data = args.data[0] if args.data else None
+        result = resume_run(args.resume, data=data, device=args.device, log=print)
         return _report_training(result)
-    if not args.system and not args.data:
+    if not args.system and not args.data and not args.init:
         raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
     from .training import load_config
     from .training.recipes import default_config
@@ -370,6 +387,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             ("max_minutes", args.max_minutes),
             ("seed", args.seed),
             ("strategy", args.strategy),
+            ("learning_rate", args.learning_rate),
         )
         if v is not None
     }
@@ -380,6 +398,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         system=args.system,
         device=args.device,
         log=print,
+        init=args.init,
     )
     return _report_training(result)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 
 from flinn.generation import simulate_dataset
-from flinn.systems import C1
 from flinn.losses import LossWeights
+from flinn.systems import C1
 from flinn.training import TrainConfig, train
 
 

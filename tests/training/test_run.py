@@ -260,3 +260,56 @@ def test_two_stage_start_run_simulates_zero_input_like_the_data(
     assert [r["stage"] for r in result.history] == ["stage1", "stage2"]
     source = json.loads((tmp_path / "run" / "source.json").read_text())
     assert source == {"data": str(files["data"].resolve()), "system": "c1"}
+
+
+def test_init_fine_tunes_on_the_runs_own_data_plus_more(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    """``--init RUN --data more.npz``: RUN's data and the new data together, from RUN's
+    weights and normalisers; the domain grows; the run folder alone is enough to resume."""
+    from flinn.training import load_run
+
+    start = _copy_run(files, tmp_path)
+    more = tmp_path / "more.npz"
+    wider = simulate_dataset(C1(), trajectories=3, duration=0.2, rate=200.0, seed=9)
+    # Every added sample lies beyond the first run's box and input range.
+    wider = Dataset(wider.x + 20.0, wider.u + 20.0, wider.dt, wider.system, wider.state_names)
+    wider.save(more)
+    out = tmp_path / "tuned"
+    args = ["train", "--init", str(start), "--data", str(more), "--config", str(files["config"])]
+    assert main([*args, "--out", str(out), "--learning-rate", "1e-12"]) == 0
+    data = Dataset.load(out / "data.npz")
+    assert data.num_trajectories == 4 + 3
+    assert np.array_equal(data.x[4:], wider.x)
+    assert (out / "init.safetensors").read_bytes() == (start / "best.safetensors").read_bytes()
+    source = json.loads((out / "source.json").read_text())
+    assert source["init"] == "init.safetensors" and len(source["sources"]) == 2
+    before, after = load_run(start).model, load_run(out).model
+    assert np.array_equal(before.x_norm.std.numpy(), after.x_norm.std.numpy())
+    weights = {k: v for k, v in after.state_dict().items() if not k.endswith(("_min", "_max"))}
+    for key, value in before.state_dict().items():
+        if key in weights:
+            assert np.allclose(weights[key].numpy(), value.numpy(), atol=1e-6), key
+    # At least one added trajectory is in the training split (2 of 7 are held out).
+    assert np.all(after.x_max.numpy() > before.x_max.numpy() + 10.0)
+    assert np.array_equal(after.x_min.numpy(), before.x_min.numpy())
+    assert float(after.u_max) > float(before.u_max) + 10.0
+    shutil.rmtree(start)  # the fine-tuned run holds everything it needs
+    assert main(["train", "--resume", str(out)]) == 0
+
+
+def test_several_data_files_train_together(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "both"
+    data = str(files["data"])
+    assert main(["train", "--data", data, "--data", data, "--config", str(files["config"]),
+                 "--out", str(out)]) == 0  # fmt: skip
+    assert Dataset.load(out / "data.npz").num_trajectories == 8
+    assert json.loads((out / "source.json").read_text())["data"] == "data.npz"
+
+
+def test_init_from_a_missing_run_is_one_line(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["train", "--init", str(tmp_path / "nope"), "--data", str(files["data"])]) == 2
+    assert "nope" in _one_error_line(capsys)
+    assert not any(tmp_path.iterdir())

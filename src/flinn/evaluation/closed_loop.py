@@ -559,6 +559,7 @@ def dithered_closed_loop_data(
         u,
         dt,
         getattr(system, "name", None) or None,
+        getattr(system, "state_names", None),
         metadata={
             "generator": {
                 "kind": "closed-loop with dither",

@@ -32,6 +32,7 @@ def set_controller_factory(factory: Callable[..., Any]) -> None:
     global _controller_factory
     _controller_factory = factory
 
+
 _DOMAIN = ("x_min", "x_max", "u_min", "u_max")
 
 
@@ -348,6 +349,20 @@ class FLNet(nn.Module):
             self.x_max.copy_(flat_x.amax(dim=0))
             self.u_min.copy_(flat_u.amin())
             self.u_max.copy_(flat_u.amax())
+        return self
+
+    def widen_domain(self, x: Tensor, u: Tensor) -> FLNet:
+        """Grow the training domain to also cover states ``(..., n)`` and inputs ``(...)``,
+        keeping the normalisers (fine-tuning on added data). Returns ``self``."""
+        if x.shape[-1:] != (self._n,):
+            raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
+        with torch.no_grad():
+            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
+            flat_u = u.detach().reshape(-1).to(self.u_min)
+            self.x_min.copy_(torch.minimum(self.x_min, flat_x.amin(dim=0)))
+            self.x_max.copy_(torch.maximum(self.x_max, flat_x.amax(dim=0)))
+            self.u_min.copy_(torch.minimum(self.u_min, flat_u.amin()))
+            self.u_max.copy_(torch.maximum(self.u_max, flat_u.amax()))
         return self
 
     def training_domain(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:

@@ -8,10 +8,11 @@ from ..errors import CheckpointError
 from .checkpoint import Checkpoint, load_checkpoint
 from .run_folder import RunFolder
 
-__all__ = ["load_run"]
+__all__ = ["checkpoint_path", "load_run"]
 
 
-def _checkpoint_path(path: str | Path, which: str) -> Path:
+def checkpoint_path(path: str | Path, which: str = "best") -> Path:
+    """The checkpoint file of a run folder (``which``: best/last), or ``path`` itself."""
     path = Path(path)
     if which not in ("best", "last"):
         raise CheckpointError(f"which must be 'best' or 'last', got {which!r}")
@@ -26,4 +27,4 @@ def _checkpoint_path(path: str | Path, which: str) -> Path:
 
 def load_run(path: str | Path, device: str = "cpu", which: str = "best") -> Checkpoint:
     """The checkpoint (model + metadata) of a run folder (``which``: best/last) or file."""
-    return load_checkpoint(_checkpoint_path(path, which), device=device)
+    return load_checkpoint(checkpoint_path(path, which), device=device)

@@ -7,6 +7,7 @@ samplers, the validation batch, ``eps3`` and the L1 weights.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 from dataclasses import dataclass
@@ -107,20 +108,25 @@ def prepare(
     zero_input: Dataset | None = None,
     default_state_weights: tuple[float, ...] | None = None,
     device: str = "auto",
+    init: FLNet | None = None,
 ) -> tuple[Problem, FLNet]:
-    """The run's :class:`Problem` and its initial model (weights from ``config.seed``)."""
+    """The run's :class:`Problem` and its initial model: weights from ``config.seed``, or a
+    copy of ``init`` (fine-tuning) that keeps its normalisers and widens its domain."""
     train_set, val_set = check_training_data(dataset, config, zero_input)
     dev = resolve_device(device)
     dtype = config.model.torch_dtype
-    # Initial weights from the seed, without touching the caller's global RNG.
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        model = FLNet(dataset.n, dataset.dt, config.model)
-    flat_x = np.concatenate([t.x for t in train_set])
-    flat_u = np.concatenate([t.u for t in train_set])
-    model.from_data_statistics(torch.as_tensor(flat_x), torch.as_tensor(flat_u))
+    flat_x = torch.as_tensor(np.concatenate([t.x for t in train_set]))
+    flat_u = torch.as_tensor(np.concatenate([t.u for t in train_set]))
+    if init is not None:
+        model = _fine_tuned(init, dataset, config).widen_domain(flat_x, flat_u)
+    else:
+        # Initial weights from the seed, without touching the caller's global RNG.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            model = FLNet(dataset.n, dataset.dt, config.model)
+        model.from_data_statistics(flat_x, flat_u)
     model.to(dev)
-    eps3 = config.eps3 or eps3_from_inputs(model, torch.as_tensor(flat_u))
+    eps3 = config.eps3 or eps3_from_inputs(model, flat_u)
     x_val, u_val = _validation_windows(val_set, config.validation_horizon, dtype, dev)
     problem = Problem(
         config=config,
@@ -139,6 +145,21 @@ def prepare(
         device=dev,
     )
     return problem, model
+
+
+def _fine_tuned(init: FLNet, dataset: Dataset, config: TrainConfig) -> FLNet:
+    """A copy of ``init`` to train on, after checking it fits the data and the config."""
+    if (init.n, init.dt) != (dataset.n, dataset.dt):
+        raise DataError(
+            f"the initial model has n = {init.n} states at dt = {init.dt:g} s, but the data "
+            f"have n = {dataset.n} at dt = {dataset.dt:g} s"
+        )
+    if init.config != config.model:
+        raise ConfigError(
+            "the config's [model] table differs from the initial model's architecture: "
+            "fine-tuning keeps the architecture (drop [model] from the config)"
+        )
+    return copy.deepcopy(init).cpu()
 
 
 def validation_error(model: FLNet, x: Tensor, u: Tensor, chunk: int = 64) -> float:

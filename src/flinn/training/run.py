@@ -9,14 +9,18 @@ record back and continues.
 from __future__ import annotations
 
 import contextlib
+import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..data import Dataset
 from ..errors import ArgumentError, ConfigError, RunFolderError
+from ..models import FLNet
 from ..systems import ControlAffineSystem, get_system
+from .checkpoint import load_checkpoint
 from .config import TrainConfig
+from .loading import checkpoint_path
 from .lock import LOCK_NAME
 from .problem import check_training_data
 from .run_folder import RunFolder, new_run_path
@@ -30,43 +34,58 @@ __all__ = ["resume_run", "start_run"]
 _ZERO_INPUT_SEED_OFFSET = 7919
 
 Say = Callable[[str], None]
+DataFiles = str | Path | Sequence[str | Path]
 
 
 def start_run(
     config: TrainConfig,
     out: str | Path | None = None,
     *,
-    data: str | Path | None = None,
+    data: DataFiles | None = None,
     system: str | ControlAffineSystem | None = None,
     device: str = "auto",
     progress: bool = True,
     log: Say | None = None,
+    init: str | Path | None = None,
 ) -> TrainingResult:
     """Train a new run into the folder ``out`` (default: a new dated folder under runs/).
 
     Args:
         config: the training configuration.
         out: a new or empty folder; anything else is refused (RunFolderError).
-        data: a ``.npz`` / ``.csv`` file of logged trajectories. Without it, the paper's
-            training set of ``system`` is simulated (with ``config.seed``) and saved in the
-            run folder as ``data.npz``.
+        data: one or more ``.npz`` / ``.csv`` files of logged trajectories (several are
+            trained on together). Without it, the paper's training set of ``system`` is
+            simulated (with ``config.seed``) and saved in the run folder as ``data.npz``.
         system: a built-in system name or a system: without ``data``, what to simulate;
             with it, the system the data came from (default: the one the data names), for
             the paper's L1 weights and the zero-input data of two-stage training.
         device, progress: as for :func:`~flinn.training.train`.
         log: where progress messages go (default: stderr).
+        init: a trained run folder (its best checkpoint) or a checkpoint file to fine-tune.
+            The run trains on that run's own training data (when its folder says where
+            they are) plus ``data``, from the initial model's weights, normalisers and
+            architecture; the combined data and a copy of the checkpoint are saved in the
+            run folder, so it resumes without them.
     """
     say = log or _stderr
-    if data is None and system is None:
+    files = _data_files(data)
+    if not files and system is None and init is None:
         raise ArgumentError("give data (a file of logged trajectories) or a system to simulate")
     chosen = _system(system) if system is not None else None
+    initial = _initial_model(init)
     name = chosen.name if chosen is not None else "data"
     folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
     folder.check_new(allow_inputs=False)  # before minutes of simulation
     say(f"run folder: {folder.root}")
-    if data is not None:
-        dataset = Dataset.load(data)
-        source = {"data": str(Path(data).resolve())}
+    if initial is not None:
+        dataset, source = _fine_tuning_data(Path(init), files, chosen, config, progress, say)
+        if chosen is None and dataset.system:
+            chosen = _known_system(dataset.system)
+    elif files:
+        dataset = _load_all(files)
+        source = {"data": str(Path(files[0]).resolve())}
+        if len(files) > 1:
+            source = {"data": folder.data.name, "sources": [str(Path(f).resolve()) for f in files]}
         if chosen is None and dataset.system:
             chosen = _known_system(dataset.system)
     else:
@@ -89,8 +108,11 @@ def start_run(
     try:
         with folder.hold(new=True, allow_inputs=False):
             held = True
-            if data is None:
+            if source["data"] == folder.data.name:
                 folder.write(folder.data, dataset.save)
+            if initial is not None:
+                chosen_init = checkpoint_path(init)
+                folder.write(folder.init, lambda path: shutil.copyfile(chosen_init, path))
             if zero_input is not None:
                 folder.write(folder.zero_input, zero_input.save)
             folder.write_json(folder.source, source)
@@ -104,6 +126,7 @@ def start_run(
                 device=device,
                 progress=progress,
                 log=log,
+                init=initial,
             )
     except BaseException:
         if created and held and not folder.config.exists():
@@ -138,6 +161,7 @@ def resume_run(
             data_file = folder.root / data_file
         dataset = Dataset.load(data_file)
         zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
+        initial = load_checkpoint(folder.init).model if source.get("init") else None
         return train(
             dataset,
             None,
@@ -148,12 +172,94 @@ def resume_run(
             device=device,
             progress=progress,
             log=log,
+            init=initial,
         )
+
+
+def _data_files(data: DataFiles | None) -> list[str | Path]:
+    if data is None:
+        return []
+    if isinstance(data, (str, Path)):
+        return [data]
+    return list(data)
+
+
+def _load_all(files: Sequence[str | Path]) -> Dataset:
+    """The trajectories of every file, in order (one Dataset)."""
+    dataset = Dataset.load(files[0])
+    for more in files[1:]:
+        dataset = dataset.concatenate(Dataset.load(more))
+    return dataset
+
+
+def _initial_model(init: str | Path | None) -> FLNet | None:
+    return None if init is None else load_checkpoint(checkpoint_path(init)).model
+
+
+def _fine_tuning_data(
+    init: Path,
+    files: list[str | Path],
+    system: ControlAffineSystem | None,
+    config: TrainConfig,
+    progress: bool,
+    say: Say,
+) -> tuple[Dataset, dict]:
+    """A fine-tuning run's data: the initial run's own training data (when its folder says
+    where they are; else the paper's set of ``system`` when no files are given), then
+    ``files``. Always saved in the new run folder (its ``source.json`` says what went in)."""
+    parts, sources = [], []
+    earlier = _run_training_data(init) if init.is_dir() else None
+    if earlier is not None:
+        parts.append(Dataset.load(earlier))
+        sources.append(str(earlier.resolve()))
+    elif not files:
+        if system is None:
+            raise ArgumentError(
+                f"{init} does not say which data it trained on: give --data or --system"
+            )
+        from ..generation import simulate_dataset
+
+        say(f"simulating the paper's training set for {system.name} ...")
+        parts.append(simulate_dataset(system, seed=config.seed, progress=progress))
+        sources.append(f"simulated: {system.name} paper set, seed {config.seed}")
+    for f in files:
+        parts.append(Dataset.load(f))
+        sources.append(str(Path(f).resolve()))
+    dataset = parts[0]
+    for more in parts[1:]:
+        dataset = dataset.concatenate(more)
+    say(f"fine-tuning {init} on {len(parts)} part(s): {dataset.num_trajectories} trajectories")
+    source = {
+        "data": "data.npz",
+        "sources": sources,
+        "init": "init.safetensors",
+        "init_from": str(checkpoint_path(init).resolve()),
+    }
+    return dataset, source
+
+
+def _run_training_data(run: Path) -> Path | None:
+    """The data file a run folder trained on, or None where it does not say or it moved."""
+    folder = RunFolder(run)
+    if not folder.source.is_file():
+        return None
+    recorded = folder.read_source().get("data")
+    if not recorded:
+        return None
+    path = Path(recorded)
+    path = path if path.is_absolute() else folder.root / path
+    return path if path.is_file() else None
 
 
 def _discard(folder: RunFolder) -> None:
     """Remove a run folder this run created, holding only what this run wrote into it."""
-    for path in (folder.source, folder.data, folder.zero_input, folder.root / LOCK_NAME):
+    for path in (
+        folder.source,
+        folder.data,
+        folder.zero_input,
+        folder.init,
+        folder.root / LOCK_NAME,
+    ):
         path.unlink(missing_ok=True)
     with contextlib.suppress(OSError):  # not empty after all: leave it
         folder.root.rmdir()

@@ -29,7 +29,9 @@ __all__ = ["RunFolder", "finite_json", "new_run_path"]
 MAX_JSON_BYTES = 1 << 20
 
 #: What a run may find in its folder before it starts: the files flinn writes for it first.
-_RUN_INPUTS = frozenset({LOCK_NAME, "source.json", "data.npz", "zero_input.npz"})
+_RUN_INPUTS = frozenset(
+    {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors"}
+)
 
 
 def new_run_path(root: str | Path = "runs", prefix: str = "train") -> Path:
@@ -65,7 +67,8 @@ class RunFolder:
     ``config.toml``: the resolved configuration; ``metrics.jsonl``: one JSON line per epoch;
     ``best.safetensors`` / ``last.safetensors``: checkpoints; ``summary.json``: the outcome;
     ``source.json``: where the data came from; ``data.npz``: the training data when flinn
-    simulated it; ``zero_input.npz``: stage 1's data (two-stage); ``.lock``: the lock.
+    simulated or combined it; ``zero_input.npz``: stage 1's data (two-stage);
+    ``init.safetensors``: the model a fine-tuning run started from; ``.lock``: the lock.
     """
 
     root: Path
@@ -101,6 +104,10 @@ class RunFolder:
     @property
     def zero_input(self) -> Path:
         return self.root / "zero_input.npz"
+
+    @property
+    def init(self) -> Path:
+        return self.root / "init.safetensors"
 
     # -- starting a run ------------------------------------------------------------------------
 
@@ -235,9 +242,9 @@ class RunFolder:
         return summary
 
     def read_source(self) -> dict[str, str]:
-        """source.json, checked: ``data`` and ``system`` are strings when present."""
+        """source.json, checked: ``data``, ``system`` and ``init`` are strings when present."""
         source = self.read_json(self.source)
-        for key in ("data", "system"):
+        for key in ("data", "system", "init"):
             value = source.get(key)
             if value is not None and not (isinstance(value, str) and 0 < len(value) < 4096):
                 raise RunFolderError(f"{self.source}: {key} must be a file name or system name")

@@ -54,6 +54,7 @@ def train(
     device: str = "auto",
     progress: bool = True,
     log: Say | None = None,
+    init: FLNet | None = None,
 ) -> TrainingResult:
     """Learn a feedback linearization of the system behind ``dataset``.
 
@@ -71,6 +72,9 @@ def train(
         device: "auto" (CUDA when present), "cpu" or "cuda".
         progress: show a progress bar with loss and ETA on stderr.
         log: where to send one-line messages (default: stderr).
+        init: start from this trained model instead of new weights (fine-tuning on added
+            data): its architecture, normalisers and weights are kept, and its training
+            domain grows to cover ``dataset``. Give the same ``init`` again to resume.
 
     Raises:
         TrainingDiverged: the loss stayed non-finite, or the NaN guard had to step in and
@@ -86,11 +90,15 @@ def train(
             raise RunFolderError(f"cannot resume: {run_dir} holds no last.safetensors checkpoint")
         with folder.hold(new=False):
             config = load_config(folder.config)
-            problem, model = prepare(dataset, config, zero_input, default_state_weights, device)
+            problem, model = prepare(
+                dataset, config, zero_input, default_state_weights, device, init
+            )
             return _run(problem, model, folder, resume=True, progress=progress, say=say)
     config = config or TrainConfig()
+    if init is not None:
+        config = config.replace(model=init.config)
     # Everything about the data is checked before the run folder is created.
-    problem, model = prepare(dataset, config, zero_input, default_state_weights, device)
+    problem, model = prepare(dataset, config, zero_input, default_state_weights, device, init)
     if folder is None:
         return _run(problem, model, None, resume=False, progress=progress, say=say)
     with folder.hold(new=True):
