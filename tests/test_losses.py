@@ -142,7 +142,7 @@ def test_one_step_loss_reaches_the_input_gain_and_a5_zero_is_the_paper_loss() ->
     terms = flinn_loss(model, x, u, eps3=eps3, weights=LossWeights(a1=0.0, a5=1.0))
     beta_grad = torch.autograd.grad(terms.l5, model.beta_net.net[-1].bias)[0]
     assert float(beta_grad.abs().sum()) > 0
-    paper = flinn_loss(model, x, u, eps3=eps3, weights=LossWeights(a5=0.0))
+    paper = flinn_loss(model, x, u, eps3=eps3)  # the default weights: a5 = 0
     assert float(paper.l5.detach()) == 0.0
     expected = paper.l1 + 1e-3 * paper.l2 + 1e-2 * paper.l3
     assert float((paper.total - expected).detach()) == pytest.approx(0.0, abs=1e-12)

@@ -42,16 +42,16 @@ class LossWeights:
     zero gradient) in their good regimes and only steer when controllability collapses or
     ``|v|`` exceeds ``eps3``. ``a4 = 0``: the paper adds L4 only to pull poles to the unit
     circle, optionally. ``a5`` weighs flinn's one-step term (:func:`one_step_loss`), which
-    the paper does not have: it makes the learned input gain right, so that a loop designed
-    on ``(A, B)`` holds on the plant (docs/closed_loop_notes.md). ``a5 = 0`` is the paper's
-    loss exactly.
+    the paper does not have. It makes the learned input gain right, so that a loop designed
+    on ``(A, B)`` holds on the plant, at a cost in open-loop accuracy over long horizons
+    (docs/closed_loop_notes.md); the default ``a5 = 0`` is the paper's loss exactly.
     """
 
     a1: float = 1.0
     a2: float = 1e-3
     a3: float = 1e-2
     a4: float = 0.0
-    a5: float = 1.0
+    a5: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "a3", "a4", "a5"):

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from flinn.errors import ConfigError, FlinnError
+from flinn.losses import LossWeights
 from flinn.models import ModelConfig
 from flinn.training import TrainConfig, load_config, save_config
 
@@ -34,15 +35,15 @@ def test_partial_file_takes_defaults(tmp_path: Path) -> None:
 
 
 def test_a_config_written_before_the_one_step_term_keeps_the_paper_loss(tmp_path: Path) -> None:
-    """A full a1..a4 table (what save_config wrote before L5) reads as a5 = 0, so such a
-    run resumes with the loss it started with; a partial table takes the new default."""
+    """A loss table of a1..a4 (what save_config wrote before L5) reads as a5 = 0, the
+    paper's loss, so such a run resumes with the loss it started with."""
     old = "[loss]\na1 = 1.0\na2 = 0.001\na3 = 0.01\na4 = 0.0\n"
     (tmp_path / "old.toml").write_text(old)
     assert load_config(tmp_path / "old.toml").loss.a5 == 0.0
-    (tmp_path / "partial.toml").write_text("[loss]\na4 = 0.1\n")
-    assert load_config(tmp_path / "partial.toml").loss.a5 == TrainConfig().loss.a5 == 1.0
-    save_config(TrainConfig(), tmp_path / "new.toml")
-    assert "a5 = 1.0" in (tmp_path / "new.toml").read_text()
+    (tmp_path / "control.toml").write_text("[loss]\na5 = 1.0\n")
+    assert load_config(tmp_path / "control.toml").loss == LossWeights(a5=1.0)
+    save_config(TrainConfig(loss=LossWeights(a5=1.0)), tmp_path / "new.toml")
+    assert load_config(tmp_path / "new.toml").loss.a5 == 1.0
 
 
 @pytest.mark.parametrize(

@@ -49,8 +49,8 @@ class TrainConfig:
         normalize_loss: divide L1's per-state errors by the training variance of each state.
         eps2: L2 floor as a fraction of the initial controllability.
         eps3: L3 bound on |v| (None: 1.1 x the largest normalized training input).
-        loss: the weights a1..a5 (a5 = 0: the paper's loss; a table of exactly a1..a4, as
-            written before L5 existed, reads as a5 = 0).
+        loss: the weights a1..a5 (a5, flinn's one-step term, defaults to 0: the paper's
+            loss; config files written before it existed read the same).
         model: the architecture.
     """
 
@@ -220,21 +220,12 @@ def _state_weights(weights: Any) -> tuple[float, ...]:
     return tuple(float(w) for w in weights)
 
 
-#: The loss table of every config file written before L5 existed (all four weights).
-_PAPER_LOSS_KEYS = frozenset({"a1", "a2", "a3", "a4"})
-
-
 def _loss_weights(table: Mapping[str, Any]) -> LossWeights:
     known = {f.name for f in dataclasses.fields(LossWeights)}
     unknown = sorted(_key(k) for k in set(table) - known)
     if unknown:
         raise ConfigError(f"unknown config key(s): {', '.join('loss.' + k for k in unknown)}")
-    table = dict(table)
-    if set(table) == _PAPER_LOSS_KEYS:
-        # A complete a1..a4 table without a5 was written before L5 existed: that run trained
-        # the paper's loss, and resuming or re-running it must keep doing so.
-        table["a5"] = 0.0
-    return LossWeights(**table)
+    return LossWeights(**dict(table))
 
 
 def _plain(value: Any) -> Any:
