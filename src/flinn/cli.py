@@ -219,6 +219,32 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(handler=_cmd_control)
 
+    p = sub.add_parser(
+        "collect", help="log the model's own controller with dither on a plant (for --init)"
+    )
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    p.add_argument("--system", required=True, help="the plant (a built-in system) to run")
+    p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
+    p.add_argument(
+        "--targets",
+        type=float,
+        nargs="+",
+        required=True,
+        metavar="X1",
+        help="values of x1 to regulate to, in turn",
+    )
+    p.add_argument("--runs", type=_positive_int, default=40, help="loops in all (40)")
+    p.add_argument("--duration", type=_positive_float, default=2.0, help="seconds per loop (2)")
+    p.add_argument(
+        "--dither-rms", type=_positive_float, default=1.0, help="dither rms, input units (1)"
+    )
+    p.add_argument(
+        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the starts and the dither")
+    _add_common(p)
+    p.set_defaults(handler=_cmd_collect)
+
     p = sub.add_parser("export", help="write a controller or the model's parts for a target")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
     p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy"])
@@ -580,6 +606,32 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             name, args.budget, out, model_run=args.model, device=args.device, log=print
         )
         print(f"open {folder / 'report.html'} (or report.md) to read the results")
+    return 0
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from .evaluation.identification import identification_data
+    from .training import load_run
+
+    system = _load_system(args.system)
+    model = load_run(args.model).model
+    model.eval()
+    data = identification_data(
+        model,
+        system,
+        args.targets,
+        runs=args.runs,
+        duration=args.duration,
+        dither_rms=args.dither_rms,
+        poles=args.poles,
+        seed=args.seed,
+    )
+    if Path(args.out).suffix == ".csv":
+        data.to_csv(args.out)
+    else:
+        data.save(args.out)
+    print(f"wrote {args.out}: {data.num_trajectories} closed-loop runs")
+    print(f"fine-tune with: flinn train --init {args.model} --data {args.out}")
     return 0
 
 

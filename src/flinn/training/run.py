@@ -212,7 +212,9 @@ def _fine_tuning_data(
     if earlier is not None:
         parts.append(Dataset.load(earlier))
         sources.append(str(earlier.resolve()))
-    elif not files:
+    elif files:
+        say(f"note: {init} does not say where its training data are: training on --data only")
+    else:
         if system is None:
             raise ArgumentError(
                 f"{init} does not say which data it trained on: give --data or --system"

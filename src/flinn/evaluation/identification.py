@@ -1,0 +1,83 @@
+"""Identification for control: closed-loop logs of a learned controller plus dither.
+
+A model trained on open-loop excitation rarely sees the equilibria its controller holds.
+One round runs the model's own controller on the plant, at several equilibria, with a
+multi-sine dither, and returns the logs; ``flinn train --init RUN --data logs.npz``
+fine-tunes the model on them together with its own data (docs/closed_loop_notes.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..data import Dataset
+from ..errors import ControlError
+from ..feedback import poles_from_continuous
+from ..models import FLNet
+from ..systems.base import ControlAffineSystem
+from .closed_loop import dithered_closed_loop_data
+from .control_benchmark import DEFAULT_POLES, equilibrium_at
+
+__all__ = ["identification_data"]
+
+
+def identification_data(
+    model: FLNet,
+    system: ControlAffineSystem,
+    targets: Sequence[float],
+    *,
+    runs: int = 40,
+    duration: float = 2.0,
+    dither_rms: float = 1.0,
+    poles: Sequence[float] | None = None,
+    seed: int = 0,
+) -> Dataset:
+    """Closed-loop logs of ``model``'s controller on ``system``, regulating ``x1`` to each
+    of ``targets`` in turn (``runs`` loops shared among them, ``duration`` seconds each).
+
+    Each loop starts within a quarter of the system's initial box around its equilibrium;
+    the controller has integral action and saturates to the model's training input range,
+    and the dither (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before
+    the clip. ``poles``: continuous-time, 1/s (default: the benchmark's for the system).
+    Loops that blow up are dropped.
+    """
+    if not targets:
+        raise ControlError("give at least one target value of x1")
+    if runs < len(targets):
+        raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
+    name = getattr(system, "name", "")
+    chosen = poles if poles is not None else DEFAULT_POLES.get(name)
+    if chosen is None:
+        chosen = [-2.0 - 0.5 * i for i in range(system.n)]
+    discrete = poles_from_continuous(list(chosen), model.dt)
+    low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
+    rng = np.random.default_rng(seed)
+    xs: list[np.ndarray] = []
+    us: list[np.ndarray] = []
+    for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
+        x_eq, _ = equilibrium_at(system, float(target))
+        controller = model.controller(poles=discrete, x_eq=x_eq)
+        x0 = np.clip(x_eq + rng.uniform(0.25 * low, 0.25 * high, (count, system.n)), low, high)
+        part = dithered_closed_loop_data(
+            system, controller, x0, duration, dither_rms, seed=seed * 1000 + i
+        )
+        xs.extend(t.x for t in part)
+        us.extend(t.u for t in part)
+    generator = {
+        "kind": "closed-loop with dither (identification for control)",
+        "targets_x1": [float(t) for t in targets],
+        "poles_continuous": [float(p) for p in chosen],
+        "dither_rms": float(dither_rms),
+        "seed": int(seed),
+    }
+    return Dataset(
+        xs, us, model.dt, name or None, system.state_names, metadata={"generator": generator}
+    )
+
+
+def _shares(total: int, count: int) -> list[int]:
+    """``total`` split into ``count`` near-equal positive parts."""
+    base, extra = divmod(total, count)
+    return [base + (1 if i < extra else 0) for i in range(count)]
