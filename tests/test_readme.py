@@ -6,10 +6,11 @@ import json
 import re
 from pathlib import Path
 
-from flinn.evaluation.report import fmt, results_table, update_results_tables
+from flinn.evaluation.report import control_table, fmt, results_table, update_results_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+NOTES = ROOT / "docs" / "closed_loop_notes.md"
 
 
 def test_readme_tables_match_their_metrics_files() -> None:
@@ -19,6 +20,30 @@ def test_readme_tables_match_their_metrics_files() -> None:
     for path in marks:
         assert (ROOT / path).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "README tables differ from metrics.json"
+
+
+def test_closed_loop_notes_tables_match_their_benchmark_files() -> None:
+    text = NOTES.read_text(encoding="utf-8")
+    marks = re.findall(r"<!-- control: (\S+) -->", text)
+    assert len(marks) >= 6
+    for path in marks:
+        assert (ROOT / path).is_file(), f"{path} is not committed"
+    assert update_results_tables(text, ROOT) == text, "notes tables differ from their JSON"
+
+
+def test_control_table_shows_the_stored_numbers() -> None:
+    learned = {
+        "settled_fraction": 0.95,
+        "settling_time_median_s": 1.23456,
+        "settling_time_max_s": None,
+        "offset_max": 0.001,
+        "ise_median": 0.5,
+        "peak_u_max": 4.0,
+    }
+    bench = {"scenarios": {"origin": {"learned": learned, "learned_vs_exact": {"a": 1.5}}}}
+    rows = control_table(bench).splitlines()
+    assert rows[2] == "| origin | learned | 95% | 1.235 / never | 0.001 | 0.5 | 4 |  |"
+    assert rows[3].startswith("| origin | learned / exact | a 1.5 |")
 
 
 def test_results_table_shows_the_stored_numbers(tmp_path: Path) -> None:

@@ -163,3 +163,10 @@ def test_recipes() -> None:
     assert default_config(None) == default_config("unknown-system") == TrainConfig()
     with pytest.raises(ArgumentError, match="system must be a name"):
         default_config(3)  # type: ignore[arg-type]
+
+
+def test_the_control_recipe_in_docs_loads() -> None:
+    recipe = Path(__file__).parents[2] / "docs" / "recipes" / "control.toml"
+    config = load_config(recipe)
+    assert config.loss.a5 == 0.01
+    assert config.replace(loss=TrainConfig().loss) == TrainConfig()  # nothing else changed

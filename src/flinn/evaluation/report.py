@@ -16,7 +16,14 @@ from typing import Any
 
 from ..atomic import atomic_write_text
 
-__all__ = ["fmt", "render_blocks", "results_table", "update_results_tables", "write_report"]
+__all__ = [
+    "control_table",
+    "fmt",
+    "render_blocks",
+    "results_table",
+    "update_results_tables",
+    "write_report",
+]
 
 
 def fmt(value: float | None) -> str:
@@ -43,20 +50,56 @@ def results_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-#: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH.
-_RESULTS_MARK = re.compile(r"<!-- results: (\S+) -->\n\n((?:\|.*\|\n)*)")
+_CONTROLLERS = ("learned", "analytic_exact", "analytic_wrong", "analytic_frictionless")
+
+
+def control_table(benchmark: dict[str, Any]) -> str:
+    """A closed-loop benchmark (``flinn control --json``) as one markdown table.
+
+    One row per scenario and controller: the share of starts that settled, the median and
+    worst settling time, the worst steady-state offset (in box widths), the median ISE, the
+    peak ``|u|`` and, for tracking, the median RMS error; then the learned / exact ratios.
+    """
+    rows = [
+        "| scenario | controller | settled | settling median / max (s) | offset max (box) "
+        "| ISE median | peak abs(u) | RMS tracking |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, scenario in benchmark["scenarios"].items():
+        for controller in (c for c in _CONTROLLERS if c in scenario):
+            m = scenario[controller]
+            settled = f"{m['settled_fraction']:.0%}"
+            times = f"{fmt(m['settling_time_median_s'])} / {fmt(m['settling_time_max_s'])}"
+            rms = fmt(m["rms_tracking_median"]) if "rms_tracking_median" in m else ""
+            rows.append(
+                f"| {name} | {controller} | {settled} | {times} | {fmt(m['offset_max'])} "
+                f"| {fmt(m['ise_median'])} | {fmt(m['peak_u_max'])} | {rms} |"
+            )
+        ratios = scenario.get("learned_vs_exact", {})
+        if ratios:
+            text = ", ".join(f"{k} {fmt(v)}" for k, v in ratios.items())
+            rows.append(f"| {name} | learned / exact | {text} | | | | | |")
+    return "\n".join(rows)
+
+
+#: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH (a
+#: reproduction's metrics.json) and ``<!-- control: PATH -->`` one rendered from a closed-loop
+#: benchmark's JSON.
+_RESULTS_MARK = re.compile(r"<!-- (results|control): (\S+) -->\n\n((?:\|.*\|\n)*)")
+_RENDERERS = {"results": results_table, "control": control_table}
 
 
 def update_results_tables(text: str, root: str | Path) -> str:
-    """``text`` (a markdown file) with every marked table re-rendered from its metrics.json.
+    """``text`` (a markdown file) with every marked table re-rendered from its JSON file.
 
-    A table follows its marker ``<!-- results: docs/results/c1-paper/metrics.json -->`` after
-    one blank line; ``PATH`` is relative to ``root``.
+    A table follows its marker ``<!-- results: docs/results/c1-paper/metrics.json -->`` (or
+    ``<!-- control: PATH -->``) after one blank line; ``PATH`` is relative to ``root``.
     """
 
     def render(match: re.Match[str]) -> str:
-        metrics = json.loads((Path(root) / match.group(1)).read_text(encoding="utf-8"))
-        return f"<!-- results: {match.group(1)} -->\n\n{results_table(metrics)}\n"
+        kind, path = match.group(1), match.group(2)
+        data = json.loads((Path(root) / path).read_text(encoding="utf-8"))
+        return f"<!-- {kind}: {path} -->\n\n{_RENDERERS[kind](data)}\n"
 
     return _RESULTS_MARK.sub(render, text)
 
