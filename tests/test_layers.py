@@ -16,7 +16,7 @@ LAYERS = [
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
     {"generation"},
-    {"models", "analytic"},
+    {"models", "analytic", "analytic_multi"},
     {"losses"},
     {"training", "feedback"},
     {"evaluation", "export"},
