@@ -40,9 +40,12 @@ def test_control_table_shows_the_stored_numbers() -> None:
         "ise_median": 0.5,
         "peak_u_max": 4.0,
     }
-    bench = {"scenarios": {"origin": {"learned": learned, "learned_vs_exact": {"a": 1.5}}}}
+    bench = {
+        "initial_states": [[0.0]] * 20,
+        "scenarios": {"origin": {"learned": learned, "learned_vs_exact": {"a": 1.5}}},
+    }
     rows = control_table(bench).splitlines()
-    assert rows[2] == "| origin | learned | 95% | 1.235 / never | 0.001 | 0.5 | 4 |  |"
+    assert rows[2] == "| origin | learned | 19/20 | 1.235 / never | 0.001 | 0.5 | 4 |  |"
     assert rows[3].startswith("| origin | learned / exact | a 1.5 |")
 
 

@@ -22,6 +22,12 @@ TINY = Budget(
     test_trajectories=3,
     train_trajectories=4,
     duration=0.3,
+    control_minutes=0.02,
+    round_minutes=0.02,
+    round_runs=5,
+    round_duration=0.3,
+    control_starts=2,
+    control_duration=0.3,
 )
 
 
@@ -68,6 +74,13 @@ def test_every_study_is_well_formed(report: Path) -> None:
     assert len(m["l4"]["eigenvalues_A_with"]) == n
     cl = m["closed_loop"]
     assert len(cl["convergence_time_v0_s"]) == len(cl["initial_states"]) == 6
+    for key in ("paper_loss", "control"):
+        bench = m["control"][key]
+        assert len(bench["initial_states"]) == 2
+        assert set(bench["scenarios"]) == {"origin", "equilibrium", "tracking"}
+        for scenario in bench["scenarios"].values():
+            assert 0 <= scenario["learned"]["settled_fraction"] <= 1
+    assert m["control"]["control"]["training"]["a5"] == 1.0
     for key, png in m["figures"].items():
         assert (report / png).stat().st_size > 10_000, key
     assert m["training"]["initial_validation_error"] > 0

@@ -26,6 +26,7 @@ from .studies import (
     Budget,
     StudyContext,
     closed_loop_regulation_study,
+    control_study,
     l4_study,
     long_horizon_study,
     noise_study,
@@ -35,10 +36,12 @@ from .studies import (
 from .systems import get_system
 from .training import RunFolder, TrainingResult, load_run
 
-__all__ = ["BUDGETS", "C1_STUDIES", "Budget", "reproduce"]
+__all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
 
 #: The studies the paper runs on C1 only; other systems get the long-horizon comparison.
 C1_STUDIES = ("noise", "l4", "two-stage", "closed-loop")
+#: Every study; "control" (the closed-loop benchmark, beyond the paper) runs on every system.
+STUDIES = (*C1_STUDIES, "control")
 #: Seed of the paper's training set.
 TRAIN_SEED = 0
 
@@ -60,8 +63,8 @@ def reproduce(
             :class:`Budget`.
         out: report folder (default: ``reports/<system>-<budget>-<date>``).
         model_run: reuse this trained run folder for the main model instead of training.
-        studies: extra studies to run (default: all of :data:`C1_STUDIES` on C1, none
-            elsewhere, as in the paper).
+        studies: extra studies to run (default: all of :data:`STUDIES` on C1, and
+            "control" elsewhere: the paper runs its studies on C1 only).
         device: "auto", "cpu" or "cuda".
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
@@ -71,10 +74,11 @@ def reproduce(
     if system.paper is None:
         raise FlinnError(f"{system_name} has no paper set-up to reproduce")
     plan = BUDGETS[budget] if isinstance(budget, str) else budget
-    studies = studies if studies is not None else (C1_STUDIES if system.name == "c1" else ())
-    unknown = sorted(set(studies) - set(C1_STUDIES))
+    if studies is None:
+        studies = STUDIES if system.name == "c1" else ("control",)
+    unknown = sorted(set(studies) - set(STUDIES))
     if unknown:
-        raise FlinnError(f"unknown studies {unknown}: choose from {list(C1_STUDIES)}")
+        raise FlinnError(f"unknown studies {unknown}: choose from {list(STUDIES)}")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     folder = Path(out) if out else Path("reports") / f"{system.name}-{plan.name}-{stamp}"
     folder.mkdir(parents=True, exist_ok=True)
@@ -98,6 +102,8 @@ def reproduce(
         metrics["two_stage"] = two_stage_study(ctx, _needs(train, "two-stage"), test, horizons)
     if "closed-loop" in studies:
         metrics["closed_loop"] = closed_loop_regulation_study(ctx, main_model)
+    if "control" in studies:
+        metrics["control"] = control_study(ctx, main_model, _needs(train, "control"))
     metrics["wall_time_s"] = time.perf_counter() - started
     metrics["figures"] = ctx.figures
     write_report(folder, metrics)

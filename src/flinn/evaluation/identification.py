@@ -65,6 +65,8 @@ def identification_data(
         )
         xs.extend(t.x for t in part)
         us.extend(t.u for t in part)
+    if not xs:
+        raise ControlError("every closed-loop run blew up: there are no logs to learn from")
     generator = {
         "kind": "closed-loop with dither (identification for control)",
         "targets_x1": [float(t) for t in targets],

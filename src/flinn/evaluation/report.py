@@ -17,6 +17,7 @@ from typing import Any
 from ..atomic import atomic_write_text
 
 __all__ = [
+    "control_rows",
     "control_table",
     "fmt",
     "render_blocks",
@@ -51,35 +52,54 @@ def results_table(metrics: dict[str, Any]) -> str:
 
 
 _CONTROLLERS = ("learned", "analytic_exact", "analytic_wrong", "analytic_frictionless")
+_CONTROL_HEADER = (
+    "scenario",
+    "controller",
+    "settled",
+    "settling median / max (s)",
+    "offset max (box)",
+    "ISE median",
+    "peak abs(u)",
+    "RMS tracking",
+)
 
 
-def control_table(benchmark: dict[str, Any]) -> str:
-    """A closed-loop benchmark (``flinn control --json``) as one markdown table.
+def control_rows(benchmark: dict[str, Any]) -> tuple[tuple[str, ...], list[tuple[str, ...]]]:
+    """A closed-loop benchmark (``flinn control --json``) as table rows, with the header.
 
-    One row per scenario and controller: the share of starts that settled, the median and
-    worst settling time, the worst steady-state offset (in box widths), the median ISE, the
-    peak ``|u|`` and, for tracking, the median RMS error; then the learned / exact ratios.
+    One row per scenario and controller: the starts that settled, the median and worst
+    settling time, the worst steady-state offset (in box widths), the median ISE, the peak
+    ``|u|`` and, for tracking, the median RMS error; then the learned / exact ratios.
     """
-    rows = [
-        "| scenario | controller | settled | settling median / max (s) | offset max (box) "
-        "| ISE median | peak abs(u) | RMS tracking |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    starts = len(benchmark.get("initial_states", []))
+    rows: list[tuple[str, ...]] = []
     for name, scenario in benchmark["scenarios"].items():
         for controller in (c for c in _CONTROLLERS if c in scenario):
             m = scenario[controller]
-            settled = f"{m['settled_fraction']:.0%}"
+            settled = (
+                f"{round(m['settled_fraction'] * starts)}/{starts}"
+                if starts
+                else fmt(m["settled_fraction"])
+            )
             times = f"{fmt(m['settling_time_median_s'])} / {fmt(m['settling_time_max_s'])}"
             rms = fmt(m["rms_tracking_median"]) if "rms_tracking_median" in m else ""
             rows.append(
-                f"| {name} | {controller} | {settled} | {times} | {fmt(m['offset_max'])} "
-                f"| {fmt(m['ise_median'])} | {fmt(m['peak_u_max'])} | {rms} |"
+                (name, controller, settled, times, fmt(m["offset_max"]), fmt(m["ise_median"]))
+                + (fmt(m["peak_u_max"]), rms)
             )
         ratios = scenario.get("learned_vs_exact", {})
         if ratios:
             text = ", ".join(f"{k} {fmt(v)}" for k, v in ratios.items())
-            rows.append(f"| {name} | learned / exact | {text} | | | | | |")
-    return "\n".join(rows)
+            rows.append((name, "learned / exact", text, "", "", "", "", ""))
+    return _CONTROL_HEADER, rows
+
+
+def control_table(benchmark: dict[str, Any]) -> str:
+    """:func:`control_rows` as one markdown table."""
+    header, rows = control_rows(benchmark)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
 
 
 #: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH (a
@@ -358,6 +378,37 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         )
         header = ("run", "x(0)", "v = 0: settled at (s)", "with K: settled at (s)")
         b.append(_Block("table", header=header, rows=rows))
+    if "control" in metrics:
+        b.extend(_control_blocks(metrics["control"], figures))
+    return b
+
+
+def _control_blocks(control: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
+    """The closed-loop benchmark section: the paper-loss model, then the control model."""
+    training = control["control"]["training"]
+    b = [
+        _Block("h2", "Closed-loop benchmark: learned against analytic feedback linearization"),
+        _Block(
+            "p",
+            "Servo law through each model (feed-forward, integral action on x1 for the learned "
+            "one, saturation to the training input range), on the true system with a "
+            "zero-order hold; starts drawn from half the training box; settled: inside 1 % "
+            "of the box width per state, and staying there; ratios are learned / exact "
+            "analytic. First the main model (the paper's loss), then a model trained for "
+            f"control: the one-step term with a5 = {fmt(training['a5'])}, then one "
+            "identification round (its own controller with dither at x1 = "
+            + ", ".join(fmt(t) for t in training["round_targets_x1"])
+            + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s), "
+            "judged on its last checkpoint.",
+        ),
+    ]
+    for key, title in (("paper_loss", "The paper's loss"), ("control", "Trained for control")):
+        header, rows = control_rows(control[key])
+        b.append(_Block("p", f"**{title}**"))
+        b.append(_Block("table", header=header, rows=tuple(rows)))
+        figure = figures.get("control_paper_loss" if key == "paper_loss" else "control_trained")
+        if figure:
+            b.append(_Block("image", figure))
     return b
 
 

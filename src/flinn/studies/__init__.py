@@ -2,6 +2,7 @@
 
 from .closed_loop import closed_loop_regulation_study
 from .context import BUDGETS, TEST_SEED, Budget, StudyContext, compare
+from .control import control_study
 from .l4 import l4_study
 from .long_horizon import long_horizon_study, training_data_figure
 from .noise import noise_study
@@ -14,6 +15,7 @@ __all__ = [
     "StudyContext",
     "closed_loop_regulation_study",
     "compare",
+    "control_study",
     "l4_study",
     "long_horizon_study",
     "noise_study",

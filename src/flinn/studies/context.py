@@ -13,6 +13,7 @@ import numpy as np
 from ..data import Dataset
 from ..evaluation.metrics import ErrorStats
 from ..generation import simulate_dataset
+from ..models import FLNet
 from ..systems import ControlAffineSystem
 from ..training import TrainConfig, TrainingResult, train
 from ..training.recipes import default_config
@@ -34,6 +35,11 @@ class Budget:
         description: one line for the report.
         test_trajectories: fresh test trajectories (the paper's 50).
         train_trajectories, duration: override the paper's data sizes (tests use this).
+        control_minutes: the control study's training with the one-step term.
+        round_minutes: its identification round (fine-tuning on closed-loop logs).
+        round_runs, round_duration: closed-loop runs logged for the round, seconds each.
+        control_starts, control_duration: the closed-loop benchmark's initial states and
+            seconds per run.
     """
 
     name: str
@@ -43,6 +49,12 @@ class Budget:
     test_trajectories: int = 50
     train_trajectories: int | None = None
     duration: float | None = None
+    control_minutes: float = 1.0
+    round_minutes: float = 0.5
+    round_runs: int = 40
+    round_duration: float = 2.0
+    control_starts: int = 8
+    control_duration: float = 5.0
 
 
 BUDGETS = {
@@ -58,6 +70,9 @@ BUDGETS = {
         {"c1": 10.0, "c2": 15.0, "c3": 15.0},
         6.0,
         "PAPER budget: the paper's data sizes and a full training (wall-clock capped)",
+        control_minutes=8.0,
+        round_minutes=4.0,
+        control_starts=20,
     ),
 }
 
@@ -129,9 +144,14 @@ class StudyContext:
         return default_config(self.system.name).replace(max_minutes=minutes, **changes)
 
     def train(
-        self, name: str, data: Dataset, config: TrainConfig, zero_input: Dataset | None = None
+        self,
+        name: str,
+        data: Dataset,
+        config: TrainConfig,
+        zero_input: Dataset | None = None,
+        init: FLNet | None = None,
     ) -> TrainingResult:
-        """Train into ``runs/<name>`` of the report folder."""
+        """Train into ``runs/<name>`` of the report folder (from ``init``'s weights if given)."""
         self.say(
             f"[{self.system.name}] training '{name}' "
             f"({config.max_minutes:g} min budget, {config.strategy})"
@@ -143,6 +163,7 @@ class StudyContext:
             zero_input=zero_input,
             default_state_weights=self.paper.state_weights,
             device=self.device,
+            init=init,
         )
 
     def reference(self, train: Dataset) -> TrainingResult:
