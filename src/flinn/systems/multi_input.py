@@ -145,8 +145,13 @@ class TwoLinkArm(MultiInputSystem):
     input_names = ("tau1", "tau2")
     input_units = ("N m", "N m")
     initial_box = ((-math.pi, -math.pi, -2.0, -2.0), (math.pi, math.pi, 2.0, 2.0))
-    # Static gravity torques reach 19.6 N m at joint 1 and 4.9 N m at joint 2.
-    input_box = ((-10.0, -5.0), (10.0, 5.0))
+    # Static gravity torques reach 19.6 N m at joint 1 and 4.9 N m at joint 2. Unforced, the
+    # arm is a double pendulum: from the initial box it swings to |q2'| ~ 25 rad/s within
+    # 2 s. With these scales (one unit of the paper's excitation; its |s| is below ~3 for
+    # 95 % of the time) the torques reach ~12 and ~5 N m, near the gravity torques, and the
+    # 95th percentile of |x| over 2 s is about (6, 8, 7, 14); scales (10, 5) N m tripled
+    # that of q2 (measured on 40 trajectories).
+    input_box = ((-4.0, -1.5), (4.0, 1.5))
     output_states = (0, 1)
     indices = (2, 2)
     paper = ExperimentDefaults(trajectories=200, duration=2.0, rate=200.0)
