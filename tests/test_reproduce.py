@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flinn.evaluation.peers import peer_names
 from flinn.evaluation.report import fmt
 from flinn.reproduce import Budget, reproduce
 
@@ -80,7 +81,15 @@ def test_every_study_is_well_formed(report: Path) -> None:
         assert set(bench["scenarios"]) == {"origin", "equilibrium", "tracking"}
         for scenario in bench["scenarios"].values():
             assert 0 <= scenario["learned"]["settled_fraction"] <= 1
-    assert m["control"]["control"]["training"]["a5"] == 1.0
+    assert m["control"]["control"]["training"]["a5"] == 0.01
+    assert list(m["peers"]["models"]) == peer_names()
+    for name, peer in m["peers"]["models"].items():
+        if peer["skipped"] is not None:
+            assert isinstance(peer["skipped"], str) and peer["skipped"], name
+            continue
+        mean = np.array(peer["mean_abs_error"])
+        assert mean.shape == (h, n) and np.all(np.isfinite(mean)) and np.all(mean >= 0), name
+        assert 0 <= peer["blown_up_fraction"] < 1 and peer["fit_seconds"] >= 0, name
     for key, png in m["figures"].items():
         assert (report / png).stat().st_size > 10_000, key
     assert m["training"]["initial_validation_error"] > 0
@@ -96,6 +105,27 @@ def test_report_lists_exactly_the_numbers_of_metrics_json(report: Path) -> None:
             for row in section[method]["mean_abs_error"]:
                 for value in row:
                     assert f"| {fmt(value)} |" in text
+    # the peers' errors too, and the line that says where one beats the learned model
+    learned = m["long_horizon"]["learned"]["mean_abs_error"]
+    wins = []
+    for name, peer in m["peers"]["models"].items():
+        if peer.get("mean_abs_error") is None:
+            continue
+        for row in peer["mean_abs_error"]:
+            for value in row:
+                assert f"| {fmt(value)} |" in text
+        cells = [
+            f"{state} at {fmt(t)} s"
+            for h_i, t in enumerate(m["horizons"])
+            for s_i, state in enumerate(m["state_names"])
+            if peer["mean_abs_error"][h_i][s_i] < learned[h_i][s_i]
+        ]
+        wins += [f"{name} on {', '.join(cells)}"] if cells else []
+    if wins:
+        assert "Where a peer beats the learned model" in text
+        assert all(win in text for win in wins)
+    else:
+        assert "No peer beats the learned model at any horizon and state." in text
     # and every number in the report's tables comes from metrics.json
     known = {fmt(v) for v in _numbers(m)}
     table_cells = [

@@ -22,8 +22,9 @@ from .context import StudyContext
 
 __all__ = ["CONTROL_A5", "ROUND_LEARNING_RATE", "control_study"]
 
-#: The one-step weight of the model trained for control (docs/closed_loop_notes.md, sec. 9).
-CONTROL_A5 = 1.0
+#: The one-step weight of the model trained for control, as in docs/recipes/control.toml
+#: (docs/closed_loop_notes.md, section 9).
+CONTROL_A5 = 0.01
 #: Adam's rate when the identification round fine-tunes the control model.
 ROUND_LEARNING_RATE = 5e-4
 #: Seed of the round's starts and dither (anything other than the benchmark's starts).
