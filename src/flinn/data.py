@@ -1,10 +1,11 @@
 """Datasets of sampled input/state trajectories: validation, subsets, and .npz/.csv I/O.
 
 A :class:`Dataset` holds N trajectories sampled at one period ``dt`` (seconds): per trajectory,
-states ``x`` of shape (K_i+1, n) and inputs ``u`` of shape (K_i+1,), sample k at time
-``k * dt``. All arrays are float64 and read-only. Trajectories may have different lengths
-(real logs are ragged); when they all have the same length the dataset is *dense* and
-``x`` (N, K+1, n), ``u`` (N, K+1) are available as single arrays.
+states ``x`` of shape (K_i+1, n) and inputs ``u`` of shape (K_i+1,) for one input, or
+(K_i+1, m) for ``m >= 2`` inputs, sample k at time ``k * dt``. All arrays are float64 and
+read-only. Trajectories may have different lengths (real logs are ragged); when they all have
+the same length the dataset is *dense* and ``x`` (N, K+1, n), ``u`` (N, K+1) (or
+(N, K+1, m)) are available as single arrays.
 
 Example:
     >>> import numpy as np
@@ -47,7 +48,8 @@ PathLike = str | os.PathLike
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
-    """One trajectory: states ``x`` (K+1, n), inputs ``u`` (K+1,), sample k at ``k * dt`` s."""
+    """One trajectory: states ``x`` (K+1, n), inputs ``u`` (K+1,) (one input) or (K+1, m)
+    (``m >= 2`` inputs), sample k at ``k * dt`` s."""
 
     x: np.ndarray
     u: np.ndarray
@@ -64,7 +66,9 @@ class Dataset:
 
     Args:
         x: states, a dense array (N, K+1, n) or a list of N arrays (K_i+1, n).
-        u: inputs, a dense array (N, K+1) or a list of N arrays (K_i+1,). Every value of
+        u: inputs, a dense array (N, K+1) or a list of N arrays (K_i+1,); for ``m >= 2``
+            inputs (N, K+1, m) or arrays (K_i+1, m). A trailing axis of size 1 is refused:
+            one input is stored without it, as it always was. Every value of
             ``x`` and ``u`` must be finite and within float32's range (|value| <= 3.4e38),
             since learning runs in float32.
         dt: sampling period, seconds (positive, finite).
@@ -87,7 +91,7 @@ class Dataset:
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
         x_flat, x_lengths = _flatten(x, "x", sample_ndim=2)
-        u_flat, u_lengths = _flatten(u, "u", sample_ndim=1)
+        u_flat, u_lengths = _flatten_inputs(u)
         if len(x_lengths) != len(u_lengths):
             raise DataError(f"x has {len(x_lengths)} trajectories but u has {len(u_lengths)}")
         for i, (kx, ku) in enumerate(zip(x_lengths, u_lengths, strict=True)):
@@ -100,8 +104,8 @@ class Dataset:
             raise DataError("x has 0 states per sample; expected shape (N, K+1, n) with n >= 1")
         self._offsets = np.concatenate([[0], np.cumsum(x_lengths)]).astype(np.int64)
         self._state_names = _check_state_names(state_names, n)
-        self._check_values(x_flat, "x")
-        self._check_values(u_flat, "u")
+        self._check_values(x_flat, "x", self._state_names)
+        self._check_values(u_flat, "u", _input_names(u_flat))
         self._x, self._u = x_flat, u_flat
         self._x.flags.writeable = False
         self._u.flags.writeable = False
@@ -123,6 +127,11 @@ class Dataset:
     def n(self) -> int:
         """State dimension."""
         return self._x.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Input dimension: 1 when ``u`` is stored as (K+1,) per trajectory, else its width."""
+        return 1 if self._u.ndim == 1 else self._u.shape[1]
 
     @property
     def num_trajectories(self) -> int:
@@ -177,8 +186,9 @@ class Dataset:
 
     @property
     def u(self) -> np.ndarray:
-        """Inputs, float64, shape (N, K+1); dense datasets only."""
-        return self._u.reshape(self.num_trajectories, self._dense_length("u"))
+        """Inputs, float64, shape (N, K+1) for one input, (N, K+1, m) for ``m >= 2``;
+        dense datasets only."""
+        return self._u.reshape(self.num_trajectories, self._dense_length("u"), *self._u.shape[1:])
 
     @property
     def times(self) -> np.ndarray:
@@ -231,7 +241,7 @@ class Dataset:
         return self.subset(train.tolist()), self.subset(validation.tolist())
 
     def concatenate(self, other: Dataset) -> Dataset:
-        """This dataset's trajectories followed by ``other``'s (same dt, n and state names).
+        """This dataset's trajectories followed by ``other``'s (same dt, n, m and state names).
 
         The system name is kept where the two agree (or one is None); differing metadata is
         kept as ``{"parts": [self.metadata, other.metadata]}``.
@@ -241,6 +251,8 @@ class Dataset:
             mismatches.append(f"sampling periods {self.dt:g} s and {other.dt:g} s")
         if self.state_names != other.state_names:
             mismatches.append(f"states {self.state_names} and {other.state_names}")
+        if self.m != other.m:
+            mismatches.append(f"{self.m} and {other.m} inputs")
         if None not in (self.system, other.system) and self.system != other.system:
             mismatches.append(f"systems {self.system!r} and {other.system!r}")
         if mismatches:
@@ -262,10 +274,14 @@ class Dataset:
         dt: float | None = None,
         state_names: Sequence[str] | None = None,
         rtol: float = 1e-9,
+        m: int | None = None,
     ) -> None:
-        """Raise DataError unless the dataset matches a model's n, dt and state names."""
+        """Raise DataError unless the dataset matches a model's n, dt, state names and
+        number of inputs ``m``."""
         if n is not None and n != self.n:
             raise DataError(f"dataset has {self.n} states but the model expects {n}")
+        if m is not None and m != self.m:
+            raise DataError(f"dataset has {self.m} input(s) but the model expects {m}")
         if dt is not None and not abs(self.dt - dt) <= rtol * abs(dt):
             raise DataError(
                 f"dataset sampling period {self.dt:g} s does not match the model's {dt:g} s"
@@ -287,9 +303,10 @@ class Dataset:
                 f"{self.num_trajectories} trajectories, {lengths.min()}-{lengths.max()} samples"
                 f" ({self.num_samples} in all)"
             )
+        inputs = "" if self.m == 1 else f", inputs={self.m}"
         return (
             f"Dataset({size}, dt={self.dt:g} s ({self.rate:g} Hz), system={self.system!r}, "
-            f"states={self.state_names})"
+            f"states={self.state_names}{inputs})"
         )
 
     def summary(self) -> str:
@@ -303,6 +320,7 @@ class Dataset:
             f"duration:     {durations.min():g}-{durations.max():g} s per trajectory",
             f"dt:           {self.dt:g} s ({self.rate:g} Hz)",
             f"states:       {', '.join(self.state_names)}",
+            *([f"inputs:       {', '.join(_input_names(self._u))}"] if self.m > 1 else []),
             f"metadata:     {', '.join(self.metadata) or '-'}",
         ]
         return "\n".join(lines)
@@ -334,22 +352,33 @@ class Dataset:
         return cls._from_contents(path, read_npz(path))
 
     def to_csv(self, path: PathLike) -> None:
-        """Write columns ``trajectory,t,<state names>,u``, one row per sample, exact floats."""
-        write_csv(path, self.state_names, ((t.times, t.x, t.u) for t in self))
+        """Write columns ``trajectory,t,<state names>,u`` (``u1..um`` for ``m >= 2`` inputs),
+        one row per sample, exact floats."""
+        write_csv(path, self.state_names, ((t.times, t.x, t.u) for t in self), m=self.m)
 
     @classmethod
     def from_csv(
-        cls, path: PathLike, dt: float | None = None, system: str | None = None
+        cls,
+        path: PathLike,
+        dt: float | None = None,
+        system: str | None = None,
+        m: int | None = None,
     ) -> Dataset:
         """Read columns ``trajectory,t,<states>,u`` (header required) into a dataset.
 
-        The state columns are those between ``t`` and ``u``; rows of one trajectory must be
-        contiguous with evenly increasing ``t`` (relative tolerance 1e-6, the same step in
-        every trajectory). ``dt`` defaults to that step; if given, it must match it. Each
+        The input columns are ``u`` (one input) or ``u1, ..., um`` (``m >= 2``, in that
+        order, last); the state columns are those between ``t`` and them. Rows of one
+        trajectory must be contiguous with evenly increasing ``t`` (relative tolerance 1e-6,
+        the same step in every trajectory). ``dt`` defaults to that step; if given, it must
+        match it. ``m``, if given, is the number of inputs the file must have. Each
         trajectory's times restart at 0 in the dataset.
         """
         contents = read_csv(path)
         where, step = Path(path), contents.dt
+        held = 1 if contents.u[0].ndim == 1 else contents.u[0].shape[1]
+        if m is not None and m != held:
+            columns = "column" if held == 1 else "columns"
+            raise DataError(f"{where}: {held} input {columns} but the system has {m}")
         if dt is not None and not abs(_check_dt(dt) - step) <= CSV_DT_RTOL * step:
             raise DataError(f"{where}: dt={dt:g} s was given but the t column steps by {step:g} s")
         given = {"dt": dt} if dt is not None else {}
@@ -377,7 +406,7 @@ class Dataset:
             )
         return int(self.lengths[0])
 
-    def _check_values(self, flat: np.ndarray, field: str) -> None:
+    def _check_values(self, flat: np.ndarray, field: str, names: Sequence[str]) -> None:
         """DataError at the first sample that is not finite or is beyond float32's range."""
         # Learning runs in float32 by default: a finite 1e300 would become inf there and
         # surface epochs later as a NaN loss, far from its cause.
@@ -390,7 +419,8 @@ class Dataset:
         where = f"trajectory {traj}, sample {row - self._offsets[traj]}"
         if flat.ndim == 2:
             j = int(np.flatnonzero(bad_values[row])[0])
-            value, where = flat[row, j], f"{where}, state {self._state_names[j]!r}"
+            kind = "state" if field == "x" else "input"
+            value, where = flat[row, j], f"{where}, {kind} {names[j]!r}"
         else:
             value = flat[row]
         if np.isfinite(value):
@@ -432,9 +462,14 @@ def _as_float_array(a: Any, field: str) -> np.ndarray:
     return np.array(arr, dtype=np.float64)
 
 
-def _flatten(a: Any, field: str, sample_ndim: int) -> tuple[np.ndarray, list[int]]:
-    """Dense (N, K+1[, n]) or list of (K_i+1[, n]) -> samples stacked along axis 0, lengths."""
-    per_sample = "(K+1, n)" if sample_ndim == 2 else "(K+1,)"
+def _flatten(
+    a: Any, field: str, sample_ndim: int, per_input: bool = False
+) -> tuple[np.ndarray, list[int]]:
+    """Dense (N, K+1[, n]) or list of (K_i+1[, n]) -> samples stacked along axis 0, lengths.
+
+    ``per_input``: the trailing axis counts inputs (``m``), not states (``n``)."""
+    width, what = ("m", "inputs") if per_input else ("n", "states")
+    per_sample = f"(K+1, {width})" if sample_ndim == 2 else "(K+1,)"
     if isinstance(a, (list, tuple)):
         if not a:
             raise DataError(f"dataset is empty: {field} has no trajectories")
@@ -446,13 +481,13 @@ def _flatten(a: Any, field: str, sample_ndim: int) -> tuple[np.ndarray, list[int
                 )
             if part.shape[1:] != parts[0].shape[1:]:
                 raise DataError(
-                    f"{field}[{i}] has {part.shape[1]} states but {field}[0] has "
+                    f"{field}[{i}] has {part.shape[1]} {what} but {field}[0] has "
                     f"{parts[0].shape[1]}"
                 )
         return np.concatenate(parts), [len(p) for p in parts]
     arr = _as_float_array(a, field)
     if arr.ndim != sample_ndim + 1:
-        expected = "(N, K+1, n)" if sample_ndim == 2 else "(N, K+1)"
+        expected = f"(N, K+1, {width})" if sample_ndim == 2 else "(N, K+1)"
         hint = ""
         if arr.ndim == sample_ndim:
             hint = f"; for a single trajectory add a batch dimension ({field}[None])"
@@ -461,6 +496,41 @@ def _flatten(a: Any, field: str, sample_ndim: int) -> tuple[np.ndarray, list[int
         raise DataError(f"dataset is empty: {field} has shape {arr.shape}")
     samples = arr.shape[0] * arr.shape[1]
     return arr.reshape(samples, *arr.shape[2:]), [arr.shape[1]] * arr.shape[0]
+
+
+def _flatten_inputs(u: Any) -> tuple[np.ndarray, list[int]]:
+    """:func:`_flatten` for inputs: (N, K+1) / (K_i+1,) for one input, (N, K+1, m) /
+    (K_i+1, m) for ``m >= 2``; a trailing axis of size 1 is refused (one input has none)."""
+    if isinstance(u, (list, tuple)):
+        several = bool(u) and _ndim(u[0]) == 2
+    else:
+        several = _ndim(u) == 3
+    if not several:
+        return _flatten(u, "u", sample_ndim=1)
+    flat, lengths = _flatten(u, "u", sample_ndim=2, per_input=True)
+    if flat.shape[1] < 2:
+        raise DataError(
+            f"u has a trailing axis of {flat.shape[1]} input(s): store one input as (N, K+1) "
+            "(or arrays (K+1,)), m >= 2 inputs as (N, K+1, m)"
+        )
+    return flat, lengths
+
+
+def _ndim(a: Any) -> int | None:
+    """``a``'s number of axes without copying it; None when it is no array (reported later)."""
+    if hasattr(a, "ndim"):
+        return int(a.ndim)
+    try:
+        return int(np.ndim(a))
+    except (TypeError, ValueError):
+        return None
+
+
+def _input_names(u_flat: np.ndarray) -> tuple[str, ...]:
+    """``("u",)`` for one input, ``("u1", ..., "um")`` for ``m >= 2``: the CSV columns."""
+    if u_flat.ndim == 1:
+        return ("u",)
+    return tuple(f"u{j + 1}" for j in range(u_flat.shape[1]))
 
 
 def _check_dt(dt: Any) -> float:

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import re
 import zipfile
 import zlib
 from collections.abc import Callable, Iterable, Sequence
@@ -26,6 +27,7 @@ __all__ = [
     "VERSION",
     "FileContents",
     "dataset_suffix",
+    "input_columns",
     "read_csv",
     "read_npz",
     "write_csv",
@@ -37,6 +39,7 @@ VERSION = 1
 #: Relative tolerance on the time steps of a CSV's ``t`` column.
 CSV_DT_RTOL = 1e-6
 _CSV_RESERVED = ("trajectory", "t", "u")
+_INPUT_COLUMN = re.compile(r"u[0-9]+")
 #: The largest array (bytes of data) an .npz member may declare: far above any dataset flinn
 #: trains on, far below what a header that lies about its shape could make numpy allocate.
 MAX_ARRAY_BYTES = 8 * 2**30
@@ -54,8 +57,9 @@ PathLike = str | os.PathLike
 class FileContents:
     """What a dataset file holds, not yet validated (``Dataset`` checks it).
 
-    ``x`` and ``u`` are dense arrays (N, K+1, n) and (N, K+1), or lists of N arrays
-    (K_i+1, n) and (K_i+1,). ``dt`` is seconds as stored (a CSV's is its ``t`` step).
+    ``x`` and ``u`` are dense arrays (N, K+1, n) and (N, K+1) (or (N, K+1, m) for ``m >= 2``
+    inputs), or lists of N arrays (K_i+1, n) and (K_i+1,) (or (K_i+1, m)). ``dt`` is
+    seconds as stored (a CSV's is its ``t`` step).
     ``system``, ``state_names`` and ``metadata`` are None where the file has none.
     """
 
@@ -99,8 +103,9 @@ def write_npz(
 ) -> None:
     """Write an .npz atomically: ``x``, ``u`` (``lengths`` None), or stacked samples.
 
-    Dense: ``x`` (N, K+1, n), ``u`` (N, K+1). Ragged: ``x`` (sum K_i+1, n), ``u``
-    (sum K_i+1,) and ``lengths`` (N,) int64. Plus ``dt`` (float64 scalar) and ``metadata``,
+    Dense: ``x`` (N, K+1, n), ``u`` (N, K+1) or, for ``m >= 2`` inputs, (N, K+1, m).
+    Ragged: ``x`` (sum K_i+1, n), ``u`` (sum K_i+1,) or (sum K_i+1, m), and ``lengths``
+    (N,) int64. The key is ``u`` whatever ``m``. Plus ``dt`` (float64 scalar) and ``metadata``,
     a JSON header string holding the format, version, system, state names and metadata.
     """
     header = {
@@ -318,10 +323,11 @@ def _unflatten(
             f"of shape {lengths.shape}" + (" with negative entries" if lengths.ndim == 1 else "")
         )
     total = sum(int(k) for k in lengths)  # Python ints: an int64 sum could wrap around
-    if x.ndim != 2 or u.ndim != 1 or len(x) != total or len(u) != total:
+    if x.ndim != 2 or u.ndim not in (1, 2) or len(x) != total or len(u) != total:
         raise DataError(
             f"a ragged dataset needs x of shape ({total}, n) and u of shape ({total},) "
-            f"(the sum of lengths), got {x.shape} and {u.shape}"
+            f"(or ({total}, m) for m >= 2 inputs; the sum of lengths), got {x.shape} and "
+            f"{u.shape}"
         )
     cuts = np.cumsum(lengths)[:-1]
     return np.split(x, cuts), np.split(u, cuts)
@@ -334,13 +340,21 @@ def write_csv(
     path: PathLike,
     state_names: Sequence[str],
     trajectories: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    m: int = 1,
 ) -> None:
     """Write columns ``trajectory,t,<state names>,u`` atomically, one row per sample.
 
     ``trajectories`` yields, per trajectory, times (K+1,) s, states (K+1, n) and inputs
-    (K+1,); floats are written exactly.
+    (K+1,), or (K+1, m) for ``m >= 2`` inputs, whose columns are then ``u1, ..., um``;
+    floats are written exactly.
     """
+    inputs = input_columns(m)
     for name in state_names:
+        if name in inputs:
+            raise DataError(
+                f"state name {name!r} cannot be a CSV column: it names an input column "
+                f"({', '.join(inputs)})"
+            )
         # csv quotes "\n" but not a lone "\r", and a reader strips header cells: such names
         # would not read back as written.
         if name in _CSV_RESERVED or name != name.strip() or not name.isprintable():
@@ -352,7 +366,7 @@ def write_csv(
 
     def write_rows(f: IO[str]) -> None:
         writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(["trajectory", "t", *state_names, "u"])
+        writer.writerow(["trajectory", "t", *state_names, *inputs])
         for i, (times, x, u) in enumerate(trajectories):
             # repr of a Python float is the shortest string that reads back exactly.
             block = np.column_stack([times, x, u]).tolist()
@@ -361,11 +375,20 @@ def write_csv(
     atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
 
 
+def input_columns(m: int) -> tuple[str, ...]:
+    """The CSV input columns for ``m`` inputs: ``("u",)`` for one, ``("u1", ..., "um")``."""
+    if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+        raise DataError(f"m must be a positive number of inputs, got {m!r}")
+    return ("u",) if m == 1 else tuple(f"u{j + 1}" for j in range(m))
+
+
 def read_csv(path: PathLike) -> FileContents:
     """Read columns ``trajectory,t,<states>,u`` (header required): one list entry per label.
 
-    ``dt`` is the common step of ``t`` (see :data:`CSV_DT_RTOL`); the state names are the
-    columns between ``t`` and ``u``. Error messages name ``Path(path)``.
+    The input columns are ``u`` (one input; its arrays are (K_i+1,)) or, without a ``u``
+    column, ``u1, u2, ..., um`` in this order (``m >= 2``; arrays (K_i+1, m)). ``dt`` is the
+    common step of ``t`` (see :data:`CSV_DT_RTOL`); the state names are the columns between
+    ``t`` and the first input column. Error messages name ``Path(path)``.
     """
     try:
         return _parse_csv(Path(path))
@@ -383,6 +406,8 @@ def _parse_csv(path: Path) -> FileContents:
     if not rows:
         raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
     header = [cell.strip() for cell in rows[0][1]]
+    if "u" not in header and "u1" in header:
+        return _parse_multi_input_csv(path, rows, header)
     for column in _CSV_RESERVED:
         if header.count(column) != 1:
             problem = "missing" if column not in header else "repeated"
@@ -403,6 +428,53 @@ def _parse_csv(path: Path) -> FileContents:
                 "trajectory,t,<states>,u; remove it"
             )
     numeric = list(range(t_col, u_col + 1))  # t, states..., u
+    return _parse_rows(path, rows, header, label_col, numeric, 1)
+
+
+def _parse_multi_input_csv(path: Path, rows: list, header: list[str]) -> FileContents:
+    """The header checks of :func:`_parse_csv` for input columns ``u1..um`` (``m >= 2``)."""
+    layout = "trajectory,t,<states>,u1,...,um"
+    for column in ("trajectory", "t", "u1"):
+        if header.count(column) != 1:
+            problem = "missing" if column not in header else "repeated"
+            raise DataError(
+                f"{path}: column {column!r} is {problem} in the header {_quote(','.join(header))}; "
+                f"expected {layout}"
+            )
+    label_col, t_col, first = (header.index(c) for c in ("trajectory", "t", "u1"))
+    last = first
+    while last + 1 < len(header) and header[last + 1] == f"u{last - first + 2}":
+        last += 1
+    m = last - first + 1
+    if first <= t_col + 1:
+        raise DataError(f"{path}: no state columns between 't' and 'u1' in the header")
+    if t_col < label_col < first:
+        raise DataError(f"{path}: column 'trajectory' is among the state columns (t to u1)")
+    for col, name in enumerate(header):
+        if col == label_col or t_col <= col <= last:
+            continue
+        if col > last and _INPUT_COLUMN.fullmatch(name):
+            raise DataError(
+                f"{path}: input column {_quote(name)} is out of order: the inputs must be "
+                f"u1..um in order and together, found u1..u{m} then {_quote(name)}"
+            )
+        place = f"after 'u{m}'" if col > last else "before 't'"
+        raise DataError(
+            f"{path}: column {_quote(name)} {place} is not part of the layout {layout}; remove it"
+        )
+    if m == 1:
+        raise DataError(
+            f"{path}: one input column is named 'u', not 'u1' (input columns u1..um are for "
+            "m >= 2 inputs)"
+        )
+    return _parse_rows(path, rows, header, label_col, list(range(t_col, last + 1)), m)
+
+
+def _parse_rows(
+    path: Path, rows: list, header: list[str], label_col: int, numeric: list[int], m: int
+) -> FileContents:
+    """The data rows of a CSV whose header is checked: ``numeric`` holds the columns
+    ``t, states..., inputs...`` (the last ``m`` are inputs)."""
     if len(rows) == 1:
         raise DataError(f"{path}: has a header but no data rows")
 
@@ -455,11 +527,12 @@ def _parse_csv(path: Path) -> FileContents:
                 f"{path}: trajectory {label!r} has 1 sample (line {lines[start]}); "
                 "at least 2 are needed"
             )
+    inputs = -1 if m == 1 else slice(-m, None)  # one input: (K_i+1,), as it always was
     return FileContents(
-        [values[a:b, 1:-1] for a, b in bounds],
-        [values[a:b, -1] for a, b in bounds],
+        [values[a:b, 1:-m] for a, b in bounds],
+        [values[a:b, inputs] for a, b in bounds],
         dt=_infer_dt(path, values[:, 0], bounds, labels, lines),
-        state_names=header[t_col + 1 : u_col],
+        state_names=[header[col] for col in numeric[1:-m]],
     )
 
 
