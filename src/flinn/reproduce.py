@@ -33,6 +33,7 @@ from .studies import (
     training_data_figure,
     two_stage_study,
 )
+from .studies.peers import peers_study
 from .systems import get_system
 from .training import RunFolder, TrainingResult, load_run
 
@@ -40,8 +41,9 @@ __all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
 
 #: The studies the paper runs on C1 only; other systems get the long-horizon comparison.
 C1_STUDIES = ("noise", "l4", "two-stage", "closed-loop")
-#: Every study; "control" (the closed-loop benchmark, beyond the paper) runs on every system.
-STUDIES = (*C1_STUDIES, "control")
+#: Every study; "control" (the closed-loop benchmark) and "peers" (DMDc, EDMDc, SINDYc on the
+#: same test trajectories), beyond the paper, run on every system.
+STUDIES = (*C1_STUDIES, "control", "peers")
 #: Seed of the paper's training set.
 TRAIN_SEED = 0
 
@@ -64,7 +66,7 @@ def reproduce(
         out: report folder (default: ``reports/<system>-<budget>-<date>``).
         model_run: reuse this trained run folder for the main model instead of training.
         studies: extra studies to run (default: all of :data:`STUDIES` on C1, and
-            "control" elsewhere: the paper runs its studies on C1 only).
+            "control" and "peers" elsewhere: the paper runs its studies on C1 only).
         device: "auto", "cpu" or "cuda".
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
@@ -75,7 +77,7 @@ def reproduce(
         raise FlinnError(f"{system_name} has no paper set-up to reproduce")
     plan = BUDGETS[budget] if isinstance(budget, str) else budget
     if studies is None:
-        studies = STUDIES if system.name == "c1" else ("control",)
+        studies = STUDIES if system.name == "c1" else ("control", "peers")
     unknown = sorted(set(studies) - set(STUDIES))
     if unknown:
         raise FlinnError(f"unknown studies {unknown}: choose from {list(STUDIES)}")
@@ -104,6 +106,8 @@ def reproduce(
         metrics["closed_loop"] = closed_loop_regulation_study(ctx, main_model)
     if "control" in studies:
         metrics["control"] = control_study(ctx, main_model, _needs(train, "control"))
+    if "peers" in studies:
+        metrics["peers"] = peers_study(ctx, _needs(train, "peers"), test, horizons)
     metrics["wall_time_s"] = time.perf_counter() - started
     metrics["figures"] = ctx.figures
     write_report(folder, metrics)

@@ -380,6 +380,79 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         b.append(_Block("table", header=header, rows=rows))
     if "control" in metrics:
         b.extend(_control_blocks(metrics["control"], figures))
+    if "peers" in metrics:
+        b.extend(_peer_blocks(metrics))
+    return b
+
+
+def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
+    """The peers section: how they were fit, their errors next to learned and analytic, and
+    where a peer beats the learned model (computed from the tables, cell by cell)."""
+    peers, lh = metrics["peers"], metrics["long_horizon"]
+    names, horizons = metrics["state_names"], metrics["horizons"]
+    models = peers["models"]
+    tests = peers["test_trajectories"]
+    b = [
+        _Block("h2", "Peers on the same test trajectories"),
+        _Block(
+            "p",
+            f"Established identification methods, each fit on the main model's "
+            f"{peers['training_trajectories']} training trajectories with its hyper-parameters "
+            f"chosen on a validation split of them ({fmt(100 * peers['validation_fraction'])} "
+            "% of the trajectories, never the test set), then refit on all of them; open-loop "
+            "rollouts from each test trajectory's first state with the logged inputs held "
+            "over each sampling period (sindyc-fl: the analytic feedback linearization of the "
+            "identified SINDYc model, run like the analytic baseline). A rollout that leaves "
+            f"{fmt(peers['guard_factor'])} times the training data's largest \\|x_i\\| is "
+            "counted as blown up and left out of that peer's errors (a * marks a peer judged "
+            "on fewer trajectories than the learned model). Fit: the final fit on the whole "
+            "training data; search: the choice on the split (sindyc-fl reuses sindyc's).",
+        ),
+    ]
+    rows, shown = [], {}
+    for name, block in models.items():
+        if block["skipped"] is not None:
+            rows.append((name, "skipped", "", "", block["skipped"]))
+            continue
+        blown = round(block["blown_up_fraction"] * tests)
+        chosen = ", ".join(f"{k}={v}" for k, v in block["hyperparameters"].items()) or "-"
+        rows.append(
+            (
+                name,
+                f"{blown}/{tests}",
+                fmt(block["fit_seconds"]),
+                fmt(block["selection_seconds"]),
+                chosen,
+            )
+        )
+        if block["mean_abs_error"] is not None:
+            shown[name] = block
+    header = ("peer", "blown up", "fit (s)", "search (s)", "chosen on validation")
+    b.append(_Block("table", header=header, rows=tuple(rows)))
+    partial = {f"{k}*" if v["trajectories"] < tests else k: v for k, v in shown.items()}
+    columns = {"learned": lh["learned"], "analytic": lh["analytic"], **partial}
+    b.append(_error_table(metrics, columns))
+    wins = []
+    for name, block in shown.items():
+        cells = [
+            f"{state} at {fmt(h)} s"
+            for h_i, h in enumerate(horizons)
+            for s_i, state in enumerate(names)
+            if block["mean_abs_error"][h_i][s_i] < lh["learned"]["mean_abs_error"][h_i][s_i]
+        ]
+        if cells:
+            subset = block["trajectories"]
+            note = f" (over its {subset} of {tests} trajectories that did not blow up)"
+            wins.append(f"{name} on {', '.join(cells)}" + (note if subset < tests else ""))
+    text = (
+        "Where a peer beats the learned model (lower mean \\|error\\|): " + "; ".join(wins) + "."
+        if wins
+        else "No peer beats the learned model at any horizon and state."
+    )
+    b.append(_Block("p", text))
+    lost = [name for name, block in models.items() if block.get("trajectories") == 0]
+    if lost:
+        b.append(_Block("p", f"Every test rollout blew up for {', '.join(lost)}."))
     return b
 
 

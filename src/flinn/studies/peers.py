@@ -1,0 +1,81 @@
+"""Peers (DMDc, EDMDc, SINDYc...) on the long-horizon study's test trajectories (beyond the paper).
+
+Each peer of :mod:`flinn.evaluation.peers` is fit on the main model's training data, with its
+hyper-parameters chosen on a validation split of that data only (the split flinn's trainer
+makes), and judged on the same fresh test trajectories and horizons as the learned model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from ..data import Dataset
+from ..evaluation.peers import evaluate_peers, peer_names
+from ..evaluation.peers.rollout import GUARD_FACTOR
+from .context import StudyContext
+
+__all__ = ["VALIDATION_FRACTION", "VALIDATION_SEED", "peers_study"]
+
+#: The validation split of the training trajectories (flinn's trainer's defaults).
+VALIDATION_FRACTION = 0.2
+VALIDATION_SEED = 0
+
+
+def peers_study(
+    ctx: StudyContext,
+    train: Dataset,
+    test: Dataset,
+    horizons: list[float],
+    names: Sequence[str] | None = None,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Fit every peer (default: the whole registry) on ``train``, judge it on ``test``.
+
+    ``options`` maps a peer's name to constructor options (e.g. a smaller ``grid``). Peers
+    that need the true system (``sindyc-fl``) get ``ctx.system``, as the analytic baseline
+    does. Returns the ``peers`` block of metrics.json: the split, the blow-up guard, and under
+    ``models`` one
+    block per peer, either :meth:`~flinn.evaluation.peers.PeerEvaluation.to_json`'s (the
+    ``learned`` block's keys, computed over the trajectories that did not blow up, plus
+    ``blown_up_fraction``, ``fit_seconds``, ``selection_seconds``, ``predict_seconds`` and
+    ``hyperparameters``) with ``skipped`` None, or ``{"skipped": reason}`` for a peer whose
+    optional extra is missing.
+    """
+    names = list(peer_names() if names is None else names)
+    ctx.say(
+        f"[{ctx.system.name}] peers: fitting {', '.join(names)} on "
+        f"{train.num_trajectories} training trajectories"
+    )
+    skipped: dict[str, str] = {}
+
+    def skip(name: str, reason: str) -> None:
+        ctx.say(f"[{ctx.system.name}] skipping {name}: {reason}")
+        skipped[name] = reason
+
+    results = evaluate_peers(
+        names,
+        train,
+        test,
+        horizons,
+        ctx.system,
+        validation_fraction=VALIDATION_FRACTION,
+        seed=VALIDATION_SEED,
+        on_missing_extra=skip,
+        options=options,
+    )
+    models = {
+        name: {"skipped": skipped[name]}
+        if name in skipped
+        else {**results[name].to_json(), "skipped": None}
+        for name in names
+    }
+    return {
+        "training_trajectories": train.num_trajectories,
+        "validation_fraction": VALIDATION_FRACTION,
+        "validation_seed": VALIDATION_SEED,
+        "test_trajectories": test.num_trajectories,
+        # A rollout is blown up once |x_i| exceeds this many times the training max |x_i|.
+        "guard_factor": GUARD_FACTOR,
+        "models": models,
+    }
