@@ -430,6 +430,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _report_training(result) -> int:  # noqa: ANN001
+    from .training.distributed import is_follower
+
+    if is_follower():  # under torchrun, rank 0 reports for every rank
+        return 130 if result.stopped == "interrupted" else 0
     print(
         f"training stopped ({result.stopped}) after {len(result.history)} epochs, "
         f"{result.seconds:.0f} s; best validation error {result.best_validation_error:.4g} "

@@ -4,6 +4,9 @@
 the zero-input set a two-stage run needs, checks it all before creating the run folder, then
 records where the data came from (``source.json``) and trains. :func:`resume_run` reads that
 record back and continues.
+
+Under torchrun rank 0 does all of that; the other ranks wait until it has written the run
+folder's inputs, then read them back as a resume does (so they train on exactly its data).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from ..data import Dataset
 from ..errors import ArgumentError, ConfigError, RunFolderError
 from ..models import FLNet
 from ..systems import ControlAffineSystem, get_system
+from . import distributed
 from .checkpoint import load_checkpoint
 from .config import TrainConfig
 from .loading import checkpoint_path
@@ -67,6 +71,26 @@ def start_run(
             architecture; the combined data and a copy of the checkpoint are saved in the
             run folder, so it resumes without them.
     """
+    with distributed.session(device) as group:
+        if group is not None and not group.is_main:
+            root, config = group.follow()  # once rank 0 has written the run's inputs
+            return _train_recorded(RunFolder(Path(root)), None, config, device)
+        with distributed.leading(group) as ready:
+            return _start_run(config, out, data, system, device, progress, log, init, ready)
+
+
+def _start_run(
+    config: TrainConfig,
+    out: str | Path | None,
+    data: DataFiles | None,
+    system: str | ControlAffineSystem | None,
+    device: str,
+    progress: bool,
+    log: Say | None,
+    init: str | Path | None,
+    ready: Callable[[tuple[str, TrainConfig]], None],
+) -> TrainingResult:
+    """:func:`start_run`'s work; ``ready`` releases torchrun's other ranks before training."""
     say = log or _stderr
     files = _data_files(data)
     if not files and system is None and init is None:
@@ -117,6 +141,7 @@ def start_run(
                 folder.write(folder.zero_input, zero_input.save)
             folder.write_json(folder.source, source)
             say(dataset.summary())
+            ready((str(folder.root), config))
             return train(
                 dataset,
                 config,
@@ -147,33 +172,51 @@ def resume_run(
     folder = RunFolder(Path(run))
     if not folder.last.is_file():
         raise RunFolderError(f"cannot resume: {run} holds no last.safetensors checkpoint")
-    with folder.hold(new=False):
-        source = folder.read_source()
-        system = _known_system(source["system"], strict=True) if source.get("system") else None
-        data_path = data if data is not None else source.get("data")
-        if not data_path:
-            raise RunFolderError(
-                f"{folder.source} does not say which data it trained on: give --data"
-            )
-        data_file = Path(data_path)
-        # Data that flinn simulated lives in the run folder and is recorded relative to it.
-        if data is None and not data_file.is_absolute():
-            data_file = folder.root / data_file
-        dataset = Dataset.load(data_file)
-        zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
-        initial = load_checkpoint(folder.init).model if source.get("init") else None
-        return train(
-            dataset,
-            None,
-            folder.root,
-            resume=True,
-            zero_input=zero,
-            default_state_weights=_paper_weights(system),
-            device=device,
-            progress=progress,
-            log=log,
-            init=initial,
-        )
+    with distributed.session(device) as group:
+        if group is not None and not group.is_main:
+            group.follow()  # rank 0 holds the folder and has read its inputs
+            return _train_recorded(folder, data, None, device)
+        with distributed.leading(group) as ready, folder.hold(new=False):
+            return _train_recorded(folder, data, None, device, progress, log, ready)
+
+
+def _train_recorded(
+    folder: RunFolder,
+    data: str | Path | None,
+    config: TrainConfig | None,
+    device: str,
+    progress: bool = False,
+    log: Say | None = None,
+    ready: Callable[[None], None] | None = None,
+) -> TrainingResult:
+    """Train on the inputs the run folder records: resume its run when ``config`` is None,
+    else start it (a torchrun rank other than 0, once rank 0 has written them)."""
+    source = folder.read_source()
+    system = _known_system(source["system"], strict=True) if source.get("system") else None
+    data_path = data if data is not None else source.get("data")
+    if not data_path:
+        raise RunFolderError(f"{folder.source} does not say which data it trained on: give --data")
+    data_file = Path(data_path)
+    # Data that flinn simulated lives in the run folder and is recorded relative to it.
+    if data is None and not data_file.is_absolute():
+        data_file = folder.root / data_file
+    dataset = Dataset.load(data_file)
+    zero = Dataset.load(folder.zero_input) if folder.zero_input.is_file() else None
+    initial = load_checkpoint(folder.init).model if source.get("init") else None
+    if ready is not None:
+        ready(None)
+    return train(
+        dataset,
+        config,
+        folder.root,
+        resume=config is None,
+        zero_input=zero,
+        default_state_weights=_paper_weights(system),
+        device=device,
+        progress=progress,
+        log=log,
+        init=initial,
+    )
 
 
 def _data_files(data: DataFiles | None) -> list[str | Path]:

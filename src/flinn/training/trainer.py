@@ -5,30 +5,37 @@ starts or resumes the state (:mod:`~flinn.training.state`), then for every epoch
 stage, trains, validates and saves; at the end it writes the summary and returns the best
 model. A step whose loss, gradient or weights are not finite is undone: the weights and
 Adam go back to the last good step and the learning rate halves (again on every failure).
+
+Under ``torchrun`` the same loop runs on every rank with a share of each batch, gradients
+averaged over the ranks and rank 0 writing the run folder (:mod:`~flinn.training.distributed`);
+without it none of that code runs.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
+import hashlib
 import math
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 
 from ..data import Dataset
-from ..errors import RunFolderError, TrainingDiverged
+from ..errors import ConfigError, RunFolderError, TrainingDiverged
 from ..losses import LossWeights, flinn_loss
 from ..models import FLNet
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, load_config, save_config
+from .distributed import Group, session
 from .outcome import TrainingResult, check_learned, failure_summary, run_summary, what_is_kept
 from .problem import Problem, dataset_fingerprint, prepare, validation_error
 from .run_folder import RunFolder
@@ -41,6 +48,7 @@ __all__ = ["TrainingResult", "dataset_fingerprint", "train"]
 MAX_BAD_STEPS = 5
 
 Say = Callable[[str], None]
+T = TypeVar("T")
 
 
 def train(
@@ -84,25 +92,36 @@ def train(
     epoch, so ``resume`` continues from there.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    folder = RunFolder(Path(run_dir)) if run_dir is not None else None
-    if resume:
-        if folder is None or not folder.last.is_file():
-            raise RunFolderError(f"cannot resume: {run_dir} holds no last.safetensors checkpoint")
-        with folder.hold(new=False):
-            config = load_config(folder.config)
-            problem, model = prepare(
-                dataset, config, zero_input, default_state_weights, device, init
+    with session(device) as group:
+        if group is not None:
+            device = str(group.device)
+            if not group.is_main:  # rank 0 speaks for all
+                say, progress = _silent, False
+        folder = RunFolder(Path(run_dir)) if run_dir is not None else None
+        if resume:
+            if folder is None or not folder.last.is_file():
+                raise RunFolderError(
+                    f"cannot resume: {run_dir} holds no last.safetensors checkpoint"
+                )
+            with _hold(folder, group, new=False):
+                config = load_config(folder.config)
+                problem, model = prepare(
+                    dataset, config, zero_input, default_state_weights, device, init
+                )
+                return _run(
+                    problem, model, folder, resume=True, progress=progress, say=say, group=group
+                )
+        config = config or TrainConfig()
+        if init is not None:
+            config = config.replace(model=init.config)
+        # Everything about the data is checked before the run folder is created.
+        problem, model = prepare(dataset, config, zero_input, default_state_weights, device, init)
+        if folder is None:
+            return _run(problem, model, None, resume=False, progress=progress, say=say, group=group)
+        with _hold(folder, group, new=True):
+            return _run(
+                problem, model, folder, resume=False, progress=progress, say=say, group=group
             )
-            return _run(problem, model, folder, resume=True, progress=progress, say=say)
-    config = config or TrainConfig()
-    if init is not None:
-        config = config.replace(model=init.config)
-    # Everything about the data is checked before the run folder is created.
-    problem, model = prepare(dataset, config, zero_input, default_state_weights, device, init)
-    if folder is None:
-        return _run(problem, model, None, resume=False, progress=progress, say=say)
-    with folder.hold(new=True):
-        return _run(problem, model, folder, resume=False, progress=progress, say=say)
 
 
 def _run(
@@ -113,53 +132,77 @@ def _run(
     resume: bool,
     progress: bool,
     say: Say,
+    group: Group | None = None,
 ) -> TrainingResult:
-    """Start or resume, train, finish; a failure leaves a summary that says what happened."""
+    """Start or resume, train, finish; a failure leaves a summary that says what happened.
+
+    Under torchrun every rank runs this with the same ``folder``, which rank 0 alone writes.
+    """
     state: TrainState | None = None
     initial_val = math.nan
     try:
+        if group is not None:
+            _check_ranks_share(problem, group)
         if resume:
-            state, initial_val = _resume(problem, model, folder, say)
+            state, initial_val = _resume(problem, model, folder, say, group)
         else:
-            state, initial_val = _start(problem, model, folder)
-        state, stopped = _train(state, problem, folder, progress, say)
+            state, initial_val = _start(problem, model, folder, group)
+        if group is not None:
+            group.agree("model and training state", _state_digest(state))
+        state, stopped = _train(state, problem, folder, progress, say, group)
         check_learned(state, initial_val, stopped, say)
-        return _finish(state, problem, folder, initial_val, stopped)
+        return _finish(state, problem, folder, initial_val, stopped, group)
     except BaseException as exc:
-        if folder is not None:
+        if folder is not None and (group is None or group.is_main):
             folder.write_summary_best_effort(failure_summary(state, initial_val, exc))
         raise
 
 
-def _start(problem: Problem, model: FLNet, folder: RunFolder | None) -> tuple[TrainState, float]:
+def _start(
+    problem: Problem, model: FLNet, folder: RunFolder | None, group: Group | None = None
+) -> tuple[TrainState, float]:
     """A new run: the initial state and validation error; the folder's first files."""
     state = initial_state(model, problem.config)
-    initial_val = validation_error(model, problem.x_val, problem.u_val)
+    initial_val = _validate(model, problem, group)
     if folder is not None:
-        folder.write(folder.config, lambda path: save_config(problem.config, path))
-        folder.start_metrics()
-        folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
+
+        def first_files() -> None:
+            folder.write(folder.config, lambda path: save_config(problem.config, path))
+            folder.start_metrics()
+            folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
+
+        _on_main(group, first_files)
     return state, initial_val
 
 
 def _resume(
-    problem: Problem, model: FLNet, folder: RunFolder, say: Say
+    problem: Problem, model: FLNet, folder: RunFolder, say: Say, group: Group | None = None
 ) -> tuple[TrainState, float]:
-    """The state of the last checkpoint; the metrics log made to match it."""
+    """The state of the last checkpoint (every rank loads it); the metrics log made to
+    match it (by rank 0, which gives the others its rows)."""
     last = load_checkpoint(folder.last, device=problem.device, expect_n=problem.dataset.n)
     best = load_checkpoint(folder.best, device=problem.device) if folder.best.is_file() else None
     state = resume_state(model, problem.config, last, best, problem.fingerprint)
     row = last.info.get("row")
-    for note in folder.repair_metrics(state.epoch, row if isinstance(row, dict) else None):
-        say(f"warning: {note}")
-    state.history = folder.read_metrics()
-    initial = folder.read_summary().get("initial_validation_error")
+
+    def logs() -> tuple[list[dict[str, Any]], Any]:
+        for note in folder.repair_metrics(state.epoch, row if isinstance(row, dict) else None):
+            say(f"warning: {note}")
+        history = folder.read_metrics()
+        return history, folder.read_summary().get("initial_validation_error")
+
+    state.history, initial = _on_main(group, logs)
     say(f"resuming {folder.root} at epoch {state.epoch}")
     return state, math.nan if initial is None else float(initial)
 
 
 def _train(
-    state: TrainState, problem: Problem, folder: RunFolder | None, progress: bool, say: Say
+    state: TrainState,
+    problem: Problem,
+    folder: RunFolder | None,
+    progress: bool,
+    say: Say,
+    group: Group | None = None,
 ) -> tuple[TrainState, str]:
     """Epochs until the budget, early stopping or Ctrl-C; returns the last saved state."""
     config = problem.config
@@ -167,12 +210,13 @@ def _train(
         try:
             while state.epoch < config.epochs:
                 state = _enter_stage(state, problem)
-                new, row, improved = _run_epoch(state, problem, say)
+                new, row, improved = _run_epoch(state, problem, say, group)
                 # Ctrl-C waits until the epoch's files are written and its state adopted; a
                 # failed save keeps the old state, so the summary only reports what is on disk.
                 with _sigint_deferred():
                     if folder is not None:
-                        _save_epoch(folder, problem, new, row, improved)
+                        save = functools.partial(_save_epoch, folder, problem, new, row, improved)
+                        _on_main(group, save)
                     state = new
                     state.history.append(row)
                 if bar is not None:
@@ -184,6 +228,8 @@ def _train(
                     )
                     bar.update(1)
                 stopped = _stop_reason(state, config)
+                if group is not None:  # rank 0's verdict: every rank stops at the same epoch
+                    stopped = group.broadcast(stopped)
                 if stopped:
                     return state, stopped
         except KeyboardInterrupt:
@@ -212,15 +258,15 @@ def _enter_stage(state: TrainState, problem: Problem) -> TrainState:
 
 
 def _run_epoch(
-    state: TrainState, problem: Problem, say: Say
+    state: TrainState, problem: Problem, say: Say, group: Group | None = None
 ) -> tuple[TrainState, dict[str, Any], bool]:
     """Train and validate one epoch: the state after it (not yet saved), its metrics row
     and whether it improved on the best validation error."""
     config, epoch = problem.config, state.epoch
     start = time.perf_counter()
     window = min(config.window_for_epoch(epoch), problem.sampler.max_window())
-    terms, undone = _train_epoch(state, problem, window, say)
-    val = validation_error(state.model, problem.x_val, problem.u_val)
+    terms, undone = _train_epoch(state, problem, window, say, group)
+    val = _validate(state.model, problem, group)
     if not math.isfinite(val):
         raise TrainingDiverged(
             f"training diverged: the validation error is not finite at epoch {epoch} (try a "
@@ -228,13 +274,16 @@ def _run_epoch(
         )
     state.scheduler.step(val)
     improved = val < state.best_val
+    seconds = state.seconds + time.perf_counter() - start
+    if group is not None:  # rank 0's clock on every rank: all switch stage and stop together
+        seconds = group.broadcast(seconds)
     new = state.replace(
         epoch=epoch + 1,
         best_val=val if improved else state.best_val,
         best_epoch=epoch if improved else state.best_epoch,
         best_state=copy.deepcopy(state.model.state_dict()) if improved else state.best_state,
         bad_epochs=0 if improved else state.bad_epochs + 1,
-        seconds=state.seconds + time.perf_counter() - start,
+        seconds=seconds,
         undone_steps=state.undone_steps + undone,
     )
     row = {
@@ -253,10 +302,11 @@ def _run_epoch(
 
 
 def _train_epoch(
-    state: TrainState, problem: Problem, window: int, say: Say
+    state: TrainState, problem: Problem, window: int, say: Say, group: Group | None = None
 ) -> tuple[dict[str, float], int]:
     """``steps_per_epoch`` Adam steps: the mean of each loss term over the good steps, and
-    how many steps were undone."""
+    how many steps were undone. Under torchrun each rank trains on its part of every batch
+    (all draw the whole batch from the same generator) and the gradients are averaged."""
     config, model, optimizer = problem.config, state.model, state.optimizer
     model.train()
     source = problem.zero_sampler if state.stage == "stage1" else problem.sampler
@@ -265,13 +315,17 @@ def _train_epoch(
     if state.stage == "stage1":
         # With u = 0, v = gamma(x) and beta plays no part; L4 waits for stage 2.
         loss_weights = dataclasses.replace(loss_weights, a4=0.0)
-    params = [p for group in optimizer.param_groups for p in group["params"]]
+    params = [p for param_group in optimizer.param_groups for p in param_group["params"]]
     last_good = Snapshot(optimizer)
+    part, share = None, 1.0
+    if group is not None:
+        part = group.shard(config.batch_size)
+        share = (part[1] - part[0]) / config.batch_size
     sums: dict[str, float] = {}
     done = undone = streak = 0
     for _ in range(config.steps_per_epoch):
-        x, u = source.sample(config.batch_size, window, state.rng)
-        terms = _step(model, optimizer, params, x, u, problem, loss_weights)
+        x, u = source.sample(config.batch_size, window, state.rng, part)
+        terms = _step(model, optimizer, params, x, u, problem, loss_weights, group, share)
         if terms is None:
             undone, streak = undone + 1, streak + 1
             last_good.restore(lr_factor=0.5)
@@ -305,9 +359,15 @@ def _step(
     u: torch.Tensor,
     problem: Problem,
     loss_weights: LossWeights,
+    group: Group | None = None,
+    share: float = 1.0,
 ) -> dict[str, float] | None:
     """One Adam step on a batch: the loss terms, or None when the loss, the gradient or the
-    new weights are not finite (the weights may then be spoiled: restore them)."""
+    new weights are not finite (the weights may then be spoiled: restore them).
+
+    Under torchrun the batch is this rank's ``share`` of the global one; the gradients and
+    terms are averaged over the ranks before clipping, so every rank takes the same step.
+    """
     config = problem.config
     terms = flinn_loss(
         model,
@@ -321,16 +381,26 @@ def _step(
         step_weights=problem.step_weights,
     )
     optimizer.zero_grad(set_to_none=True)
-    if not bool(torch.isfinite(terms.total)):
-        return None
-    terms.total.backward()
+    shared = None
+    if group is None:
+        if not bool(torch.isfinite(terms.total)):
+            return None
+        terms.total.backward()
+    else:
+        # Every rank takes part in the all-reduce, also with a non-finite loss: that is how
+        # all of them learn of it and undo the step together.
+        if bool(torch.isfinite(terms.total)):
+            terms.total.backward()
+        shared = group.average(params, terms, share)
+        if shared is None:
+            return None
     norm = torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
     if not bool(torch.isfinite(norm)):
         return None
     optimizer.step()
     if not all(bool(torch.isfinite(p).all()) for p in params):
         return None
-    return terms.as_floats()
+    return terms.as_floats() if shared is None else shared
 
 
 def _save_epoch(
@@ -375,12 +445,20 @@ def _finish(
     folder: RunFolder | None,
     initial_val: float,
     stopped: str,
+    group: Group | None = None,
 ) -> TrainingResult:
     """The best model, in eval mode, and the run's summary."""
     state.model.load_state_dict(state.best_state)
     state.model.eval()
     if folder is not None:
-        folder.write_summary(run_summary(state, problem, initial_val, stopped))
+
+        def summary() -> None:
+            payload = run_summary(state, problem, initial_val, stopped)
+            if group is not None:
+                payload["processes"] = group.world_size
+            folder.write_summary(payload)
+
+        _on_main(group, summary)
     return TrainingResult(
         model=state.model,
         run_dir=folder.root if folder else None,
@@ -391,6 +469,69 @@ def _finish(
         stopped=stopped,
         seconds=state.seconds,
     )
+
+
+def _validate(model: FLNet, problem: Problem, group: Group | None) -> float:
+    """The validation error; under torchrun each rank predicts its share of the validation
+    trajectories and the ranks sum the share-weighted means (the same value on all)."""
+    if group is None:
+        return validation_error(model, problem.x_val, problem.u_val)
+    total = len(problem.x_val)
+    lo, hi = group.shard(total)
+    part = 0.0
+    if hi > lo:
+        error = validation_error(model, problem.x_val[lo:hi], problem.u_val[lo:hi])
+        part = error * ((hi - lo) / total)
+    return group.sum(part)
+
+
+def _on_main(group: Group | None, action: Callable[[], T]) -> T:
+    """``action()`` here, or under torchrun on rank 0 with its outcome (a value or an
+    error) shared by every rank."""
+    return action() if group is None else group.from_main(action)
+
+
+@contextmanager
+def _hold(folder: RunFolder, group: Group | None, *, new: bool) -> Iterator[None]:
+    """Lock the run folder for the block: here, or on rank 0 with every rank told whether
+    it could (a folder in use or not empty stops them all)."""
+    if group is None:
+        with folder.hold(new=new):
+            yield
+        return
+    with ExitStack() as stack:
+
+        def enter() -> None:
+            stack.enter_context(folder.hold(new=new))
+
+        group.from_main(enter)
+        yield
+
+
+def _check_ranks_share(problem: Problem, group: Group) -> None:
+    """Every rank must train on the same data, each on a non-empty part of every batch."""
+    if problem.config.batch_size < group.world_size:
+        raise ConfigError(
+            f"batch_size = {problem.config.batch_size} is split across {group.world_size} "
+            "processes: it must be at least the number of processes"
+        )
+    group.agree("training data", problem.fingerprint)
+
+
+def _state_digest(state: TrainState) -> str:
+    """SHA-256 of the weights, Adam's state and the window RNG (to check ranks agree)."""
+    h = hashlib.sha256()
+    tensors = list(state.model.state_dict().values())
+    for entries in state.optimizer.state.values():
+        tensors.extend(v for v in entries.values() if isinstance(v, torch.Tensor))
+    for tensor in tensors:
+        h.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy())
+    h.update(repr(state.rng.bit_generator.state).encode())
+    return h.hexdigest()
+
+
+def _silent(message: str) -> None:
+    """Where the ranks other than 0 send their messages (rank 0 prints the same ones)."""
 
 
 @contextmanager

@@ -61,11 +61,22 @@ class WindowSampler:
         return int(self.lengths.max()) - 1
 
     def sample(
-        self, batch_size: int, window: int, generator: np.random.Generator
+        self,
+        batch_size: int,
+        window: int,
+        generator: np.random.Generator,
+        part: tuple[int, int] | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """A batch: states (batch, window+1, n) and inputs (batch, window+1)."""
+        """A batch: states (batch, window+1, n) and inputs (batch, window+1).
+
+        ``part=(lo, hi)``: only windows ``lo .. hi - 1`` of the batch, drawn exactly as the
+        whole batch is (the generator advances the same), so ranks that share a generator
+        and take disjoint parts together hold the single-process batch.
+        """
         starts = self.starts(window)
         chosen = starts[generator.integers(0, len(starts), size=batch_size)]
+        if part is not None:
+            chosen = chosen[part[0] : part[1]]
         return self.gather(chosen, window)
 
     def gather(self, starts: np.ndarray, window: int) -> tuple[Tensor, Tensor]:
