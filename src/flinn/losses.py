@@ -176,7 +176,8 @@ def one_step_loss(
     Args:
         model: the model.
         x: measured states, ``(batch, m + 1, n)``.
-        v: new inputs from the measured states, ``(batch, m)`` (``Rollout.v``).
+        v: new inputs from the measured states, ``(batch, m)`` (``Rollout.v``); for a model
+            with several inputs ``(batch, m, inputs)``.
         scale: ``s^2``, ``(n,)``.
         state_weights: per-state weights ``(n,)`` (the unnormalised L1 weights); default 1.
     """
@@ -194,7 +195,8 @@ def one_step_loss(
 
 
 def eps3_from_inputs(model: FLNet, u: Tensor, margin: float = 1.1) -> float:
-    """``eps3 = margin * max |u~|`` over training inputs ``u`` (any shape).
+    """``eps3 = margin * max |u~|`` over training inputs ``u`` (any shape; ``(..., m)`` for a
+    model with m inputs, the max over every input).
 
     L3 bounds the raw ``v = (u - alpha) / beta``; because ``beta = std_u * p(b)`` carries the
     input's scale, ``v = (u~ - a) / p(b)`` is in *normalised* input units, so the paper's
@@ -205,7 +207,8 @@ def eps3_from_inputs(model: FLNet, u: Tensor, margin: float = 1.1) -> float:
     if not margin > 0:
         raise ArgumentError(f"margin must be > 0, got {margin}")
     with torch.no_grad():
-        u_tilde = model.u_norm(u.to(model.u_norm.mean).reshape(-1, 1))
+        # One input: u of any shape; m inputs: (..., m), each normalised by its own scale.
+        u_tilde = model.u_norm(u.to(model.u_norm.mean).reshape(-1, model.u_norm.size))
         return float(margin * u_tilde.abs().max())
 
 
@@ -227,7 +230,9 @@ def flinn_loss(
     Args:
         model: the model.
         x: measured states, ``(batch, m + 1, n)``.
-        u: inputs, ``(batch, m + 1)``.
+        u: inputs, ``(batch, m + 1)``; for a model with several inputs
+            ``(batch, m + 1, inputs)`` (L3 then bounds every entry of ``v``, and L2 is the
+            Kronecker-column ratio of :meth:`DiscreteLinearModel.controllability_ratio`).
         eps3: bound on ``|v|`` (see :func:`eps3_from_inputs`).
         weights: ``a1..a4``; default :class:`LossWeights`.
         state_weights: per-state weights of L1, ``(n,)``.

@@ -1,7 +1,8 @@
 """Learnable pieces of a feedback linearisation and the composed model :class:`FLNet`."""
 
 from .coupling import CoordinateCoupling, InvertibleMap
-from .flnet import FLNet, ModelConfig, Rollout
+from .flnet import FLNet, ModelConfig, Rollout, default_indices
+from .input_gain import InvertibleGain
 from .linear import DiscreteLinearModel, InvertibleLinear, brunovsky_zoh
 from .mlp import MLP
 from .normalization import Normalizer
@@ -11,10 +12,12 @@ __all__ = [
     "CoordinateCoupling",
     "DiscreteLinearModel",
     "FLNet",
+    "InvertibleGain",
     "InvertibleLinear",
     "InvertibleMap",
     "ModelConfig",
     "Normalizer",
     "Rollout",
     "brunovsky_zoh",
+    "default_indices",
 ]

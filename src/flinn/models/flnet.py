@@ -13,6 +13,7 @@ from torch import Tensor, nn
 
 from ..errors import ArgumentError, ConfigError, DataError, FlinnError
 from .coupling import InvertibleMap
+from .input_gain import InvertibleGain
 from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
@@ -20,7 +21,7 @@ from .normalization import Normalizer
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
-__all__ = ["FLNet", "ModelConfig", "Rollout", "set_controller_factory"]
+__all__ = ["FLNet", "ModelConfig", "Rollout", "default_indices", "set_controller_factory"]
 
 # Builds FLNet.controller's result. The control layer (flinn.feedback) registers it on import,
 # so that this module never imports the layer above it.
@@ -49,6 +50,21 @@ _FLOAT_MAX = torch.finfo(torch.float64).max
 #: "gamma-beta": it gives gamma = -alpha / beta, v = u / beta + gamma (Remark 3's two-stage
 #: training, where gamma is learned on zero-input data and then held fixed).
 INPUT_FORMS = ("alpha-beta", "gamma-beta")
+#: The fields a single-input model leaves out of its stored description (their defaults), so
+#: that its checkpoints are exactly those written before there were several inputs.
+MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None}
+
+
+def default_indices(n: int, m: int) -> tuple[int, ...]:
+    """Controllability indices of ``m`` chains over ``n`` states, as equal as possible, the
+    longer chains first: ``default_indices(5, 2) == (3, 2)``, ``default_indices(3, 2) ==
+    (2, 1)``. This is the generic case: a controllable pair whose ``B`` has full column rank
+    has these indices for almost every ``(A, B)`` (the Kronecker indices of a generic pair
+    differ by at most one)."""
+    if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= n:
+        raise ArgumentError(f"the number of inputs must be an int in [1, n = {n}], got {m!r}")
+    q, r = divmod(n, m)
+    return (q + 1,) * r + (q,) * (m - r)
 
 
 @dataclass(frozen=True)
@@ -71,6 +87,14 @@ class ModelConfig:
             1 ms is -288 /s) in hundreds of steps rather than hundreds of thousands.
         input_form: what the alpha network represents, see :data:`INPUT_FORMS`.
         dtype: ``"float32"`` (default) or ``"float64"``.
+        inputs: the number of inputs ``m`` (default 1, the paper's model; at most ``n``).
+        indices: controllability indices ``(k_1, ..., k_m)`` of the target block chain, one
+            positive int per input summing to ``n`` (checked by :class:`FLNet`, which knows
+            ``n``); None (default): :func:`default_indices`, as equal as possible, the longer
+            chains first. With one input the chain is ``(n,)`` whatever is given here.
+
+    A single-input configuration is stored (:meth:`to_dict`, checkpoints) without ``inputs``
+    and ``indices``, exactly as before they existed.
     """
 
     alpha_hidden: tuple[int, ...] = (64, 64)
@@ -82,6 +106,8 @@ class ModelConfig:
     rate_scale: float | None = None
     dtype: str = "float32"
     input_form: str = "alpha-beta"
+    inputs: int = 1
+    indices: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -110,6 +136,22 @@ class ModelConfig:
             raise ConfigError(
                 f"ModelConfig.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"
             )
+        if not isinstance(self.inputs, int) or isinstance(self.inputs, bool) or self.inputs < 1:
+            raise ConfigError(f"ModelConfig.inputs must be an int >= 1, got {self.inputs!r}")
+        if self.indices is not None:
+            ks = self.indices
+            if not isinstance(ks, (list, tuple)) or not all(
+                isinstance(k, int) and not isinstance(k, bool) and k >= 1 for k in ks
+            ):
+                raise ConfigError(
+                    f"ModelConfig.indices must be None or a sequence of positive ints, got {ks!r}"
+                )
+            if len(ks) != self.inputs:
+                raise ConfigError(
+                    f"ModelConfig.indices has {len(ks)} entries but inputs = {self.inputs}: "
+                    "one controllability index per input"
+                )
+            object.__setattr__(self, "indices", tuple(ks))  # JSON gives lists
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
@@ -121,6 +163,17 @@ class ModelConfig:
         if unknown:
             raise ConfigError(f"ModelConfig has no field(s) {', '.join(unknown)}")
         return cls(**dict(data))
+
+    def to_dict(self) -> dict[str, Any]:
+        """``dataclasses.asdict(self)`` without ``inputs`` and ``indices`` where they are at
+        their defaults (one input): a single-input model is stored as it always was."""
+        data = dataclasses.asdict(self)
+        for name, default in MULTI_INPUT_FIELDS.items():
+            if data[name] == default:
+                del data[name]
+        if data.get("indices") is not None:
+            data["indices"] = list(data["indices"])  # as JSON gives it back
+        return data
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -135,7 +188,8 @@ class Rollout:
     Attributes:
         x_hat: predicted states at steps 1..m, ``(batch, m, n)``.
         z: transformed states at steps 0..m, ``(batch, m + 1, n)``.
-        v: new inputs at steps 0..m-1, ``(batch, m)``.
+        v: new inputs at steps 0..m-1, ``(batch, m)``, or ``(batch, m, inputs)`` for a
+            model with several inputs.
     """
 
     x_hat: Tensor
@@ -161,6 +215,15 @@ class FLNet(nn.Module):
     * ``alpha = mean_u + std_u * a(x~)`` and ``beta = std_u * p(b(x~))``, so
       ``v = (u - alpha) / beta = (u~ - a) / p(b)`` lives in normalised-input units; the
       beta network's output bias starts at 1, so initially ``beta ~ std_u`` and ``v ~ u~``.
+
+    Several inputs (``config.inputs = m >= 2``): ``u`` and ``v`` carry a trailing axis of
+    ``m``; ``alpha(x)`` is ``(m,)``, ``alpha = mean_u + std_u * a(x~)`` per input;
+    ``beta(x) = diag(std_u) P L D U`` is ``(m, m)``, from the ``m^2`` outputs of the beta
+    network through :class:`~flinn.models.input_gain.InvertibleGain` (``|det| >= eps1^m``
+    before the input scale), so ``v = beta^{-1} (u - alpha)`` is two triangular solves and a
+    division; the diagonal outputs start at 1 (``beta ~ diag(std_u)``); ``(A, B)`` starts at
+    the block chain of ``config.indices`` (:class:`DiscreteLinearModel`). ``phi`` is the
+    same coupling INN. With one input every path below is the paper's, number for number.
 
     All public methods accept any float dtype/device and cast to the model's. Rebuild a saved
     model with ``FLNet(n, dt, ModelConfig.from_dict(asdict(config)))`` and ``load_state_dict``
@@ -192,6 +255,10 @@ class FLNet(nn.Module):
         if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= _FLOAT_MAX):
             raise ArgumentError(f"dt must be a positive sampling period in seconds, got {dt!r}")
         self._n, self._dt, self._config = int(n), float(dt), config
+        if config.inputs > 1:
+            self._init_multi_input(config)
+            return
+        self._m = 1
         self.x_norm = Normalizer(n)
         self.u_norm = Normalizer(1)
         self.alpha_net = MLP(n, 1, config.alpha_hidden)
@@ -213,10 +280,52 @@ class FLNet(nn.Module):
         self.register_load_state_dict_pre_hook(_default_domain)
         self.to(config.torch_dtype)
 
+    def _init_multi_input(self, config: ModelConfig) -> None:
+        """The modules of a model with ``m = config.inputs >= 2`` inputs."""
+        n, m, dt = self._n, config.inputs, self._dt
+        if m > n:
+            raise ArgumentError(f"a model of {n} states cannot have {m} inputs (at most n)")
+        indices = config.indices if config.indices is not None else default_indices(n, m)
+        if sum(indices) != n:
+            raise ArgumentError(
+                f"controllability indices {indices} sum to {sum(indices)}, not to n = {n}"
+            )
+        self._m, self._indices = m, tuple(indices)
+        self.x_norm = Normalizer(n)
+        self.u_norm = Normalizer(m)
+        self.alpha_net = MLP(n, m, config.alpha_hidden)
+        self.beta_net = MLP(n, m * m, config.beta_hidden)
+        self.gain = InvertibleGain(m, config.eps1)
+        with torch.no_grad():
+            # As for one input: D starts near 1, L and U near the identity, so beta starts
+            # near diag(std_u) and v near u~.
+            bias = self.beta_net.net[-1].bias
+            bias[:m].fill_(1.0)
+            bias[m:].zero_()
+        self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
+        rate_scale = config.rate_scale if config.rate_scale is not None else 1.0 / dt
+        self.linear = DiscreteLinearModel(n, dt, rate_scale, indices=self._indices)
+        self.register_buffer("x_min", torch.full((n,), -torch.inf))
+        self.register_buffer("x_max", torch.full((n,), torch.inf))
+        self.register_buffer("u_min", torch.full((m,), -torch.inf))
+        self.register_buffer("u_max", torch.full((m,), torch.inf))
+        self.register_load_state_dict_pre_hook(_default_domain)
+        self.to(config.torch_dtype)
+
     @property
     def n(self) -> int:
         """State dimension."""
         return self._n
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return self._m
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """Controllability indices of the linear model's block chain (``(n,)`` for one input)."""
+        return self.linear.indices
 
     @property
     def dt(self) -> float:
@@ -235,7 +344,7 @@ class FLNet(nn.Module):
 
     @property
     def B(self) -> Tensor:  # noqa: N802
-        """Learned discrete ``B``, ``(n, 1)``."""
+        """Learned discrete ``B``, ``(n, m)`` (``(n, 1)`` for one input)."""
         return self.linear.B
 
     def _cast(self, t: Tensor) -> Tensor:
@@ -246,6 +355,26 @@ class FLNet(nn.Module):
         if x.shape[-1:] != (self._n,):
             raise DataError(f"{name} must have shape (..., {self._n}), got {tuple(x.shape)}")
         return self._cast(x)
+
+    def _check_inputs(self, x: Tensor, u: Tensor, name: str) -> Tensor:
+        """``u`` of shape ``x.shape[:-1] + (m,)`` (several inputs), cast."""
+        if u.shape != (*x.shape[:-1], self._m):
+            raise DataError(
+                f"{name} must have shape {(*x.shape[:-1], self._m)} for x of shape "
+                f"{tuple(x.shape)} and {self._m} inputs, got {tuple(u.shape)}"
+            )
+        return self._cast(u)
+
+    def _gains_multi(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Normalised ``a`` ``(..., m)`` and the raw gain outputs ``(..., m^2)``."""
+        x_tilde = self.x_norm(x)
+        a = self.alpha_net(x_tilde)
+        raw = self.beta_net(x_tilde)
+        if self._config.input_form == "gamma-beta":
+            # v = beta^-1 u + gamma = B~^-1 (u~ - a) with a = u~(0) - B~ gamma, B~ = P L D U.
+            u0 = -self.u_norm.mean / self.u_norm.std
+            a = u0 - self.gain.apply(raw, a)
+        return a, raw
 
     # -- the input transformation ------------------------------------------------------------
 
@@ -262,27 +391,44 @@ class FLNet(nn.Module):
         return a, b
 
     def alpha(self, x: Tensor) -> Tensor:
-        """``alpha(x)`` in input units, ``(..., n) -> (...)``."""
+        """``alpha(x)`` in input units, ``(..., n) -> (...)`` (``(..., m)`` for m inputs)."""
         x = self._check_state(x)
+        if self._m > 1:
+            return self.u_norm.inverse(self._gains_multi(x)[0])
         return self.u_norm.inverse(self._gains(x)[0][..., None])[..., 0]
 
     def beta(self, x: Tensor) -> Tensor:
         """``beta(x)`` in input units per unit v, ``(..., n) -> (...)``.
 
         ``|beta| >= eps1 * std_u`` everywhere (``eps1`` itself before normalisation is set).
+        For m inputs ``(..., n) -> (..., m, m)``, ``beta = diag(std_u) P L D U`` with
+        ``|det beta| >= eps1^m prod(std_u)``.
         """
         x = self._check_state(x)
+        if self._m > 1:
+            return self.u_norm.std[:, None] * self.gain(self._gains_multi(x)[1])
         return self._gains(x)[1] * self.u_norm.std[0]
 
     def input_to_v(self, x: Tensor, u: Tensor) -> Tensor:
-        """``v = (u - alpha(x)) / beta(x)`` for ``x`` ``(..., n)`` and ``u`` ``(...)``."""
+        """``v = (u - alpha(x)) / beta(x)`` for ``x`` ``(..., n)`` and ``u`` ``(...)``.
+
+        For m inputs ``u`` and the result are ``(..., m)``: ``v = beta^{-1} (u - alpha)``
+        by the gain's triangular solves (:meth:`InvertibleGain.solve`), never an inverse.
+        """
         x = self._check_state(x)
+        if self._m > 1:
+            a, raw = self._gains_multi(x)
+            return self.gain.solve(raw, self.u_norm(self._check_inputs(x, u, "u")) - a)
         a, b = self._gains(x)
         return (self.u_norm(self._cast(u)[..., None])[..., 0] - a) / b
 
     def v_to_input(self, x: Tensor, v: Tensor) -> Tensor:
-        """``u = alpha(x) + beta(x) v`` for ``x`` ``(..., n)`` and ``v`` ``(...)``."""
+        """``u = alpha(x) + beta(x) v`` for ``x`` ``(..., n)`` and ``v`` ``(...)``
+        (``(..., m)`` for m inputs)."""
         x = self._check_state(x)
+        if self._m > 1:
+            a, raw = self._gains_multi(x)
+            return self.u_norm.inverse(a + self.gain.apply(raw, self._check_inputs(x, v, "v")))
         a, b = self._gains(x)
         return self.u_norm.inverse((a + b * self._cast(v))[..., None])[..., 0]
 
@@ -309,13 +455,23 @@ class FLNet(nn.Module):
 
         Args:
             x: measured states, ``(batch, m + 1, n)``.
-            u: applied inputs, ``(batch, m + 1)``; the last one is not used.
+            u: applied inputs, ``(batch, m + 1)``; the last one is not used. A model with
+                several inputs takes ``(batch, m + 1, inputs)`` and gives ``v`` of shape
+                ``(batch, m, inputs)``.
             block: block length of the linear recurrence; ``None`` (default) picks it from m.
         """
         if x.ndim != 3 or x.shape[-1] != self._n or x.shape[1] < 2:
             raise DataError(
                 f"x must have shape (batch, m + 1, {self._n}) with m >= 1, got {tuple(x.shape)}"
             )
+        if self._m > 1:
+            u = self._check_inputs(x, u, "u")
+            x = self._cast(x)
+            v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m, inputs)
+            z0 = self.phi(x[:, 0])
+            z_next = self.linear.response(z0, v, block)
+            x_hat = self.phi_inverse(z_next)
+            return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
         if u.shape != x.shape[:2]:
             raise DataError(
                 f"u must have shape {tuple(x.shape[:2])} to match x, got {tuple(u.shape)}"
@@ -334,12 +490,15 @@ class FLNet(nn.Module):
     # -- set-up and export -------------------------------------------------------------------
 
     def from_data_statistics(self, x: Tensor, u: Tensor) -> FLNet:
-        """Fix the normalisers from training states ``(..., n)`` and inputs ``(...)``.
+        """Fix the normalisers from training states ``(..., n)`` and inputs ``(...)``
+        (``(..., m)`` for m inputs, one normaliser per input).
 
         Returns ``self``, so ``FLNet(n, dt).from_data_statistics(x, u)`` reads as one step.
         """
         if x.shape[-1:] != (self._n,):
             raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
+        if self._m > 1:
+            return self._fit_multi(x, u)
         self.x_norm.fit(x)
         self.u_norm.fit(u.reshape(-1, 1))
         with torch.no_grad():
@@ -351,13 +510,36 @@ class FLNet(nn.Module):
             self.u_max.copy_(flat_u.amax())
         return self
 
-    def widen_domain(self, x: Tensor, u: Tensor) -> FLNet:
-        """Grow the training domain to also cover states ``(..., n)`` and inputs ``(...)``,
-        keeping the normalisers (fine-tuning on added data). Returns ``self``."""
-        if x.shape[-1:] != (self._n,):
-            raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
+    def _fit_multi(self, x: Tensor, u: Tensor) -> FLNet:
+        if u.shape[-1:] != (self._m,):
+            raise DataError(f"u must have shape (..., {self._m}), got {tuple(u.shape)}")
+        self.x_norm.fit(x)
+        self.u_norm.fit(u)
         with torch.no_grad():
             flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
+            flat_u = u.detach().reshape(-1, self._m).to(self.u_min)
+            self.x_min.copy_(flat_x.amin(dim=0))
+            self.x_max.copy_(flat_x.amax(dim=0))
+            self.u_min.copy_(flat_u.amin(dim=0))
+            self.u_max.copy_(flat_u.amax(dim=0))
+        return self
+
+    def widen_domain(self, x: Tensor, u: Tensor) -> FLNet:
+        """Grow the training domain to also cover states ``(..., n)`` and inputs ``(...)``
+        (``(..., m)``), keeping the normalisers (fine-tuning on added data). Returns ``self``."""
+        if x.shape[-1:] != (self._n,):
+            raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
+        if self._m > 1 and u.shape[-1:] != (self._m,):
+            raise DataError(f"u must have shape (..., {self._m}), got {tuple(u.shape)}")
+        with torch.no_grad():
+            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
+            if self._m > 1:
+                flat_u = u.detach().reshape(-1, self._m).to(self.u_min)
+                self.x_min.copy_(torch.minimum(self.x_min, flat_x.amin(dim=0)))
+                self.x_max.copy_(torch.maximum(self.x_max, flat_x.amax(dim=0)))
+                self.u_min.copy_(torch.minimum(self.u_min, flat_u.amin(dim=0)))
+                self.u_max.copy_(torch.maximum(self.u_max, flat_u.amax(dim=0)))
+                return self
             flat_u = u.detach().reshape(-1).to(self.u_min)
             self.x_min.copy_(torch.minimum(self.x_min, flat_x.amin(dim=0)))
             self.x_max.copy_(torch.maximum(self.x_max, flat_x.amax(dim=0)))
@@ -366,7 +548,8 @@ class FLNet(nn.Module):
         return self
 
     def training_domain(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``(x_min (n,), x_max (n,), u_min (), u_max ())``: the box of the training states
+        """``(x_min (n,), x_max (n,), u_min (), u_max ())`` (``u_min``, ``u_max`` ``(m,)`` for
+        m inputs): the box of the training states
         and the range of the training inputs (``+-inf`` where unknown: a model whose
         normalisers were never fitted, or a checkpoint saved before the domain was stored)."""
         return self.x_min, self.x_max, self.u_min, self.u_max
@@ -384,9 +567,16 @@ class FLNet(nn.Module):
         ``options`` and the result are those of :class:`flinn.feedback.LinearizingController`,
         which the control layer registers (this module never imports it).
         """
+        if self._m > 1:
+            raise FlinnError(
+                f"controllers for models with {self._m} inputs are not available yet "
+                "(flinn.feedback is single-input)"
+            )
         if _controller_factory is None:
             raise FlinnError("no controller factory registered: import flinn.feedback first")
         return _controller_factory(self, K, **options)
 
     def extra_repr(self) -> str:
+        if self._m > 1:
+            return f"n={self._n}, dt={self._dt}, m={self._m}, indices={self._indices}"
         return f"n={self._n}, dt={self._dt}"

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..brunovsky import brunovsky, brunovsky_zoh
+from ..brunovsky import block_brunovsky, brunovsky, brunovsky_zoh
 from ..errors import ArgumentError
 
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
@@ -20,6 +21,7 @@ __all__ = [
     "DiscreteLinearModel",
     "InvertibleLinear",
     "block_length",
+    "kronecker_columns",
     "brunovsky_zoh",
 ]
 
@@ -133,6 +135,41 @@ def _closed_form(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
     return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
 
 
+def _closed_form_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
+    """:func:`_closed_form` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
+    steps, n, m = v.shape[1], *b.shape
+    powers = _powers(a, steps)
+    free = torch.einsum("kij,bj->bki", powers[1:], z0)
+    toeplitz = _toeplitz((powers[:steps] @ b).reshape(steps, n * m)).reshape(steps, steps, n, m)
+    return free + torch.einsum("kjnq,bjq->bkn", toeplitz, v)
+
+
+def _blocked_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
+    """:func:`_blocked` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
+    batch, steps, m = v.shape
+    n = b.shape[0]
+    count = -(-steps // block)
+    v = torch.nn.functional.pad(v, (0, 0, 0, count * block - steps))
+    v = v.reshape(batch, count, block, m)
+    powers = _powers(a, block)
+    toeplitz = _toeplitz((powers[:block] @ b).reshape(block, n * m)).reshape(block, block, n, m)
+    forced = torch.einsum("kjnq,bcjq->bckn", toeplitz, v)  # (batch, count, L, n)
+    a_block = powers[block]
+    starts = [z0]
+    for c in range(count - 1):
+        starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
+    start = torch.stack(starts, dim=1)
+    free = torch.einsum("kij,bcj->bcki", powers[1:], start)
+    return (free + forced).reshape(batch, count * block, -1)[:, :steps]
+
+
+def kronecker_columns(indices: Sequence[int]) -> list[tuple[int, int]]:
+    """The ``(power j, input q)`` of the columns ``A^j b_q``, ``j < k_q``, that span the
+    controllability matrix of a pair with controllability indices ``(k_1, ..., k_m)``,
+    grouped by input: ``[(0, 0), (1, 0), ..., (k_1 - 1, 0), (0, 1), ...]`` (n in all)."""
+    return [(j, q) for q, k in enumerate(indices) for j in range(k)]
+
+
 def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
     """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
     batch, m = v.shape
@@ -179,14 +216,30 @@ class DiscreteLinearModel(nn.Module):
     natural scale for the entries where ``A0`` is 0.) With Adam at ``lr`` a step moves a
     rate by about ``lr * rate_scale`` per second; raise ``rate_scale`` to move ``A`` faster.
 
+    Several inputs (``indices`` given, ``m = len(indices) >= 2``): ``N`` and ``e_n`` become
+    the block Brunovsky pair of the controllability indices (:func:`flinn.brunovsky.
+    block_brunovsky`, one chain of length ``k_q`` per input), ``delta_b`` is ``(n, m)``, and
+    ``B`` is ``(n, m)``; the initial ``(A, B)`` is exactly
+    :func:`flinn.brunovsky.block_brunovsky_zoh`. Inputs ``v`` then carry a trailing axis of
+    ``m``. Without ``indices`` (or with ``(n,)``) the model is the single-input one above,
+    the same code and numbers.
+
     Args:
         n: state dimension.
         dt: sampling period, seconds (> 0).
         rate_scale: continuous-time rate (1/s) per unit of parameter.
+        indices: controllability indices ``(k_1, ..., k_m)`` summing to ``n``, or None
+            (one input).
 
     """
 
-    def __init__(self, n: int, dt: float, rate_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        n: int,
+        dt: float,
+        rate_scale: float = 1.0,
+        indices: Sequence[int] | None = None,
+    ) -> None:
         super().__init__()
         if n < 1:
             raise ArgumentError(f"n must be >= 1, got {n}")
@@ -195,17 +248,32 @@ class DiscreteLinearModel(nn.Module):
         if not (math.isfinite(rate_scale) and rate_scale > 0):
             raise ArgumentError(f"rate_scale must be > 0, got {rate_scale}")
         self.n, self.dt, self.rate_scale = n, float(dt), float(rate_scale)
-        shift, e_n = (torch.from_numpy(m).to(torch.get_default_dtype()) for m in brunovsky(n))
+        if indices is not None:
+            indices = tuple(int(k) for k in indices)
+            block_brunovsky(indices, n)  # ArgumentError unless positive and summing to n
+        self.indices: tuple[int, ...] = (n,) if indices is None else indices
+        self.m = len(self.indices)
+        if self.m == 1:
+            shift, e_n = (torch.from_numpy(m).to(torch.get_default_dtype()) for m in brunovsky(n))
+            self.register_buffer("_shift", shift, persistent=False)
+            self.register_buffer("_e_n", e_n[:, 0], persistent=False)
+            self.delta_a = nn.Parameter(torch.zeros(n, n))
+            self.delta_b = nn.Parameter(torch.zeros(n))
+            return
+        shift, e_n = (
+            torch.from_numpy(m).to(torch.get_default_dtype())
+            for m in block_brunovsky(self.indices, n)
+        )
         self.register_buffer("_shift", shift, persistent=False)
-        self.register_buffer("_e_n", e_n[:, 0], persistent=False)
+        self.register_buffer("_e_n", e_n, persistent=False)  # (n, m): e at each chain's end
         self.delta_a = nn.Parameter(torch.zeros(n, n))
-        self.delta_b = nn.Parameter(torch.zeros(n))
+        self.delta_b = nn.Parameter(torch.zeros(n, self.m))
 
     def continuous(self) -> tuple[Tensor, Tensor]:
-        """Continuous-time ``(A_c, B_c)`` of shapes ``(n, n)`` and ``(n, 1)``."""
+        """Continuous-time ``(A_c, B_c)`` of shapes ``(n, n)`` and ``(n, m)``."""
         a_c = self._shift + self.rate_scale * self.delta_a
         b_c = self._e_n + self.rate_scale * self.delta_b
-        return a_c, b_c[:, None]
+        return a_c, (b_c[:, None] if self.m == 1 else b_c)
 
     def _phi1(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``(A_c, B_c, e^X, phi1(X))`` with ``X = A_c dt`` and ``phi1(X) = sum X^k / (k+1)!``.
@@ -221,7 +289,7 @@ class DiscreteLinearModel(nn.Module):
         return a_c, b_c, e[:n, :n], e[:n, n:]
 
     def matrices(self) -> tuple[Tensor, Tensor]:
-        """Discrete ``(A, B)`` of shapes ``(n, n)`` and ``(n, 1)``: ``A = e^X``,
+        """Discrete ``(A, B)`` of shapes ``(n, n)`` and ``(n, m)``: ``A = e^X``,
         ``B = dt phi1(X) B_c`` (the exact zero-order hold), from one ``matrix_exp``."""
         _, b_c, a, phi1 = self._phi1()
         return a, self.dt * (phi1 @ b_c)
@@ -233,13 +301,16 @@ class DiscreteLinearModel(nn.Module):
 
     @property
     def B(self) -> Tensor:  # noqa: N802
-        """Discrete ``B``, shape ``(n, 1)``."""
+        """Discrete ``B``, shape ``(n, m)`` (``(n, 1)`` for one input)."""
         return self.matrices()[1]
 
     def step(self, z: Tensor, v: Tensor) -> Tensor:
-        """One step ``A z + B v`` for ``z`` of shape ``(..., n)`` and ``v`` of shape ``(...)``."""
+        """One step ``A z + B v`` for ``z`` of shape ``(..., n)`` and ``v`` of shape ``(...)``
+        (one input) or ``(..., m)``."""
         a, b = self.matrices()
-        return z @ a.T + v[..., None] * b[:, 0]
+        if self.m == 1:
+            return z @ a.T + v[..., None] * b[:, 0]
+        return z @ a.T + v @ b.T
 
     def response(self, z0: Tensor, v: Tensor, block: int | None = None) -> Tensor:
         """States ``z[1..m]`` from ``z[0] = z0`` under inputs ``v[0..m-1]``, without a time loop.
@@ -254,13 +325,16 @@ class DiscreteLinearModel(nn.Module):
 
         Args:
             z0: initial states, ``(batch, n)``.
-            v: inputs, ``(batch, m)``.
+            v: inputs, ``(batch, m)`` (here ``m`` counts steps); with several inputs
+                ``(batch, m, inputs)``.
             block: the block length ``L`` (>= 1); ``None`` picks it from ``m``
                 (:func:`block_length`).
 
         Returns:
             ``(batch, m, n)``.
         """
+        if self.m > 1:
+            return self._response_multi(z0, v, block)
         a, b = self.matrices()
         m = v.shape[-1]
         if block is None:
@@ -271,10 +345,27 @@ class DiscreteLinearModel(nn.Module):
             return _closed_form(a, b[:, 0], z0, v)
         return _blocked(a, b[:, 0], z0, v, block)
 
-    def controllability_matrix(self) -> Tensor:
-        """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n)``."""
+    def _response_multi(self, z0: Tensor, v: Tensor, block: int | None) -> Tensor:
+        """:meth:`response` for ``m >= 2`` inputs, ``v`` ``(batch, steps, m)``."""
+        if v.ndim != 3 or v.shape[-1] != self.m:
+            raise ArgumentError(f"v must have shape (batch, steps, {self.m}), got {tuple(v.shape)}")
         a, b = self.matrices()
-        return (_powers(a, self.n - 1) @ b).squeeze(-1).T
+        steps = v.shape[1]
+        if block is None:
+            block = block_length(steps)
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise ArgumentError(f"block must be a positive int, got {block!r}")
+        if block >= steps:
+            return _closed_form_multi(a, b, z0, v)
+        return _blocked_multi(a, b, z0, v, block)
+
+    def controllability_matrix(self) -> Tensor:
+        """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n m)`` (columns ``A^k b_q`` at
+        ``k m + q``)."""
+        a, b = self.matrices()
+        if self.m == 1:
+            return (_powers(a, self.n - 1) @ b).squeeze(-1).T
+        return (_powers(a, self.n - 1) @ b).permute(1, 0, 2).reshape(self.n, self.n * self.m)
 
     def controllability_ratio(self) -> Tensor:
         """``|det Gamma| / |det Gamma_0|``: controllability relative to the initial chain.
@@ -288,7 +379,25 @@ class DiscreteLinearModel(nn.Module):
         matrix tends to the continuous-time ``[B_c, A_c B_c, ...]`` as ``dt -> 0``, is
         O(1) and well conditioned, and has ``|det| = 1`` for the chain; its ``|det|`` is the
         returned scalar tensor, accurate in float32.
+
+        Several inputs, controllability indices ``(k_1, ..., k_m)``: the same, on the ``n``
+        Kronecker columns ``A^j b_q``, ``j < k_q`` (:func:`kronecker_columns`), the columns
+        the block chain's controllability rests on. Per input, unit-triangular operations
+        turn them into ``(A - I)^j b_q = dt^(j+1) M^j b_q``, so ``|det|`` of the ``n x n``
+        block ``[A^j b_q]`` is ``dt^(sum_q k_q (k_q + 1) / 2) |det[M^j b_q]|`` and the last
+        determinant is the returned ratio: O(1), scale-free (independent of ``dt`` and of
+        the units of ``v`` up to the gain that ``beta`` can absorb), 1 for the initial
+        block chain (its matrix is a permutation of unit-triangular chain blocks), 0
+        exactly when those ``n`` columns lose rank. For ``m = 1`` it is the formula above.
+        The full ``[B, ..., A^(n-1) B]`` (``n x n m``) is not used: its extra columns carry
+        higher powers of ``dt``, and any volume of it would mix those scales.
         """
+        if self.m > 1:
+            a_c, b_c, _, phi1 = self._phi1()
+            m, b = a_c @ phi1, phi1 @ b_c  # (n, n), (n, m)
+            powers = _powers(m, max(self.indices) - 1)  # M^0 .. M^(k_max - 1)
+            columns = [powers[j] @ b[:, q] for j, q in kronecker_columns(self.indices)]
+            return torch.linalg.det(torch.stack(columns, dim=1)).abs()
         a_c, b_c, _, phi1 = self._phi1()
         m, b = a_c @ phi1, phi1 @ b_c
         scaled = (_powers(m, self.n - 1) @ b).squeeze(-1).T
@@ -311,4 +420,4 @@ class DiscreteLinearModel(nn.Module):
             a, b = (t.detach().cpu().double().numpy() for t in self.matrices())
         import control
 
-        return control.StateSpace(a, b, np.eye(self.n), np.zeros((self.n, 1)), self.dt)
+        return control.StateSpace(a, b, np.eye(self.n), np.zeros((self.n, self.m)), self.dt)

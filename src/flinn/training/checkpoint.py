@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,8 @@ _MODEL, _OPTIM = "model.", "optim."
 
 #: What a checkpoint's architecture may ask for; far above any model flinn trains (the
 #: paper's are n <= 4, one block, two hidden layers of 64), far below a machine's limits.
-#: ``networks`` bounds ``blocks * n``, the number of coupling networks.
+#: ``networks`` bounds ``blocks * n``, the number of coupling networks. The number of inputs
+#: is bounded by ``n`` (and its controllability indices must sum to ``n``).
 LIMITS = {"n": 64, "width": 4096, "hidden_layers": 8, "blocks": 64, "networks": 1024}
 _MAX_FILE_HEADER = 8 * 2**20  # bytes of safetensors' own JSON header (tensor table + metadata)
 _MAX_JSON_HEADER = 2**20  # characters of flinn's JSON header (architecture, info, optimizer)
@@ -78,7 +79,8 @@ def save_checkpoint(
     header: dict[str, Any] = {
         "n": model.n,
         "dt": model.dt,
-        "model_config": asdict(model.config),
+        # Without inputs/indices for one input: such a checkpoint is byte for byte the old one.
+        "model_config": model.config.to_dict(),
         "info": info or {},
     }
     if optimizer is not None:
@@ -193,8 +195,9 @@ def _mlp_size(inputs: int, hidden: tuple[int, ...], outputs: int) -> tuple[int, 
 def _least_size(n: int, config: Any) -> tuple[int, int]:
     """A lower bound on ``(parameters, tensors)`` of ``FLNet(n, dt, config)``: its networks
     (which dominate), without the O(n^2) linear parts and normalisers."""
-    alpha = _mlp_size(n, config.alpha_hidden, 1)
-    beta = _mlp_size(n, config.beta_hidden, 1)
+    m = config.inputs
+    alpha = _mlp_size(n, config.alpha_hidden, m)
+    beta = _mlp_size(n, config.beta_hidden, m * m)
     per_block = (2, 1) if n == 1 else _mlp_size(n - 1, config.coupling_hidden, 2)
     nets = n if n > 1 else 1
     return (
@@ -234,6 +237,12 @@ def _architecture(
             )
     if config.blocks > LIMITS["blocks"] or config.blocks * n > LIMITS["networks"]:
         raise bad(f"{config.blocks} blocks for {n} states is beyond {LIMITS}")
+    if config.inputs > n:
+        raise bad(f"{config.inputs} inputs for {n} states (at most one input per state)")
+    if config.indices is not None and sum(config.indices) != n:
+        raise bad(
+            f"controllability indices {_one_line(repr(config.indices), 60)} do not sum to n = {n}"
+        )
     least_params, least_tensors = _least_size(n, config)
     model_entries = [e for k, e in entries.items() if k.startswith(_MODEL)]
     held = sum(math.prod(e.shape) for e in model_entries)
