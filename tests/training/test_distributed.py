@@ -136,7 +136,7 @@ def test_a_group_of_one_trains_bit_for_bit_like_no_group(
 # Runs under torchrun on every rank: three trainings through the command line, recording
 # what the test checks (first gradients, every write into the run folders, exit codes).
 _WORKER = r"""
-import json, os, sys
+import json, os, signal, sys
 import numpy as np
 import torch
 import flinn.training.distributed as distributed
@@ -197,9 +197,9 @@ distributed.Group.average = local_gradient
 stop_at = {"epoch": None}
 
 def interrupted(state, *args, **kwargs):
-    # Ctrl-C on every rank as epoch 2 begins (epochs 0 and 1 are saved).
-    if state.epoch == stop_at["epoch"]:
-        raise KeyboardInterrupt
+    # A real Ctrl-C on rank 1 alone as epoch 2 begins: both ranks must stop there together.
+    if state.epoch == stop_at["epoch"] and rank == 1:
+        signal.raise_signal(signal.SIGINT)
     return train_epoch(state, *args, **kwargs)
 
 def finished(state, *args, **kwargs):
@@ -218,6 +218,10 @@ record["codes"].append(main([*start, os.path.join(runs, "full")]))
 stop_at["epoch"] = 2
 run = os.path.join(runs, "ddp")
 record["codes"].append(main([*start, run]))
+with open(os.path.join(run, "summary.json")) as fh:
+    record["interrupted"] = json.load(fh)["stopped"]
+with open(os.path.join(run, "metrics.jsonl")) as fh:
+    record["rows_saved"] = len(fh.readlines())
 # 3. ... and resumed: every rank loads the last checkpoint.
 stop_at["epoch"] = None
 record["codes"].append(main(["train", "--resume", run, *common]))
@@ -345,8 +349,9 @@ def test_rank_0_alone_writes_and_every_rank_agrees(two_processes: dict) -> None:
         [".lock", "best.safetensors", "config.toml", "last.safetensors", "metrics.jsonl"]
         + ["source.json", "summary.json"]
     )
-    # Refused folder: exit 2 on both; interrupted: 130 on both; resumed: 0.
+    # Refused folder: exit 2 on both; Ctrl-C on rank 1 alone: 130 on both; resumed: 0.
     assert zero["codes"] == one["codes"] == [2, 130, 0]
+    assert zero["interrupted"] == "interrupted" and zero["rows_saved"] == 2
     assert zero["digests"] == one["digests"] and len(zero["digests"]) == 2
     assert "rank 0 stopped" in two_processes["stderr"]
     assert "not empty" in two_processes["stderr"]

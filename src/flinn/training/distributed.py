@@ -30,15 +30,22 @@ How the ranks train one model (see :mod:`~flinn.training.trainer`):
   alone locks the run folder and writes it; its epoch time, its stop reason and the outcome
   of its writes are broadcast (:meth:`Group.from_main`), so every rank stops at the same
   epoch, and an error on rank 0 ends every rank with one line instead of a hang.
+* **Ctrl-C on any rank stops them all at the same step.** While training, SIGINT only
+  marks the rank (:meth:`Group.noting_interrupts`); the mark travels in the step's
+  all-reduce and in the epoch's verdict, and every rank raises ``KeyboardInterrupt`` at the
+  same point, so the run ends "interrupted" with its last epoch saved, as a single process
+  does. Raised where it arrives, it would leave the ranks in different collectives.
 """
 
 from __future__ import annotations
 
 import atexit
 import os
+import signal
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import torch
@@ -104,6 +111,7 @@ class Group:
     rank: int
     world_size: int
     device: torch.device
+    _interrupted: list[bool] = field(default_factory=lambda: [False], repr=False, compare=False)
 
     @property
     def is_main(self) -> bool:
@@ -142,6 +150,32 @@ class Group:
             raise PeerFailed(f"rank 0 stopped: {value}")
         return value
 
+    @contextmanager
+    def noting_interrupts(self) -> Iterator[None]:
+        """For the block, Ctrl-C (SIGINT) marks this rank instead of raising; the mark is
+        acted on by every rank together in :meth:`average` and :meth:`verdict`."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def note(signum: int, frame: Any) -> None:
+            self._interrupted[0] = True
+
+        previous = signal.signal(signal.SIGINT, note)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
+
+    def verdict(self, stopped: str | None) -> str | None:
+        """Rank 0's ``stopped`` on every rank; KeyboardInterrupt on every rank when any
+        was interrupted (see :meth:`noting_interrupts`)."""
+        votes: list[Any] = [None] * self.world_size
+        dist.all_gather_object(votes, (stopped, self._interrupted[0]))
+        if any(interrupted for _, interrupted in votes):
+            raise KeyboardInterrupt
+        return votes[0][0]
+
     def agree(self, what: str, value: str) -> None:
         """Raise the same error on every rank unless every rank holds the same ``value``
         (a fingerprint of something all ranks must share)."""
@@ -161,6 +195,7 @@ class Group:
         (the global batch's mean-loss gradient) and return the loss terms reduced the same
         way (``max_abs_v``: the maximum); None on every rank when any rank's loss was not
         finite (its gradients were not computed, and the step must be undone).
+        KeyboardInterrupt on every rank when any was interrupted (:meth:`noting_interrupts`).
 
         Args:
             params: the optimizer's parameters (one dtype and device), gradients after
@@ -177,12 +212,19 @@ class Group:
         values = torch.stack([getattr(terms, k).detach().to(ref) for k in _MEAN_TERMS])
         if not finite:
             values = torch.zeros_like(values)  # the flag below discards the step
-        flag = torch.tensor([0.0 if finite else 1.0], dtype=ref.dtype, device=ref.device)
-        buffer = torch.cat([torch.cat([*pieces, values]) * share, flag])
+        flags = torch.tensor(
+            [float(self._interrupted[0]), 0.0 if finite else 1.0],
+            dtype=ref.dtype,
+            device=ref.device,
+        )
+        buffer = torch.cat([torch.cat([*pieces, values]) * share, flags])
         dist.all_reduce(buffer)
         peak = terms.max_abs_v.detach().to(ref).reshape(1)
         dist.all_reduce(peak, op=dist.ReduceOp.MAX)
-        if float(buffer[-1]) > 0:
+        interrupted, bad = buffer[-2:].tolist()
+        if interrupted > 0:
+            raise KeyboardInterrupt
+        if bad > 0:
             return None
         offset = 0
         for p in params:
@@ -190,7 +232,7 @@ class Group:
             if p.grad is not None:
                 p.grad = buffer[offset : offset + size].view_as(p)
             offset += size
-        averaged = dict(zip(_MEAN_TERMS, buffer[offset:-1].tolist(), strict=True))
+        averaged = dict(zip(_MEAN_TERMS, buffer[offset:-2].tolist(), strict=True))
         return {**averaged, "max_abs_v": float(peak)}
 
 

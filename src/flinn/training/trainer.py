@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import AbstractContextManager, ExitStack, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -92,7 +92,7 @@ def train(
     epoch, so ``resume`` continues from there.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    with session(device) as group:
+    with session(device) as group, _noting_interrupts(group):
         if group is not None:
             device = str(group.device)
             if not group.is_main:  # rank 0 speaks for all
@@ -229,7 +229,7 @@ def _train(
                     bar.update(1)
                 stopped = _stop_reason(state, config)
                 if group is not None:  # rank 0's verdict: every rank stops at the same epoch
-                    stopped = group.broadcast(stopped)
+                    stopped = group.verdict(stopped)
                 if stopped:
                     return state, stopped
         except KeyboardInterrupt:
@@ -483,6 +483,12 @@ def _validate(model: FLNet, problem: Problem, group: Group | None) -> float:
         error = validation_error(model, problem.x_val[lo:hi], problem.u_val[lo:hi])
         part = error * ((hi - lo) / total)
     return group.sum(part)
+
+
+def _noting_interrupts(group: Group | None) -> AbstractContextManager[None]:
+    """Under torchrun, Ctrl-C marks the rank and the ranks stop together at the next step
+    (:meth:`~flinn.training.distributed.Group.noting_interrupts`); else it raises as usual."""
+    return nullcontext() if group is None else group.noting_interrupts()
 
 
 def _on_main(group: Group | None, action: Callable[[], T]) -> T:
