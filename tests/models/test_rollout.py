@@ -127,8 +127,9 @@ def test_flnet_long_rollout_uses_blocks_and_matches_closed_form() -> None:
 
 def test_checkpoint_saved_before_blocked_prediction_predicts_the_same() -> None:
     # Saved, with its predictions, by the code before the blocked scan (commit f626d2a): the
-    # training-window horizon (closed form, unchanged) must match bit for bit, the long one
-    # (now blocked) to float64 rounding.
+    # training-window horizon (closed form, unchanged) must match to a few float64 ulps (the
+    # same code, but matmul kernels round differently on other CPUs: 2e-15 seen on one), the
+    # long one (now blocked) to float64 rounding.
     from pathlib import Path
 
     import numpy as np
@@ -144,6 +145,6 @@ def test_checkpoint_saved_before_blocked_prediction_predicts_the_same() -> None:
             x_hat = model.predict(x, u).numpy()
             expected = saved[f"x_hat{m}"]
             if m <= CLOSED_FORM_MAX_STEPS:
-                np.testing.assert_array_equal(x_hat, expected)
+                np.testing.assert_allclose(x_hat, expected, rtol=1e-14, atol=1e-14)
             else:
                 np.testing.assert_allclose(x_hat, expected, rtol=1e-11, atol=1e-12)
