@@ -145,8 +145,9 @@ class TrainConfig:
         return stages[stage] if stage < len(stages) else self.window
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (tuples as lists), the TOML file's content."""
-        return _plain(dataclasses.asdict(self))
+        """Plain nested dict (tuples as lists), the TOML file's content (a single-input
+        model's table as it always was: see :meth:`ModelConfig.to_dict`)."""
+        return _plain({**dataclasses.asdict(self), "model": self.model.to_dict()})
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
