@@ -184,6 +184,27 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(handler=_cmd_reproduce)
 
+    p = sub.add_parser("tune", help="search training hyper-parameters (Optuna; flinn[tune])")
+    p.add_argument("--system", help="simulate this system's paper training set (no --data)")
+    p.add_argument("--data", help="training data, .npz or .csv (your logs)")
+    p.add_argument("--trials", type=_positive_int, required=True, help="trials this process runs")
+    p.add_argument("--study", help="study name (default: the system or the data file's name)")
+    p.add_argument(
+        "--storage",
+        help="Optuna storage URL (sqlite:///tune.db, postgresql://...) or journal file, shared "
+        "by every process of the study (default: OUT/study.journal)",
+    )
+    p.add_argument("--out", help="search folder (default: runs/tune-<study>)")
+    p.add_argument("--config", help="base TOML configuration (default: the system's recipe)")
+    p.add_argument(
+        "--max-minutes-per-trial", type=_positive_float, help="wall-clock budget of each trial"
+    )
+    p.add_argument("--epochs", type=_positive_int, help="epochs per trial (override the config)")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    _add_device(p)
+    _add_common(p)
+    p.set_defaults(handler=_cmd_tune)
+
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
     p.add_argument("--system", required=True, help="the true system to run the loops on")
@@ -610,6 +631,50 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             name, args.budget, out, model_run=args.model, device=args.device, log=print
         )
         print(f"open {folder / 'report.html'} (or report.md) to read the results")
+    return 0
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .training import load_config
+    from .training.recipes import default_config
+    from .training.tuning import default_study_name, require_optuna, tune
+
+    require_optuna()  # before any work
+    if bool(args.system) == bool(args.data):
+        raise FlinnError("give exactly one of --system (simulate its data) and --data FILE")
+    config = load_config(args.config) if args.config else default_config(args.system)
+    overrides = {
+        k: v
+        for k, v in (
+            ("epochs", args.epochs),
+            ("max_minutes", args.max_minutes_per_trial),
+            ("seed", args.seed),
+        )
+        if v is not None
+    }
+    study = args.study or default_study_name(args.system, args.data)
+    result = tune(
+        args.trials,
+        Path(args.out) if args.out else Path("runs") / f"tune-{study}",
+        system=args.system,
+        data=args.data,
+        config=config.replace(**overrides),
+        study=study,
+        storage=args.storage,
+        device=args.device,
+        log=print,
+    )
+    print(
+        f"study {result.study!r} ({result.storage}): {result.complete} complete, "
+        f"{result.pruned} pruned, {result.failed} failed"
+    )
+    if result.best_config is None:
+        print(f"no trial has completed yet; see {result.provenance}")
+        return 1
+    print(
+        f"best validation error {result.best_value:.4g} (trial {result.best_trial}); "
+        f"train it with: flinn train --config {result.best_config} ..."
+    )
     return 0
 
 

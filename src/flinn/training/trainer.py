@@ -63,6 +63,7 @@ def train(
     progress: bool = True,
     log: Say | None = None,
     init: FLNet | None = None,
+    on_epoch: Callable[[int, float], None] | None = None,
 ) -> TrainingResult:
     """Learn a feedback linearization of the system behind ``dataset``.
 
@@ -83,6 +84,9 @@ def train(
         init: start from this trained model instead of new weights (fine-tuning on added
             data): its architecture, normalisers and weights are kept, and its training
             domain grows to cover ``dataset``. Give the same ``init`` again to resume.
+        on_epoch: called as ``on_epoch(epoch, validation_error)`` after each epoch is
+            saved (0-based epoch; under torchrun on every rank). An exception it raises
+            stops training there and propagates (a hyper-parameter search prunes so).
 
     Raises:
         TrainingDiverged: the loss stayed non-finite, or the NaN guard had to step in and
@@ -92,6 +96,7 @@ def train(
     epoch, so ``resume`` continues from there.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
+    run = functools.partial(_run, on_epoch=on_epoch)  # every path below passes it on
     with session(device) as group, _noting_interrupts(group):
         if group is not None:
             device = str(group.device)
@@ -108,7 +113,7 @@ def train(
                 problem, model = prepare(
                     dataset, config, zero_input, default_state_weights, device, init
                 )
-                return _run(
+                return run(
                     problem, model, folder, resume=True, progress=progress, say=say, group=group
                 )
         config = config or TrainConfig()
@@ -117,9 +122,9 @@ def train(
         # Everything about the data is checked before the run folder is created.
         problem, model = prepare(dataset, config, zero_input, default_state_weights, device, init)
         if folder is None:
-            return _run(problem, model, None, resume=False, progress=progress, say=say, group=group)
+            return run(problem, model, None, resume=False, progress=progress, say=say, group=group)
         with _hold(folder, group, new=True):
-            return _run(
+            return run(
                 problem, model, folder, resume=False, progress=progress, say=say, group=group
             )
 
@@ -133,6 +138,7 @@ def _run(
     progress: bool,
     say: Say,
     group: Group | None = None,
+    on_epoch: Callable[[int, float], None] | None = None,
 ) -> TrainingResult:
     """Start or resume, train, finish; a failure leaves a summary that says what happened.
 
@@ -149,7 +155,7 @@ def _run(
             state, initial_val = _start(problem, model, folder, group)
         if group is not None:
             group.agree("model and training state", _state_digest(state))
-        state, stopped = _train(state, problem, folder, progress, say, group)
+        state, stopped = _train(state, problem, folder, progress, say, group, on_epoch)
         check_learned(state, initial_val, stopped, say)
         return _finish(state, problem, folder, initial_val, stopped, group)
     except BaseException as exc:
@@ -203,6 +209,7 @@ def _train(
     progress: bool,
     say: Say,
     group: Group | None = None,
+    on_epoch: Callable[[int, float], None] | None = None,
 ) -> tuple[TrainState, str]:
     """Epochs until the budget, early stopping or Ctrl-C; returns the last saved state."""
     config = problem.config
@@ -227,6 +234,8 @@ def _train(
                         m=row["window"],
                     )
                     bar.update(1)
+                if on_epoch is not None:
+                    on_epoch(row["epoch"], row["val_error"])
                 stopped = _stop_reason(state, config)
                 if group is not None:  # rank 0's verdict: every rank stops at the same epoch
                     stopped = group.verdict(stopped)
