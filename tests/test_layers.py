@@ -25,7 +25,7 @@ LAYERS = [
     {"reproduce"},
     {"api"},
     {"cli"},
-    {"__init__"},
+    {"__init__", "__main__"},
 ]
 RANK = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 
