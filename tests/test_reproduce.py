@@ -120,7 +120,9 @@ def test_report_lists_exactly_the_numbers_of_metrics_json(report: Path) -> None:
             for s_i, state in enumerate(m["state_names"])
             if peer["mean_abs_error"][h_i][s_i] < learned[h_i][s_i]
         ]
-        wins += [f"{name} on {', '.join(cells)}"] if cells else []
+        everywhere = len(cells) == len(learned) * len(learned[0])
+        where = "at every horizon and state" if everywhere else f"on {', '.join(cells)}"
+        wins += [f"{name} {where}"] if cells else []
     if wins:
         assert "Where a peer beats the learned model" in text
         assert all(win in text for win in wins)

@@ -441,9 +441,14 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
             if block["mean_abs_error"][h_i][s_i] < lh["learned"]["mean_abs_error"][h_i][s_i]
         ]
         if cells:
+            where = (
+                "at every horizon and state"
+                if len(cells) == len(horizons) * len(names)
+                else f"on {', '.join(cells)}"
+            )
             subset = block["trajectories"]
             note = f" (over its {subset} of {tests} trajectories that did not blow up)"
-            wins.append(f"{name} on {', '.join(cells)}" + (note if subset < tests else ""))
+            wins.append(f"{name} {where}" + (note if subset < tests else ""))
     text = (
         "Where a peer beats the learned model (lower mean \\|error\\|): " + "; ".join(wins) + "."
         if wins
