@@ -281,7 +281,13 @@ def test_ctrl_c_while_saving_leaves_summary_and_best_checkpoint_agreeing(
 
     monkeypatch.setattr(trainer_module, "save_checkpoint", ctrl_c_during_best_of_epoch_1)
     run = tmp_path / "run"
-    result = train(c1_data, _tiny(), run, progress=False, log=lambda _: None)
+    # Python's own Ctrl-C handler, whatever this process inherited (a job started in the
+    # background of a non-interactive shell ignores SIGINT).
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        result = train(c1_data, _tiny(), run, progress=False, log=lambda _: None)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     assert result.stopped == "interrupted"
     summary = _strict_json(run / "summary.json")
     best = load_checkpoint(run / "best.safetensors")

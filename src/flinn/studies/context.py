@@ -64,6 +64,8 @@ BUDGETS = {
         0.5,
         "QUICK budget: minutes of training per model, a first look at the method - not the "
         "paper's full training; numbers improve with --budget paper",
+        round_runs=20,
+        control_starts=4,
     ),
     "paper": Budget(
         "paper",
