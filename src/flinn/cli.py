@@ -296,7 +296,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_systems(args: argparse.Namespace) -> int:
-    from .systems import get_system, system_names
+    from .systems import get_system, is_multi_input, system_names
 
     for name in system_names():
         system = get_system(name)
@@ -305,20 +305,29 @@ def _cmd_systems(args: argparse.Namespace) -> int:
             f"{paper.trajectories} x {paper.duration:g} s at {paper.rate:g} Hz" if paper else "-"
         )
         doc = (type(system).__doc__ or "").strip().splitlines()[0]
-        print(f"{name:6s} n={system.n}  paper data: {sizes:26s} {doc}")
+        # The input count only where there are several, so single-input lines read as before.
+        dims = f"n={system.n}" + (f" m={system.m}" if is_multi_input(system) else "")
+        print(f"{name:6s} {dims}  paper data: {sizes:26s} {doc}")
     return 0
 
 
-def _load_system(name: str | None, dataset_system: str | None = None):  # noqa: ANN202
-    from .systems import get_system
+def _load_system(  # noqa: ANN202
+    name: str | None, dataset_system: str | None = None, single_input: str | None = None
+):
+    """The system named (or the dataset's); ``single_input`` names a command that refuses
+    multi-input systems (one line: "<command> does not support multi-input systems yet")."""
+    from .systems import get_system, require_single_input
 
     chosen = name or dataset_system
     if not chosen:
         raise FlinnError("the dataset names no system: give --system")
     try:
-        return get_system(chosen)
+        system = get_system(chosen)
     except KeyError as exc:
         raise FlinnError(exc.args[0]) from None
+    if single_input is not None:
+        require_single_input(system, single_input)
+    return system
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -379,7 +388,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     from .evaluation.evaluate import horizons_within
 
     dataset = Dataset.load(args.data)
-    system = _load_system(args.system, dataset.system)
+    system = _load_system(args.system, dataset.system, single_input="flinn baseline")
     horizons = horizons_within(dataset, args.horizons)
     evaluation = _run_baseline(dataset, system, args.exact, horizons)
     label = "exact model" if args.exact else "paper's uncertain model"
@@ -471,6 +480,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .training import load_run
 
     ckpt = load_run(args.model)
+    _require_single_input_model(ckpt.model, "flinn predict")
     dataset = Dataset.load(args.data)
     preds = predict_dataset(ckpt.model, dataset)
     u = [t.u for t in dataset]
@@ -501,6 +511,13 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _require_single_input_model(model, what: str) -> None:  # noqa: ANN001
+    if model.m > 1:
+        raise FlinnError(
+            f"{what} does not support multi-input systems yet (the model has {model.m} inputs)"
+        )
+
+
 def _domain_report(region, dataset) -> dict:  # noqa: ANN001
     """Fractions of the logged samples outside the training domain (the trust region)."""
     x = np.concatenate([t.x for t in dataset])
@@ -519,6 +536,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .data import Dataset
     from .evaluation import format_error_table
     from .evaluation.evaluate import evaluate_model
+    from .systems import is_multi_input, require_single_input
     from .training import load_run
 
     analytic, peers = _baselines(args.baselines)
@@ -528,6 +546,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if analytic and not args.no_baseline:
         if args.system or dataset.system:
             system = _load_system(args.system, dataset.system)
+            if args.baselines is None and is_multi_input(system):
+                # Only the default asked for it: evaluate the learned model alone.
+                print(
+                    f"skipping the analytic baseline: {system.name} has {system.m} inputs "
+                    "(not supported yet)",
+                    file=sys.stderr,
+                )
+                system = None
+            require_single_input(system, "the analytic baseline")
         elif args.baselines:
             raise FlinnError("the analytic baseline needs a system: give --system")
     known = system
@@ -624,7 +651,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.model and len(names) > 1:
         raise FlinnError("--model names one trained run: reproduce one system with it")
     for name in names:
-        _load_system(name)  # an unknown name fails before any work
+        _load_system(name, single_input="flinn reproduce")  # fails before any work
     for name in names:
         out = Path(args.out) / name if args.out and len(names) > 1 else args.out
         folder = reproduce(
@@ -682,7 +709,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
-    system = _load_system(args.system)
+    system = _load_system(args.system, single_input="flinn collect")
     model = load_run(args.model).model
     model.eval()
     data = identification_data(
@@ -713,7 +740,7 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     from .training import load_run
 
-    system = _load_system(args.system)
+    system = _load_system(args.system, single_input="flinn control")
     model = load_run(args.model).model
     model.eval()
     lqr = None
@@ -763,6 +790,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
         return 0
+    _require_single_input_model(model, "flinn export --what controller")
     if args.poles is None and args.lqr is None:
         raise FlinnError("a controller needs a design: give --poles (1/s) or --lqr")
     options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}

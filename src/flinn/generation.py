@@ -18,6 +18,7 @@ from .errors import ArgumentError
 from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
 from .simulate import Simulation, sampling_periods, simulate
 from .systems import ControlAffineSystem
+from .systems.multi_input import MultiInputSystem
 
 __all__ = ["Experiment", "simulate_dataset", "simulate_experiment"]
 
@@ -122,7 +123,24 @@ def simulate_dataset(
     process_noise_var: float = 0.0,
     progress: bool = False,
 ) -> Dataset:
-    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log."""
+    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log.
+
+    A :class:`~flinn.systems.multi_input.MultiInputSystem` is simulated by
+    :func:`flinn.simulate_multi.simulate_multi_experiment` (the same seeds and sizes, inputs
+    ``(N, K+1, m)``); noise, zero-input data and progress bars are single-input only yet.
+    """
+    if isinstance(system, MultiInputSystem):
+        return _multi_input_dataset(
+            system,
+            trajectories,
+            duration,
+            rate,
+            seed,
+            excitation,
+            substeps,
+            zero_input=zero_input,
+            noisy=bool(measurement_noise_var or process_noise_var),
+        )
     return simulate_experiment(
         system,
         trajectories,
@@ -136,6 +154,51 @@ def simulate_dataset(
         process_noise_var,
         progress,
     ).dataset
+
+
+def _multi_input_dataset(
+    system: MultiInputSystem,
+    trajectories: int | None,
+    duration: float | None,
+    rate: float | None,
+    seed: int,
+    excitation: MultiSineConfig | None,
+    substeps: int,
+    zero_input: bool,
+    noisy: bool,
+) -> Dataset:
+    """:func:`simulate_dataset` of a multi-input system: states and inputs, no noise."""
+    from .simulate_multi import simulate_multi_experiment
+
+    label = system.name or type(system).__name__
+    if zero_input:
+        raise ArgumentError(
+            f"zero-input data of multi-input systems ({label}) are not supported yet"
+        )
+    if noisy:
+        raise ArgumentError(f"noise on multi-input systems ({label}) is not supported yet")
+    sim = simulate_multi_experiment(
+        system, trajectories, duration, rate, seed=seed, excitation=excitation, substeps=substeps
+    )
+    metadata = {
+        "generator": {
+            "system_parameters": asdict(system) if hasattr(system, "__dataclass_fields__") else {},
+            "seed": seed,
+            "substeps": substeps,
+            "hold": sim.hold,
+            "measurement_noise_var": 0.0,
+            "process_noise_var": 0.0,
+        },
+        "excitation": sim.signal.to_metadata(),
+    }
+    return Dataset(
+        sim.x,
+        sim.u,
+        dt=sim.dt,
+        system=system.name or None,
+        state_names=system.state_names,
+        metadata=metadata,
+    )
 
 
 def _sizes(

@@ -34,7 +34,7 @@ from .studies import (
     two_stage_study,
 )
 from .studies.peers import peers_study
-from .systems import get_system
+from .systems import get_system, require_single_input
 from .training import RunFolder, TrainingResult, load_run
 
 __all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
@@ -73,6 +73,7 @@ def reproduce(
     if isinstance(budget, str) and budget not in BUDGETS:
         raise FlinnError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     system = get_system(system_name)
+    require_single_input(system, "flinn reproduce")
     if system.paper is None:
         raise FlinnError(f"{system_name} has no paper set-up to reproduce")
     plan = BUDGETS[budget] if isinstance(budget, str) else budget

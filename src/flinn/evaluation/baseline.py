@@ -13,7 +13,7 @@ from ..analytic import AnalyticLinearization
 from ..data import Dataset
 from ..errors import ArgumentError, DataError
 from ..signals import MultiSine, SampledInput
-from ..systems import ControlAffineSystem
+from ..systems import ControlAffineSystem, require_single_input
 from .analytic_prediction import baseline_predict
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
 
@@ -85,7 +85,9 @@ def evaluate_analytic(
     uncertain model ``true_system.uncertain()``); the true system is integrated alongside
     (section IV.B of the paper), from each trajectory's recorded initial state and input.
     ``progress`` is called with the number of trajectories finished after each batch.
+    Multi-input systems are refused (FlinnError): this baseline is single-input only yet.
     """
+    require_single_input(true_system, "the analytic baseline")
     if dataset.n != true_system.n:
         raise DataError(
             f"dataset has {dataset.n} states but system {true_system.name!r} has {true_system.n}"

@@ -2,7 +2,14 @@
 
 from .base import ControlAffineSystem, ExperimentDefaults, FunctionSystem
 from .paper import C1, C2, C3
-from .registry import SYSTEMS, get_system, register_system, system_names
+from .registry import (
+    SYSTEMS,
+    get_system,
+    is_multi_input,
+    register_system,
+    require_single_input,
+    system_names,
+)
 
 __all__ = [
     "C1",
@@ -13,6 +20,8 @@ __all__ = [
     "ExperimentDefaults",
     "FunctionSystem",
     "get_system",
+    "is_multi_input",
     "register_system",
+    "require_single_input",
     "system_names",
 ]

@@ -4,17 +4,33 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..errors import ArgumentError
+from ..errors import ArgumentError, FlinnError
 from .base import ControlAffineSystem
+from .multi_input import MixedChains, MultiInputSystem, TwoLinkArm
 from .paper import C1, C2, C3
 
-__all__ = ["SYSTEMS", "get_system", "register_system", "system_names"]
+__all__ = [
+    "SYSTEMS",
+    "get_system",
+    "is_multi_input",
+    "register_system",
+    "require_single_input",
+    "system_names",
+]
+
+AnySystem = ControlAffineSystem | MultiInputSystem
 
 #: Registered system factories; each is called with parameter overrides as keywords.
-SYSTEMS: dict[str, Callable[..., ControlAffineSystem]] = {"c1": C1, "c2": C2, "c3": C3}
+SYSTEMS: dict[str, Callable[..., AnySystem]] = {
+    "c1": C1,
+    "c2": C2,
+    "c3": C3,
+    "arm": TwoLinkArm,
+    "mixed": MixedChains,
+}
 
 
-def register_system(name: str, factory: Callable[..., ControlAffineSystem]) -> None:
+def register_system(name: str, factory: Callable[..., AnySystem]) -> None:
     """Make ``factory`` available as ``get_system(name)`` (and to the CLI)."""
     key = name.lower()
     if key in SYSTEMS:
@@ -27,12 +43,40 @@ def system_names() -> list[str]:
     return sorted(SYSTEMS)
 
 
-def get_system(name: str, **params: float) -> ControlAffineSystem:
-    """The registered system ``name``, with any parameters overridden by keyword."""
-    key = name.lower()
+def get_system(name: str, **params: float) -> AnySystem:
+    """The registered system ``name``, with any parameters overridden by keyword.
+
+    A system's own ``name`` (what a dataset records, ``"two-link-arm"`` for ``"arm"``) is
+    accepted as well as its registered name.
+    """
+    key = _registered_key(name.lower())
     if key not in SYSTEMS:
         raise KeyError(f"unknown system {name!r}; known systems: {', '.join(system_names())}")
     try:
         return SYSTEMS[key](**params)
     except TypeError as exc:
         raise ArgumentError(f"bad parameters for system {name!r}: {exc}") from None
+
+
+def is_multi_input(system: object) -> bool:
+    """True for a system with several inputs (a :class:`MultiInputSystem` with m >= 2)."""
+    return isinstance(system, MultiInputSystem) and system.m > 1
+
+
+def require_single_input(system: object, what: str) -> None:
+    """Raise FlinnError ``"<what> does not support multi-input systems yet"`` for one."""
+    if is_multi_input(system):
+        label = getattr(system, "name", "") or type(system).__name__
+        raise FlinnError(
+            f"{what} does not support multi-input systems yet ({label} has {system.m} inputs)"
+        )
+
+
+def _registered_key(key: str) -> str:
+    if key in SYSTEMS:
+        return key
+    for registered, factory in SYSTEMS.items():
+        # Classes carry their system's name as a class attribute; other factories may not.
+        if getattr(factory, "name", None) == key:
+            return registered
+    return key

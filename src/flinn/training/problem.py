@@ -8,6 +8,7 @@ samplers, the validation batch, ``eps3`` and the L1 weights.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from torch import Tensor
 from ..data import Dataset
 from ..errors import ConfigError, DataError
 from ..losses import eps3_from_inputs, increment_scale
-from ..models import FLNet
+from ..models import FLNet, ModelConfig
 from ..runtime import resolve_device
 from .config import TrainConfig
 from .windows import WindowSampler
@@ -35,7 +36,8 @@ class Problem:
         config: the training configuration.
         dataset: all trajectories; ``train_set`` and ``val_set`` are its split.
         sampler: training windows; ``zero_sampler``: stage 1's zero-input windows (or None).
-        x_val, u_val: the validation batch, ``(N_val, H+1, n)`` and ``(N_val, H+1)``.
+        x_val, u_val: the validation batch, ``(N_val, H+1, n)`` and ``(N_val, H+1)``
+            (``(N_val, H+1, m)`` for m inputs).
         eps3: L3's bound on ``|v|``.
         weights: L1's per-state weights ``(n,)``, float64.
         step_scale: L5's mean squared increment rate per state ``(n,)``, float64.
@@ -90,16 +92,51 @@ def check_training_data(
                 "zero_input data, or train with --system so flinn can simulate them"
             )
         zero_input.check_compatible(n=dataset.n, dt=dataset.dt)
+    model_config(dataset, config)  # the data's input count must fit the [model] table
     train_set, val_set = dataset.split(config.validation_fraction, config.seed)
     u = np.concatenate([t.u for t in train_set])
-    spread, level = float(u.max() - u.min()), float(np.abs(u).max())
-    if not spread > 1e-9 * (1.0 + level):
-        raise DataError(
-            f"the training input u is constant ({float(u[0]):g} in every sample), so it does "
-            "not excite the system and how u acts on the state cannot be learned: record "
-            "data under a varying input"
-        )
+    if dataset.m == 1:
+        spread, level = float(u.max() - u.min()), float(np.abs(u).max())
+        if not spread > 1e-9 * (1.0 + level):
+            raise DataError(
+                f"the training input u is constant ({float(u[0]):g} in every sample), so it "
+                "does not excite the system and how u acts on the state cannot be learned: "
+                "record data under a varying input"
+            )
+        return train_set, val_set
+    # Several inputs: each must vary on its own, or its column of B cannot be learned.
+    for j in range(dataset.m):
+        uj = u[:, j]
+        spread, level = float(uj.max() - uj.min()), float(np.abs(uj).max())
+        if not spread > 1e-9 * (1.0 + level):
+            raise DataError(
+                f"the training input u{j + 1} is constant ({float(uj[0]):g} in every sample), "
+                f"so how u{j + 1} acts on the state cannot be learned: record data under "
+                "varying inputs"
+            )
     return train_set, val_set
+
+
+def with_data_inputs(dataset: Dataset, config: TrainConfig) -> TrainConfig:
+    """``config`` with its model's input count set from the data: unchanged for one input
+    (so single-input configurations are exactly as given), ``inputs = dataset.m`` else."""
+    model = model_config(dataset, config)
+    return config if model is config.model else dataclasses.replace(config, model=model)
+
+
+def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
+    """The [model] table for ``dataset``'s inputs; ConfigError where it names another count."""
+    given = config.model
+    if dataset.m == 1 and given.inputs == 1:
+        return given
+    if given.inputs not in (1, dataset.m):
+        raise ConfigError(
+            f"the config's [model] has inputs = {given.inputs}, but the data have "
+            f"{dataset.m} input(s)"
+        )
+    if given.inputs == dataset.m:
+        return given
+    return dataclasses.replace(given, inputs=dataset.m)
 
 
 def prepare(
@@ -113,6 +150,7 @@ def prepare(
     """The run's :class:`Problem` and its initial model: weights from ``config.seed``, or a
     copy of ``init`` (fine-tuning) that keeps its normalisers and widens its domain."""
     train_set, val_set = check_training_data(dataset, config, zero_input)
+    config = with_data_inputs(dataset, config)
     dev = resolve_device(device)
     dtype = config.model.torch_dtype
     flat_x = torch.as_tensor(np.concatenate([t.x for t in train_set]))

@@ -67,7 +67,8 @@ class WindowSampler:
         generator: np.random.Generator,
         part: tuple[int, int] | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """A batch: states (batch, window+1, n) and inputs (batch, window+1).
+        """A batch: states (batch, window+1, n) and inputs (batch, window+1), or
+        (batch, window+1, m) for a dataset with m >= 2 inputs.
 
         ``part=(lo, hi)``: only windows ``lo .. hi - 1`` of the batch, drawn exactly as the
         whole batch is (the generator advances the same), so ranks that share a generator
