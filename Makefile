@@ -16,7 +16,7 @@ $(BIN)/flinn: pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	touch $(BIN)/flinn
 
-# The main job: the paper's C1 study on the quick budget (a few minutes on 2 CPU cores).
+# The main job: the paper's C1 study on the quick budget (about 12 minutes on 2 busy CPU cores).
 reproduce: $(BIN)/flinn
 	$(BIN)/flinn reproduce c1 --budget quick
 
