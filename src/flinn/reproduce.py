@@ -5,7 +5,6 @@ This module only sequences the studies of :mod:`flinn.studies` and writes the re
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from collections.abc import Callable
@@ -177,7 +176,7 @@ _LOSSES = ("total", "l1", "l2", "l3", "l4")
 def _training_json(result: TrainingResult | None, model: FLNet, model_run: Any) -> dict[str, Any]:
     out: dict[str, Any] = {
         "eigenvalues_A": model.linear.eigenvalues(),
-        "model_config": dataclasses.asdict(model.config),
+        "model_config": model.config.to_dict(),
     }
     if result is None:
         # A reused run: its own summary and metrics log say how it was trained.

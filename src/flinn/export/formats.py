@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import warnings
 from pathlib import Path
@@ -109,7 +108,7 @@ def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, n
         "version": VERSION,
         "n": int(model.n),
         "dt": float(model.dt),
-        "model_config": dataclasses.asdict(model.config),
+        "model_config": model.config.to_dict(),
         "A": a.tolist(),
         "B": b.tolist(),
         "controller": controller,
