@@ -6,7 +6,13 @@ import json
 import re
 from pathlib import Path
 
-from flinn.evaluation.report import control_table, fmt, results_table, update_results_tables
+from flinn.evaluation.report import (
+    control_seeds_table,
+    control_table,
+    fmt,
+    results_table,
+    update_results_tables,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -64,3 +70,13 @@ def test_results_table_shows_the_stored_numbers(tmp_path: Path) -> None:
     stale = "intro\n<!-- results: m.json -->\n\n| stale |\n|---|\n\nafter\n"
     fresh = update_results_tables(stale, tmp_path)
     assert fresh == f"intro\n<!-- results: m.json -->\n\n{table}\n\nafter\n"
+
+
+def test_control_seeds_table_gives_mean_and_std() -> None:
+    def bench(ratio: float, offset: float) -> dict:
+        learned = {"settled_fraction": 1.0, "offset_max": offset}
+        ratios = {"settling_time_median": ratio, "settling_time_max": ratio + 0.5}
+        return {"scenarios": {"origin": {"learned": learned, "learned_vs_exact": ratios}}}
+
+    rows = control_seeds_table([bench(1.0, 0.001), bench(2.0, 0.003)]).splitlines()
+    assert rows[2] == "| origin | 2 | 1 +- 0 | 1.5 +- 0.5 | 2 +- 0.5 | 0.002 +- 0.001 |  |"

@@ -14,10 +14,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..atomic import atomic_write_text
 
 __all__ = [
     "control_rows",
+    "control_seeds_table",
     "control_table",
     "fmt",
     "render_blocks",
@@ -102,11 +105,53 @@ def control_table(benchmark: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
+    """The learned controller over several benchmarks (one per seed) as mean +- std: per
+    scenario the settled share, the settling-time ratios to the exact analytic law, the
+    worst offset (box widths) and, for tracking, the RMS ratio."""
+    header = (
+        "scenario",
+        "seeds",
+        "settled",
+        "settling median / exact",
+        "settling max / exact",
+        "offset max (box)",
+        "RMS tracking / exact",
+    )
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+    def stat(values: list[float | None]) -> str:
+        if any(v is None for v in values):
+            return "never (some seed)"
+        a = np.asarray(values, dtype=np.float64)
+        return f"{fmt(float(a.mean()))} +- {fmt(float(a.std()))}"
+
+    for name in benchmarks[0]["scenarios"]:
+        scenarios = [b["scenarios"][name] for b in benchmarks]
+        ratios = [s.get("learned_vs_exact", {}) for s in scenarios]
+        rms = [r.get("rms_tracking_median") for r in ratios]
+        row = (
+            name,
+            str(len(benchmarks)),
+            stat([s["learned"]["settled_fraction"] for s in scenarios]),
+            stat([r.get("settling_time_median") for r in ratios]),
+            stat([r.get("settling_time_max") for r in ratios]),
+            stat([s["learned"]["offset_max"] for s in scenarios]),
+            stat(rms) if "rms_tracking_median" in ratios[0] else "",
+        )
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 #: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH (a
-#: reproduction's metrics.json) and ``<!-- control: PATH -->`` one rendered from a closed-loop
-#: benchmark's JSON.
-_RESULTS_MARK = re.compile(r"<!-- (results|control): (\S+) -->\n\n((?:\|.*\|\n)*)")
-_RENDERERS = {"results": results_table, "control": control_table}
+#: reproduction's metrics.json), ``<!-- control: PATH -->`` one rendered from a closed-loop
+#: benchmark's JSON, and ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several.
+_RESULTS_MARK = re.compile(r"<!-- (results|control|control-seeds): (\S+) -->\n\n((?:\|.*\|\n)*)")
+_RENDERERS = {
+    "results": results_table,
+    "control": control_table,
+    "control-seeds": control_seeds_table,
+}
 
 
 def update_results_tables(text: str, root: str | Path) -> str:
@@ -116,9 +161,12 @@ def update_results_tables(text: str, root: str | Path) -> str:
     ``<!-- control: PATH -->``) after one blank line; ``PATH`` is relative to ``root``.
     """
 
+    def load(path: str) -> Any:
+        return json.loads((Path(root) / path).read_text(encoding="utf-8"))
+
     def render(match: re.Match[str]) -> str:
         kind, path = match.group(1), match.group(2)
-        data = json.loads((Path(root) / path).read_text(encoding="utf-8"))
+        data = [load(p) for p in path.split(",")] if kind == "control-seeds" else load(path)
         return f"<!-- {kind}: {path} -->\n\n{_RENDERERS[kind](data)}\n"
 
     return _RESULTS_MARK.sub(render, text)
