@@ -243,7 +243,7 @@ def test_nothing_learned_after_undone_steps_is_an_error(
     monkeypatch.setattr(trainer_module, "validation_error", lambda *args: 1.0)
     messages: list[str] = []
     train(c1_data, _tiny(epochs=2), tmp_path / "plain", progress=False, log=messages.append)
-    assert any("never fell below the untrained model's" in m for m in messages)  # a warning
+    assert any("never fell below the initial model's" in m for m in messages)  # a warning
     # ... is an error when the NaN guard had to step in.
     _nan_on_calls(monkeypatch, {2})
     with pytest.raises(TrainingDiverged, match="nothing was learned"):

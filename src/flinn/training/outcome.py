@@ -57,11 +57,11 @@ def check_learned(
     if state.undone_steps:
         raise TrainingDiverged(
             f"nothing was learned: {state.undone_steps} non-finite steps were undone and the "
-            f"best validation error {state.best_val:.4g} is no better than the untrained "
+            f"best validation error {state.best_val:.4g} is no better than the initial "
             f"model's {initial_val:.4g} (try a smaller learning_rate)"
         )
     say(
-        f"warning: the validation error never fell below the untrained model's "
+        f"warning: the validation error never fell below the initial model's "
         f"({initial_val:.4g}): train longer, or check the data and the learning_rate"
     )
 
