@@ -432,23 +432,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return _report_training(result)
     if not args.system and not args.data and not args.init:
         raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
-    from .training import load_config
-    from .training.recipes import default_config
-
-    config = load_config(args.config) if args.config else default_config(args.system)
-    overrides = {
-        k: v
-        for k, v in (
-            ("epochs", args.epochs),
-            ("max_minutes", args.max_minutes),
-            ("seed", args.seed),
-            ("strategy", args.strategy),
-            ("learning_rate", args.learning_rate),
-        )
-        if v is not None
-    }
+    config = _training_config(
+        args,
+        epochs=args.epochs,
+        max_minutes=args.max_minutes,
+        seed=args.seed,
+        strategy=args.strategy,
+        learning_rate=args.learning_rate,
+    )
     result = start_run(
-        config.replace(**overrides),
+        config,
         args.out,
         data=args.data,
         system=args.system,
@@ -457,6 +450,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         init=args.init,
     )
     return _report_training(result)
+
+
+def _training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN202
+    """``--config`` (or the system's recipe) with the options the user gave on top."""
+    from .training import load_config
+    from .training.recipes import default_config
+
+    config = load_config(args.config) if args.config else default_config(args.system)
+    return config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def _report_training(result) -> int:  # noqa: ANN001
@@ -662,30 +664,21 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .training import load_config
-    from .training.recipes import default_config
     from .training.tuning import default_study_name, require_optuna, tune
 
     require_optuna()  # before any work
     if bool(args.system) == bool(args.data):
         raise FlinnError("give exactly one of --system (simulate its data) and --data FILE")
-    config = load_config(args.config) if args.config else default_config(args.system)
-    overrides = {
-        k: v
-        for k, v in (
-            ("epochs", args.epochs),
-            ("max_minutes", args.max_minutes_per_trial),
-            ("seed", args.seed),
-        )
-        if v is not None
-    }
+    config = _training_config(
+        args, epochs=args.epochs, max_minutes=args.max_minutes_per_trial, seed=args.seed
+    )
     study = args.study or default_study_name(args.system, args.data)
     result = tune(
         args.trials,
         Path(args.out) if args.out else Path("runs") / f"tune-{study}",
         system=args.system,
         data=args.data,
-        config=config.replace(**overrides),
+        config=config,
         study=study,
         storage=args.storage,
         device=args.device,

@@ -23,6 +23,7 @@ from .systems.base import ControlAffineSystem
 
 __all__ = [
     "Simulation",
+    "check_finite",
     "rk4",
     "rk4_step",
     "sampling_periods",
@@ -100,8 +101,9 @@ def _input(u_fn: InputFn, t: float, count: int) -> Tensor:
     return u
 
 
-def _check_finite(system: ControlAffineSystem, x: Tensor, dt: float) -> None:
-    """Raise FloatingPointError naming the first trajectory (earliest time) that blew up."""
+def check_finite(system: Any, x: Tensor, dt: float) -> None:
+    """Raise FloatingPointError naming the first trajectory (earliest time) that blew up;
+    ``x`` is ``(N, K+1, n)``, ``dt`` in seconds, ``system`` any system with a name."""
     bad = ~torch.isfinite(x).all(dim=2)  # (N, K+1)
     if not bool(bad.any()):
         return
@@ -218,7 +220,7 @@ def _integrate(
         us[:, steps] = _input(u_fn, steps * dt, n_traj)
     if bar is not None:
         bar.close()
-    _check_finite(system, xs, dt)
+    check_finite(system, xs, dt)
     return xs, us
 
 

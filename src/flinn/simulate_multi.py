@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .errors import ArgumentError
 from .signals import InputSignal, MultiSine, MultiSineConfig, signal_from_metadata
-from .simulate import rk4_step, sampling_periods
+from .simulate import check_finite, rk4_step, sampling_periods
 from .systems.multi_input import MultiInputSystem
 
 __all__ = [
@@ -225,20 +225,6 @@ def _caller(u_fn: MultiInputFn, count: int, m: int) -> MultiInputFn:
     return call
 
 
-def _check_finite(system: MultiInputSystem, xs: Tensor, dt: float) -> None:
-    bad = ~torch.isfinite(xs).all(dim=2)  # (N, K+1)
-    if not bool(bad.any()):
-        return
-    first = torch.where(bad.any(dim=1), bad.to(torch.int8).argmax(dim=1), bad.shape[1])
-    traj = int(first.argmin())
-    k = int(first[traj])
-    raise FloatingPointError(
-        f"system {_label(system)!r}: trajectory {traj} became non-finite (NaN/inf) at "
-        f"t = {k * dt:.6g} s (sample {k}); {int(bad.any(dim=1).sum())} of {xs.shape[0]} "
-        "trajectories blew up"
-    )
-
-
 def simulate_multi(
     system: MultiInputSystem,
     x0: Tensor | np.ndarray,
@@ -313,7 +299,7 @@ def simulate_multi(
                     u0 = stage[t + h]
             xs[:, k + 1] = x
         us[:, steps] = table[:, steps] if table is not None else u_fn(steps * dt)
-    _check_finite(system, xs, dt)
+    check_finite(system, xs, dt)
     return MultiInputSimulation(
         times=np.arange(steps + 1) * float(dt),
         x=xs.numpy(),

@@ -37,6 +37,7 @@ __all__ = [
     "LoopMetrics",
     "ScenarioResult",
     "SineReference",
+    "default_poles",
     "equilibrium_at",
     "loop_metrics",
     "plot_benchmark",
@@ -51,6 +52,13 @@ EQUILIBRIUM_OUTPUT = {"c1": 2.0, "c2": 0.5, "c3": 0.2}
 #: than the data's fastest content (the multi-sine excitation) and within what +-4.5 of input
 #: can deliver from half the box (see docs/closed_loop_notes.md).
 DEFAULT_POLES = {"c1": (-3.0, -4.0), "c2": (-2.0, -2.5, -3.0), "c3": (-4.0, -5.0, -6.0, -7.0)}
+
+
+def default_poles(system: ControlAffineSystem) -> list[float]:
+    """Continuous poles (1/s) for ``system``: :data:`DEFAULT_POLES` for a built-in one, else
+    ``-2, -2.5, -3, ...`` (``n`` of them)."""
+    chosen = DEFAULT_POLES.get(getattr(system, "name", ""))
+    return list(chosen) if chosen is not None else [-2.0 - 0.5 * i for i in range(system.n)]
 
 
 def equilibrium_at(
@@ -417,9 +425,7 @@ def run_control_benchmark(
         raise ControlError("give poles or lqr, not both")
     poles_s = None
     if cfg.lqr is None:
-        poles_s = list(cfg.poles) if cfg.poles is not None else DEFAULT_POLES.get(name)
-        if poles_s is None:
-            poles_s = [-2.0 - 0.5 * i for i in range(n)]
+        poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(system)
         if len(poles_s) != n:
             raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
     if wrong_model is None and hasattr(system, "uncertain"):

@@ -18,7 +18,7 @@ from ..feedback import poles_from_continuous
 from ..models import FLNet
 from ..systems.base import ControlAffineSystem
 from .closed_loop import dithered_closed_loop_data
-from .control_benchmark import DEFAULT_POLES, equilibrium_at
+from .control_benchmark import default_poles, equilibrium_at
 
 __all__ = ["identification_data"]
 
@@ -48,10 +48,8 @@ def identification_data(
     if runs < len(targets):
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
     name = getattr(system, "name", "")
-    chosen = poles if poles is not None else DEFAULT_POLES.get(name)
-    if chosen is None:
-        chosen = [-2.0 - 0.5 * i for i in range(system.n)]
-    discrete = poles_from_continuous(list(chosen), model.dt)
+    chosen = list(poles) if poles is not None else default_poles(system)
+    discrete = poles_from_continuous(chosen, model.dt)
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
