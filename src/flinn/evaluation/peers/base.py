@@ -137,11 +137,12 @@ class Peer(abc.ABC):
         """
         self.check_available()
         _check_training(train, self.name)
+        if validation is not None:
+            _check_like(train, validation, self.name)
         grid = self._grid if self._grid is not None else self.candidates(train)
         start = time.perf_counter()
         scores: list[tuple[dict[str, Any], float, float]] = []
         if validation is not None and len(grid) > 1:
-            _check_like(train, validation, self.name)
             scale = _state_scale(train)
             for candidate in grid:
                 try:
@@ -181,6 +182,10 @@ def _check_like(train: Dataset, other: Dataset, name: str) -> None:
         raise DataError(
             f"{name}: validation data ({other.n} states, dt {other.dt:g} s) does not match the "
             f"training data ({train.n} states, dt {train.dt:g} s)"
+        )
+    if other.m != train.m:
+        raise DataError(
+            f"{name}: validation data have {other.m} inputs but the training data have {train.m}"
         )
 
 

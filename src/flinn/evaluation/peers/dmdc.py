@@ -18,7 +18,10 @@ __all__ = ["DMDc", "one_step_pairs"]
 
 
 def one_step_pairs(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every one-period pair of a dataset: ``x[k]`` (M, n), ``u[k]`` (M,), ``x[k+1]`` (M, n)."""
+    """Every one-period pair of a dataset: ``x[k]`` (M, n), ``u[k]``, ``x[k+1]`` (M, n).
+
+    ``u[k]`` is (M,) for one input and (M, m) for m inputs.
+    """
     x = np.concatenate([t.x[:-1] for t in dataset])
     u = np.concatenate([t.u[:-1] for t in dataset])
     x_next = np.concatenate([t.x[1:] for t in dataset])
@@ -33,7 +36,8 @@ class DMDc(Peer):
     the model carry an equilibrium away from the origin (a drift that is not zero at x = 0).
     It has no hyper-parameters.
 
-    Attributes (after fit): ``A`` (n, n), ``B`` (n,), ``c`` (n,), float64.
+    Attributes (after fit): ``A`` (n, n), ``B`` (n,) for one input or (n, m) for m inputs,
+    ``c`` (n,), float64.
 
     Example:
         >>> import numpy as np
@@ -54,8 +58,9 @@ class DMDc(Peer):
         x, u, x_next = one_step_pairs(train)
         theta = np.column_stack([x, u, np.ones(len(u))])
         coef, *_ = np.linalg.lstsq(theta, x_next, rcond=None)
-        n = train.n
-        self.A, self.B, self.c = coef[:n].T.copy(), coef[n].copy(), coef[n + 1].copy()
+        n, m = train.n, train.m
+        self.A, self.c = coef[:n].T.copy(), coef[n + m].copy()
+        self.B = coef[n].copy() if m == 1 else coef[n : n + m].T.copy()
         self._bound = guard_bound(train)
         self._fitted = True
 
@@ -63,9 +68,9 @@ class DMDc(Peer):
         self, dataset: Dataset, system: ControlAffineSystem | None = None
     ) -> PeerPrediction:
         self._require_fit()
-        a, b, c = (torch.from_numpy(np.asarray(m)) for m in (self.A.T, self.B, self.c))
+        a, b, c = (torch.from_numpy(np.asarray(m)) for m in (self.A.T, self.B.T, self.c))
 
         def step(x: Tensor, u: Tensor) -> Tensor:
-            return x @ a + u[:, None] * b + c
+            return x @ a + (u[:, None] * b if u.ndim == 1 else u @ b) + c
 
         return rollout_map(dataset, step, self._bound)

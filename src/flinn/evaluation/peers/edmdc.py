@@ -37,7 +37,8 @@ __all__ = ["EDMDc", "LiftedEDMDc", "edmdc_operator"]
 def edmdc_operator(
     psi: np.ndarray, u: np.ndarray, psi_next: np.ndarray, ridge: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``K`` (p, p) and ``L`` (p,) minimizing ``|Psi' - K Psi - L U|^2 + lam |[K L]|^2``.
+    """``K`` (p, p) and ``L`` (p,), or (p, m) for m inputs, minimizing
+    ``|Psi' - K Psi - L U|^2 + lam |[K L]|^2``.
 
     pykoopman's normal equations, ``[K L] = W V^T (V V^T + lam I)^+`` with ``V = [Psi; U]``
     and ``W = Psi'`` (samples as columns): the Gram matrix is (p+1, p+1) whatever the number
@@ -45,7 +46,7 @@ def edmdc_operator(
 
     Args:
         psi: lifted states, one row per sample (M, p).
-        u: inputs (M,).
+        u: inputs (M,), or (M, m) for m inputs.
         psi_next: lifted next states (M, p).
         ridge: ``lam`` relative to ``trace(V V^T) / (p + 1)``; 0 is pykoopman's pseudo-inverse.
     """
@@ -55,7 +56,7 @@ def edmdc_operator(
         gram = gram + ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
     coef = (psi_next.T @ v) @ np.linalg.pinv(gram, hermitian=True)
     p = psi.shape[1]
-    return coef[:, :p].copy(), coef[:, p].copy()
+    return coef[:, :p].copy(), (coef[:, p] if u.ndim == 1 else coef[:, p:]).copy()
 
 
 class EDMDc(Peer):
@@ -71,7 +72,8 @@ class EDMDc(Peer):
     Args:
         grid: hyper-parameter settings to choose from (default: :meth:`candidates`).
 
-    Attributes (after fit): ``dictionary`` (:class:`Dictionary`), ``K`` (p, p), ``L`` (p,).
+    Attributes (after fit): ``dictionary`` (:class:`Dictionary`), ``K`` (p, p), ``L`` (p,)
+    for one input or (p, m) for m inputs.
     """
 
     name = "edmdc"
@@ -116,11 +118,11 @@ class EDMDc(Peer):
         self, dataset: Dataset, system: ControlAffineSystem | None = None
     ) -> PeerPrediction:
         self._require_fit()
-        kt, l_row = torch.from_numpy(self.K.T.copy()), torch.from_numpy(self.L)
+        kt, lt = torch.from_numpy(self.K.T.copy()), torch.from_numpy(self.L.T.copy())
         lift, read = self.dictionary.lift, self.dictionary.read
 
         def advance(psi: Tensor, u: Tensor) -> Tensor:
-            return psi @ kt + u[:, None] * l_row
+            return psi @ kt + (u[:, None] * lt if u.ndim == 1 else u @ lt)
 
         if self.relift:
             return rollout_map(dataset, lambda x, u: read(advance(lift(x), u)), self._bound)

@@ -69,6 +69,10 @@ class SINDYcLinearization(Peer):
     def fit(self, train: Dataset, validation: Dataset | None = None) -> SINDYcLinearization:
         """Fit SINDYc (unless given fitted) and build its linearization. Returns ``self``."""
         self.check_available()
+        if train.m != 1:
+            raise DataError(
+                f"{self.name} supports single-input data only (the data have {train.m} inputs)"
+            )
         if not self.sindyc._fitted:
             self.sindyc.fit(train, validation)
         self._linearize()

@@ -120,6 +120,8 @@ def evaluate_peers(
             f"training data ({train.n} states, dt {train.dt:g} s) and test data ({test.n} "
             f"states, dt {test.dt:g} s) must have the same states and sampling period"
         )
+    if train.m != test.m:
+        raise DataError(f"training data have {train.m} inputs but the test data have {test.m}")
     if len(set(names)) != len(names):
         raise ArgumentError(f"peers named twice: {', '.join(names)}")
     fit_part, validation = (

@@ -34,10 +34,12 @@ def guard_bound(train: Dataset, factor: float = GUARD_FACTOR) -> np.ndarray:
 
 
 def _padded(dataset: Dataset) -> tuple[Tensor, Tensor, np.ndarray]:
-    """First states (N, n), inputs (N, K_max+1) padded with each last value, lengths (N,)."""
+    """First states (N, n), inputs (N, K_max+1) (or (N, K_max+1, m) for m inputs) padded with
+    each last value, lengths (N,)."""
     lengths = dataset.lengths
     longest = int(lengths.max())
-    u = np.empty((dataset.num_trajectories, longest))
+    inputs = () if dataset.m == 1 else (dataset.m,)
+    u = np.empty((dataset.num_trajectories, longest, *inputs))
     for i, t in enumerate(dataset):
         u[i, : len(t.u)] = t.u
         u[i, len(t.u) :] = t.u[-1]
@@ -54,7 +56,7 @@ def _rollout(
 ) -> PeerPrediction:
     """Iterate ``y[k+1] = advance(y[k], u[k])`` from ``start(x0)``; states are ``read(y)``."""
     x0, u, lengths = _padded(dataset)
-    count, steps = u.shape
+    count, steps = u.shape[:2]
     limit = torch.from_numpy(np.asarray(bound, dtype=np.float64))
     y = start(x0) if start is not None else x0
     out = torch.full((count, steps, x0.shape[1]), float("nan"), dtype=torch.float64)
@@ -91,7 +93,8 @@ def rollout_map(
 ) -> PeerPrediction:
     """Roll out a discrete-time model ``y[k+1] = step(y[k], u[k])`` on every trajectory.
 
-    ``y`` is the model's own state (batch, m), ``u`` (batch,) the logged input at sample k.
+    ``y`` is the model's own state (batch, p), ``u`` (batch,) the logged input at sample k
+    ((batch, m) for m inputs).
     ``start`` maps first states (batch, n) to ``y`` (default: identity) and ``read`` maps ``y``
     back to states (default: identity), for models that run in a lifted space.
     """
@@ -106,8 +109,8 @@ def rollout_ode(
 ) -> PeerPrediction:
     """Roll out ``x' = rhs(x, u)`` with flinn's RK4, ``substeps`` steps per sampling period.
 
-    ``rhs`` takes states (batch, n) and inputs (batch,); the input is held at ``u[k]`` over
-    period k (zero-order hold of the logged samples).
+    ``rhs`` takes states (batch, n) and inputs (batch,) (or (batch, m)); the input is held
+    at ``u[k]`` over period k (zero-order hold of the logged samples).
     """
     h = dataset.dt / substeps
 

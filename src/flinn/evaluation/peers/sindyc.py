@@ -36,7 +36,7 @@ import torch
 from torch import Tensor
 
 from ...data import Dataset
-from ...errors import ArgumentError
+from ...errors import ArgumentError, DataError
 from ...systems import ControlAffineSystem, FunctionSystem
 from .base import MissingExtra, Peer, PeerPrediction
 from .rollout import guard_bound, rollout_map, rollout_ode
@@ -94,39 +94,49 @@ class AffineFeatures:
         return _monomials(x, self.powers_g)
 
     def __call__(self, x: Tensor, u: Tensor) -> Tensor:
-        """``Theta(x, u)`` for states (batch, n) and inputs (batch,)."""
-        return torch.cat([self.drift(x), self.gain(x) * u[:, None]], dim=1)
+        """``Theta(x, u)`` for states (batch, n) and inputs (batch,) or (batch, m).
+
+        With m inputs the input columns are ``poly_g(x)_i u_j``, i outer and j inner
+        (pysindy's tensor-product order).
+        """
+        gain = self.gain(x)
+        if u.ndim == 1:
+            return torch.cat([self.drift(x), gain * u[:, None]], dim=1)
+        products = (gain.unsqueeze(2) * u.unsqueeze(1)).reshape(x.shape[0], -1)
+        return torch.cat([self.drift(x), products], dim=1)
 
 
 def _monomials(x: Tensor, powers: np.ndarray) -> Tensor:
     return x.unsqueeze(1).pow(torch.from_numpy(powers)).prod(dim=-1)
 
 
-def _library(ps: Any, n: int, degree: int, fourier: int, products: bool = False) -> Any:
-    """pysindy's control-affine library on inputs ``[x_1..x_n, u]``.
+def _library(
+    ps: Any, n: int, degree: int, fourier: int, products: bool = False, inputs: int = 1
+) -> Any:
+    """pysindy's control-affine library on inputs ``[x_1..x_n, u_1..u_m]``.
 
     Libraries: poly_f, [fourier, [poly_p]], poly_g, u; the tensor products fourier x poly_p
     and poly_g x u are kept, poly_p, poly_g and u alone are not.
     """
     states = list(range(n))
-    libs, inputs, tensors = [ps.PolynomialLibrary(degree=degree)], [states], []
+    libs, columns, tensors = [ps.PolynomialLibrary(degree=degree)], [states], []
     if fourier:
         libs.append(ps.FourierLibrary(n_frequencies=fourier))
-        inputs.append(states)
+        columns.append(states)
         if products and degree > 1:
             libs.append(ps.PolynomialLibrary(degree=degree - 1, include_bias=False))
-            inputs.append(states)
+            columns.append(states)
             tensors.append([len(libs) - 2, len(libs) - 1])
     libs += [
         ps.PolynomialLibrary(degree=degree - 1),
         ps.PolynomialLibrary(degree=1, include_bias=False),
     ]
-    inputs += [states, [n]]
+    columns += [states, list(range(n, n + inputs))]
     tensors.append([len(libs) - 2, len(libs) - 1])
     rows = [[int(i in pair) for i in range(len(libs))] for pair in tensors]
     excluded = [pair[1] for pair in tensors[:-1]] + tensors[-1]
     return ps.GeneralizedLibrary(
-        libs, tensor_array=rows, inputs_per_library=inputs, exclude_libraries=excluded
+        libs, tensor_array=rows, inputs_per_library=columns, exclude_libraries=excluded
     )
 
 
@@ -183,10 +193,10 @@ class SINDYc(Peer):
                 f"got {hp}"
             )
         n, dt = train.n, train.dt
-        library = _library(ps, n, degree, fourier, products)
+        library = _library(ps, n, degree, fourier, products, train.m)
         optimizer = ps.STLSQ(threshold=threshold, alpha=alpha)
         xs = [np.array(t.x) for t in train]
-        us = [np.array(t.u).reshape(-1, 1) for t in train]
+        us = [np.array(t.u).reshape(len(t.u), -1) for t in train]
         with warnings.catch_warnings():
             # STLSQ warns when a threshold removes every term: that candidate simply scores
             # badly on validation, which is the verdict that matters.
@@ -209,13 +219,15 @@ class SINDYc(Peer):
             fourier=fourier,
             powers_p=np.asarray(lib0[2].powers_, dtype=np.int64) if products else None,
         )
-        _check_features(features, library, xs[0][:64], us[0][:64, 0])
+        u_check = us[0][:64, 0] if train.m == 1 else us[0][:64]
+        _check_features(features, library, xs[0][:64], u_check)
         self.model = model
         self.features = features
         self.coefficients = np.asarray(model.coefficients(), dtype=np.float64)
         self._coef_t = torch.from_numpy(self.coefficients.T.copy())
         self._bound = guard_bound(train)
         self._dt = dt
+        self._inputs = train.m
         self._fitted = True
 
     @property
@@ -233,12 +245,25 @@ class SINDYc(Peer):
         return self.features.drift(x) @ self._coef_t[: self.features.drift_size]
 
     def g(self, x: Tensor) -> Tensor:
-        """The identified input field ``g(x)`` for states (batch, n), (batch, n)."""
-        return self.features.gain(x) @ self._coef_t[self.features.drift_size :]
+        """The identified input field ``g(x)`` for states (batch, n): (batch, n), or
+        (batch, n, m) for m inputs."""
+        coef = self._coef_t[self.features.drift_size :]
+        if self._inputs == 1:
+            return self.features.gain(x) @ coef
+        gain = self.features.gain(x)  # (batch, m_g); coef rows are (m_g, m) flattened
+        return torch.einsum("bi,ijn->bnj", gain, coef.reshape(gain.shape[1], self._inputs, -1))
 
     def identified_system(self) -> FunctionSystem:
-        """The identified model as a :class:`~flinn.systems.FunctionSystem` (float64 torch)."""
+        """The identified model as a :class:`~flinn.systems.FunctionSystem` (float64 torch).
+
+        Single-input models only (a ``FunctionSystem`` has one input).
+        """
         self._require_fit()
+        if self._inputs != 1:
+            raise DataError(
+                f"{self.name}: the identified system has {self._inputs} inputs; "
+                "only a single-input model becomes a FunctionSystem"
+            )
         box = (-self._bound / 100.0, self._bound / 100.0)
         return FunctionSystem(self.f, self.g, dim=len(self._bound), box=box, name=self.name)
 
