@@ -10,7 +10,8 @@ while the row ``(L_{g_1} L_f^{r_i - 1} h_i, ..., L_{g_m} L_f^{r_i - 1} h_i)`` is
 
 with the decoupling matrix ``A(x)`` (p, m). Where ``A`` is square and nonsingular and
 ``sum r_i = n``, ``u = A^{-1} (v - b)`` turns the model into the block Brunovsky form of
-indices ``r`` (:func:`flinn.brunovsky.block_brunovsky`). The single-input counterpart is
+indices ``r`` (:func:`flinn.brunovsky.block_brunovsky`); :class:`MultiInputLinearization` is
+that change of coordinates and input. The single-input counterpart is
 :mod:`flinn.analytic`; like it, everything here is float64 and row by row (``f``, ``G`` and
 every ``h`` must act on each row of a batch alone).
 """
@@ -30,6 +31,7 @@ from .systems.multi_input import MultiInputSystem
 
 __all__ = [
     "Decoupling",
+    "MultiInputLinearization",
     "RelativeDegreeError",
     "SingularDecouplingError",
     "check_decoupling",
@@ -312,3 +314,169 @@ def _check_tol(tol: float) -> None:
         isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1
     ):
         raise ArgumentError(f"tol must be in (0, 1), got {tol!r}")
+
+
+class MultiInputLinearization:
+    """The feedback linearization of a known multi-input model through ``m`` outputs.
+
+    With outputs ``h_1..h_m`` of vector relative degree ``r`` summing to ``n``, the
+    coordinates are ``z = phi(x) = (h_1, L_f h_1, ..., L_f^{r_1 - 1} h_1, h_2, ...)``, one
+    chain per output in the layout of :func:`flinn.brunovsky.block_brunovsky` ``(r)``, and
+    ``v = b(x) + A(x) u`` (:func:`decoupling`) drives the last state of each chain; the
+    inverse is ``u = A(x)^{-1} (v - b(x))``. All methods take states ``x`` (batch, n) and
+    return detached float64 tensors; ``u`` and ``v`` are (batch, m). Multi-input counterpart of
+    :class:`flinn.analytic.AnalyticLinearization`.
+
+    Args:
+        model: the model the linearization is derived from (e.g. ``TwoLinkArm().uncertain()``).
+        outputs: ``m`` maps ``h_i: (batch, n) -> (batch,)``; default :func:`default_outputs`.
+        relative_degree: ``(r_1, ..., r_m)``, summing to ``n``; default the model's
+            :attr:`~flinn.systems.multi_input.MultiInputSystem.indices` (the relative degree of
+            the default outputs). :meth:`check` verifies it on sampled states.
+        newton_tol, newton_max_iter: how ``phi^{-1}`` is solved, as in
+            :class:`~flinn.analytic.AnalyticLinearization`.
+
+    Example:
+        >>> import torch
+        >>> from flinn.systems.multi_input import TwoLinkArm
+        >>> lin = MultiInputLinearization(TwoLinkArm())
+        >>> lin.phi(torch.tensor([[0.1, 0.2, 0.3, 0.4]], dtype=torch.float64))
+        tensor([[0.1000, 0.3000, 0.2000, 0.4000]], dtype=torch.float64)
+    """
+
+    def __init__(
+        self,
+        model: MultiInputSystem,
+        outputs: Sequence[Output] | None = None,
+        relative_degree: Sequence[int] | None = None,
+        *,
+        newton_tol: float = 1e-9,
+        newton_max_iter: int = 50,
+    ) -> None:
+        if not isinstance(model, MultiInputSystem):
+            raise ArgumentError(f"model must be a MultiInputSystem, got {type(model).__name__}")
+        if newton_tol <= 0:
+            raise ArgumentError(f"newton_tol must be > 0, got {newton_tol}")
+        if newton_max_iter < 1:
+            raise ArgumentError(f"newton_max_iter must be >= 1, got {newton_max_iter}")
+        self.model = model
+        self.outputs = _outputs(model, outputs)
+        if relative_degree is None:
+            if outputs is not None:
+                raise ArgumentError(
+                    "give relative_degree with explicit outputs (see vector_relative_degree)"
+                )
+            relative_degree = model.indices
+        self.relative_degree = _full_relative_degree(relative_degree, len(self.outputs), model)
+        self.newton_tol = float(newton_tol)
+        self.newton_max_iter = int(newton_max_iter)
+
+    @property
+    def n(self) -> int:
+        """State dimension (the sum of the relative degrees)."""
+        return self.model.n
+
+    @property
+    def m(self) -> int:
+        """Input dimension (the number of outputs)."""
+        return self.model.m
+
+    def __repr__(self) -> str:
+        return (
+            f"MultiInputLinearization(model={self.model!r}, relative_degree={self.relative_degree})"
+        )
+
+    def _chains(self, x: Tensor) -> list[tuple[list[Tensor], list[Tensor], Tensor]]:
+        """Per output, ``[h_i, ..., L_f^{r_i - 1} h_i]``, their gradients and f(x)."""
+        x = _state(x, self.n, "x")
+        return [
+            _chain(self.model, x, h, r - 1)
+            for h, r in zip(self.outputs, self.relative_degree, strict=True)
+        ]
+
+    def phi(self, x: Tensor) -> Tensor:
+        """``z = phi(x)`` for states (batch, n), shape (batch, n), chain after chain."""
+        return torch.stack([v for values, _, _ in self._chains(x) for v in values], dim=1)
+
+    def phi_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``phi(x)`` (batch, n) and its Jacobian ``d phi_i / d x_j`` (batch, n, n)."""
+        chains = self._chains(x)
+        values = torch.stack([v for vs, _, _ in chains for v in vs], dim=1)
+        return values, torch.stack([g for _, gs, _ in chains for g in gs], dim=1)
+
+    def drift_and_matrix(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``b = (L_f^{r_i} h_i)`` (batch, m) and ``A = [L_{g_j} L_f^{r_i - 1} h_i]`` (batch, m, m).
+
+        The same numbers as :func:`decoupling` (one nested-autograd pass per output).
+        """
+        x = _state(x, self.n, "x")
+        gx = self.model.G(x)
+        drift, rows = [], []
+        for _, grads, fx in self._chains(x):
+            drift.append((grads[-1] * fx).sum(dim=1))
+            rows.append((grads[-1].unsqueeze(1) @ gx).squeeze(1))
+        return torch.stack(drift, dim=1), torch.stack(rows, dim=1)
+
+    def input_to_v(self, x: Tensor, u: Tensor) -> Tensor:
+        """New inputs ``v = b(x) + A(x) u`` for ``x`` (batch, n), ``u`` (batch, m): (batch, m)."""
+        b, a = self.drift_and_matrix(x)
+        u = _inputs(u, b.shape[0], self.m)
+        return b + (a @ u.unsqueeze(-1)).squeeze(-1)
+
+    def v_to_input(self, x: Tensor, v: Tensor) -> Tensor:
+        """Original inputs ``u = A(x)^{-1} (v - b(x))`` for ``x`` (batch, n), ``v`` (batch, m).
+
+        Raises:
+            SingularDecouplingError: ``A`` is singular at some of the states.
+        """
+        b, a = self.drift_and_matrix(x)
+        v = _inputs(v, b.shape[0], self.m)
+        u, info = torch.linalg.solve_ex(a, (v - b).unsqueeze(-1))
+        if bool((info != 0).any()):
+            raise SingularDecouplingError(
+                f"the decoupling matrix is singular at {int((info != 0).sum())} of "
+                f"{b.shape[0]} states: u = A^-1 (v - b) is undefined there"
+            )
+        return u.squeeze(-1)
+
+    def check(self, x_samples: Tensor, tol: float = 1e-8) -> None:
+        """Raise unless the outputs have relative degree :attr:`relative_degree` and the
+        decoupling matrix is invertible at every sampled state (batch, n).
+
+        Raises:
+            RelativeDegreeError: the relative degree differs (or is not defined there).
+            SingularDecouplingError: as :func:`check_decoupling`.
+        """
+        found = vector_relative_degree(self.model, x_samples, self.outputs, tol)
+        if found != self.relative_degree:
+            raise RelativeDegreeError(
+                f"the outputs have relative degree {found} on the sampled states, "
+                f"not {self.relative_degree}"
+            )
+        check_decoupling(self.model, x_samples, self.relative_degree, self.outputs, tol)
+
+
+def _full_relative_degree(
+    relative_degree: Sequence[int], p: int, model: MultiInputSystem
+) -> tuple[int, ...]:
+    """``relative_degree`` as ints, one per output, summing to ``n``, with ``p = m``."""
+    rel = tuple(relative_degree)
+    if len(rel) != p or not all(
+        isinstance(r, (int, np.integer)) and not isinstance(r, bool) and r >= 1 for r in rel
+    ):
+        raise ArgumentError(f"relative_degree must hold {p} integers >= 1, got {rel!r}")
+    if p != model.m:
+        raise ArgumentError(f"{p} outputs for {model.m} inputs: give one output per input")
+    if sum(rel) != model.n:
+        raise ArgumentError(
+            f"relative degree {rel} sums to {sum(rel)}, not n = {model.n}: "
+            "phi would not be a change of coordinates"
+        )
+    return tuple(int(r) for r in rel)
+
+
+def _inputs(u: Tensor, batch: int, m: int) -> Tensor:
+    u = torch.as_tensor(u, dtype=torch.float64)
+    if u.shape != (batch, m):
+        raise ArgumentError(f"inputs must have shape ({batch}, {m}), got {tuple(u.shape)}")
+    return u

@@ -10,14 +10,21 @@ import torch
 from torch import Tensor
 
 from ..analytic import AnalyticLinearization
+from ..analytic_multi import MultiInputLinearization
 from ..data import Dataset
 from ..errors import ArgumentError, DataError
 from ..signals import MultiSine, SampledInput
-from ..systems import ControlAffineSystem, require_single_input
-from .analytic_prediction import baseline_predict
+from ..simulate_multi import MultiInput
+from ..systems import ControlAffineSystem
+from ..systems.multi_input import MultiInputSystem
+from .analytic_prediction import BaselinePrediction, baseline_predict
+from .analytic_prediction_multi import baseline_predict_multi
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
 
-__all__ = ["BaselineEvaluation", "dataset_input", "evaluate_analytic"]
+__all__ = ["BaselineEvaluation", "dataset_input", "dataset_inputs_multi", "evaluate_analytic"]
+
+#: At most this many recorded states are checked for the decoupling matrix's invertibility.
+_CHECKED_STATES = 8192
 
 
 @dataclass(frozen=True)
@@ -29,7 +36,9 @@ class BaselineEvaluation:
         stats: |x_hat - x| at the horizons.
         curve: |x_hat - x| over the whole time axis.
         input_source: "excitation" (exact continuous input rebuilt from the dataset's
-            metadata) or "samples" (input linearly interpolated between logged samples).
+            metadata), "samples" (input linearly interpolated between logged samples) or,
+            for a multi-input system, "held samples" (each logged sample held over its
+            sampling period, as the multi-input simulator drives a system).
         resimulation_error: max |x_true - x_data| between the re-integrated true system and
             the recorded states; large values mean the data did not come from that system.
         unconverged: samples where mapping z back to x (Newton) did not converge.
@@ -70,10 +79,33 @@ def dataset_input(dataset: Dataset) -> tuple[Callable[[float], Tensor], str]:
     return SampledInput(dataset.times, np.array(dataset.u)), "samples"
 
 
+def dataset_inputs_multi(dataset: Dataset, m: int) -> tuple[np.ndarray | MultiInput, str]:
+    """The input behind a dense dataset of a system with ``m`` inputs, and its source.
+
+    The dataset's own excitation (a :class:`~flinn.simulate_multi.MultiInput` in its
+    metadata) where the data were simulated with ``hold = "signal"`` and it reproduces the
+    recorded samples (to 1e-9): ``(signal, "excitation")``. Otherwise the logged samples,
+    (N, K+1, m), held over each sampling period: ``(u, "held samples")``; exact for data
+    from :func:`flinn.simulate_multi.simulate_multi` with its default ``hold = "zoh"``.
+    """
+    u = np.array(dataset.u, dtype=np.float64).reshape(dataset.num_trajectories, -1, m)
+    meta = dataset.metadata or {}
+    generator = meta.get("generator")
+    spec = meta.get("excitation")
+    if spec and isinstance(generator, dict) and generator.get("hold") == "signal":
+        try:
+            signal = MultiInput.from_metadata(spec)
+            if np.allclose(signal.sample_at(dataset.times).numpy(), u, atol=1e-9, rtol=0):
+                return signal, "excitation"
+        except (KeyError, TypeError, ValueError):  # ArgumentError is a ValueError
+            pass
+    return u, "held samples"
+
+
 def evaluate_analytic(
     dataset: Dataset,
-    true_system: ControlAffineSystem,
-    model_system: ControlAffineSystem | None = None,
+    true_system: ControlAffineSystem | MultiInputSystem,
+    model_system: ControlAffineSystem | MultiInputSystem | None = None,
     horizons: Sequence[float] = DEFAULT_HORIZONS,
     method: str = "auto",
     batch_size: int = 50,
@@ -85,9 +117,14 @@ def evaluate_analytic(
     uncertain model ``true_system.uncertain()``); the true system is integrated alongside
     (section IV.B of the paper), from each trajectory's recorded initial state and input.
     ``progress`` is called with the number of trajectories finished after each batch.
-    Multi-input systems are refused (FlinnError): this baseline is single-input only yet.
+
+    A :class:`~flinn.systems.multi_input.MultiInputSystem` runs the multi-input baseline
+    (:func:`~flinn.evaluation.analytic_prediction_multi.baseline_predict_multi`) through its
+    declared outputs (the first state of each chain) with the input of
+    :func:`dataset_inputs_multi`; a
+    :class:`~flinn.analytic_multi.SingularDecouplingError` is raised first where the model's
+    decoupling matrix is singular at some recorded state.
     """
-    require_single_input(true_system, "the analytic baseline")
     if dataset.n != true_system.n:
         raise DataError(
             f"dataset has {dataset.n} states but system {true_system.name!r} has {true_system.n}"
@@ -97,31 +134,89 @@ def evaluate_analytic(
         if uncertain is None:
             raise ArgumentError("the system has no uncertain model: pass model_system")
         model_system = uncertain()
-    exact = model_system == true_system
-    linearization = AnalyticLinearization(model_system)
-    u_all, source = dataset_input(dataset)
+    if isinstance(true_system, MultiInputSystem):
+        predict, source = _multi_input_predictor(dataset, true_system, model_system, method)
+    else:
+        predict, source = _single_input_predictor(dataset, true_system, model_system, method)
     x_data = dataset.x
     x_hat = np.empty_like(x_data)
     x_true = np.empty_like(x_data)
     unconverged = 0
     for start in range(0, dataset.num_trajectories, batch_size):
         stop = min(start + batch_size, dataset.num_trajectories)
-        rows = slice(start, stop)
-
-        def u_fn(t: float, rows: slice = rows) -> Tensor:
-            return u_all(t)[rows]
-
-        x0 = torch.tensor(x_data[rows, 0], dtype=torch.float64)
-        pred = baseline_predict(true_system, linearization, x0, u_fn, dataset.times, method=method)
-        x_hat[rows], x_true[rows] = pred.x_hat, pred.x_true
+        pred = predict(slice(start, stop))
+        x_hat[start:stop], x_true[start:stop] = pred.x_hat, pred.x_true
         unconverged += pred.unconverged
         if progress is not None:
             progress(stop)
     return BaselineEvaluation(
-        model="exact" if exact else "uncertain",
+        model="exact" if model_system == true_system else "uncertain",
         stats=error_at_horizons(x_hat, x_data, dataset.dt, horizons),
         curve=error_curve(x_hat, x_data, dataset.dt),
         input_source=source,
         resimulation_error=float(np.abs(x_true - x_data).max()),
         unconverged=unconverged,
     )
+
+
+#: ``predict(rows) -> BaselinePrediction`` for a slice of a dataset's trajectories.
+_Predictor = Callable[[slice], BaselinePrediction]
+
+
+def _single_input_predictor(
+    dataset: Dataset,
+    true_system: ControlAffineSystem,
+    model_system: ControlAffineSystem,
+    method: str,
+) -> tuple[_Predictor, str]:
+    if dataset.m != 1:
+        raise DataError(f"dataset has {dataset.m} inputs but system {true_system.name!r} has 1")
+    linearization = AnalyticLinearization(model_system)
+    u_all, source = dataset_input(dataset)
+
+    def predict(rows: slice) -> BaselinePrediction:
+        def u_fn(t: float) -> Tensor:
+            return u_all(t)[rows]
+
+        x0 = torch.tensor(dataset.x[rows, 0], dtype=torch.float64)
+        return baseline_predict(true_system, linearization, x0, u_fn, dataset.times, method=method)
+
+    return predict, source
+
+
+def _multi_input_predictor(
+    dataset: Dataset,
+    true_system: MultiInputSystem,
+    model_system: ControlAffineSystem | MultiInputSystem,
+    method: str,
+) -> tuple[_Predictor, str]:
+    if dataset.m != true_system.m:
+        raise DataError(
+            f"dataset has {dataset.m} inputs but system {true_system.name!r} has {true_system.m}"
+        )
+    if not isinstance(model_system, MultiInputSystem):
+        raise ArgumentError(
+            f"model_system must be a multi-input system like {true_system.name!r}, "
+            f"got {type(model_system).__name__}"
+        )
+    linearization = MultiInputLinearization(model_system)
+    states = dataset.x.reshape(-1, dataset.n)
+    stride = max(1, states.shape[0] // _CHECKED_STATES)
+    linearization.check(torch.from_numpy(np.array(states[::stride])))
+    inputs, source = dataset_inputs_multi(dataset, true_system.m)
+
+    def predict(rows: slice) -> BaselinePrediction:
+        if isinstance(inputs, MultiInput):
+
+            def u_rows(t: float) -> Tensor:
+                return inputs(t)[rows]
+
+            batch_inputs: np.ndarray | Callable[[float], Tensor] = u_rows
+        else:
+            batch_inputs = inputs[rows]
+        x0 = torch.tensor(dataset.x[rows, 0], dtype=torch.float64)
+        return baseline_predict_multi(
+            true_system, linearization, x0, batch_inputs, dataset.times, method=method
+        )
+
+    return predict, source
