@@ -147,7 +147,7 @@ def test_place_gain_errors() -> None:
     with pytest.raises(FlinnError, match="finite"):
         place_gain((a, b), [0.5, np.nan])
     with pytest.raises(FlinnError, match="shape"):
-        place_gain((a, np.ones((2, 2))), [0.5, 0.6])
+        place_gain((a, np.ones((3, 1))), [0.5, 0.6])
     with pytest.raises(FlinnError, match="discrete"):
         place_gain(control.ss(a, b, np.eye(2), 0), [0.5, 0.6])
     with pytest.raises(FlinnError, match="controllable"):

@@ -2,8 +2,9 @@
 
 The controller is evaluated on the state sampled at ``k dt`` and its input held over
 ``[k dt, (k + 1) dt)`` (zero-order hold); the *true* nonlinear system is integrated in between
-with :func:`flinn.simulate.rk4`. This is how a controller designed on the learned discrete
-linear model at period ``dt`` is meant to run (see :mod:`flinn.feedback`).
+with :func:`flinn.simulate.rk4` (with :func:`flinn.simulate.rk4_step` for a system with
+``m >= 2`` inputs, whose inputs are ``(N, m)``). This is how a controller designed on the
+learned discrete linear model at period ``dt`` is meant to run (see :mod:`flinn.feedback`).
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from torch import Tensor
 
 from ..errors import ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
-from ..simulate import rk4, sampling_periods
+from ..simulate import rk4, rk4_step, sampling_periods
 from ..systems.base import ControlAffineSystem
+from ..systems.registry import is_multi_input
 
 __all__ = [
     "ClosedLoopDiverged",
@@ -49,13 +51,15 @@ class ClosedLoopResult:
     Attributes:
         times: sample times ``k * dt``, seconds, ``(K+1,)``.
         x: true states, ``(N, K+1, n)``.
-        u: inputs applied (held) from each sample time, ``(N, K+1)``; the last is the
-            controller's value at the final state, never applied. A trajectory that blew up
-            (``on_blowup="mark"``) is NaN in ``x`` and ``u`` from then on.
+        u: inputs applied (held) from each sample time, ``(N, K+1)`` (``(N, K+1, m)`` for a
+            system with ``m >= 2`` inputs); the last is the controller's value at the final
+            state, never applied. A trajectory that blew up (``on_blowup="mark"``) is NaN in
+            ``x`` and ``u`` from then on.
         out_of_domain: ``(N, K+1)`` bool, the controller's trust-region flag at each sample
-            (state outside the training box or input outside the training range), or None
+            (state outside the training box or an input outside the training range), or None
             for a controller without ``last_flags``.
-        saturated: ``(N, K+1)`` bool, the controller clipped its input, or None.
+        saturated: ``(N, K+1)`` bool, the controller clipped its input (``(N, K+1, m)``, per
+            input, for ``m >= 2``), or None.
     """
 
     times: np.ndarray
@@ -103,6 +107,19 @@ def _integrate_period(
     return out, bad
 
 
+def _integrate_period_multi(
+    system: Any, x: Tensor, u: Tensor, dt: float, substeps: int
+) -> tuple[Tensor, Tensor]:
+    """One held-input period of an ``m``-input system, ``u`` ``(M, m)``: ``(x_next (M, n),
+    blew_up (M,) bool)``; a row that blew up is NaN."""
+    h = dt / substeps
+    with torch.inference_mode():
+        for j in range(substeps):
+            x = rk4_step(lambda t, xx: system.dynamics(xx, u), j * h, x, h)
+    bad = ~torch.isfinite(x).all(dim=1)
+    return torch.where(bad[:, None], math.nan, x), bad
+
+
 def simulate_closed_loop(
     system: ControlAffineSystem,
     controller: Controller,
@@ -119,9 +136,11 @@ def simulate_closed_loop(
     ``substeps`` sub-steps to ``x[k+1]``.
 
     Args:
-        system: the true control-affine system.
-        controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``,
-            e.g. a :class:`~flinn.feedback.LinearizingController`.
+        system: the true control-affine system, or a
+            :class:`~flinn.systems.multi_input.MultiInputSystem` with ``m >= 2`` inputs.
+        controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``
+            (``(M, m)`` for ``m >= 2`` inputs), e.g. a
+            :class:`~flinn.feedback.LinearizingController`.
         x0: initial states ``(N, n)``.
         duration: run length, seconds; a whole number of periods.
         dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
@@ -157,8 +176,11 @@ def simulate_closed_loop(
     if not bool(torch.isfinite(x).all()):
         raise FlinnError("x0 must be finite")
     count = x.shape[0]
+    multi = is_multi_input(system)
+    u_shape = (count, system.m) if multi else (count,)
+    integrate = _integrate_period_multi if multi else _integrate_period
     xs = torch.full((count, steps + 1, system.n), math.nan, dtype=torch.float64)
-    us = torch.full((count, steps + 1), math.nan, dtype=torch.float64)
+    us = torch.full((count, steps + 1, *u_shape[1:]), math.nan, dtype=torch.float64)
     xs[:, 0] = x
     x0_rows = x.clone()
     alive = torch.arange(count)  # trajectories still running
@@ -166,7 +188,7 @@ def simulate_closed_loop(
         controller.reset(count)
     flagged = getattr(controller, "last_flags", False) is not False
     out_dom = np.zeros((count, steps + 1), dtype=bool) if flagged else None
-    sat = np.zeros((count, steps + 1), dtype=bool) if flagged else None
+    sat = np.zeros((count, steps + 1, *u_shape[1:]), dtype=bool) if flagged else None
 
     def blew_up(k: int, which: Tensor, what: str) -> None:
         if on_blowup == "raise":
@@ -184,8 +206,8 @@ def simulate_closed_loop(
         full = x0_rows.clone()
         full[alive] = x
         u = torch.as_tensor(controller(full), dtype=torch.float64).detach()
-        if u.shape != (count,):
-            raise FlinnError(f"controller(x) must return shape ({count},), got {tuple(u.shape)}")
+        if u.shape != u_shape:
+            raise FlinnError(f"controller(x) must return shape {u_shape}, got {tuple(u.shape)}")
         flags = getattr(controller, "last_flags", None)
         if flags is not None and out_dom is not None and sat is not None:
             idx = alive.numpy()
@@ -197,14 +219,14 @@ def simulate_closed_loop(
         if len(alive) == 0:
             break
         u = control(x, k)
-        bad = ~torch.isfinite(u)
+        bad = ~torch.isfinite(u).all(dim=1) if multi else ~torch.isfinite(u)
         if bool(bad.any()):
             blew_up(k, alive[bad], "got a non-finite input from the controller")
             alive, x, u = alive[~bad], x[~bad], u[~bad]
         us[alive, k] = u
         if k == steps or len(alive) == 0:
             break
-        x, bad = _integrate_period(system, x, u, dt, substeps)
+        x, bad = integrate(system, x, u, dt, substeps)
         if bool(bad.any()):
             blew_up(k, alive[bad], "blew up (NaN/inf)")
             alive, x = alive[~bad], x[~bad]
@@ -476,9 +498,10 @@ def plot_closed_loop(
 
 
 class _Dithered:
-    """A controller plus a seeded multi-sine dither, clipped to the controller's bounds."""
+    """A controller plus a seeded multi-sine dither, clipped to the controller's bounds
+    (floats, or ``(m,)`` arrays per input with a dither ``(N, K+1, m)``)."""
 
-    def __init__(self, controller: Any, dither: np.ndarray, bounds: tuple[float, float]) -> None:
+    def __init__(self, controller: Any, dither: np.ndarray, bounds: tuple[Any, Any]) -> None:
         self.controller, self.dither, self.bounds = controller, dither, bounds
         self.dt = getattr(controller, "dt", None)
         self.k = 0
@@ -496,6 +519,9 @@ class _Dithered:
         u = torch.as_tensor(self.controller(x), dtype=torch.float64)
         d = torch.as_tensor(self.dither[:, min(self.k, self.dither.shape[1] - 1)])
         self.k += 1
+        if u.ndim == 2:  # m >= 2 inputs, bounds per input
+            lo, hi = (torch.as_tensor(np.asarray(b, dtype=np.float64)) for b in self.bounds)
+            return torch.minimum(torch.maximum(u + d, lo), hi)
         return (u + d).clamp(*self.bounds)
 
 
@@ -518,7 +544,9 @@ def dithered_closed_loop_data(
     the input there. The dither per loop is a sum of 8 sines, with frequencies uniform in
     ``band`` (Hz), random phases and total rms ``dither_rms`` (input units). ``controller``
     plus dither is clipped to the controller's ``u_bounds`` (default: unbounded). Loops
-    that blow up are dropped.
+    that blow up are dropped. For ``m >= 2`` inputs each input gets its own dither (drawn
+    after the single-input one from the same generator), of rms ``dither_rms`` (a number,
+    or ``m`` numbers, one per input).
 
     Args:
         system: the plant (a simulator; on hardware, log the same signals instead).
@@ -527,8 +555,8 @@ def dithered_closed_loop_data(
         duration: seconds per loop; seed: the dither's seed.
 
     Returns:
-        A dense Dataset ``x (N', K+1, n)``, ``u (N', K+1)`` (the last input repeats the one
-        before it; it is never applied), ``dt = controller.dt``.
+        A dense Dataset ``x (N', K+1, n)``, ``u (N', K+1)`` (``(N', K+1, m)``; the last input
+        repeats the one before it; it is never applied), ``dt = controller.dt``.
     """
     from ..data import Dataset
 
@@ -541,7 +569,10 @@ def dithered_closed_loop_data(
     phases = rng.uniform(0.0, 2 * np.pi, size=(count, 8))
     t = np.arange(steps + 1) * dt
     waves = np.sin(2 * np.pi * freqs[:, None, :] * t[None, :, None] + phases[:, None, :])
-    dither = waves.sum(axis=-1) * (dither_rms * np.sqrt(2.0 / 8.0))
+    if is_multi_input(system):
+        dither = _dither_multi(rng, count, t, band, dither_rms, system.m)
+    else:
+        dither = waves.sum(axis=-1) * (dither_rms * np.sqrt(2.0 / 8.0))
     bounds = tuple(getattr(controller, "u_bounds", (-math.inf, math.inf)))
     run = simulate_closed_loop(
         system,
@@ -564,10 +595,31 @@ def dithered_closed_loop_data(
             "generator": {
                 "kind": "closed-loop with dither",
                 "controller": repr(controller),
-                "dither_rms": float(dither_rms),
+                "dither_rms": np.asarray(dither_rms, dtype=float).tolist(),
                 "dither_band_hz": list(band),
                 "seed": int(seed),
                 "substeps": int(substeps),
             }
         },
     )
+
+
+def _dither_multi(
+    rng: np.random.Generator,
+    count: int,
+    t: np.ndarray,
+    band: tuple[float, float],
+    dither_rms: Any,
+    m: int,
+) -> np.ndarray:
+    """``(count, K+1, m)``: one 8-sine dither per loop and input, rms ``dither_rms`` (a number
+    or ``(m,)``, input units)."""
+    rms = np.broadcast_to(np.asarray(dither_rms, dtype=np.float64), (m,))
+    if not (np.isfinite(rms).all() and (rms > 0).all()):
+        raise ControlError(f"dither_rms must be positive (one number or {m}), got {dither_rms!r}")
+    freqs = rng.uniform(band[0], band[1], size=(count, m, 8))
+    phases = rng.uniform(0.0, 2 * np.pi, size=(count, m, 8))
+    waves = np.sin(
+        2 * np.pi * freqs[:, None, :, :] * t[None, :, None, None] + phases[:, None, :, :]
+    )
+    return waves.sum(axis=-1) * (rms * np.sqrt(2.0 / 8.0))

@@ -17,15 +17,17 @@ from ..errors import ControlError
 from ..feedback import poles_from_continuous
 from ..models import FLNet
 from ..systems.base import ControlAffineSystem
+from ..systems.multi_input import MultiInputSystem
+from ..systems.registry import is_multi_input
 from .closed_loop import dithered_closed_loop_data
-from .control_benchmark import default_poles, equilibrium_at
+from .control_benchmark import default_poles, equilibrium_at, equilibrium_at_outputs
 
 __all__ = ["identification_data"]
 
 
 def identification_data(
     model: FLNet,
-    system: ControlAffineSystem,
+    system: ControlAffineSystem | MultiInputSystem,
     targets: Sequence[float],
     *,
     runs: int = 40,
@@ -42,6 +44,12 @@ def identification_data(
     and the dither (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before
     the clip. ``poles``: continuous-time, 1/s (default: the benchmark's for the system).
     Loops that blow up are dropped.
+
+    A system with ``m >= 2`` inputs: each target is the value of the first output,
+    ``x[system.output_states[0]]``, with the other outputs at 0 (the equilibrium of
+    :func:`~flinn.evaluation.control_benchmark.equilibrium_at_outputs`); the controller
+    integrates ``system.output_states``, each input gets its own dither of rms
+    ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
     """
     if not targets:
         raise ControlError("give at least one target value of x1")
@@ -55,8 +63,15 @@ def identification_data(
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
-        x_eq, _ = equilibrium_at(system, float(target))
-        controller = model.controller(poles=discrete, x_eq=x_eq)
+        if is_multi_input(system):
+            values = [float(target)] + [0.0] * (system.m - 1)
+            x_eq, _ = equilibrium_at_outputs(system, values)
+            controller = model.controller(
+                poles=discrete, x_eq=x_eq, outputs=tuple(system.output_states)
+            )
+        else:
+            x_eq, _ = equilibrium_at(system, float(target))
+            controller = model.controller(poles=discrete, x_eq=x_eq)
         x0 = np.clip(x_eq + rng.uniform(0.25 * low, 0.25 * high, (count, system.n)), low, high)
         part = dithered_closed_loop_data(
             system, controller, x0, duration, dither_rms, seed=seed * 1000 + i

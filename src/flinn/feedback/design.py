@@ -58,8 +58,8 @@ def _as_numpy(a: Any) -> np.ndarray:
 
 
 def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
-    """Float64 ``(A, B)`` of shapes ``(n, n)`` and ``(n, 1)`` from a model, a
-    ``control.StateSpace`` or an ``(A, B)`` pair."""
+    """Float64 ``(A, B)`` of shapes ``(n, n)`` and ``(n, m)`` (``m >= 1`` inputs; a 1-D ``B``
+    is one input) from a model, a ``control.StateSpace`` or an ``(A, B)`` pair."""
     if hasattr(model_or_AB, "A") and hasattr(model_or_AB, "B"):
         dt = getattr(model_or_AB, "dt", None)
         if dt is not None and (dt is True or dt == 0):
@@ -83,8 +83,11 @@ def _pair(model_or_AB: Any) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
         b = b[:, None]
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ControlError(f"A must be a square (n, n) matrix, got shape {a.shape}")
-    if b.shape != (a.shape[0], 1):
-        raise ControlError(f"B must have shape ({a.shape[0]}, 1) (one input), got shape {b.shape}")
+    if b.ndim != 2 or b.shape[0] != a.shape[0] or not 1 <= b.shape[1] <= a.shape[0]:
+        raise ControlError(
+            f"B must have shape ({a.shape[0]}, m) with 1 <= m <= {a.shape[0]} inputs, "
+            f"got shape {b.shape}"
+        )
     if not (np.isfinite(a).all() and np.isfinite(b).all()):
         raise ControlError("A and B must be finite")
     return a, b
@@ -127,6 +130,34 @@ def _has_repeats(p: np.ndarray) -> bool:
     return bool((diff <= _POLE_TOL * (1.0 + np.abs(p)[:, None])).any())
 
 
+def _multiplicity(p: np.ndarray) -> int:
+    """The largest number of requested poles at one location (within :data:`_POLE_TOL`)."""
+    same = np.abs(p[:, None] - p[None, :]) <= _POLE_TOL * (1.0 + np.abs(p)[:, None])
+    return int(same.sum(axis=1).max())
+
+
+def _place_multi(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """python-control's ``K_pc`` (m, n) for ``eig(A - B K_pc) = p`` with ``m >= 2`` inputs.
+
+    ``control.place`` (Tits-Yang, robust eigenvectors) takes every pole set in which no pole
+    repeats more than ``rank(B)`` times. That covers a decoupled design on a block chain,
+    each chain the same poles (e.g. ``(-3, -4)`` per joint of an arm: each pole twice for two
+    inputs), for which it returns the decoupled gain. ``place_varga`` would take any
+    multiplicity but needs slycot, and Ackermann's formula exists for one input only; more
+    repeats than ``rank(B)`` are refused with a line saying so.
+    """
+    import control
+
+    rank = int(np.linalg.matrix_rank(b))
+    if _multiplicity(p) > rank:
+        raise ControlError(
+            f"poles: a pole repeated {_multiplicity(p)} times cannot be placed with "
+            f"rank(B) = {rank} (control.place allows at most rank(B) repeats); "
+            "spread the poles slightly"
+        )
+    return control.place(a, b, p)
+
+
 def place_gain(
     model_or_AB: Any,  # noqa: N803
     poles: Sequence[complex] | np.ndarray,
@@ -136,23 +167,26 @@ def place_gain(
 
     flinn's convention is ``v = K (z - z_eq)``, so the closed loop of the learned linear
     model is ``z[k+1] = (A + B K) z[k] - B K z_eq``. (python-control's ``place`` returns
-    ``K_pc`` for ``A - B K_pc``; this is ``-K_pc``.) Distinct poles use ``control.place``
-    (Tits-Yang via SciPy); repeated poles, which it refuses for one input, use
-    ``control.acker`` (Ackermann's formula, exact for one input).
+    ``K_pc`` for ``A - B K_pc``; this is ``-K_pc``.) For one input, distinct poles use
+    ``control.place`` (Tits-Yang via SciPy); repeated poles, which it refuses for one input,
+    use ``control.acker`` (Ackermann's formula, exact for one input). For ``m >= 2`` inputs
+    ``control.place`` takes every pole set in which no pole repeats more than ``rank(B)``
+    times (see ``_place_multi``).
 
     Args:
         model_or_AB: an :class:`~flinn.models.FLNet` (its learned ``A``, ``B``), a discrete
-            ``control.StateSpace`` or a pair ``(A, B)`` of shapes ``(n, n)``, ``(n, 1)``.
+            ``control.StateSpace`` or a pair ``(A, B)`` of shapes ``(n, n)``, ``(n, m)``.
         poles: ``n`` discrete-time closed-loop poles; complex ones in conjugate pairs,
             ``|p| < 1`` for a stable closed loop.
         allow_unstable: accept ``|p| >= 1`` with a warning instead of an error.
 
     Returns:
-        ``K``, float64 ``(1, n)``.
+        ``K``, float64 ``(m, n)`` (``(1, n)`` for one input).
 
     Raises:
         ControlError: wrong number of poles, unpaired complex poles, ``|p| >= 1``, a
-            malformed pair, or a pair that is not (numerically) controllable.
+            malformed pair, a pole repeated more than ``rank(B)`` times (``m >= 2``), or a
+            pair that is not (numerically) controllable.
 
     Example:
         >>> import numpy as np
@@ -165,14 +199,17 @@ def place_gain(
     import control  # python-control imports matplotlib: load it only when used
 
     a, b = _pair(model_or_AB)
-    n = a.shape[0]
+    n, m = b.shape
     p = _check_poles(poles, n, allow_unstable)
     try:
-        k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
+        if m > 1:
+            k_pc = _place_multi(a, b, p)
+        else:
+            k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ControlError(f"pole placement failed (is (A, B) controllable?): {exc}") from None
     k = -np.real(np.atleast_2d(np.asarray(k_pc, dtype=np.complex128))).astype(np.float64)
-    if k.shape != (1, n) or not np.isfinite(k).all():
+    if k.shape != (m, n) or not np.isfinite(k).all():
         raise ControlError("pole placement failed (is (A, B) controllable?): non-finite gain")
     achieved = np.real(np.poly(a + b @ k))
     wanted = np.real(np.poly(p))
@@ -219,7 +256,7 @@ def augment_integral(
     c: Sequence[float] | np.ndarray,
     dt: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The servo augmentation of ``(A, B)`` with one integrator of the output ``y = c z``.
+    """The servo augmentation of ``(A, B)`` with one integrator per output ``y = c z``.
 
     The integrator is ``q[k+1] = q[k] + dt * y[k]`` (forward Euler of ``q' = y``, so ``q``
     is in output-seconds whatever ``dt``), and the augmented state ``(z, q)`` obeys
@@ -233,13 +270,20 @@ def augment_integral(
     is and the plant has no zero at ``z = 1``, i.e. ``c (I - A)^{-1} B != 0`` (a steady
     input moves the output).
 
+    With ``m`` inputs and ``p`` outputs (``c`` of shape ``(p, n)``) there is one integrator
+    per output, ``q (p,)``; the augmented pair is ``A_a (n+p, n+p)``, ``B_a (n+p, m)`` and a
+    gain ``[K, K_i]`` is ``(m, n + p)``. It is controllable iff ``(A, B)`` is and the
+    steady-state gain ``C (I - A)^{-1} B`` ``(p, m)`` has rank ``p`` (each output can be
+    moved on its own).
+
     Args:
         model_or_AB: a model, a discrete ``control.StateSpace`` or a pair ``(A, B)``.
-        c: output row ``(n,)`` (or ``(1, n)``).
+        c: output row ``(n,)`` (or ``(1, n)``), or rows ``(p, n)``, one per output.
         dt: sampling period, seconds.
 
     Returns:
-        ``(A_a (n+1, n+1), B_a (n+1, 1))``, float64.
+        ``(A_a (n+p, n+p), B_a (n+p, m))``, float64 (``(n+1, n+1)``, ``(n+1, 1)`` for one
+        output and one input).
 
     Example:
         >>> from flinn.models import brunovsky_zoh
@@ -249,16 +293,21 @@ def augment_integral(
     """
     a, b = _pair(model_or_AB)
     n = a.shape[0]
-    row = _as_numpy(c).reshape(-1)
-    if row.shape != (n,) or not np.isfinite(row).all():
-        raise ControlError(f"c must be a finite output row of {n} values, got shape {row.shape}")
+    given = _as_numpy(c)
+    rows = given.reshape(1, -1) if given.ndim <= 1 else given
+    if rows.ndim != 2 or rows.shape[1] != n or rows.shape[0] < 1 or not np.isfinite(rows).all():
+        raise ControlError(
+            f"c must be a finite output row of {n} values (or rows (p, {n})), "
+            f"got shape {given.shape}"
+        )
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ControlError(f"dt must be a positive sampling period in seconds, got {dt!r}")
-    a_aug = np.zeros((n + 1, n + 1))
+    p = rows.shape[0]
+    a_aug = np.zeros((n + p, n + p))
     a_aug[:n, :n] = a
-    a_aug[n, :n] = dt * row
-    a_aug[n, n] = 1.0
-    b_aug = np.vstack([b, np.zeros((1, 1))])
+    a_aug[n:, :n] = dt * rows
+    a_aug[n:, n:] = np.eye(p)
+    b_aug = np.vstack([b, np.zeros((p, b.shape[1]))])
     return a_aug, b_aug
 
 
@@ -267,15 +316,17 @@ def lqr_gain(
     q: np.ndarray | Sequence[Sequence[float]],
     r: float | np.ndarray,
 ) -> np.ndarray:
-    """Discrete LQR gain ``K`` ``(1, n)`` for ``(A, B)``, in flinn's sign (``v = K z``).
+    """Discrete LQR gain ``K`` ``(m, n)`` for ``(A, B)``, in flinn's sign (``v = K z``).
 
-    Minimises ``sum_k z[k]' Q z[k] + R v[k]^2`` with ``control.dlqr`` (python-control
+    Minimises ``sum_k z[k]' Q z[k] + v[k]' R v[k]`` with ``control.dlqr`` (python-control
     returns ``K_pc`` for ``v = -K_pc z``; this is ``-K_pc``).
 
     Args:
         model_or_AB: a model, a discrete ``control.StateSpace`` or a pair ``(A, B)``.
         q: symmetric positive semi-definite ``(n, n)`` state weight.
-        r: positive input weight (a number or ``(1, 1)``).
+        r: positive input weight: a number or ``(1, 1)`` for one input; for ``m`` inputs a
+            number (``r I``), ``m`` diagonal entries or a symmetric positive definite
+            ``(m, m)``.
 
     Raises:
         ControlError: malformed or indefinite weights, or a pair the Riccati equation has no
@@ -284,22 +335,45 @@ def lqr_gain(
     import control
 
     a, b = _pair(model_or_AB)
-    n = a.shape[0]
+    n, m = b.shape
     q_m = _as_numpy(q)
-    r_m = _as_numpy(r).reshape(1, 1) if np.size(r) == 1 else _as_numpy(r)
+    if m > 1:
+        r_m = _input_weight(r, m)
+    else:
+        r_m = _as_numpy(r).reshape(1, 1) if np.size(r) == 1 else _as_numpy(r)
     if q_m.shape != (n, n) or not np.isfinite(q_m).all():
         raise ControlError(f"Q must be a finite ({n}, {n}) matrix, got shape {q_m.shape}")
     if not np.allclose(q_m, q_m.T, rtol=1e-12, atol=1e-12 * (1 + np.abs(q_m).max())):
         raise ControlError("Q must be symmetric")
     if np.linalg.eigvalsh(q_m).min() < -1e-12 * (1 + np.abs(q_m).max()):
         raise ControlError("Q must be positive semi-definite")
-    if r_m.shape != (1, 1) or not (np.isfinite(r_m).all() and r_m[0, 0] > 0):
+    if m == 1 and (r_m.shape != (1, 1) or not (np.isfinite(r_m).all() and r_m[0, 0] > 0)):
         raise ControlError(f"R must be one positive number (one input), got {r!r}")
     try:
         k_pc, _, _ = control.dlqr(a, b, q_m, r_m)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
         raise ControlError(f"dlqr failed (is (A, B) stabilisable?): {exc}") from None
-    k = -np.asarray(k_pc, dtype=np.float64).reshape(1, n)
+    k = -np.asarray(k_pc, dtype=np.float64).reshape(m, n)
     if not np.isfinite(k).all():
         raise ControlError("dlqr failed (is (A, B) stabilisable?): non-finite gain")
     return k
+
+
+def _input_weight(r: Any, m: int) -> np.ndarray:
+    """``R`` ``(m, m)`` from a number, ``m`` diagonal entries or a matrix; symmetric
+    positive definite, else :class:`ControlError`."""
+    r_a = _as_numpy(r)
+    if r_a.size == 1:
+        r_a = float(r_a.reshape(-1)[0]) * np.eye(m)
+    elif r_a.shape == (m,):
+        r_a = np.diag(r_a)
+    if r_a.shape != (m, m) or not np.isfinite(r_a).all():
+        raise ControlError(
+            f"R must be a number, {m} diagonal entries or a ({m}, {m}) matrix, got shape "
+            f"{_as_numpy(r).shape}"
+        )
+    if not np.allclose(r_a, r_a.T, rtol=1e-12, atol=1e-12 * (1 + np.abs(r_a).max())):
+        raise ControlError("R must be symmetric")
+    if not np.linalg.eigvalsh(0.5 * (r_a + r_a.T)).min() > 0:
+        raise ControlError("R must be positive definite")
+    return r_a

@@ -17,7 +17,7 @@ import torch
 
 from ..errors import ControlError
 
-__all__ = ["DomainFlags", "TrustRegion", "input_bounds"]
+__all__ = ["DomainFlags", "TrustRegion", "input_bounds", "input_bounds_multi"]
 
 
 @dataclass(frozen=True)
@@ -26,13 +26,14 @@ class TrustRegion:
 
     Attributes:
         x_min, x_max: float64 ``(n,)``, the smallest and largest training state per component.
-        u_min, u_max: the smallest and largest training input (input units).
+        u_min, u_max: the smallest and largest training input (input units): floats for one
+            input, float64 ``(m,)`` (one range per input) for ``m >= 2``.
     """
 
     x_min: np.ndarray
     x_max: np.ndarray
-    u_min: float
-    u_max: float
+    u_min: float | np.ndarray
+    u_max: float | np.ndarray
 
     @classmethod
     def unbounded(cls, n: int) -> TrustRegion:
@@ -40,15 +41,28 @@ class TrustRegion:
         return cls(np.full(n, -np.inf), np.full(n, np.inf), -math.inf, math.inf)
 
     @classmethod
+    def unbounded_multi(cls, n: int, m: int) -> TrustRegion:
+        """No known domain for ``m >= 2`` inputs: every state and input is inside."""
+        return cls(np.full(n, -np.inf), np.full(n, np.inf), np.full(m, -np.inf), np.full(m, np.inf))
+
+    @classmethod
     def of_model(cls, model: Any) -> TrustRegion:
         """The domain a model stores (``FLNet.training_domain``), unbounded if it has none
         (a model built by hand, or a checkpoint saved before the domain was stored)."""
+        m = int(getattr(model, "m", 1))
         if not hasattr(model, "training_domain"):
-            return cls.unbounded(int(model.n))
+            return cls.unbounded(int(model.n)) if m == 1 else cls.unbounded_multi(model.n, m)
         x_min, x_max, u_min, u_max = (
             t.detach().cpu().to(torch.float64).numpy() for t in model.training_domain()
         )
+        if m > 1:
+            return cls(x_min.reshape(-1), x_max.reshape(-1), u_min.reshape(-1), u_max.reshape(-1))
         return cls(x_min.reshape(-1), x_max.reshape(-1), float(u_min), float(u_max))
+
+    @property
+    def m(self) -> int:
+        """Number of inputs (1 when the input range is a pair of floats)."""
+        return int(np.size(self.u_min))
 
     @property
     def n(self) -> int:
@@ -66,9 +80,21 @@ class TrustRegion:
 
     def flags(self, x: Any, u: Any) -> DomainFlags:
         """Trust-region flags of logged or predicted samples: states ``x`` ``(..., n)`` and
-        inputs ``u`` ``(...)`` (e.g. ``flinn predict``'s), nothing saturated."""
+        inputs ``u`` ``(...)`` (``(..., m)`` for ``m >= 2`` inputs; e.g. ``flinn predict``'s),
+        nothing saturated."""
         xa = np.asarray(torch.as_tensor(x).detach().cpu().to(torch.float64))
         ua = np.asarray(torch.as_tensor(u).detach().cpu().to(torch.float64))
+        if self.m > 1:
+            if xa.shape[-1:] != (self.n,) or ua.shape != (*xa.shape[:-1], self.m):
+                raise ControlError(
+                    f"x must have shape (..., {self.n}) and u shape (..., {self.m}) with the "
+                    f"same leading shape, got {xa.shape} and {ua.shape}"
+                )
+            return DomainFlags(
+                x_outside=self.outside(xa),
+                u_outside=(ua < self.u_min) | (ua > self.u_max),
+                saturated=np.zeros(ua.shape, dtype=bool),
+            )
         if xa.shape[-1:] != (self.n,) or ua.shape != xa.shape[:-1]:
             raise ControlError(
                 f"x must have shape (..., {self.n}) and u its leading shape, got "
@@ -86,11 +112,16 @@ class TrustRegion:
         def bound(v: float) -> float | None:
             return float(v) if math.isfinite(v) else None
 
+        if self.m > 1:
+            u_min: Any = [bound(v) for v in np.asarray(self.u_min)]
+            u_max: Any = [bound(v) for v in np.asarray(self.u_max)]
+        else:
+            u_min, u_max = bound(self.u_min), bound(self.u_max)
         return {
             "x_min": [bound(v) for v in self.x_min],
             "x_max": [bound(v) for v in self.x_max],
-            "u_min": bound(self.u_min),
-            "u_max": bound(self.u_max),
+            "u_min": u_min,
+            "u_max": u_max,
         }
 
 
@@ -101,8 +132,9 @@ class DomainFlags:
     Attributes:
         x_outside: ``(batch, n)`` bool, state component outside the training box.
         u_outside: ``(batch,)`` bool, the input the law asked for (before saturation) is
-            outside the training input range.
-        saturated: ``(batch,)`` bool, the applied input was clipped to the limits.
+            outside the training input range; ``(batch, m)``, per input, for ``m >= 2``.
+        saturated: ``(batch,)`` bool, the applied input was clipped to the limits;
+            ``(batch, m)``, per input, for ``m >= 2``.
     """
 
     x_outside: np.ndarray
@@ -111,8 +143,11 @@ class DomainFlags:
 
     @property
     def out_of_domain(self) -> np.ndarray:
-        """``(batch,)`` bool: the state left the box or the input left the training range."""
-        return self.x_outside.any(axis=-1) | self.u_outside
+        """``(batch,)`` bool: the state left the box or an input left the training range."""
+        u_out = self.u_outside
+        if u_out.ndim == self.x_outside.ndim:  # per input (m >= 2): any input
+            u_out = u_out.any(axis=-1)
+        return self.x_outside.any(axis=-1) | u_out
 
 
 def input_bounds(
@@ -141,4 +176,41 @@ def input_bounds(
         ) from None
     if not lo < hi:
         raise ControlError(f"u_limit (lo, hi) needs lo < hi, got ({lo:g}, {hi:g})")
+    return lo, hi
+
+
+def input_bounds_multi(u_limit: Any, region: TrustRegion, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The saturation ``(lo (m,), hi (m,))`` of a controller with ``m >= 2`` inputs.
+
+    * ``None`` (the default): the training input range of each input (no saturation of an
+      input whose range the model does not know);
+    * a positive number ``L``: ``[-L, L]`` for every input; ``math.inf`` switches it off;
+    * ``m`` positive numbers ``(L_1, ..., L_m)``: ``[-L_j, L_j]`` per input (so for two
+      inputs a flat pair means two symmetric limits, not ``(lo, hi)``);
+    * ``(lo, hi)`` as two sequences of ``m`` values (shape ``(2, m)``), ``lo < hi``.
+    """
+    if u_limit is None:
+        lo = np.broadcast_to(np.asarray(region.u_min, dtype=np.float64), (m,)).copy()
+        hi = np.broadcast_to(np.asarray(region.u_max, dtype=np.float64), (m,)).copy()
+        return lo, hi
+    try:
+        given = np.asarray(u_limit, dtype=np.float64)
+    except (TypeError, ValueError):
+        given = np.full(1, np.nan)
+    if given.ndim == 0 or given.shape == (m,):
+        limit = np.broadcast_to(given, (m,)).copy()
+        if not (limit > 0).all() or isinstance(u_limit, bool):
+            raise ControlError(
+                f"u_limit must be a positive number, {m} positive numbers (one per input), "
+                f"(lo, hi) of shape (2, {m}) or None, got {u_limit!r}"
+            )
+        return -limit, limit
+    if given.shape != (2, m) or np.isnan(given).any():
+        raise ControlError(
+            f"u_limit must be a positive number, {m} positive numbers (one per input), "
+            f"(lo, hi) of shape (2, {m}) or None, got {u_limit!r}"
+        )
+    lo, hi = given[0].copy(), given[1].copy()
+    if not (lo < hi).all():
+        raise ControlError(f"u_limit (lo, hi) needs lo < hi for every input, got {given.tolist()}")
     return lo, hi

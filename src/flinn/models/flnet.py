@@ -564,14 +564,11 @@ class FLNet(nn.Module):
         Give a gain ``K`` ``(1, n)`` (acting as ``v = K (z - z_eq)``) or ``n`` discrete
         ``poles`` for ``eig(A + B K)``; neither gives ``v = 0``, ``u = alpha(x)``. ``x_eq``
         defaults to the origin. A sampled-data controller at :attr:`dt` (zero-order hold);
-        ``options`` and the result are those of :class:`flinn.feedback.LinearizingController`,
-        which the control layer registers (this module never imports it).
+        ``options`` and the result are those of :class:`flinn.feedback.LinearizingController`
+        (for ``m >= 2`` inputs :class:`flinn.feedback.MultiLinearizingController`: ``K``
+        ``(m, n)``, ``u`` ``(batch, m)``), which the control layer registers (this module
+        never imports it).
         """
-        if self._m > 1:
-            raise FlinnError(
-                f"controllers for models with {self._m} inputs are not available yet "
-                "(flinn.feedback is single-input)"
-            )
         if _controller_factory is None:
             raise FlinnError("no controller factory registered: import flinn.feedback first")
         return _controller_factory(self, K, **options)

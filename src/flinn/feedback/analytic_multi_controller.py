@@ -1,0 +1,217 @@
+"""The textbook feedback-linearizing controller of a known multi-input model.
+
+For ``x' = f(x) + G(x) u`` with ``m`` inputs and outputs ``h_i(x) = x[outputs[i]]`` of vector
+relative degree ``(r_1, ..., r_m)`` summing to ``n`` (:mod:`flinn.analytic_multi`), the
+coordinates ``z = (h_1, L_f h_1, ..., L_f^{r_1 - 1} h_1, h_2, ...)`` and the input
+``u = A(x)^{-1} (v - b(x))`` (decoupling matrix ``A``, drift ``b``) turn the model into the
+block Brunovsky chain of indices ``r``. With the servo law of
+:class:`~flinn.feedback.servo_multi.MultiServoController`, designed on that chain held over
+``dt``, this is the multi-input reference a learned controller is judged against: of the
+true model ("exact") or of ``system.uncertain()`` ("wrong").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..analytic_multi import check_decoupling, decoupling, vector_relative_degree
+from ..brunovsky import block_brunovsky_zoh
+from ..errors import ControlError, FlinnError
+from ..systems.multi_input import MultiInputSystem
+from .servo_multi import MultiServoController
+from .trust_region import TrustRegion
+
+__all__ = ["BlockLinearization", "MultiAnalyticController"]
+
+# States drawn from the initial box to check the relative degree and the decoupling matrix.
+_CHECK_SAMPLES = 64
+
+
+def _state_output(index: int) -> Any:
+    def h(x: Tensor) -> Tensor:
+        return x[:, index]
+
+    return h
+
+
+class BlockLinearization:
+    """``z = phi(x)``, ``phi^{-1}`` and ``u = A(x)^{-1} (v - b(x))`` of a multi-input model.
+
+    Args:
+        system: the model (true or wrong).
+        outputs: state indices of the outputs, one per input; default
+            ``system.output_states``.
+
+    Attributes:
+        relative_degree: ``(r_1, ..., r_m)``, summing to ``n`` (checked, with an invertible
+            decoupling matrix, on states drawn from ``system.initial_box``, seed 0).
+    """
+
+    def __init__(self, system: MultiInputSystem, outputs: Sequence[int] | None = None) -> None:
+        self.system = system
+        self.outputs = tuple(system.output_states if outputs is None else outputs)
+        if len(self.outputs) != system.m:
+            raise ControlError(
+                f"outputs: give {system.m} state indices (one per input), got {self.outputs!r}"
+            )
+        self._h = tuple(_state_output(i) for i in self.outputs)
+        gen = torch.Generator().manual_seed(0)
+        samples = system.sample_initial_states(_CHECK_SAMPLES, gen)
+        try:
+            rel = vector_relative_degree(system, samples, self._h)
+            if sum(rel) != system.n:
+                raise ControlError(
+                    f"the outputs {self.outputs} have relative degree {rel}, summing to "
+                    f"{sum(rel)} < n = {system.n}: no full-state linearization"
+                )
+            check_decoupling(system, samples, rel, self._h)
+        except ControlError:
+            raise
+        except FlinnError as exc:
+            raise ControlError(str(exc)) from None
+        self.relative_degree = rel
+
+    def _graph(self, x: Tensor) -> list[Tensor]:
+        """The ``n`` components of ``phi(x)``, each ``(batch,)``, with their autograd graph
+        (``x`` must require grad)."""
+        fx = self.system.f(x)
+        parts = []
+        for h, r in zip(self._h, self.relative_degree, strict=True):
+            value = h(x)
+            parts.append(value)
+            for _ in range(r - 1):
+                (grad,) = torch.autograd.grad(value.sum(), x, create_graph=True)
+                value = (grad * fx).sum(dim=1)
+                parts.append(value)
+        return parts
+
+    def phi_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(phi(x) (batch, n), d phi / d x (batch, n, n))`` for float64 ``x`` ``(batch, n)``
+        (rows act alone, so one backward pass per component gives the batched Jacobian)."""
+        with torch.enable_grad():
+            xg = x.detach().to(torch.float64).clone().requires_grad_(True)
+            parts = self._graph(xg)
+            rows = []
+            for k, part in enumerate(parts):
+                (grad,) = torch.autograd.grad(
+                    part.sum(), xg, retain_graph=k < len(parts) - 1, allow_unused=True
+                )
+                rows.append(torch.zeros_like(xg) if grad is None else grad)
+        z = torch.stack([p.detach() for p in parts], dim=1)
+        return z, torch.stack(rows, dim=1).detach()
+
+    def phi(self, x: Tensor) -> Tensor:
+        """``z = phi(x)``, float64 ``(batch, n)``."""
+        with torch.enable_grad():
+            xg = x.detach().to(torch.float64).clone().requires_grad_(True)
+            return torch.stack([p.detach() for p in self._graph(xg)], dim=1)
+
+    def alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``alpha = -A^{-1} b`` ``(batch, m)`` and ``beta = A^{-1}`` ``(batch, m, m)``, so that
+        ``u = alpha + beta v`` gives ``y^{(r)} = v``."""
+        dec = decoupling(self.system, x, self.relative_degree, self._h)
+        beta = torch.linalg.inv(dec.matrix)
+        return -(beta @ dec.drift[..., None])[..., 0], beta
+
+    def phi_inverse(self, z: Tensor, guess: Tensor, iterations: int = 50) -> Tensor:
+        """``x`` ``(batch, n)`` with ``phi(x) = z`` by Newton's method from ``guess``.
+
+        Raises:
+            ControlError: no convergence to ``1e-10`` (relative) within ``iterations``.
+        """
+        x = guess.detach().to(torch.float64).clone()
+        z = z.detach().to(torch.float64)
+        tol = 1e-10 * (1.0 + z.abs().amax(dim=1))
+        for _ in range(iterations):
+            value, jac = self.phi_and_jacobian(x)
+            resid = value - z
+            if bool((resid.abs().amax(dim=1) <= tol).all()):
+                return x
+            x = x - torch.linalg.solve(jac, resid[..., None])[..., 0]
+        value, _ = self.phi_and_jacobian(x)
+        worst = float((value - z).abs().max())
+        if not worst <= float(tol.max()):
+            raise ControlError(f"phi^-1 did not converge (residual {worst:.3g})")
+        return x
+
+
+class MultiAnalyticController(MultiServoController):
+    """The servo law through the analytic block linearization of a multi-input ``model``.
+
+    Args:
+        model: the model the linearization is derived from: the true system (the "exact"
+            reference) or a wrong one (``system.uncertain()``).
+        dt: sampling (hold) period, seconds.
+        outputs: state index of each output, default ``model.output_states``.
+        integral: integral action on the outputs; default **off**, the textbook law that
+            relies on the model being right (as :class:`~flinn.feedback.AnalyticController`).
+        domain: the trust region to report flags against (e.g. a learned model's), default
+            unbounded; ``u_limit=None`` saturates to its input ranges.
+        Other arguments: as :class:`~flinn.feedback.MultiLinearizingController`.
+    """
+
+    def __init__(
+        self,
+        model: MultiInputSystem,
+        dt: float,
+        K: Any = None,  # noqa: N803
+        *,
+        poles: Sequence[complex] | np.ndarray | None = None,
+        lqr: tuple[Any, Any] | None = None,
+        x_eq: Any = None,
+        u_limit: Any = None,
+        integral: bool = False,
+        integral_pole: complex | None = None,
+        integral_weight: float = 1.0,
+        outputs: Sequence[int] | None = None,
+        feedforward: bool = True,
+        domain: TrustRegion | None = None,
+    ) -> None:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ControlError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+        self.linearization = BlockLinearization(model, outputs)
+        self.system = model
+        n, m = model.n, model.m
+        super().__init__(
+            block_brunovsky_zoh(self.linearization.relative_degree, float(dt)),
+            float(dt),
+            domain if domain is not None else TrustRegion.unbounded_multi(n, m),
+            K,
+            poles=poles,
+            lqr=lqr,
+            x_eq=x_eq,
+            u_limit=u_limit,
+            integral=integral,
+            integral_pole=integral_pole,
+            integral_weight=integral_weight,
+            outputs=self.linearization.outputs,
+            feedforward=feedforward,
+        )
+
+    def _phi(self, x: Tensor) -> Tensor:
+        return self.linearization.phi(x)
+
+    def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        return self.linearization.alpha_beta(x)
+
+    def _jacobian(self, x: np.ndarray) -> np.ndarray:
+        _, jac = self.linearization.phi_and_jacobian(torch.as_tensor(x, dtype=torch.float64)[None])
+        return jac[0].numpy()
+
+    def _phi_inverse(self, z: np.ndarray) -> np.ndarray:
+        x = self.linearization.phi_inverse(
+            torch.as_tensor(z)[None], torch.as_tensor(self.x_eq)[None]
+        )
+        return x[0].numpy()
+
+    def __repr__(self) -> str:
+        return (
+            f"MultiAnalyticController(model={self.system!r}, dt={self.dt:g}, "
+            f"integral={self.integral}, x_eq={self.x_eq.tolist()})"
+        )

@@ -1,0 +1,122 @@
+"""The linearizing controller of a learned model with ``m >= 2`` inputs."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..errors import ControlError
+from .design import _as_numpy, _pair
+from .servo_multi import MultiServoController, chain_outputs
+from .trust_region import TrustRegion
+
+__all__ = ["MultiLinearizingController"]
+
+
+class MultiLinearizingController(MultiServoController):
+    """``u = sat(alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq)) + K_i q))`` through a
+    learned :class:`~flinn.models.FLNet` with ``m >= 2`` inputs (``alpha (m,)``,
+    ``beta (m, m)``, ``B (n, m)``).
+
+    The multi-input counterpart of :class:`~flinn.feedback.LinearizingController`, with the
+    same options; see :class:`~flinn.feedback.servo_multi.MultiServoController` for the law
+    and the shapes. ``u = ctrl(x)`` is ``(batch, m)``; ``K`` is ``(m, n)`` (``(m, n + m)``
+    with the integrators).
+
+    Args:
+        model: a learned FLNet with ``model.m >= 2``.
+        outputs: the state index of each integrated output, one per input; default the first
+            state of each chain of ``model.indices`` (``(0, k_1, ...)``), which is right when
+            the states are ordered chain by chain (``h_i, h_i', ...``). Give the plant's own
+            outputs otherwise, e.g. ``TwoLinkArm.output_states = (0, 1)`` (the joint angles;
+            its states are ``(q1, q2, q1', q2')``).
+        u_limit: saturation per input (default: each input's training range), see
+            :func:`~flinn.feedback.trust_region.input_bounds_multi`.
+        dt: the period the caller will sample at; refused unless it is the model's.
+        Other arguments: as :class:`~flinn.feedback.LinearizingController`.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        K: np.ndarray | Tensor | Sequence[Sequence[float]] | None = None,  # noqa: N803
+        *,
+        poles: Sequence[complex] | np.ndarray | None = None,
+        lqr: tuple[Any, Any] | None = None,
+        x_eq: np.ndarray | Tensor | Sequence[float] | None = None,
+        u_limit: Any = None,
+        integral: bool | None = None,
+        integral_pole: complex | None = None,
+        integral_weight: float = 1.0,
+        outputs: Sequence[int] | None = None,
+        feedforward: bool = True,
+        dt: float | None = None,
+    ) -> None:
+        if dt is not None and not math.isclose(float(dt), float(model.dt), rel_tol=1e-9):
+            raise ControlError(
+                f"the model was learned at dt = {model.dt:g} s; a controller at dt = {dt:g} s "
+                "is a different loop (its (A, B) holds only at the model's period)"
+            )
+        self.model = model
+        ref = model.A
+        self._dtype, self._device = ref.dtype, ref.device
+        region = TrustRegion.of_model(model)
+        super().__init__(
+            _pair(model),
+            float(model.dt),
+            region,
+            K,
+            poles=poles,
+            lqr=lqr,
+            x_eq=x_eq,
+            u_limit=u_limit,
+            integral=integral,
+            integral_pole=integral_pole,
+            integral_weight=integral_weight,
+            outputs=chain_outputs(model.indices) if outputs is None else outputs,
+            feedforward=feedforward,
+        )
+        if region.known and region.outside(self.x_eq[None]).any():
+            warnings.warn(
+                f"x_eq = {self.x_eq.tolist()} lies outside the model's training box "
+                f"[{region.x_min.tolist()}, {region.x_max.tolist()}]",
+                stacklevel=2,
+            )
+
+    def _cast(self, x: Tensor) -> Tensor:
+        return x.to(dtype=self._dtype, device=self._device)
+
+    def _phi(self, x: Tensor) -> Tensor:
+        with torch.no_grad():
+            return self.model.phi(self._cast(x)).to(device="cpu", dtype=torch.float64)
+
+    def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        with torch.no_grad():
+            xm = self._cast(x)
+            out = (self.model.alpha(xm), self.model.beta(xm))
+        return tuple(t.to(device="cpu", dtype=torch.float64) for t in out)  # type: ignore[return-value]
+
+    def _jacobian(self, x: np.ndarray) -> np.ndarray:
+        xt = self._cast(torch.as_tensor(x))
+        with torch.enable_grad():
+            jac = torch.autograd.functional.jacobian(lambda v: self.model.phi(v[None])[0], xt)
+        return _as_numpy(jac)
+
+    def _phi_inverse(self, z: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            zt = self._cast(torch.as_tensor(z))[None]
+            return _as_numpy(self.model.phi_inverse(zt)[0])
+
+    def __repr__(self) -> str:
+        poles = ", ".join(f"{p:.4g}" for p in np.atleast_1d(self.poles))
+        return (
+            f"MultiLinearizingController(n={self.n}, m={self.m}, dt={self.dt:g}, "
+            f"poles=[{poles}], integral={self.integral}, outputs={self.outputs}, "
+            f"x_eq={self.x_eq.tolist()})"
+        )
