@@ -388,7 +388,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     from .evaluation.evaluate import horizons_within
 
     dataset = Dataset.load(args.data)
-    system = _load_system(args.system, dataset.system, single_input="flinn baseline")
+    system = _load_system(args.system, dataset.system)
     horizons = horizons_within(dataset, args.horizons)
     evaluation = _run_baseline(dataset, system, args.exact, horizons)
     label = "exact model" if args.exact else "paper's uncertain model"
@@ -482,7 +482,6 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .training import load_run
 
     ckpt = load_run(args.model)
-    _require_single_input_model(ckpt.model, "flinn predict")
     dataset = Dataset.load(args.data)
     preds = predict_dataset(ckpt.model, dataset)
     u = [t.u for t in dataset]
@@ -538,7 +537,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .data import Dataset
     from .evaluation import format_error_table
     from .evaluation.evaluate import evaluate_model
-    from .systems import is_multi_input, require_single_input
     from .training import load_run
 
     analytic, peers = _baselines(args.baselines)
@@ -548,15 +546,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if analytic and not args.no_baseline:
         if args.system or dataset.system:
             system = _load_system(args.system, dataset.system)
-            if args.baselines is None and is_multi_input(system):
-                # Only the default asked for it: evaluate the learned model alone.
-                print(
-                    f"skipping the analytic baseline: {system.name} has {system.m} inputs "
-                    "(not supported yet)",
-                    file=sys.stderr,
-                )
-                system = None
-            require_single_input(system, "the analytic baseline")
         elif args.baselines:
             raise FlinnError("the analytic baseline needs a system: give --system")
     known = system
@@ -702,9 +691,10 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
-    system = _load_system(args.system, single_input="flinn collect")
+    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
+    _require_matching_inputs(model, system)
     data = identification_data(
         model,
         system,
@@ -733,17 +723,23 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     from .training import load_run
 
-    system = _load_system(args.system, single_input="flinn control")
+    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
+    inputs = _require_matching_inputs(model, system)
     lqr = None
     if args.lqr is not None:
-        if len(args.lqr) != system.n + 1:
+        n = system.n
+        if inputs > 1 and len(args.lqr) == n + inputs:  # R per input
+            lqr = (np.diag(args.lqr[:n]), np.asarray(args.lqr[n:]))
+        elif len(args.lqr) != n + 1:
+            extra = f" (or {n + inputs}, one R per input)" if inputs > 1 else ""
             raise FlinnError(
-                f"--lqr needs {system.n} diagonal entries of Q and R ({system.n + 1} numbers), "
+                f"--lqr needs {n} diagonal entries of Q and R ({n + 1} numbers{extra}), "
                 f"got {len(args.lqr)}"
             )
-        lqr = (np.diag(args.lqr[:-1]), args.lqr[-1])
+        else:
+            lqr = (np.diag(args.lqr[:-1]), args.lqr[-1])
     config = BenchmarkConfig(
         poles=args.poles,
         lqr=lqr,
@@ -801,6 +797,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
         f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
     )
     return 0
+
+
+def _require_matching_inputs(model, system) -> int:  # noqa: ANN001
+    """The number of inputs, refusing a model and a system that differ in it (one line)."""
+    from .systems import is_multi_input
+
+    inputs = system.m if is_multi_input(system) else 1
+    if int(getattr(model, "m", 1)) != inputs:
+        label = getattr(system, "name", "") or type(system).__name__
+        raise FlinnError(f"the model has {getattr(model, 'm', 1)} inputs but {label} has {inputs}")
+    return inputs
 
 
 def _control_line(m: dict) -> str:

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from flinn.brunovsky import block_brunovsky_zoh, controllability_indices
-from flinn.errors import ArgumentError, CheckpointError, ConfigError, DataError, FlinnError
+from flinn.errors import ArgumentError, CheckpointError, ConfigError, DataError
 from flinn.losses import LossWeights, eps3_from_inputs, flinn_loss, one_step_loss
 from flinn.models import FLNet, ModelConfig, default_indices
 from flinn.models.linear import DiscreteLinearModel, kronecker_columns
@@ -393,6 +393,8 @@ def test_shapes_are_checked() -> None:
         model.from_data_statistics(x, u[..., 0])
     with pytest.raises(ArgumentError, match="v must have shape"):
         model.linear.response(x[:, 0], u[..., 0])
-    with pytest.raises(FlinnError, match="not available yet"):
-        model.controller()
+    from flinn.feedback import MultiLinearizingController
+
+    ctrl = model.controller()  # v = 0 through the model: u = alpha(x), (batch, m)
+    assert isinstance(ctrl, MultiLinearizingController) and ctrl.K.shape == (2, 3)
     assert model.state_space().B.shape == (3, 2)

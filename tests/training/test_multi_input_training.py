@@ -168,64 +168,14 @@ def test_cli_simulate_then_train_the_arm(
 @pytest.mark.parametrize(
     ("argv", "what"),
     [
-        (["baseline", "--system", "arm"], "flinn baseline"),
-        (["control", "--system", "mixed", "--model", "no-such-run"], "flinn control"),
         (["reproduce", "arm"], "flinn reproduce"),
-        (
-            ["collect", "--system", "arm", "--model", "no-such-run", "--out", "y.npz"]
-            + ["--targets", "0", "0", "0", "0"],
-            "flinn collect",
-        ),
     ],
-    ids=["baseline", "control", "reproduce", "collect"],
+    ids=["reproduce"],
 )
 def test_single_input_commands_refuse_multi_input_systems(
     argv: list[str], what: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    if argv[0] == "baseline":
-        data = tmp_path / "x.npz"
-        simulate_dataset(TwoLinkArm(), trajectories=2, duration=0.05, seed=0).save(data)
-        argv = [*argv, "--data", str(data)]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert err[0].startswith(f"flinn: error: {what} does not support multi-input systems yet")
-
-
-def test_baseline_finds_the_system_the_data_name(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    data = tmp_path / "x.npz"
-    simulate_dataset(MixedChains(), trajectories=2, duration=0.05, seed=0).save(data)
-    assert cli.main(["baseline", "--data", str(data)]) == 2
-    err = capsys.readouterr().err
-    assert "flinn baseline does not support multi-input systems yet (mixed-chains" in err
-
-
-def test_evaluate_skips_or_refuses_the_analytic_baseline_and_predict_refuses(
-    mixed: Dataset, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    quick = TINY.replace(epochs=1, steps_per_epoch=2)
-    train(mixed, quick, tmp_path / "run", device="cpu", progress=False, log=lambda _: None)
-    data = tmp_path / "test.npz"
-    simulate_dataset(MixedChains(), trajectories=2, duration=0.3, seed=3).save(data)
-    run = str(tmp_path / "run")
-    # By default (the dataset names its system) the learned model is evaluated alone.
-    assert cli.main(["evaluate", "--model", run, "--data", str(data)]) == 0
-    out = capsys.readouterr()
-    assert "skipping the analytic baseline: mixed-chains has 2 inputs" in out.err
-    assert "learned" in out.out and "analytic" not in out.out
-    # Asked for by name, it is refused in one line.
-    argv = ["evaluate", "--model", run, "--data", str(data), "--baselines", "analytic"]
-    assert cli.main(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
-        "flinn: error: the analytic baseline does not support multi-input systems yet "
-        "(mixed-chains has 2 inputs)"
-    ]
-    assert cli.main(["predict", "--model", run, "--data", str(data), "--out", "p.npz"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
-        "flinn: error: flinn predict does not support multi-input systems yet "
-        "(the model has 2 inputs)"
-    ]

@@ -12,7 +12,8 @@ from ..data import Dataset
 from ..models import FLNet
 from ..signals import ConstantInput
 from ..simulate import rk4
-from ..systems import ControlAffineSystem
+from ..simulate_multi import simulate_multi
+from ..systems import ControlAffineSystem, is_multi_input
 
 __all__ = [
     "SingleStepError",
@@ -70,19 +71,33 @@ class SingleStepSlice:
     dt: float
 
 
+def _random_inputs(
+    rng: np.random.Generator, u_max: float | np.ndarray, m: int, shape: tuple[int, ...]
+) -> np.ndarray:
+    """Inputs uniform on [-u_max, u_max], shape ``shape`` (one input) or ``(*shape, m)``.
+
+    ``u_max`` is one bound, or one per input (m,) for several inputs.
+    """
+    if m == 1:
+        return rng.uniform(-u_max, u_max, size=shape)
+    bound = np.broadcast_to(np.asarray(u_max, dtype=np.float64), (m,))
+    return rng.uniform(-bound, bound, size=(*shape, m))
+
+
 def single_step_slice(
     model: FLNet,
     system: ControlAffineSystem,
     fixed_state: int,
     varied_state: int,
-    u_max: float,
+    u_max: float | np.ndarray,
     fixed_count: int = 5,
     points: int = 101,
     seed: int = 0,
     substeps: int = 10,
 ) -> SingleStepSlice:
     """One-step errors with ``fixed_state`` at ``fixed_count`` values across the training box
-    and ``varied_state`` swept over the box; inputs uniform on [-u_max, u_max] (seeded)."""
+    and ``varied_state`` swept over the box; inputs uniform on [-u_max, u_max] (seeded;
+    ``inputs`` is (F, G, m) for m inputs, ``u_max`` one bound or one per input)."""
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     fixed = np.linspace(low[fixed_state], high[fixed_state], fixed_count)
     varied = np.linspace(low[varied_state], high[varied_state], points)
@@ -90,8 +105,8 @@ def single_step_slice(
     x0[:, :, fixed_state] = fixed[:, None]
     x0[:, :, varied_state] = varied[None, :]
     rng = np.random.default_rng(seed)
-    u0 = rng.uniform(-u_max, u_max, size=(fixed_count, points))
-    flat_x, flat_u = x0.reshape(-1, system.n), u0.reshape(-1)
+    u0 = _random_inputs(rng, u_max, model.m, (fixed_count, points))
+    flat_x, flat_u = x0.reshape(-1, system.n), u0.reshape(fixed_count * points, *u0.shape[2:])
     truth = single_step_truth(system, flat_x, flat_u, model.dt, substeps)
     pred = predict_single_step(model, flat_x, flat_u)
     errors = np.linalg.norm(pred - truth, axis=1).reshape(fixed_count, points)
@@ -109,7 +124,8 @@ def single_step_slice(
 def predict_single_step(
     model: FLNet, x0: np.ndarray, u0: np.ndarray, chunk: int = 65536
 ) -> np.ndarray:
-    """Algorithm 1 for one period: x_hat(T) from states (S, n) and inputs (S,), as (S, n)."""
+    """Algorithm 1 for one period: x_hat(T) from states (S, n) and inputs (S,) (or (S, m)
+    for m inputs), as (S, n)."""
     ref = next(model.parameters())
     preds = []
     with torch.no_grad():
@@ -125,8 +141,12 @@ def predict_single_step(
 def single_step_truth(
     system: ControlAffineSystem, x0: np.ndarray, u0: np.ndarray, dt: float, substeps: int = 10
 ) -> np.ndarray:
-    """The true x(T) from states (S, n) under inputs (S,) held for one period dt (RK4)."""
+    """The true x(T) from states (S, n) under inputs (S,) (or (S, m) for a multi-input
+    system) held for one period dt (RK4)."""
     start = torch.as_tensor(np.asarray(x0, dtype=np.float64))
+    if is_multi_input(system):
+        held = np.repeat(np.asarray(u0, dtype=np.float64)[:, None, :], 2, axis=1)
+        return simulate_multi(system, start, held, dt, 1, substeps).x[:, 1]
     return rk4(system, start, ConstantInput(len(u0), u0), dt, 1, substeps)[:, 1].numpy()
 
 
@@ -145,20 +165,21 @@ def single_step_on_dataset(model: FLNet, dataset: Dataset) -> SingleStepError:
 def single_step_on_box(
     model: FLNet,
     system: ControlAffineSystem,
-    u_max: float,
+    u_max: float | np.ndarray,
     count: int = 10000,
     seed: int = 0,
     substeps: int = 10,
 ) -> SingleStepError:
     """One-period prediction errors from random states of ``system.initial_box``.
 
-    States are uniform on the box and inputs uniform on [-u_max, u_max], held constant over
-    the period; the truth comes from RK4 on the true system. The box holds states the data
-    never visits, so this is a harder test than :func:`single_step_on_dataset`.
+    States are uniform on the box and inputs uniform on [-u_max, u_max] (one bound, or one
+    per input for m inputs), held constant over the period; the truth comes from RK4 on the
+    true system. The box holds states the data never visits, so this is a harder test than
+    :func:`single_step_on_dataset`.
     """
     gen = torch.Generator().manual_seed(seed)
     x0 = system.sample_initial_states(count, gen).numpy()
-    u0 = np.random.default_rng(seed).uniform(-u_max, u_max, size=count)
+    u0 = _random_inputs(np.random.default_rng(seed), u_max, model.m, (count,))
     return SingleStepError.of(
         predict_single_step(model, x0, u0), single_step_truth(system, x0, u0, model.dt, substeps)
     )
