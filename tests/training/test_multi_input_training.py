@@ -113,7 +113,12 @@ def test_config_gets_the_data_input_count(mixed: Dataset) -> None:
     assert with_data_inputs(single, TINY) is TINY  # m = 1: the very same config
     two = with_data_inputs(mixed, TINY)
     assert two.model.inputs == 2 and two.model.indices is None
+    assert two.model.outputs == (0, 2)  # MixedChains.output_states: (x1, x3)
     assert two.replace(model=TINY_MODEL) == TINY  # nothing else changed
+    unnamed = Dataset(mixed.x, mixed.u, mixed.dt)  # no system: chain order in controllers
+    assert with_data_inputs(unnamed, TINY).model.outputs is None
+    mine = TINY.replace(model=ModelConfig(inputs=2, outputs=(2, 0)))
+    assert with_data_inputs(mixed, mine).model.outputs == (2, 0)  # the user's own are kept
     with pytest.raises(ConfigError, match="inputs = 3, but the data have 2"):
         with_data_inputs(mixed, TINY.replace(model=ModelConfig(inputs=3)))
     with pytest.raises(ConfigError, match="inputs = 2, but the data have 1"):
@@ -163,6 +168,31 @@ def test_cli_simulate_then_train_the_arm(
     assert "training stopped (epochs) after 1 epochs" in capsys.readouterr().out
     model = load_run(run).model
     assert model.m == 2 and model.indices == (2, 2) and model.n == 4
+    # The arm's outputs are its joint angles, states (0, 1), not the chain order (0, 2).
+    assert model.config.outputs == (0, 1)
+    with pytest.warns(UserWarning, match="outside the model's training box"):
+        assert model.controller().outputs == (0, 1)  # (1 epoch: x = 0 was never visited)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"inputs": 2, "outputs": [0]}, "needs 2 distinct state indices"),
+        ({"inputs": 2, "outputs": [1, 1]}, "needs 2 distinct state indices"),
+        ({"inputs": 2, "outputs": [0, -1]}, "sequence of state indices"),
+        ({"inputs": 2, "outputs": "01"}, "sequence of state indices"),
+    ],
+)
+def test_model_outputs_are_checked(fields: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        ModelConfig.from_dict(fields)
+
+
+def test_outputs_beyond_the_states_are_refused() -> None:
+    from flinn.models import FLNet
+
+    with pytest.raises(FlinnError, match=r"output state indices \(0, 3\) must be below n = 3"):
+        FLNet(3, 0.01, {"inputs": 2, "outputs": [0, 3]})
 
 
 @pytest.mark.parametrize(

@@ -31,11 +31,11 @@ class MultiLinearizingController(MultiServoController):
 
     Args:
         model: a learned FLNet with ``model.m >= 2``.
-        outputs: the state index of each integrated output, one per input; default the first
-            state of each chain of ``model.indices`` (``(0, k_1, ...)``), which is right when
-            the states are ordered chain by chain (``h_i, h_i', ...``). Give the plant's own
-            outputs otherwise, e.g. ``TwoLinkArm.output_states = (0, 1)`` (the joint angles;
-            its states are ``(q1, q2, q1', q2')``).
+        outputs: the state index of each integrated output, one per input; default the
+            model's ``config.outputs`` (set in training from a built-in system's
+            ``output_states``, e.g. the arm's joint angles ``(0, 1)``), else the first state
+            of each chain of ``model.indices`` (``(0, k_1, ...)``), which is right when the
+            states are ordered chain by chain (``h_i, h_i', ...``).
         u_limit: saturation per input (default: each input's training range), see
             :func:`~flinn.feedback.trust_region.input_bounds_multi`.
         dt: the period the caller will sample at; refused unless it is the model's.
@@ -79,7 +79,7 @@ class MultiLinearizingController(MultiServoController):
             integral=integral,
             integral_pole=integral_pole,
             integral_weight=integral_weight,
-            outputs=chain_outputs(model.indices) if outputs is None else outputs,
+            outputs=_default_outputs(model) if outputs is None else outputs,
             feedforward=feedforward,
         )
         if region.known and region.outside(self.x_eq[None]).any():
@@ -120,3 +120,9 @@ class MultiLinearizingController(MultiServoController):
             f"poles=[{poles}], integral={self.integral}, outputs={self.outputs}, "
             f"x_eq={self.x_eq.tolist()})"
         )
+
+
+def _default_outputs(model: Any) -> tuple[int, ...]:
+    """The model's recorded outputs, else the first state of each of its chains."""
+    recorded = getattr(model.config, "outputs", None)
+    return tuple(recorded) if recorded is not None else chain_outputs(model.indices)

@@ -52,7 +52,7 @@ _FLOAT_MAX = torch.finfo(torch.float64).max
 INPUT_FORMS = ("alpha-beta", "gamma-beta")
 #: The fields a single-input model leaves out of its stored description (their defaults), so
 #: that its checkpoints are exactly those written before there were several inputs.
-MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None}
+MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None, "outputs": None}
 
 
 def default_indices(n: int, m: int) -> tuple[int, ...]:
@@ -92,9 +92,14 @@ class ModelConfig:
             positive int per input summing to ``n`` (checked by :class:`FLNet`, which knows
             ``n``); None (default): :func:`default_indices`, as equal as possible, the longer
             chains first. With one input the chain is ``(n,)`` whatever is given here.
+        outputs: for ``inputs >= 2``, the state index of each input's output ``y_i``, the
+            state a controller integrates (the first state of chain i, e.g. the joint angles
+            ``(0, 1)`` of an arm with states ``(q1, q2, q1', q2')``); None (default): the
+            states in chain order, ``(0, k_1, k_1 + k_2, ...)``. Training sets it from a
+            built-in system's ``output_states`` when the data name one.
 
-    A single-input configuration is stored (:meth:`to_dict`, checkpoints) without ``inputs``
-    and ``indices``, exactly as before they existed.
+    A single-input configuration is stored (:meth:`to_dict`, checkpoints) without ``inputs``,
+    ``indices`` and ``outputs``, exactly as before they existed.
     """
 
     alpha_hidden: tuple[int, ...] = (64, 64)
@@ -108,6 +113,7 @@ class ModelConfig:
     input_form: str = "alpha-beta"
     inputs: int = 1
     indices: tuple[int, ...] | None = None
+    outputs: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -152,6 +158,20 @@ class ModelConfig:
                     "one controllability index per input"
                 )
             object.__setattr__(self, "indices", tuple(ks))  # JSON gives lists
+        if self.outputs is not None:
+            out = self.outputs
+            if not isinstance(out, (list, tuple)) or not all(
+                isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in out
+            ):
+                raise ConfigError(
+                    f"ModelConfig.outputs must be None or a sequence of state indices, got {out!r}"
+                )
+            if len(out) != self.inputs or len(set(out)) != len(out):
+                raise ConfigError(
+                    f"ModelConfig.outputs needs {self.inputs} distinct state indices (one per "
+                    f"input), got {list(out)}"
+                )
+            object.__setattr__(self, "outputs", tuple(out))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
@@ -165,14 +185,16 @@ class ModelConfig:
         return cls(**dict(data))
 
     def to_dict(self) -> dict[str, Any]:
-        """``dataclasses.asdict(self)`` without ``inputs`` and ``indices`` where they are at
-        their defaults (one input): a single-input model is stored as it always was."""
+        """``dataclasses.asdict(self)`` without ``inputs``, ``indices`` and ``outputs`` where
+        they are at their defaults (one input): a single-input model is stored as it always
+        was."""
         data = dataclasses.asdict(self)
         for name, default in MULTI_INPUT_FIELDS.items():
             if data[name] == default:
                 del data[name]
-        if data.get("indices") is not None:
-            data["indices"] = list(data["indices"])  # as JSON gives it back
+        for name in ("indices", "outputs"):
+            if data.get(name) is not None:
+                data[name] = list(data[name])  # as JSON gives it back
         return data
 
     @property
@@ -290,6 +312,8 @@ class FLNet(nn.Module):
             raise ArgumentError(
                 f"controllability indices {indices} sum to {sum(indices)}, not to n = {n}"
             )
+        if config.outputs is not None and max(config.outputs) >= n:
+            raise ArgumentError(f"output state indices {config.outputs} must be below n = {n}")
         self._m, self._indices = m, tuple(indices)
         self.x_norm = Normalizer(n)
         self.u_norm = Normalizer(m)

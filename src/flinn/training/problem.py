@@ -22,6 +22,7 @@ from ..errors import ConfigError, DataError
 from ..losses import eps3_from_inputs, increment_scale
 from ..models import FLNet, ModelConfig
 from ..runtime import resolve_device
+from ..systems import get_system
 from .config import TrainConfig
 from .windows import WindowSampler
 
@@ -125,7 +126,11 @@ def with_data_inputs(dataset: Dataset, config: TrainConfig) -> TrainConfig:
 
 
 def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
-    """The [model] table for ``dataset``'s inputs; ConfigError where it names another count."""
+    """The [model] table for ``dataset``'s inputs; ConfigError where it names another count.
+
+    With several inputs and no ``outputs`` given, a built-in system named by the data lends
+    its ``output_states`` (the states its controllers integrate, e.g. an arm's joint angles).
+    """
     given = config.model
     if dataset.m == 1 and given.inputs == 1:
         return given
@@ -134,9 +139,28 @@ def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
             f"the config's [model] has inputs = {given.inputs}, but the data have "
             f"{dataset.m} input(s)"
         )
-    if given.inputs == dataset.m:
-        return given
-    return dataclasses.replace(given, inputs=dataset.m)
+    changes: dict[str, object] = {}
+    if given.inputs != dataset.m:
+        changes["inputs"] = dataset.m
+    if given.outputs is None:
+        outputs = _system_outputs(dataset)
+        if outputs is not None:
+            changes["outputs"] = outputs
+    return dataclasses.replace(given, **changes) if changes else given
+
+
+def _system_outputs(dataset: Dataset) -> tuple[int, ...] | None:
+    """The ``output_states`` of the built-in multi-input system the data name, if any."""
+    if not dataset.system:
+        return None
+    try:
+        system = get_system(dataset.system)
+    except KeyError:
+        return None
+    outputs = tuple(getattr(system, "output_states", ()) or ())
+    if getattr(system, "m", 1) != dataset.m or getattr(system, "n", 0) != dataset.n:
+        return None
+    return outputs if len(outputs) == dataset.m else None
 
 
 def prepare(
