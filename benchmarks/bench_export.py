@@ -1,5 +1,6 @@
 """Latency of one controller call at batch 1 (median, p99) and throughput at batch 1024, for
-the Python controller and each export format, default widths, n = 2 and n = 4, one thread.
+the Python controller and each export format, default widths, n = 2 and n = 4, one thread;
+then a two-input controller (n = 4, indices (2, 2)) for Python, onnxruntime and numpy.
 
 Prints; asserts nothing. Run: ``python benchmarks/bench_export.py``.
 """
@@ -24,6 +25,14 @@ def _controller(n: int):  # noqa: ANN202
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         poles = poles_from_continuous([-3.0 - k for k in range(n)], 1e-3)
+        return model.controller(poles=poles, u_limit=10.0)
+
+
+def _multi_controller():  # noqa: ANN202
+    model = FLNet(4, 1e-3, {"inputs": 2, "indices": [2, 2]}).eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        poles = poles_from_continuous([-3.0, -4.0, -5.0, -6.0], 1e-3)
         return model.controller(poles=poles, u_limit=10.0)
 
 
@@ -81,7 +90,36 @@ def bench(n: int, reps: int = 2000) -> None:
         )
 
 
+def bench_multi(reps: int = 2000) -> None:
+    """The m = 2 controller: ``x (B, 4)``, ``q (B, 2)`` -> ``u (B, 2)``."""
+    torch.set_num_threads(1)
+    ctrl, n, m = _multi_controller(), 4, 2
+    x1, x_many = np.zeros((1, n)), np.random.default_rng(0).normal(size=(1024, n))
+    q1, q_many = np.zeros((1, m)), np.zeros((1024, m))
+    print(f"n = {n}, m = {m} inputs, indices (2, 2) (default widths 64x64, one coupling block)")
+    ctrl.reset(1)
+    one = _time(lambda: ctrl(x1), reps)
+    ctrl.reset(1024)
+    _report("python", one, _time(lambda: ctrl(x_many), 50))
+    with tempfile.TemporaryDirectory() as tmp:
+        session = OnnxController(export_controller(ctrl, "onnx", Path(tmp) / "c.onnx")).session
+        feed1 = {"x": x1.astype(np.float32), "q": q1.astype(np.float32)}
+        feedm = {"x": x_many.astype(np.float32), "q": q_many.astype(np.float32)}
+        _report(
+            "onnxruntime",
+            _time(lambda: session.run(None, feed1), reps),
+            _time(lambda: session.run(None, feedm), 50),
+        )
+        npc = NumpyController.load(export_controller(ctrl, "numpy", Path(tmp) / "c.npz"))
+        _report(
+            "numpy",
+            _time(lambda: npc.step(x1, q1), reps),
+            _time(lambda: npc.step(x_many, q_many), 50),
+        )
+
+
 if __name__ == "__main__":
     warnings.simplefilter("ignore", DeprecationWarning)
     for n in (2, 4):
         bench(n)
+    bench_multi()

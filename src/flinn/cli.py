@@ -266,7 +266,17 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(handler=_cmd_collect)
 
-    p = sub.add_parser("export", help="write a controller or the model's parts for a target")
+    p = sub.add_parser(
+        "export",
+        help="write a controller or the model's parts for a target",
+        description="Write a learned model's controller (regulation to --x-eq) or its parts. "
+        "The controller is a pure function (x, q) -> (u, q_next, x_outside, u_outside, "
+        "saturated): feed q_next back as q at the next sample, starting from zeros. One "
+        "input: x (B, n), q (B,) -> u (B,), q_next (B,), x_outside (B, n), u_outside (B,), "
+        "saturated (B,). m >= 2 inputs: q (B, m), one integrator per output, and u, q_next, "
+        "u_outside, saturated (B, m). --what model: (x, z) -> phi(x), phi_inverse(z), "
+        "alpha(x) (B,) or (B, m), beta(x) (B,) or (B, m, m), A (n, n), B (n, m).",
+    )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
     p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy"])
     p.add_argument("--out", required=True, help="file to write (.onnx, .pt, .npz)")
@@ -281,9 +291,21 @@ def _build_parser() -> argparse.ArgumentParser:
         "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     design.add_argument(
-        "--lqr", type=float, nargs="+", metavar="W", help="n diagonal entries of Q, then R"
+        "--lqr",
+        type=float,
+        nargs="+",
+        metavar="W",
+        help="n diagonal entries of Q, then R (m >= 2 inputs: one R, or one per input)",
     )
     p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="equilibrium to hold")
+    p.add_argument(
+        "--outputs",
+        type=int,
+        nargs="+",
+        metavar="I",
+        help="state index of each integrated output, one per input (default: the first "
+        "state of each chain, 0 for one input; a two-link arm's joint angles are 0 1)",
+    )
     p.add_argument(
         "--u-limit",
         type=_positive_float,
@@ -779,24 +801,53 @@ def _cmd_export(args: argparse.Namespace) -> int:
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
         return 0
-    _require_single_input_model(model, "flinn export --what controller")
     if args.poles is None and args.lqr is None:
         raise FlinnError("a controller needs a design: give --poles (1/s) or --lqr")
     options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
+    options.update(_export_outputs(model, args.outputs))
     if args.poles is not None:
         options["poles"] = poles_from_continuous(args.poles, model.dt)
     else:
-        if len(args.lqr) != model.n + 1:
-            raise FlinnError(f"--lqr needs {model.n} entries of Q and R, got {len(args.lqr)}")
-        options["lqr"] = (np.diag(args.lqr[:-1]), args.lqr[-1])
+        options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
+    if model.m > 1:
+        lo, hi = (np.asarray(b).tolist() for b in ctrl.u_bounds)
+        print(
+            f"wrote {path}: u ({model.m} inputs) from x at dt = {ctrl.dt:g} s, x_eq = "
+            f"{ctrl.x_eq.tolist()}, u in [{lo}, {hi}], outputs {ctrl.outputs}, "
+            f"integrators {'on' if ctrl.integral else 'off'}"
+        )
+        return 0
     lo, hi = ctrl.u_bounds
     print(
         f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
         f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
     )
     return 0
+
+
+def _export_outputs(model, outputs: list[int] | None) -> dict:  # noqa: ANN001
+    """The controller option for ``flinn export --outputs``: ``outputs`` (m >= 2 inputs) or
+    ``output`` (one input)."""
+    if outputs is None:
+        return {}
+    if model.m > 1:
+        return {"outputs": tuple(outputs)}
+    if len(outputs) != 1:
+        raise FlinnError(f"--outputs: the model has 1 input, give one state index, got {outputs}")
+    return {"output": outputs[0]}
+
+
+def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
+    """``(Q, R)`` from ``flinn export --lqr``: n entries of Q, then one R (or m, one each)."""
+    n, m = model.n, model.m
+    if m > 1 and len(weights) == n + m:
+        return np.diag(weights[:n]), np.asarray(weights[n:])
+    if len(weights) != n + 1:
+        extra = f" (or {n + m}, one R per input)" if m > 1 else ""
+        raise FlinnError(f"--lqr needs {n} entries of Q and R{extra}, got {len(weights)}")
+    return np.diag(weights[:-1]), weights[-1]
 
 
 def _require_matching_inputs(model, system) -> int:  # noqa: ANN001

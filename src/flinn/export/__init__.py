@@ -2,11 +2,13 @@
 
 from .formats import FORMATS, OnnxController, export_controller, export_model_parts
 from .graph import ControllerGraph
+from .graph_multi import MultiControllerGraph
 from .numpy_runtime import NumpyController, NumpyModel
 
 __all__ = [
     "FORMATS",
     "ControllerGraph",
+    "MultiControllerGraph",
     "NumpyController",
     "NumpyModel",
     "OnnxController",

@@ -14,7 +14,8 @@ from torch import Tensor, nn
 from ..atomic import atomic_write
 from ..errors import ArgumentError, FlinnError
 from .graph import INPUTS, OUTPUTS, ControllerGraph, controller_constants
-from .numpy_runtime import FORMAT, VERSION
+from .graph_multi import GainGraph, MultiControllerGraph, multi_controller_constants
+from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI
 
 __all__ = ["FORMATS", "OnnxController", "export_controller", "export_model_parts"]
 
@@ -36,6 +37,8 @@ class _ModelParts(nn.Module):
         self.register_buffer("a", a.detach().clone())
         self.register_buffer("b", b.detach().clone())
         self.register_buffer("w_inv", w_inv.detach().clone())
+        # m >= 2: the model's beta fills L and U by indexed assignment, which ONNX mangles.
+        self.gains = GainGraph(model) if int(model.m) > 1 else None
 
     def _phi_inverse(self, z: Tensor) -> Tensor:
         # The model's inverse solves triangular systems, which ONNX has no operator for; the
@@ -48,6 +51,9 @@ class _ModelParts(nn.Module):
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, ...]:
         m = self.model
+        if self.gains is not None:
+            alpha, beta = self.gains(x)
+            return m.phi(x), self._phi_inverse(z), alpha, beta, self.a, self.b
         return m.phi(x), self._phi_inverse(z), m.alpha(x), m.beta(x), self.a, self.b
 
 
@@ -58,9 +64,10 @@ def _onnx_extra() -> None:
         raise FlinnError("ONNX export needs onnx: pip install 'flinn[export]'") from None
 
 
-def _example(n: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+def _example(n: int, dtype: torch.dtype, m: int = 1) -> tuple[Tensor, Tensor]:
     # A batch of 2: torch.export specialises a dimension of size 1, the batch must stay free.
-    return torch.zeros(2, n, dtype=dtype), torch.zeros(2, dtype=dtype)
+    q = torch.zeros(2, dtype=dtype) if m == 1 else torch.zeros(2, m, dtype=dtype)
+    return torch.zeros(2, n, dtype=dtype), q
 
 
 def _write_onnx(module: nn.Module, args: tuple, inputs: tuple, outputs: tuple, path: Path) -> None:
@@ -103,7 +110,7 @@ def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, n
     with torch.no_grad():
         a, b = (t.detach().double().cpu().numpy() for t in model.linear.matrices())
         weights = {k: v.detach().double().cpu().numpy() for k, v in model.state_dict().items()}
-    meta = {
+    meta: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
         "n": int(model.n),
@@ -113,6 +120,16 @@ def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, n
         "B": b.tolist(),
         "controller": controller,
     }
+    if int(model.m) > 1:
+        # A new version, so that a version-1 reader refuses the file instead of misreading
+        # it; a single-input file stays exactly as it was.
+        perm = model.gain.permutation
+        meta.update(
+            version=VERSION_MULTI,
+            m=int(model.m),
+            indices=[int(k) for k in model.indices],
+            gain_permutation=None if perm is None else [int(p) for p in perm],
+        )
     return {**weights, "__meta__": np.array(json.dumps(meta))}
 
 
@@ -131,20 +148,27 @@ def _check_format(fmt: str, path: str | Path) -> Path:
 
 
 def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
-    """Write a :class:`~flinn.feedback.LinearizingController` (regulation to its ``x_eq``).
+    """Write a :class:`~flinn.feedback.LinearizingController` or, for a model with
+    ``m >= 2`` inputs, a :class:`~flinn.feedback.controller_multi.MultiLinearizingController`
+    (regulation to its ``x_eq``).
 
-    ONNX and TorchScript: inputs ``x (B, n)`` and the integrator ``q (B,)``; outputs
-    ``u (B,)``, ``q_next (B,)``, ``x_outside (B, n)``, ``u_outside (B,)``, ``saturated (B,)``
-    (flags as 0/1), in the model's dtype. Feed ``q_next`` back as ``q`` at the next sample
-    (start from zeros). numpy: weights plus constants, read by
-    :class:`~flinn.export.numpy_runtime.NumpyController`. Returns the path written.
+    ONNX and TorchScript, one input: inputs ``x (B, n)`` and the integrator ``q (B,)``;
+    outputs ``u (B,)``, ``q_next (B,)``, ``x_outside (B, n)``, ``u_outside (B,)``,
+    ``saturated (B,)``. ``m >= 2`` inputs, the same names: ``x (B, n)``, ``q (B, m)`` (one
+    integrator per output) -> ``u (B, m)``, ``q_next (B, m)``, ``x_outside (B, n)``,
+    ``u_outside (B, m)``, ``saturated (B, m)``. Flags as 0/1, all in the model's dtype. Feed
+    ``q_next`` back as ``q`` at the next sample (start from zeros). numpy: weights plus
+    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. Returns the
+    path written.
     """
     path = _check_format(fmt, path)
+    multi = int(getattr(ctrl, "m", 1)) > 1
     if fmt == "numpy":
-        _write_numpy(_numpy_payload(ctrl.model, controller_constants(ctrl)), path)
+        constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
+        _write_numpy(_numpy_payload(ctrl.model, constants), path)
         return path
-    graph = ControllerGraph(ctrl).eval()
-    example = _example(ctrl.n, ctrl.model.A.dtype)
+    graph = (MultiControllerGraph(ctrl) if multi else ControllerGraph(ctrl)).eval()
+    example = _example(ctrl.n, ctrl.model.A.dtype, int(getattr(ctrl, "m", 1)))
     if fmt == "onnx":
         _write_onnx(graph, example, INPUTS, OUTPUTS, path)
     else:
@@ -156,8 +180,10 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
     """Write a model's ``phi``, ``phi_inverse``, ``alpha``, ``beta`` and ``(A, B)``.
 
     ONNX and TorchScript: one graph ``(x (B, n), z (B, n)) -> (phi(x), phi_inverse(z),
-    alpha(x), beta(x), A (n, n), B (n, 1))``. numpy: the same file as a controller export,
-    without the controller (:class:`~flinn.export.numpy_runtime.NumpyModel`).
+    alpha(x), beta(x), A (n, n), B (n, 1))``, with ``alpha (B,)`` and ``beta (B,)`` for one
+    input; for ``m >= 2`` inputs ``alpha (B, m)``, ``beta (B, m, m)`` and ``B (n, m)``.
+    numpy: the same file as a controller export, without the controller
+    (:class:`~flinn.export.numpy_runtime.NumpyModel`).
     """
     path = _check_format(fmt, path)
     if fmt == "numpy":
@@ -175,7 +201,8 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
 class OnnxController:
     """Run an exported ONNX controller with onnxruntime: ``u, q_next, *flags = step(x, q)``.
 
-    ``x`` float ``(B, n)`` and ``q`` ``(B,)`` numpy arrays (cast to the graph's float type).
+    ``x`` float ``(B, n)`` and ``q`` ``(B,)`` (``(B, m)`` for ``m >= 2`` inputs) numpy
+    arrays, cast to the graph's float type.
     """
 
     def __init__(self, path: str | Path, threads: int = 1) -> None:

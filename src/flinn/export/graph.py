@@ -12,6 +12,10 @@ out, so that ONNX, TorchScript and the numpy evaluator run exactly the same law:
 
 Flags per loop: the state components outside the training box ``(B, n)``, whether ``u_raw``
 left the training input range, and whether ``u`` was clipped.
+
+A model with ``m >= 2`` inputs exports through
+:class:`~flinn.export.graph_multi.MultiControllerGraph`: the same names, with ``q``, ``u``,
+``q_next``, ``u_outside`` and ``saturated`` of shape ``(B, m)``.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+
+from ..errors import ArgumentError
 
 __all__ = ["ControllerGraph", "controller_constants"]
 
@@ -37,7 +43,13 @@ def controller_constants(ctrl: Any) -> dict[str, Any]:
     """The numbers of a controller's law (JSON-ready floats and lists).
 
     Infinite bounds become +-3.4e38 (float32's range), which no finite input reaches.
+    One input only; ``m >= 2``: :func:`~flinn.export.graph_multi.multi_controller_constants`.
     """
+    if int(getattr(ctrl, "m", 1)) > 1:
+        raise ArgumentError(
+            f"this controller has {ctrl.m} inputs: export it with MultiControllerGraph "
+            "(export_controller picks it)"
+        )
     big = 3.4e38
     region = ctrl.region
     lo, hi = (float(b) for b in ctrl.u_bounds)
