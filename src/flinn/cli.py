@@ -303,8 +303,9 @@ def _build_parser() -> argparse.ArgumentParser:
         type=int,
         nargs="+",
         metavar="I",
-        help="state index of each integrated output, one per input (default: the first "
-        "state of each chain, 0 for one input; a two-link arm's joint angles are 0 1)",
+        help="state index of each integrated output, one per input (default: the outputs "
+        "the model recorded in training, e.g. a two-link arm's joint angles 0 1, else the "
+        "first state of each chain; 0 for one input)",
     )
     p.add_argument(
         "--u-limit",
