@@ -147,3 +147,42 @@ def test_report_lists_exactly_the_numbers_of_metrics_json(report: Path) -> None:
             assert token in known or fmt(float(token)) in known, (cell, token)
     html = (report / "report.html").read_text()
     assert html.count("<img") == len(m["figures"])
+
+
+def test_a_multi_input_system_reproduces_its_long_horizon_and_control_studies(
+    tmp_path: Path,
+) -> None:
+    tiny = Budget(
+        "tiny",
+        {"mixed-chains": 0.04},
+        0.02,
+        "TINY multi-input budget",
+        test_trajectories=3,
+        train_trajectories=6,
+        duration=0.3,
+        control_minutes=0.02,
+        round_minutes=0.02,
+        round_runs=5,
+        round_duration=0.3,
+        control_starts=2,
+        control_duration=0.3,
+    )
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"x_eq = .* outside", category=UserWarning)
+        warnings.filterwarnings("ignore", message=r"the validation error never fell")
+        out = reproduce("mixed", tiny, tmp_path / "mixed", studies=("control",), log=lambda _: None)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["state_names"] == ["x1", "x2", "x3"]
+    for method in ("learned", "analytic"):  # the analytic baseline of the wrong model, m = 2
+        mean = np.array(m["long_horizon"][method]["mean_abs_error"])
+        assert mean.shape == (1, 3) and np.all(np.isfinite(mean))
+    assert m["control"]["outputs"] == ["x1", "x3"]  # MixedChains.output_states
+    assert m["control"]["control"]["training"]["round_runs"] == 5
+    for key in ("paper_loss", "control"):
+        for scenario in m["control"][key]["scenarios"].values():
+            assert 0 <= scenario["learned"]["settled_fraction"] <= 1
+    text = (out / "report.md").read_text()
+    assert "integral action on x1, x3 for the learned one" in text
+    assert "dither at x1 = 0, 1, -1, 2, -2" in text
+    for key, png in m["figures"].items():
+        assert (out / png).stat().st_size > 10_000, key

@@ -171,7 +171,12 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="the paper's studies for a system, as a report")
-    p.add_argument("system", nargs="?", default="c1", help="c1, c2, c3 or all (default c1)")
+    p.add_argument(
+        "system",
+        nargs="?",
+        default="c1",
+        help="c1, c2, c3, arm, mixed or all (the paper's c1-c3; default c1)",
+    )
     p.add_argument(
         "--budget",
         choices=["quick", "paper"],
@@ -665,7 +670,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.model and len(names) > 1:
         raise FlinnError("--model names one trained run: reproduce one system with it")
     for name in names:
-        _load_system(name, single_input="flinn reproduce")  # fails before any work
+        _load_system(name)  # fails before any work
     for name in names:
         out = Path(args.out) / name if args.out and len(names) > 1 else args.out
         folder = reproduce(

@@ -33,7 +33,7 @@ from .studies import (
     two_stage_study,
 )
 from .studies.peers import peers_study
-from .systems import get_system, require_single_input
+from .systems import get_system
 from .training import RunFolder, TrainingResult, load_run
 
 __all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
@@ -59,7 +59,7 @@ def reproduce(
     """Run one system's reproduction; returns the report folder.
 
     Args:
-        system_name: "c1", "c2" or "c3".
+        system_name: "c1", "c2", "c3", or a multi-input system ("arm", "mixed").
         budget: "quick" (minutes) or "paper" (full trainings), see :data:`BUDGETS`, or a
             :class:`Budget`.
         out: report folder (default: ``reports/<system>-<budget>-<date>``).
@@ -72,7 +72,6 @@ def reproduce(
     if isinstance(budget, str) and budget not in BUDGETS:
         raise FlinnError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     system = get_system(system_name)
-    require_single_input(system, "flinn reproduce")
     if system.paper is None:
         raise FlinnError(f"{system_name} has no paper set-up to reproduce")
     plan = BUDGETS[budget] if isinstance(budget, str) else budget

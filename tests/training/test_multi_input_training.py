@@ -193,19 +193,3 @@ def test_outputs_beyond_the_states_are_refused() -> None:
 
     with pytest.raises(FlinnError, match=r"output state indices \(0, 3\) must be below n = 3"):
         FLNet(3, 0.01, {"inputs": 2, "outputs": [0, 3]})
-
-
-@pytest.mark.parametrize(
-    ("argv", "what"),
-    [
-        (["reproduce", "arm"], "flinn reproduce"),
-    ],
-    ids=["reproduce"],
-)
-def test_single_input_commands_refuse_multi_input_systems(
-    argv: list[str], what: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    assert cli.main(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1
-    assert err[0].startswith(f"flinn: error: {what} does not support multi-input systems yet")

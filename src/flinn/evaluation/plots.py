@@ -73,19 +73,23 @@ def plot_dataset(
     state_units: Sequence[str] | None = None,
     title: str | None = None,
 ) -> list[Path]:
-    """States and input of the first ``count`` trajectories over time; returns files written."""
-    n = dataset.n
+    """States and inputs (one axis per input) of the first ``count`` trajectories over time;
+    returns files written."""
+    n, m = dataset.n, dataset.m
     units = list(state_units) if state_units is not None else [""] * n
-    fig, axes = new_figure(n + 1, 1, figsize=(7, 1.8 * (n + 1)), sharex=True)
+    fig, axes = new_figure(n + m, 1, figsize=(7, 1.8 * (n + m)), sharex=True)
     for i in range(min(count, dataset.num_trajectories)):
         traj = dataset.trajectory(i)
+        u = np.asarray(traj.u).reshape(len(traj.times), m)
         for j in range(n):
-            axes[j].plot(traj.times, traj.x[:, j], lw=1)
-        axes[n].plot(traj.times, traj.u, lw=1)
+            axes[j].plot(traj.times, traj.x[:, j], lw=1, color=f"C{i}")
+        for j in range(m):
+            axes[n + j].plot(traj.times, u[:, j], lw=1, color=f"C{i}")
     for j, name in enumerate(dataset.state_names):
         axes[j].set_ylabel(axis_label(name, units[j]))
-    axes[n].set_ylabel("u")
-    axes[n].set_xlabel("time (s)")
+    for j in range(m):
+        axes[n + j].set_ylabel("u" if m == 1 else f"u{j + 1}")
+    axes[-1].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(title or f"{dataset.system or 'dataset'}: first {count} trajectories")

@@ -512,17 +512,19 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
 def _control_blocks(control: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     """The closed-loop benchmark section: the paper-loss model, then the control model."""
     training = control["control"]["training"]
+    outputs = control.get("outputs", ["x1"])  # reports before outputs were recorded: x1
     b = [
         _Block("h2", "Closed-loop benchmark: learned against analytic feedback linearization"),
         _Block(
             "p",
-            "Servo law through each model (feed-forward, integral action on x1 for the learned "
-            "one, saturation to the training input range), on the true system with a "
+            f"Servo law through each model (feed-forward, integral action on "
+            f"{', '.join(outputs)} for the learned one, saturation to the training input "
+            "range), on the true system with a "
             "zero-order hold; starts drawn from half the training box; settled: inside 1 % "
             "of the box width per state, and staying there; ratios are learned / exact "
             "analytic. First the main model (the paper's loss), then a model trained for "
             f"control: the one-step term with a5 = {fmt(training['a5'])}, then one "
-            "identification round (its own controller with dither at x1 = "
+            f"identification round (its own controller with dither at {outputs[0]} = "
             + ", ".join(fmt(t) for t in training["round_targets_x1"])
             + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s), "
             "judged on its last checkpoint.",

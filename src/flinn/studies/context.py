@@ -30,7 +30,7 @@ class Budget:
 
     Attributes:
         name: "quick" or "paper".
-        main_minutes: the main model's training, per system name.
+        main_minutes: the main model's training, per system name (``system.name``).
         study_minutes: each extra training of the studies (L4, two-stage, noise).
         description: one line for the report.
         test_trajectories: fresh test trajectories (the paper's 50).
@@ -60,7 +60,7 @@ class Budget:
 BUDGETS = {
     "quick": Budget(
         "quick",
-        {"c1": 1.0, "c2": 3.0, "c3": 3.0},
+        {"c1": 1.0, "c2": 3.0, "c3": 3.0, "two-link-arm": 3.0, "mixed-chains": 2.0},
         0.5,
         "QUICK budget: minutes of training per model, a first look at the method - not the "
         "paper's full training; numbers improve with --budget paper",
@@ -69,7 +69,9 @@ BUDGETS = {
     ),
     "paper": Budget(
         "paper",
-        {"c1": 10.0, "c2": 15.0, "c3": 15.0},
+        # The arm: 25 minutes (1 thread, a shared machine) took the learned model below the
+        # wrong-model baseline at 0.5-2 s on every state (docs/results/arm).
+        {"c1": 10.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 25.0, "mixed-chains": 15.0},
         6.0,
         "PAPER budget: the paper's data sizes and a full training (wall-clock capped)",
         control_minutes=8.0,

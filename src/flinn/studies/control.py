@@ -9,6 +9,7 @@ from ..data import Dataset
 from ..errors import ControlError
 from ..evaluation.control_benchmark import (
     EQUILIBRIUM_OUTPUT,
+    EQUILIBRIUM_OUTPUTS,
     BenchmarkConfig,
     plot_benchmark,
     run_control_benchmark,
@@ -37,19 +38,28 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
     identification-for-control round (its last checkpoint)."""
     budget, system = ctx.budget, ctx.system
     config = BenchmarkConfig(starts=budget.control_starts, duration=budget.control_duration)
-    out: dict[str, Any] = {"starts": config.starts, "duration_s": config.duration}
+    outputs = getattr(system, "output_states", ()) or (0,)
+    out: dict[str, Any] = {
+        "starts": config.starts,
+        "duration_s": config.duration,
+        # The states the learned controllers integrate (one per input).
+        "outputs": [ctx.state_names[i] for i in outputs],
+    }
     ctx.say(f"[{system.name}] closed-loop benchmark of the main model")
     out["paper_loss"] = _benchmark(ctx, main_model, config, "control_paper_loss")
     loss = LossWeights(a5=CONTROL_A5)
     first = ctx.train("control", train, ctx.config(budget.control_minutes, loss=loss))
-    value = EQUILIBRIUM_OUTPUT.get(system.name, 0.0)
+    value = _first_output_value(system.name)
     targets = [0.0, value / 2, -value / 2, value, -value]
-    ctx.say(f"[{system.name}] identification round: closed-loop logs at x1 = {targets}")
+    ctx.say(
+        f"[{system.name}] identification round: closed-loop logs at "
+        f"{ctx.state_names[_first_output(system)]} = {targets}"
+    )
     training: dict[str, Any] = {
         "a5": CONTROL_A5,
         "minutes": budget.control_minutes,
         "round_minutes": budget.round_minutes,
-        "round_targets_x1": targets,
+        "round_targets_x1": targets,  # of the first output (x1 for one input)
         "round_duration_s": budget.round_duration,
         "round_learning_rate": ROUND_LEARNING_RATE,
     }
@@ -80,6 +90,19 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
     out["control"] = _benchmark(ctx, model, config, "control_trained")
     out["control"]["training"] = training
     return out
+
+
+def _first_output_value(name: str) -> float:
+    """The benchmark's non-zero equilibrium value of the first output (x1 for one input)."""
+    if name in EQUILIBRIUM_OUTPUTS:
+        return float(EQUILIBRIUM_OUTPUTS[name][0])
+    return float(EQUILIBRIUM_OUTPUT.get(name, 0.0))
+
+
+def _first_output(system: object) -> int:
+    """The state index of the first output: the first of ``output_states``, else x1."""
+    outputs = getattr(system, "output_states", ()) or (0,)
+    return int(outputs[0])
 
 
 def _benchmark(

@@ -40,7 +40,8 @@ def long_horizon_study(
     system, name = ctx.system, ctx.system.name.upper()
     ctx.say(f"[{system.name}] long-horizon evaluation on {test.num_trajectories} test trajectories")
     ev = evaluate_model(model, test, system, horizons)
-    u_max = float(np.abs(test.u).max())
+    # The test inputs' largest magnitude (per input where there are several).
+    u_max = float(np.abs(test.u).max()) if test.m == 1 else np.abs(test.u).max(axis=(0, 1))
     box = single_step_on_box(model, system, u_max=u_max, seed=1)
     long_horizon = {
         **compare("learned", ev.learned, "analytic", ev.analytic.stats),

@@ -7,7 +7,7 @@ linearization of the identified SINDYc model). Each is fit on the training traje
 its hyper-parameters chosen on a validation split of them, never on the test set.
 """
 
-from .base import MissingExtra, Peer, PeerPrediction, Selection
+from .base import MissingExtra, Peer, PeerPrediction, Selection, UnsupportedData
 from .dmdc import DMDc
 from .edmdc import EDMDc, LiftedEDMDc
 from .linearization import SINDYcLinearization
@@ -28,6 +28,7 @@ __all__ = [
     "SINDYc",
     "SINDYcLinearization",
     "Selection",
+    "UnsupportedData",
     "evaluate_peer",
     "evaluate_peers",
     "make_peer",

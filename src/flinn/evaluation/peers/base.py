@@ -23,11 +23,22 @@ from ...data import Dataset
 from ...errors import ArgumentError, DataError, FlinnError
 from ...systems import ControlAffineSystem
 
-__all__ = ["MissingExtra", "Peer", "PeerPrediction", "Selection", "validation_score"]
+__all__ = [
+    "MissingExtra",
+    "Peer",
+    "PeerPrediction",
+    "Selection",
+    "UnsupportedData",
+    "validation_score",
+]
 
 
 class MissingExtra(FlinnError):
     """A peer needs an optional dependency that is not installed (names the extra)."""
+
+
+class UnsupportedData(DataError):
+    """A peer cannot model this kind of data (e.g. a single-input method on two inputs)."""
 
 
 @dataclass(frozen=True)

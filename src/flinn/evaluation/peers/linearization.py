@@ -31,7 +31,7 @@ from ...errors import DataError, FlinnError
 from ...systems import ControlAffineSystem
 from ..analytic_prediction import baseline_predict
 from ..baseline import dataset_input
-from .base import Peer, PeerPrediction
+from .base import Peer, PeerPrediction, UnsupportedData
 from .sindyc import SINDYc, require_pysindy
 
 __all__ = ["SINDYcLinearization"]
@@ -70,7 +70,7 @@ class SINDYcLinearization(Peer):
         """Fit SINDYc (unless given fitted) and build its linearization. Returns ``self``."""
         self.check_available()
         if train.m != 1:
-            raise DataError(
+            raise UnsupportedData(
                 f"{self.name} supports single-input data only (the data have {train.m} inputs)"
             )
         if not self.sindyc._fitted:

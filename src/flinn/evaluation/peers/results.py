@@ -13,7 +13,7 @@ from ...data import Dataset
 from ...errors import ArgumentError, DataError
 from ...systems import ControlAffineSystem
 from ..metrics import ErrorCurve, ErrorStats, error_at_horizons, error_curve
-from .base import MissingExtra, Peer
+from .base import MissingExtra, Peer, UnsupportedData
 from .linearization import SINDYcLinearization
 from .registry import make_peer
 from .sindyc import SINDYc
@@ -111,7 +111,8 @@ def evaluate_peers(
     ``train`` is split by trajectory into fit and validation parts (``validation_fraction``,
     ``seed``: the split flinn's trainer makes with its defaults); each peer chooses its
     hyper-parameters on the validation part and is refit on the whole of ``train``. The test
-    set is never seen before the final predictions. A peer whose optional extra is missing is
+    set is never seen before the final predictions. A peer whose optional extra is missing, or
+    that cannot model the data (:class:`UnsupportedData`: ``sindyc-fl`` on several inputs), is
     reported to ``on_missing_extra(name, message)`` and skipped (raised when that is None).
     ``options`` maps a name to constructor options (e.g. a smaller ``grid``).
     """
@@ -138,7 +139,7 @@ def evaluate_peers(
             peer = make_peer(name, **kwargs)
         try:
             peer.fit(fit_part, validation)
-        except MissingExtra as exc:
+        except (MissingExtra, UnsupportedData) as exc:
             if on_missing_extra is None:
                 raise
             on_missing_extra(name, str(exc))
