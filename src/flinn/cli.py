@@ -339,12 +339,9 @@ def _cmd_systems(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_system(  # noqa: ANN202
-    name: str | None, dataset_system: str | None = None, single_input: str | None = None
-):
-    """The system named (or the dataset's); ``single_input`` names a command that refuses
-    multi-input systems (one line: "<command> does not support multi-input systems yet")."""
-    from .systems import get_system, require_single_input
+def _load_system(name: str | None, dataset_system: str | None = None):  # noqa: ANN202
+    """The system named (or the dataset's), single- or multi-input."""
+    from .systems import get_system
 
     chosen = name or dataset_system
     if not chosen:
@@ -353,8 +350,6 @@ def _load_system(  # noqa: ANN202
         system = get_system(chosen)
     except KeyError as exc:
         raise FlinnError(exc.args[0]) from None
-    if single_input is not None:
-        require_single_input(system, single_input)
     return system
 
 
@@ -538,13 +533,6 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         f"(states: {outside}; input {domain['u_fraction']:.1%})"
     )
     return 0
-
-
-def _require_single_input_model(model, what: str) -> None:  # noqa: ANN001
-    if model.m > 1:
-        raise FlinnError(
-            f"{what} does not support multi-input systems yet (the model has {model.m} inputs)"
-        )
 
 
 def _domain_report(region, dataset) -> dict:  # noqa: ANN001
