@@ -2,24 +2,20 @@
 
 from __future__ import annotations
 
-import math
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import torch
 from torch import Tensor
 
-from ..errors import ControlError
-from .design import _as_numpy, _pair
+from .design import _pair
+from .learned_maps import LearnedMaps
 from .servo_multi import MultiServoController, chain_outputs
-from .trust_region import TrustRegion
 
 __all__ = ["MultiLinearizingController"]
 
 
-class MultiLinearizingController(MultiServoController):
+class MultiLinearizingController(LearnedMaps, MultiServoController):
     """``u = sat(alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq)) + K_i q))`` through a
     learned :class:`~flinn.models.FLNet` with ``m >= 2`` inputs (``alpha (m,)``,
     ``beta (m, m)``, ``B (n, m)``).
@@ -58,15 +54,7 @@ class MultiLinearizingController(MultiServoController):
         feedforward: bool = True,
         dt: float | None = None,
     ) -> None:
-        if dt is not None and not math.isclose(float(dt), float(model.dt), rel_tol=1e-9):
-            raise ControlError(
-                f"the model was learned at dt = {model.dt:g} s; a controller at dt = {dt:g} s "
-                "is a different loop (its (A, B) holds only at the model's period)"
-            )
-        self.model = model
-        ref = model.A
-        self._dtype, self._device = ref.dtype, ref.device
-        region = TrustRegion.of_model(model)
+        region = self._bind_model(model, dt)
         super().__init__(
             _pair(model),
             float(model.dt),
@@ -82,36 +70,7 @@ class MultiLinearizingController(MultiServoController):
             outputs=_default_outputs(model) if outputs is None else outputs,
             feedforward=feedforward,
         )
-        if region.known and region.outside(self.x_eq[None]).any():
-            warnings.warn(
-                f"x_eq = {self.x_eq.tolist()} lies outside the model's training box "
-                f"[{region.x_min.tolist()}, {region.x_max.tolist()}]",
-                stacklevel=2,
-            )
-
-    def _cast(self, x: Tensor) -> Tensor:
-        return x.to(dtype=self._dtype, device=self._device)
-
-    def _phi(self, x: Tensor) -> Tensor:
-        with torch.no_grad():
-            return self.model.phi(self._cast(x)).to(device="cpu", dtype=torch.float64)
-
-    def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        with torch.no_grad():
-            xm = self._cast(x)
-            out = (self.model.alpha(xm), self.model.beta(xm))
-        return tuple(t.to(device="cpu", dtype=torch.float64) for t in out)  # type: ignore[return-value]
-
-    def _jacobian(self, x: np.ndarray) -> np.ndarray:
-        xt = self._cast(torch.as_tensor(x))
-        with torch.enable_grad():
-            jac = torch.autograd.functional.jacobian(lambda v: self.model.phi(v[None])[0], xt)
-        return _as_numpy(jac)
-
-    def _phi_inverse(self, z: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            zt = self._cast(torch.as_tensor(z))[None]
-            return _as_numpy(self.model.phi_inverse(zt)[0])
+        self._warn_outside(region)
 
     def __repr__(self) -> str:
         poles = ", ".join(f"{p:.4g}" for p in np.atleast_1d(self.poles))
