@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic_multi import check_decoupling, decoupling, vector_relative_degree
+from ..analytic_multi import MultiInputLinearization, check_decoupling, vector_relative_degree
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from ..systems.multi_input import MultiInputSystem
@@ -41,7 +41,9 @@ def _state_output(index: int) -> Any:
 
 
 class BlockLinearization:
-    """``z = phi(x)``, ``phi^{-1}`` and ``u = A(x)^{-1} (v - b(x))`` of a multi-input model.
+    """``z = phi(x)``, ``phi^{-1}`` and ``u = A(x)^{-1} (v - b(x))`` of a multi-input model,
+    on state outputs, checked where it is built (a controller's view of
+    :class:`~flinn.analytic_multi.MultiInputLinearization`).
 
     Args:
         system: the model (true or wrong).
@@ -76,48 +78,24 @@ class BlockLinearization:
         except FlinnError as exc:
             raise ControlError(str(exc)) from None
         self.relative_degree = rel
-
-    def _graph(self, x: Tensor) -> list[Tensor]:
-        """The ``n`` components of ``phi(x)``, each ``(batch,)``, with their autograd graph
-        (``x`` must require grad)."""
-        fx = self.system.f(x)
-        parts = []
-        for h, r in zip(self._h, self.relative_degree, strict=True):
-            value = h(x)
-            parts.append(value)
-            for _ in range(r - 1):
-                (grad,) = torch.autograd.grad(value.sum(), x, create_graph=True)
-                value = (grad * fx).sum(dim=1)
-                parts.append(value)
-        return parts
+        # z, its Jacobian, b and A: the linearization of flinn.analytic_multi, on these outputs.
+        self._maps = MultiInputLinearization(system, self._h, rel)
 
     def phi_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``(phi(x) (batch, n), d phi / d x (batch, n, n))`` for float64 ``x`` ``(batch, n)``
-        (rows act alone, so one backward pass per component gives the batched Jacobian)."""
-        with torch.enable_grad():
-            xg = x.detach().to(torch.float64).clone().requires_grad_(True)
-            parts = self._graph(xg)
-            rows = []
-            for k, part in enumerate(parts):
-                (grad,) = torch.autograd.grad(
-                    part.sum(), xg, retain_graph=k < len(parts) - 1, allow_unused=True
-                )
-                rows.append(torch.zeros_like(xg) if grad is None else grad)
-        z = torch.stack([p.detach() for p in parts], dim=1)
-        return z, torch.stack(rows, dim=1).detach()
+        """``(phi(x) (batch, n), d phi / d x (batch, n, n))`` for float64 ``x`` ``(batch, n)``."""
+        z, jac = self._maps.phi_and_jacobian(x)
+        return z.detach(), jac.detach()
 
     def phi(self, x: Tensor) -> Tensor:
         """``z = phi(x)``, float64 ``(batch, n)``."""
-        with torch.enable_grad():
-            xg = x.detach().to(torch.float64).clone().requires_grad_(True)
-            return torch.stack([p.detach() for p in self._graph(xg)], dim=1)
+        return self._maps.phi(x).detach()
 
     def alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """``alpha = -A^{-1} b`` ``(batch, m)`` and ``beta = A^{-1}`` ``(batch, m, m)``, so that
         ``u = alpha + beta v`` gives ``y^{(r)} = v``."""
-        dec = decoupling(self.system, x, self.relative_degree, self._h)
-        beta = torch.linalg.inv(dec.matrix)
-        return -(beta @ dec.drift[..., None])[..., 0], beta
+        drift, matrix = self._maps.drift_and_matrix(x)
+        beta = torch.linalg.inv(matrix.detach())
+        return -(beta @ drift.detach()[..., None])[..., 0], beta
 
     def phi_inverse(self, z: Tensor, guess: Tensor, iterations: int = 50) -> Tensor:
         """``x`` ``(batch, n)`` with ``phi(x) = z`` by Newton's method from ``guess``.
