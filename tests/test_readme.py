@@ -23,8 +23,8 @@ def test_readme_tables_match_their_metrics_files() -> None:
     text = README.read_text(encoding="utf-8")
     marks = re.findall(r"<!-- results: (\S+) -->", text)
     assert marks, "the README shows results: each table needs its <!-- results: PATH --> mark"
-    for path in marks:
-        assert (ROOT / path).is_file(), f"{path} is not committed"
+    for path in marks + re.findall(r"<!-- control: (\S+) -->", text):
+        assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "README tables differ from metrics.json"
 
 
@@ -35,6 +35,14 @@ def test_closed_loop_notes_tables_match_their_benchmark_files() -> None:
     for path in marks:
         assert (ROOT / path).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "notes tables differ from their JSON"
+
+
+def test_a_mark_can_name_a_block_inside_a_file(tmp_path: Path) -> None:
+    bench = {"initial_states": [[0.0]] * 2, "scenarios": {}}
+    (tmp_path / "m.json").write_text(json.dumps({"control": {"control": bench}}))
+    stale = "<!-- control: m.json#control.control -->\n\n| stale |\n|---|\n"
+    fresh = update_results_tables(stale, tmp_path)
+    assert fresh == f"<!-- control: m.json#control.control -->\n\n{control_table(bench)}\n"
 
 
 def test_control_table_shows_the_stored_numbers() -> None:

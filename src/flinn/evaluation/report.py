@@ -158,11 +158,17 @@ def update_results_tables(text: str, root: str | Path) -> str:
     """``text`` (a markdown file) with every marked table re-rendered from its JSON file.
 
     A table follows its marker ``<!-- results: docs/results/c1-paper/metrics.json -->`` (or
-    ``<!-- control: PATH -->``) after one blank line; ``PATH`` is relative to ``root``.
+    ``<!-- control: PATH -->``) after one blank line; ``PATH`` is relative to ``root``, and
+    ``PATH#a.b`` takes the block ``["a"]["b"]`` of that file (a benchmark inside a
+    reproduction's metrics.json: ``metrics.json#control.control``).
     """
 
     def load(path: str) -> Any:
-        return json.loads((Path(root) / path).read_text(encoding="utf-8"))
+        file, _, keys = path.partition("#")
+        data = json.loads((Path(root) / file).read_text(encoding="utf-8"))
+        for key in keys.split(".") if keys else ():
+            data = data[key]
+        return data
 
     def render(match: re.Match[str]) -> str:
         kind, path = match.group(1), match.group(2)
