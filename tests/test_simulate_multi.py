@@ -240,3 +240,41 @@ def test_mistakes() -> None:
     with pytest.raises(FloatingPointError, match="trajectory 1 became non-finite"):
         simulate_multi(_Blowup(), [[0.1], [50.0]], np.zeros((2, 11, 1)), 0.1)
     assert math.isfinite(simulate_multi(_Blowup(), [[0.1]], np.zeros((1, 3, 1)), 0.1).x.max())
+
+
+def test_measurement_noise_leaves_the_true_states_and_has_its_variance() -> None:
+    clean = simulate_multi_experiment(MixedChains(), 20, 0.5, 200.0, seed=3)
+    noisy = simulate_multi_experiment(
+        MixedChains(), 20, 0.5, 200.0, seed=3, measurement_noise_var=0.01
+    )
+    assert clean.x_measured is None and clean.measured is clean.x
+    np.testing.assert_array_equal(noisy.x, clean.x)  # the same true run
+    err = noisy.measured - noisy.x
+    assert abs(err.mean()) < 0.003 and err.std() == pytest.approx(0.1, rel=0.03)
+
+
+def test_process_noise_is_added_once_per_period() -> None:
+    system, var = MixedChains(), 1e-4
+    sim = simulate_multi_experiment(system, 10, 0.2, 200.0, seed=4, process_noise_var=var)
+    clean = simulate_multi_experiment(system, 10, 0.2, 200.0, seed=4)
+    np.testing.assert_array_equal(sim.x[:, 0], clean.x[:, 0])
+    assert np.abs(sim.x - clean.x).max() > 1e-3
+    # One noiseless period from every noisy state: the remainder is the noise itself.
+    starts, held = sim.x[:, :-1].reshape(-1, 3), sim.u[:, :-1].reshape(-1, 1, 2)
+    step = simulate_multi(system, starts, np.repeat(held, 2, axis=1), sim.dt, 1)
+    kick = sim.x[:, 1:].reshape(-1, 3) - step.x[:, 1]
+    assert kick.std() == pytest.approx(math.sqrt(var), rel=0.05)
+    assert abs(kick.mean()) < 4 * math.sqrt(var / kick.size)  # 4 standard errors
+
+
+def test_a_noisy_multi_input_dataset_records_its_noise() -> None:
+    from flinn.generation import simulate_dataset
+
+    data = simulate_dataset(
+        TwoLinkArm(), 3, 0.1, 200.0, seed=0, measurement_noise_var=1e-4, process_noise_var=1e-6
+    )
+    generator = data.metadata["generator"]
+    assert generator["measurement_noise_var"] == 1e-4
+    assert generator["process_noise_var"] == 1e-6
+    with pytest.raises(ArgumentError, match="finite variance"):
+        simulate_multi_experiment(TwoLinkArm(), 2, 0.1, 200.0, measurement_noise_var=-1.0)

@@ -127,7 +127,8 @@ def simulate_dataset(
 
     A :class:`~flinn.systems.multi_input.MultiInputSystem` is simulated by
     :func:`flinn.simulate_multi.simulate_multi_experiment` (the same seeds and sizes, inputs
-    ``(N, K+1, m)``); noise, zero-input data and progress bars are single-input only yet.
+    ``(N, K+1, m)``, noise as for one input); zero-input data and progress bars are
+    single-input only yet.
     """
     if isinstance(system, MultiInputSystem):
         return _multi_input_dataset(
@@ -139,7 +140,7 @@ def simulate_dataset(
             excitation,
             substeps,
             zero_input=zero_input,
-            noisy=bool(measurement_noise_var or process_noise_var),
+            noise=(measurement_noise_var, process_noise_var),
         )
     return simulate_experiment(
         system,
@@ -165,9 +166,12 @@ def _multi_input_dataset(
     excitation: MultiSineConfig | None,
     substeps: int,
     zero_input: bool,
-    noisy: bool,
+    noise: tuple[float, float],
 ) -> Dataset:
-    """:func:`simulate_dataset` of a multi-input system: states and inputs, no noise."""
+    """:func:`simulate_dataset` of a multi-input system: measured states and inputs.
+
+    ``noise`` is ``(measurement_noise_var, process_noise_var)``.
+    """
     from .simulate_multi import simulate_multi_experiment
 
     label = system.name or type(system).__name__
@@ -175,10 +179,17 @@ def _multi_input_dataset(
         raise ArgumentError(
             f"zero-input data of multi-input systems ({label}) are not supported yet"
         )
-    if noisy:
-        raise ArgumentError(f"noise on multi-input systems ({label}) is not supported yet")
+    measurement, process = noise
     sim = simulate_multi_experiment(
-        system, trajectories, duration, rate, seed=seed, excitation=excitation, substeps=substeps
+        system,
+        trajectories,
+        duration,
+        rate,
+        seed=seed,
+        excitation=excitation,
+        substeps=substeps,
+        measurement_noise_var=measurement,
+        process_noise_var=process,
     )
     metadata = {
         "generator": {
@@ -186,13 +197,13 @@ def _multi_input_dataset(
             "seed": seed,
             "substeps": substeps,
             "hold": sim.hold,
-            "measurement_noise_var": 0.0,
-            "process_noise_var": 0.0,
+            "measurement_noise_var": measurement,
+            "process_noise_var": process,
         },
         "excitation": sim.signal.to_metadata(),
     }
     return Dataset(
-        sim.x,
+        sim.measured,
         sim.u,
         dt=sim.dt,
         system=system.name or None,

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -170,10 +170,11 @@ class MultiInputSimulation:
 
     Attributes:
         times: sample times ``k dt``, seconds, (K+1,).
-        x: states, (N, K+1, n).
+        x: true states, (N, K+1, n).
         u: inputs at the sample times, (N, K+1, m).
         hold: how the input was held inside a period, one of :data:`HOLDS`.
         signal: the input that drove it, where it was a :class:`MultiInput`.
+        x_measured: the states with measurement noise, (N, K+1, n); None without noise.
     """
 
     times: np.ndarray
@@ -181,6 +182,12 @@ class MultiInputSimulation:
     u: np.ndarray
     hold: str = "zoh"
     signal: MultiInput | None = None
+    x_measured: np.ndarray | None = None
+
+    @property
+    def measured(self) -> np.ndarray:
+        """What a logger records: :attr:`x_measured`, or :attr:`x` without noise."""
+        return self.x if self.x_measured is None else self.x_measured
 
     @property
     def dt(self) -> float:
@@ -233,8 +240,15 @@ def simulate_multi(
     steps: int | None = None,
     substeps: int = 10,
     hold: str = "zoh",
+    process_noise_var: float = 0.0,
+    seed: int = 0,
 ) -> MultiInputSimulation:
     """Integrate ``x' = f(x) + G(x) u`` with fixed-step RK4 over ``steps`` periods, batched.
+
+    Process noise as :func:`flinn.simulate.simulate`: ``N(0, process_noise_var)`` added to
+    every state component after each period, from the first of two streams spawned from
+    ``SeedSequence(seed)`` (the second is :func:`simulate_multi_experiment`'s measurement
+    noise).
 
     Args:
         system: the multi-input system.
@@ -245,6 +259,8 @@ def simulate_multi(
         steps: number of sampling periods K.
         substeps: RK4 steps of length ``dt / substeps`` inside each period.
         hold: ``"zoh"`` or ``"signal"``, see the module docstring.
+        process_noise_var: variance per sample (state units squared), 0 for none.
+        seed: seed of the noise.
 
     Raises:
         FloatingPointError: a trajectory became NaN or inf (names it and the time).
@@ -254,6 +270,7 @@ def simulate_multi(
     if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ArgumentError(f"dt must be a positive number of seconds, got {dt!r}")
     substeps = _positive_int("substeps", substeps)
+    _check_variance("process_noise_var", process_noise_var)
     x = _initial(system, x0)
     count, m = x.shape[0], system.m
     table: Tensor | None = None
@@ -280,6 +297,7 @@ def simulate_multi(
     xs = torch.empty(count, steps + 1, system.n, dtype=torch.float64)
     us = torch.empty(count, steps + 1, m, dtype=torch.float64)
     xs[:, 0] = x
+    kick = _process_noise(process_noise_var, seed)
     h = dt / substeps
     dyn = system.dynamics
     with torch.inference_mode():
@@ -297,6 +315,8 @@ def simulate_multi(
                     stage = {t: u0, t + 0.5 * h: u_fn(t + 0.5 * h), t + h: u_fn(t + h)}
                     x = rk4_step(lambda tt, xx, stage=stage: dyn(xx, stage[tt]), t, x, h)
                     u0 = stage[t + h]
+            if kick is not None:
+                x = kick(x)
             xs[:, k + 1] = x
         us[:, steps] = table[:, steps] if table is not None else u_fn(steps * dt)
     check_finite(system, xs, dt)
@@ -309,6 +329,30 @@ def simulate_multi(
     )
 
 
+def _check_variance(name: str, value: float) -> None:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (number and math.isfinite(value) and value >= 0):
+        raise ArgumentError(f"{name} must be a finite variance >= 0, got {value!r}")
+
+
+def _process_noise(variance: float, seed: int) -> Callable[[Tensor], Tensor] | None:
+    """``x -> x + N(0, variance)`` per period, or None for no noise."""
+    if variance <= 0:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+    std = math.sqrt(variance)
+    return lambda x: x + torch.from_numpy(rng.normal(0.0, std, size=tuple(x.shape)))
+
+
+def _measured(x: np.ndarray, variance: float, seed: int) -> np.ndarray | None:
+    """``x`` plus ``N(0, variance)`` on every sample, or None for no noise."""
+    _check_variance("measurement_noise_var", variance)
+    if variance <= 0:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
+    return x + rng.normal(0.0, math.sqrt(variance), x.shape)
+
+
 def simulate_multi_experiment(
     system: MultiInputSystem,
     trajectories: int | None = None,
@@ -318,12 +362,15 @@ def simulate_multi_experiment(
     excitation: MultiSineConfig | None = None,
     substeps: int = 10,
     hold: str = "zoh",
+    measurement_noise_var: float = 0.0,
+    process_noise_var: float = 0.0,
 ) -> MultiInputSimulation:
     """``trajectories`` runs of ``duration`` s at ``rate`` Hz from random states and inputs.
 
     Unset sizes take ``system.paper``'s. Seeds as :func:`flinn.generation.simulate_experiment`:
-    ``SeedSequence(seed).spawn(3)`` gives the initial-state and excitation sub-seeds (the third,
-    noise, is unused: no noise here); initial states are uniform on ``system.initial_box``,
+    ``SeedSequence(seed).spawn(3)`` gives the initial-state, excitation and noise sub-seeds
+    (measurement noise on :attr:`MultiInputSimulation.x_measured`, process noise as
+    :func:`simulate_multi`); initial states are uniform on ``system.initial_box``,
     inputs :func:`multi_sine_input` on ``system.input_box``. For one input with the box
     ``(-1, 1)`` and ``hold="signal"`` (:class:`~flinn.systems.multi_input.AsMultiInput`) this
     is the single-input experiment of the same seed: the same states and inputs.
@@ -343,7 +390,8 @@ def simulate_multi_experiment(
     ):
         raise ArgumentError(f"rate must be a positive number of Hz, got {rate!r}")
     steps = sampling_periods(duration, 1.0 / rate)
-    init_seq, excite_seq, _ = np.random.SeedSequence(seed).spawn(3)
+    init_seq, excite_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
+    noise_seed = int(noise_seq.generate_state(1)[0])
     gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
     x0 = system.sample_initial_states(trajectories, gen, dtype=torch.float64)
     signal = multi_sine_input(
@@ -353,4 +401,16 @@ def simulate_multi_experiment(
         excitation,
         seed=int(excite_seq.generate_state(1)[0]),
     )
-    return simulate_multi(system, x0, signal, 1.0 / rate, steps, substeps=substeps, hold=hold)
+    sim = simulate_multi(
+        system,
+        x0,
+        signal,
+        1.0 / rate,
+        steps,
+        substeps=substeps,
+        hold=hold,
+        process_noise_var=process_noise_var,
+        seed=noise_seed,
+    )
+    measured = _measured(sim.x, measurement_noise_var, noise_seed)
+    return sim if measured is None else replace(sim, x_measured=measured)

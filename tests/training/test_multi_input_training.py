@@ -89,8 +89,8 @@ def test_simulate_dataset_of_a_multi_input_system(mixed: Dataset) -> None:
     assert mixed.metadata["generator"]["seed"] == 1
     rebuilt = MultiInput.from_metadata(mixed.metadata["excitation"])
     np.testing.assert_allclose(rebuilt(0.1).numpy(), sim.signal(0.1).numpy(), rtol=0, atol=0)
-    with pytest.raises(FlinnError, match="noise on multi-input"):
-        simulate_dataset(MixedChains(), 2, 0.1, 200.0, measurement_noise_var=0.1)
+    noisy = simulate_dataset(MixedChains(), 8, 0.3, 200.0, seed=1, measurement_noise_var=0.1)
+    assert 0.2 < np.abs(noisy.x - sim.x).mean() < 0.3  # E|N(0, 0.1)| = 0.252
     with pytest.raises(FlinnError, match="zero-input data of multi-input"):
         simulate_dataset(MixedChains(), 2, 0.1, 200.0, zero_input=True)
 
