@@ -257,7 +257,7 @@ def _build_parser() -> argparse.ArgumentParser:
         nargs="+",
         required=True,
         metavar="X1",
-        help="values of x1 to regulate to, in turn",
+        help="values of the first output (x1; an arm: q1) to regulate to, in turn (others at 0)",
     )
     p.add_argument("--runs", type=_positive_int, default=40, help="loops in all (40)")
     p.add_argument("--duration", type=_positive_float, default=2.0, help="seconds per loop (2)")
