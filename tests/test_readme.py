@@ -33,7 +33,7 @@ def test_closed_loop_notes_tables_match_their_benchmark_files() -> None:
     marks = re.findall(r"<!-- control: (\S+) -->", text)
     assert len(marks) >= 6
     for path in marks:
-        assert (ROOT / path).is_file(), f"{path} is not committed"
+        assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "notes tables differ from their JSON"
 
 
