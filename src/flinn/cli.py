@@ -806,10 +806,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
     if model.m > 1:
-        lo, hi = (np.asarray(b).tolist() for b in ctrl.u_bounds)
+        lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
             f"wrote {path}: u ({model.m} inputs) from x at dt = {ctrl.dt:g} s, x_eq = "
-            f"{ctrl.x_eq.tolist()}, u in [{lo}, {hi}], outputs {ctrl.outputs}, "
+            f"{ctrl.x_eq.tolist()}, u from ({lo}) to ({hi}), outputs {ctrl.outputs}, "
             f"integrators {'on' if ctrl.integral else 'off'}"
         )
         return 0
