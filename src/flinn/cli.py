@@ -731,12 +731,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _cmd_control(args: argparse.Namespace) -> int:
-    from .evaluation.control_benchmark import (
-        BenchmarkConfig,
-        plot_benchmark,
-        run_control_benchmark,
-        save_figure,
-    )
+    from .evaluation.control_benchmark import BenchmarkConfig, plot_benchmark, run_control_benchmark
+    from .evaluation.plots import save_figure
     from .training import load_run
 
     system = _load_system(args.system)
@@ -775,10 +771,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
                 print(f"  {key:15s} {_control_line(entry[key])}")
     if args.plots:
         for sc in bench.scenarios:
-            path = save_figure(
+            paths = save_figure(
                 plot_benchmark(bench, sc.name, system.state_names), Path(args.plots) / sc.name
             )
-            print(f"wrote {path}")
+            print(f"wrote {' and '.join(str(p) for p in paths)}")
     if args.json:
         _write_json(Path(args.json), result)
         print(f"wrote {args.json}")

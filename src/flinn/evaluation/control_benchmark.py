@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -806,11 +805,3 @@ def _plot_inputs(axes: Any, sc: ScenarioResult, bench: ControlBenchmark, shown: 
         ax.set_ylabel(f"u{j + 1}")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-
-
-def save_figure(fig: Any, path: str | Path) -> Path:
-    """Write ``fig`` as PNG at ``path`` (suffix added); returns the file."""
-    path = Path(path).with_suffix(".png")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    return path
