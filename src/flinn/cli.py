@@ -731,7 +731,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _cmd_control(args: argparse.Namespace) -> int:
-    from .evaluation.control_benchmark import BenchmarkConfig, plot_benchmark, run_control_benchmark
+    from .evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+    from .evaluation.control_plots import plot_benchmark
     from .evaluation.plots import save_figure
     from .training import load_run
 

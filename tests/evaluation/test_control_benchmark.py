@@ -11,15 +11,9 @@ import torch
 
 from flinn.cli import main
 from flinn.evaluation.closed_loop import ClosedLoopResult, simulate_closed_loop
-from flinn.evaluation.control_benchmark import (
-    BenchmarkConfig,
-    SineReference,
-    equilibrium_at,
-    loop_metrics,
-    plot_benchmark,
-    reference_states,
-    run_control_benchmark,
-)
+from flinn.evaluation.control_benchmark import BenchmarkConfig, loop_metrics, run_control_benchmark
+from flinn.evaluation.control_plots import plot_benchmark
+from flinn.evaluation.control_targets import SineReference, equilibrium_at, reference_states
 from flinn.feedback import poles_from_continuous
 from flinn.generation import simulate_dataset
 from flinn.systems import C1, C3

@@ -14,13 +14,12 @@ import torch
 from flinn.cli import main
 from flinn.data import Dataset
 from flinn.evaluation.closed_loop import simulate_closed_loop
-from flinn.evaluation.control_benchmark import (
-    BenchmarkConfig,
+from flinn.evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+from flinn.evaluation.control_plots import plot_benchmark
+from flinn.evaluation.control_targets import (
     SineReference,
     equilibrium_at_outputs,
-    plot_benchmark,
     reference_states_multi,
-    run_control_benchmark,
 )
 from flinn.evaluation.identification import identification_data
 from flinn.feedback import MultiLinearizingController, poles_from_continuous

@@ -12,7 +12,7 @@ from torch import Tensor
 from flinn.brunovsky import block_brunovsky_zoh
 from flinn.errors import ControlError
 from flinn.evaluation.closed_loop import simulate_closed_loop
-from flinn.evaluation.control_benchmark import equilibrium_at_outputs
+from flinn.evaluation.control_targets import equilibrium_at_outputs
 from flinn.feedback import (
     MultiAnalyticController,
     MultiServoController,

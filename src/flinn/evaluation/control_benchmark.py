@@ -21,6 +21,9 @@ range. Its non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`)
 tracked output is the first one, ``x[output_states[0]]``, while the others hold their
 equilibrium values, and ``peak_u`` is the largest ``|u_j|`` over the inputs (the per-input
 peaks are in ``peak_u_per_input``).
+
+The targets (equilibria, references, default poles) are in
+:mod:`flinn.evaluation.control_targets`, the figures in :mod:`flinn.evaluation.control_plots`.
 """
 
 from __future__ import annotations
@@ -31,13 +34,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
-from ..analytic import AnalyticLinearization
-from ..errors import ControlError, FlinnError
+from ..errors import ControlError
 from ..feedback import (
     AnalyticController,
-    BlockLinearization,
     LinearizingController,
     MultiAnalyticController,
     MultiLinearizingController,
@@ -46,218 +46,25 @@ from ..feedback import (
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
+from .control_targets import (
+    EQUILIBRIUM_OUTPUT,
+    EQUILIBRIUM_OUTPUTS,
+    SineReference,
+    default_poles,
+    equilibrium_at,
+    equilibrium_at_outputs,
+    reference_states,
+    reference_states_multi,
+)
 
 __all__ = [
     "BenchmarkConfig",
     "ControlBenchmark",
     "LoopMetrics",
     "ScenarioResult",
-    "SineReference",
-    "default_poles",
-    "equilibrium_at",
-    "equilibrium_at_outputs",
     "loop_metrics",
-    "plot_benchmark",
-    "reference_states",
-    "reference_states_multi",
     "run_control_benchmark",
 ]
-
-#: Output value of each built-in system's non-zero equilibrium (x1, state units): inside half
-#: the training box, with an equilibrium input well inside the training input range.
-EQUILIBRIUM_OUTPUT = {"c1": 2.0, "c2": 0.5, "c3": 0.2}
-#: Continuous poles (1/s) per system. C1: the issue's -3, -4 /s. C2, C3: a few times slower
-#: than the data's fastest content (the multi-sine excitation) and within what +-4.5 of input
-#: can deliver from half the box (see docs/closed_loop_notes.md).
-DEFAULT_POLES = {
-    "c1": (-3.0, -4.0),
-    "c2": (-2.0, -2.5, -3.0),
-    "c3": (-4.0, -5.0, -6.0, -7.0),
-    # Two-link arm, -2 and -2.5 /s per joint (each pole twice: control.place gives the
-    # decoupled gain, the same response per joint). From half the box (0.5 pi rad off) a
-    # faster pair asks for several times the training torques (+-18, +-8 N m) at the start.
-    "two-link-arm": (-2.0, -2.5, -2.0, -2.5),
-    # Mixed chains: C1's -3, -4 /s on the (x1, x2) chain and -3 /s on x3 (its input gain
-    # b0 + b1 cos x1 >= 1 with +-4 of training input reaches it easily).
-    "mixed-chains": (-3.0, -4.0, -3.0),
-}
-#: Output values (one per input, at ``output_states``) of each built-in multi-input system's
-#: non-zero equilibrium. Arm: link 1 at -1.2 rad (0.37 rad above hanging), elbow at 0.5 rad;
-#: its gravity torques (9.1, 3.8) N m are about half the training torque range (the origin,
-#: the arm held horizontal, needs (19.6, 4.9) N m, at the edge of that range). Mixed chains:
-#: x1 = 2 as C1's, x3 = 0.5, with inputs (0.47, 0.09).
-EQUILIBRIUM_OUTPUTS = {"two-link-arm": (-1.2, 0.5), "mixed-chains": (2.0, 0.5)}
-
-
-def default_poles(system: ControlAffineSystem) -> list[float]:
-    """Continuous poles (1/s) for ``system``: :data:`DEFAULT_POLES` for a built-in one, else
-    ``-2, -2.5, -3, ...`` (``n`` of them)."""
-    chosen = DEFAULT_POLES.get(getattr(system, "name", ""))
-    return list(chosen) if chosen is not None else [-2.0 - 0.5 * i for i in range(system.n)]
-
-
-def equilibrium_at(
-    system: ControlAffineSystem, value: float, output: int = 0, guess: Sequence[float] | None = None
-) -> tuple[np.ndarray, float]:
-    """An equilibrium ``(x_eq (n,), u_eq)`` of ``system`` with ``x_eq[output] = value``.
-
-    Solves ``f(x) + g(x) u = 0``, ``x[output] = value`` (``n + 1`` equations, ``n + 1``
-    unknowns) by damped Gauss-Newton with autograd Jacobians, from ``guess`` (default:
-    ``value`` in the output, 0 elsewhere). Raises :class:`FlinnError` if it does not converge.
-    """
-    n = system.n
-
-    def equations(p: torch.Tensor) -> torch.Tensor:
-        r = system.dynamics(p[:n][None], p[n:])[0]
-        return torch.cat([r, (p[output] - value)[None]])
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        return equations(torch.as_tensor(p)).detach().numpy()
-
-    def jacobian(p: np.ndarray) -> np.ndarray:
-        # Autograd, not finite differences: these step across a kink such as C3's sgn(x4).
-        return torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
-
-    p = np.zeros(n + 1)
-    if guess is not None:
-        p[:n] = np.asarray(guess, dtype=np.float64)
-    p[output] = value
-    res = residual(p)
-    for _ in range(100):
-        if np.abs(res).max() <= 1e-12 * (1 + abs(value)):
-            break
-        step = np.linalg.lstsq(jacobian(p), -res, rcond=None)[0]
-        t = 1.0
-        while t > 1e-6:  # halve the step until the residual decreases
-            cand = p + t * step
-            # A component zero to rounding is set to zero: at a kink (C3's sgn(x4)) the
-            # equilibrium sits exactly on it, and 1e-17 would switch the friction on.
-            cand[np.abs(cand) < 1e-13] = 0.0
-            r_new = residual(cand)
-            if np.linalg.norm(r_new) < np.linalg.norm(res):
-                p, res = cand, r_new
-                break
-            t *= 0.5
-        else:
-            break
-    if not np.abs(res).max() <= 1e-9 * (1 + abs(value)):
-        raise FlinnError(
-            f"no equilibrium of {system!r} with x[{output}] = {value} found "
-            f"(residual {np.abs(res).max():.3g})"
-        )
-    return p[:n].copy(), float(p[n])
-
-
-def equilibrium_at_outputs(
-    system: Any, values: Sequence[float], guess: Sequence[float] | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """An equilibrium ``(x_eq (n,), u_eq (m,))`` of a system with ``m >= 2`` inputs whose
-    outputs ``x[system.output_states]`` are ``values`` (one per input).
-
-    Solves ``f(x) + G(x) u = 0`` with the ``m`` outputs fixed (``n + m`` equations and
-    unknowns) by the damped Gauss-Newton of :func:`equilibrium_at`, from ``guess`` (default:
-    the outputs at ``values``, 0 elsewhere). Raises :class:`FlinnError` if it does not
-    converge.
-    """
-    n, m = system.n, system.m
-    outs = list(system.output_states)
-    target = np.asarray(values, dtype=np.float64).reshape(-1)
-    if target.shape != (m,) or len(outs) != m:
-        raise FlinnError(f"values: give {m} output values (one per input), got {list(values)}")
-    scale = 1.0 + float(np.abs(target).max())
-
-    def equations(p: torch.Tensor) -> torch.Tensor:
-        r = system.dynamics(p[:n][None], p[n:][None])[0]
-        return torch.cat([r, p[outs] - torch.as_tensor(target)])
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        return equations(torch.as_tensor(p)).detach().numpy()
-
-    p = np.zeros(n + m)
-    if guess is not None:
-        p[:n] = np.asarray(guess, dtype=np.float64)
-    p[outs] = target
-    res = residual(p)
-    for _ in range(100):
-        if np.abs(res).max() <= 1e-12 * scale:
-            break
-        jac = torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
-        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
-        t = 1.0
-        while t > 1e-6:
-            r_new = residual(p + t * step)
-            if np.linalg.norm(r_new) < np.linalg.norm(res):
-                p, res = p + t * step, r_new
-                break
-            t *= 0.5
-        else:
-            break
-    if not np.abs(res).max() <= 1e-9 * scale:
-        raise FlinnError(
-            f"no equilibrium of {system!r} with outputs {target.tolist()} found "
-            f"(residual {np.abs(res).max():.3g})"
-        )
-    return p[:n].copy(), p[n:].copy()
-
-
-@dataclass(frozen=True)
-class SineReference:
-    """``r(t) = offset + amplitude sin(omega t)`` for the output, with its derivatives."""
-
-    offset: float
-    amplitude: float
-    omega: float
-
-    def derivatives(self, t: np.ndarray, order: int) -> np.ndarray:
-        """``[r, r', ..., r^(order)]`` at times ``t`` ``(T,)``, shape ``(T, order + 1)``."""
-        cols = []
-        for k in range(order + 1):
-            phase = np.sin(self.omega * t + k * math.pi / 2)
-            cols.append(self.amplitude * self.omega**k * phase + (self.offset if k == 0 else 0))
-        return np.stack(cols, axis=1)
-
-
-def reference_states(
-    system: ControlAffineSystem, ref: SineReference, times: np.ndarray
-) -> np.ndarray:
-    """The state trajectory ``(T, n)`` of ``system`` whose output ``x1`` is ``r(t)``.
-
-    By flatness: ``x_ref = phi^{-1}(r, r', ..., r^(n-1))`` through the analytic linearization
-    of the true model (``h = x1`` has relative degree ``n`` for C1-C3). Every controller in
-    the benchmark gets the same reference states; each maps them through its own
-    linearization (``z_ref = phi(x_ref)``) and its own feed-forward.
-    """
-    lin = AnalyticLinearization(system)
-    z = torch.as_tensor(ref.derivatives(times, system.n - 1))
-    guess = torch.zeros_like(z)
-    guess[:, 0] = z[:, 0]
-    x = lin.phi_inverse(z, guess)
-    return x.numpy()
-
-
-def reference_states_multi(
-    system: Any, ref: SineReference, times: np.ndarray, x_eq: np.ndarray
-) -> np.ndarray:
-    """The state trajectory ``(T, n)`` of an ``m``-input system whose first output follows
-    ``r(t)`` while the other outputs hold their values at ``x_eq``.
-
-    By flatness, through the true model's block linearization
-    (:class:`~flinn.feedback.BlockLinearization`): ``z`` is ``(r, r', ..., r^(r_1 - 1))`` on
-    the first chain and ``(y_i, 0, ..., 0)`` on the others, and ``x_ref = phi^{-1}(z)``.
-    """
-    lin = BlockLinearization(system)
-    eq = np.asarray(x_eq, dtype=np.float64).reshape(-1)
-    cols = []
-    for i, (out, r) in enumerate(zip(lin.outputs, lin.relative_degree, strict=True)):
-        if i == 0:
-            cols.append(ref.derivatives(times, r - 1))
-        else:
-            chain = np.zeros((len(times), r))
-            chain[:, 0] = eq[out]
-            cols.append(chain)
-    z = torch.as_tensor(np.concatenate(cols, axis=1))
-    guess = torch.as_tensor(np.broadcast_to(eq, z.shape).copy())
-    return lin.phi_inverse(z, guess).numpy()
 
 
 @dataclass(frozen=True)
@@ -719,89 +526,3 @@ def _multi_controllers(
             wrong_model, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
         )
     return out
-
-
-_STYLE = {
-    "learned": {"color": "tab:blue", "lw": 1.4, "ls": "-"},
-    "analytic_exact": {"color": "0.25", "lw": 1.0, "ls": "--"},
-    "analytic_wrong": {"color": "tab:red", "lw": 1.0, "ls": ":"},
-}
-
-
-def plot_benchmark(
-    bench: ControlBenchmark,
-    scenario: str,
-    state_names: Sequence[str] | None = None,
-    count: int = 4,
-) -> Any:
-    """State and input traces of one scenario: learned vs analytic, the first ``count``
-    starts. Returns a ``matplotlib.figure.Figure`` (save it with ``fig.savefig``)."""
-    from matplotlib.figure import Figure
-
-    found = [s for s in bench.scenarios if s.name == scenario]
-    if not found:
-        names = [s.name for s in bench.scenarios]
-        raise FlinnError(f"scenario must be one of {names}, got {scenario!r}")
-    sc = found[0]
-    first = next(iter(sc.runs.values()))
-    n = first.x.shape[2]
-    names = list(state_names) if state_names is not None else [f"x{i + 1}" for i in range(n)]
-    shown = min(count, first.x.shape[0])
-    m = first.u.shape[2] if first.u.ndim == 3 else 1  # one input axis per input
-    fig = Figure(figsize=(8.0, 1.9 * (n + m)), layout="constrained")
-    axes = fig.subplots(n + m, 1, sharex=True)
-    for j in range(n):
-        ax = axes[j]
-        target = sc.reference[:, j] if sc.reference is not None else None
-        half = bench.radius * bench.width[j]
-        if target is None:
-            ax.axhspan(sc.x_target[j] - half, sc.x_target[j] + half, color="tab:green", alpha=0.15)
-        else:
-            ax.plot(first.times, target, color="tab:green", lw=2.5, alpha=0.4, label="reference")
-        for key, res in sc.runs.items():
-            style = _STYLE.get(key, {})
-            for i in range(shown):
-                label = None
-                if j == 0 and i == 0:
-                    s = sc.metrics[key].summary()
-                    t = s["settling_time_median_s"]
-                    label = f"{key} (settled {s['settled_fraction']:.0%}, median " + (
-                        f"{t:.2f} s)" if t is not None else "never)"
-                    )
-                ax.plot(res.times, res.x[i, :, j], label=label, **style)
-        ax.set_ylabel(names[j])
-        ax.grid(alpha=0.3)
-    if m > 1:
-        _plot_inputs(axes[n:], sc, bench, shown)
-    else:
-        ax_u = axes[n]
-        for key, res in sc.runs.items():
-            for i in range(shown):
-                ax_u.plot(res.times[:-1], res.u[i, :-1], **_STYLE.get(key, {}))
-        for bound in bench.u_bounds:
-            if math.isfinite(bound):
-                ax_u.axhline(bound, color="k", lw=0.6, alpha=0.5)
-        ax_u.set_ylabel("u")
-        ax_u.set_xlabel("time (s)")
-        ax_u.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=7)
-    fig.suptitle(
-        f"{bench.system}: {scenario}, target {np.round(sc.x_target, 3).tolist()}, "
-        f"ZOH dt = {bench.dt:g} s, ball {bench.radius:.0%} of box width",
-        fontsize=9,
-    )
-    return fig
-
-
-def _plot_inputs(axes: Any, sc: ScenarioResult, bench: ControlBenchmark, shown: int) -> None:
-    """One axis per input ``u_j`` with its saturation bounds (``m >= 2`` inputs)."""
-    for j, ax in enumerate(axes):
-        for key, res in sc.runs.items():
-            for i in range(shown):
-                ax.plot(res.times[:-1], res.u[i, :-1, j], **_STYLE.get(key, {}))
-        for side in bench.u_bounds:
-            if math.isfinite(float(side[j])):
-                ax.axhline(float(side[j]), color="k", lw=0.6, alpha=0.5)
-        ax.set_ylabel(f"u{j + 1}")
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)")

@@ -20,7 +20,7 @@ from ..systems.base import ControlAffineSystem
 from ..systems.multi_input import MultiInputSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import dithered_closed_loop_data
-from .control_benchmark import default_poles, equilibrium_at, equilibrium_at_outputs
+from .control_targets import default_poles, equilibrium_at, equilibrium_at_outputs
 
 __all__ = ["identification_data"]
 
@@ -47,7 +47,7 @@ def identification_data(
 
     A system with ``m >= 2`` inputs: each target is the value of the first output,
     ``x[system.output_states[0]]``, with the other outputs at 0 (the equilibrium of
-    :func:`~flinn.evaluation.control_benchmark.equilibrium_at_outputs`); the controller
+    :func:`~flinn.evaluation.control_targets.equilibrium_at_outputs`); the controller
     integrates ``system.output_states``, each input gets its own dither of rms
     ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
     """

@@ -7,13 +7,9 @@ from typing import Any
 
 from ..data import Dataset
 from ..errors import ControlError
-from ..evaluation.control_benchmark import (
-    EQUILIBRIUM_OUTPUT,
-    EQUILIBRIUM_OUTPUTS,
-    BenchmarkConfig,
-    plot_benchmark,
-    run_control_benchmark,
-)
+from ..evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+from ..evaluation.control_plots import plot_benchmark
+from ..evaluation.control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
 from ..evaluation.identification import identification_data
 from ..evaluation.plots import save_figure
 from ..losses import LossWeights
