@@ -24,6 +24,8 @@ from .systems.base import ControlAffineSystem
 __all__ = [
     "Simulation",
     "check_finite",
+    "measurement_noise",
+    "process_noise",
     "rk4",
     "rk4_step",
     "sampling_periods",
@@ -76,8 +78,30 @@ def _check_dt(dt: float) -> None:
 
 
 def _check_variance(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0):
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (number and math.isfinite(value) and value >= 0):
         raise ArgumentError(f"{name} must be a finite variance >= 0, got {value}")
+
+
+def process_noise(variance: float, seed: int) -> Callable[[Tensor], Tensor] | None:
+    """``x -> x + N(0, variance)`` (x (N, n)), drawn anew at each call from the first of two
+    streams spawned from ``SeedSequence(seed)``; None for ``variance == 0``."""
+    _check_variance("process_noise_var", variance)
+    if variance <= 0:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+    std = math.sqrt(variance)
+    return lambda x: x + torch.from_numpy(rng.normal(0.0, std, size=tuple(x.shape)))
+
+
+def measurement_noise(x_true: np.ndarray, variance: float, seed: int) -> np.ndarray | None:
+    """``x_true`` plus ``N(0, variance)`` on every sample (one draw from the second stream of
+    ``SeedSequence(seed)``); None for ``variance == 0``."""
+    _check_variance("measurement_noise_var", variance)
+    if variance <= 0:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
+    return x_true + rng.normal(0.0, math.sqrt(variance), x_true.shape)
 
 
 def _initial_states(system: ControlAffineSystem, x0: Tensor | np.ndarray) -> Tensor:
@@ -465,27 +489,13 @@ def simulate(
     _check_positive_int("steps", steps)
     _check_positive_int("substeps", substeps)
     _check_variance("measurement_noise_var", measurement_noise_var)
-    _check_variance("process_noise_var", process_noise_var)
     x = _initial_states(system, x0)
-    process_seq, measurement_seq = np.random.SeedSequence(seed).spawn(2)
-
-    after_period = None
-    if process_noise_var > 0:
-        process_rng = np.random.default_rng(process_seq)
-        std = math.sqrt(process_noise_var)
-
-        def after_period(k: int, x: Tensor) -> Tensor:
-            return x + torch.from_numpy(process_rng.normal(0.0, std, size=tuple(x.shape)))
-
+    kick = process_noise(process_noise_var, seed)
+    after_period = None if kick is None else (lambda k, x: kick(x))
     xs, us = _integrate(system, x, u_fn, dt, int(steps), int(substeps), after_period, progress)
     x_true = xs.numpy()
-    if measurement_noise_var > 0:
-        measurement_rng = np.random.default_rng(measurement_seq)
-        x_measured = x_true + measurement_rng.normal(
-            0.0, math.sqrt(measurement_noise_var), x_true.shape
-        )
-    else:
-        x_measured = x_true.copy()
+    noisy = measurement_noise(x_true, measurement_noise_var, seed)
+    x_measured = x_true.copy() if noisy is None else noisy
     return Simulation(
         times=np.arange(int(steps) + 1) * float(dt),
         x_true=x_true,

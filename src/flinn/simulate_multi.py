@@ -26,7 +26,13 @@ from torch import Tensor
 
 from .errors import ArgumentError
 from .signals import InputSignal, MultiSine, MultiSineConfig, signal_from_metadata
-from .simulate import check_finite, rk4_step, sampling_periods
+from .simulate import (
+    check_finite,
+    measurement_noise,
+    process_noise,
+    rk4_step,
+    sampling_periods,
+)
 from .systems.multi_input import MultiInputSystem
 
 __all__ = [
@@ -270,7 +276,6 @@ def simulate_multi(
     if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ArgumentError(f"dt must be a positive number of seconds, got {dt!r}")
     substeps = _positive_int("substeps", substeps)
-    _check_variance("process_noise_var", process_noise_var)
     x = _initial(system, x0)
     count, m = x.shape[0], system.m
     table: Tensor | None = None
@@ -297,7 +302,7 @@ def simulate_multi(
     xs = torch.empty(count, steps + 1, system.n, dtype=torch.float64)
     us = torch.empty(count, steps + 1, m, dtype=torch.float64)
     xs[:, 0] = x
-    kick = _process_noise(process_noise_var, seed)
+    kick = process_noise(process_noise_var, seed)
     h = dt / substeps
     dyn = system.dynamics
     with torch.inference_mode():
@@ -327,30 +332,6 @@ def simulate_multi(
         hold=hold,
         signal=inputs if isinstance(inputs, MultiInput) else None,
     )
-
-
-def _check_variance(name: str, value: float) -> None:
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if not (number and math.isfinite(value) and value >= 0):
-        raise ArgumentError(f"{name} must be a finite variance >= 0, got {value!r}")
-
-
-def _process_noise(variance: float, seed: int) -> Callable[[Tensor], Tensor] | None:
-    """``x -> x + N(0, variance)`` per period, or None for no noise."""
-    if variance <= 0:
-        return None
-    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
-    std = math.sqrt(variance)
-    return lambda x: x + torch.from_numpy(rng.normal(0.0, std, size=tuple(x.shape)))
-
-
-def _measured(x: np.ndarray, variance: float, seed: int) -> np.ndarray | None:
-    """``x`` plus ``N(0, variance)`` on every sample, or None for no noise."""
-    _check_variance("measurement_noise_var", variance)
-    if variance <= 0:
-        return None
-    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
-    return x + rng.normal(0.0, math.sqrt(variance), x.shape)
 
 
 def simulate_multi_experiment(
@@ -412,5 +393,5 @@ def simulate_multi_experiment(
         process_noise_var=process_noise_var,
         seed=noise_seed,
     )
-    measured = _measured(sim.x, measurement_noise_var, noise_seed)
+    measured = measurement_noise(sim.x, measurement_noise_var, noise_seed)
     return sim if measured is None else replace(sim, x_measured=measured)

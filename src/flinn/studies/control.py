@@ -48,8 +48,7 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
     value = _first_output_value(system.name)
     targets = [0.0, value / 2, -value / 2, value, -value]
     ctx.say(
-        f"[{system.name}] identification round: closed-loop logs at "
-        f"{ctx.state_names[_first_output(system)]} = {targets}"
+        f"[{system.name}] identification round: closed-loop logs at {out['outputs'][0]} = {targets}"
     )
     training: dict[str, Any] = {
         "a5": CONTROL_A5,
@@ -93,12 +92,6 @@ def _first_output_value(name: str) -> float:
     if name in EQUILIBRIUM_OUTPUTS:
         return float(EQUILIBRIUM_OUTPUTS[name][0])
     return float(EQUILIBRIUM_OUTPUT.get(name, 0.0))
-
-
-def _first_output(system: object) -> int:
-    """The state index of the first output: the first of ``output_states``, else x1."""
-    outputs = getattr(system, "output_states", ()) or (0,)
-    return int(outputs[0])
 
 
 def _benchmark(
