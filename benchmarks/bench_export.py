@@ -2,11 +2,17 @@
 the Python controller and each export format, default widths, n = 2 and n = 4, one thread;
 then a two-input controller (n = 4, indices (2, 2)) for Python, onnxruntime and numpy.
 
+The C export is timed twice: "c (ctypes)" calls the compiled library from Python (numpy
+arrays in and out, as the other rows), and "c (native)" is a C program that calls
+``flinn_controller`` in a loop on changing states, each call timed with CLOCK_MONOTONIC: the
+latency a C target sees.
+
 Prints; asserts nothing. Run: ``python benchmarks/bench_export.py``.
 """
 
 from __future__ import annotations
 
+import subprocess
 import tempfile
 import time
 import warnings
@@ -15,7 +21,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from flinn.export import NumpyController, OnnxController, export_controller
+from flinn.export import (
+    CController,
+    NumpyController,
+    OnnxController,
+    compile_controller,
+    export_controller,
+)
+from flinn.export.c_build import CFLAGS, find_compiler
 from flinn.feedback import poles_from_continuous
 from flinn.models import FLNet
 
@@ -55,6 +68,80 @@ def _report(name: str, one: np.ndarray, many: np.ndarray) -> None:
     )
 
 
+#: A C program timing ``flinn_controller`` (the exported file is included at CTRL).
+HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include CTRL
+
+static double now_ns(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return 1e9 * (double)t.tv_sec + (double)t.tv_nsec;
+}
+
+static int by_value(const void *a, const void *b) {
+    double d = *(const double *)a - *(const double *)b;
+    return (d > 0) - (d < 0);
+}
+
+int main(int argc, char **argv) {
+    int reps = argc > 1 ? atoi(argv[1]) : 100000;
+    double *ns = malloc(sizeof(double) * reps);
+    flinn_real x[FLINN_N], q = 0, u, q_next, sink = 0;
+    int x_outside[FLINN_N], u_outside, saturated;
+    for (int r = 0; r < reps; ++r) {
+        for (int i = 0; i < FLINN_N; ++i) x[i] = (flinn_real)(0.5 * ((r * 7 + i * 3) % 17) / 17.0);
+        double t0 = now_ns();
+        flinn_controller(x, q, &u, &q_next, x_outside, &u_outside, &saturated);
+        ns[r] = now_ns() - t0;
+        sink += u;
+        q = q_next * (flinn_real)0.5;
+    }
+    qsort(ns, reps, sizeof(double), by_value);
+    enum { BATCH = 1024 };
+    static flinn_real xb[BATCH * FLINN_N], qb[BATCH], ub[BATCH], qn[BATCH];
+    static int xo[BATCH * FLINN_N], uo[BATCH], sb[BATCH];
+    for (int k = 0; k < BATCH * FLINN_N; ++k) xb[k] = (flinn_real)(0.001 * (k % 997));
+    double t0 = now_ns();
+    for (int r = 0; r < 20; ++r) flinn_controller_batch(BATCH, xb, qb, ub, qn, xo, uo, sb);
+    double per_state = (now_ns() - t0) / (20.0 * BATCH);
+    printf("%.1f %.1f %.0f %g\n", ns[reps / 2], ns[(int)(0.99 * reps)], 1e9 / per_state,
+           (double)(sink + ub[0]));
+    return 0;
+}
+"""
+
+
+def _native(source: Path, reps: int = 100_000) -> tuple[float, float, float]:
+    """``(median us, p99 us, states/s at batch 1024)`` of the compiled C export."""
+    harness = source.with_name("harness.c")
+    harness.write_text(HARNESS.replace("CTRL", f'"{source.name}"'))
+    exe = source.with_name("harness")
+    flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC", "-std=c99")]
+    subprocess.run([find_compiler(), *flags, "-o", str(exe), str(harness), "-lm"], check=True)
+    out = subprocess.run([str(exe), str(reps)], capture_output=True, text=True, check=True)
+    median, p99, rate, _ = (float(v) for v in out.stdout.split())
+    return median / 1e3, p99 / 1e3, rate
+
+
+def _report_c(ctrl, tmp: str, x1, q1, x_many, q_many, reps: int) -> None:  # noqa: ANN001
+    source = export_controller(ctrl, "c", Path(tmp) / "c.c")
+    lib = CController(compile_controller(source))
+    _report(
+        "c (ctypes)",
+        _time(lambda: lib.step(x1, q1), reps),
+        _time(lambda: lib.step(x_many, q_many), 50),
+    )
+    median, p99, rate = _native(source)
+    print(
+        f"  {'c (native)':12s} batch 1: median {median:8.2f} us, p99 {p99:8.2f} us;  "
+        f"batch 1024: {rate:12,.0f} states/s"
+    )
+
+
 def bench(n: int, reps: int = 2000) -> None:
     torch.set_num_threads(1)
     ctrl = _controller(n)
@@ -88,6 +175,7 @@ def bench(n: int, reps: int = 2000) -> None:
             _time(lambda: npc.step(x1, q1), reps),
             _time(lambda: npc.step(x_many, q_many), 50),
         )
+        _report_c(ctrl, tmp, x1, q1, x_many, q_many, reps)
 
 
 def bench_multi(reps: int = 2000) -> None:

@@ -283,8 +283,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "alpha(x) (B,) or (B, m), beta(x) (B,) or (B, m, m), A (n, n), B (n, m).",
     )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy"])
-    p.add_argument("--out", required=True, help="file to write (.onnx, .pt, .npz)")
+    p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy", "c"])
+    p.add_argument("--out", required=True, help="file to write (.onnx, .pt, .npz, .c)")
     p.add_argument(
         "--what",
         choices=["controller", "model"],

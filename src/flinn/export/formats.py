@@ -1,4 +1,5 @@
-"""Write a controller (or a model's parts) as ONNX, TorchScript or a self-contained numpy file."""
+"""Write a controller (or a model's parts) as ONNX, TorchScript, a self-contained numpy file or
+(a single-input controller) C source."""
 
 from __future__ import annotations
 
@@ -11,15 +12,16 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..atomic import atomic_write
+from ..atomic import atomic_write, atomic_write_text
 from ..errors import ArgumentError, FlinnError
+from .c_source import c_controller_source
 from .graph import INPUTS, OUTPUTS, ControllerGraph, controller_constants
 from .graph_multi import GainGraph, MultiControllerGraph, multi_controller_constants
-from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI
+from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
 
 __all__ = ["FORMATS", "OnnxController", "export_controller", "export_model_parts"]
 
-FORMATS = ("onnx", "torchscript", "numpy")
+FORMATS = ("onnx", "torchscript", "numpy", "c")
 #: The ONNX signature of the model's parts: inputs x (B, n), z (B, n).
 PART_OUTPUTS = ("phi", "phi_inverse", "alpha", "beta", "A", "B")
 _OPSET = 18
@@ -141,6 +143,15 @@ def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
     atomic_write(path, write)
 
 
+def _write_c(ctrl: Any, path: Path) -> None:
+    """The controller as C99 source, from the numbers of its numpy export."""
+    payload = _numpy_payload(ctrl.model, controller_constants(ctrl))
+    meta = json.loads(str(payload.pop("__meta__")))
+    real = "double" if ctrl.model.A.dtype == torch.float64 else "float"
+    text = c_controller_source(NumpyModel(payload, meta), meta["controller"], real)
+    atomic_write_text(path, text)
+
+
 def _check_format(fmt: str, path: str | Path) -> Path:
     if fmt not in FORMATS:
         raise ArgumentError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -158,11 +169,19 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
     integrator per output) -> ``u (B, m)``, ``q_next (B, m)``, ``x_outside (B, n)``,
     ``u_outside (B, m)``, ``saturated (B, m)``. Flags as 0/1, all in the model's dtype. Feed
     ``q_next`` back as ``q`` at the next sample (start from zeros). numpy: weights plus
-    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. Returns the
-    path written.
+    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. c (one input):
+    a self-contained C99 file, :mod:`flinn.export.c_source`. Returns the path written.
     """
     path = _check_format(fmt, path)
     multi = int(getattr(ctrl, "m", 1)) > 1
+    if fmt == "c":
+        if multi:
+            raise ArgumentError(
+                f"the C export is single-input; this controller has {ctrl.m} inputs "
+                "(use onnx, torchscript or numpy)"
+            )
+        _write_c(ctrl, path)
+        return path
     if fmt == "numpy":
         constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
         _write_numpy(_numpy_payload(ctrl.model, constants), path)
@@ -186,6 +205,8 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
     (:class:`~flinn.export.numpy_runtime.NumpyModel`).
     """
     path = _check_format(fmt, path)
+    if fmt == "c":
+        raise ArgumentError("the C format writes controllers only (--what controller)")
     if fmt == "numpy":
         _write_numpy(_numpy_payload(model, None), path)
         return path
