@@ -60,7 +60,7 @@ def reproduce(
 
     Args:
         system_name: "c1", "c2", "c3", or a multi-input system ("arm", "mixed").
-        budget: "quick" (minutes) or "paper" (full trainings), see :data:`BUDGETS`, or a
+        budget: "quick" (a few epochs) or "paper" (full trainings), see :data:`BUDGETS`, or a
             :class:`Budget`.
         out: report folder (default: ``reports/<system>-<budget>-<date>``).
         model_run: reuse this trained run folder for the main model instead of training.
@@ -134,7 +134,14 @@ def _main_model(
         ctx.say(f"[{ctx.system.name}] reusing the trained model in {source.root}")
         return model, None, train
     train = ctx.simulate(ctx.paper.trajectories, seed=TRAIN_SEED, progress=True)
-    result = ctx.train("main", train, ctx.config(ctx.budget.main_minutes[ctx.system.name]))
+    result = ctx.train(
+        "main",
+        train,
+        ctx.config(
+            ctx.budget.main_minutes[ctx.system.name],
+            (ctx.budget.main_epochs or {}).get(ctx.system.name),
+        ),
+    )
     # Kept with the run, so that `--model` can reuse it with its data.
     train.save(RunFolder(result.run_dir).data)
     return result.model, result, train

@@ -26,11 +26,17 @@ TEST_SEED = 1000
 
 @dataclass(frozen=True)
 class Budget:
-    """How long each training may run (minutes of wall clock on this machine).
+    """How long each training runs: a number of epochs, with a wall-clock guard.
+
+    With ``*_epochs`` set, each training runs that many epochs (50 optimizer steps each), so a
+    seeded reproduction gives the same numbers on any machine; the ``*_minutes`` are then
+    only a guard against a machine far slower than expected, and a report names a training
+    that the guard stopped ("time-budget"). With ``*_epochs`` None (small test budgets), the
+    minutes are the budget.
 
     Attributes:
         name: "quick" or "paper".
-        main_minutes: the main model's training, per system name (``system.name``).
+        main_minutes: the main model's guard (or budget), per system name (``system.name``).
         study_minutes: each extra training of the studies (L4, two-stage, noise).
         description: one line for the report.
         test_trajectories: fresh test trajectories (the paper's 50).
@@ -40,6 +46,8 @@ class Budget:
         round_runs, round_duration: closed-loop runs logged for the round, seconds each.
         control_starts, control_duration: the closed-loop benchmark's initial states and
             seconds per run.
+        main_epochs, study_epochs, control_epochs, round_epochs: the epochs of the same
+            trainings (None: train until the minutes are spent).
     """
 
     name: str
@@ -55,28 +63,49 @@ class Budget:
     round_duration: float = 2.0
     control_starts: int = 8
     control_duration: float = 5.0
+    main_epochs: dict[str, int] | None = None
+    study_epochs: int | None = None
+    control_epochs: int | None = None
+    round_epochs: int | None = None
 
 
+#: The built-in budgets' guards are this many times the wall clock their epochs took.
+GUARD_FACTOR = 3.0
+
+# Epochs: what the former wall-clock budgets reached on the 2-core reference machine, one
+# torch thread. Main models of the paper budget: docs/results/*-paper/metrics.json (c1 75
+# epochs in 10 min, c2 48 and c3 44 in 15, the arm 104 in 25, mixed chains 91 in 15); quick
+# c1: 12 epochs in 1 min (docs/results/c1-quick); the other quick main models and the
+# studies: those rates times their former minutes (C1 studies 0.5 and 6 min; the control
+# study 1 and 8 min, its round 0.5 and 4 min, at C1's rate).
 BUDGETS = {
     "quick": Budget(
         "quick",
-        {"c1": 1.0, "c2": 3.0, "c3": 3.0, "two-link-arm": 3.0, "mixed-chains": 2.0},
-        0.5,
-        "QUICK budget: minutes of training per model, a first look at the method - not the "
-        "paper's full training; numbers improve with --budget paper",
+        {"c1": 3.0, "c2": 9.0, "c3": 9.0, "two-link-arm": 9.0, "mixed-chains": 6.0},
+        1.5,
+        "QUICK budget: a few epochs per model, a first look at the method - not the paper's "
+        "full training; numbers improve with --budget paper",
         round_runs=20,
         control_starts=4,
+        control_minutes=3.0,
+        round_minutes=1.5,
+        main_epochs={"c1": 12, "c2": 10, "c3": 9, "two-link-arm": 12, "mixed-chains": 12},
+        study_epochs=6,
+        control_epochs=12,
+        round_epochs=6,
     ),
     "paper": Budget(
         "paper",
-        # The arm: 25 minutes (1 thread, a shared machine) took the learned model below the
-        # wrong-model baseline at 0.5-2 s on every state (docs/results/arm).
-        {"c1": 10.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 25.0, "mixed-chains": 15.0},
-        6.0,
-        "PAPER budget: the paper's data sizes and a full training (wall-clock capped)",
-        control_minutes=8.0,
-        round_minutes=4.0,
+        {"c1": 30.0, "c2": 45.0, "c3": 45.0, "two-link-arm": 75.0, "mixed-chains": 45.0},
+        18.0,
+        "PAPER budget: the paper's data sizes and a full training (a fixed number of epochs)",
+        control_minutes=24.0,
+        round_minutes=12.0,
         control_starts=20,
+        main_epochs={"c1": 75, "c2": 48, "c3": 44, "two-link-arm": 104, "mixed-chains": 91},
+        study_epochs=45,
+        control_epochs=60,
+        round_epochs=30,
     ),
 }
 
@@ -143,9 +172,16 @@ class StudyContext:
         png = next(p for p in paths if p.suffix == ".png")
         self.figures[key] = str(png.relative_to(self.out))
 
-    def config(self, minutes: float, **changes: Any) -> TrainConfig:
-        """The system's default configuration with a wall-clock cap of ``minutes``."""
+    def config(self, minutes: float, epochs: int | None = None, **changes: Any) -> TrainConfig:
+        """The system's default configuration for ``epochs`` epochs with a wall-clock guard
+        of ``minutes`` (``epochs`` None: the minutes are the budget)."""
+        if epochs is not None:
+            changes["epochs"] = epochs
         return default_config(self.system.name).replace(max_minutes=minutes, **changes)
+
+    def study_config(self, **changes: Any) -> TrainConfig:
+        """The configuration of a study's extra training (L4, two-stage, noise)."""
+        return self.config(self.budget.study_minutes, self.budget.study_epochs, **changes)
 
     def train(
         self,
@@ -157,8 +193,8 @@ class StudyContext:
     ) -> TrainingResult:
         """Train into ``runs/<name>`` of the report folder (from ``init``'s weights if given)."""
         self.say(
-            f"[{self.system.name}] training '{name}' "
-            f"({config.max_minutes:g} min budget, {config.strategy})"
+            f"[{self.system.name}] training '{name}' ({config.epochs} epochs at most, "
+            f"{config.max_minutes:g} min guard, {config.strategy})"
         )
         return train(
             data,
@@ -173,7 +209,7 @@ class StudyContext:
     def reference(self, train: Dataset) -> TrainingResult:
         """Joint training without L4 at the study budget: the L4 and two-stage reference."""
         if self._reference is None:
-            self._reference = self.train("joint", train, self.config(self.budget.study_minutes))
+            self._reference = self.train("joint", train, self.study_config())
         return self._reference
 
     def simulate(self, trajectories: int, seed: int, **options: Any) -> Dataset:

@@ -44,7 +44,9 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
     ctx.say(f"[{system.name}] closed-loop benchmark of the main model")
     out["paper_loss"] = _benchmark(ctx, main_model, config, "control_paper_loss")
     loss = LossWeights(a5=CONTROL_A5)
-    first = ctx.train("control", train, ctx.config(budget.control_minutes, loss=loss))
+    first = ctx.train(
+        "control", train, ctx.config(budget.control_minutes, budget.control_epochs, loss=loss)
+    )
     value = _first_output_value(system.name)
     targets = [0.0, value / 2, -value / 2, value, -value]
     ctx.say(
@@ -54,6 +56,8 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
         "a5": CONTROL_A5,
         "minutes": budget.control_minutes,
         "round_minutes": budget.round_minutes,
+        "epochs": budget.control_epochs,  # None: the minutes were the budget
+        "round_epochs": budget.round_epochs,
         "round_targets_x1": targets,  # of the first output (x1 for one input)
         "round_duration_s": budget.round_duration,
         "round_learning_rate": ROUND_LEARNING_RATE,
@@ -74,7 +78,12 @@ def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[
         tuned = ctx.train(
             "control-round1",
             train.concatenate(logs),
-            ctx.config(budget.round_minutes, loss=loss, learning_rate=ROUND_LEARNING_RATE),
+            ctx.config(
+                budget.round_minutes,
+                budget.round_epochs,
+                loss=loss,
+                learning_rate=ROUND_LEARNING_RATE,
+            ),
             init=first.model,
         )
         # The round does not lower the open-loop validation error, so "best" would be the

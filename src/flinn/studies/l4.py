@@ -22,7 +22,7 @@ def l4_study(
     """Train with ``a4 = L4_WEIGHT`` and without (same seed, data and budget, so only a4
     differs); compare on ``test``. Returns the ``l4`` block of metrics.json."""
     without = ctx.reference(train)
-    base = ctx.config(ctx.budget.study_minutes)
+    base = ctx.study_config()
     with_l4 = ctx.train(
         "l4-with", train, base.replace(loss=dataclasses.replace(base.loss, a4=L4_WEIGHT))
     )

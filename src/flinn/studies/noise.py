@@ -32,7 +32,7 @@ def noise_study(ctx: StudyContext, horizons: list[float]) -> dict[str, Any]:
             *sizes,
             seed=TEST_SEED + 10 + index,
         )
-        result = ctx.train(f"noise-{kind}", train.dataset, ctx.config(ctx.budget.study_minutes))
+        result = ctx.train(f"noise-{kind}", train.dataset, ctx.study_config())
         cmp = compare_under_noise(result.model, ctx.system, test, horizons)
         out[kind] = {
             **compare("learned", cmp.learned, "analytic", cmp.analytic),

@@ -22,9 +22,7 @@ def two_stage_study(
     ``two_stage`` block of metrics.json."""
     zero = simulate_zero_input(ctx.system, like=train, seed=ZERO_INPUT_SEED)
     joint = ctx.reference(train)
-    staged = ctx.train(
-        "two-stage", train, ctx.config(ctx.budget.study_minutes, strategy="two-stage"), zero
-    )
+    staged = ctx.train("two-stage", train, ctx.study_config(strategy="two-stage"), zero)
     return {
         **compare(
             "two_stage",

@@ -1,0 +1,45 @@
+"""Reproduction budgets: the built-in ones are epochs (machine-independent), with a guard."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from flinn.studies.context import BUDGETS, GUARD_FACTOR, Budget, StudyContext
+from flinn.systems import get_system
+from flinn.training.recipes import default_config
+
+
+@pytest.mark.parametrize("name", sorted(BUDGETS))
+def test_built_in_budgets_give_every_training_a_number_of_epochs(name: str) -> None:
+    budget = BUDGETS[name]
+    assert budget.main_epochs is not None and set(budget.main_epochs) == set(budget.main_minutes)
+    for epochs in (budget.study_epochs, budget.control_epochs, budget.round_epochs):
+        assert isinstance(epochs, int) and epochs > 0
+    ctx = StudyContext(get_system("c1"), budget, Path("unused"), print, "cpu")
+    main = ctx.config(budget.main_minutes["c1"], budget.main_epochs["c1"])
+    assert main.epochs == budget.main_epochs["c1"]
+    assert main.max_minutes == budget.main_minutes["c1"]  # only a guard
+    study = ctx.study_config(strategy="two-stage")
+    assert (study.epochs, study.max_minutes, study.strategy) == (
+        budget.study_epochs,
+        budget.study_minutes,
+        "two-stage",
+    )
+
+
+def test_the_guard_is_generous_against_the_minutes_the_epochs_took() -> None:
+    # The paper budget's former wall-clock minutes, whose epochs the budget now fixes.
+    former = {"c1": 10.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 25.0, "mixed-chains": 15.0}
+    paper = BUDGETS["paper"]
+    for system, minutes in former.items():
+        assert paper.main_minutes[system] == pytest.approx(GUARD_FACTOR * minutes)
+
+
+def test_a_budget_without_epochs_trains_by_the_clock() -> None:
+    tiny = Budget("tiny", {"c1": 0.04}, 0.02, "tiny")
+    ctx = StudyContext(get_system("c1"), tiny, Path("unused"), print, "cpu")
+    config = ctx.study_config()
+    assert config.max_minutes == 0.02
+    assert config.epochs == default_config("c1").epochs
