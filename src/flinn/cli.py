@@ -181,7 +181,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--budget",
         choices=["quick", "paper"],
         default="quick",
-        help="quick: minutes, a first look (default); paper: full trainings",
+        help="quick: a few epochs per model, a first look (default); paper: full trainings "
+        "(fixed epochs, with a wall-clock guard)",
     )
     p.add_argument("--out", help="report folder (default: reports/<system>-<budget>-<date>)")
     p.add_argument("--model", help="reuse this trained run folder instead of training")
