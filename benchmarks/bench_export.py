@@ -1,6 +1,6 @@
 """Latency of one controller call at batch 1 (median, p99) and throughput at batch 1024, for
 the Python controller and each export format, default widths, n = 2 and n = 4, one thread;
-then a two-input controller (n = 4, indices (2, 2)) for Python, onnxruntime and numpy.
+then a two-input controller (n = 4, indices (2, 2)) for Python, onnxruntime, numpy and C.
 
 The C export is timed twice: "c (ctypes)" calls the compiled library from Python (numpy
 arrays in and out, as the other rows), and "c (native)" is a C program that calls
@@ -90,20 +90,25 @@ static int by_value(const void *a, const void *b) {
 int main(int argc, char **argv) {
     int reps = argc > 1 ? atoi(argv[1]) : 100000;
     double *ns = malloc(sizeof(double) * reps);
-    flinn_real x[FLINN_N], q = 0, u, q_next, sink = 0;
-    int x_outside[FLINN_N], u_outside, saturated;
+    flinn_real x[FLINN_N], q[FLINN_M] = {0}, u[FLINN_M], q_next[FLINN_M], sink = 0;
+    int x_outside[FLINN_N], u_outside[FLINN_M], saturated[FLINN_M];
     for (int r = 0; r < reps; ++r) {
         for (int i = 0; i < FLINN_N; ++i) x[i] = (flinn_real)(0.5 * ((r * 7 + i * 3) % 17) / 17.0);
         double t0 = now_ns();
-        flinn_controller(x, q, &u, &q_next, x_outside, &u_outside, &saturated);
+#if FLINN_M == 1
+        flinn_controller(x, q[0], u, q_next, x_outside, u_outside, saturated);
+#else
+        flinn_controller(x, q, u, q_next, x_outside, u_outside, saturated);
+#endif
         ns[r] = now_ns() - t0;
-        sink += u;
-        q = q_next * (flinn_real)0.5;
+        sink += u[0];
+        for (int j = 0; j < FLINN_M; ++j) q[j] = q_next[j] * (flinn_real)0.5;
     }
     qsort(ns, reps, sizeof(double), by_value);
     enum { BATCH = 1024 };
-    static flinn_real xb[BATCH * FLINN_N], qb[BATCH], ub[BATCH], qn[BATCH];
-    static int xo[BATCH * FLINN_N], uo[BATCH], sb[BATCH];
+    static flinn_real xb[BATCH * FLINN_N], qb[BATCH * FLINN_M], ub[BATCH * FLINN_M];
+    static flinn_real qn[BATCH * FLINN_M];
+    static int xo[BATCH * FLINN_N], uo[BATCH * FLINN_M], sb[BATCH * FLINN_M];
     for (int k = 0; k < BATCH * FLINN_N; ++k) xb[k] = (flinn_real)(0.001 * (k % 997));
     double t0 = now_ns();
     for (int r = 0; r < 20; ++r) flinn_controller_batch(BATCH, xb, qb, ub, qn, xo, uo, sb);
@@ -204,6 +209,7 @@ def bench_multi(reps: int = 2000) -> None:
             _time(lambda: npc.step(x1, q1), reps),
             _time(lambda: npc.step(x_many, q_many), 50),
         )
+        _report_c(ctrl, tmp, x1, q1, x_many, q_many, reps)
 
 
 if __name__ == "__main__":

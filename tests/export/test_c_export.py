@@ -106,16 +106,10 @@ def test_gamma_form_and_one_state_models_export(tmp_path: Path) -> None:
     np.testing.assert_allclose(runner.step(x, np.zeros(9))[0], ctrl1(x), rtol=1e-10, atol=1e-10)
 
 
-def test_c_export_refuses_model_parts_and_several_inputs(tmp_path: Path) -> None:
+def test_c_export_refuses_model_parts(tmp_path: Path) -> None:
     with pytest.raises(FlinnError, match="controllers only"):
         export_model_parts(_model(), "c", tmp_path / "parts.c")
-    multi = FLNet(4, 1e-3, ModelConfig(inputs=2, indices=(2, 2))).eval()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ctrl = multi.controller(poles=poles_from_continuous([-3.0, -4.0, -5.0, -6.0], 1e-3))
-    with pytest.raises(FlinnError, match="single-input"):
-        export_controller(ctrl, "c", tmp_path / "multi.c")
-    assert not (tmp_path / "multi.c").exists()
+    assert not (tmp_path / "parts.c").exists()
 
 
 def test_a_missing_compiler_is_one_clear_error() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import warnings
 from pathlib import Path
 
@@ -10,7 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from flinn.export import NumpyController, OnnxController, export_controller, export_model_parts
+from flinn.export import (
+    CController,
+    NumpyController,
+    OnnxController,
+    compile_controller,
+    export_controller,
+    export_model_parts,
+)
 from flinn.export.numpy_runtime import VERSION_MULTI, NumpyModel
 from flinn.feedback import poles_from_continuous
 from flinn.models import FLNet, ModelConfig
@@ -107,10 +115,12 @@ def _torchscript_step(path: Path):  # noqa: ANN202
 
 
 @pytest.mark.parametrize("batch", [1, 1024])
-@pytest.mark.parametrize("fmt", ["onnx", "torchscript", "numpy"])
+@pytest.mark.parametrize("fmt", ["onnx", "torchscript", "numpy", "c"])
 def test_controller_matches_python_in_float32(tmp_path: Path, fmt: str, batch: int) -> None:
     if fmt == "onnx":
         pytest.importorskip("onnxruntime", reason="onnxruntime is not installed")
+    if fmt == "c" and not _has_compiler():
+        pytest.skip("no C compiler on PATH")
     model = _model()
     ctrl = _controller(model)
     path = export_controller(ctrl, fmt, tmp_path / f"ctrl.{fmt}")
@@ -118,6 +128,8 @@ def test_controller_matches_python_in_float32(tmp_path: Path, fmt: str, batch: i
         step = OnnxController(path).step
     elif fmt == "torchscript":
         step = _torchscript_step(path)
+    elif fmt == "c":
+        step = CController(compile_controller(path)).step
     else:
         step = NumpyController.load(path).step
     x = _states(model, batch, seed=batch, scale=1.3)  # some states leave the training box
@@ -130,6 +142,23 @@ def test_controller_matches_python_in_float32(tmp_path: Path, fmt: str, batch: i
         # ... and some ran
         assert all((want[k][1] != want[k - 1][1]).any() for k in range(1, len(want)))
     _check(_loop(step, x), want, tol=1e-5)
+
+
+def _has_compiler() -> bool:
+    return any(shutil.which(c) for c in ("cc", "gcc", "clang"))
+
+
+@pytest.mark.parametrize("form", ["alpha-beta", "gamma-beta"])
+def test_c_controller_matches_python_in_float64(tmp_path: Path, form: str) -> None:
+    if not _has_compiler():
+        pytest.skip("no C compiler on PATH")
+    model = _model("float64", form=form)
+    ctrl = _controller(model, u_limit=0.5)
+    runner = CController(compile_controller(export_controller(ctrl, "c", tmp_path / "c.c")))
+    x = _states(model, 64, seed=3, scale=1.5)
+    want = _python(ctrl, x)
+    assert want[0][4].any() and want[0][2].any()
+    _check(_loop(runner.step, x), want, tol=1e-10)
 
 
 def test_numpy_controller_matches_python_in_float64(tmp_path: Path) -> None:

@@ -56,8 +56,9 @@ def compile_controller(
 class CController:
     """A compiled C controller: ``u, q_next, x_outside, u_outside, saturated = step(x, q)``.
 
-    ``x`` ``(B, n)`` and ``q`` ``(B,)`` numpy arrays, cast to the file's C type; the flags
-    come back as booleans. One ctypes call per :meth:`step`, however large ``B``.
+    ``x`` ``(B, n)`` and ``q`` ``(B,)`` (``(B, m)`` for ``m >= 2`` inputs, and then ``u``,
+    ``q_next``, ``u_outside``, ``saturated`` too) numpy arrays, cast to the file's C type;
+    the flags come back as booleans. One ctypes call per :meth:`step`, however large ``B``.
     """
 
     def __init__(self, library: str | Path, source: str | Path | None = None) -> None:
@@ -66,7 +67,7 @@ class CController:
         self._lib = ctypes.CDLL(str(path.resolve()))
         self._fn = self._lib.flinn_controller_batch
         self._fn.restype = None
-        self.n, self.dtype = _signature(text, path)
+        self.n, self.m, self.dtype = _signature(text, path)
 
     def step(self, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(u, q_next, x_outside, u_outside, saturated)``; shapes as the numpy evaluator's."""
@@ -74,10 +75,11 @@ class CController:
         if x.ndim != 2 or x.shape[1] != self.n:
             raise FlinnError(f"x must have shape (batch, {self.n}), got {x.shape}")
         batch = x.shape[0]
-        q = np.ascontiguousarray(np.broadcast_to(q, (batch,)), dtype=self.dtype)
-        u, q_next = np.empty(batch, self.dtype), np.empty(batch, self.dtype)
+        shape = (batch,) if self.m == 1 else (batch, self.m)
+        q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=self.dtype)
+        u, q_next = np.empty(shape, self.dtype), np.empty(shape, self.dtype)
         x_out = np.empty((batch, self.n), np.intc)
-        u_out, sat = np.empty(batch, np.intc), np.empty(batch, np.intc)
+        u_out, sat = np.empty(shape, np.intc), np.empty(shape, np.intc)
         self._fn(ctypes.c_int(batch), *(_pointer(a) for a in (x, q, u, q_next, x_out, u_out, sat)))
         return u, q_next, x_out.astype(bool), u_out.astype(bool), sat.astype(bool)
 
@@ -86,16 +88,18 @@ def _pointer(array: np.ndarray) -> ctypes.c_void_p:
     return ctypes.c_void_p(array.ctypes.data)
 
 
-def _signature(text: str | None, library: Path) -> tuple[int, type]:
-    """``(n, dtype)`` from the source's ``FLINN_N`` and ``flinn_real`` (next to the library
-    when no source is named)."""
+def _signature(text: str | None, library: Path) -> tuple[int, int, type]:
+    """``(n, m, dtype)`` from the source's ``FLINN_N``, ``FLINN_M`` and ``flinn_real`` (the
+    source next to the library when none is named)."""
     if text is None:
         candidate = library.with_suffix(".c")
         if not candidate.exists():
             raise FlinnError(f"name the C source of {library} (its FLINN_N and flinn_real)")
         text = candidate.read_text()
     n = re.search(r"#define FLINN_N (\d+)", text)
+    m = re.search(r"#define FLINN_M (\d+)", text)
     real = re.search(r"typedef (float|double) flinn_real;", text)
-    if n is None or real is None:
-        raise FlinnError("this is not a flinn C export (no FLINN_N or flinn_real)")
-    return int(n.group(1)), np.float32 if real.group(1) == "float" else np.float64
+    if n is None or m is None or real is None:
+        raise FlinnError("this is not a flinn C export (no FLINN_N, FLINN_M or flinn_real)")
+    dtype = np.float32 if real.group(1) == "float" else np.float64
+    return int(n.group(1)), int(m.group(1)), dtype

@@ -34,7 +34,7 @@ from .._version import __version__
 from ..errors import ArgumentError
 from .numpy_runtime import NumpyModel
 
-__all__ = ["c_controller_source"]
+__all__ = ["Writer", "assemble", "c_controller_source", "coupling_lines", "header"]
 
 
 def c_controller_source(model: NumpyModel, constants: dict[str, Any], real: str = "float") -> str:
@@ -46,24 +46,30 @@ def c_controller_source(model: NumpyModel, constants: dict[str, Any], real: str 
         real: the C floating type, "float" or "double".
 
     Raises:
-        ArgumentError: ``m >= 2`` inputs (the C format is single-input), or an unknown type.
+        ArgumentError: ``m >= 2`` inputs (see :mod:`~flinn.export.c_source_multi`), or an
+            unknown type.
     """
     if model.m != 1:
         raise ArgumentError(
-            f"the C export is single-input; this model has {model.m} inputs "
-            "(use --format onnx, torchscript or numpy)"
+            f"this model has {model.m} inputs: c_source_multi.multi_c_controller_source "
+            "writes its controller"
         )
-    if real not in ("float", "double"):
-        raise ArgumentError(f"real must be 'float' or 'double', got {real!r}")
-    writer = _Writer(real)
+    writer = Writer(real)
     body = _controller_body(model, constants, writer)
-    return "\n".join([_header(model, constants, real), *writer.arrays, "", *writer.functions, body])
+    return assemble(writer, header(model, constants, real), body)
 
 
-class _Writer:
+def assemble(writer: Writer, head: str, body: str) -> str:
+    """The whole file: header, weight arrays, network functions, the controller."""
+    return "\n".join([head, *writer.arrays, "", *writer.functions, body])
+
+
+class Writer:
     """Collects the weight arrays and the network functions of one source file."""
 
     def __init__(self, real: str) -> None:
+        if real not in ("float", "double"):
+            raise ArgumentError(f"real must be 'float' or 'double', got {real!r}")
         self.real = real
         self.arrays: list[str] = []
         self.functions: list[str] = []
@@ -108,18 +114,33 @@ class _Writer:
         return name
 
 
-def _header(model: NumpyModel, c: dict[str, Any], real: str) -> str:
-    suffix = "f" if real == "float" else ""
-    return f"""/* flinn {__version__}: an exported feedback-linearizing controller (generated).
- *
- * One input, n = {model.n} states, sampled every {c["dt"]!r} s. Regulation to
- * x_eq = {list(c["x_eq"])}, u clipped to [{c["u_bounds"][0]!r}, {c["u_bounds"][1]!r}],
- * integrator {"on" if c["integral"] else "off"} (output state {c["output"]}).
- *
- *   z      = phi(x)
+_LAW = """ *   z      = phi(x)
  *   v      = v_eq + K (z - z_eq) + k_i q
  *   u_raw  = alpha(x) + beta(x) v,   u = clip(u_raw)
- *   q_next = q + dt (x[output] - x_eq[output])   unless the clip would wind it up
+ *   q_next = q + dt (x[output] - x_eq[output])   unless the clip would wind it up"""
+
+
+def header(model: NumpyModel, c: dict[str, Any], real: str, law: str | None = None) -> str:
+    """The file's comment, includes, sizes, types and the dense layer."""
+    suffix = "f" if real == "float" else ""
+    if model.m == 1:
+        setting = (
+            f"One input, n = {model.n} states, sampled every {c['dt']!r} s. Regulation to\n"
+            f" * x_eq = {list(c['x_eq'])}, u clipped to [{c['u_bounds'][0]!r}, "
+            f"{c['u_bounds'][1]!r}],\n * integrator {'on' if c['integral'] else 'off'} "
+            f"(output state {c['output']})."
+        )
+    else:
+        setting = (
+            f"{model.m} inputs, n = {model.n} states, sampled every {c['dt']!r} s. Regulation "
+            f"to\n * x_eq = {list(c['x_eq'])}, integrators {'on' if c['integral'] else 'off'} "
+            f"(output states {c['outputs']})."
+        )
+    return f"""/* flinn {__version__}: an exported feedback-linearizing controller (generated).
+ *
+ * {setting}
+ *
+{law or _LAW}
  *
  * Flags: x_outside[i] (x left the training box), u_outside (u_raw left the training input
  * range), saturated (u was clipped). Compile with any C99 compiler and libm (-lm); at -O3
@@ -128,6 +149,7 @@ def _header(model: NumpyModel, c: dict[str, Any], real: str) -> str:
 #include <math.h>
 
 #define FLINN_N {model.n}
+#define FLINN_M {model.m}
 #define FLINN_DT {c["dt"]!r}
 
 typedef {real} flinn_real;
@@ -152,7 +174,7 @@ static void flinn_dense(const flinn_real *w, const flinn_real *b, const flinn_re
 """
 
 
-def _coupling_lines(model: NumpyModel, w: _Writer) -> list[str]:
+def coupling_lines(model: NumpyModel, w: Writer) -> list[str]:
     """Statements updating ``cols`` (the normalised state) through phi's coupling blocks."""
     n, bound = model.n, model.s_bound
     lines: list[str] = []
@@ -182,7 +204,7 @@ def _coupling_lines(model: NumpyModel, w: _Writer) -> list[str]:
     return lines
 
 
-def _controller_body(model: NumpyModel, c: dict[str, Any], w: _Writer) -> str:
+def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
     gain = model.W.T @ np.asarray(c["K"], dtype=np.float64)  # v = cols . (W^T K) + offset
     offset = float(c["v_eq"]) + float((model.bias - np.asarray(c["z_eq"])) @ np.asarray(c["K"]))
     w.array("flinn_x_mean", model.x_mean)
@@ -206,7 +228,7 @@ def _controller_body(model: NumpyModel, c: dict[str, Any], w: _Writer) -> str:
         if c["integral"]
         else "    *q_next = 0;\n"
     )
-    coupling = "\n".join(_coupling_lines(model, w))
+    coupling = "\n".join(coupling_lines(model, w))
     return f"""void flinn_controller(const flinn_real x[FLINN_N], flinn_real q, flinn_real *u,
                       flinn_real *q_next, int x_outside[FLINN_N], int *u_outside,
                       int *saturated) {{

@@ -1,5 +1,5 @@
 """Write a controller (or a model's parts) as ONNX, TorchScript, a self-contained numpy file or
-(a single-input controller) C source."""
+(a controller) C source."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from ..atomic import atomic_write, atomic_write_text
 from ..errors import ArgumentError, FlinnError
 from .c_source import c_controller_source
+from .c_source_multi import multi_c_controller_source
 from .graph import INPUTS, OUTPUTS, ControllerGraph, controller_constants
 from .graph_multi import GainGraph, MultiControllerGraph, multi_controller_constants
 from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
@@ -143,13 +144,14 @@ def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
     atomic_write(path, write)
 
 
-def _write_c(ctrl: Any, path: Path) -> None:
+def _write_c(ctrl: Any, path: Path, multi: bool) -> None:
     """The controller as C99 source, from the numbers of its numpy export."""
-    payload = _numpy_payload(ctrl.model, controller_constants(ctrl))
+    constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
+    payload = _numpy_payload(ctrl.model, constants)
     meta = json.loads(str(payload.pop("__meta__")))
     real = "double" if ctrl.model.A.dtype == torch.float64 else "float"
-    text = c_controller_source(NumpyModel(payload, meta), meta["controller"], real)
-    atomic_write_text(path, text)
+    write = multi_c_controller_source if multi else c_controller_source
+    atomic_write_text(path, write(NumpyModel(payload, meta), meta["controller"], real))
 
 
 def _check_format(fmt: str, path: str | Path) -> Path:
@@ -169,18 +171,14 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
     integrator per output) -> ``u (B, m)``, ``q_next (B, m)``, ``x_outside (B, n)``,
     ``u_outside (B, m)``, ``saturated (B, m)``. Flags as 0/1, all in the model's dtype. Feed
     ``q_next`` back as ``q`` at the next sample (start from zeros). numpy: weights plus
-    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. c (one input):
-    a self-contained C99 file, :mod:`flinn.export.c_source`. Returns the path written.
+    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. c: a
+    self-contained C99 file (:mod:`flinn.export.c_source`, ``m >= 2``:
+    :mod:`flinn.export.c_source_multi`). Returns the path written.
     """
     path = _check_format(fmt, path)
     multi = int(getattr(ctrl, "m", 1)) > 1
     if fmt == "c":
-        if multi:
-            raise ArgumentError(
-                f"the C export is single-input; this controller has {ctrl.m} inputs "
-                "(use onnx, torchscript or numpy)"
-            )
-        _write_c(ctrl, path)
+        _write_c(ctrl, path, multi)
         return path
     if fmt == "numpy":
         constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
