@@ -1,4 +1,12 @@
-"""Named training recipes: the default configuration for each of the paper's systems."""
+"""Named training recipes: the default configuration for each of the paper's systems.
+
+A tuned recipe is the best trial of a hyper-parameter search (``docs/recipes/tune_fast.py``:
+Optuna TPE with a median pruner, every trial the same minutes on one thread, scored on the
+validation split held out of the paper's training set) plus the epochs that trial ran, so
+``flinn train --system NAME`` (seed 0) repeats the trial exactly on any machine. Each
+search's record (space, every trial, the best score, the data's fingerprint) is
+``docs/recipes/<name>/provenance.json``; a test checks that the recipe is its best trial.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +17,17 @@ __all__ = ["RECIPES", "default_config"]
 
 #: Per-system defaults; anything not named here is TrainConfig's default.
 RECIPES: dict[str, dict] = {
-    "c1": {},
+    # Trial 2 of 12 (5 complete, 7 pruned) of 3.5 minutes each: validation error 0.0468,
+    # against 0.0494 for TrainConfig's default after 10 minutes (docs/results/c1-paper).
+    "c1": {
+        "learning_rate": 0.006920174983227734,
+        "batch_size": 256,
+        "window": 100,
+        "curriculum_epochs": 5,
+        "plateau_patience": 9,
+        "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
+        "epochs": 52,
+    },
     "c2": {},
     "c3": {},
 }
