@@ -9,8 +9,10 @@ from pathlib import Path
 from flinn.evaluation.report import (
     control_seeds_table,
     control_table,
+    evaluation_seeds_table,
     fmt,
     results_table,
+    stored_table,
     update_results_tables,
 )
 
@@ -23,7 +25,9 @@ def test_readme_tables_match_their_metrics_files() -> None:
     text = README.read_text(encoding="utf-8")
     marks = re.findall(r"<!-- results: (\S+) -->", text)
     assert marks, "the README shows results: each table needs its <!-- results: PATH --> mark"
-    for path in marks + re.findall(r"<!-- control: (\S+) -->", text):
+    several = re.findall(r"<!-- (?:control|evaluation)-seeds: (\S+) -->", text)
+    singles = re.findall(r"<!-- (?:control|table): (\S+) -->", text)
+    for path in marks + singles + [p for group in several for p in group.split(",")]:
         assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "README tables differ from metrics.json"
 
@@ -88,3 +92,29 @@ def test_control_seeds_table_gives_mean_and_std() -> None:
 
     rows = control_seeds_table([bench(1.0, 0.001), bench(2.0, 0.003)]).splitlines()
     assert rows[2] == "| origin | 2 | 1 +- 0 | 1.5 +- 0.5 | 2 +- 0.5 | 0.002 +- 0.001 |  |"
+
+
+def test_evaluation_seeds_table_gives_mean_std_and_the_worst_seed() -> None:
+    def run(learned: float, analytic: float) -> dict:
+        return {
+            "state_names": ["x1"],
+            "horizons": [0.5],
+            "learned": {"mean_abs_error": [[learned]]},
+            "analytic": {"mean_abs_error": [[analytic]]},
+        }
+
+    rows = evaluation_seeds_table([run(1.0, 4.0), run(3.0, 4.0)]).splitlines()
+    assert rows[2] == (
+        f"| {fmt(0.5)} | x1 | {fmt(2.0)} +- {fmt(1.0)} | {fmt(4.0)} | "
+        f"{fmt(0.5)} +- {fmt(0.25)} | {fmt(0.75)} |"
+    )
+
+
+def test_stored_table_formats_numbers_and_keeps_words() -> None:
+    table = stored_table({"header": ["seed", "s"], "rows": [[0, 12.345678], [1, "never"]]})
+    assert table.splitlines() == [
+        "| seed | s |",
+        "|---|---|",
+        f"| 0 | {fmt(12.345678)} |",
+        "| 1 | never |",
+    ]

@@ -143,14 +143,64 @@ def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _spread(values: np.ndarray) -> str:
+    """``mean +- std``, or the mean alone where every value is the same (to rounding)."""
+    mean, std = float(values.mean()), float(values.std())
+    return fmt(mean) if std <= 1e-9 * abs(mean) else f"{fmt(mean)} +- {fmt(std)}"
+
+
+def evaluation_seeds_table(evaluations: list[dict[str, Any]]) -> str:
+    """Several ``flinn evaluate --json`` files (one per training seed, the same test
+    trajectories) as one table: per horizon and state, the learned mean |error| as mean +- std
+    over the seeds, the analytic baseline's, and the learned / analytic ratio as mean +- std
+    with its worst seed."""
+    first = evaluations[0]
+    learned = np.asarray([e["learned"]["mean_abs_error"] for e in evaluations], np.float64)
+    analytic = np.asarray([e["analytic"]["mean_abs_error"] for e in evaluations], np.float64)
+    ratio = learned / analytic
+    header = ("t (s)", "state", "learned", "analytic", "learned / analytic", "worst seed")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for h_i, h in enumerate(first["horizons"]):
+        for s_i, name in enumerate(first["state_names"]):
+            col = (slice(None), h_i, s_i)
+            row = (
+                fmt(h),
+                name,
+                _spread(learned[col]),
+                _spread(analytic[col]),
+                _spread(ratio[col]),
+                fmt(float(ratio[col].max())),
+            )
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def stored_table(data: dict[str, Any]) -> str:
+    """A JSON table ``{"header": [...], "rows": [[...], ...]}`` as markdown (numbers by
+    :func:`fmt`)."""
+    lines = ["| " + " | ".join(data["header"]) + " |", "|" + "---|" * len(data["header"])]
+    for row in data["rows"]:
+        cells = [fmt(v) if isinstance(v, float) else str(v) for v in row]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 #: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH (a
 #: reproduction's metrics.json), ``<!-- control: PATH -->`` one rendered from a closed-loop
-#: benchmark's JSON, and ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several.
-_RESULTS_MARK = re.compile(r"<!-- (results|control|control-seeds): (\S+) -->\n\n((?:\|.*\|\n)*)")
+#: benchmark's JSON, ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several,
+#: ``<!-- evaluation-seeds: PATH,PATH,... -->`` that of several ``flinn evaluate`` files, and
+#: ``<!-- table: PATH -->`` a stored header-and-rows table.
+_RESULTS_MARK = re.compile(
+    r"<!-- (results|control|control-seeds|evaluation-seeds|table): (\S+) -->\n\n"
+    r"((?:\|.*\|\n)*)"
+)
+_SEVERAL = ("control-seeds", "evaluation-seeds")
 _RENDERERS = {
     "results": results_table,
     "control": control_table,
     "control-seeds": control_seeds_table,
+    "evaluation-seeds": evaluation_seeds_table,
+    "table": stored_table,
 }
 
 
@@ -172,7 +222,7 @@ def update_results_tables(text: str, root: str | Path) -> str:
 
     def render(match: re.Match[str]) -> str:
         kind, path = match.group(1), match.group(2)
-        data = [load(p) for p in path.split(",")] if kind == "control-seeds" else load(path)
+        data = [load(p) for p in path.split(",")] if kind in _SEVERAL else load(path)
         return f"<!-- {kind}: {path} -->\n\n{_RENDERERS[kind](data)}\n"
 
     return _RESULTS_MARK.sub(render, text)
