@@ -23,16 +23,20 @@ reproduce: $(BIN)/flinn
 test: $(BIN)/flinn
 	$(BIN)/python -m pytest
 
-# Speed benchmarks (print, assert nothing; about 5-6 minutes on 2 busy cores, numbers and
+# Speed benchmarks (print, assert nothing; about 15 minutes on 2 busy cores, numbers and
 # their history in benchmarks/RESULTS.md): the training step against a same-run matmul,
 # parallel vs sequential Algorithm 1 at m = 100, prediction time and memory against log
-# length, simulation (a 60 s trajectory, the batched C2 set), the analytic baseline on C3.
+# length, simulation (a 60 s trajectory, the batched C2 set), the analytic baseline on C3,
+# the exported controller's latency, and time to accuracy (the generic default against the
+# C1 recipe, 4 minutes each).
 bench: $(BIN)/flinn
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_predict.py --windows 100 --repeats 3
 	$(BIN)/python benchmarks/bench_long_predict.py --lengths 2000 8000 60000
 	$(BIN)/python benchmarks/bench_simulate.py
 	$(BIN)/python benchmarks/bench_baseline.py
+	$(BIN)/python benchmarks/bench_export.py
+	$(BIN)/python benchmarks/bench_time_to_accuracy.py --system c1 --max-minutes 4
 
 lint: $(BIN)/flinn
 	$(BIN)/ruff check src tests benchmarks
