@@ -29,7 +29,17 @@ RECIPES: dict[str, dict] = {
         "epochs": 52,
     },
     "c2": {},
-    "c3": {},
+    # Trial 6 of 8 (7 complete, 1 pruned) of 5 minutes each: validation error 0.0493,
+    # against 0.0640 for TrainConfig's default after 15 minutes (docs/results/c3-paper).
+    "c3": {
+        "learning_rate": 0.006673011793221953,
+        "batch_size": 64,
+        "window": 100,
+        "curriculum_epochs": 2,
+        "plateau_patience": 12,
+        "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
+        "epochs": 107,
+    },
 }
 
 
