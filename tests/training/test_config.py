@@ -156,11 +156,14 @@ def test_written_strings_read_back() -> None:
 
 def test_recipes() -> None:
     from flinn.errors import ArgumentError
-    from flinn.training.recipes import RECIPES, default_config
+    from flinn.training.recipes import GENERIC, RECIPES, default_config
 
     for name in RECIPES:
         assert isinstance(default_config(name.upper()), TrainConfig)
-    assert default_config(None) == default_config("unknown-system") == TrainConfig()
+    generic = TrainConfig.from_dict(GENERIC)
+    assert default_config(None) == default_config("unknown-system") == generic
+    # The two-input systems keep TrainConfig's defaults, under either of their names.
+    assert default_config("arm") == default_config("two-link-arm") == TrainConfig()
     with pytest.raises(ArgumentError, match="system must be a name"):
         default_config(3)  # type: ignore[arg-type]
 

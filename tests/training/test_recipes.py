@@ -11,7 +11,7 @@ from flinn.generation import simulate_dataset
 from flinn.systems import get_system
 from flinn.training import TrainConfig
 from flinn.training.problem import dataset_fingerprint
-from flinn.training.recipes import RECIPES, default_config
+from flinn.training.recipes import GENERIC, RECIPES, default_config
 from flinn.training.tuning import apply_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,3 +53,9 @@ def test_the_search_ran_on_the_paper_training_set_a_default_run_simulates(name: 
     record = _provenance(name)
     data = simulate_dataset(get_system(name), seed=default_config(name).seed)
     assert record["data"]["fingerprint"] == dataset_fingerprint(data)
+
+
+def test_the_generic_default_is_the_c1_searchs_best_settings() -> None:
+    best = _provenance("c1")["best"]
+    generic = TrainConfig.from_dict(GENERIC)
+    assert apply_params(TrainConfig(), _params(best)).replace(epochs=generic.epochs) == generic

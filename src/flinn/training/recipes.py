@@ -11,11 +11,29 @@ search's record (space, every trial, the best score, the data's fingerprint) is
 from __future__ import annotations
 
 from ..errors import ArgumentError
+from ..systems import SYSTEMS, get_system
 from .config import TrainConfig
 
-__all__ = ["RECIPES", "default_config"]
+__all__ = ["GENERIC", "RECIPES", "default_config"]
 
-#: Per-system defaults; anything not named here is TrainConfig's default.
+#: The default for data flinn has no recipe for (``flinn train --data`` on a user's logs, any
+#: name not in :data:`RECIPES`): C1's winning settings, which also came second of eight on
+#: C2's data (validation error 0.0402 after 5 minutes, the best 0.0392) and fourth of eight
+#: on C3's (0.0759, the best 0.0493); the same trial in all three searches
+#: (docs/recipes/*/provenance.json, trial 2). 100 epochs: about 7.5 minutes on data the size
+#: of the paper's C2 set (3,500 trajectories) and 7 on C1's here, on one thread.
+GENERIC: dict = {
+    "learning_rate": 0.006920174983227734,
+    "batch_size": 256,
+    "window": 100,
+    "curriculum_epochs": 5,
+    "plateau_patience": 9,
+    "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
+    "epochs": 100,
+}
+
+#: Per-system defaults. The two-input systems keep TrainConfig's own defaults (not tuned):
+#: their reproduction budgets were calibrated with them (``flinn.studies.context``).
 RECIPES: dict[str, dict] = {
     # Trial 2 of 12 (5 complete, 7 pruned) of 3.5 minutes each: validation error 0.0468,
     # against 0.0494 for TrainConfig's default after 10 minutes (docs/results/c1-paper).
@@ -31,6 +49,8 @@ RECIPES: dict[str, dict] = {
     "c2": {},
     # Trial 6 of 8 (7 complete, 1 pruned) of 5 minutes each: validation error 0.0493,
     # against 0.0640 for TrainConfig's default after 15 minutes (docs/results/c3-paper).
+    "two-link-arm": {},
+    "mixed-chains": {},
     "c3": {
         "learning_rate": 0.006673011793221953,
         "batch_size": 64,
@@ -44,7 +64,13 @@ RECIPES: dict[str, dict] = {
 
 
 def default_config(system: str | None) -> TrainConfig:
-    """The recipe for a registered system name, or the generic default."""
+    """The recipe for a registered system name, or :data:`GENERIC` (None: a user's data)."""
     if system is not None and not isinstance(system, str):
         raise ArgumentError(f"system must be a name or None, got {type(system).__name__}")
-    return TrainConfig.from_dict(RECIPES.get((system or "").lower(), {}))
+    return TrainConfig.from_dict(RECIPES.get(_system_name(system), GENERIC))
+
+
+def _system_name(system: str | None) -> str:
+    """A built-in system's own name (``"two-link-arm"`` for ``"arm"``), else the name."""
+    name = (system or "").lower()
+    return get_system(name).name if name in SYSTEMS else name
