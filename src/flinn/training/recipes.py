@@ -46,7 +46,17 @@ RECIPES: dict[str, dict] = {
         "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
         "epochs": 52,
     },
-    "c2": {},
+    # Trial 0 of 8 (5 complete, 3 pruned) of 5 minutes each: validation error 0.0392,
+    # against 0.0470 for TrainConfig's default after 15 minutes (docs/results/c2-paper).
+    "c2": {
+        "learning_rate": 0.0019623393773776725,
+        "batch_size": 64,
+        "window": 50,
+        "curriculum_epochs": 5,
+        "plateau_patience": 15,
+        "model": {"coupling_hidden": [32, 32], "alpha_hidden": [64, 64], "beta_hidden": [32, 32]},
+        "epochs": 132,
+    },
     # Trial 6 of 8 (7 complete, 1 pruned) of 5 minutes each: validation error 0.0493,
     # against 0.0640 for TrainConfig's default after 15 minutes (docs/results/c3-paper).
     "two-link-arm": {},
