@@ -27,7 +27,7 @@ test: $(BIN)/flinn
 # their history in benchmarks/RESULTS.md): the training step against a same-run matmul,
 # parallel vs sequential Algorithm 1 at m = 100, prediction time and memory against log
 # length, simulation (a 60 s trajectory, the batched C2 set), the analytic baseline on C3,
-# the exported controller's latency, and time to accuracy (the generic default against the
+# the exported controller's latency, and time to accuracy (TrainConfig() against the
 # C1 recipe, 4 minutes each).
 bench: $(BIN)/flinn
 	$(BIN)/python benchmarks/bench_step.py

@@ -1,6 +1,7 @@
 """Time to accuracy: the wall time and the optimizer steps until the validation error first
-beats each stated bound, for the generic default configuration and the system's recipe,
-trained one after the other in this run on the system's paper training set (seed 0).
+beats each stated bound, for ``TrainConfig()`` (the library's plain defaults, what
+``flinn train --system c1`` ran before the recipes) and the system's recipe, trained one
+after the other in this run on the system's paper training set (seed 0).
 
 The validation error is the trainer's: mean ``|x_hat - x| / std_x``, open loop over the
 validation trajectories held out of the training data. Prints; asserts nothing. Run:
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument("--max-minutes", type=float, default=6.0, help="per training")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [("generic default", TrainConfig()), (f"{args.system} recipe", None)]
+    rows = [("TrainConfig()", TrainConfig()), (f"{args.system} recipe", None)]
     results = {}
     for name, config in rows:
         config = config or default_config(args.system)
@@ -68,12 +69,12 @@ def main() -> None:
             for b in args.bounds
         )
         print(f"{name:18s} best {best:.4f} in {epochs} epochs;  {cells}")
-    generic, recipe = results.values()
+    plain, recipe = results.values()
     for bound in args.bounds:
-        if bound in generic and bound in recipe:
+        if bound in plain and bound in recipe:
             print(
-                f"  to {bound:g}: the recipe takes {recipe[bound][0] / generic[bound][0]:.2f}x the "
-                "generic default's wall time"
+                f"  to {bound:g}: the recipe takes {recipe[bound][0] / plain[bound][0]:.2f}x the "
+                "wall time of TrainConfig()"
             )
 
 
