@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -29,12 +30,16 @@ def test_built_in_budgets_give_every_training_a_number_of_epochs(name: str) -> N
     )
 
 
-def test_the_guard_is_generous_against_the_minutes_the_epochs_took() -> None:
-    # The paper budget's former wall-clock minutes, whose epochs the budget now fixes.
-    former = {"c1": 10.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 25.0, "mixed-chains": 15.0}
-    paper = BUDGETS["paper"]
-    for system, minutes in former.items():
-        assert paper.main_minutes[system] == pytest.approx(GUARD_FACTOR * minutes)
+@pytest.mark.parametrize("name", sorted(BUDGETS))
+def test_the_paper_systems_main_models_are_their_default_runs(name: str) -> None:
+    budget = BUDGETS[name]
+    root = Path(__file__).resolve().parents[2] / "docs" / "results" / "defaults"
+    for system in ("c1", "c2", "c3"):
+        assert budget.main_epochs[system] == default_config(system).epochs
+        # The guard leaves GUARD_FACTOR times the slowest measured default run.
+        runs = json.loads((root / f"{system}-runs.json").read_text())
+        wall = max(row[runs["header"].index("wall s")] for row in runs["rows"])
+        assert budget.main_minutes[system] * 60 >= GUARD_FACTOR * wall
 
 
 def test_a_budget_without_epochs_trains_by_the_clock() -> None:

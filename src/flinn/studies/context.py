@@ -72,40 +72,56 @@ class Budget:
 #: The built-in budgets' guards are this many times the wall clock their epochs took.
 GUARD_FACTOR = 3.0
 
-# Epochs: what the former wall-clock budgets reached on the 2-core reference machine, one
-# torch thread. Main models of the paper budget: docs/results/*-paper/metrics.json (c1 75
-# epochs in 10 min, c2 48 and c3 44 in 15, the arm 104 in 25, mixed chains 91 in 15); quick
-# c1: 12 epochs in 1 min (docs/results/c1-quick); the other quick main models and the
-# studies: those rates times their former minutes (C1 studies 0.5 and 6 min; the control
-# study 1 and 8 min, its round 0.5 and 4 min, at C1's rate).
+
+def _recipe_epochs(*systems: str) -> dict[str, int]:
+    """The epochs of each system's tuned recipe (its default run)."""
+    return {name: default_config(name).epochs for name in systems}
+
+
+# Epochs. C1-C3's main models, in both budgets: their recipes' own epochs, the default run
+# `flinn train --system NAME` (3.5-4.6 min each here, docs/results/defaults), with a 15-minute
+# guard. The two-input systems (no tuned recipe, TrainConfig()): what the former wall-clock
+# budgets reached on the 2-core reference machine, one torch thread (docs/results/arm-paper
+# and mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
+# The C1 studies and the control study, with the C1 recipe: quick about 1 min per training
+# (20 epochs, the curriculum's 15 and 5 at the full window), paper the recipe's 52; the
+# control study's identification round half of that.
 BUDGETS = {
     "quick": Budget(
         "quick",
-        {"c1": 3.0, "c2": 9.0, "c3": 9.0, "two-link-arm": 9.0, "mixed-chains": 6.0},
-        1.5,
-        "QUICK budget: a few epochs per model, a first look at the method - not the paper's "
-        "full training; numbers improve with --budget paper",
+        {"c1": 15.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 9.0, "mixed-chains": 6.0},
+        3.0,
+        "QUICK budget: the default run for the main model, a few epochs for each study - a "
+        "first look; the studies improve with --budget paper",
         round_runs=20,
         control_starts=4,
         control_minutes=3.0,
         round_minutes=1.5,
-        main_epochs={"c1": 12, "c2": 10, "c3": 9, "two-link-arm": 12, "mixed-chains": 12},
-        study_epochs=6,
-        control_epochs=12,
-        round_epochs=6,
+        main_epochs={
+            **_recipe_epochs("c1", "c2", "c3"),
+            "two-link-arm": 12,
+            "mixed-chains": 12,
+        },
+        study_epochs=20,
+        control_epochs=20,
+        round_epochs=10,
     ),
     "paper": Budget(
         "paper",
-        {"c1": 30.0, "c2": 45.0, "c3": 45.0, "two-link-arm": 75.0, "mixed-chains": 45.0},
-        18.0,
-        "PAPER budget: the paper's data sizes and a full training (a fixed number of epochs)",
-        control_minutes=24.0,
-        round_minutes=12.0,
+        {"c1": 15.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 75.0, "mixed-chains": 45.0},
+        12.0,
+        "PAPER budget: the paper's data sizes and full trainings (a fixed number of epochs)",
+        control_minutes=12.0,
+        round_minutes=6.0,
         control_starts=20,
-        main_epochs={"c1": 75, "c2": 48, "c3": 44, "two-link-arm": 104, "mixed-chains": 91},
-        study_epochs=45,
-        control_epochs=60,
-        round_epochs=30,
+        main_epochs={
+            **_recipe_epochs("c1", "c2", "c3"),
+            "two-link-arm": 104,
+            "mixed-chains": 91,
+        },
+        study_epochs=52,
+        control_epochs=52,
+        round_epochs=26,
     ),
 }
 
