@@ -85,7 +85,8 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
 # and mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
 # The C1 studies and the control study, with the C1 recipe: quick about 1 min per training
 # (20 epochs, the curriculum's 15 and 5 at the full window), paper the recipe's 52; the
-# control study's identification round half of that.
+# control study's identification round half of that. Their guards leave room for the arm,
+# whose TrainConfig() epochs take about 14 s (52 epochs: about 12 min).
 BUDGETS = {
     "quick": Budget(
         "quick",
@@ -95,8 +96,8 @@ BUDGETS = {
         "first look; the studies improve with --budget paper",
         round_runs=20,
         control_starts=4,
-        control_minutes=3.0,
-        round_minutes=1.5,
+        control_minutes=9.0,
+        round_minutes=5.0,
         main_epochs={
             **_recipe_epochs("c1", "c2", "c3"),
             "two-link-arm": 12,
@@ -111,8 +112,8 @@ BUDGETS = {
         {"c1": 15.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 75.0, "mixed-chains": 45.0},
         12.0,
         "PAPER budget: the paper's data sizes and full trainings (a fixed number of epochs)",
-        control_minutes=12.0,
-        round_minutes=6.0,
+        control_minutes=30.0,
+        round_minutes=15.0,
         control_starts=20,
         main_epochs={
             **_recipe_epochs("c1", "c2", "c3"),

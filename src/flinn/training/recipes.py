@@ -18,7 +18,7 @@ __all__ = ["GENERIC", "RECIPES", "default_config"]
 
 #: The default for data flinn has no recipe for (``flinn train --data`` on a user's logs, any
 #: name not in :data:`RECIPES`): C1's winning settings, which also came second of eight on
-#: C2's data (validation error 0.0402 after 5 minutes, the best 0.0392) and fourth of eight
+#: C2's data (validation error 0.0402 after 5 minutes, the best 0.0392) and second of eight
 #: on C3's (0.0759, the best 0.0493); the same trial in all three searches
 #: (docs/recipes/*/provenance.json, trial 2). 100 epochs: about 7.5 minutes on data the size
 #: of the paper's C2 set (3,500 trajectories) and 7 on C1's here, on one thread.
