@@ -147,6 +147,25 @@ def _report_c(ctrl, tmp: str, x1, q1, x_many, q_many, reps: int) -> None:  # noq
     )
 
 
+def _report_files(ctrl, tmp: str, x1, q1, x_many, q_many, reps: int) -> None:  # noqa: ANN001
+    """The onnxruntime, numpy and C rows for one controller."""
+    session = OnnxController(export_controller(ctrl, "onnx", Path(tmp) / "c.onnx")).session
+    feed1 = {"x": x1.astype(np.float32), "q": q1.astype(np.float32)}
+    feedm = {"x": x_many.astype(np.float32), "q": q_many.astype(np.float32)}
+    _report(
+        "onnxruntime",
+        _time(lambda: session.run(None, feed1), reps),
+        _time(lambda: session.run(None, feedm), 50),
+    )
+    npc = NumpyController.load(export_controller(ctrl, "numpy", Path(tmp) / "c.npz"))
+    _report(
+        "numpy",
+        _time(lambda: npc.step(x1, q1), reps),
+        _time(lambda: npc.step(x_many, q_many), 50),
+    )
+    _report_c(ctrl, tmp, x1, q1, x_many, q_many, reps)
+
+
 def bench(n: int, reps: int = 2000) -> None:
     torch.set_num_threads(1)
     ctrl = _controller(n)
@@ -164,23 +183,7 @@ def bench(n: int, reps: int = 2000) -> None:
         tm, tqm = torch.as_tensor(x_many, dtype=torch.float32), torch.zeros(1024)
         with torch.no_grad():
             _report("torchscript", _time(lambda: ts(t1, tq1), reps), _time(lambda: ts(tm, tqm), 50))
-        onnx = OnnxController(export_controller(ctrl, "onnx", Path(tmp) / "c.onnx"))
-        x1f, xmf = x1.astype(np.float32), x_many.astype(np.float32)
-        q1f, qmf = q1.astype(np.float32), q_many.astype(np.float32)
-        feed1, feedm = {"x": x1f, "q": q1f}, {"x": xmf, "q": qmf}
-        session = onnx.session
-        _report(
-            "onnxruntime",
-            _time(lambda: session.run(None, feed1), reps),
-            _time(lambda: session.run(None, feedm), 50),
-        )
-        npc = NumpyController.load(export_controller(ctrl, "numpy", Path(tmp) / "c.npz"))
-        _report(
-            "numpy",
-            _time(lambda: npc.step(x1, q1), reps),
-            _time(lambda: npc.step(x_many, q_many), 50),
-        )
-        _report_c(ctrl, tmp, x1, q1, x_many, q_many, reps)
+        _report_files(ctrl, tmp, x1, q1, x_many, q_many, reps)
 
 
 def bench_multi(reps: int = 2000) -> None:
@@ -195,21 +198,7 @@ def bench_multi(reps: int = 2000) -> None:
     ctrl.reset(1024)
     _report("python", one, _time(lambda: ctrl(x_many), 50))
     with tempfile.TemporaryDirectory() as tmp:
-        session = OnnxController(export_controller(ctrl, "onnx", Path(tmp) / "c.onnx")).session
-        feed1 = {"x": x1.astype(np.float32), "q": q1.astype(np.float32)}
-        feedm = {"x": x_many.astype(np.float32), "q": q_many.astype(np.float32)}
-        _report(
-            "onnxruntime",
-            _time(lambda: session.run(None, feed1), reps),
-            _time(lambda: session.run(None, feedm), 50),
-        )
-        npc = NumpyController.load(export_controller(ctrl, "numpy", Path(tmp) / "c.npz"))
-        _report(
-            "numpy",
-            _time(lambda: npc.step(x1, q1), reps),
-            _time(lambda: npc.step(x_many, q_many), 50),
-        )
-        _report_c(ctrl, tmp, x1, q1, x_many, q_many, reps)
+        _report_files(ctrl, tmp, x1, q1, x_many, q_many, reps)
 
 
 if __name__ == "__main__":

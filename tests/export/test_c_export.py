@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import shutil
 import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,33 +17,14 @@ from flinn.errors import FlinnError
 from flinn.export import CController, compile_controller, export_controller, export_model_parts
 from flinn.export.c_build import find_compiler
 from flinn.feedback import poles_from_continuous
-from flinn.generation import simulate_dataset
 from flinn.models import FLNet, ModelConfig
-from flinn.systems import C1
 
 torch.set_num_threads(1)
+ModelFactory = Callable[..., FLNet]
+ControllerFactory = Callable[..., Any]
 needs_cc = pytest.mark.skipif(
     not any(shutil.which(c) for c in ("cc", "gcc", "clang")), reason="no C compiler on PATH"
 )
-
-
-def _model(dtype: str = "float32", **config: object) -> FLNet:
-    data = simulate_dataset(C1(), trajectories=4, duration=0.2, rate=1000.0, seed=0)
-    model = FLNet(2, data.dt, ModelConfig(dtype=dtype, **config))
-    torch.manual_seed(0)
-    with torch.no_grad():  # not the identity-like start: every part of the law matters
-        for p in model.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    model.from_data_statistics(torch.tensor(data.x), torch.tensor(data.u))
-    return model.eval()
-
-
-def _controller(model: FLNet, u_limit: float = 50.0):  # noqa: ANN202
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # x_eq may lie outside the tiny training box
-        return model.controller(
-            poles=poles_from_continuous([-3.0, -4.0], model.dt), u_limit=u_limit
-        )
 
 
 def _states(model: FLNet, count: int, seed: int, widen: float = 1.0) -> np.ndarray:
@@ -71,9 +54,11 @@ def _compare_loop(ctrl, runner: CController, x: np.ndarray, tol: float) -> None:
 
 
 @needs_cc
-def test_c_controller_matches_python_in_float64(tmp_path: Path) -> None:
-    model = _model("float64")
-    ctrl = _controller(model, u_limit=0.9)  # about half the inputs clip: anti-windup runs
+def test_c_controller_matches_python_in_float64(
+    tmp_path: Path, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model("float64")
+    ctrl = make_controller(model, u_limit=0.9)  # about half the inputs clip: anti-windup runs
     runner = _compiled(ctrl, tmp_path)
     x = _states(model, 64, seed=3, widen=1.5)  # some states leave the training box
     _compare_loop(ctrl, runner, x, tol=1e-10)
@@ -83,16 +68,20 @@ def test_c_controller_matches_python_in_float64(tmp_path: Path) -> None:
 
 @needs_cc
 @pytest.mark.parametrize("batch", [1, 1024])
-def test_c_controller_matches_python_in_float32(tmp_path: Path, batch: int) -> None:
-    model = _model()
-    ctrl = _controller(model)
+def test_c_controller_matches_python_in_float32(
+    tmp_path: Path, batch: int, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model()
+    ctrl = make_controller(model)
     _compare_loop(ctrl, _compiled(ctrl, tmp_path), _states(model, batch, seed=batch), tol=1e-5)
 
 
 @needs_cc
-def test_gamma_form_and_one_state_models_export(tmp_path: Path) -> None:
-    model = _model("float64", input_form="gamma-beta", blocks=2)
-    ctrl = _controller(model)
+def test_gamma_form_and_one_state_models_export(
+    tmp_path: Path, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model("float64", input_form="gamma-beta", blocks=2)
+    ctrl = make_controller(model)
     _compare_loop(ctrl, _compiled(ctrl, tmp_path), _states(model, 16, seed=5), tol=1e-10)
     one = FLNet(1, 1e-2, ModelConfig(dtype="float64")).eval()
     with torch.no_grad():
@@ -106,9 +95,9 @@ def test_gamma_form_and_one_state_models_export(tmp_path: Path) -> None:
     np.testing.assert_allclose(runner.step(x, np.zeros(9))[0], ctrl1(x), rtol=1e-10, atol=1e-10)
 
 
-def test_c_export_refuses_model_parts(tmp_path: Path) -> None:
+def test_c_export_refuses_model_parts(tmp_path: Path, make_model: ModelFactory) -> None:
     with pytest.raises(FlinnError, match="controllers only"):
-        export_model_parts(_model(), "c", tmp_path / "parts.c")
+        export_model_parts(make_model(), "c", tmp_path / "parts.c")
     assert not (tmp_path / "parts.c").exists()
 
 
@@ -127,11 +116,13 @@ def test_a_broken_source_is_one_clear_error(tmp_path: Path) -> None:
 
 @needs_cc
 @pytest.mark.filterwarnings("ignore:x_eq = .* outside:UserWarning")  # a tiny training box
-def test_cli_export_writes_c_that_compiles_and_runs(tmp_path: Path) -> None:
+def test_cli_export_writes_c_that_compiles_and_runs(
+    tmp_path: Path, make_model: ModelFactory
+) -> None:
     from flinn import cli
     from flinn.training import save_checkpoint
 
-    model = _model()
+    model = make_model()
     save_checkpoint(tmp_path / "m.safetensors", model)
     out = tmp_path / "ctrl.c"
     argv = ["export", "--model", str(tmp_path / "m.safetensors"), "--format", "c"]

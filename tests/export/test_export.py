@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import builtins
-import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,33 +14,13 @@ import torch
 from flinn.errors import FlinnError
 from flinn.export import NumpyController, OnnxController, export_controller, export_model_parts
 from flinn.export.numpy_runtime import NumpyModel
-from flinn.feedback import poles_from_continuous
-from flinn.generation import simulate_dataset
-from flinn.models import FLNet, ModelConfig
-from flinn.systems import C1
+from flinn.models import FLNet
 
 torch.set_num_threads(1)
+ModelFactory = Callable[..., FLNet]
+ControllerFactory = Callable[..., Any]
 # torch 2.13 deprecates TorchScript, which the torchscript format is for (libtorch targets).
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
-
-
-def _model(dtype: str = "float32") -> FLNet:
-    data = simulate_dataset(C1(), trajectories=4, duration=0.2, rate=1000.0, seed=0)
-    model = FLNet(2, data.dt, ModelConfig(dtype=dtype))
-    torch.manual_seed(0)
-    with torch.no_grad():  # not the identity-like start: every part of the graph matters
-        for p in model.parameters():
-            p.add_(0.05 * torch.randn_like(p))
-    model.from_data_statistics(torch.tensor(data.x), torch.tensor(data.u))
-    return model.eval()
-
-
-def _controller(model: FLNet, u_limit: float = 50.0):  # noqa: ANN202
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # x_eq may lie outside the tiny training box
-        return model.controller(
-            poles=poles_from_continuous([-3.0, -4.0], model.dt), u_limit=u_limit
-        )
 
 
 def _states(model: FLNet, count: int, seed: int) -> np.ndarray:
@@ -63,9 +44,11 @@ def _python(ctrl, x: np.ndarray, steps: int = 5) -> list[np.ndarray]:  # noqa: A
 
 
 @pytest.mark.parametrize("batch", [1, 1024])
-def test_onnx_controller_matches_python(tmp_path: Path, batch: int) -> None:
-    model = _model()
-    ctrl = _controller(model)
+def test_onnx_controller_matches_python(
+    tmp_path: Path, batch: int, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model()
+    ctrl = make_controller(model)
     path = export_controller(ctrl, "onnx", tmp_path / "ctrl.onnx")
     x = _states(model, batch, seed=batch)
     runner = OnnxController(path)
@@ -79,9 +62,11 @@ def test_onnx_controller_matches_python(tmp_path: Path, batch: int) -> None:
     np.testing.assert_array_equal(flags[4].astype(bool), ctrl.last_flags.saturated)
 
 
-def test_numpy_evaluator_matches_torch_in_float64(tmp_path: Path) -> None:
-    model = _model("float64")
-    ctrl = _controller(model, u_limit=0.2)  # some inputs clip: the anti-windup path runs
+def test_numpy_evaluator_matches_torch_in_float64(
+    tmp_path: Path, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model("float64")
+    ctrl = make_controller(model, u_limit=0.2)  # some inputs clip: the anti-windup path runs
     path = export_controller(ctrl, "numpy", tmp_path / "ctrl.npz")
     x = _states(model, 64, seed=3) * 1.5  # some states leave the training box
     runner = NumpyController.load(path)
@@ -96,8 +81,8 @@ def test_numpy_evaluator_matches_torch_in_float64(tmp_path: Path) -> None:
     np.testing.assert_array_equal(sat, ctrl.last_flags.saturated)
 
 
-def test_numpy_model_parts_match_torch(tmp_path: Path) -> None:
-    model = _model("float64")
+def test_numpy_model_parts_match_torch(tmp_path: Path, make_model: ModelFactory) -> None:
+    model = make_model("float64")
     path = export_model_parts(model, "numpy", tmp_path / "model.npz")
     with np.load(path, allow_pickle=False) as data:
         import json
@@ -115,8 +100,8 @@ def test_numpy_model_parts_match_torch(tmp_path: Path) -> None:
         np.testing.assert_allclose(parts.A, model.A.numpy(), atol=1e-14)
 
 
-def test_torchscript_and_onnx_model_parts(tmp_path: Path) -> None:
-    model = _model()
+def test_torchscript_and_onnx_model_parts(tmp_path: Path, make_model: ModelFactory) -> None:
+    model = make_model()
     x = torch.tensor(_states(model, 8, seed=7), dtype=torch.float32)
     with torch.no_grad():
         want = [model.phi(x), model.phi_inverse(x), model.alpha(x), model.beta(x), model.A]
@@ -132,9 +117,11 @@ def test_torchscript_and_onnx_model_parts(tmp_path: Path) -> None:
         np.testing.assert_allclose(o, w.numpy(), rtol=1e-5, atol=1e-5)
 
 
-def test_torchscript_controller_matches_python(tmp_path: Path) -> None:
-    model = _model()
-    ctrl = _controller(model)
+def test_torchscript_controller_matches_python(
+    tmp_path: Path, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
+    model = make_model()
+    ctrl = make_controller(model)
     scripted = torch.jit.load(str(export_controller(ctrl, "torchscript", tmp_path / "c.pt")))
     x = _states(model, 16, seed=9)
 
@@ -150,7 +137,10 @@ def test_torchscript_controller_matches_python(tmp_path: Path) -> None:
 
 
 def test_missing_export_extra_is_one_clear_error(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    make_model: ModelFactory,
+    make_controller: ControllerFactory,
 ) -> None:
     real_import = builtins.__import__
 
@@ -161,21 +151,23 @@ def test_missing_export_extra_is_one_clear_error(
 
     monkeypatch.setattr(builtins, "__import__", no_onnx)
     with pytest.raises(FlinnError, match=r"flinn\[export\]"):
-        export_controller(_controller(_model()), "onnx", tmp_path / "c.onnx")
+        export_controller(make_controller(make_model()), "onnx", tmp_path / "c.onnx")
     assert not (tmp_path / "c.onnx").exists()
 
 
-def test_unknown_format_is_refused(tmp_path: Path) -> None:
+def test_unknown_format_is_refused(
+    tmp_path: Path, make_model: ModelFactory, make_controller: ControllerFactory
+) -> None:
     with pytest.raises(FlinnError, match="format"):
-        export_controller(_controller(_model()), "pickle", tmp_path / "c.pkl")
+        export_controller(make_controller(make_model()), "pickle", tmp_path / "c.pkl")
 
 
 @pytest.mark.filterwarnings("ignore:x_eq = .* outside:UserWarning")  # a tiny training box
-def test_cli_export_writes_a_controller_that_runs(tmp_path: Path) -> None:
+def test_cli_export_writes_a_controller_that_runs(tmp_path: Path, make_model: ModelFactory) -> None:
     from flinn import cli
     from flinn.training import save_checkpoint
 
-    model = _model()
+    model = make_model()
     save_checkpoint(tmp_path / "m.safetensors", model)
     out = tmp_path / "ctrl.npz"
     argv = ["export", "--model", str(tmp_path / "m.safetensors"), "--format", "numpy"]

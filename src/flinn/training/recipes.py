@@ -16,36 +16,30 @@ from .config import TrainConfig
 
 __all__ = ["GENERIC", "RECIPES", "default_config"]
 
-#: The default for data flinn has no recipe for (``flinn train --data`` on a user's logs, any
-#: name not in :data:`RECIPES`): C1's winning settings, which also came second of eight on
-#: C2's data (validation error 0.0402 after 5 minutes, the best 0.0392) and second of eight
-#: on C3's (0.0759, the best 0.0493); the same trial in all three searches
-#: (docs/recipes/*/provenance.json, trial 2). 100 epochs: about 7.5 minutes on data the size
-#: of the paper's C2 set (3,500 trajectories) and 7 on C1's here, on one thread.
-GENERIC: dict = {
+#: The settings of the C1 search's best trial (docs/recipes/c1/provenance.json).
+_C1_BEST: dict = {
     "learning_rate": 0.006920174983227734,
     "batch_size": 256,
     "window": 100,
     "curriculum_epochs": 5,
     "plateau_patience": 9,
     "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
-    "epochs": 100,
 }
+
+#: The default for data flinn has no recipe for (``flinn train --data`` on a user's logs, any
+#: name not in :data:`RECIPES`): C1's winning settings, which also came second of eight on
+#: C2's data (validation error 0.0402 after 5 minutes, the best 0.0392) and second of eight
+#: on C3's (0.0759, the best 0.0493); the same trial in all three searches
+#: (docs/recipes/*/provenance.json, trial 2). 100 epochs: about 7.5 minutes on data the size
+#: of the paper's C2 set (3,500 trajectories) and 7 on C1's here, on one thread.
+GENERIC: dict = {**_C1_BEST, "epochs": 100}
 
 #: Per-system defaults. The two-input systems keep TrainConfig's own defaults (not tuned):
 #: their reproduction budgets were calibrated with them (``flinn.studies.context``).
 RECIPES: dict[str, dict] = {
     # Trial 2 of 12 (5 complete, 7 pruned) of 3.5 minutes each: validation error 0.0468,
     # against 0.0494 for TrainConfig's default after 10 minutes (docs/results/c1-paper).
-    "c1": {
-        "learning_rate": 0.006920174983227734,
-        "batch_size": 256,
-        "window": 100,
-        "curriculum_epochs": 5,
-        "plateau_patience": 9,
-        "model": {"coupling_hidden": [32, 32], "alpha_hidden": [32, 32], "beta_hidden": [32, 32]},
-        "epochs": 52,
-    },
+    "c1": {**_C1_BEST, "epochs": 52},
     # Trial 0 of 8 (5 complete, 3 pruned) of 5 minutes each: validation error 0.0392,
     # against 0.0470 for TrainConfig's default after 15 minutes (docs/results/c2-paper).
     "c2": {
