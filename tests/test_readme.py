@@ -36,7 +36,8 @@ def test_closed_loop_notes_tables_match_their_benchmark_files() -> None:
     text = NOTES.read_text(encoding="utf-8")
     marks = re.findall(r"<!-- control: (\S+) -->", text)
     assert len(marks) >= 6
-    for path in marks:
+    several = re.findall(r"<!-- control-seeds: (\S+) -->", text)
+    for path in marks + [p for group in several for p in group.split(",")]:
         assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "notes tables differ from their JSON"
 

@@ -269,6 +269,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the starts and the dither")
+    p.add_argument(
+        "--start-fraction",
+        type=_positive_float,
+        default=0.25,
+        help="loops start within this fraction of the box around each target (0.25)",
+    )
     _add_common(p)
     p.set_defaults(handler=_cmd_collect)
 
@@ -721,6 +727,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         dither_rms=args.dither_rms,
         poles=args.poles,
         seed=args.seed,
+        start_fraction=args.start_fraction,
     )
     if Path(args.out).suffix == ".csv":
         data.to_csv(args.out)

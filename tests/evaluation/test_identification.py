@@ -47,6 +47,18 @@ def test_logs_hold_each_target_within_the_input_range(tiny_run: Path) -> None:
         identification_data(model, C1(), [0.0, 1.0, 2.0], runs=2)
 
 
+def test_start_fraction_sets_the_box_the_loops_start_in(tiny_run: Path) -> None:
+    """Half the box (the benchmark's domain) reaches starts a quarter box cannot."""
+    model = load_run(tiny_run).model
+    wide = identification_data(model, C1(), [0.0], runs=12, duration=0.05, start_fraction=0.5)
+    assert np.all(np.abs(wide.x[:, 0]) <= 5.0 + 1e-9)  # C1's box is +-10: half of it
+    assert np.abs(wide.x[:, 0]).max() > 2.5  # beyond a quarter box
+    assert wide.metadata["generator"]["start_fraction"] == 0.5
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ControlError, match="start_fraction must be in"):
+            identification_data(model, C1(), [0.0], runs=1, start_fraction=bad)
+
+
 def test_cli_collect_then_fine_tune(tiny_run: Path, tmp_path: Path) -> None:
     logs = tmp_path / "cl.npz"
     args = ["collect", "--model", str(tiny_run), "--system", "c1", "--out", str(logs)]

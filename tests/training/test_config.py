@@ -10,6 +10,7 @@ import pytest
 from flinn.errors import ConfigError, FlinnError
 from flinn.losses import LossWeights
 from flinn.models import ModelConfig
+from flinn.studies.control import control_a5
 from flinn.training import TrainConfig, load_config, save_config
 
 
@@ -171,5 +172,5 @@ def test_recipes() -> None:
 def test_the_control_recipe_in_docs_loads() -> None:
     recipe = Path(__file__).parents[2] / "docs" / "recipes" / "control.toml"
     config = load_config(recipe)
-    assert config.loss.a5 == 0.01
+    assert config.loss.a5 == control_a5("c1") == control_a5("c3") == 1.0
     assert config.replace(loss=TrainConfig().loss) == TrainConfig()  # nothing else changed

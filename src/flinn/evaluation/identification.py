@@ -35,11 +35,13 @@ def identification_data(
     dither_rms: float = 1.0,
     poles: Sequence[float] | None = None,
     seed: int = 0,
+    start_fraction: float = 0.25,
 ) -> Dataset:
     """Closed-loop logs of ``model``'s controller on ``system``, regulating ``x1`` to each
     of ``targets`` in turn (``runs`` loops shared among them, ``duration`` seconds each).
 
-    Each loop starts within a quarter of the system's initial box around its equilibrium;
+    Each loop starts within ``start_fraction`` of the system's initial box (default a quarter)
+    around its equilibrium, clipped to the box;
     the controller has integral action and saturates to the model's training input range,
     and the dither (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before
     the clip. ``poles``: continuous-time, 1/s (default: the benchmark's for the system).
@@ -53,6 +55,8 @@ def identification_data(
     """
     if not targets:
         raise ControlError("give at least one target value of x1")
+    if not (isinstance(start_fraction, (int, float)) and 0.0 < start_fraction <= 1.0):
+        raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
     if runs < len(targets):
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
     name = getattr(system, "name", "")
@@ -72,7 +76,8 @@ def identification_data(
         else:
             x_eq, _ = equilibrium_at(system, float(target))
             controller = model.controller(poles=discrete, x_eq=x_eq)
-        x0 = np.clip(x_eq + rng.uniform(0.25 * low, 0.25 * high, (count, system.n)), low, high)
+        offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, system.n))
+        x0 = np.clip(x_eq + offsets, low, high)
         part = dithered_closed_loop_data(
             system, controller, x0, duration, dither_rms, seed=seed * 1000 + i
         )
@@ -85,6 +90,7 @@ def identification_data(
         "targets_x1": [float(t) for t in targets],
         "poles_continuous": [float(p) for p in chosen],
         "dither_rms": float(dither_rms),
+        "start_fraction": float(start_fraction),
         "seed": int(seed),
     }
     return Dataset(

@@ -582,7 +582,9 @@ def _control_blocks(control: dict[str, Any], figures: dict[str, str]) -> list[_B
             f"control: the one-step term with a5 = {fmt(training['a5'])}, then one "
             f"identification round (its own controller with dither at {outputs[0]} = "
             + ", ".join(fmt(t) for t in training["round_targets_x1"])
-            + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s), "
+            + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s"
+            + _round_starts(training)
+            + "), "
             "judged on its last checkpoint.",
         ),
     ]
@@ -594,6 +596,12 @@ def _control_blocks(control: dict[str, Any], figures: dict[str, str]) -> list[_B
         if figure:
             b.append(_Block("image", figure))
     return b
+
+
+def _round_starts(training: dict[str, Any]) -> str:
+    """Where the round's loops started (reports before it was recorded: nothing)."""
+    fraction = training.get("round_start_fraction")
+    return "" if fraction is None else f" from within {fmt(fraction)} of the box"
 
 
 def _markdown(blocks: list[_Block]) -> str:
