@@ -81,7 +81,8 @@ def test_every_study_is_well_formed(report: Path) -> None:
         assert set(bench["scenarios"]) == {"origin", "equilibrium", "tracking"}
         for scenario in bench["scenarios"].values():
             assert 0 <= scenario["learned"]["settled_fraction"] <= 1
-    assert m["control"]["control"]["training"]["a5"] == 0.01
+    training = m["control"]["control"]["training"]
+    assert training["a5"] == 1.0 and training["round_start_fraction"] == 0.5  # C1's setting
     assert list(m["peers"]["models"]) == peer_names()
     for name, peer in m["peers"]["models"].items():
         if peer["skipped"] is not None:
