@@ -778,6 +778,9 @@ def _cmd_control(args: argparse.Namespace) -> int:
         for key in ("learned", "analytic_exact", "analytic_wrong"):
             if key in entry:
                 print(f"  {key:15s} {_control_line(entry[key])}")
+        design = result["designs"].get(f"{name}/learned", {})
+        if "poles_on_plant" in design:
+            print(f"  learned loop's poles: {_poles_line(design)}")
     if args.plots:
         for sc in bench.scenarios:
             paths = save_figure(
@@ -858,6 +861,20 @@ def _require_matching_inputs(model, system) -> int:  # noqa: ANN001
         label = getattr(system, "name", "") or type(system).__name__
         raise FlinnError(f"the model has {getattr(model, 'm', 1)} inputs but {label} has {inputs}")
     return inputs
+
+
+def _poles_line(design: dict) -> str:
+    """Designed and on-the-plant continuous poles (1/s) of one design, for the terminal."""
+
+    def show(poles: list) -> str:
+        return ", ".join(
+            f"{re:.3g}" if abs(im) < 1e-9 else f"{re:.3g}{im:+.3g}j" for re, im in poles
+        )
+
+    plant = design["poles_on_plant"]
+    on_plant = plant if isinstance(plant, str) else show(plant)
+    designed = sorted(design["poles_continuous"], key=lambda p: p[0])
+    return f"designed {show(designed)}; on the plant {on_plant}"
 
 
 def _control_line(m: dict) -> str:

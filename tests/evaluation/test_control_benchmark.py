@@ -102,6 +102,11 @@ def test_benchmark_json_and_plot(tiny_run) -> None:  # noqa: ANN001
         assert {"learned", "analytic_exact", "analytic_wrong"} <= set(entry)
     assert "rms_tracking_median" in out["scenarios"]["tracking"]["learned"]
     assert out["poles_continuous"] == [[-3.0, 0.0], [-4.0, 0.0]]
+    # The exact law (no integrator) has its designed poles on the plant; the learned law's
+    # loop is recorded with its integrator's pole.
+    exact = np.array(out["designs"]["origin/analytic_exact"]["poles_on_plant"])
+    np.testing.assert_allclose(exact, [[-4.0, 0.0], [-3.0, 0.0]], atol=0.01)
+    assert len(out["designs"]["equilibrium/learned"]["poles_on_plant"]) == 3
     fig = plot_benchmark(bench, "tracking", C1.state_names)
     assert len(fig.axes) == 3
 
@@ -115,5 +120,7 @@ def test_cli_control(tiny_run, tmp_path, capsys) -> None:  # noqa: ANN001
     result = json.loads(out.read_text())
     assert set(result["scenarios"]) == {"origin", "equilibrium"}
     assert (tmp_path / "origin.png").stat().st_size > 1000
-    assert "learned" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "learned" in printed
+    assert printed.count("learned loop's poles: designed -12, -4, -3; on the plant ") == 2
     assert main(argv[:5] + ["--lqr", "1", "2"]) == 2  # n + 1 = 3 numbers needed

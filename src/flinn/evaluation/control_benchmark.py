@@ -22,6 +22,11 @@ tracked output is the first one, ``x[output_states[0]]``, while the others hold 
 equilibrium values, and ``peak_u`` is the largest ``|u_j|`` over the inputs (the per-input
 peaks are in ``peak_u_per_input``).
 
+For one input, each regulation design also records ``poles_on_plant``: the continuous poles
+(1/s) of the loop the controller closes on the true system, linearized at the target
+(:func:`~flinn.evaluation.plant_poles.plant_loop_poles`), to compare with the designed
+``poles_continuous``; a plant that is not smooth there (C3's friction at rest) records why.
+
 The targets (equilibria, references, default poles) are in
 :mod:`flinn.evaluation.control_targets`, the figures in :mod:`flinn.evaluation.control_plots`.
 """
@@ -56,6 +61,7 @@ from .control_targets import (
     reference_states,
     reference_states_multi,
 )
+from .plant_poles import plant_loop_poles
 
 __all__ = [
     "BenchmarkConfig",
@@ -443,6 +449,8 @@ def run_control_benchmark(
             if progress:
                 progress(f"{name} {label}: {key}")
             designs[f"{label}/{key}"] = ctrl.describe()
+            if not multi:
+                designs[f"{label}/{key}"]["poles_on_plant"] = _poles_on_plant(system, ctrl, target)
             res = simulate_closed_loop(
                 system, ctrl, x0, cfg.duration, substeps=cfg.substeps, on_blowup="mark"
             )
@@ -484,6 +492,16 @@ def run_control_benchmark(
         scenarios=scenarios,
         designs=designs,
     )
+
+
+def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
+    """:func:`~flinn.evaluation.plant_poles.plant_loop_poles` as ``[[re, im], ...]`` (1/s),
+    or the one-line reason there is none (a plant that is not smooth at ``x_eq``)."""
+    try:
+        poles = plant_loop_poles(system, ctrl, x_eq)
+    except ControlError as exc:
+        return str(exc)
+    return [[float(p.real), float(p.imag)] for p in sorted(poles, key=lambda p: p.real)]
 
 
 def _hold_period(model: Any, system: Any, cfg: BenchmarkConfig) -> float:

@@ -254,6 +254,24 @@ class ServoController:
         self._q = None if batch is None else torch.zeros(batch, dtype=torch.float64)
         self.last_flags = None
 
+    def unsaturated_input(self, x: Any, q: Any) -> np.ndarray:
+        """The law's input before saturation at states ``x`` ``(batch, n)`` with integrator
+        values ``q`` ``(batch,)``, regulating to :attr:`x_eq`; the integrator and the flags
+        are left as they were (for linearizing the loop on a plant, see
+        :func:`flinn.evaluation.plant_poles.plant_loop_poles`)."""
+        xt = self._states(x)
+        qt = torch.as_tensor(np.asarray(q, dtype=np.float64)).reshape(-1)
+        if qt.shape[0] != xt.shape[0]:
+            raise ControlError(f"q must have shape ({xt.shape[0]},), got {tuple(qt.shape)}")
+        saved = self._q
+        self._q = qt if self.integral else None
+        try:
+            with torch.no_grad():
+                u_raw, _, _ = self._law(xt, None, None)
+        finally:
+            self._q = saved
+        return u_raw.numpy().copy()
+
     @property
     def integrator(self) -> np.ndarray | None:
         """The integrator states ``q`` ``(batch,)`` (output-seconds), None before a call."""
