@@ -16,8 +16,8 @@ from flinn.systems import C1
 
 def _model(dtype: str = "float32", **config: object) -> FLNet:
     data = simulate_dataset(C1(), trajectories=4, duration=0.2, rate=1000.0, seed=0)
+    torch.manual_seed(0)  # before the model: its initial weights draw from torch's RNG too
     model = FLNet(2, data.dt, ModelConfig(dtype=dtype, **config))
-    torch.manual_seed(0)
     with torch.no_grad():  # not the identity-like start: every part of the law matters
         for p in model.parameters():
             p.add_(0.05 * torch.randn_like(p))
