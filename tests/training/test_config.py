@@ -99,6 +99,9 @@ def test_two_stage_switches_the_input_form() -> None:
         ("curriculum = [true]\n", "curriculum"),
         ('curriculum = "10"\n', "curriculum"),
         ("curriculum = 10\n", "curriculum"),
+        ("early_windows = 1.5\n", "early_windows"),
+        ("early_windows = -0.1\n", "early_windows"),
+        ("early_windows = true\n", "early_windows"),
         ('seed = "1"\n', "seed"),
         ("seed = 1.0\n", "seed"),
         ("seed = true\n", "seed"),  # bool is an int subclass in Python

@@ -45,3 +45,30 @@ def test_sampling_is_seeded() -> None:
     a = sampler.sample(20, 2, np.random.default_rng(5))[0]
     b = sampler.sample(20, 2, np.random.default_rng(5))[0]
     assert torch.equal(a, b)
+
+
+def test_early_windows_begin_within_one_window_of_a_start() -> None:
+    sampler = WindowSampler(_ragged(), dtype=torch.float64)
+    x, _ = sampler.sample(400, 2, np.random.default_rng(1), early_fraction=0.25)
+    first = x[:, 0, 1]
+    assert torch.all(first[:100] < 2)  # the early share: start index 0 or 1
+    assert torch.any(first[100:] >= 2)  # the rest: every start, as before
+    # starts 0-2 (5 samples), 0-6 (9) and 0 (3): the early ones 0, 1 / 0, 1 / 0
+    assert len(sampler.early_starts(2)) == 5
+
+
+def test_no_early_windows_draws_as_before() -> None:
+    sampler = WindowSampler(_ragged())
+    a = sampler.sample(20, 2, np.random.default_rng(5))[0]
+    b = sampler.sample(20, 2, np.random.default_rng(5), early_fraction=0.0)[0]
+    assert torch.equal(a, b)
+
+
+def test_early_windows_keep_the_shards_of_one_batch() -> None:
+    sampler = WindowSampler(_ragged())
+    whole = sampler.sample(8, 2, np.random.default_rng(3), early_fraction=0.5)[0]
+    parts = [
+        sampler.sample(8, 2, np.random.default_rng(3), (lo, lo + 4), early_fraction=0.5)[0]
+        for lo in (0, 4)
+    ]
+    assert torch.equal(torch.cat(parts), whole)

@@ -30,6 +30,9 @@ class TrainConfig:
         window: window length m (steps) after the curriculum.
         curriculum: shorter window lengths used first, each for ``curriculum_epochs``.
         curriculum_epochs: epochs per curriculum stage.
+        early_windows: share of each batch's windows that begin within one window length of
+            a trajectory's start, where the transient from its initial state is; uniform
+            starts rarely draw it (0: every start equally likely, the paper's sampling).
         learning_rate: Adam's initial learning rate (the paper's 1e-3).
         plateau_factor, plateau_patience, min_learning_rate: ReduceLROnPlateau on the
             validation error.
@@ -60,6 +63,7 @@ class TrainConfig:
     window: int = 100
     curriculum: tuple[int, ...] = (10, 25, 50)
     curriculum_epochs: int = 10
+    early_windows: float = 0.0
     learning_rate: float = 1e-3
     plateau_factor: float = 0.5
     plateau_patience: int = 15
@@ -107,6 +111,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not (_is_number(value) and 0 < value < 1):
                 raise ConfigError(f"config {name} must be a number in (0, 1), got {_show(value)}")
+        if not (_is_number(self.early_windows) and 0 <= self.early_windows <= 1):
+            raise ConfigError(
+                f"config early_windows must be a number in [0, 1], got {_show(self.early_windows)}"
+            )
         for name in ("validation_horizon", "max_minutes", "eps3"):
             value = getattr(self, name)
             if value is not None and not _positive(value):

@@ -38,6 +38,7 @@ class WindowSampler:
         self.u = torch.as_tensor(np.concatenate(us), dtype=dtype, device=device)
         self.device = torch.device(device)
         self._starts: dict[int, np.ndarray] = {}
+        self._early: dict[int, np.ndarray] = {}
 
     def starts(self, window: int) -> np.ndarray:
         """Every admissible global start index for windows of ``window`` steps."""
@@ -56,6 +57,19 @@ class WindowSampler:
         self._starts[window] = np.concatenate(per_traj)
         return self._starts[window]
 
+    def early_starts(self, window: int) -> np.ndarray:
+        """The admissible starts within the first ``window`` samples of each trajectory:
+        windows that hold (part of) the transient from its initial state."""
+        if window not in self._early:
+            per_traj = [
+                off + np.arange(min(window, length - window))
+                for off, length in zip(self.offsets, self.lengths, strict=True)
+                if length > window
+            ]
+            self.starts(window)  # the same "no window fits" error
+            self._early[window] = np.concatenate(per_traj)
+        return self._early[window]
+
     def max_window(self) -> int:
         """Longest window (in steps) that fits in the longest trajectory."""
         return int(self.lengths.max()) - 1
@@ -66,9 +80,13 @@ class WindowSampler:
         window: int,
         generator: np.random.Generator,
         part: tuple[int, int] | None = None,
+        early_fraction: float = 0.0,
     ) -> tuple[Tensor, Tensor]:
         """A batch: states (batch, window+1, n) and inputs (batch, window+1), or
         (batch, window+1, m) for a dataset with m >= 2 inputs.
+
+        ``early_fraction``: the share of the batch's windows (rounded) drawn from
+        :meth:`early_starts` instead of from every start; 0 draws exactly as before.
 
         ``part=(lo, hi)``: only windows ``lo .. hi - 1`` of the batch, drawn exactly as the
         whole batch is (the generator advances the same), so ranks that share a generator
@@ -76,6 +94,10 @@ class WindowSampler:
         """
         starts = self.starts(window)
         chosen = starts[generator.integers(0, len(starts), size=batch_size)]
+        early = round(early_fraction * batch_size)
+        if early > 0:
+            pool = self.early_starts(window)
+            chosen[:early] = pool[generator.integers(0, len(pool), size=early)]
         if part is not None:
             chosen = chosen[part[0] : part[1]]
         return self.gather(chosen, window)
