@@ -1,0 +1,35 @@
+"""benchmarks/RESULTS.md: the tables that quote committed result files match those files."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MARKER = re.compile(r"<!-- accuracy-variants: (\S+) -->\n\n((?:\|.*\|\n)+)")
+
+
+def _ratio_cells(result: dict) -> list[str]:
+    """Learned / analytic mean |error| per horizon, states joined by " / " (2 decimals)."""
+    learned = result["learned"]["mean_abs_error"]
+    analytic = result["analytic"]["mean_abs_error"]
+    return [
+        " / ".join(f"{a / b:.2f}" for a, b in zip(row_l, row_a, strict=True))
+        for row_l, row_a in zip(learned, analytic, strict=True)
+    ]
+
+
+def test_the_accuracy_variants_table_is_its_files() -> None:
+    match = MARKER.search((ROOT / "benchmarks" / "RESULTS.md").read_text())
+    assert match, "the accuracy-variants table is missing"
+    folder = ROOT / match.group(1)
+    rows = match.group(2).strip().splitlines()[2:]  # after the header and the rule
+    files = sorted(folder.glob("*.json"))
+    assert len(rows) == len(files) > 0
+    for row, path in zip(rows, files, strict=True):
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        result = json.loads(path.read_text())
+        assert cells[0] == path.stem
+        assert result["horizons"] == [0.1, 0.5, 1.0, 2.0]
+        assert cells[1:] == _ratio_cells(result)
