@@ -1,0 +1,51 @@
+"""Can the C2 recipe's phi represent C2's exact linearizing coordinates? A supervised fit.
+
+    python docs/results/accuracy/fit_phi_to_exact.py
+
+Targets are ``T(x) = (x1, L_f x1, L_f^2 x1)`` of the true C2 (``flinn.analytic``) on 40,000
+states drawn uniformly from the box, each component standardised (phi's final invertible
+linear layer absorbs any affine change). Adam (lr 2e-3, batch 256) fits ``model.phi`` to
+them; every 1,000 steps it prints the rms error per component on 10,000 held-out states,
+in units of that component's std.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from flinn.analytic import AnalyticLinearization
+from flinn.models import FLNet
+from flinn.systems import get_system
+from flinn.training.recipes import default_config
+
+
+def main(steps: int = 6000) -> None:
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    system = get_system("c2")
+    lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
+    x = lo + (hi - lo) * torch.rand(40000, 3, dtype=torch.float64)
+    t = AnalyticLinearization(system).phi(x)
+    target = ((t - t.mean(0)) / t.std(0)).float()
+    model = FLNet(3, system.paper.dt, default_config("c2").model)
+    model.from_data_statistics(x.float(), torch.zeros(10))
+    x = x.float()
+    optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)
+    start = time.perf_counter()
+    for step in range(steps + 1):
+        idx = torch.randint(0, 30000, (256,))
+        loss = ((model.phi(x[idx]) - target[idx]) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step % 1000 == 0:
+            with torch.no_grad():
+                err = ((model.phi(x[30000:]) - target[30000:]) ** 2).mean(0).sqrt()
+            took = time.perf_counter() - start
+            print(f"step {step} ({took:.0f} s): held-out rms per z / std {err.numpy().round(4)}")
+
+
+if __name__ == "__main__":
+    main()
