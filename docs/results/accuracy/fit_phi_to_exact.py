@@ -21,16 +21,14 @@ from flinn.systems import get_system
 from flinn.training.recipes import default_config
 
 
-def main(steps: int = 6000) -> None:
-    torch.set_num_threads(1)
+def fit_phi(model: FLNet, steps: int, say: bool = False) -> None:
+    """Fit ``model.phi`` (its normalisers already set) to C2's standardised exact coordinates."""
     torch.manual_seed(0)
     system = get_system("c2")
     lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
     x = lo + (hi - lo) * torch.rand(40000, 3, dtype=torch.float64)
     t = AnalyticLinearization(system).phi(x)
     target = ((t - t.mean(0)) / t.std(0)).float()
-    model = FLNet(3, system.paper.dt, default_config("c2").model)
-    model.from_data_statistics(x.float(), torch.zeros(10))
     x = x.float()
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)
     start = time.perf_counter()
@@ -40,11 +38,22 @@ def main(steps: int = 6000) -> None:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        if step % 1000 == 0:
+        if say and step % 1000 == 0:
             with torch.no_grad():
                 err = ((model.phi(x[30000:]) - target[30000:]) ** 2).mean(0).sqrt()
             took = time.perf_counter() - start
             print(f"step {step} ({took:.0f} s): held-out rms per z / std {err.numpy().round(4)}")
+
+
+def main(steps: int = 6000) -> None:
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    system = get_system("c2")
+    lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
+    x = lo + (hi - lo) * torch.rand(40000, 3, dtype=torch.float64)
+    model = FLNet(3, system.paper.dt, default_config("c2").model)
+    model.from_data_statistics(x.float(), torch.zeros(10))
+    fit_phi(model, steps, say=True)
 
 
 if __name__ == "__main__":

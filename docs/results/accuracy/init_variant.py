@@ -2,12 +2,16 @@
 
     python docs/results/accuracy/init_variant.py SRC_RUN OUT_RUN gain G
     python docs/results/accuracy/init_variant.py SRC_RUN OUT_RUN state-scale F
+    python docs/results/accuracy/init_variant.py SRC_RUN OUT_RUN exact-phi STEPS
 
 ``gain G``: every MLP's first layer (weights and biases) starts G times larger, so its SiLU
 features vary on a finer scale of the normalised state. ``state-scale F``: the state
 normaliser's std is divided by F, so the networks see the states F times wider (F near the
-data's std gives raw units). Both replace ``FLNet`` inside ``flinn.training.problem`` for
-this process only; ``SRC_RUN``'s ``config.toml`` and ``data.npz`` are reused as they are.
+data's std gives raw units). ``exact-phi STEPS``: phi starts from a supervised fit of STEPS
+Adam steps to the true C2's linearizing coordinates (``fit_phi_to_exact.fit_phi``; it uses
+the true f, so it diagnoses training, it is not a method). All replace ``FLNet`` inside
+``flinn.training.problem`` for this process only; ``SRC_RUN``'s ``config.toml`` and
+``data.npz`` are reused as they are.
 """
 
 from __future__ import annotations
@@ -42,14 +46,18 @@ def variant(kind: str, value: float) -> type[FLNet]:
             if kind == "state-scale":
                 with torch.no_grad():
                     self.x_norm.std.div_(value)
+            if kind == "exact-phi":
+                from fit_phi_to_exact import fit_phi  # this folder's script
+
+                fit_phi(self, int(value))
             return self
 
     return Variant
 
 
 def main(src: str, out: str, kind: str, value: str) -> None:
-    if kind not in ("gain", "state-scale"):
-        raise SystemExit(f"kind must be gain or state-scale, got {kind!r}")
+    if kind not in ("gain", "state-scale", "exact-phi"):
+        raise SystemExit(f"kind must be gain, state-scale or exact-phi, got {kind!r}")
     torch.set_num_threads(1)
     problem.FLNet = variant(kind, float(value))
     train(Dataset.load(f"{src}/data.npz"), load_config(f"{src}/config.toml"), out, progress=False)
