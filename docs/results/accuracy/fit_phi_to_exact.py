@@ -21,13 +21,16 @@ from flinn.systems import get_system
 from flinn.training.recipes import default_config
 
 
+def box_states() -> torch.Tensor:
+    """The 40,000 C2 states of the fit (float64), after seeding torch's global RNG with 0."""
+    torch.manual_seed(0)
+    return get_system("c2").sample_initial_states(40000, torch.default_generator)
+
+
 def fit_phi(model: FLNet, steps: int, say: bool = False) -> None:
     """Fit ``model.phi`` (its normalisers already set) to C2's standardised exact coordinates."""
-    torch.manual_seed(0)
-    system = get_system("c2")
-    lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
-    x = lo + (hi - lo) * torch.rand(40000, 3, dtype=torch.float64)
-    t = AnalyticLinearization(system).phi(x)
+    x = box_states()
+    t = AnalyticLinearization(get_system("c2")).phi(x)
     target = ((t - t.mean(0)) / t.std(0)).float()
     x = x.float()
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3)
@@ -47,11 +50,8 @@ def fit_phi(model: FLNet, steps: int, say: bool = False) -> None:
 
 def main(steps: int = 6000) -> None:
     torch.set_num_threads(1)
-    torch.manual_seed(0)
-    system = get_system("c2")
-    lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
-    x = lo + (hi - lo) * torch.rand(40000, 3, dtype=torch.float64)
-    model = FLNet(3, system.paper.dt, default_config("c2").model)
+    x = box_states()
+    model = FLNet(3, get_system("c2").paper.dt, default_config("c2").model)
     model.from_data_statistics(x.float(), torch.zeros(10))
     fit_phi(model, steps, say=True)
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 import flinn
+from flinn.simulate import rk4_step
 from flinn.systems import get_system
 
 
@@ -25,12 +26,11 @@ def main(run: str, system_name: str, count: int = 20000) -> None:
     torch.set_num_threads(1)
     model, system = flinn.load(run).double(), get_system(system_name)
     gen = torch.Generator().manual_seed(0)
-    lo, hi = (torch.tensor(b, dtype=torch.float64) for b in system.initial_box)
-    x = lo + (hi - lo) * torch.rand(count, len(lo), generator=gen, dtype=torch.float64)
+    x = system.sample_initial_states(count, gen)
     u = 2.0 * torch.randn(count, generator=gen, dtype=torch.float64)
     with torch.no_grad():
         x_hat = model.phi_inverse(model.linear.step(model.phi(x), model.input_to_v(x, u)))
-    x_true = _rk4_step(system, x, u, model.dt)
+    x_true = rk4_step(lambda _t, state: system.dynamics(state, u), 0.0, x, model.dt)
     err = ((x_hat - x_true) / model.dt).numpy()
     features = np.column_stack([np.ones(count), x.numpy(), np.sin(x[:, 0].numpy()), u.numpy()])
     rate = ((x_true - x) / model.dt).numpy()
@@ -40,19 +40,6 @@ def main(run: str, system_name: str, count: int = 20000) -> None:
         resid = err[:, i] - features @ coef
         r2 = 1.0 - (resid**2).sum() / ((err[:, i] - err[:, i].mean()) ** 2).sum()
         print(f"x{i + 1}: on [1, x, sin x1, u]", np.round(coef, 3), "R2", round(float(r2), 3))
-
-
-def _rk4_step(system, x: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
-    """One classical RK4 step of ``x' = f(x) + g(x) u`` with ``u`` held."""
-
-    def rate(state: torch.Tensor) -> torch.Tensor:
-        return system.f(state) + system.g(state) * u[:, None]
-
-    k1 = rate(x)
-    k2 = rate(x + dt / 2 * k1)
-    k3 = rate(x + dt / 2 * k2)
-    k4 = rate(x + dt * k3)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 if __name__ == "__main__":

@@ -333,7 +333,9 @@ def _train_epoch(
     sums: dict[str, float] = {}
     done = undone = streak = 0
     for _ in range(config.steps_per_epoch):
-        x, u = source.sample(config.batch_size, window, state.rng, part, config.early_windows)
+        x, u = source.sample(
+            config.batch_size, window, state.rng, part, early_fraction=config.early_windows
+        )
         terms = _step(model, optimizer, params, x, u, problem, loss_weights, group, share)
         if terms is None:
             undone, streak = undone + 1, streak + 1

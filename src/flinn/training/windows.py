@@ -61,13 +61,14 @@ class WindowSampler:
         """The admissible starts within the first ``window`` samples of each trajectory:
         windows that hold (part of) the transient from its initial state."""
         if window not in self._early:
-            per_traj = [
-                off + np.arange(min(window, length - window))
-                for off, length in zip(self.offsets, self.lengths, strict=True)
-                if length > window
-            ]
-            self.starts(window)  # the same "no window fits" error
-            self._early[window] = np.concatenate(per_traj)
+            self.starts(window)  # raises the same DataError when no window fits
+            self._early[window] = np.concatenate(
+                [
+                    off + np.arange(min(window, length - window))
+                    for off, length in zip(self.offsets, self.lengths, strict=True)
+                    if length > window
+                ]
+            )
         return self._early[window]
 
     def max_window(self) -> int:
