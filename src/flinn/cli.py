@@ -597,6 +597,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             train=train,
             on_missing_extra=skipped,
             peer_system=known,
+            peer_log=lambda line: print(line, file=sys.stderr, flush=True),
         )
     results = {"learned": ev.learned}
     if ev.analytic is not None:

@@ -79,6 +79,7 @@ def evaluate_model(
     on_missing_extra: Callable[[str, str], None] | None = None,
     peer_options: Mapping[str, Mapping[str, object]] | None = None,
     peer_system: ControlAffineSystem | None = None,
+    peer_log: Callable[[str], None] | None = None,
 ) -> Evaluation:
     """Long-horizon and single-step errors of ``model`` on ``dataset``; with a known
     ``system``, the analytic baseline (paper's uncertain model unless ``exact_baseline``)
@@ -88,7 +89,8 @@ def evaluate_model(
     ``train`` (hyper-parameters chosen on its validation split) and measure on the same
     trajectories; see :func:`flinn.evaluation.peers.evaluate_peers` for ``on_missing_extra``
     and ``peer_options``. ``peer_system`` is the true system for the peers that use one
-    (``sindyc-fl``, run like the analytic baseline); default ``system``."""
+    (``sindyc-fl``, run like the analytic baseline); default ``system``. ``peer_log`` gets
+    the peers' progress lines (their hyper-parameter searches can take minutes)."""
     horizons = horizons_within(dataset, horizons)
     # Long-horizon statistics on the common length (the shortest trajectory).
     steps = int(dataset.lengths.min())
@@ -134,6 +136,7 @@ def evaluate_model(
             peer_system if peer_system is not None else system,
             on_missing_extra=on_missing_extra,
             options=peer_options,
+            log=peer_log,
         )
     return Evaluation(
         system=system.name if system is not None else dataset.system,

@@ -63,6 +63,7 @@ def peers_study(
         seed=VALIDATION_SEED,
         on_missing_extra=skip,
         options=options,
+        log=lambda line: ctx.say(f"[{ctx.system.name}] {line}"),
     )
     models = {
         name: {"skipped": skipped[name]}

@@ -110,6 +110,21 @@ def test_evaluate_peers_skips_a_peer_without_its_extra(c1_small) -> None:  # noq
         evaluate_peers(["sindyc"], train, test, [0.1])
 
 
+def test_evaluate_peers_reports_each_candidate_of_a_search(c1_small) -> None:  # noqa: ANN001
+    train, test = c1_small
+    lines: list[str] = []
+    grid = make_peer("edmdc").candidates(train)
+    evaluate_peers(["dmdc", "edmdc"], train, test, [0.1], log=lines.append)
+    searched = [line for line in lines if line.startswith("edmdc: candidate ")]
+    assert len(grid) > 1 and len(searched) == len(grid)
+    assert searched[0].startswith(f"edmdc: candidate 1/{len(grid)} (")
+    assert "validation error" in searched[0]
+    assert not any(line.startswith("dmdc: candidate") for line in lines)  # one setting: no search
+    final = next(i for i, line in enumerate(lines) if line.startswith("edmdc: final fit on "))
+    predicting = lines.index(f"edmdc: predicting {test.num_trajectories} test trajectories")
+    assert lines.index(searched[-1]) < final < predicting
+
+
 def test_sindyc_fl_reuses_the_sindyc_fit(c1_small) -> None:  # noqa: ANN001
     pytest.importorskip("pysindy")
     train, test = c1_small
@@ -144,6 +159,7 @@ def test_cli_adds_a_block_per_baseline(cli_files, tmp_path, capsys) -> None:  # 
     assert main([*argv, "--baselines", "dmdc,edmdc", "--no-baseline", "--json", str(out)]) == 0
     printed = capsys.readouterr()
     assert "dmdc: fit" in printed.out and "edmdc: fit" in printed.out
+    assert "edmdc: candidate 1/" in printed.err  # the search shows its progress
     result = json.loads(out.read_text())
     assert result["peers"] == ["dmdc", "edmdc"] and "analytic" not in result
     for name in ("dmdc", "edmdc"):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import abc
 import math
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -141,10 +141,17 @@ class Peer(abc.ABC):
 
     # -- shared ------------------------------------------------------------------------------
 
-    def fit(self, train: Dataset, validation: Dataset | None = None) -> Peer:
+    def fit(
+        self,
+        train: Dataset,
+        validation: Dataset | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> Peer:
         """Choose hyper-parameters on ``validation``, then refit on ``train + validation``.
 
-        With one candidate (or no validation set) the search is skipped. Returns ``self``.
+        With one candidate (or no validation set) the search is skipped. ``log`` gets one
+        line per candidate tried (its validation score and the search's seconds so far)
+        and one before the final fit. Returns ``self``.
         """
         self.check_available()
         _check_training(train, self.name)
@@ -155,19 +162,23 @@ class Peer(abc.ABC):
         scores: list[tuple[dict[str, Any], float, float]] = []
         if validation is not None and len(grid) > 1:
             scale = _state_scale(train)
-            for candidate in grid:
+            for number, candidate in enumerate(grid, 1):
                 try:
                     self._fit(train, candidate)
                 except (np.linalg.LinAlgError, FloatingPointError):
                     scores.append((candidate, 1.0, math.inf))
-                    continue
-                score = validation_score(self.predict(validation), validation, scale)
-                scores.append((candidate, *score))
+                else:
+                    score = validation_score(self.predict(validation), validation, scale)
+                    scores.append((candidate, *score))
+                if log is not None:
+                    log(_candidate_line(self.name, number, len(grid), scores[-1], start))
             chosen = min(scores, key=lambda s: (s[1], s[2]))[0]
         else:
             chosen = grid[0]
         searched = time.perf_counter() - start
         whole = train if validation is None else train.concatenate(validation)
+        if log is not None:
+            log(f"{self.name}: final fit on {whole.num_trajectories} trajectories, {chosen}")
         start = time.perf_counter()
         self._fit(whole, chosen)
         self.fit_seconds = time.perf_counter() - start
@@ -181,6 +192,18 @@ class Peer(abc.ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(hyperparameters={self.hyperparameters!r})"
+
+
+def _candidate_line(
+    name: str, number: int, total: int, score: tuple[dict[str, Any], float, float], start: float
+) -> str:
+    """One progress line of a hyper-parameter search: the candidate and its score."""
+    candidate, blown_up, error = score
+    settings = ", ".join(f"{k}={v}" for k, v in candidate.items()) or "-"
+    return (
+        f"{name}: candidate {number}/{total} ({settings}): validation error {error:.4g}, "
+        f"blown up {blown_up:.0%} [{time.perf_counter() - start:.0f} s]"
+    )
 
 
 def _check_training(train: Dataset, name: str) -> None:

@@ -18,7 +18,7 @@ paper's procedure (section IV.B) through
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -66,15 +66,21 @@ class SINDYcLinearization(Peer):
     def candidates(self, train: Dataset) -> list[dict[str, Any]]:
         return [{}]
 
-    def fit(self, train: Dataset, validation: Dataset | None = None) -> SINDYcLinearization:
-        """Fit SINDYc (unless given fitted) and build its linearization. Returns ``self``."""
+    def fit(
+        self,
+        train: Dataset,
+        validation: Dataset | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> SINDYcLinearization:
+        """Fit SINDYc (unless given fitted; ``log`` as :meth:`Peer.fit`) and build its
+        linearization. Returns ``self``."""
         self.check_available()
         if train.m != 1:
             raise UnsupportedData(
                 f"{self.name} supports single-input data only (the data have {train.m} inputs)"
             )
         if not self.sindyc._fitted:
-            self.sindyc.fit(train, validation)
+            self.sindyc.fit(train, validation, log)
         self._linearize()
         self.hyperparameters = dict(self.sindyc.hyperparameters or {})
         self.selection = self.sindyc.selection

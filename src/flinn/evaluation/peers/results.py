@@ -105,6 +105,7 @@ def evaluate_peers(
     seed: int = 0,
     on_missing_extra: Callable[[str, str], None] | None = None,
     options: Mapping[str, Mapping[str, Any]] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> dict[str, PeerEvaluation]:
     """Fit each named peer on ``train`` and judge it on ``test``.
 
@@ -114,7 +115,8 @@ def evaluate_peers(
     set is never seen before the final predictions. A peer whose optional extra is missing, or
     that cannot model the data (:class:`UnsupportedData`: ``sindyc-fl`` on several inputs), is
     reported to ``on_missing_extra(name, message)`` and skipped (raised when that is None).
-    ``options`` maps a name to constructor options (e.g. a smaller ``grid``).
+    ``options`` maps a name to constructor options (e.g. a smaller ``grid``). ``log`` gets
+    each peer's progress lines (:meth:`Peer.fit`'s, then one before its test predictions).
     """
     if train.n != test.n or not abs(train.dt - test.dt) <= 1e-9 * test.dt:
         raise DataError(
@@ -138,12 +140,14 @@ def evaluate_peers(
         else:
             peer = make_peer(name, **kwargs)
         try:
-            peer.fit(fit_part, validation)
+            peer.fit(fit_part, validation, log)
         except (MissingExtra, UnsupportedData) as exc:
             if on_missing_extra is None:
                 raise
             on_missing_extra(name, str(exc))
             continue
         fitted[name] = peer
+        if log is not None:
+            log(f"{name}: predicting {test.num_trajectories} test trajectories")
         results[name] = evaluate_peer(peer, test, horizons, system)
     return results
