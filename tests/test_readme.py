@@ -11,6 +11,7 @@ from flinn.evaluation.report import (
     control_table,
     evaluation_seeds_table,
     fmt,
+    peers_table,
     results_table,
     stored_table,
     update_results_tables,
@@ -26,7 +27,7 @@ def test_readme_tables_match_their_metrics_files() -> None:
     marks = re.findall(r"<!-- results: (\S+) -->", text)
     assert marks, "the README shows results: each table needs its <!-- results: PATH --> mark"
     several = re.findall(r"<!-- (?:control|evaluation)-seeds: (\S+) -->", text)
-    singles = re.findall(r"<!-- (?:control|table): (\S+) -->", text)
+    singles = re.findall(r"<!-- (?:control|table|peers): (\S+) -->", text)
     for path in marks + singles + [p for group in several for p in group.split(",")]:
         assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "README tables differ from metrics.json"
@@ -119,3 +120,30 @@ def test_stored_table_formats_numbers_and_keeps_words() -> None:
         f"| 0 | {fmt(12.345678)} |",
         "| 1 | never |",
     ]
+
+
+def test_peers_table_shows_each_peer_with_errors_and_marks_partial_ones() -> None:
+    def errors(*values: float) -> dict:
+        return {"mean_abs_error": [[v] for v in values], "trajectories": 4}
+
+    metrics = {
+        "state_names": ["x1"],
+        "horizons": [0.1, 1.0],
+        "long_horizon": {"learned": errors(0.5, 2.0), "analytic": errors(0.25, 8.0)},
+        "peers": {
+            "test_trajectories": 4,
+            "models": {
+                "full": {**errors(0.125, 1.0), "skipped": None},
+                "partial": {**errors(3.0, 4.0), "trajectories": 2, "skipped": None},
+                "gone": {"mean_abs_error": None, "trajectories": 0, "skipped": None},
+                "missing": {"skipped": "needs an extra"},
+            },
+        },
+    }
+    lines = peers_table(metrics).splitlines()
+    labels = ["learned", "analytic", "full", "partial*"]
+    cells = ["t (s)", "state", *[f"{k} mean \\|error\\|" for k in labels]]
+    assert lines[0] == "| " + " | ".join(cells) + " |"
+    assert lines[2] == "| 0.1 | x1 | 0.5 | 0.25 | 0.125 | 3 |"
+    assert lines[3] == "| 1 | x1 | 2 | 8 | 1 | 4 |"
+    assert len(lines) == 4

@@ -23,6 +23,7 @@ __all__ = [
     "control_seeds_table",
     "control_table",
     "fmt",
+    "peers_table",
     "render_blocks",
     "results_table",
     "update_results_tables",
@@ -185,13 +186,33 @@ def stored_table(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _peer_columns(metrics: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Learned, analytic and every peer with errors, by label (``name*``: a peer judged on
+    fewer test trajectories than the learned model, the others blew up)."""
+    lh, tests = metrics["long_horizon"], metrics["peers"]["test_trajectories"]
+    shown = {
+        f"{name}*" if block["trajectories"] < tests else name: block
+        for name, block in metrics["peers"]["models"].items()
+        if block["skipped"] is None and block["mean_abs_error"] is not None
+    }
+    return {"learned": lh["learned"], "analytic": lh["analytic"], **shown}
+
+
+def peers_table(metrics: dict[str, Any]) -> str:
+    """A reproduction's peers next to the learned model and the analytic baseline: mean
+    |x_hat - x| per horizon and state on the same test trajectories, as one markdown table
+    (the report's)."""
+    return _markdown([_error_table(metrics, _peer_columns(metrics))]).rstrip("\n")
+
+
 #: In a markdown file, ``<!-- results: PATH -->`` marks the table rendered from PATH (a
 #: reproduction's metrics.json), ``<!-- control: PATH -->`` one rendered from a closed-loop
 #: benchmark's JSON, ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several,
 #: ``<!-- evaluation-seeds: PATH,PATH,... -->`` that of several ``flinn evaluate`` files, and
-#: ``<!-- table: PATH -->`` a stored header-and-rows table.
+#: ``<!-- table: PATH -->`` a stored header-and-rows table, ``<!-- peers: PATH -->`` a
+#: reproduction's peers next to its learned model (:func:`peers_table`).
 _RESULTS_MARK = re.compile(
-    r"<!-- (results|control|control-seeds|evaluation-seeds|table): (\S+) -->\n\n"
+    r"<!-- (results|control|control-seeds|evaluation-seeds|table|peers): (\S+) -->\n\n"
     r"((?:\|.*\|\n)*)"
 )
 _SEVERAL = ("control-seeds", "evaluation-seeds")
@@ -201,6 +222,7 @@ _RENDERERS = {
     "control-seeds": control_seeds_table,
     "evaluation-seeds": evaluation_seeds_table,
     "table": stored_table,
+    "peers": peers_table,
 }
 
 
@@ -533,9 +555,7 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
             shown[name] = block
     header = ("peer", "blown up", "fit (s)", "search (s)", "chosen on validation")
     b.append(_Block("table", header=header, rows=tuple(rows)))
-    partial = {f"{k}*" if v["trajectories"] < tests else k: v for k, v in shown.items()}
-    columns = {"learned": lh["learned"], "analytic": lh["analytic"], **partial}
-    b.append(_error_table(metrics, columns))
+    b.append(_error_table(metrics, _peer_columns(metrics)))
     wins = []
     for name, block in shown.items():
         cells = [
