@@ -38,10 +38,12 @@ GENERIC: dict = {**_C1_BEST, "epochs": 100}
 #: their reproduction budgets were calibrated with them (``flinn.studies.context``).
 RECIPES: dict[str, dict] = {
     # Trial 2 of 12 (5 complete, 7 pruned) of 3.5 minutes each: validation error 0.0468,
-    # against 0.0494 for TrainConfig's default after 10 minutes (docs/results/c1-paper).
+    # against 0.0494 for TrainConfig's default after 10 minutes
+    # (docs/results/before-recipes/c1-paper).
     "c1": {**_C1_BEST, "epochs": 52},
     # Trial 0 of 8 (5 complete, 3 pruned) of 5 minutes each: validation error 0.0392,
-    # against 0.0470 for TrainConfig's default after 15 minutes (docs/results/c2-paper).
+    # against 0.0470 for TrainConfig's default after 15 minutes
+    # (docs/results/before-recipes/c2-paper).
     "c2": {
         "learning_rate": 0.0019623393773776725,
         "batch_size": 64,
@@ -52,7 +54,8 @@ RECIPES: dict[str, dict] = {
         "epochs": 132,
     },
     # Trial 6 of 8 (7 complete, 1 pruned) of 5 minutes each: validation error 0.0493,
-    # against 0.0640 for TrainConfig's default after 15 minutes (docs/results/c3-paper).
+    # against 0.0640 for TrainConfig's default after 15 minutes
+    # (docs/results/before-recipes/c3-paper).
     "two-link-arm": {},
     "mixed-chains": {},
     "c3": {
