@@ -6,6 +6,8 @@ import json
 import re
 from pathlib import Path
 
+from flinn.evaluation.report import update_results_tables
+
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = re.compile(r"<!-- accuracy-variants: (\S+) -->\n\n((?:\|.*\|\n)+)")
 
@@ -33,3 +35,12 @@ def test_the_accuracy_variants_table_is_its_files() -> None:
         assert cells[0] == path.stem
         assert result["horizons"] == [0.1, 0.5, 1.0, 2.0]
         assert cells[1:] == _ratio_cells(result)
+
+
+def test_the_stored_tables_are_their_files() -> None:
+    text = (ROOT / "benchmarks" / "RESULTS.md").read_text()
+    marks = re.findall(r"<!-- table: (\S+) -->", text)
+    assert marks, "RESULTS.md quotes its diagnosis tables through <!-- table: PATH --> marks"
+    for path in marks:
+        assert (ROOT / path).is_file(), f"{path} is not committed"
+    assert update_results_tables(text, ROOT) == text, "RESULTS.md tables differ from their files"
