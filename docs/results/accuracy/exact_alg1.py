@@ -39,9 +39,10 @@ def c2_phi_inverse(z: torch.Tensor, d: float = 0.25) -> torch.Tensor:
     return torch.stack([x1, x2, x3], -1)
 
 
-def rollout(lin: AnalyticLinearization, x: torch.Tensor, v: torch.Tensor, start: int, steps: int):
-    """Algorithm 1 from sample ``start`` for ``steps`` samples: x_hat ``(N, steps, 3)``."""
-    a, b = (torch.from_numpy(m) for m in brunovsky_zoh(3, 0.005))
+def rollout(lin, ab, x, v, start: int, steps: int):  # noqa: ANN001
+    """Algorithm 1 from sample ``start`` for ``steps`` samples with the ZOH pair ``ab``:
+    x_hat ``(N, steps, 3)``."""
+    a, b = ab
     z = lin.phi(x[:, start])
     out = []
     for k in range(steps):
@@ -57,19 +58,21 @@ def main() -> None:
     data = simulate_dataset(system, trajectories=300, seed=0)
     x = torch.from_numpy(np.stack([t.x for t in data]))
     u = torch.from_numpy(np.stack([t.u for t in data]))
-    assert data.dt == 0.005
+    ab = tuple(torch.from_numpy(m) for m in brunovsky_zoh(3, data.dt))
     check = x[:, ::50].reshape(-1, 3)
     assert torch.allclose(c2_phi_inverse(lin.phi(check)), check, atol=1e-9)
     v = lin.input_to_v(x.reshape(-1, 3), u.reshape(-1)).reshape(u.shape)
     std = x.reshape(-1, 3).std(0)
     rows = []
     for where, steps in (("from the start", 50), ("from the start", 100)):
-        err = ((rollout(lin, x, v, 0, steps) - x[:, 1 : 1 + steps]).abs() / std).mean((0, 1))
+        err = ((rollout(lin, ab, x, v, 0, steps) - x[:, 1 : 1 + steps]).abs() / std).mean((0, 1))
         rows.append([where, steps, *err.tolist(), float(err.mean())])
     for steps in (20, 50, 100):
         starts = range(0, x.shape[1] - steps, 37)
         errs = [
-            ((rollout(lin, x, v, s, steps) - x[:, s + 1 : s + 1 + steps]).abs() / std).mean((0, 1))
+            ((rollout(lin, ab, x, v, s, steps) - x[:, s + 1 : s + 1 + steps]).abs() / std).mean(
+                (0, 1)
+            )
             for s in starts
         ]
         err = torch.stack(errs).mean(0)

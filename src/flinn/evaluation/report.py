@@ -186,14 +186,22 @@ def stored_table(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _peers_with_errors(metrics: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The peers that were fit and have errors (not skipped, not every rollout blown up)."""
+    return {
+        name: block
+        for name, block in metrics["peers"]["models"].items()
+        if block["skipped"] is None and block["mean_abs_error"] is not None
+    }
+
+
 def _peer_columns(metrics: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Learned, analytic and every peer with errors, by label (``name*``: a peer judged on
     fewer test trajectories than the learned model, the others blew up)."""
     lh, tests = metrics["long_horizon"], metrics["peers"]["test_trajectories"]
     shown = {
         f"{name}*" if block["trajectories"] < tests else name: block
-        for name, block in metrics["peers"]["models"].items()
-        if block["skipped"] is None and block["mean_abs_error"] is not None
+        for name, block in _peers_with_errors(metrics).items()
     }
     return {"learned": lh["learned"], "analytic": lh["analytic"], **shown}
 
@@ -535,7 +543,7 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
             "training data; search: the choice on the split (sindyc-fl reuses sindyc's).",
         ),
     ]
-    rows, shown = [], {}
+    rows = []
     for name, block in models.items():
         if block["skipped"] is not None:
             rows.append((name, "skipped", "", "", block["skipped"]))
@@ -551,13 +559,11 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
                 chosen,
             )
         )
-        if block["mean_abs_error"] is not None:
-            shown[name] = block
     header = ("peer", "blown up", "fit (s)", "search (s)", "chosen on validation")
     b.append(_Block("table", header=header, rows=tuple(rows)))
     b.append(_error_table(metrics, _peer_columns(metrics)))
     wins = []
-    for name, block in shown.items():
+    for name, block in _peers_with_errors(metrics).items():
         cells = [
             f"{state} at {fmt(h)} s"
             for h_i, h in enumerate(horizons)
