@@ -6,12 +6,13 @@ k <= ``fourier``, and with ``products`` those times every monomial of degree 1 t
 ``degree - 1``, as ``x1 sin(x2)``) and ``Theta_g`` the monomials up to ``degree - 1``: the
 systems flinn learns are control-affine, and the identified ``f`` and ``g`` then feed the
 analytic feedback linearization (:mod:`flinn.evaluation.peers.linearization`). pysindy builds
-the library (``GeneralizedLibrary``) and runs the sparse regression (``STLSQ``); flinn
-evaluates the same features in torch, checked against pysindy's own at every fit, so that
-every trajectory of a dataset rolls out at once in :func:`flinn.simulate.rk4_step` with the
-logged inputs held over each period. (``SINDy.simulate`` integrates one trajectory at a time
-with LSODA, interpolates an input array cubically and drops the last sample: 3-60 s per
-trajectory.)
+the library (``GeneralizedLibrary``) and runs the sparse regression (``STLSQ``, on the
+compressed problem of :mod:`flinn.evaluation.peers.stlsq`: the same coefficients at a
+fraction of the cost); flinn evaluates the same features in torch, checked against
+pysindy's own at every fit, so that every trajectory of a dataset rolls out at once in
+:func:`flinn.simulate.rk4_step` with the logged inputs held over each period.
+(``SINDy.simulate`` integrates one trajectory at a time with LSODA, interpolates an input
+array cubically and drops the last sample: 3-60 s per trajectory.)
 
 Things a pysindy user meets, handled here:
 
@@ -40,6 +41,7 @@ from ...errors import ArgumentError, DataError
 from ...systems import ControlAffineSystem, FunctionSystem
 from .base import MissingExtra, Peer, PeerPrediction
 from .rollout import guard_bound, rollout_map, rollout_ode
+from .stlsq import compressed_stlsq
 
 __all__ = ["AffineFeatures", "DiscreteSINDYc", "SINDYc", "require_pysindy"]
 
@@ -194,24 +196,14 @@ class SINDYc(Peer):
             )
         n, dt = train.n, train.dt
         library = _library(ps, n, degree, fourier, products, train.m)
-        optimizer = ps.STLSQ(threshold=threshold, alpha=alpha)
+        optimizer = compressed_stlsq(ps, threshold, alpha)
         xs = [np.array(t.x) for t in train]
         us = [np.array(t.u).reshape(len(t.u), -1) for t in train]
         with warnings.catch_warnings():
             # STLSQ warns when a threshold removes every term: that candidate simply scores
             # badly on validation, which is the verdict that matters.
             warnings.simplefilter("ignore", UserWarning)
-            if self.discrete:
-                model = ps.DiscreteSINDy(optimizer=optimizer, feature_library=library)
-                model.fit(
-                    [x[:-1] for x in xs],
-                    t=dt,
-                    x_next=[(x[1:] - x[:-1]) / dt for x in xs],
-                    u=[u[:-1] for u in us],
-                )
-            else:
-                model = ps.SINDy(optimizer=optimizer, feature_library=library)
-                model.fit(xs, t=dt, u=us)
+            model = _fit_concatenated(ps, library, optimizer, xs, us, dt, self.discrete)
         lib0 = library.libraries
         features = AffineFeatures(
             powers_f=np.asarray(lib0[0].powers_, dtype=np.int64),
@@ -283,6 +275,36 @@ class DiscreteSINDYc(SINDYc):
 
     name = "sindyc-discrete"
     discrete = True
+
+
+def _fit_concatenated(
+    ps: Any,
+    library: Any,
+    optimizer: Any,
+    xs: list[np.ndarray],
+    us: list[np.ndarray],
+    dt: float,
+    discrete: bool,
+) -> Any:
+    """A pysindy model fitted on every trajectory's samples stacked into one array.
+
+    The targets are made per trajectory first, so that nothing crosses a trajectory's end:
+    pysindy's own centred differences (continuous) or the scaled increments (discrete).
+    pysindy would stack the same rows itself, but it builds the library one trajectory at a
+    time, which took about a minute for the 960 trajectories of C3's paper-set fit split;
+    one stacked array takes one pass. The regression, and so the coefficients, are the same.
+    """
+    if discrete:
+        model = ps.DiscreteSINDy(optimizer=optimizer, feature_library=library)
+        x = np.concatenate([x[:-1] for x in xs])
+        x_next = np.concatenate([(x[1:] - x[:-1]) / dt for x in xs])
+        model.fit(x, t=dt, x_next=x_next, u=np.concatenate([u[:-1] for u in us]))
+        return model
+    model = ps.SINDy(optimizer=optimizer, feature_library=library)
+    differences = model.differentiation_method
+    x_dot = np.concatenate([np.asarray(differences(x, t=dt)) for x in xs])
+    model.fit(np.concatenate(xs), t=dt, x_dot=x_dot, u=np.concatenate(us))
+    return model
 
 
 def _check_features(features: AffineFeatures, library: Any, x: np.ndarray, u: np.ndarray) -> None:
