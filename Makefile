@@ -27,8 +27,8 @@ test: $(BIN)/flinn
 # their history in benchmarks/RESULTS.md): the training step against a same-run matmul,
 # parallel vs sequential Algorithm 1 at m = 100, prediction time and memory against log
 # length, simulation (a 60 s trajectory, the batched C2 set), the analytic baseline on C3,
-# the exported controller's latency, and time to accuracy (TrainConfig() against the
-# C1 recipe, 4 minutes each).
+# the exported controller's latency, SINDYc's fit against pysindy's own, and time to
+# accuracy (TrainConfig() against the C1 recipe, 4 minutes each).
 bench: $(BIN)/flinn
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_predict.py --windows 100 --repeats 3
@@ -36,6 +36,7 @@ bench: $(BIN)/flinn
 	$(BIN)/python benchmarks/bench_simulate.py
 	$(BIN)/python benchmarks/bench_baseline.py
 	$(BIN)/python benchmarks/bench_export.py
+	$(BIN)/python benchmarks/bench_peers.py
 	$(BIN)/python benchmarks/bench_time_to_accuracy.py --system c1 --max-minutes 4
 
 lint: $(BIN)/flinn
