@@ -109,7 +109,18 @@ class AffineFeatures:
 
 
 def _monomials(x: Tensor, powers: np.ndarray) -> Tensor:
-    return x.unsqueeze(1).pow(torch.from_numpy(powers)).prod(dim=-1)
+    """``prod_i x_i ** powers[j, i]`` for states (batch, n) and powers (m, n): (batch, m).
+
+    From a table of ``x ** k`` built by products (k up to the largest power): ``pow`` with a
+    tensor of integer exponents took 70% of a rollout.
+    """
+    table = [torch.ones_like(x)]
+    for _ in range(int(powers.max(initial=0))):
+        table.append(table[-1] * x)
+    n = x.shape[1]
+    flat = torch.from_numpy((powers * n + np.arange(n)).reshape(-1))  # into (k, i) rows
+    picked = torch.cat(table, dim=1).index_select(1, flat)
+    return picked.reshape(x.shape[0], *powers.shape).prod(dim=-1)
 
 
 def _library(
