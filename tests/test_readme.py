@@ -147,3 +147,21 @@ def test_peers_table_shows_each_peer_with_errors_and_marks_partial_ones() -> Non
     assert lines[2] == "| 0.1 | x1 | 0.5 | 0.25 | 0.125 | 3 |"
     assert lines[3] == "| 1 | x1 | 2 | 8 | 1 | 4 |"
     assert len(lines) == 4
+
+
+def test_quoted_peer_search_times_are_their_files() -> None:
+    """The README's SINDYc search seconds for C2 and C3 are those of the committed runs."""
+    text = " ".join(README.read_text().split())
+
+    def seconds(run: str, peer: str) -> str:
+        metrics = json.loads((ROOT / "docs" / "results" / run / "metrics.json").read_text())
+        return f"{metrics['peers']['models'][peer]['selection_seconds']:,.0f} s"
+
+    before, after = "c2-paper", "c2-peers-rerun"
+    old = seconds(before, "sindyc"), seconds(before, "sindyc-discrete")
+    assert f"(SINDYc {old[0]}, its discrete variant {old[1]})" in text
+    new = seconds(after, "sindyc"), seconds(after, "sindyc-discrete")
+    assert f"took {new[0]} and {new[1]}" in text
+    c3 = json.loads((ROOT / "docs" / "results" / "c3-paper" / "metrics.json").read_text())
+    minutes = c3["peers"]["models"]["sindyc"]["selection_seconds"] / 60
+    assert f"SINDYc's search took {minutes:.1f} minutes here" in text
