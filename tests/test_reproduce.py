@@ -93,6 +93,9 @@ def test_every_study_is_well_formed(report: Path) -> None:
         assert 0 <= peer["blown_up_fraction"] < 1 and peer["fit_seconds"] >= 0, name
     for key, png in m["figures"].items():
         assert (report / png).stat().st_size > 10_000, key
+    # every method's error curve in one figure, shown in the peers section
+    assert "peers" in m["figures"]
+    assert f"![peers]({m['figures']['peers']})" in (report / "report.md").read_text()
     assert m["training"]["initial_validation_error"] > 0
 
 

@@ -11,8 +11,10 @@ import pytest
 import torch
 
 from flinn.data import Dataset
-from flinn.evaluation.metrics import error_at_horizons
+from flinn.evaluation import plots
+from flinn.evaluation.metrics import error_at_horizons, error_curve
 from flinn.evaluation.peers import DMDc, evaluate_peer
+from flinn.evaluation.plots import save_figure
 from flinn.studies import Budget, StudyContext
 from flinn.studies.peers import peers_study
 from flinn.systems import get_system
@@ -91,3 +93,36 @@ def test_the_test_set_chooses_no_hyperparameter(c1_tiny) -> None:  # noqa: ANN00
     first, second = (r["models"]["edmdc"] for r in runs)
     assert first["hyperparameters"] == second["hyperparameters"]
     assert first["mean_abs_error"] != second["mean_abs_error"]
+
+
+def test_the_peers_figure_draws_every_method_in_its_own_colour(
+    c1_tiny,  # noqa: ANN001
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    ctx, train, test = c1_tiny
+    ctx.curves.update(
+        learned=error_curve(test.x + 0.01, test.x, test.dt),
+        analytic=error_curve(test.x + 0.02, test.x, test.dt),
+    )
+    drawn = []
+
+    def keep(fig, path):  # noqa: ANN001, ANN202
+        drawn.append(fig)
+        return save_figure(fig, path)
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    grid = [{"dictionary": "poly", "degree": 1, "ridge": 0.0}]
+    peers_study(ctx, train, test, HORIZONS, ["dmdc", "edmdc"], {"edmdc": {"grid": grid}})
+    assert (ctx.out / ctx.figures["peers"]).is_file()
+    (figure,) = drawn
+    for ax in figure.axes[:2]:  # one panel per state
+        lines = ax.get_lines()
+        assert [line.get_label() for line in lines] == [
+            "learned (mean)",
+            "analytic (mean)",
+            "dmdc (mean)",
+            "edmdc (mean)",
+        ]
+        colours = [line.get_color() for line in lines]
+        assert colours[:2] == ["tab:green", "tab:red"] and len(set(colours)) == 4
+        assert not ax.collections  # means only: no std bands

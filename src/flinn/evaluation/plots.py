@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -23,6 +24,17 @@ __all__ = [
 
 #: The paper's colours: green for the learned solution, red for the analytic one.
 METHOD_COLORS = {"learned": "tab:green", "analytic": "tab:red"}
+#: Colours of other methods (peers), in order: none of them is learned's or analytic's.
+OTHER_COLORS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+)
 
 
 def new_figure(  # noqa: ANN201 - matplotlib's types
@@ -103,13 +115,16 @@ def plot_error_curves(
     state_units: Sequence[str] | None = None,
     title: str = "",
     log_scale: bool = True,
+    bands: bool = True,
 ) -> list[Path]:
-    """Mean and ±1 std band of |x_hat_i(t) - x_i(t)| per state, one line per method."""
+    """Mean (and, with ``bands``, a ±1 std band) of |x_hat_i(t) - x_i(t)| per state, one line
+    per method; "learned" and "analytic" keep their colours, others take :data:`OTHER_COLORS`."""
     n = len(state_names)
     units = list(state_units) if state_units is not None else [""] * n
     fig, axes = new_figure(n, 1, figsize=(7, 2.0 * n), sharex=True, squeeze=False)
-    for k, (label, curve) in enumerate(curves.items()):
-        color = METHOD_COLORS.get(label, f"C{k}")
+    others = itertools.cycle(OTHER_COLORS)
+    for label, curve in curves.items():
+        color = METHOD_COLORS.get(label) or next(others)
         # Sample 0 has zero error by construction: leave it off a log axis.
         first = 1 if log_scale else 0
         t = curve.times[first:]
@@ -117,6 +132,8 @@ def plot_error_curves(
             ax = axes[j, 0]
             mean, std = curve.mean[first:, j], curve.std[first:, j]
             ax.plot(t, mean, color=color, label=f"{label} (mean)")
+            if not bands:
+                continue
             # A log axis cannot show mean - std <= 0: the band's floor is then mean / 10.
             low = np.maximum(mean - std, mean / 10) if log_scale else mean - std
             band = "±1 std" + (", floor mean/10" if log_scale else "")
@@ -129,7 +146,10 @@ def plot_error_curves(
         ax.grid(alpha=0.3, which="both")
         if log_scale:
             ax.set_yscale("log")
-    axes[0, 0].legend(loc="lower right", fontsize=8)
+    if bands:
+        axes[0, 0].legend(loc="lower right", fontsize=8)
+    else:  # many methods: the legend beside the plots, not over them
+        axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     axes[-1, 0].set_xlabel("time (s)")
     if title:
         fig.suptitle(title)

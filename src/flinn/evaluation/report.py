@@ -562,6 +562,8 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
     header = ("peer", "blown up", "fit (s)", "search (s)", "chosen on validation")
     b.append(_Block("table", header=header, rows=tuple(rows)))
     b.append(_error_table(metrics, _peer_columns(metrics)))
+    if "peers" in metrics.get("figures", {}):
+        b.append(_Block("image", metrics["figures"]["peers"]))
     wins = []
     for name, block in _peers_with_errors(metrics).items():
         cells = [

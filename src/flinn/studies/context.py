@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..data import Dataset
-from ..evaluation.metrics import ErrorStats
+from ..evaluation.metrics import ErrorCurve, ErrorStats
 from ..generation import simulate_dataset
 from ..models import FLNet
 from ..systems import ControlAffineSystem
@@ -146,7 +146,9 @@ class StudyContext:
     """One reproduction's shared state: system, budget, report folder, log, figures.
 
     ``paper`` holds the data sizes in force: the system's paper set-up unless the budget
-    overrides them. ``figures`` maps a figure key to its PNG, relative to ``out``.
+    overrides them. ``figures`` maps a figure key to its PNG, relative to ``out``; ``curves``
+    maps a method ("learned", "analytic") to its error curve on the test trajectories, set by
+    the long-horizon study for the studies that plot other methods beside them.
     """
 
     def __init__(
@@ -165,6 +167,7 @@ class StudyContext:
             device,
         )
         self.figures: dict[str, str] = {}
+        self.curves: dict[str, ErrorCurve] = {}
         self.paper = dataclasses.replace(
             system.paper,
             trajectories=budget.train_trajectories or system.paper.trajectories,

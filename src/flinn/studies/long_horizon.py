@@ -62,6 +62,7 @@ def long_horizon_study(
             "samples": box.count,
         },
     }
+    ctx.curves.update(learned=ev.learned_curve, analytic=ev.analytic.curve)
     ctx.figure(
         "long_horizon",
         plot_error_curves(

@@ -11,8 +11,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..data import Dataset
-from ..evaluation.peers import evaluate_peers, peer_names
+from ..evaluation.peers import PeerEvaluation, evaluate_peers, peer_names
 from ..evaluation.peers.rollout import GUARD_FACTOR
+from ..evaluation.plots import plot_error_curves
 from .context import StudyContext
 
 __all__ = ["VALIDATION_FRACTION", "VALIDATION_SEED", "peers_study"]
@@ -65,6 +66,7 @@ def peers_study(
         options=options,
         log=lambda line: ctx.say(f"[{ctx.system.name}] {line}"),
     )
+    _peers_figure(ctx, results, test)
     models = {
         name: {"skipped": skipped[name]}
         if name in skipped
@@ -80,3 +82,27 @@ def peers_study(
         "guard_factor": GUARD_FACTOR,
         "models": models,
     }
+
+
+def _peers_figure(ctx: StudyContext, results: Mapping[str, PeerEvaluation], test: Dataset) -> None:
+    """Mean |error| over time of the learned model, the analytic baseline and every peer
+    (``name*``: over the test trajectories that did not blow up)."""
+    peers = {
+        (name if r.blown_up_fraction == 0 else f"{name}*"): r.curve
+        for name, r in results.items()
+        if r.curve is not None
+    }
+    if not peers:
+        return
+    ctx.figure(
+        "peers",
+        plot_error_curves(
+            {**ctx.curves, **peers},
+            ctx.state_names,
+            ctx.figure_path("peers"),
+            ctx.state_units,
+            title=f"{ctx.system.name.upper()}: mean |x_hat - x| on {test.num_trajectories} test "
+            "trajectories, every method (* blow-ups left out)",
+            bands=False,
+        ),
+    )
