@@ -165,3 +165,4 @@ def test_quoted_peer_search_times_are_their_files() -> None:
     c3 = json.loads((ROOT / "docs" / "results" / "c3-paper" / "metrics.json").read_text())
     minutes = c3["peers"]["models"]["sindyc"]["selection_seconds"] / 60
     assert f"SINDYc's search took {minutes:.1f} minutes here" in text
+    assert f"peers; {c3['wall_time_s'] / 60:.0f} minutes on one core" in text
