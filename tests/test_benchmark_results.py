@@ -44,3 +44,14 @@ def test_the_stored_tables_are_their_files() -> None:
     for path in marks:
         assert (ROOT / path).is_file(), f"{path} is not committed"
     assert update_results_tables(text, ROOT) == text, "RESULTS.md tables differ from their files"
+
+
+def test_the_quoted_peer_search_times_are_their_files() -> None:
+    """Section 10's SINDYc search seconds, before and after, are the reproductions' own."""
+    text = (ROOT / "benchmarks" / "RESULTS.md").read_text()
+    section = text[text.index("## 10. SINDYc's fit") :]
+    for run in ("c2-paper", "c2-peers-rerun", "c3-paper"):
+        models = json.loads((ROOT / "docs" / "results" / run / "metrics.json").read_text())
+        for peer in ("sindyc", "sindyc-discrete"):
+            seconds = models["peers"]["models"][peer]["selection_seconds"]
+            assert f"| {seconds:,.0f} s |" in section, (run, peer)
