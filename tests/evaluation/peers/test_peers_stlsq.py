@@ -50,11 +50,13 @@ def test_fewer_rows_than_columns_still_fit() -> None:
     assert np.allclose(r.T @ c, x.T @ y, rtol=1e-10, atol=1e-8)
 
 
-ps = pytest.importorskip("pysindy")
+@pytest.fixture(scope="module")
+def ps():  # noqa: ANN201 - the pysindy module; the tests above need no pysindy
+    return pytest.importorskip("pysindy")
 
 
 @pytest.mark.parametrize("threshold", [0.0, 0.3])
-def test_compressed_stlsq_equals_pysindys(threshold: float) -> None:
+def test_compressed_stlsq_equals_pysindys(ps, threshold: float) -> None:  # noqa: ANN001
     x, y = _problem(rows=2000)
     theirs = ps.STLSQ(threshold=threshold, alpha=1e-6).fit(x, y).coef_
     ours = compressed_stlsq(ps, threshold, 1e-6).fit(x, y).coef_
@@ -69,7 +71,11 @@ def c3_data() -> Dataset:
 
 
 @pytest.mark.parametrize("peer", [SINDYc, DiscreteSINDYc])
-def test_fit_equals_pysindys_per_trajectory_fit(peer: type[SINDYc], c3_data: Dataset) -> None:
+def test_fit_equals_pysindys_per_trajectory_fit(
+    ps,  # noqa: ANN001
+    peer: type[SINDYc],
+    c3_data: Dataset,
+) -> None:
     """The stacked, compressed fit gives pysindy's own multi-trajectory coefficients."""
     hp = {"degree": 3, "fourier": 1, "products": True, "threshold": 0.01}
     fitted = peer(grid=[hp])
