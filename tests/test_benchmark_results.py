@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 from pathlib import Path
 
 from flinn.evaluation.report import update_results_tables
@@ -55,3 +56,20 @@ def test_the_quoted_peer_search_times_are_their_files() -> None:
         for peer in ("sindyc", "sindyc-discrete"):
             seconds = models["peers"]["models"][peer]["selection_seconds"]
             assert f"| {seconds:,.0f} s |" in section, (run, peer)
+
+
+def test_the_quoted_bf16_summary_is_its_file() -> None:
+    """Section 4's bf16 mean +- std and its range of losses are the table file's."""
+    text = (ROOT / "benchmarks" / "RESULTS.md").read_text()
+    table = json.loads((ROOT / "docs/results/accuracy/bf16/c1-emulated.json").read_text())
+    fp32 = [row[1] for row in table["rows"]]
+    bf16 = [row[2] for row in table["rows"]]
+    ratios = [b / f for b, f in zip(bf16, fp32, strict=True)]
+    quoted = (
+        f"mean {statistics.mean(bf16):.4f} +- {statistics.stdev(bf16):.4f} against "
+        f"{statistics.mean(fp32):.4f} +- {statistics.stdev(fp32):.4f}"
+    )
+    flat = " ".join(text.split())
+    assert quoted in flat
+    low, high = round(100 * (min(ratios) - 1)), round(100 * (max(ratios) - 1))
+    assert f"Every seed ends {low}-{high} % worse" in flat
