@@ -794,3 +794,13 @@ def test_failed_save_leaves_old_file_and_no_temp(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert_identical(Dataset.load(path), dense(seed=0))
     assert [p.name for p in tmp_path.iterdir()] == ["data.npz"]
+
+
+def test_with_state_order_moves_columns_with_their_names() -> None:
+    x = np.arange(2 * 3 * 2, dtype=np.float64).reshape(2, 3, 2)
+    data = Dataset(x, np.zeros((2, 3)), 0.1, state_names=("a", "b"))
+    swapped = data.with_state_order(["b", "a"])
+    assert swapped.state_names == ("b", "a")
+    np.testing.assert_array_equal(swapped.x, x[..., ::-1])
+    with pytest.raises(DataError, match="not \\('a', 'c'\\) in another order"):
+        data.with_state_order(["a", "c"])

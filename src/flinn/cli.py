@@ -113,7 +113,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_baseline)
 
     p = sub.add_parser("train", help="learn a feedback linearization")
-    p.add_argument("--system", help="simulate this system's paper training set (no --data)")
+    p.add_argument(
+        "--system",
+        help="without --data: simulate this system's paper training set; with --data: the "
+        "system the logs came from (its recipe, L1 weights and two-stage zero-input data)",
+    )
     p.add_argument(
         "--data",
         action="append",
@@ -191,7 +195,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_reproduce)
 
     p = sub.add_parser("tune", help="search training hyper-parameters (Optuna; flinn[tune])")
-    p.add_argument("--system", help="simulate this system's paper training set (no --data)")
+    p.add_argument(
+        "--system",
+        help="without --data: simulate this system's paper training set; with --data: the "
+        "system the logs came from (its recipe, L1 weights and two-stage zero-input data)",
+    )
     p.add_argument("--data", help="training data, .npz or .csv (your logs)")
     p.add_argument("--trials", type=_positive_int, required=True, help="trials this process runs")
     p.add_argument("--study", help="study name (default: the system or the data file's name)")
@@ -511,8 +519,9 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .feedback import TrustRegion
     from .training import load_run
 
+    _refuse_overwriting_inputs(args.out, {"--data": args.data, "the model": args.model})
     ckpt = load_run(args.model)
-    dataset = Dataset.load(args.data)
+    dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     preds = predict_dataset(ckpt.model, dataset)
     u = [t.u for t in dataset]
     domain = _domain_report(TrustRegion.of_model(ckpt.model), dataset)
@@ -542,6 +551,43 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refuse_overwriting_inputs(out: str, inputs: dict[str, str]) -> None:
+    """FlinnError if ``out`` is one of the command's input files, or a file that is already
+    in an input run folder."""
+    target = Path(out).resolve()
+    for what, path in inputs.items():
+        source = Path(path).resolve()
+        inside = source.is_dir() and source == target.parent and target.exists()
+        same = target.exists() and source.exists() and target.samefile(source)
+        if target == source or inside or same:
+            raise FlinnError(f"--out {out} would overwrite {what} ({path}): choose another file")
+
+
+def _logs_for_model(dataset, info: dict):  # noqa: ANN001, ANN202
+    """``dataset`` with its state columns matched to the model's by name.
+
+    Columns in another order are put in the model's; names that are not the model's are
+    used by position, with a warning on stderr (they were used that way before names were
+    checked; a later version may refuse them).
+    """
+    names = info.get("state_names")
+    if not names or tuple(names) == dataset.state_names or len(names) != dataset.n:
+        return dataset
+    if sorted(names) == sorted(dataset.state_names):
+        print(
+            f"flinn: the data's state columns {', '.join(dataset.state_names)} are put in the "
+            f"model's order: {', '.join(names)}",
+            file=sys.stderr,
+        )
+        return dataset.with_state_order(names)
+    print(
+        f"flinn: warning: the data's states ({', '.join(dataset.state_names)}) are not the "
+        f"model's ({', '.join(names)}); using them by position",
+        file=sys.stderr,
+    )
+    return dataset
+
+
 def _domain_report(region, dataset) -> dict:  # noqa: ANN001
     """Fractions of the logged samples outside the training domain (the trust region)."""
     x = np.concatenate([t.x for t in dataset])
@@ -564,7 +610,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     analytic, peers = _baselines(args.baselines)
     ckpt = load_run(args.model)
-    dataset = Dataset.load(args.data)
+    dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     system = None
     if analytic and not args.no_baseline:
         if args.system or dataset.system:

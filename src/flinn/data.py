@@ -268,6 +268,16 @@ class Dataset:
         """A copy whose metadata is this one's updated with ``entries``."""
         return self._like(self.trajectories(), metadata={**self.metadata, **entries})
 
+    def with_state_order(self, names: Sequence[str]) -> Dataset:
+        """A copy whose state columns are in the order of ``names``, which must be this
+        dataset's state names in some order (DataError otherwise)."""
+        names = tuple(str(s) for s in names)
+        if sorted(names) != sorted(self.state_names):
+            raise DataError(f"dataset states {self.state_names} are not {names} in another order")
+        order = [self.state_names.index(s) for s in names]
+        trajs = [Trajectory(t.x[:, order], t.u, t.dt) for t in self]
+        return self._like(trajs, state_names=names)
+
     def check_compatible(
         self,
         n: int | None = None,

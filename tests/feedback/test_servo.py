@@ -223,6 +223,14 @@ def test_lqr_design_in_state_coordinates() -> None:
     assert np.allclose(plain.K, lqr_gain(brunovsky_zoh(2, DT), q, r), rtol=1e-9, atol=0)
 
 
+@pytest.mark.parametrize("r", [np.diag([1.0, 100.0]), np.ones((1, 2)), [0.1, 0.2]])
+def test_lqr_refuses_an_input_weight_of_more_than_one_entry(r: object) -> None:
+    """One input has one weight: a larger R is a mistake, never cut to its first entry."""
+    with pytest.raises(ControlError, match="one positive number"):
+        linear_flnet(DT).controller(lqr=(np.eye(2), r))
+    assert linear_flnet(DT).controller(lqr=(np.eye(2), [[0.1]])).K.shape == (1, 2)
+
+
 def test_analytic_controller_matches_the_exact_learned_one() -> None:
     # For the chain, the analytic linearization is phi = id, alpha = 0, beta = 1: the same
     # law as the hand-built exact model, so the inputs agree to rounding.

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from flinn.errors import RunLockedError
-from flinn.training.lock import LOCK_NAME, assert_unlocked, hold_run_lock
+from flinn.training.lock import LOCK_NAME, assert_unlocked, hold_run_lock, worker_slot
 
 _HOLDER = """
 import sys
@@ -72,3 +72,13 @@ def test_holds_nest_within_one_process(tmp_path: Path) -> None:
 def test_checking_a_folder_creates_nothing(tmp_path: Path) -> None:
     assert_unlocked(tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_worker_numbers_are_distinct_while_held_and_free_again_after(tmp_path: Path) -> None:
+    with worker_slot(tmp_path) as first, worker_slot(tmp_path) as second:
+        assert (first, second) == (0, 1)
+        with lock_held_elsewhere(tmp_path):  # the run lock is another file
+            with worker_slot(tmp_path) as third:
+                assert third == 2
+    with worker_slot(tmp_path) as again:
+        assert again == 0

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -16,6 +17,7 @@ from flinn.generation import simulate_dataset
 from flinn.models import ModelConfig
 from flinn.systems import C1
 from flinn.training import TrainConfig, load_config, train
+from flinn.training.lock import worker_slot
 from flinn.training.problem import dataset_fingerprint
 from flinn.training.tuning import (
     SEARCH_SPACE,
@@ -23,6 +25,7 @@ from flinn.training.tuning import (
     Float,
     Int,
     Widths,
+    _sampler_seed,
     space_to_dict,
     suggest_config,
     tune,
@@ -286,3 +289,25 @@ def test_bad_arguments_are_one_line(
     assert len(err.splitlines()) == 1 and message in err, err
     assert not (tmp_path / "search").exists()
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+
+def test_a_second_worker_in_the_same_folder_draws_other_trials(
+    c1_file: Path, tmp_path: Path
+) -> None:
+    """Two processes started together on one study must not repeat each other's trials; a
+    lone process keeps the seed that repeats on any machine."""
+    assert _sampler_seed(0, 0) == int(np.random.SeedSequence([0, 0]).generate_state(1)[0])
+    assert _sampler_seed(0, 0, worker=1) != _sampler_seed(0, 0)
+    assert _sampler_seed(0, 0, shared=True) != _sampler_seed(0, 0)
+
+    def first_trial(out: Path) -> str:  # its config, with the drawn learning rate
+        tune(1, out, data=c1_file, config=TINY, space=TINY_SPACE, device="cpu", log=lambda m: 0)
+        return (out / "trials" / "0" / "config.toml").read_text()
+
+    alone = first_trial(tmp_path / "alone")
+    assert first_trial(tmp_path / "again") == alone  # reproducible
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    with worker_slot(busy) as held:  # another live worker of this folder
+        assert held == 0
+        assert first_trial(busy) != alone

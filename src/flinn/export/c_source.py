@@ -143,8 +143,11 @@ def header(model: NumpyModel, c: dict[str, Any], real: str, law: str | None = No
 {law or _LAW}
  *
  * Flags: x_outside[i] (x left the training box), u_outside (u_raw left the training input
- * range), saturated (u was clipped). Compile with any C99 compiler and libm (-lm); at -O3
- * (without -ffast-math, which would reorder the sums) gcc vectorises the dense layers.
+ * range), saturated (u was clipped). A sample with a NaN or infinite x or q (or a NaN u_raw)
+ * gets u = clip(0), keeps q (0 if q is not finite) and raises every flag but the finite,
+ * in-box states' x_outside. Compile with any C99 compiler and libm (-lm); at -O3 (without
+ * -ffast-math, which would reorder the sums and drop the NaN checks) gcc vectorises the
+ * dense layers.
  */
 #include <math.h>
 
@@ -243,10 +246,17 @@ def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
     beta = b * {num(model.u_std)};
     u_raw = a * {num(model.u_std)} + {num(model.u_mean)} + beta * v;
     *u = u_raw < {lo} ? {lo} : (u_raw > {hi} ? {hi} : u_raw);
-{integrate}    for (int i = 0; i < FLINN_N; ++i)
-        x_outside[i] = x[i] < flinn_x_min[i] || x[i] > flinn_x_max[i];
-    *u_outside = u_raw < {num(c["u_min"])} || u_raw > {num(c["u_max"])};
-    *saturated = *u != u_raw;
+{integrate}    int faulty = isnan(u_raw) || !isfinite(q);
+    for (int i = 0; i < FLINN_N; ++i) {{
+        x_outside[i] = !(x[i] >= flinn_x_min[i] && x[i] <= flinn_x_max[i]);
+        faulty |= !isfinite(x[i]);
+    }}
+    *u_outside = faulty || u_raw < {num(c["u_min"])} || u_raw > {num(c["u_max"])};
+    *saturated = faulty || *u != u_raw;
+    if (faulty) {{ /* a dropped sensor: the safe input, the integrator kept */
+        *u = {num(min(max(0.0, float(c["u_bounds"][0])), float(c["u_bounds"][1])))};
+        *q_next = isfinite(q) ? q : 0;
+    }}
 }}
 
 void flinn_controller_batch(int batch, const flinn_real *x, const flinn_real *q,

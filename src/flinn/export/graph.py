@@ -13,6 +13,11 @@ out, so that ONNX, TorchScript and the numpy evaluator run exactly the same law:
 Flags per loop: the state components outside the training box ``(B, n)``, whether ``u_raw``
 left the training input range, and whether ``u`` was clipped.
 
+A faulty sample, where ``x`` or ``q`` holds a NaN or an infinity (a dropped sensor) or the law
+gives a NaN, gets the safe input ``clip(0, u_lo, u_hi)``, keeps ``q`` (a non-finite ``q``
+becomes 0, so that one bad sample does not poison the integrator), and raises every flag
+but the finite, in-box states' ``x_outside``.
+
 A model with ``m >= 2`` inputs exports through
 :class:`~flinn.export.graph_multi.MultiControllerGraph`: the same names, with ``q``, ``u``,
 ``q_next``, ``u_outside`` and ``saturated`` of shape ``(B, m)``.
@@ -28,11 +33,25 @@ from torch import Tensor, nn
 
 from ..errors import ArgumentError
 
-__all__ = ["ControllerGraph", "controller_constants"]
+__all__ = ["ControllerGraph", "controller_constants", "faulty_rows"]
 
 #: The ONNX/TorchScript signature, in order.
 INPUTS = ("x", "q")
 OUTPUTS = ("u", "q_next", "x_outside", "u_outside", "saturated")
+
+
+def faulty_rows(x: Tensor, q: Tensor, u_raw: Tensor) -> Tensor:
+    """``(B,)``: the samples whose ``x`` ``(B, n)`` or ``q`` (``(B,)`` or ``(B, m)``) is not
+    finite, or whose ``u_raw`` (the shape of ``q``) is NaN."""
+    if q.dim() == 1:
+        return ~torch.isfinite(x).all(dim=1) | ~torch.isfinite(q) | torch.isnan(u_raw)
+    bad_q = ~torch.isfinite(q).all(dim=1)
+    return ~torch.isfinite(x).all(dim=1) | bad_q | torch.isnan(u_raw).any(dim=1)
+
+
+def safe_input(lo: float, hi: float) -> float:
+    """The input a faulty sample gets: 0 clipped to ``[lo, hi]``."""
+    return min(max(0.0, lo), hi)
 
 
 def _finite_or(value: float, fallback: float) -> float:
@@ -111,7 +130,11 @@ class ControllerGraph(nn.Module):
             q_next = q + torch.where(wind, torch.zeros_like(err), self.dt * err)
         else:
             q_next = q * 0.0
-        x_outside = ((x < self.x_min) | (x > self.x_max)).to(x.dtype)
-        u_outside = ((u_raw < self.u_min) | (u_raw > self.u_max)).to(x.dtype)
-        saturated = (u != u_raw).to(x.dtype)
+        bad = faulty_rows(x, q, u_raw)
+        u = torch.where(bad, torch.full_like(u, safe_input(self.lo, self.hi)), u)
+        kept = torch.where(torch.isfinite(q), q, torch.zeros_like(q))
+        q_next = torch.where(bad, kept, q_next)
+        x_outside = (~((x >= self.x_min) & (x <= self.x_max))).to(x.dtype)
+        u_outside = ((u_raw < self.u_min) | (u_raw > self.u_max) | bad).to(x.dtype)
+        saturated = ((u != u_raw) | bad).to(x.dtype)
         return u, q_next, x_outside, u_outside, saturated

@@ -16,7 +16,9 @@ some clipped input further beyond its limit: ``push[b, j, i] = (beta K_i)[b, j, 
 with ``u_raw[b, j] > hi[j]`` and ``push > 0`` (or ``< lo[j]`` and ``< 0``), exactly
 :meth:`~flinn.feedback.servo_multi.MultiServoController._winds`. Without integral action
 ``q_next`` is zero. Flags: ``x_outside (B, n)``, ``u_outside (B, m)`` (``u_raw`` outside
-each input's training range), ``saturated (B, m)``, as 0/1 in the model's dtype.
+each input's training range), ``saturated (B, m)``, as 0/1 in the model's dtype. A faulty
+sample (a non-finite ``x`` or ``q``, or a NaN ``u_raw``) follows
+:class:`~flinn.export.graph.ControllerGraph`'s rule, per input.
 
 :class:`GainGraph` is ``alpha (B, m)`` and ``beta (B, m, m)`` of the model written with
 matrix products only: the model's :class:`~flinn.models.input_gain.InvertibleGain` fills
@@ -31,6 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor, nn
+
+from .graph import faulty_rows
 
 __all__ = ["GainGraph", "MultiControllerGraph", "multi_controller_constants"]
 
@@ -160,7 +164,12 @@ class MultiControllerGraph(nn.Module):
             q_next = q + torch.where(wind, torch.zeros_like(err), self.dt * err)
         else:
             q_next = q * 0.0
-        x_outside = ((x < self.x_min) | (x > self.x_max)).to(x.dtype)
-        u_outside = ((u_raw < self.u_min) | (u_raw > self.u_max)).to(x.dtype)
-        saturated = (u != u_raw).to(x.dtype)
+        bad = faulty_rows(x, q, u_raw).unsqueeze(1)  # the rule of ControllerGraph
+        safe = torch.minimum(torch.maximum(torch.zeros_like(self.lo), self.lo), self.hi)
+        u = torch.where(bad, safe.expand_as(u), u)
+        kept = torch.where(torch.isfinite(q), q, torch.zeros_like(q))
+        q_next = torch.where(bad, kept, q_next)
+        x_outside = (~((x >= self.x_min) & (x <= self.x_max))).to(x.dtype)
+        u_outside = ((u_raw < self.u_min) | (u_raw > self.u_max) | bad).to(x.dtype)
+        saturated = ((u != u_raw) | bad).to(x.dtype)
         return u, q_next, x_outside, u_outside, saturated

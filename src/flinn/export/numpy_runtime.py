@@ -225,10 +225,13 @@ class NumpyController:
     def step(self, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(u, q_next, x_outside, u_outside, saturated)`` for ``x`` ``(B, n)``, ``q`` ``(B,)``
         (``(B, m)`` for m inputs, and then ``u``, ``q_next``, ``u_outside``, ``saturated``)."""
-        if self.m > 1:
-            return self._step_multi(np.asarray(x, dtype=np.float64), np.asarray(q, np.float64))
+        x, q = self._checked(x, q)
+        with np.errstate(invalid="ignore", over="ignore"):  # a faulty sample's NaN and inf
+            return self._step_multi(x, q) if self.m > 1 else self._step_one(x, q)
+
+    def _step_one(self, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The one-input law of :class:`~flinn.export.graph.ControllerGraph`."""
         c, m = self.c, self.model
-        x = np.asarray(x, dtype=np.float64)
         v = c["v_eq"] + (m.phi(x) - self.z_eq) @ self.K + c["k_i"] * q
         beta = m.beta(x)
         u_raw = m.alpha(x) + beta * v
@@ -240,9 +243,7 @@ class NumpyController:
             q_next = q + np.where(wind, 0.0, self.dt * err)
         else:
             q_next = np.zeros_like(q)
-        x_outside = (x < self.x_min) | (x > self.x_max)
-        u_outside = (u_raw < c["u_min"]) | (u_raw > c["u_max"])
-        return u, q_next, x_outside, u_outside, u != u_raw
+        return self._fault_rule(x, q, u, u_raw, q_next, c["u_min"], c["u_max"])
 
     def _step_multi(self, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """The ``m``-input law of :class:`~flinn.export.graph_multi.MultiControllerGraph`."""
@@ -260,9 +261,39 @@ class NumpyController:
             q_next = q + np.where((over | under).any(axis=1), 0.0, self.dt * err)
         else:
             q_next = np.zeros_like(q)
-        x_outside = (x < self.x_min) | (x > self.x_max)
-        u_outside = (u_raw < self.u_min) | (u_raw > self.u_max)
-        return u, q_next, x_outside, u_outside, u != u_raw
+        return self._fault_rule(x, q, u, u_raw, q_next, self.u_min, self.u_max)
+
+    def _checked(self, x: Any, q: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``x`` ``(B, n)`` and ``q`` ``(B,)`` (``(B, m)``) as float64; ValueError otherwise."""
+        x, q = np.asarray(x, dtype=np.float64), np.asarray(q, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ValueError(f"x must be a (batch, {self.n}) array, got shape {x.shape}")
+        if q.shape != self._q_shape(x.shape[0]):
+            raise ValueError(f"q must have shape {self._q_shape(x.shape[0])}, got {q.shape}")
+        return x, q
+
+    def _fault_rule(
+        self,
+        x: np.ndarray,
+        q: np.ndarray,
+        u: np.ndarray,
+        u_raw: np.ndarray,
+        q_next: np.ndarray,
+        u_min: Any,
+        u_max: Any,
+    ) -> tuple[np.ndarray, ...]:
+        """The flags, and the rule of :class:`~flinn.export.graph.ControllerGraph` for a
+        sample with a non-finite ``x`` or ``q`` or a NaN ``u_raw``: the safe input
+        ``clip(0, lo, hi)``, ``q`` kept (0 where it is not finite), every flag raised."""
+        rows = (slice(None),) if q.ndim == 1 else (slice(None), None)
+        finite = np.isfinite(x).all(axis=1) & np.isfinite(q.reshape(len(x), -1)).all(axis=1)
+        bad = ~finite | np.isnan(u_raw.reshape(len(x), -1)).any(axis=1)
+        bad_b = bad[rows]
+        u = np.where(bad_b, np.minimum(np.maximum(0.0, self.lo), self.hi), u)
+        q_next = np.where(bad_b, np.where(np.isfinite(q), q, 0.0), q_next)
+        x_outside = ~((x >= self.x_min) & (x <= self.x_max))
+        u_outside = (u_raw < u_min) | (u_raw > u_max) | bad_b
+        return u, q_next, x_outside, u_outside, (u != u_raw) | bad_b
 
     def reset(self, batch: int | None = None) -> None:
         """Clear the integrator for ``batch`` parallel loops (None: sized at the next call)."""

@@ -209,7 +209,12 @@ class ServoController:
             t[:n, :n] = np.linalg.inv(self._jac)
             q_z = t.T @ q_aug @ t
             q_z = 0.5 * (q_z + q_z.T)
-            r_v = np.asarray(r_u, dtype=np.float64).reshape(-1)[:1] * self._beta_eq**2
+            r_u = _as_numpy(r_u)
+            if r_u.size != 1:
+                raise ControlError(
+                    f"R must be one positive number (one input), got shape {r_u.shape}"
+                )
+            r_v = r_u.reshape(1) * self._beta_eq**2
             if not use_int:
                 return lqr_gain((a, b), q_z[:n, :n], r_v), False
             return lqr_gain((a_aug, b_aug), q_z, r_v), True

@@ -22,7 +22,7 @@ try:  # POSIX; elsewhere runs are not locked
 except ImportError:  # pragma: no cover
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["LOCK_NAME", "assert_unlocked", "hold_run_lock"]
+__all__ = ["LOCK_NAME", "assert_unlocked", "hold_run_lock", "worker_slot"]
 
 #: The lock file's name inside a run folder.
 LOCK_NAME = ".lock"
@@ -84,8 +84,30 @@ def _locked(root: Path, holder: int | None) -> RunLockedError:
     )
 
 
-def _acquire(root: Path) -> int | None:
-    path = root / LOCK_NAME
+@contextmanager
+def worker_slot(root: str | Path, limit: int = 1024) -> Iterator[int]:
+    """The lowest worker number ``k`` whose lock ``root/.worker-k.lock`` no live process
+    holds, held for the block: processes that share ``root`` each get their own number.
+
+    Raises:
+        RunLockedError: all ``limit`` numbers are taken.
+    """
+    root = Path(root)
+    for k in range(limit):
+        try:
+            fd = _acquire(root, f".worker-{k}.lock")
+        except RunLockedError:
+            continue
+        try:
+            yield k
+        finally:
+            _release(fd)
+        return
+    raise RunLockedError(f"{root}: all {limit} worker numbers are in use")
+
+
+def _acquire(root: Path, name: str = LOCK_NAME) -> int | None:
+    path = root / name
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as exc:

@@ -112,6 +112,8 @@ def _start_run(
             source = {"data": folder.data.name, "sources": [str(Path(f).resolve()) for f in files]}
         if chosen is None and dataset.system:
             chosen = _known_system(dataset.system)
+        elif chosen is not None:
+            _check_data_system(dataset, chosen)
     else:
         say(f"simulating the paper's training set for {chosen.name} ...")
         from ..generation import simulate_dataset
@@ -308,6 +310,19 @@ def _discard(folder: RunFolder) -> None:
         path.unlink(missing_ok=True)
     with contextlib.suppress(OSError):  # not empty after all: leave it
         folder.root.rmdir()
+
+
+def _check_data_system(dataset: Dataset, system: ControlAffineSystem) -> None:
+    """Refuse logs that cannot have come from the ``system`` given with them."""
+    if dataset.system and dataset.system != system.name:
+        raise ArgumentError(
+            f"the data were logged on system {dataset.system!r}, not {system.name!r}: "
+            "give --system only for logs of that system (or leave it out)"
+        )
+    if dataset.n != system.n:
+        raise ArgumentError(
+            f"the data have {dataset.n} states but system {system.name!r} has {system.n}"
+        )
 
 
 def _system(system: str | ControlAffineSystem) -> ControlAffineSystem:

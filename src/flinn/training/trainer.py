@@ -159,7 +159,9 @@ def _run(
         check_learned(state, initial_val, stopped, say)
         return _finish(state, problem, folder, initial_val, stopped, group)
     except BaseException as exc:
-        if folder is not None and (group is None or group.is_main):
+        # A resume refused before it loaded a state leaves the run's files as they were.
+        refused = resume and state is None
+        if folder is not None and not refused and (group is None or group.is_main):
             folder.write_summary_best_effort(failure_summary(state, initial_val, exc))
         raise
 

@@ -23,9 +23,12 @@ import contextlib
 import importlib
 import json
 import math
+import os
 import re
+import socket
 import time
 import warnings
+import zlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +43,7 @@ from ..data import Dataset
 from ..errors import ArgumentError, ConfigError, FlinnError, TrainingDiverged
 from ..systems import ControlAffineSystem, get_system
 from .config import TrainConfig
+from .lock import worker_slot
 from .problem import check_training_data, dataset_fingerprint
 from .run_folder import RunFolder
 from .toml_format import dumps
@@ -152,6 +156,8 @@ PRUNER_STARTUP_TRIALS = 5
 #: What an output folder may hold before provenance.json exists (a concurrent first start).
 _TUNE_FILES = frozenset({PROVENANCE, BEST_CONFIG, JOURNAL, JOURNAL + ".lock", DATA, TRIALS})
 _STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+#: The lock file of one worker number (:func:`~flinn.training.lock.worker_slot`).
+_WORKER_LOCK = re.compile(r"\.worker-[0-9]+\.lock")
 _OBJECTIVE = (
     "best validation error of the run: mean |x_hat - x| / std_x, open loop, on the validation "
     "split held out of the training data"
@@ -285,9 +291,6 @@ def tune(
             raise
         data_file = Path(data).resolve() if data is not None else _keep_simulated(dataset, out)
         source = {"data": str(data_file), **source}
-        the_study.sampler = optuna.samplers.TPESampler(
-            seed=_sampler_seed(base.seed, len(the_study.get_trials(deepcopy=False)))
-        )
         setup = _Setup(
             optuna, base, space, dataset, data_file, chosen, out, study, where, source, device
         )
@@ -298,17 +301,22 @@ def tune(
             say(_trial_line(optuna, s, frozen))
             _write_outputs(setup, s, pruner)
 
-        _write_outputs(setup, the_study, pruner)
-        try:
-            the_study.optimize(
-                lambda trial: _objective(setup, trial, say),
-                n_trials=trials,
-                catch=(TrainingDiverged,),
-                callbacks=[after_trial],
-                gc_after_trial=False,
+        with worker_slot(out) as worker:
+            existing = len(the_study.get_trials(deepcopy=False))
+            the_study.sampler = optuna.samplers.TPESampler(
+                seed=_sampler_seed(base.seed, existing, worker, shared=storage is not None)
             )
-        finally:
-            summary = _write_outputs(setup, the_study, pruner)
+            _write_outputs(setup, the_study, pruner)
+            try:
+                the_study.optimize(
+                    lambda trial: _objective(setup, trial, say),
+                    n_trials=trials,
+                    catch=(TrainingDiverged,),
+                    callbacks=[after_trial],
+                    gc_after_trial=False,
+                )
+            finally:
+                summary = _write_outputs(setup, the_study, pruner)
     counts = summary["trials"]
     best = summary["best"]
     return TuneResult(
@@ -650,7 +658,11 @@ def _check_out(out: Path, study: str, where: str) -> None:
             )
         return
     temporary = {p.name for p in temporary_files(out)}
-    extra = sorted(p.name for p in out.iterdir() if p.name not in _TUNE_FILES | temporary)
+    extra = sorted(
+        p.name
+        for p in out.iterdir()
+        if p.name not in _TUNE_FILES | temporary and not _WORKER_LOCK.fullmatch(p.name)
+    )
     if extra:
         shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
         raise ArgumentError(
@@ -682,10 +694,20 @@ def _field(data: dict[str, Any], key: str) -> tuple[dict[str, Any], str]:
     return table, name
 
 
-def _sampler_seed(seed: int, existing: int) -> int:
+def _sampler_seed(seed: int, existing: int, worker: int = 0, shared: bool = False) -> int:
     """TPE's seed: from the config's seed and the trials already in the study, so a call
-    that continues a study does not replay the first call's random start."""
-    return int(np.random.SeedSequence([seed, existing]).generate_state(1)[0])
+    that continues a study does not replay the first call's random start.
+
+    A lone process on the default storage (``worker`` 0 of its ``out``, see
+    :func:`~flinn.training.lock.worker_slot`) gets a seed that repeats on any machine. A
+    second worker in the same ``out``, or any process on a ``shared`` storage, also mixes in
+    its worker number, process id and host name, so that processes that search one study
+    together do not draw the same trials (their order depends on timing anyway).
+    """
+    entropy = [seed, existing]
+    if worker or shared:
+        entropy += [worker, os.getpid(), zlib.crc32(socket.gethostname().encode())]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 
 def _storage_label(storage: str | None, out: Path) -> str:

@@ -1,0 +1,128 @@
+"""The command line guards what the user gave it: state columns matched by name, no output
+over an input, ``--system`` that must fit ``--data``, and a refused resume that keeps the
+run's files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flinn.cli import main
+from flinn.data import Dataset
+from flinn.generation import simulate_dataset
+from flinn.systems import C1
+
+TINY = (
+    "epochs = 2\nsteps_per_epoch = 2\nbatch_size = 8\nwindow = 5\n"
+    "curriculum = []\nvalidation_fraction = 0.34\n"
+    "[model]\nalpha_hidden = [8]\nbeta_hidden = [8]\ncoupling_hidden = [8]\n"
+)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """C1 logs with named states, as a user's CSV (no system recorded)."""
+    data = simulate_dataset(C1(), trajectories=3, duration=0.5, rate=200.0, seed=4)
+    path = tmp_path_factory.mktemp("logs") / "logs.csv"
+    Dataset(data.x, data.u, data.dt, state_names=("angle", "rate")).to_csv(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run(logs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("runs")
+    config = folder / "tiny.toml"
+    config.write_text(TINY)
+    out = folder / "run"
+    assert main(["train", "--data", str(logs), "--config", str(config), "--out", str(out)]) == 0
+    return out
+
+
+def _write_swapped(logs: Path, path: Path, names: tuple[str, str]) -> None:
+    data = Dataset.load(logs)
+    Dataset(data.x[..., ::-1], data.u, data.dt, state_names=names).to_csv(path)
+
+
+def test_state_columns_in_another_order_are_matched_by_name(
+    run: Path, logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    swapped = tmp_path / "swapped.csv"
+    _write_swapped(logs, swapped, ("rate", "angle"))  # the same data, columns swapped
+    reports = []
+    for data in (logs, swapped):
+        out = tmp_path / f"{data.stem}.json"
+        assert main(["evaluate", "--model", str(run), "--data", str(data), "--json", str(out)]) == 0
+        reports.append(json.loads(out.read_text()))
+    assert "put in the model's order: angle, rate" in capsys.readouterr().err
+    assert reports[1]["state_names"] == ["angle", "rate"]
+    np.testing.assert_allclose(
+        reports[1]["learned"]["mean_abs_error"], reports[0]["learned"]["mean_abs_error"]
+    )
+    pred = tmp_path / "pred.npz"
+    assert main(["predict", "--model", str(run), "--data", str(swapped), "--out", str(pred)]) == 0
+    assert Dataset.load(pred).state_names == ("angle", "rate")
+
+
+def test_other_state_names_are_used_by_position_with_a_warning(
+    run: Path, logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tmp_path / "other.csv"
+    data = Dataset.load(logs)
+    Dataset(data.x, data.u, data.dt, state_names=("a", "b")).to_csv(other)
+    pred = tmp_path / "pred.npz"
+    assert main(["predict", "--model", str(run), "--data", str(other), "--out", str(pred)]) == 0
+    assert "warning: the data's states (a, b) are not the model's" in capsys.readouterr().err
+
+
+def test_predict_refuses_to_write_over_its_inputs(
+    run: Path, logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    copy = tmp_path / "copy.csv"
+    copy.write_bytes(logs.read_bytes())
+    before = copy.read_bytes()
+    for out in (copy, run / "best.safetensors", run / "summary.json"):
+        kept = out.read_bytes()
+        argv = ["predict", "--model", str(run), "--data", str(copy), "--out", str(out)]
+        assert main(argv) == 2
+        assert "would overwrite" in capsys.readouterr().err
+        assert out.read_bytes() == kept
+    assert copy.read_bytes() == before
+    new = run / "predictions.npz"  # a new file in the run folder is fine
+    assert main(["predict", "--model", str(run), "--data", str(copy), "--out", str(new)]) == 0
+
+
+def test_system_must_fit_the_data(
+    logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    recorded = tmp_path / "c1.npz"
+    data = Dataset.load(logs)
+    Dataset(data.x, data.u, data.dt, system="c1").save(recorded)
+    argv = ["train", "--data", str(recorded), "--config", str(config)]
+    assert main([*argv, "--system", "c3", "--out", str(tmp_path / "a")]) == 2
+    assert "logged on system 'c1', not 'c3'" in capsys.readouterr().err
+    assert main([*argv, "--system", "c2", "--out", str(tmp_path / "b")]) == 2  # n = 3
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    out = tmp_path / "c"
+    assert main([*argv, "--system", "c1", "--out", str(out)]) == 0  # the logs' own system
+    assert json.loads((out / "source.json").read_text())["system"] == "c1"
+
+
+def test_a_refused_resume_keeps_the_finished_runs_summary(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    copy = tmp_path / "run"
+    copy.mkdir()
+    for f in run.iterdir():
+        if f.is_file():
+            (copy / f.name).write_bytes(f.read_bytes())
+    summary = (copy / "summary.json").read_bytes()
+    last = copy / "last.safetensors"
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    assert main(["train", "--resume", str(copy)]) == 2
+    assert "flinn: error:" in capsys.readouterr().err
+    assert (copy / "summary.json").read_bytes() == summary
