@@ -90,6 +90,8 @@ def test_predict_refuses_to_write_over_its_inputs(
         assert "would overwrite" in capsys.readouterr().err
         assert out.read_bytes() == kept
     assert copy.read_bytes() == before
+    assert main(["predict", "--model", str(run), "--data", str(copy), "--out", str(tmp_path)]) == 2
+    assert "is a folder: give the name of the file" in capsys.readouterr().err
     new = run / "predictions.npz"  # a new file in the run folder is fine
     assert main(["predict", "--model", str(run), "--data", str(copy), "--out", str(new)]) == 0
 

@@ -731,6 +731,10 @@ def test_csv_labels_and_spacing(tmp_path):
             "trajectory,t,x1,u\na,0,1,1\na,1,1,1\nb,0,1,1\nb,1,1,1\na,2,1,1\na,3,1,1\n",
             r"rows of trajectory 'a' are not contiguous \(again at line 6\)",
         ),
+        (  # interleaved, as loggers that write every channel at each tick do
+            "trajectory,t,x1,u\na,0,1,1\nb,0,1,1\na,1,1,1\nb,1,1,1\n",
+            r"trajectory 'a' are not contiguous \(again at line 4\): sort the file by trajectory",
+        ),
         ("trajectory,t,x1,u\na,0,1,1\na,1,1,1\nb,0,1,1\n", "trajectory 'b' has 1 sample"),
         ("trajectory,t,x,x,u\n0,0,1,1,1\n0,1,1,1,1\n", "state_names has duplicates: 'x'"),
         (

@@ -519,6 +519,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .feedback import TrustRegion
     from .training import load_run
 
+    _require_file_path(args.out)
     _refuse_overwriting_inputs(args.out, {"--data": args.data, "the model": args.model})
     ckpt = load_run(args.model)
     dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
@@ -549,6 +550,12 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         f"(states: {outside}; input {domain['u_fraction']:.1%})"
     )
     return 0
+
+
+def _require_file_path(out: str) -> None:
+    """FlinnError if ``--out`` names a folder: these commands write one file."""
+    if Path(out).is_dir():
+        raise FlinnError(f"--out {out} is a folder: give the name of the file to write")
 
 
 def _refuse_overwriting_inputs(out: str, inputs: dict[str, str]) -> None:
@@ -772,7 +779,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         runs=args.runs,
         duration=args.duration,
         dither_rms=args.dither_rms,
-        poles=args.poles,
+        poles=None if args.poles is None else _stable_poles(args.poles),
         seed=args.seed,
         start_fraction=args.start_fraction,
     )
@@ -803,13 +810,13 @@ def _cmd_control(args: argparse.Namespace) -> int:
         elif len(args.lqr) != n + 1:
             extra = f" (or {n + inputs}, one R per input)" if inputs > 1 else ""
             raise FlinnError(
-                f"--lqr needs {n} diagonal entries of Q and R ({n + 1} numbers{extra}), "
+                f"--lqr needs {n} diagonal entries of Q and one R ({n + 1} numbers{extra}), "
                 f"got {len(args.lqr)}"
             )
         else:
             lqr = (np.diag(args.lqr[:-1]), args.lqr[-1])
     config = BenchmarkConfig(
-        poles=args.poles,
+        poles=None if args.poles is None else _stable_poles(args.poles),
         lqr=lqr,
         x_eq=args.x_eq,
         duration=args.duration,
@@ -845,6 +852,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from .feedback import poles_from_continuous
     from .training import load_run
 
+    _require_file_path(args.out)
     model = load_run(args.model).model.eval()
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
@@ -855,7 +863,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
     options.update(_export_outputs(model, args.outputs))
     if args.poles is not None:
-        options["poles"] = poles_from_continuous(args.poles, model.dt)
+        options["poles"] = poles_from_continuous(_stable_poles(args.poles), model.dt)
     else:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
@@ -874,6 +882,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
         f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
     )
     return 0
+
+
+def _stable_poles(poles: list[float]) -> list[float]:
+    """``--poles`` (continuous time, 1/s), refused unless every one is negative."""
+    if not all(p < 0 for p in poles):
+        shown = ", ".join(f"{p:g}" for p in poles)
+        raise FlinnError(
+            f"--poles are continuous-time poles in 1/s and must be negative, got {shown}"
+        )
+    return poles
 
 
 def _export_outputs(model, outputs: list[int] | None) -> dict:  # noqa: ANN001
@@ -895,7 +913,10 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
         return np.diag(weights[:n]), np.asarray(weights[n:])
     if len(weights) != n + 1:
         extra = f" (or {n + m}, one R per input)" if m > 1 else ""
-        raise FlinnError(f"--lqr needs {n} entries of Q and R{extra}, got {len(weights)}")
+        raise FlinnError(
+            f"--lqr needs {n} diagonal entries of Q and one R ({n + 1} numbers{extra}), "
+            f"got {len(weights)}"
+        )
     return np.diag(weights[:-1]), weights[-1]
 
 

@@ -514,14 +514,16 @@ def _parse_rows(
     starts = [0] + [r for r in range(1, len(labels)) if labels[r] != labels[r - 1]]
     bounds = list(zip(starts, starts[1:] + [len(labels)], strict=True))
     seen: set[str] = set()
-    for start, stop in bounds:
+    for start, _ in bounds:  # first: interleaved rows would look like one-sample trajectories
         label = labels[start]
         if label in seen:
             raise DataError(
                 f"{path}: rows of trajectory {label!r} are not contiguous (again at line "
-                f"{lines[start]})"
+                f"{lines[start]}): sort the file by trajectory, then t"
             )
         seen.add(label)
+    for start, stop in bounds:
+        label = labels[start]
         if stop - start < 2:
             raise DataError(
                 f"{path}: trajectory {label!r} has 1 sample (line {lines[start]}); "

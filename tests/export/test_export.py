@@ -163,7 +163,9 @@ def test_unknown_format_is_refused(
 
 
 @pytest.mark.filterwarnings("ignore:x_eq = .* outside:UserWarning")  # a tiny training box
-def test_cli_export_writes_a_controller_that_runs(tmp_path: Path, make_model: ModelFactory) -> None:
+def test_cli_export_writes_a_controller_that_runs(
+    tmp_path: Path, make_model: ModelFactory, capsys: pytest.CaptureFixture[str]
+) -> None:
     from flinn import cli
     from flinn.training import save_checkpoint
 
@@ -172,6 +174,10 @@ def test_cli_export_writes_a_controller_that_runs(tmp_path: Path, make_model: Mo
     out = tmp_path / "ctrl.npz"
     argv = ["export", "--model", str(tmp_path / "m.safetensors"), "--format", "numpy"]
     assert cli.main([*argv, "--out", str(out)]) == 2  # no design given
+    assert cli.main([*argv, "--out", str(out), "--poles", "3", "-4"]) == 2
+    assert "continuous-time poles in 1/s and must be negative, got 3, -4" in capsys.readouterr().err
+    assert cli.main([*argv, "--out", str(out), "--lqr", "1", "1"]) == 2
+    assert "2 diagonal entries of Q and one R (3 numbers), got 2" in capsys.readouterr().err
     assert cli.main([*argv, "--out", str(out), "--poles", "-3", "-4"]) == 0
     runner = NumpyController.load(out)
     runner.reset(3)
