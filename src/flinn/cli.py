@@ -195,11 +195,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_reproduce)
 
     p = sub.add_parser("tune", help="search training hyper-parameters (Optuna; flinn[tune])")
-    p.add_argument(
-        "--system",
-        help="without --data: simulate this system's paper training set; with --data: the "
-        "system the logs came from (its recipe, L1 weights and two-stage zero-input data)",
-    )
+    p.add_argument("--system", help="simulate this system's paper training set (no --data)")
     p.add_argument("--data", help="training data, .npz or .csv (your logs)")
     p.add_argument("--trials", type=_positive_int, required=True, help="trials this process runs")
     p.add_argument("--study", help="study name (default: the system or the data file's name)")
