@@ -128,3 +128,32 @@ def test_a_refused_resume_keeps_the_finished_runs_summary(
     assert main(["train", "--resume", str(copy)]) == 2
     assert "flinn: error:" in capsys.readouterr().err
     assert (copy / "summary.json").read_bytes() == summary
+
+
+def test_resume_refuses_settings_it_would_ignore(
+    run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    summary = (run / "summary.json").read_bytes()
+    assert main(["train", "--resume", str(run), "--epochs", "8", "--seed", "9"]) == 2
+    err = capsys.readouterr().err
+    assert "--epochs, --seed would be ignored" in err and "use --init" in err
+    assert (run / "summary.json").read_bytes() == summary
+
+
+def test_commands_refuse_a_negative_seed_a_nan_target_and_another_systems_model(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "x.npz"
+    with pytest.raises(SystemExit) as info:  # argparse: usage and one error line, exit 2
+        main(
+            ["simulate", "--system", "c1", "--trajectories", "2", "--seed", "-5", "--out", str(out)]
+        )
+    assert info.value.code == 2 and "--seed: must be an integer from 0" in capsys.readouterr().err
+    argv = ["simulate", "--system", "c1", "--trajectories", "2", "--duration", "0.1"]
+    assert main([*argv, "--rate", "1e9", "--out", str(out)]) == 2  # 2e8 samples
+    assert "over half of this machine's" in capsys.readouterr().err and not out.exists()
+    collect = ["collect", "--model", str(run), "--system", "c1", "--runs", "1"]
+    assert main([*collect, "--targets", "nan", "--duration", "0.1", "--out", str(out)]) == 2
+    assert "targets must be finite numbers" in capsys.readouterr().err
+    assert main(["control", "--model", str(run), "--system", "c2", "--starts", "1"]) == 2
+    assert "the model has 2 states but c2 has 3" in capsys.readouterr().err

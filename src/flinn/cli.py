@@ -25,6 +25,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to 2**63 - 1, got {text}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
@@ -80,7 +87,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectories", type=_positive_int, help="default: the paper's count")
     p.add_argument("--duration", type=_positive_float, help="seconds (default: the paper's)")
     p.add_argument("--rate", type=_positive_float, help="sampling rate in Hz (default: paper's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--substeps", type=_positive_int, default=10, help="RK4 steps per sample")
     p.add_argument(
         "--measurement-noise",
@@ -136,7 +143,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--learning-rate", type=_positive_float, help="override the config's learning rate"
     )
     p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
-    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--seed", type=_seed, help="override the config's seed")
     p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
     _add_device(p)
     _add_common(p)
@@ -210,7 +217,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--max-minutes-per-trial", type=_positive_float, help="wall-clock budget of each trial"
     )
     p.add_argument("--epochs", type=_positive_int, help="epochs per trial (override the config)")
-    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--seed", type=_seed, help="override the config's seed")
     _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_tune)
@@ -237,7 +244,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="non-zero equilibrium")
     p.add_argument("--duration", type=_positive_float, default=5.0, help="seconds (default 5)")
     p.add_argument("--starts", type=_positive_int, default=20, help="initial states (20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initial states")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the initial states")
     p.add_argument(
         "--u-limit",
         type=_positive_float,
@@ -272,7 +279,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the starts and the dither")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the starts and the dither")
     p.add_argument(
         "--start-fraction",
         type=_positive_float,
@@ -371,6 +378,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix not in (".npz", ".csv"):
         raise FlinnError(f"--out must end in .npz or .csv, got {out.name!r}")
+    _require_file_path(args.out)
     start = time.perf_counter()
     dataset = simulate_dataset(
         system,
@@ -460,6 +468,26 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.init or (args.data and len(args.data) > 1):
             raise FlinnError(
                 "--resume continues a run as it was: give at most one --data, no --init"
+            )
+        given = [
+            flag
+            for flag, value in (
+                ("--system", args.system),
+                ("--config", args.config),
+                ("--out", args.out),
+                ("--epochs", args.epochs),
+                ("--learning-rate", args.learning_rate),
+                ("--max-minutes", args.max_minutes),
+                ("--seed", args.seed),
+                ("--strategy", args.strategy),
+            )
+            if value is not None
+        ]
+        if given:
+            raise FlinnError(
+                f"--resume continues {args.resume} with its own config.toml, so "
+                f"{', '.join(given)} would be ignored: leave {'it' if len(given) == 1 else 'them'} "
+                "out (to train on with other settings, use --init)"
             )
         data = args.data[0] if args.data else None
         result = resume_run(args.resume, data=data, device=args.device, log=print)
@@ -705,6 +733,8 @@ def _peer_training_data(path: str | None, model: str):  # noqa: ANN202
 def _write_json(path: Path, payload: dict) -> None:
     from .atomic import atomic_write_text
 
+    if Path(path).is_dir():
+        raise FlinnError(f"--json {path} is a folder: give the name of the file to write")
     atomic_write_text(path, json.dumps(payload, indent=2) + "\n")
 
 
@@ -767,7 +797,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    _require_matching_inputs(model, system)
+    _require_matching_system(model, system)
     data = identification_data(
         model,
         system,
@@ -797,7 +827,7 @@ def _cmd_control(args: argparse.Namespace) -> int:
     system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    inputs = _require_matching_inputs(model, system)
+    inputs = _require_matching_system(model, system)
     lqr = None
     if args.lqr is not None:
         n = system.n
@@ -916,13 +946,16 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
     return np.diag(weights[:-1]), weights[-1]
 
 
-def _require_matching_inputs(model, system) -> int:  # noqa: ANN001
-    """The number of inputs, refusing a model and a system that differ in it (one line)."""
+def _require_matching_system(model, system) -> int:  # noqa: ANN001
+    """The number of inputs, refusing a model and a system that differ in it or in the
+    number of states (one line)."""
     from .systems import is_multi_input
 
     inputs = system.m if is_multi_input(system) else 1
+    label = getattr(system, "name", "") or type(system).__name__
+    if int(model.n) != int(system.n):
+        raise FlinnError(f"the model has {model.n} states but {label} has {system.n}")
     if int(getattr(model, "m", 1)) != inputs:
-        label = getattr(system, "name", "") or type(system).__name__
         raise FlinnError(f"the model has {getattr(model, 'm', 1)} inputs but {label} has {inputs}")
     return inputs
 

@@ -101,3 +101,17 @@ def test_a_faulty_sample_gets_the_safe_input_and_keeps_its_integrator(
     assert u_out[bad].all() and sat[bad].all()
     assert x_out[1, 0] and x_out[2, n - 1]
     assert not x_out[1, 1:].any() and not x_out[3].any()  # the finite states inside the box
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_torchscript_takes_a_float64_integrator(tmp_path: Path, m: int) -> None:
+    """The caller's float64 q (numpy's default) runs, as a float32 one does."""
+    model = _model(m)
+    path = export_controller(_controller(model), "torchscript", tmp_path / "ctrl.pt")
+    scripted = torch.jit.load(str(path))
+    x = torch.zeros(3, model.n, dtype=torch.float64)
+    q = torch.zeros((3,) if m == 1 else (3, m), dtype=torch.float64)
+    with torch.no_grad():
+        u64 = scripted(x, q)[0]
+        u32 = scripted(x.float(), q.float())[0]
+    torch.testing.assert_close(u64.double(), u32.double())

@@ -132,10 +132,24 @@ def test_user_system_in_a_few_lines_and_registry() -> None:
         lambda: FunctionSystem(lambda x: x, lambda x: x, dim=0),
         lambda: FunctionSystem(lambda x: x, lambda x: x, dim=2, names=("a",)),
         lambda: FunctionSystem(lambda x: x, lambda x: x, dim=2, box=((0.0,), (1.0,))),
+        lambda: FunctionSystem(lambda x: x, lambda x: x, dim=1, box=((1.0,), (0.0,))),
         lambda: register_system("c1", C1),
         lambda: get_system("c1", no_such_parameter=1.0),
+        lambda: FunctionSystem(lambda x: x[:, 0], lambda x: x, dim=2).f(torch.zeros(3, 2)),
+        lambda: FunctionSystem(lambda x: x, lambda x: x[..., None], dim=2).g(torch.zeros(3, 2)),
+        lambda: FunctionSystem(lambda x: x.numpy(), lambda x: x, dim=2).f(torch.zeros(3, 2)),
     ],
-    ids=["dim", "names", "box", "registered", "parameters"],
+    ids=[
+        "dim",
+        "names",
+        "box",
+        "box order",
+        "registered",
+        "parameters",
+        "f shape",
+        "g shape",
+        "f numpy",
+    ],
 )
 def test_bad_arguments_raise_argument_error(call):
     # ArgumentError is a FlinnError (one CLI line, exit 2) and still a ValueError.

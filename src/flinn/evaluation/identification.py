@@ -55,6 +55,12 @@ def identification_data(
     """
     if not targets:
         raise ControlError("give at least one target value of x1")
+    try:
+        finite = bool(np.isfinite(np.asarray(targets, dtype=np.float64)).all())
+    except (TypeError, ValueError):
+        finite = False
+    if not finite:
+        raise ControlError(f"targets must be finite numbers, got {list(targets)}")
     if not (isinstance(start_fraction, (int, float)) and 0.0 < start_fraction <= 1.0):
         raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
     if runs < len(targets):

@@ -150,6 +150,7 @@ class MultiControllerGraph(nn.Module):
         self.dt, self.integral = c["dt"], c["integral"]
 
     def forward(self, x: Tensor, q: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        q = q.to(self.K_i.dtype)  # a float64 integrator from the caller, as one input allows
         z = self.model.phi(x)
         v = self.v_eq + (z - self.z_eq) @ self.K.T + q @ self.K_i.T
         alpha, beta = self.gains(x)

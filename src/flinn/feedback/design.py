@@ -348,7 +348,9 @@ def lqr_gain(
     if np.linalg.eigvalsh(q_m).min() < -1e-12 * (1 + np.abs(q_m).max()):
         raise ControlError("Q must be positive semi-definite")
     if m == 1 and (r_m.shape != (1, 1) or not (np.isfinite(r_m).all() and r_m[0, 0] > 0)):
-        raise ControlError(f"R must be one positive number (one input), got {r!r}")
+        raise ControlError(
+            f"R must be one positive number (one input), got {np.ravel(r_m).tolist()}"
+        )
     try:
         k_pc, _, _ = control.dlqr(a, b, q_m, r_m)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:

@@ -45,8 +45,10 @@ __all__ = ["ServoController"]
 
 def _vector(value: Any, n: int, name: str) -> np.ndarray:
     out = _as_numpy(value).reshape(-1)
-    if out.shape != (n,) or not np.isfinite(out).all():
-        raise ControlError(f"{name} must be a finite state of {n} values, got shape {out.shape}")
+    if out.shape != (n,):
+        raise ControlError(f"{name} must be a state of {n} values, got {out.size}")
+    if not np.isfinite(out).all():
+        raise ControlError(f"{name} must be finite, got {out.tolist()}")
     return out
 
 
@@ -210,10 +212,9 @@ class ServoController:
             q_z = t.T @ q_aug @ t
             q_z = 0.5 * (q_z + q_z.T)
             r_u = _as_numpy(r_u)
-            if r_u.size != 1:
-                raise ControlError(
-                    f"R must be one positive number (one input), got shape {r_u.shape}"
-                )
+            if r_u.size != 1 or not (np.isfinite(r_u).all() and r_u.item() > 0):
+                shown = f"{r_u.item():g}" if r_u.size == 1 else f"shape {r_u.shape}"
+                raise ControlError(f"R must be one positive number (one input), got {shown}")
             r_v = r_u.reshape(1) * self._beta_eq**2
             if not use_int:
                 return lqr_gain((a, b), q_z[:n, :n], r_v), False

@@ -130,6 +130,8 @@ class FunctionSystem(ControlAffineSystem):
         low, high = tuple(map(float, box[0])), tuple(map(float, box[1]))
         if len(low) != dim or len(high) != dim:
             raise ArgumentError(f"box bounds must each have {dim} entries")
+        if not all(lo < hi for lo, hi in zip(low, high, strict=True)):
+            raise ArgumentError(f"box must have low < high in every state, got {low} and {high}")
         self._f, self._g = f, g
         # Instance attributes shadow the class-level conventions for this one system.
         self.name = name  # type: ignore[misc]
@@ -139,10 +141,21 @@ class FunctionSystem(ControlAffineSystem):
         self.smooth = smooth  # type: ignore[misc]
 
     def f(self, x: Tensor) -> Tensor:
-        return self._f(x)
+        return self._checked("f", self._f(x), x)
 
     def g(self, x: Tensor) -> Tensor:
-        return self._g(x)
+        return self._checked("g", self._g(x), x)
+
+    def _checked(self, which: str, value: object, x: Tensor) -> Tensor:
+        """``value`` if it is a tensor of the state's shape ``(batch, n)``; ArgumentError
+        otherwise (a ``(batch,)`` result would broadcast into other dynamics)."""
+        if not isinstance(value, Tensor) or tuple(value.shape) != tuple(x.shape):
+            got = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+            raise ArgumentError(
+                f"{self.name}: {which}(x) must return a torch tensor of shape {tuple(x.shape)} "
+                f"(batch, n) for x of that shape, got {got}"
+            )
+        return value
 
     def __repr__(self) -> str:
         return f"FunctionSystem(name={self.name!r}, dim={self.n})"
