@@ -953,10 +953,10 @@ def _require_matching_system(model, system) -> int:  # noqa: ANN001
 
     inputs = system.m if is_multi_input(system) else 1
     label = getattr(system, "name", "") or type(system).__name__
-    if int(model.n) != int(system.n):
-        raise FlinnError(f"the model has {model.n} states but {label} has {system.n}")
     if int(getattr(model, "m", 1)) != inputs:
         raise FlinnError(f"the model has {getattr(model, 'm', 1)} inputs but {label} has {inputs}")
+    if int(model.n) != int(system.n):
+        raise FlinnError(f"the model has {model.n} states but {label} has {system.n}")
     return inputs
 
 
