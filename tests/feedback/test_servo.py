@@ -231,6 +231,14 @@ def test_lqr_refuses_an_input_weight_of_more_than_one_entry(r: object) -> None:
     assert linear_flnet(DT).controller(lqr=(np.eye(2), [[0.1]])).K.shape == (1, 2)
 
 
+def test_x_eq_errors_name_what_is_wrong_with_it() -> None:
+    model = linear_flnet(DT)
+    with pytest.raises(ControlError, match="x_eq must be finite, got \\[nan, 0.0\\]"):
+        model.controller(poles=[0.9, 0.8], x_eq=[float("nan"), 0.0])
+    with pytest.raises(ControlError, match="x_eq must be a state of 2 values, got 3"):
+        model.controller(poles=[0.9, 0.8], x_eq=[0.0, 0.0, 0.0])
+
+
 def test_analytic_controller_matches_the_exact_learned_one() -> None:
     # For the chain, the analytic linearization is phi = id, alpha = 0, beta = 1: the same
     # law as the hand-built exact model, so the inputs agree to rounding.
