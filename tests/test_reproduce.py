@@ -190,3 +190,12 @@ def test_a_multi_input_system_reproduces_its_long_horizon_and_control_studies(
     assert "dither at x1 = 0, 1, -1, 2, -2" in text
     for key, png in m["figures"].items():
         assert (out / png).stat().st_size > 10_000, key
+
+
+def test_refused_arguments_leave_no_report_folder(tmp_path: Path) -> None:
+    from flinn.cli import main
+
+    for extra in (["--model", str(tmp_path / "nowhere")], ["--device", "bogus"]):
+        out = tmp_path / "report"
+        assert main(["reproduce", "c1", "--out", str(out), *extra]) == 2
+        assert not out.exists()

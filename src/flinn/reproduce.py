@@ -19,6 +19,7 @@ from .errors import FlinnError
 from .evaluation.metrics import DEFAULT_HORIZONS
 from .evaluation.report import write_report
 from .models import FLNet
+from .runtime import resolve_device
 from .studies import (
     BUDGETS,
     TEST_SEED,
@@ -80,6 +81,10 @@ def reproduce(
     unknown = sorted(set(studies) - set(STUDIES))
     if unknown:
         raise FlinnError(f"unknown studies {unknown}: choose from {list(STUDIES)}")
+    # What can be refused at once is, before the report folder exists.
+    resolve_device(device)
+    if model_run is not None and not Path(model_run).exists():
+        raise FlinnError(f"--model {model_run} does not exist")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     folder = Path(out) if out else Path("reports") / f"{system.name}-{plan.name}-{stamp}"
     folder.mkdir(parents=True, exist_ok=True)

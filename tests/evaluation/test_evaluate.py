@@ -64,3 +64,17 @@ def test_peers_are_measured_on_the_same_trajectories_and_horizons() -> None:
     assert ev.peers["dmdc"].stats.count == ev.learned.count == 3
     # The learned block is unchanged by asking for peers.
     np.testing.assert_array_equal(ev.learned.mean_abs_error, plain.learned.mean_abs_error)
+
+
+def test_given_horizons_are_checked_first_and_kept_once() -> None:
+    import pytest
+
+    from flinn.errors import DataError
+    from flinn.evaluation.evaluate import horizons_within
+
+    data = Dataset(np.zeros((2, 11, 2)), np.zeros((2, 11)), 0.01)  # 0.1 s long
+    assert horizons_within(data, [0.05, 0.1, 0.05]) == [0.05, 0.1]
+    with pytest.raises(DataError, match="beyond the data, which is 0.1 s long"):
+        horizons_within(data, [0.05, 5.0])
+    with pytest.raises(DataError, match="not a multiple of the sampling period"):
+        horizons_within(data, [0.015])

@@ -248,3 +248,15 @@ def test_model_config_from_a_non_mapping_and_bad_model_arguments() -> None:
         FLNet(True, 1e-3)  # type: ignore[arg-type]
     with pytest.raises(ArgumentError, match="dt must be"):
         FLNet(2, True)  # type: ignore[arg-type]
+
+
+def test_predict_takes_numpy_arrays_as_the_same_tensors() -> None:
+    model = FLNet(2, 0.01, ModelConfig(alpha_hidden=(4,), beta_hidden=(4,), coupling_hidden=(4,)))
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(3, 6, 2)), rng.normal(size=(3, 6))
+    with torch.no_grad():
+        got = model.predict(x, u)
+        want = model.predict(torch.tensor(x), torch.tensor(u))
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
+    with pytest.raises(DataError, match="x must be a torch tensor or a numpy array, got str"):
+        model.predict("x", u)

@@ -13,7 +13,14 @@ from ..errors import ArgumentError
 from ..models import FLNet
 from ..systems import ControlAffineSystem
 from .baseline import BaselineEvaluation, evaluate_analytic
-from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
+from .metrics import (
+    DEFAULT_HORIZONS,
+    ErrorCurve,
+    ErrorStats,
+    error_at_horizons,
+    error_curve,
+    horizon_index,
+)
 from .peers import PeerEvaluation, evaluate_peers
 from .prediction import predict_dataset
 from .single_step import SingleStepError, single_step_on_dataset
@@ -60,10 +67,17 @@ class Evaluation:
 
 
 def horizons_within(dataset: Dataset, horizons: Sequence[float] | None = None) -> list[float]:
-    """The requested horizons (default 0.1, 0.5, 1, 2 s) that fit in the shortest trajectory."""
+    """The requested horizons (default 0.1, 0.5, 1, 2 s) that fit in the shortest trajectory.
+
+    Given ``horizons`` are checked here, before any work (DataError for one that is not a
+    positive whole number of samples within the data), and a repeated one is kept once.
+    """
     length = (int(dataset.lengths.min()) - 1) * dataset.dt
     if horizons is not None:
-        return list(horizons)
+        chosen = list(dict.fromkeys(float(h) for h in horizons))
+        for h in chosen:
+            horizon_index(h, dataset.dt, int(dataset.lengths.min()))
+        return chosen
     return [h for h in DEFAULT_HORIZONS if h <= length + 1e-9] or [length]
 
 

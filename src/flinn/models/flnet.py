@@ -219,6 +219,18 @@ class Rollout:
     v: Tensor
 
 
+def _as_tensor(a: Any, name: str) -> Tensor:
+    """``a`` as a tensor: a tensor as it is, a numpy array (or nested list) converted."""
+    if isinstance(a, Tensor):
+        return a
+    try:
+        return torch.as_tensor(a)
+    except (TypeError, ValueError, RuntimeError):
+        raise DataError(
+            f"{name} must be a torch tensor or a numpy array, got {type(a).__name__}"
+        ) from None
+
+
 def _signed_floor(a: Tensor, eps: float) -> Tensor:
     """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``."""
     floor = torch.full_like(a, eps)
@@ -484,6 +496,7 @@ class FLNet(nn.Module):
                 ``(batch, m, inputs)``.
             block: block length of the linear recurrence; ``None`` (default) picks it from m.
         """
+        x, u = _as_tensor(x, "x"), _as_tensor(u, "u")
         if x.ndim != 3 or x.shape[-1] != self._n or x.shape[1] < 2:
             raise DataError(
                 f"x must have shape (batch, m + 1, {self._n}) with m >= 1, got {tuple(x.shape)}"
