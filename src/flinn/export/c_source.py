@@ -32,7 +32,7 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import ArgumentError
-from .numpy_runtime import NumpyModel
+from .numpy_runtime import NumpyModel, safe_input
 
 __all__ = ["Writer", "assemble", "c_controller_source", "coupling_lines", "header"]
 
@@ -254,7 +254,7 @@ def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
     *u_outside = faulty || u_raw < {num(c["u_min"])} || u_raw > {num(c["u_max"])};
     *saturated = faulty || *u != u_raw;
     if (faulty) {{ /* a dropped sensor: the safe input, the integrator kept */
-        *u = {num(min(max(0.0, float(c["u_bounds"][0])), float(c["u_bounds"][1])))};
+        *u = {num(float(safe_input(*c["u_bounds"])))};
         *q_next = isfinite(q) ? q : 0;
     }}
 }}

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ArgumentError
 from .c_source import Writer, assemble, coupling_lines, header
-from .numpy_runtime import NumpyModel
+from .numpy_runtime import NumpyModel, safe_input
 
 __all__ = ["MULTI_LAW", "multi_c_controller_source"]
 
@@ -99,6 +99,7 @@ def _body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
     w.array("flinn_u_std", model.u_std)
     w.array("flinn_lo", c["u_bounds"][0])
     w.array("flinn_hi", c["u_bounds"][1])
+    w.array("flinn_u_safe", safe_input(*c["u_bounds"]))
     w.array("flinn_u_min", c["u_min"])
     w.array("flinn_u_max", c["u_max"])
     w.array("flinn_x_min", c["x_min"])
@@ -180,7 +181,7 @@ def _body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
         "        u_outside[r] = faulty || u_raw[r] < flinn_u_min[r] || u_raw[r] > flinn_u_max[r];",
         "        saturated[r] = faulty || u[r] != u_raw[r];",
         "        if (faulty) { /* a dropped sensor: the safe input, the integrators kept */",
-        "            u[r] = flinn_lo[r] > 0 ? flinn_lo[r] : (flinn_hi[r] < 0 ? flinn_hi[r] : 0);",
+        "            u[r] = flinn_u_safe[r];",
         "            q_next[r] = isfinite(q[r]) ? q[r] : 0;",
         "        }",
         "    }",

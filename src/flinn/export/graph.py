@@ -32,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ..errors import ArgumentError
+from .numpy_runtime import safe_input
 
 __all__ = ["ControllerGraph", "controller_constants", "faulty_rows"]
 
@@ -47,11 +48,6 @@ def faulty_rows(x: Tensor, q: Tensor, u_raw: Tensor) -> Tensor:
         return ~torch.isfinite(x).all(dim=1) | ~torch.isfinite(q) | torch.isnan(u_raw)
     bad_q = ~torch.isfinite(q).all(dim=1)
     return ~torch.isfinite(x).all(dim=1) | bad_q | torch.isnan(u_raw).any(dim=1)
-
-
-def safe_input(lo: float, hi: float) -> float:
-    """The input a faulty sample gets: 0 clipped to ``[lo, hi]``."""
-    return min(max(0.0, lo), hi)
 
 
 def _finite_or(value: float, fallback: float) -> float:
@@ -131,7 +127,7 @@ class ControllerGraph(nn.Module):
         else:
             q_next = q * 0.0
         bad = faulty_rows(x, q, u_raw)
-        u = torch.where(bad, torch.full_like(u, safe_input(self.lo, self.hi)), u)
+        u = torch.where(bad, torch.full_like(u, float(safe_input(self.lo, self.hi))), u)
         kept = torch.where(torch.isfinite(q), q, torch.zeros_like(q))
         q_next = torch.where(bad, kept, q_next)
         x_outside = (~((x >= self.x_min) & (x <= self.x_max))).to(x.dtype)

@@ -35,6 +35,7 @@ import torch
 from torch import Tensor, nn
 
 from .graph import faulty_rows
+from .numpy_runtime import safe_input
 
 __all__ = ["GainGraph", "MultiControllerGraph", "multi_controller_constants"]
 
@@ -145,6 +146,7 @@ class MultiControllerGraph(nn.Module):
             buffer(name, c[name])
         buffer("lo", c["u_bounds"][0])
         buffer("hi", c["u_bounds"][1])
+        buffer("safe", safe_input(*c["u_bounds"]))
         buffer("y_eq", [c["x_eq"][i] for i in c["outputs"]])
         self.register_buffer("outputs", torch.as_tensor(c["outputs"], dtype=torch.long))
         self.dt, self.integral = c["dt"], c["integral"]
@@ -166,8 +168,7 @@ class MultiControllerGraph(nn.Module):
         else:
             q_next = q * 0.0
         bad = faulty_rows(x, q, u_raw).unsqueeze(1)  # the rule of ControllerGraph
-        safe = torch.minimum(torch.maximum(torch.zeros_like(self.lo), self.lo), self.hi)
-        u = torch.where(bad, safe.expand_as(u), u)
+        u = torch.where(bad, self.safe.expand_as(u), u)
         kept = torch.where(torch.isfinite(q), q, torch.zeros_like(q))
         q_next = torch.where(bad, kept, q_next)
         x_outside = (~((x >= self.x_min) & (x <= self.x_max))).to(x.dtype)

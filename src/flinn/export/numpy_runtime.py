@@ -24,13 +24,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["NumpyController", "NumpyModel"]
+__all__ = ["NumpyController", "NumpyModel", "safe_input"]
 
 FORMAT = "flinn-numpy-export"
 #: The header version of a single-input export.
 VERSION = 1
 #: The header version of an export with ``m >= 2`` inputs.
 VERSION_MULTI = 2
+
+
+def safe_input(lo: Any, hi: Any) -> np.ndarray:
+    """The input a faulty sample (a NaN or infinite state, a dropped sensor) gets in every
+    export format: 0 clipped to ``[lo, hi]``, per input."""
+    return np.minimum(np.maximum(0.0, np.asarray(lo, dtype=np.float64)), hi)
 
 
 def _silu(a: np.ndarray) -> np.ndarray:
@@ -285,11 +291,10 @@ class NumpyController:
         """The flags, and the rule of :class:`~flinn.export.graph.ControllerGraph` for a
         sample with a non-finite ``x`` or ``q`` or a NaN ``u_raw``: the safe input
         ``clip(0, lo, hi)``, ``q`` kept (0 where it is not finite), every flag raised."""
-        rows = (slice(None),) if q.ndim == 1 else (slice(None), None)
         finite = np.isfinite(x).all(axis=1) & np.isfinite(q.reshape(len(x), -1)).all(axis=1)
         bad = ~finite | np.isnan(u_raw.reshape(len(x), -1)).any(axis=1)
-        bad_b = bad[rows]
-        u = np.where(bad_b, np.minimum(np.maximum(0.0, self.lo), self.hi), u)
+        bad_b = bad if q.ndim == 1 else bad[:, None]
+        u = np.where(bad_b, safe_input(self.lo, self.hi), u)
         q_next = np.where(bad_b, np.where(np.isfinite(q), q, 0.0), q_next)
         x_outside = ~((x >= self.x_min) & (x <= self.x_max))
         u_outside = (u_raw < u_min) | (u_raw > u_max) | bad_b
