@@ -3,12 +3,13 @@
 The control layer wraps a model (as python-control's ``feedback()`` wraps two systems); the
 model never imports it. Importing this package registers :func:`controller_for` as the
 factory behind :meth:`flinn.models.FLNet.controller`: a :class:`LinearizingController` for a
-single-input model, a :class:`MultiLinearizingController` for ``m >= 2`` inputs.
+single-input model, a :class:`MultiLinearizingController` for ``m >= 2`` inputs; and
+:class:`MPCController` as the one behind :meth:`flinn.models.FLNet.mpc`.
 """
 
 from typing import Any
 
-from ..models.flnet import set_controller_factory
+from ..models.flnet import set_controller_factory, set_mpc_factory
 from .analytic_controller import AnalyticController, chain_zoh
 from .analytic_multi_controller import BlockLinearization, MultiAnalyticController
 from .controller import LinearizingController
@@ -20,6 +21,7 @@ from .design import (
     place_gain,
     poles_from_continuous,
 )
+from .mpc import MPCController, MPCFlags
 from .servo import ServoController
 from .servo_multi import MultiServoController, chain_outputs
 from .trust_region import DomainFlags, TrustRegion, input_bounds, input_bounds_multi
@@ -29,6 +31,8 @@ __all__ = [
     "BlockLinearization",
     "DomainFlags",
     "LinearizingController",
+    "MPCController",
+    "MPCFlags",
     "MultiAnalyticController",
     "MultiLinearizingController",
     "MultiServoController",
@@ -57,3 +61,4 @@ def controller_for(model: Any, K: Any = None, **options: Any) -> Any:  # noqa: N
 
 
 set_controller_factory(controller_for)
+set_mpc_factory(MPCController)

@@ -21,7 +21,14 @@ from .normalization import Normalizer
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
-__all__ = ["FLNet", "ModelConfig", "Rollout", "default_indices", "set_controller_factory"]
+__all__ = [
+    "FLNet",
+    "ModelConfig",
+    "Rollout",
+    "default_indices",
+    "set_controller_factory",
+    "set_mpc_factory",
+]
 
 # Builds FLNet.controller's result. The control layer (flinn.feedback) registers it on import,
 # so that this module never imports the layer above it.
@@ -32,6 +39,16 @@ def set_controller_factory(factory: Callable[..., Any]) -> None:
     """Register ``factory(model, K, **options)`` as what :meth:`FLNet.controller` returns."""
     global _controller_factory
     _controller_factory = factory
+
+
+# Builds FLNet.mpc's result, registered the same way (flinn.feedback: MPCController).
+_mpc_factory: Callable[..., Any] | None = None
+
+
+def set_mpc_factory(factory: Callable[..., Any]) -> None:
+    """Register ``factory(model, horizon_s, Q, R, u_limits, **options)`` as :meth:`FLNet.mpc`."""
+    global _mpc_factory
+    _mpc_factory = factory
 
 
 _DOMAIN = ("x_min", "x_max", "u_min", "u_max")
@@ -609,6 +626,14 @@ class FLNet(nn.Module):
         if _controller_factory is None:
             raise FlinnError("no controller factory registered: import flinn.feedback first")
         return _controller_factory(self, K, **options)
+
+    def mpc(self, horizon_s: float, Q: Any, R: Any, u_limits: Any = None, **options: Any) -> Any:  # noqa: N803, E501
+        """Constrained MPC through this model: :class:`flinn.feedback.mpc.MPCController`
+        ``(self, horizon_s, Q, R, u_limits, x_limits=None, x_eq=None, period=None, ...)``,
+        the same call contract as :meth:`controller` (needs the extra ``flinn[mpc]``)."""
+        if _mpc_factory is None:
+            raise FlinnError("no MPC factory registered: import flinn.feedback first")
+        return _mpc_factory(self, horizon_s, Q, R, u_limits, **options)
 
     def extra_repr(self) -> str:
         if self._m > 1:
