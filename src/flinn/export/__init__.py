@@ -4,6 +4,7 @@ from .c_build import CController, compile_controller
 from .formats import FORMATS, OnnxController, export_controller, export_model_parts
 from .graph import ControllerGraph
 from .graph_multi import MultiControllerGraph
+from .numpy_mpc import NumpyMPCController, export_mpc_numpy
 from .numpy_runtime import NumpyController, NumpyModel
 
 __all__ = [
@@ -12,9 +13,11 @@ __all__ = [
     "ControllerGraph",
     "MultiControllerGraph",
     "NumpyController",
+    "NumpyMPCController",
     "NumpyModel",
     "OnnxController",
     "compile_controller",
     "export_controller",
     "export_model_parts",
+    "export_mpc_numpy",
 ]
