@@ -252,6 +252,20 @@ def _build_parser() -> argparse.ArgumentParser:
         help="symmetric input limit (default: the model's training input range)",
     )
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
+    p.add_argument(
+        "--mpc",
+        type=_positive_float,
+        metavar="HORIZON",
+        help="instead: constrained MPC with this horizon (s, 20 moves) against the true "
+        "model's nonlinear MPC and the saturated linear law (needs --lqr and --u-limit)",
+    )
+    p.add_argument(
+        "--x-limit",
+        nargs="+",
+        action="append",
+        metavar="STATE L | STATE LO HI",
+        help="with --mpc: a state limit, e.g. --x-limit x2 3 (repeat per state)",
+    )
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
     _add_common(p)
@@ -841,6 +855,8 @@ def _cmd_control(args: argparse.Namespace) -> int:
             )
         else:
             lqr = (np.diag(args.lqr[:-1]), args.lqr[-1])
+    if args.mpc is not None or args.x_limit:
+        return _control_mpc(args, model, system, lqr)
     config = BenchmarkConfig(
         poles=None if args.poles is None else _stable_poles(args.poles),
         lqr=lqr,
@@ -869,6 +885,31 @@ def _cmd_control(args: argparse.Namespace) -> int:
             print(f"wrote {' and '.join(str(p) for p in paths)}")
     if args.json:
         _write_json(Path(args.json), result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: object) -> int:
+    """``flinn control --mpc``: the constrained-control comparison (evaluation.mpc_comparison)."""
+    from .evaluation import mpc_comparison as mc
+
+    if args.mpc is None or lqr is None or args.u_limit is None:
+        raise FlinnError("--mpc HORIZON needs --lqr (the weights) and --u-limit (--x-limit too)")
+    config = mc.ComparisonConfig(
+        Q=lqr[0],
+        R=float(np.asarray(lqr[1]).reshape(-1)[0]),
+        u_limit=args.u_limit,
+        horizon_s=args.mpc,
+        x_limits=mc.parse_x_limits(args.x_limit, system),
+        x_eq=args.x_eq,
+        duration=args.duration,
+        starts=args.starts,
+        seed=args.seed,
+    )
+    comparison = mc.compare_mpc(model, system, config, progress=print)
+    print("\n".join(mc.comparison_lines(comparison)))
+    if args.json:
+        _write_json(Path(args.json), comparison.to_dict())
         print(f"wrote {args.json}")
     return 0
 

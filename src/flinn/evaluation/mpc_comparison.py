@@ -1,0 +1,319 @@
+"""Constrained control compared on the true system: the learned MPC, the nonlinear MPC of the
+true model (the anchor) and today's saturated linear law, from the same seeded starts, with
+the same weights, limits, horizon and sample period.
+
+For each controller, per start: the realized cost ``sum_k ((x_k - x_eq)' Q (x_k - x_eq) +
+(u_k - u_eq)' R (u_k - u_eq)) dt`` over the run (``u_eq`` the true plant's equilibrium
+input), the largest violation of the input limit and of every state limit (absolute and in
+percent of the limit's width), settling time and offset (as :func:`~flinn.evaluation.
+control_benchmark.loop_metrics`: 1 % of the training box), and the time per solve (median
+and p99; the learned MPC's QP also in CPU time, which excludes waiting for a core).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import ControlError
+from ..feedback import LinearizingController
+from ..feedback.mpc import MPCController
+from .closed_loop import ClosedLoopResult, simulate_closed_loop
+from .control_benchmark import _initial_states, loop_metrics
+from .nmpc import TrueModelNMPC, _equilibrium_input
+
+__all__ = [
+    "ComparisonConfig",
+    "ControllerReport",
+    "MPCComparison",
+    "compare_mpc",
+    "comparison_lines",
+    "parse_x_limits",
+]
+
+
+@dataclass(frozen=True)
+class ComparisonConfig:
+    """What the comparison runs: ``Q (n, n)``, ``R`` (one input), the symmetric input limit,
+    state limits ``{index: L or (lo, hi)}``, the horizon and move period (s), the target, the
+    run length (s), the number of seeded starts (drawn as the control benchmark draws them).
+    ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period."""
+
+    Q: Any
+    R: float
+    u_limit: float
+    horizon_s: float = 1.0
+    period_s: float | None = None
+    x_limits: dict[int, Any] | None = None
+    x_eq: tuple[float, ...] | None = None
+    duration: float = 5.0
+    starts: int = 20
+    seed: int = 0
+    nonlinear: bool = True
+
+
+@dataclass
+class ControllerReport:
+    """One controller's figures, per start where an array.
+
+    Attributes:
+        cost: ``(N,)`` realized cost; u_violation: ``(N,)`` largest ``|u|`` beyond the limit;
+        x_violation: ``{state: (N,)}`` beyond its limit; x_violation_pct: the same in % of
+        the limit's width (a one-sided limit: of ``|limit|``); settling, offset: ``(N,)`` s and
+        box widths; solve_ms: wall time per solve, ms; solve_cpu_ms: CPU time per QP (MPC);
+        fallbacks: samples a loop ran the fallback law; failures: solves not optimal.
+    """
+
+    cost: np.ndarray
+    u_violation: np.ndarray
+    x_violation: dict[int, np.ndarray]
+    x_violation_pct: dict[int, np.ndarray]
+    settling: np.ndarray
+    offset: np.ndarray
+    solve_ms: np.ndarray
+    solve_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fallbacks: int = 0
+    failures: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures over the starts."""
+
+        def pct(a: np.ndarray, q: float) -> float | None:
+            return float(np.percentile(a, q)) if a.size else None
+
+        return {
+            "cost_mean": float(np.mean(self.cost)),
+            "u_violation_max": float(np.max(self.u_violation)),
+            "x_violation_max": {str(i): float(np.max(v)) for i, v in self.x_violation.items()},
+            "x_violation_pct_max": {
+                str(i): float(np.max(v)) for i, v in self.x_violation_pct.items()
+            },
+            "settling_median_s": float(np.median(self.settling)),
+            "settled": int(np.isfinite(self.settling).sum()),
+            "offset_max": float(np.max(self.offset)),
+            "solve_ms_median": pct(self.solve_ms, 50),
+            "solve_ms_p99": pct(self.solve_ms, 99),
+            "solve_cpu_ms_median": pct(self.solve_cpu_ms, 50),
+            "solve_cpu_ms_p99": pct(self.solve_cpu_ms, 99),
+            "fallbacks": self.fallbacks,
+            "failures": self.failures,
+        }
+
+
+@dataclass
+class MPCComparison:
+    """The reports by controller name (``mpc``, ``nmpc``, ``linear``), the starts and the
+    traces."""
+
+    config: ComparisonConfig
+    x0: np.ndarray
+    reports: dict[str, ControllerReport]
+    results: dict[str, ClosedLoopResult]
+
+    def cost_ratio(self, name: str, anchor: str = "nmpc") -> np.ndarray:
+        """Per start, ``cost[name] / cost[anchor]``."""
+        return self.reports[name].cost / self.reports[anchor].cost
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {name: r.summary() for name, r in self.reports.items()}
+        if "nmpc" in self.reports:
+            for name in self.reports:
+                if name != "nmpc":
+                    ratio = self.cost_ratio(name)
+                    out[name]["cost_ratio_to_nmpc"] = {
+                        "total": float(
+                            self.reports[name].cost.sum() / self.reports["nmpc"].cost.sum()
+                        ),  # noqa: E501
+                        "median": float(np.median(ratio)),
+                        "max": float(np.max(ratio)),
+                    }
+        return out
+
+
+class _Timed:
+    """A controller whose calls are timed, and whose MPC solve times are collected."""
+
+    def __init__(self, ctrl: Any) -> None:
+        self.ctrl, self.dt = ctrl, ctrl.dt
+        self.call_seconds: list[float] = []
+        self.qp_wall: list[float] = []
+        self.qp_cpu: list[float] = []
+        self.fallbacks = 0
+
+    @property
+    def last_flags(self) -> Any:
+        return getattr(self.ctrl, "last_flags", None)
+
+    def reset(self, batch: int) -> None:
+        self.ctrl.reset(batch)
+
+    def __call__(self, x: Any) -> Any:
+        start = time.perf_counter()
+        u = self.ctrl(x)
+        self.call_seconds.append(time.perf_counter() - start)
+        step = getattr(self.ctrl, "last_step", None)
+        if step is not None:
+            if step.solved:
+                self.qp_wall.extend(step.solve_seconds.tolist())
+                self.qp_cpu.extend(step.solve_cpu_seconds.tolist())
+            self.fallbacks += int(step.fallback.sum())
+        return u
+
+
+def _realized_cost(result: ClosedLoopResult, q: np.ndarray, r: float, x_eq, u_eq) -> np.ndarray:  # type: ignore[no-untyped-def]  # noqa: E501
+    dx = result.x[:, :-1] - x_eq
+    du = result.u[:, :-1] - u_eq
+    stage = np.einsum("nki,ij,nkj->nk", dx, q, dx) + r * du**2
+    return stage.sum(axis=1) * result.dt
+
+
+def _report(result, cfg, q, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, fb, fail):  # type: ignore[no-untyped-def]  # noqa: E501
+    metrics = loop_metrics(result, x_eq, width, radius=0.01)
+    u_violation = np.nanmax(np.maximum(np.abs(result.u) - cfg.u_limit, 0.0), axis=1)
+    x_violation, x_pct = {}, {}
+    for i in np.flatnonzero(np.isfinite(x_lo) | np.isfinite(x_hi)):
+        xi = result.x[:, :, i]
+        over = np.nanmax(np.maximum(np.maximum(xi - x_hi[i], x_lo[i] - xi), 0.0), axis=1)
+        span = (
+            x_hi[i] - x_lo[i]
+            if math.isfinite(x_hi[i] - x_lo[i])
+            else max(abs(x_lo[i]), abs(x_hi[i]))
+        )  # noqa: E501
+        x_violation[int(i)], x_pct[int(i)] = over, 100.0 * over / span
+    return ControllerReport(
+        cost=_realized_cost(result, q, cfg.R, x_eq, u_eq),
+        u_violation=u_violation,
+        x_violation=x_violation,
+        x_violation_pct=x_pct,
+        settling=metrics.settling_time,
+        offset=metrics.offset,
+        solve_ms=np.asarray(solve_ms) * 1e3,
+        solve_cpu_ms=np.asarray(cpu_ms) * 1e3,
+        fallbacks=fb,
+        failures=fail,
+    )
+
+
+def compare_mpc(
+    model: Any,
+    system: Any,
+    config: ComparisonConfig,
+    progress: Callable[[str], None] | None = None,
+) -> MPCComparison:
+    """Run the learned MPC, the true model's nonlinear MPC (``config.nonlinear``) and the
+    saturated linear law (``LinearizingController(lqr=(Q, R))``, integral action as by
+    default) on the true single-input ``system``; see the module docstring."""
+    if int(getattr(model, "m", 1)) != 1:
+        raise ControlError("the MPC comparison runs single-input systems for now")
+    say = progress or (lambda _msg: None)
+    cfg = config
+    q = np.asarray(cfg.Q, dtype=np.float64)
+    x_eq = np.zeros(system.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
+    u_eq = _equilibrium_input(system, x_eq)
+    x0 = _initial_states(system, cfg.starts, cfg.seed)
+    low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
+    width = high - low
+    period = cfg.period_s
+    if period is None:
+        period = max(1, round(cfg.horizon_s / 20 / model.dt)) * model.dt
+    mpc = MPCController(
+        model,
+        cfg.horizon_s,
+        q,
+        cfg.R,
+        cfg.u_limit,
+        x_limits=cfg.x_limits,
+        x_eq=x_eq,
+        period=period,
+    )
+    x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi
+    controllers: dict[str, Any] = {
+        "mpc": mpc,
+        "linear": LinearizingController(model, lqr=(q, cfg.R), x_eq=x_eq, u_limit=cfg.u_limit),
+    }
+    if cfg.nonlinear:
+        controllers["nmpc"] = TrueModelNMPC(
+            system,
+            model.dt,
+            mpc.settings.period,
+            mpc.moves,
+            q,
+            np.array([[cfg.R]]),
+            (-cfg.u_limit, cfg.u_limit),
+            x_lo,
+            x_hi,
+            x_eq,
+        )
+    reports, results = {}, {}
+    for name, ctrl in controllers.items():
+        say(f"running {name} on {system.name}: {cfg.starts} starts, {cfg.duration:g} s")
+        timed = _Timed(ctrl)
+        start = time.perf_counter()
+        result = simulate_closed_loop(system, timed, x0, cfg.duration, on_blowup="mark")
+        say(f"  {name}: {time.perf_counter() - start:.1f} s")
+        if name == "mpc":
+            solve, cpu, fail = timed.qp_wall, timed.qp_cpu, 0
+        elif name == "nmpc":
+            solve, cpu, fail = ctrl.solve_seconds, [], ctrl.failures
+        else:
+            # The law is one batched call for every loop: its time per loop.
+            solve, cpu, fail = np.asarray(timed.call_seconds) / cfg.starts, [], 0
+        results[name] = result
+        reports[name] = _report(
+            result, cfg, q, x_eq, u_eq, x_lo, x_hi, width, solve, cpu, timed.fallbacks, fail
+        )
+    return MPCComparison(cfg, x0, reports, results)
+
+
+def parse_x_limits(given: list[list[str]] | None, system: Any) -> dict[int, Any] | None:
+    """``--x-limit STATE L`` or ``--x-limit STATE LO HI`` (repeated) as ``{index: limit}``;
+    ``STATE`` is a state's name (``x2``) or its 1-based number."""
+    if not given:
+        return None
+    names = list(getattr(system, "state_names", ()))
+    out: dict[int, Any] = {}
+    for item in given:
+        state, *values = item
+        if state in names:
+            index = names.index(state)
+        elif state.isdigit() and 1 <= int(state) <= system.n:
+            index = int(state) - 1
+        else:
+            raise ControlError(
+                f"--x-limit: unknown state {state!r} (one of {', '.join(names)} or 1..{system.n})"
+            )
+        try:
+            numbers = [float(v) for v in values]
+        except ValueError:
+            raise ControlError(f"--x-limit {state}: limits must be numbers, got {values}") from None
+        if len(numbers) not in (1, 2):
+            raise ControlError(f"--x-limit {state}: give L (|x| <= L) or LO HI, got {values}")
+        out[index] = numbers[0] if len(numbers) == 1 else tuple(numbers)
+    return out
+
+
+def comparison_lines(comparison: MPCComparison) -> list[str]:
+    """One line per controller: cost (and its ratio to the nonlinear MPC), violations,
+    settling, offset and time per solve."""
+    summary = comparison.to_dict()
+    lines = []
+    for name, s in summary.items():
+        ratio = s.get("cost_ratio_to_nmpc")
+        shown = f" ({ratio['total']:.3f}x nmpc, median {ratio['median']:.3f}x)" if ratio else ""
+        x_viol = ", ".join(f"x{int(i) + 1} {v:.2g}%" for i, v in s["x_violation_pct_max"].items())
+        cpu = s["solve_cpu_ms_median"]
+        cpu_text = f", QP cpu {cpu:.3g}/{s['solve_cpu_ms_p99']:.3g} ms" if cpu is not None else ""
+        lines.append(
+            f"  {name:6s} cost {s['cost_mean']:.4g}{shown}; max |u| over limit "
+            f"{s['u_violation_max']:.2g}{'; x over limit ' + x_viol if x_viol else ''}; "
+            f"settled {s['settled']}/{len(comparison.x0)}, median {s['settling_median_s']:.3g} s,"
+            f" offset {s['offset_max']:.2g} box; solve median/p99 {s['solve_ms_median']:.3g}/"
+            f"{s['solve_ms_p99']:.3g} ms{cpu_text}; fallbacks {s['fallbacks']}, "
+            f"failures {s['failures']}"
+        )
+    return lines

@@ -1,0 +1,202 @@
+"""Nonlinear MPC of the *true* system with CasADi and IPOPT: the anchor the learned MPC is
+measured against.
+
+The same problem as :class:`~flinn.feedback.mpc.MPCController`'s, on the known model: ``N``
+moves of ``u`` held ``p`` samples each, the plant integrated by RK4 (multiple shooting), the
+stage cost ``(x - x_eq)' Q (x - x_eq) + (u - u_eq)' R (u - u_eq)`` per move, a terminal ``P``
+from the Riccati equation of the plant's zero-order-hold linearisation at ``x_eq`` (lifted to
+the move), hard input and state limits. Each solve is warm-started from the previous one,
+shifted. Needs ``pip install casadi``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import torch
+
+from ..errors import ControlError
+from ..systems.paper import C1
+
+__all__ = ["TrueModelNMPC", "casadi_dynamics"]
+
+
+def _c1(system: C1) -> Callable[[Any, Any], Any]:
+    def f(x: Any, u: Any) -> Any:
+        import casadi as ca
+
+        x1, x2 = x[0], x[1]
+        return ca.vertcat(
+            x2 + system.d1 * x1**3 + system.d2 * x1, u[0] + system.d3 * x1 * ca.sin(x2)
+        )
+
+    return f
+
+
+_MODELS: dict[type, Callable[[Any], Callable[[Any, Any], Any]]] = {C1: _c1}
+
+
+def casadi_dynamics(system: Any) -> Callable[[Any, Any], Any]:
+    """``x' = f(x) + g(x) u`` of a built-in system as CasADi expressions, ``(x, u) -> x'``."""
+    for kind, build in _MODELS.items():
+        if isinstance(system, kind):
+            return build(system)
+    raise ControlError(
+        f"no CasADi model of the system {getattr(system, 'name', type(system).__name__)!r} "
+        f"for the nonlinear MPC (known: {', '.join(k.name for k in _MODELS)})"
+    )
+
+
+def _casadi() -> Any:
+    try:
+        import casadi
+    except ImportError:
+        raise ControlError("the nonlinear MPC needs CasADi: pip install casadi") from None
+    return casadi
+
+
+class TrueModelNMPC:
+    """The true system's nonlinear MPC as a controller: ``reset(batch)``, ``u = ctrl(x)`` every
+    :attr:`dt` (held between moves), :attr:`solve_seconds` (IPOPT's wall time per solve) and
+    :attr:`failures` (solves IPOPT did not finish as optimal; their input is still applied,
+    clipped to the limits).
+
+    Args:
+        system: a built-in single-input system with a CasADi model (:func:`casadi_dynamics`).
+        dt: the sample period, s; period: samples per move; moves: ``N``.
+        Q, R: ``(n, n)`` and ``(1, 1)`` weights; u_limits: ``(lo, hi)``.
+        x_lo, x_hi: ``(n,)`` state limits (``+-inf`` where none); x_eq: ``(n,)``.
+        rk4_step: the prediction's RK4 step, s, at most (a move is split evenly); 10 ms
+            keeps a move of C1 within 1e-6 of the plant simulation while a 20-move problem
+            solves in tens of milliseconds (one RK4 step per 1 ms sample took ~1 s).
+    """
+
+    def __init__(
+        self,
+        system: Any,
+        dt: float,
+        period: int,
+        moves: int,
+        Q: np.ndarray,  # noqa: N803
+        R: np.ndarray,  # noqa: N803
+        u_limits: tuple[float, float],
+        x_lo: np.ndarray,
+        x_hi: np.ndarray,
+        x_eq: np.ndarray,
+        rk4_step: float = 0.01,
+    ) -> None:
+        ca = _casadi()
+        self.dt, self.period, self.moves, self.n = float(dt), int(period), int(moves), system.n
+        self.u_lo, self.u_hi = (float(v) for v in u_limits)
+        self.x_eq, self.u_eq = np.asarray(x_eq, np.float64), _equilibrium_input(system, x_eq)
+        f = casadi_dynamics(system)
+        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", 1)
+        rhs = ca.Function("f", [xs, us], [f(xs, us)])
+        xk, steps = xs, max(1, math.ceil(self.period * dt / rk4_step - 1e-9))
+        h = self.period * dt / steps
+        for _ in range(steps):
+            k1 = rhs(xk, us)
+            k2 = rhs(xk + h / 2 * k1, us)
+            k3 = rhs(xk + h / 2 * k2, us)
+            k4 = rhs(xk + h * k3, us)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        move = ca.Function("F", [xs, us], [xk])
+        terminal = self._terminal(ca, rhs, np.asarray(Q), np.asarray(R))
+        self._solver, self._bounds = self._nlp(
+            ca, move, np.asarray(Q), np.asarray(R), terminal, np.asarray(x_lo), np.asarray(x_hi)
+        )
+        self.reset(None)
+
+    def _terminal(self, ca: Any, rhs: Any, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Riccati ``P`` of the plant's ZOH linearisation at ``(x_eq, u_eq)`` over one move."""
+        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", 1)
+        jac = ca.Function(
+            "J", [xs, us], [ca.jacobian(rhs(xs, us), xs), ca.jacobian(rhs(xs, us), us)]
+        )
+        a_c, b_c = (np.asarray(m, dtype=np.float64) for m in jac(self.x_eq, self.u_eq))
+        aug = np.zeros((self.n + 1, self.n + 1))
+        aug[: self.n, : self.n], aug[: self.n, self.n :] = a_c, b_c
+        e = scipy.linalg.expm(aug * self.dt * self.period)
+        return scipy.linalg.solve_discrete_are(e[: self.n, : self.n], e[: self.n, self.n :], q, r)
+
+    def _nlp(self, ca, move, q, r, p_term, x_lo, x_hi):  # type: ignore[no-untyped-def]
+        n, big_n = self.n, self.moves
+        x = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
+        u = [ca.SX.sym(f"u{k}", 1) for k in range(big_n)]
+        x0 = ca.SX.sym("x0", n)
+        cost, cons = 0, [x[0] - x0]
+        for k in range(big_n):
+            dx, du = x[k] - self.x_eq, u[k] - self.u_eq
+            cost += ca.mtimes([dx.T, q, dx]) + ca.mtimes([du.T, r, du])
+            cons.append(x[k + 1] - move(x[k], u[k]))
+        dx = x[big_n] - self.x_eq
+        cost += ca.mtimes([dx.T, p_term, dx])
+        nlp = {"x": ca.vertcat(*x, *u), "p": x0, "f": cost, "g": ca.vertcat(*cons)}
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": 0,
+            "ipopt.sb": "yes",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.tol": 1e-8,
+        }
+        solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
+        lo_x = np.concatenate([np.full(n, -np.inf)] + [x_lo] * big_n)
+        hi_x = np.concatenate([np.full(n, np.inf)] + [x_hi] * big_n)
+        lbw = np.concatenate([lo_x, np.full(big_n, self.u_lo)])
+        ubw = np.concatenate([hi_x, np.full(big_n, self.u_hi)])
+        return solver, (lbw, ubw, np.zeros((big_n + 1) * n))
+
+    def reset(self, batch: int | None = None) -> None:
+        """Forget every loop (warm starts, held inputs, the clock)."""
+        self._k, self._warm, self._u = 0, None, None
+        self.solve_seconds: list[float] = []
+        self.failures = 0
+
+    def __call__(self, x: Any) -> np.ndarray:
+        """The input ``(batch,)`` for states ``x`` ``(batch, n)``."""
+        xa = np.asarray(torch.as_tensor(x).detach().cpu().to(torch.float64))
+        if self._warm is None:
+            self._warm = [None] * len(xa)
+            self._u = np.zeros(len(xa))
+        if self._k % self.period == 0:
+            for i in range(len(xa)):
+                self._u[i] = self._solve(i, xa[i])
+        self._k += 1
+        return self._u.copy()
+
+    def _solve(self, i: int, x0: np.ndarray) -> float:
+        lbw, ubw, zeros = self._bounds
+        n, big_n = self.n, self.moves
+        warm = self._warm[i]
+        if warm is None:
+            w0 = np.concatenate([np.tile(x0, big_n + 1), np.full(big_n, self.u_eq)])
+            args: dict[str, Any] = {"x0": w0}
+        else:
+            args = warm
+        start = time.perf_counter()
+        sol = self._solver(p=x0, lbx=lbw, ubx=ubw, lbg=zeros, ubg=zeros, **args)
+        self.solve_seconds.append(time.perf_counter() - start)
+        if not self._solver.stats().get("success", False):
+            self.failures += 1
+        w = np.asarray(sol["x"]).reshape(-1)
+        xs, us = w[: (big_n + 1) * n].reshape(big_n + 1, n), w[(big_n + 1) * n :]
+        shifted = np.concatenate([xs[1:], xs[-1:]]).reshape(-1)
+        self._warm[i] = {
+            "x0": np.concatenate([shifted, us[1:], us[-1:]]),
+            "lam_g0": np.asarray(sol["lam_g"]).reshape(-1),
+            "lam_x0": np.asarray(sol["lam_x"]).reshape(-1),
+        }
+        u = float(us[0]) if np.isfinite(us[0]) else 0.0
+        return min(max(u, self.u_lo), self.u_hi)
+
+
+def _equilibrium_input(system: Any, x_eq: Any) -> float:
+    """The input holding ``x_eq`` still, least squares of ``f(x_eq) + g(x_eq) u = 0``."""
+    x = torch.as_tensor(np.asarray(x_eq, np.float64))[None]
+    f, g = system.f(x)[0].numpy(), system.g(x)[0].numpy().reshape(-1)
+    return float(-(g @ f) / (g @ g))
