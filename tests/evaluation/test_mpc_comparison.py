@@ -1,0 +1,97 @@
+"""The constrained-control comparison: its parsing, its figures and the CLI's refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from flinn import cli
+from flinn.errors import ControlError
+from flinn.evaluation.closed_loop import ClosedLoopResult
+from flinn.evaluation.mpc_comparison import (
+    ComparisonConfig,
+    _realized_cost,
+    compare_mpc,
+    parse_x_limits,
+)
+from flinn.models import FLNet, ModelConfig
+from flinn.systems import C1
+from flinn.training.checkpoint import save_checkpoint
+
+pytest.importorskip("daqp")
+torch.set_num_threads(1)
+
+
+def c1_model() -> FLNet:
+    """An untrained float64 C1-shaped model with its normalisers fitted on the C1 box."""
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    model = FLNet(
+        2,
+        1e-3,
+        ModelConfig(dtype="float64", alpha_hidden=(8,), beta_hidden=(8,), coupling_hidden=(8,)),
+    )
+    x = 20 * torch.rand(300, 2, generator=gen, dtype=torch.float64) - 10
+    u = 6 * torch.rand(300, generator=gen, dtype=torch.float64) - 3
+    return model.from_data_statistics(x, u)
+
+
+def test_x_limits_by_name_or_number() -> None:
+    assert parse_x_limits([["x2", "3"], ["1", "-1", "2"]], C1()) == {1: 3.0, 0: (-1.0, 2.0)}
+    assert parse_x_limits(None, C1()) is None
+    with pytest.raises(ControlError, match="unknown state 'x9'"):
+        parse_x_limits([["x9", "1"]], C1())
+    with pytest.raises(ControlError, match="give L"):
+        parse_x_limits([["x1", "1", "2", "3"]], C1())
+
+
+def test_realized_cost_is_the_stage_cost_summed_over_the_run() -> None:
+    x = np.array([[[1.0, 2.0], [0.5, -1.0], [0.0, 0.0]]])
+    u = np.array([[3.0, -1.0, np.nan]])
+    result = ClosedLoopResult(times=np.array([0.0, 0.1, 0.2]), x=x, u=u)
+    q = np.diag([2.0, 1.0])
+    expected = ((2 * 1 + 4 + 0.5 * 9) + (2 * 0.25 + 1 + 0.5 * 1)) * 0.1
+    assert _realized_cost(result, q, 0.5, np.zeros(2), 0.0)[0] == pytest.approx(expected, abs=1e-12)
+
+
+def test_the_comparison_reports_every_controller_within_the_limits() -> None:
+    cfg = ComparisonConfig(
+        Q=np.diag([10.0, 1.0]),
+        R=0.1,
+        u_limit=2.0,
+        horizon_s=0.04,
+        x_limits={1: 20.0},
+        duration=0.02,
+        starts=2,
+        nonlinear=False,
+    )
+    comparison = compare_mpc(c1_model(), C1(), cfg)
+    assert set(comparison.reports) == {"mpc", "linear"}
+    for report in comparison.reports.values():
+        assert report.cost.shape == (2,) and (report.cost > 0).all()
+        assert (report.u_violation == 0).all() and set(report.x_violation) == {1}
+    mpc = comparison.reports["mpc"]
+    assert mpc.solve_ms.size == 2 * 11  # a solve every 2 ms over 21 samples, for 2 loops
+    summary = comparison.to_dict()["mpc"]
+    assert summary["solve_cpu_ms_median"] <= summary["solve_ms_median"] + 1e-9
+
+
+@pytest.fixture
+def checkpoint(tmp_path: Path) -> Path:
+    return save_checkpoint(tmp_path / "c1.safetensors", c1_model())
+
+
+def test_control_mpc_refuses_in_one_line(
+    checkpoint: Path, capsys: pytest.CaptureFixture[str]
+) -> None:  # noqa: E501
+    base = ["control", "--model", str(checkpoint), "--system", "c1"]
+    assert cli.main([*base, "--mpc", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--mpc HORIZON needs --lqr" in err and err.count("\n") == 1
+    full = [*base, "--mpc", "1", "--lqr", "10", "1", "0.1", "--u-limit", "2"]
+    assert cli.main([*full, "--x-limit", "x7", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown state 'x7'" in err and err.count("\n") == 1
