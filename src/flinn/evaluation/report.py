@@ -312,15 +312,38 @@ def _eigen_text(eigs: Sequence[Sequence[float]]) -> str:
 
 
 def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
-    """The report's content, in order, built only from ``metrics``."""
-    b: list[_Block] = []
-    system = metrics["system"].upper()
-    b.append(_Block("h1", f"flinn reproduction: {system} ({metrics['budget']} budget)"))
-    b.append(_Block("quote", metrics["budget_description"]))
+    """The report's content, in order, built only from ``metrics``: one section builder per
+    kind of block, each skipped where ``metrics`` lacks its study."""
     figures = metrics.get("figures", {})
+    b = _title_blocks(metrics)
+    b += _configuration_blocks(metrics, figures)
+    b += _long_horizon_blocks(metrics, figures)
+    b += _single_step_blocks(metrics, figures)
+    if "noise" in metrics:
+        b += _noise_blocks(metrics, figures)
+    if "l4" in metrics:
+        b += _l4_blocks(metrics, figures)
+    if "two_stage" in metrics:
+        b += _two_stage_blocks(metrics)
+    if "closed_loop" in metrics:
+        b += _closed_loop_blocks(metrics["closed_loop"], figures)
+    if "control" in metrics:
+        b += _control_blocks(metrics["control"], figures)
+    if "peers" in metrics:
+        b += _peer_blocks(metrics)
+    return b
 
-    data, tr = metrics["data"], metrics["training"]
-    b.append(_Block("h2", "Configuration"))
+
+def _title_blocks(metrics: dict[str, Any]) -> list[_Block]:
+    system = metrics["system"].upper()
+    return [
+        _Block("h1", f"flinn reproduction: {system} ({metrics['budget']} budget)"),
+        _Block("quote", metrics["budget_description"]),
+    ]
+
+
+def _data_rows(data: dict[str, Any]) -> list[tuple[str, str]]:
+    """The training and test sets, one row each."""
     rows = []
     if data.get("train"):
         d = data["train"]
@@ -339,6 +362,12 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             f" at {fmt(d['rate_hz'])} Hz (seed {d['seed']})",
         )
     )
+    return rows
+
+
+def _training_rows(tr: dict[str, Any]) -> list[tuple[str, str]]:
+    """How the main model was trained (or where it was reused from)."""
+    rows = []
     if "seconds" in tr:
         rows += [
             ("training time", f"{fmt(tr['seconds'])} s, {tr['epochs']} epochs ({tr['stopped']})"),
@@ -352,6 +381,12 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         ]
     if "reused_run" in tr:
         rows.append(("model", f"reused from {tr['reused_run']}"))
+    return rows
+
+
+def _configuration_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
+    tr = metrics["training"]
+    rows = _data_rows(metrics["data"]) + _training_rows(tr)
     rows += [
         ("learned eigenvalues of A", _eigen_text(tr["eigenvalues_A"])),
         (
@@ -361,13 +396,19 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
         ),
         ("wall time of the reproduction", f"{fmt(metrics['wall_time_s'])} s"),
     ]
-    b.append(_Block("table", header=("item", "value"), rows=tuple(rows)))
+    b = [
+        _Block("h2", "Configuration"),
+        _Block("table", header=("item", "value"), rows=tuple(rows)),
+    ]
     if "training_data" in figures:
         b.append(_Block("image", figures["training_data"]))
+    return b
 
+
+def _long_horizon_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     lh = metrics["long_horizon"]
-    b.append(_Block("h2", "Long-horizon error (learned vs analytic with the uncertain model)"))
-    b.append(
+    b = [
+        _Block("h2", "Long-horizon error (learned vs analytic with the uncertain model)"),
         _Block(
             "p",
             "Open-loop prediction from each test trajectory's initial state, v from "
@@ -376,8 +417,8 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
             + lh.get("analytic_integrator", "adaptive")
             + "). Below 1 in the "
             "last column: the learned model is better.",
-        )
-    )
+        ),
+    ]
     if lh.get("analytic_unconverged_samples"):
         b.append(
             _Block(
@@ -390,132 +431,126 @@ def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
     if "long_horizon" in figures:
         b.append(_Block("image", figures["long_horizon"]))
     b.append(_comparison_table(metrics, lh, "learned", "analytic"))
+    return b
 
+
+def _single_step_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     ss = metrics["single_step"]
-    b.append(_Block("h2", "Single-step error"))
-    b.append(
+    b = [
+        _Block("h2", "Single-step error"),
         _Block(
             "p",
             "One sampling period ahead, mean \\|x_hat(T) - x(T)\\| per state: from "
             "every sample of the test trajectories, and from random states and inputs "
             "of the whole initial box (which holds states the data never visits).",
-        )
-    )
+        ),
+    ]
     if "single_step" in figures:
         b.append(_Block("image", figures["single_step"]))
-    b.append(
-        _Block(
-            "table",
-            header=("points", "samples", *metrics["state_names"]),
-            rows=(
-                (
-                    "test trajectories",
-                    str(ss["test_trajectories"]["samples"]),
-                    *[fmt(v) for v in ss["test_trajectories"]["mean_abs_error"]],
-                ),
-                (
-                    "initial box",
-                    str(ss["initial_box"]["samples"]),
-                    *[fmt(v) for v in ss["initial_box"]["mean_abs_error"]],
-                ),
-            ),
+    rows = tuple(
+        (label, str(ss[key]["samples"]), *[fmt(v) for v in ss[key]["mean_abs_error"]])
+        for key, label in (
+            ("test_trajectories", "test trajectories"),
+            ("initial_box", "initial box"),
         )
     )
+    b.append(_Block("table", header=("points", "samples", *metrics["state_names"]), rows=rows))
+    return b
 
-    if "noise" in metrics:
-        nz = metrics["noise"]
-        b.append(_Block("h2", f"Noise study (variance {fmt(nz['variance'])})"))
-        b.append(
-            _Block(
-                "p",
-                "Gaussian noise in training and test data; errors against the true "
-                "state; the analytic solution knows the exact model apart from the noise.",
-            )
-        )
-        for kind in ("measurement", "process"):
-            if kind in nz:
-                b.append(_Block("p", f"**{kind.capitalize()} noise**"))
-                if f"noise_{kind}" in figures:
-                    b.append(_Block("image", figures[f"noise_{kind}"]))
-                b.append(_comparison_table(metrics, nz[kind], "learned", "analytic"))
 
-    if "l4" in metrics:
-        l4 = metrics["l4"]
-        b.append(_Block("h2", f"L4 study (a4 = {fmt(l4['a4'])})"))
-        b.append(
-            _Block(
-                "p",
-                "Same data, seed and budget, with and without L4 = \\|\\|det A\\| - 1\\|. "
-                "The paper saw poles 0.9951 and 0.75 without, 0.9954 and 0.9881 with.",
-            )
-        )
-        b.append(
-            _Block(
-                "table",
-                header=("training", "eigenvalues of A"),
-                rows=(
-                    ("without L4", _eigen_text(l4["eigenvalues_A_without"])),
-                    ("with L4", _eigen_text(l4["eigenvalues_A_with"])),
-                ),
-            )
-        )
-        if "l4" in figures:
-            b.append(_Block("image", figures["l4"]))
-        b.append(_comparison_table(metrics, l4, "with", "without", ("with L4", "without L4")))
+def _noise_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
+    nz = metrics["noise"]
+    b = [
+        _Block("h2", f"Noise study (variance {fmt(nz['variance'])})"),
+        _Block(
+            "p",
+            "Gaussian noise in training and test data; errors against the true "
+            "state; the analytic solution knows the exact model apart from the noise.",
+        ),
+    ]
+    for kind in ("measurement", "process"):
+        if kind in nz:
+            b.append(_Block("p", f"**{kind.capitalize()} noise**"))
+            if f"noise_{kind}" in figures:
+                b.append(_Block("image", figures[f"noise_{kind}"]))
+            b.append(_comparison_table(metrics, nz[kind], "learned", "analytic"))
+    return b
 
-    if "two_stage" in metrics:
-        ts = metrics["two_stage"]
-        b.append(_Block("h2", "Two-stage training (Remark 3) vs joint training"))
-        b.append(
-            _Block(
-                "p",
-                f"Stage 1 learns gamma = -alpha/beta (with phi, A, B) on "
-                f"{ts['zero_input_trajectories']} zero-input trajectories; stage 2 holds "
-                "gamma and learns beta on the multi-sine data. Same budget as joint.",
-            )
-        )
-        b.append(_comparison_table(metrics, ts, "two_stage", "joint", ("two-stage", "joint")))
 
-    if "closed_loop" in metrics:
-        cl = metrics["closed_loop"]
-        b.append(_Block("h2", "Closed loop through the learned linearization (section V)"))
-        b.append(
-            _Block(
-                "p",
-                "u = alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq))), the paper's law "
-                "with the least-squares equilibrium feed-forward v_eq, no integrator, saturated "
-                "to the training input range, on the true system "
-                f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
-                "learned (A, B)'s poles at s = "
-                + ", ".join(fmt(p) for p in cl["poles_continuous"])
-                + " /s; convergence time: first time after which the state stays "
-                f"within {fmt(cl['radius'])} (max norm) of x_eq.",
-            )
-        )
-        if "closed_loop" in figures:
-            b.append(_Block("image", figures["closed_loop"]))
+def _l4_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
+    l4 = metrics["l4"]
+    b = [
+        _Block("h2", f"L4 study (a4 = {fmt(l4['a4'])})"),
+        _Block(
+            "p",
+            "Same data, seed and budget, with and without L4 = \\|\\|det A\\| - 1\\|. "
+            "The paper saw poles 0.9951 and 0.75 without, 0.9954 and 0.9881 with.",
+        ),
+        _Block(
+            "table",
+            header=("training", "eigenvalues of A"),
+            rows=(
+                ("without L4", _eigen_text(l4["eigenvalues_A_without"])),
+                ("with L4", _eigen_text(l4["eigenvalues_A_with"])),
+            ),
+        ),
+    ]
+    if "l4" in figures:
+        b.append(_Block("image", figures["l4"]))
+    b.append(_comparison_table(metrics, l4, "with", "without", ("with L4", "without L4")))
+    return b
 
-        def settle(t: float | None, diverged: bool) -> str:
-            return "diverged" if diverged else fmt(t)
 
-        runs = zip(
-            cl["initial_states"],
-            cl["convergence_time_v0_s"],
-            cl["convergence_time_K_s"],
-            cl["diverged_v0"],
-            cl["diverged_K"],
-            strict=True,
-        )
-        rows = tuple(
-            (str(i + 1), ", ".join(fmt(v) for v in x0), settle(t0, d0), settle(t1, d1))
-            for i, (x0, t0, t1, d0, d1) in enumerate(runs)
-        )
-        header = ("run", "x(0)", "v = 0: settled at (s)", "with K: settled at (s)")
-        b.append(_Block("table", header=header, rows=rows))
-    if "control" in metrics:
-        b.extend(_control_blocks(metrics["control"], figures))
-    if "peers" in metrics:
-        b.extend(_peer_blocks(metrics))
+def _two_stage_blocks(metrics: dict[str, Any]) -> list[_Block]:
+    ts = metrics["two_stage"]
+    return [
+        _Block("h2", "Two-stage training (Remark 3) vs joint training"),
+        _Block(
+            "p",
+            f"Stage 1 learns gamma = -alpha/beta (with phi, A, B) on "
+            f"{ts['zero_input_trajectories']} zero-input trajectories; stage 2 holds "
+            "gamma and learns beta on the multi-sine data. Same budget as joint.",
+        ),
+        _comparison_table(metrics, ts, "two_stage", "joint", ("two-stage", "joint")),
+    ]
+
+
+def _closed_loop_blocks(cl: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
+    """The paper's section V regulation: settling time of each start, v = 0 and with K."""
+    b = [
+        _Block("h2", "Closed loop through the learned linearization (section V)"),
+        _Block(
+            "p",
+            "u = alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq))), the paper's law "
+            "with the least-squares equilibrium feed-forward v_eq, no integrator, saturated "
+            "to the training input range, on the true system "
+            f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
+            "learned (A, B)'s poles at s = "
+            + ", ".join(fmt(p) for p in cl["poles_continuous"])
+            + " /s; convergence time: first time after which the state stays "
+            f"within {fmt(cl['radius'])} (max norm) of x_eq.",
+        ),
+    ]
+    if "closed_loop" in figures:
+        b.append(_Block("image", figures["closed_loop"]))
+
+    def settle(t: float | None, diverged: bool) -> str:
+        return "diverged" if diverged else fmt(t)
+
+    runs = zip(
+        cl["initial_states"],
+        cl["convergence_time_v0_s"],
+        cl["convergence_time_K_s"],
+        cl["diverged_v0"],
+        cl["diverged_K"],
+        strict=True,
+    )
+    rows = tuple(
+        (str(i + 1), ", ".join(fmt(v) for v in x0), settle(t0, d0), settle(t1, d1))
+        for i, (x0, t0, t1, d0, d1) in enumerate(runs)
+    )
+    header = ("run", "x(0)", "v = 0: settled at (s)", "with K: settled at (s)")
+    b.append(_Block("table", header=header, rows=rows))
     return b
 
 
