@@ -73,7 +73,46 @@ def main() -> None:
             )
 
 
+def whole_step(samples: int = 40) -> None:
+    """The whole controller call for one loop on a default-size learned n = 4 model
+    (untrained: the same networks, so the same cost): the model maps, the QP and its solve."""
+    torch.manual_seed(0)
+    model = FLNet(N_STATES, DT, ModelConfig(dtype="float64"))
+    gen = torch.Generator().manual_seed(0)
+    model.from_data_statistics(
+        torch.rand(500, N_STATES, generator=gen, dtype=torch.float64) * 2 - 1,
+        torch.rand(500, generator=gen, dtype=torch.float64) * 2 - 1,
+    )
+    for numpy_maps in (False, True):
+        mpc = MPCController(model, 20 * DT, np.eye(N_STATES), 0.1, u_limits=0.5, period=DT)
+        ctrl: object = mpc
+        if numpy_maps:
+            import tempfile
+            from pathlib import Path
+
+            from flinn.export.numpy_mpc import NumpyMPCController, export_mpc_numpy
+
+            path = export_mpc_numpy(mpc, Path(tempfile.mkdtemp()) / "mpc.npz")
+            ctrl = NumpyMPCController.load(path)
+        x = np.full((1, N_STATES), 0.3)
+        wall, cpu = [], []
+        for _ in range(samples):
+            w, c = time.perf_counter(), time.thread_time()
+            ctrl(x)  # type: ignore[operator]
+            wall.append(time.perf_counter() - w)
+            cpu.append(time.thread_time() - c)
+            x = 0.97 * x
+        w, c = np.array(wall[2:]) * 1e3, np.array(cpu[2:]) * 1e3
+        name = "numpy runtime" if numpy_maps else "torch controller"
+        print(
+            f"whole step, {name:16s} (1 loop, 20 moves, n = 4): wall median/p99 "
+            f"{np.median(w):.2f}/{np.percentile(w, 99):.2f} ms, cpu "
+            f"{np.median(c):.2f}/{np.percentile(c, 99):.2f} ms"
+        )
+
+
 if __name__ == "__main__":
     start = time.perf_counter()
     main()
+    whole_step()
     print(f"({time.perf_counter() - start:.1f} s)")
