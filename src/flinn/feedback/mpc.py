@@ -161,7 +161,10 @@ class MPCController:
         outputs: the ``m`` state indices held offset-free (default ``x1`` for one input, the
             model's outputs for several).
         disturbance_time: the disturbance estimator's time constant, s (0: dead-beat;
-            ``math.inf``: no estimate, not offset-free).
+            ``math.inf``: no estimate, not offset-free). On a learned C1 model (|u| <= 2,
+            20 moves of 50 ms, 6 starts, 5 s) 0.5 s cost 1.05x the saturated linear law's
+            realized cost, 0.05 s 1.18x (the estimate then chases the model's state-dependent
+            error) and no estimate 1.13x with offsets.
         solver: ``"daqp"`` (default), ``"osqp"`` or ``"proxsuite"``: the extra ``flinn[mpc]``.
         dt: the period the caller samples at; refused unless it is the model's.
     """
@@ -178,7 +181,7 @@ class MPCController:
         period: float | None = None,
         *,
         outputs: Sequence[int] | None = None,
-        disturbance_time: float = 0.05,
+        disturbance_time: float = 0.5,
         solver: str = "daqp",
         dt: float | None = None,
     ) -> None:
