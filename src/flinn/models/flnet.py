@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import numbers
 from collections.abc import Callable, Mapping
@@ -372,6 +373,18 @@ class FLNet(nn.Module):
     def config(self) -> ModelConfig:
         """The architecture this model was built with."""
         return self._config
+
+    def with_outputs(self, outputs: tuple[int, ...]) -> FLNet:
+        """A copy (same weights) whose controllers integrate the states ``outputs``, one
+        per input: ``config.outputs`` is not part of the learned maps, only of their use."""
+        config = dataclasses.replace(self._config, outputs=tuple(outputs))
+        if max(config.outputs) >= self._n:
+            raise ArgumentError(
+                f"output state indices {config.outputs} must be below n = {self._n}"
+            )
+        twin = copy.deepcopy(self)
+        twin._config = config
+        return twin
 
     @property
     def A(self) -> Tensor:  # noqa: N802

@@ -54,6 +54,11 @@ class TrainConfig:
         eps3: L3 bound on |v| (None: 1.1 x the largest normalized training input).
         loss: the weights a1..a5 (a5, flinn's one-step term, defaults to 0: the paper's
             loss; config files written before it existed read the same).
+        outputs: the states a multi-input controller integrates, one per input, as state
+            names or indices (``["q1", "q2"]``); None: the ``[model]`` table's, else a
+            built-in system's, else inferred from the data
+            (:func:`flinn.training.outputs.infer_outputs`). Training records the states
+            chosen in ``model.outputs``.
         model: the architecture.
     """
 
@@ -81,6 +86,7 @@ class TrainConfig:
     eps2: float = EPS2
     eps3: float | None = None
     loss: LossWeights = field(default_factory=LossWeights)
+    outputs: tuple[str | int, ...] | None = None
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -131,6 +137,8 @@ class TrainConfig:
             )
         if self.state_weights is not None:
             object.__setattr__(self, "state_weights", _state_weights(self.state_weights))
+        if self.outputs is not None:
+            object.__setattr__(self, "outputs", _outputs(self.outputs))
         if isinstance(self.loss, Mapping):
             object.__setattr__(self, "loss", _loss_weights(self.loss))
         elif not isinstance(self.loss, LossWeights):
@@ -227,6 +235,21 @@ def _state_weights(weights: Any) -> tuple[float, ...]:
             f"got {_show(weights)}"
         )
     return tuple(float(w) for w in weights)
+
+
+def _outputs(outputs: Any) -> tuple[str | int, ...]:
+    """State names (non-empty strings) or indices (ints >= 0), at least one, none twice."""
+    ok = isinstance(outputs, (list, tuple)) and len(outputs) > 0
+    ok = ok and all(
+        (isinstance(o, str) and 0 < len(o) <= 200) or (_is_int(o) and 0 <= o <= _MAX_INT)
+        for o in outputs
+    )
+    if not ok or len(set(outputs)) != len(outputs):
+        raise ConfigError(
+            "config outputs must be a list of distinct state names or indices, one per input, "
+            f"got {_show(outputs)}"
+        )
+    return tuple(outputs)
 
 
 def _loss_weights(table: Mapping[str, Any]) -> LossWeights:

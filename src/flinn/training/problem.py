@@ -20,10 +20,10 @@ from torch import Tensor
 from ..data import Dataset
 from ..errors import ConfigError, DataError
 from ..losses import eps3_from_inputs, increment_scale
-from ..models import FLNet, ModelConfig
+from ..models import FLNet, ModelConfig, default_indices
 from ..runtime import resolve_device
-from ..systems import get_system
 from .config import TrainConfig
+from .outputs import choose_outputs
 from .windows import WindowSampler
 
 __all__ = ["Problem", "check_training_data", "dataset_fingerprint", "prepare", "validation_error"]
@@ -93,7 +93,7 @@ def check_training_data(
                 "zero_input data, or train with --system so flinn can simulate them"
             )
         zero_input.check_compatible(n=dataset.n, dt=dataset.dt)
-    model_config(dataset, config)  # the data's input count must fit the [model] table
+    model_config(dataset, config, infer=False)  # the data's inputs must fit the [model] table
     train_set, val_set = dataset.split(config.validation_fraction, config.seed)
     u = np.concatenate([t.u for t in train_set])
     if dataset.m == 1:
@@ -118,21 +118,26 @@ def check_training_data(
     return train_set, val_set
 
 
-def with_data_inputs(dataset: Dataset, config: TrainConfig) -> TrainConfig:
-    """``config`` with its model's input count set from the data: unchanged for one input
-    (so single-input configurations are exactly as given), ``inputs = dataset.m`` else."""
-    model = model_config(dataset, config)
+def with_data_inputs(dataset: Dataset, config: TrainConfig, infer: bool = True) -> TrainConfig:
+    """``config`` with its model's input count and outputs set from the data: unchanged for
+    one input without ``outputs`` (so single-input configurations are exactly as given),
+    ``inputs = dataset.m`` and the chosen ``outputs`` else (see :func:`model_config`)."""
+    model = model_config(dataset, config, infer)
     return config if model is config.model else dataclasses.replace(config, model=model)
 
 
-def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
+def model_config(dataset: Dataset, config: TrainConfig, infer: bool = True) -> ModelConfig:
     """The [model] table for ``dataset``'s inputs; ConfigError where it names another count.
 
-    With several inputs and no ``outputs`` given, a built-in system named by the data lends
-    its ``output_states`` (the states its controllers integrate, e.g. an arm's joint angles).
+    The outputs are :func:`~flinn.training.outputs.choose_outputs`': the config's
+    ``outputs`` (names or indices), the table's own, a built-in system's ``output_states``
+    when the data name one, else (if ``infer``) those inferred from the data, where a
+    choice the data do not decide is a ConfigError that says what to pass. Where the
+    inferred chains have other lengths than the table's default indices, they become its
+    ``indices``.
     """
     given = config.model
-    if dataset.m == 1 and given.inputs == 1:
+    if dataset.m == 1 and given.inputs == 1 and config.outputs is None:
         return given
     if given.inputs not in (1, dataset.m):
         raise ConfigError(
@@ -142,25 +147,14 @@ def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
     changes: dict[str, object] = {}
     if given.inputs != dataset.m:
         changes["inputs"] = dataset.m
-    if given.outputs is None:
-        outputs = _system_outputs(dataset)
-        if outputs is not None:
-            changes["outputs"] = outputs
+    choice = choose_outputs(dataset, config.outputs, given.outputs, infer)
+    if choice is not None and choice.outputs != given.outputs:
+        changes["outputs"] = choice.outputs
+    if choice is not None and choice.chains is not None and given.indices is None:
+        lengths = tuple(len(c) for c in choice.chains)
+        if lengths != default_indices(dataset.n, dataset.m):
+            changes["indices"] = lengths
     return dataclasses.replace(given, **changes) if changes else given
-
-
-def _system_outputs(dataset: Dataset) -> tuple[int, ...] | None:
-    """The ``output_states`` of the built-in multi-input system the data name, if any."""
-    if not dataset.system:
-        return None
-    try:
-        system = get_system(dataset.system)
-    except KeyError:
-        return None
-    outputs = tuple(getattr(system, "output_states", ()) or ())
-    if getattr(system, "m", 1) != dataset.m or getattr(system, "n", 0) != dataset.n:
-        return None
-    return outputs if len(outputs) == dataset.m else None
 
 
 def prepare(
@@ -170,11 +164,15 @@ def prepare(
     default_state_weights: tuple[float, ...] | None = None,
     device: str = "auto",
     init: FLNet | None = None,
+    infer_outputs: bool = True,
 ) -> tuple[Problem, FLNet]:
     """The run's :class:`Problem` and its initial model: weights from ``config.seed``, or a
-    copy of ``init`` (fine-tuning) that keeps its normalisers and widens its domain."""
+    copy of ``init`` (fine-tuning) that keeps its normalisers and widens its domain.
+
+    ``infer_outputs``: infer a multi-input model's outputs from the data where nothing
+    names them (False on resume, and with ``init``, which keep their own)."""
     train_set, val_set = check_training_data(dataset, config, zero_input)
-    config = with_data_inputs(dataset, config)
+    config = with_data_inputs(dataset, config, infer=infer_outputs and init is None)
     dev = resolve_device(device)
     dtype = config.model.torch_dtype
     flat_x = torch.as_tensor(np.concatenate([t.x for t in train_set]))
@@ -216,6 +214,10 @@ def _fine_tuned(init: FLNet, dataset: Dataset, config: TrainConfig) -> FLNet:
             f"the initial model has n = {init.n} states at dt = {init.dt:g} s, but the data "
             f"have n = {dataset.n} at dt = {dataset.dt:g} s"
         )
+    if init.config.outputs != config.model.outputs and init.config == dataclasses.replace(
+        config.model, outputs=init.config.outputs
+    ):
+        init = init.with_outputs(config.model.outputs)  # --outputs on a fine-tuning run
     if init.config != config.model:
         raise ConfigError(
             "the config's [model] table differs from the initial model's architecture: "

@@ -26,6 +26,7 @@ from .checkpoint import load_checkpoint
 from .config import TrainConfig
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
+from .outputs import choose_outputs
 from .problem import check_training_data
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
@@ -130,6 +131,10 @@ def _start_run(
             chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
         )
     check_training_data(dataset, config, zero_input)
+    recorded = (initial.config if initial is not None else config.model).outputs
+    outputs = choose_outputs(dataset, config.outputs, recorded, infer=initial is None)
+    if outputs is not None:
+        source["outputs"] = outputs.to_json(dataset.state_names)
     created, held = not folder.root.exists(), False
     try:
         with folder.hold(new=True, allow_inputs=False):
@@ -143,6 +148,8 @@ def _start_run(
                 folder.write(folder.zero_input, zero_input.save)
             folder.write_json(folder.source, source)
             say(dataset.summary())
+            if outputs is not None:
+                say(outputs.describe(dataset.state_names))
             ready((str(folder.root), config))
             return train(
                 dataset,

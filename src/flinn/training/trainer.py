@@ -111,7 +111,7 @@ def train(
             with _hold(folder, group, new=False):
                 config = load_config(folder.config)
                 problem, model = prepare(
-                    dataset, config, zero_input, default_state_weights, device, init
+                    dataset, config, zero_input, default_state_weights, device, init, False
                 )
                 return run(
                     problem, model, folder, resume=True, progress=progress, say=say, group=group
