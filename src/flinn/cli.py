@@ -130,7 +130,11 @@ def _build_parser() -> argparse.ArgumentParser:
         action="append",
         help="training data, .npz or .csv (repeat to train on several files together)",
     )
-    p.add_argument("--config", help="TOML configuration (see a run folder's config.toml)")
+    p.add_argument(
+        "--config",
+        help="TOML configuration laid over the system's recipe: its keys replace the "
+        "recipe's (see a run folder's config.toml)",
+    )
     p.add_argument("--out", help="run folder (default: a new dated folder under runs/)")
     p.add_argument("--resume", metavar="RUN", help="continue an interrupted run")
     p.add_argument(
@@ -145,6 +149,13 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
     p.add_argument("--seed", type=_seed, help="override the config's seed")
     p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
+    p.add_argument(
+        "--outputs",
+        nargs="+",
+        metavar="STATE",
+        help="the state a controller integrates for each input, by name or index "
+        "(default: a built-in system's, else inferred from the data)",
+    )
     _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_train)
@@ -175,7 +186,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--train-data",
         metavar="FILE",
-        help="training data for the peers (default: the model run's own data.npz)",
+        help="training data for the peers (default: the data the run trained on, as its "
+        "source.json names them)",
     )
     _add_results(p)
     _add_common(p)
@@ -212,7 +224,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "by every process of the study (default: OUT/study.journal)",
     )
     p.add_argument("--out", help="search folder (default: runs/tune-<study>)")
-    p.add_argument("--config", help="base TOML configuration (default: the system's recipe)")
+    p.add_argument("--config", help="base TOML configuration, laid over the system's recipe")
     p.add_argument(
         "--max-minutes-per-trial", type=_positive_float, help="wall-clock budget of each trial"
     )
@@ -480,6 +492,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 ("--max-minutes", args.max_minutes),
                 ("--seed", args.seed),
                 ("--strategy", args.strategy),
+                ("--outputs", args.outputs),
             )
             if value is not None
         ]
@@ -501,6 +514,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         strategy=args.strategy,
         learning_rate=args.learning_rate,
+        outputs=tuple(args.outputs) if args.outputs else None,
     )
     result = start_run(
         config,
@@ -515,12 +529,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN202
-    """``--config`` (or the system's recipe) with the options the user gave on top."""
-    from .training import load_config
-    from .training.recipes import default_config
+    """The system's recipe, ``--config`` laid over it, the options the user gave on top."""
+    from .training.recipes import choose_config
 
-    config = load_config(args.config) if args.config else default_config(args.system)
-    return config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    chosen = choose_config(args.system, args.config)
+    print(chosen.describe())
+    return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def _report_training(result) -> int:  # noqa: ANN001
@@ -719,15 +733,21 @@ def _baselines(text: str | None) -> tuple[bool, list[str]]:
 
 
 def _peer_training_data(path: str | None, model: str):  # noqa: ANN202
-    """The peers' training data: ``--train-data``, else the run folder's own data.npz."""
+    """The peers' training data: ``--train-data``, else the data the run folder trained on
+    (its ``source.json``: its own data.npz, or the user's file)."""
     from .data import Dataset
+    from .training.run_folder import RunFolder
 
     if path:
         return Dataset.load(path)
-    own = Path(model) / "data.npz"
-    if Path(model).is_dir() and own.is_file():
+    own = RunFolder(Path(model)).training_data() if Path(model).is_dir() else None
+    if own is not None:
+        print(f"the peers train on {own}, the run's training data", file=sys.stderr)
         return Dataset.load(own)
-    raise FlinnError(f"the peers need training data: give --train-data ({model} has no data.npz)")
+    raise FlinnError(
+        f"the peers need training data: give --train-data ({model} does not name a data file "
+        "that exists)"
+    )
 
 
 def _write_json(path: Path, payload: dict) -> None:

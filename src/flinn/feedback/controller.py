@@ -53,7 +53,8 @@ class LinearizingController(LearnedMaps, ServoController):
             of the others (``exp(3 min Re(s) dt)``).
         integral_weight: ``Q`` weight of the integrator relative to ``Q[out, out]`` when
             ``lqr``'s ``Q`` is ``(n, n)``.
-        output: index of the integrated output, default 0 (``h = x1``).
+        output: index of the integrated output; default the model's ``config.outputs``
+            (recorded in training with ``--outputs``), else 0 (``h = x1``).
         feedforward: the least-squares equilibrium (and reference) feed-forward ``v_eq``.
         dt: the period the caller will sample at; refused unless it is the model's.
 
@@ -77,7 +78,7 @@ class LinearizingController(LearnedMaps, ServoController):
         integral: bool | None = None,
         integral_pole: complex | None = None,
         integral_weight: float = 1.0,
-        output: int = 0,
+        output: int | None = None,
         feedforward: bool = True,
         dt: float | None = None,
     ) -> None:
@@ -94,7 +95,7 @@ class LinearizingController(LearnedMaps, ServoController):
             integral=integral,
             integral_pole=integral_pole,
             integral_weight=integral_weight,
-            output=output,
+            output=_default_output(model) if output is None else output,
             feedforward=feedforward,
         )
         self._warn_outside(region)
@@ -117,3 +118,9 @@ class LinearizingController(LearnedMaps, ServoController):
             f"LinearizingController(n={self.n}, dt={self.dt:g}, poles=[{poles}], "
             f"integral={self.integral}, x_eq={self.x_eq.tolist()}, u_bounds={self.u_bounds})"
         )
+
+
+def _default_output(model: Any) -> int:
+    """The model's recorded output (a single-input model trained with ``--outputs``), else 0."""
+    recorded = getattr(model.config, "outputs", None)
+    return int(recorded[0]) if recorded else 0

@@ -13,7 +13,14 @@ from ..losses import EPS2, LossWeights
 from ..models import ModelConfig
 from .toml_format import dumps, load_toml
 
-__all__ = ["STRATEGIES", "TrainConfig", "load_config", "save_config"]
+__all__ = [
+    "STRATEGIES",
+    "TrainConfig",
+    "changed_keys",
+    "load_config",
+    "overlay_config",
+    "save_config",
+]
 
 #: Training strategies: the paper's joint training, and Remark 3's two-stage training.
 STRATEGIES = ("joint", "two-stage")
@@ -282,8 +289,13 @@ def save_config(config: TrainConfig, path: str | Path) -> None:
     atomic_write_text(path, text)
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """Read a TOML file written by :func:`save_config` (any subset of keys)."""
+def load_config(path: str | Path, base: TrainConfig | None = None) -> TrainConfig:
+    """Read a TOML file written by :func:`save_config` (any subset of keys).
+
+    ``base``: the configuration the file's keys overlay (a system's recipe); the
+    ``[loss]`` and ``[model]`` tables overlay key by key. None: :class:`TrainConfig`'s
+    defaults.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
@@ -291,4 +303,34 @@ def load_config(path: str | Path) -> TrainConfig:
         data = load_toml(path)
     except Exception as exc:  # tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError...
         raise ConfigError(f"config file {path} is not valid TOML: {_one_line(exc)}") from None
-    return TrainConfig.from_dict(data)
+    return TrainConfig.from_dict(data) if base is None else overlay_config(base, data)
+
+
+def overlay_config(base: TrainConfig, data: Mapping[str, Any]) -> TrainConfig:
+    """``base`` with the keys of ``data`` (a partial config table) on top; the ``loss`` and
+    ``model`` tables overlay key by key, so ``{"loss": {"a5": 1}}`` keeps the base's a1..a4."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a config must be a table of fields, got {type(data).__name__}")
+    merged = base.to_dict()
+    for key, value in data.items():
+        if key in ("loss", "model") and isinstance(value, Mapping):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return TrainConfig.from_dict(merged)
+
+
+def changed_keys(base: TrainConfig, config: TrainConfig) -> list[str]:
+    """The keys (``loss.a5`` for a table's) whose values differ between two configs."""
+    old, new = _flat(base.to_dict()), _flat(config.to_dict())
+    return [key for key in new if old.get(key) != new[key]] + [k for k in old if k not in new]
+
+
+def _flat(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat

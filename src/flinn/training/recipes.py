@@ -10,11 +10,14 @@ search's record (space, every trial, the best score, the data's fingerprint) is
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 from ..errors import ArgumentError
 from ..systems import SYSTEMS, get_system
-from .config import TrainConfig
+from .config import TrainConfig, changed_keys, load_config
 
-__all__ = ["GENERIC", "RECIPES", "default_config"]
+__all__ = ["GENERIC", "RECIPES", "ChosenConfig", "choose_config", "default_config"]
 
 #: The settings of the C1 search's best trial (docs/recipes/c1/provenance.json).
 _C1_BEST: dict = {
@@ -81,3 +84,43 @@ def _system_name(system: str | None) -> str:
     """A built-in system's own name (``"two-link-arm"`` for ``"arm"``), else the name."""
     name = (system or "").lower()
     return get_system(name).name if name in SYSTEMS else name
+
+
+@dataclass(frozen=True)
+class ChosenConfig:
+    """A run's configuration and where it came from.
+
+    Attributes:
+        config: the configuration.
+        recipe: ``"c1"`` (a system's recipe) or ``"generic"`` (:data:`GENERIC`).
+        path: the ``--config`` file laid over the recipe, or None.
+        overridden: the keys of the recipe that the file changed (``loss.a5``).
+    """
+
+    config: TrainConfig
+    recipe: str
+    path: Path | None = None
+    overridden: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        """One line for the log: which recipe, and what the file changed in it."""
+        recipe = f"the {self.recipe} recipe"
+        if self.path is None:
+            return f"config: {recipe}"
+        if not self.overridden:
+            return f"config: {recipe}; {self.path} changes none of its values"
+        keys = ", ".join(self.overridden)
+        return f"config: {recipe} with {keys} from {self.path}"
+
+
+def choose_config(system: str | None, path: str | Path | None = None) -> ChosenConfig:
+    """The recipe of ``system`` (:func:`default_config`) with the TOML file ``path`` laid
+    over it: the file's keys replace the recipe's, the rest stay the recipe's (a ``[loss]``
+    or ``[model]`` table replaces only the keys it names)."""
+    recipe = default_config(system)
+    name = _system_name(system)
+    name = name if name in RECIPES else "generic"
+    if path is None:
+        return ChosenConfig(recipe, name)
+    config = load_config(path, base=recipe)
+    return ChosenConfig(config, name, Path(path), tuple(changed_keys(recipe, config)))

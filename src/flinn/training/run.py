@@ -260,7 +260,7 @@ def _fine_tuning_data(
     where they are; else the paper's set of ``system`` when no files are given), then
     ``files``. Always saved in the new run folder (its ``source.json`` says what went in)."""
     parts, sources = [], []
-    earlier = _run_training_data(init) if init.is_dir() else None
+    earlier = RunFolder(init).training_data() if init.is_dir() else None
     if earlier is not None:
         parts.append(Dataset.load(earlier))
         sources.append(str(earlier.resolve()))
@@ -290,19 +290,6 @@ def _fine_tuning_data(
         "init_from": str(checkpoint_path(init).resolve()),
     }
     return dataset, source
-
-
-def _run_training_data(run: Path) -> Path | None:
-    """The data file a run folder trained on, or None where it does not say or it moved."""
-    folder = RunFolder(run)
-    if not folder.source.is_file():
-        return None
-    recorded = folder.read_source().get("data")
-    if not recorded:
-        return None
-    path = Path(recorded)
-    path = path if path.is_absolute() else folder.root / path
-    return path if path.is_file() else None
 
 
 def _discard(folder: RunFolder) -> None:

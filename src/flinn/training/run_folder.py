@@ -250,6 +250,18 @@ class RunFolder:
                 raise RunFolderError(f"{self.source}: {key} must be a file name or system name")
         return source
 
+    def training_data(self) -> Path | None:
+        """The data file the run trained on, as ``source.json`` names it (relative to the
+        folder where flinn wrote it there); None where it does not say, or it has moved."""
+        if not self.source.is_file():
+            return None
+        recorded = self.read_source().get("data")
+        if not recorded:
+            return None
+        path = Path(recorded)
+        path = path if path.is_absolute() else self.root / path
+        return path if path.is_file() else None
+
     def read_metrics(self) -> list[dict[str, Any]]:
         """The rows of metrics.jsonl; RunFolderError names a damaged line."""
         rows, damaged = self._metrics_rows()

@@ -229,12 +229,7 @@ def _train(
                     state = new
                     state.history.append(row)
                 if bar is not None:
-                    bar.set_postfix(
-                        loss=f"{row['total']:.3g}",
-                        val=f"{row['val_error']:.3g}",
-                        best=f"{state.best_val:.3g}",
-                        m=row["window"],
-                    )
+                    bar.set_postfix(_bar_terms(row, problem, state.best_val))
                     bar.update(1)
                 if on_epoch is not None:
                     on_epoch(row["epoch"], row["val_error"])
@@ -551,6 +546,33 @@ def _state_digest(state: TrainState) -> str:
 
 def _silent(message: str) -> None:
     """Where the ranks other than 0 send their messages (rank 0 prints the same ones)."""
+
+
+def _bar_terms(row: dict[str, Any], problem: Problem, best: float) -> dict[str, str]:
+    """What the progress bar shows after an epoch: the terms that move.
+
+    Not the total: in their good regimes L2 and L3 are the constants ``1/eps2`` and
+    ``eps3``, so ``a2 L2`` (1.0 by default) buries the fit. An engineer watches the
+    prediction error L1 (and L5, the one-step term, where it is weighted) fall and the
+    validation error follow; a barrier is named only while it steers the fit (the
+    controllability or ``|v|`` left its safe range), since that is worth knowing at once.
+    """
+    config = problem.config
+    terms = {"l1": f"{row['l1']:.3g}"}
+    if config.loss.a5 > 0:
+        terms["l5"] = f"{row['l5']:.3g}"
+    terms.update(val=f"{row['val_error']:.3g}", best=f"{best:.3g}", m=str(row["window"]))
+    active = [
+        name
+        for name, value, floor, weight in (
+            ("L2", row["l2"], 1.0 / config.eps2, config.loss.a2),
+            ("L3", row["l3"], problem.eps3, config.loss.a3),
+        )
+        if weight > 0 and value > floor * (1.0 + 1e-6)
+    ]
+    if active:
+        terms["barrier"] = "+".join(active)
+    return terms
 
 
 @contextmanager
