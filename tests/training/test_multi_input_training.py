@@ -115,8 +115,9 @@ def test_config_gets_the_data_input_count(mixed: Dataset) -> None:
     assert two.model.inputs == 2 and two.model.indices is None
     assert two.model.outputs == (0, 2)  # MixedChains.output_states: (x1, x3)
     assert two.replace(model=TINY_MODEL) == TINY  # nothing else changed
-    unnamed = Dataset(mixed.x, mixed.u, mixed.dt)  # no system: chain order in controllers
-    assert with_data_inputs(unnamed, TINY).model.outputs is None
+    unnamed = Dataset(mixed.x, mixed.u, mixed.dt)  # no system: inferred from the data
+    assert with_data_inputs(unnamed, TINY).model.outputs == (0, 2)
+    assert with_data_inputs(unnamed, TINY, infer=False).model.outputs is None
     mine = TINY.replace(model=ModelConfig(inputs=2, outputs=(2, 0)))
     assert with_data_inputs(mixed, mine).model.outputs == (2, 0)  # the user's own are kept
     with pytest.raises(ConfigError, match="inputs = 3, but the data have 2"):
