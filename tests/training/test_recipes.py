@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from flinn.errors import ConfigError
 from flinn.generation import simulate_dataset
+from flinn.losses import LossWeights
 from flinn.systems import get_system
-from flinn.training import TrainConfig
+from flinn.training import TrainConfig, save_config
 from flinn.training.problem import dataset_fingerprint
-from flinn.training.recipes import GENERIC, RECIPES, default_config
+from flinn.training.recipes import GENERIC, RECIPES, choose_config, default_config
 from flinn.training.tuning import apply_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,3 +61,35 @@ def test_the_generic_default_is_the_c1_searchs_best_settings() -> None:
     best = _provenance("c1")["best"]
     generic = TrainConfig.from_dict(GENERIC)
     assert apply_params(TrainConfig(), _params(best)).replace(epochs=generic.epochs) == generic
+
+
+def test_a_config_file_is_laid_over_the_systems_recipe(tmp_path: Path) -> None:
+    # The README's control recipe names only loss.a5: the rest is C1's tuned recipe (52
+    # epochs, its learning rate and widths), not TrainConfig's defaults (300 epochs).
+    chosen = choose_config("c1", ROOT / "docs/recipes/control.toml")
+    recipe = default_config("c1")
+    assert chosen.config == recipe.replace(loss=LossWeights(a5=1.0))
+    assert chosen.config.epochs == 52 and chosen.overridden == ("loss.a5",)
+    assert chosen.describe() == (
+        f"config: the c1 recipe with loss.a5 from {ROOT / 'docs/recipes/control.toml'}"
+    )
+    # A [model] table replaces only the keys it names; a file for user data lies over the
+    # generic recipe.
+    mine = tmp_path / "mine.toml"
+    mine.write_text("epochs = 7\n[model]\nalpha_hidden = [8]\n")
+    over = choose_config(None, mine)
+    assert over.recipe == "generic" and over.overridden == ("epochs", "model.alpha_hidden")
+    generic = TrainConfig.from_dict(GENERIC)
+    assert over.config.model.beta_hidden == generic.model.beta_hidden == (32, 32)
+    assert over.config.learning_rate == generic.learning_rate
+    # A run folder's whole config.toml changes only what differs from the recipe.
+    save_config(recipe.replace(seed=3), tmp_path / "run.toml")
+    assert choose_config("c1", tmp_path / "run.toml").overridden == ("seed",)
+    assert choose_config("c1").describe() == "config: the c1 recipe"
+    with pytest.raises(ConfigError, match="unknown config key"):
+        choose_config("c1", _write(tmp_path / "bad.toml", "[loss]\na9 = 1\n"))
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
