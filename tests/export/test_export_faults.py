@@ -1,6 +1,6 @@
-"""A faulty sample (NaN or infinite x or q) in every export format: the safe input
-``clip(0, lo, hi)``, the integrator kept (0 where q itself is bad), every flag raised; the
-other samples of the batch exactly as without it."""
+"""A faulty sample (a NaN, or a magnitude float32 cannot hold, in x, q or u_raw) in every
+export format: the safe input ``clip(0, lo, hi)``, the integrator kept (0 where q itself is
+bad), every flag raised; the other samples of the batch exactly as without it."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from flinn.export import (
     compile_controller,
     export_controller,
 )
+from flinn.export.numpy_runtime import FLOAT32_OVERFLOW
 from flinn.feedback import poles_from_continuous
 from flinn.models import FLNet, ModelConfig
 
@@ -47,13 +48,14 @@ def _runner(fmt: str, ctrl: Any, tmp_path: Path) -> Callable[..., list[np.ndarra
 
         def step(x: np.ndarray, q: np.ndarray) -> tuple:
             with torch.no_grad():
-                return scripted(torch.tensor(x).float(), torch.tensor(q).float())
+                return scripted(torch.tensor(x).to(ctrl.model.A.dtype), torch.tensor(q))
 
     return lambda x, q: [np.asarray(r, dtype=np.float64) for r in step(x, q)]
 
 
-def _model(m: int) -> FLNet:
-    config = ModelConfig(alpha_hidden=(8,), beta_hidden=(8,), coupling_hidden=(8,), inputs=m)
+def _model(m: int, dtype: str = "float32") -> FLNet:
+    hidden = {"alpha_hidden": (8,), "beta_hidden": (8,), "coupling_hidden": (8,)}
+    config = ModelConfig(**hidden, inputs=m, dtype=dtype)
     torch.manual_seed(0)
     model = FLNet(3 if m == 1 else 4, 0.01, config)
     rng = np.random.default_rng(0)
@@ -62,11 +64,12 @@ def _model(m: int) -> FLNet:
     return model.from_data_statistics(x, u).eval()
 
 
-def _controller(model: FLNet) -> Any:
+def _controller(model: FLNet, limit: Any = None) -> Any:
     poles = [-1.0, -1.5, -2.0, -2.5, -3.0, -3.5][: model.n]
+    if limit is None:
+        limit = (0.5, 2.0) if model.m == 1 else ((0.5, -3.0), (2.0, -1.0))  # (lo, hi)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        limit = (0.5, 2.0) if model.m == 1 else ((0.5, -3.0), (2.0, -1.0))  # (lo, hi)
         return model.controller(poles=poles_from_continuous(poles, model.dt), u_limit=limit)
 
 
@@ -115,3 +118,48 @@ def test_torchscript_takes_a_float64_integrator(tmp_path: Path, m: int) -> None:
         u64 = scripted(x, q)[0]
         u32 = scripted(x.float(), q.float())[0]
     torch.testing.assert_close(u64.double(), u32.double())
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("m", [1, 2])
+def test_a_magnitude_float32_cannot_hold_is_faulty_in_every_format(
+    tmp_path: Path, m: int, dtype: str
+) -> None:
+    """Issue 25, defect 11: |x| from 2^128 - 2^103 (float32 rounds it to infinity) up to
+    float64's range is a faulty sample in every format, float32 or float64, as is the q of
+    such a size; so is a state whose law overflows float32, and the formats agree on it."""
+    model = _model(m, dtype)
+    limit = (-1.0, 2.0) if m == 1 else ((-1.0, -3.0), (2.0, -1.0))  # 0 is inside: a safe u
+    ctrl = _controller(model, limit)  # of 0 differs from a saturated one
+    safe = np.minimum(np.maximum(0.0, limit[0]), limit[1])
+    n = model.n
+    huge = [FLOAT32_OVERFLOW, 1e39, -1e300, 1.7e308]
+    x = np.zeros((len(huge) + 3, n))
+    for k, value in enumerate(huge):
+        x[k, k % n] = value
+    x[-3, 0] = 1e20  # fits float32, but beta v (~|x|^2) does not: the law overflows
+    x[-1, 0] = 1e3  # far outside the box, a law that fits: saturated, not faulty
+    q = np.full((len(x),) if m == 1 else (len(x), m), 0.05)
+    q[-2] = 1e39  # an integrator float32 cannot hold
+    answers = {}
+    for fmt in FORMATS:
+        u, q_next, x_out, u_out, sat = answers[fmt] = _runner(fmt, ctrl, tmp_path)(x, q)
+        faulty = slice(0, len(x) - 1)
+        np.testing.assert_allclose(u[faulty], np.broadcast_to(safe, u[faulty].shape), err_msg=fmt)
+        assert u_out[faulty].all() and sat[faulty].all(), fmt
+        np.testing.assert_allclose(q_next[: len(huge)], q[: len(huge)], rtol=1e-6, err_msg=fmt)
+        np.testing.assert_array_equal(q_next[-2], np.zeros_like(q_next[-2]), err_msg=fmt)
+        assert x_out[np.arange(len(huge)), np.arange(len(huge)) % n].all(), fmt
+        assert not np.allclose(u[-1], safe) and sat[-1].any(), fmt  # saturated, not faulty
+    for fmt in FORMATS[1:]:  # the sample that is not faulty: the same u in every format
+        np.testing.assert_allclose(answers[fmt][0][-1], answers["numpy"][0][-1], err_msg=fmt)
+
+
+def test_the_numpy_controllers_call_refuses_a_state_float32_cannot_hold(tmp_path: Path) -> None:
+    ctrl = _controller(_model(1))
+    runner = NumpyController.load(export_controller(ctrl, "numpy", tmp_path / "c.npz"))
+    x = np.zeros((2, 3))
+    assert np.isfinite(runner(x)).all()
+    x[1, 2] = 1e39
+    with pytest.raises(ValueError, match="float32's range"):
+        runner(x)

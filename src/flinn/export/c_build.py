@@ -71,12 +71,13 @@ class CController:
 
     def step(self, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(u, q_next, x_outside, u_outside, saturated)``; shapes as the numpy evaluator's."""
-        x = np.ascontiguousarray(x, dtype=self.dtype)
-        if x.ndim != 2 or x.shape[1] != self.n:
-            raise FlinnError(f"x must have shape (batch, {self.n}), got {x.shape}")
-        batch = x.shape[0]
-        shape = (batch,) if self.m == 1 else (batch, self.m)
-        q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=self.dtype)
+        with np.errstate(over="ignore"):  # beyond float32's range: infinity, a faulty sample
+            x = np.ascontiguousarray(x, dtype=self.dtype)
+            if x.ndim != 2 or x.shape[1] != self.n:
+                raise FlinnError(f"x must have shape (batch, {self.n}), got {x.shape}")
+            batch = x.shape[0]
+            shape = (batch,) if self.m == 1 else (batch, self.m)
+            q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=self.dtype)
         u, q_next = np.empty(shape, self.dtype), np.empty(shape, self.dtype)
         x_out = np.empty((batch, self.n), np.intc)
         u_out, sat = np.empty(shape, np.intc), np.empty(shape, np.intc)

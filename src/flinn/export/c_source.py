@@ -2,25 +2,33 @@
 
 For a target where no Python, torch or onnxruntime runs (a real-time loop on an embedded CPU),
 :func:`c_controller_source` writes the law of :class:`~flinn.export.graph.ControllerGraph`
-(one input) as C: every weight a ``static const`` array, every network an unrolled sequence
-of dense layers, no allocation, no global state. The file defines::
+for ``m`` inputs as C: every weight a ``static const`` array, every network an unrolled
+sequence of dense layers, no allocation, no global state. The file defines::
 
-    void flinn_controller(const flinn_real x[FLINN_N], flinn_real q,
-                          flinn_real *u, flinn_real *q_next,
-                          int x_outside[FLINN_N], int *u_outside, int *saturated);
+    void flinn_controller(const flinn_real x[FLINN_N], const flinn_real q[FLINN_M],
+                          flinn_real u[FLINN_M], flinn_real q_next[FLINN_M],
+                          int x_outside[FLINN_N], int u_outside[FLINN_M],
+                          int saturated[FLINN_M]);
 
     void flinn_controller_batch(int batch, const flinn_real *x, const flinn_real *q,
                                 flinn_real *u, flinn_real *q_next,
                                 int *x_outside, int *u_outside, int *saturated);
 
+For one input (``FLINN_M`` 1) ``flinn_controller`` takes the integrator as a number, as it
+always has: ``(x, flinn_real q, flinn_real *u, flinn_real *q_next, int x_outside[FLINN_N],
+int *u_outside, int *saturated)``.
+
 ``flinn_real`` is ``float`` for a float32 model (``expf``, ``tanhf``) and ``double`` for a
 float64 one. ``x`` is sampled every ``FLINN_DT`` seconds; feed ``q_next`` back as ``q`` at the
-next sample, starting from 0. The batch form takes row-major ``x (batch, n)``.
+next sample, starting from 0. The batch form takes row-major ``x (batch, n)`` and
+``q (batch, m)``.
 
 The numbers are those of the numpy export (:class:`~flinn.export.numpy_runtime.NumpyModel`),
 folded in float64 where that saves work on the target: ``K`` through phi's final linear layer
-(``v = c . (W^T K) + const + k_i q``) and the bounded scale ``s_bound tanh(raw / s_bound)``'s
-inner division into the last layer of each coupling network. The same law to float rounding.
+(``v = off + G c + K_i q`` with ``G = K W``) and the bounded scale ``s_bound tanh(raw /
+s_bound)``'s inner division into the last layer of each coupling network. ``beta = diag(std_u)
+P L D U`` is built from the gain network's ``m^2`` outputs as
+:class:`~flinn.models.input_gain.InvertibleGain` lays them out. The same law to float rounding.
 """
 
 from __future__ import annotations
@@ -32,35 +40,29 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import ArgumentError
-from .numpy_runtime import NumpyModel, safe_input
+from .numpy_runtime import FLOAT32_OVERFLOW, NumpyModel, chain_constants, safe_input
 
-__all__ = ["Writer", "assemble", "c_controller_source", "coupling_lines", "header"]
+__all__ = ["Writer", "c_controller_source", "coupling_lines", "header"]
 
 
 def c_controller_source(model: NumpyModel, constants: dict[str, Any], real: str = "float") -> str:
-    """C99 source of the single-input controller with these constants (see the module doc).
+    """C99 source of the controller with these constants (see the module doc).
 
     Args:
         model: the exported model's numbers.
-        constants: the controller's constants (:func:`~flinn.export.graph.controller_constants`).
+        constants: the controller's constants as the numpy export stores them
+            (:func:`~flinn.export.graph.controller_constants`, version 1 or 2).
         real: the C floating type, "float" or "double".
 
     Raises:
-        ArgumentError: ``m >= 2`` inputs (see :mod:`~flinn.export.c_source_multi`), or an
-            unknown type.
+        ArgumentError: an unknown type, or constants of another number of inputs.
     """
-    if model.m != 1:
-        raise ArgumentError(
-            f"this model has {model.m} inputs: c_source_multi.multi_c_controller_source "
-            "writes its controller"
-        )
+    c = chain_constants(constants)
+    if c["m"] != model.m:
+        raise ArgumentError(f"the constants are of {c['m']} inputs, the model has {model.m}")
     writer = Writer(real)
-    body = _controller_body(model, constants, writer)
-    return assemble(writer, header(model, constants, real), body)
-
-
-def assemble(writer: Writer, head: str, body: str) -> str:
-    """The whole file: header, weight arrays, network functions, the controller."""
+    body = _controller_body(model, c, writer)
+    head = header(model, c, real)
     return "\n".join([head, *writer.arrays, "", *writer.functions, body])
 
 
@@ -114,46 +116,45 @@ class Writer:
         return name
 
 
-_LAW = """ *   z      = phi(x)
- *   v      = v_eq + K (z - z_eq) + k_i q
- *   u_raw  = alpha(x) + beta(x) v,   u = clip(u_raw)
- *   q_next = q + dt (x[output] - x_eq[output])   unless the clip would wind it up"""
+_LAW = """ *   z      = phi(x)                                        (n)
+ *   v      = v_eq + K (z - z_eq) + K_i q                   (m), K (m, n), K_i (m, m)
+ *   u_raw  = alpha(x) + beta(x) v,  u = clip(u_raw)        (m), beta (m, m)
+ *   q_next = q + dt (x[outputs] - x_eq[outputs])           one integrator per output,
+ *            except that integrator i holds where its increment would push a clipped
+ *            input further out"""
 
 
-def header(model: NumpyModel, c: dict[str, Any], real: str, law: str | None = None) -> str:
-    """The file's comment, includes, sizes, types and the dense layer."""
+def header(model: NumpyModel, c: dict[str, Any], real: str) -> str:
+    """The file's comment, includes, sizes, types and the dense layer (``c`` as
+    :func:`~flinn.export.numpy_runtime.chain_constants` gives it)."""
     suffix = "f" if real == "float" else ""
-    if model.m == 1:
-        setting = (
-            f"One input, n = {model.n} states, sampled every {c['dt']!r} s. Regulation to\n"
-            f" * x_eq = {list(c['x_eq'])}, u clipped to [{c['u_bounds'][0]!r}, "
-            f"{c['u_bounds'][1]!r}],\n * integrator {'on' if c['integral'] else 'off'} "
-            f"(output state {c['output']})."
-        )
-    else:
-        setting = (
-            f"{model.m} inputs, n = {model.n} states, sampled every {c['dt']!r} s. Regulation "
-            f"to\n * x_eq = {list(c['x_eq'])}, integrators {'on' if c['integral'] else 'off'} "
-            f"(output states {c['outputs']})."
-        )
+    bounds = ", ".join(f"[{lo!r}, {hi!r}]" for lo, hi in zip(c["lo"], c["hi"], strict=True))
+    setting = (
+        f"{model.m} input(s), n = {model.n} states, sampled every {c['dt']!r} s. Regulation "
+        f"to\n * x_eq = {c['x_eq'].tolist()}, u clipped to {bounds},\n * integrators "
+        f"{'on' if c['integral'] else 'off'} (output states {c['outputs']})."
+    )
     return f"""/* flinn {__version__}: an exported feedback-linearizing controller (generated).
  *
  * {setting}
  *
-{law or _LAW}
+{_LAW}
  *
  * Flags: x_outside[i] (x left the training box), u_outside (u_raw left the training input
- * range), saturated (u was clipped). A sample with a NaN or infinite x or q (or a NaN u_raw)
- * gets u = clip(0), keeps q (0 if q is not finite) and raises every flag but the finite,
- * in-box states' x_outside. Compile with any C99 compiler and libm (-lm); at -O3 (without
- * -ffast-math, which would reorder the sums and drop the NaN checks) gcc vectorises the
- * dense layers.
+ * range), saturated (u was clipped). A faulty sample, with an x, q or u_raw component that
+ * float32 cannot hold (NaN, infinite, or |.| >= FLINN_FLOAT32_OVERFLOW: the rule of every
+ * export format), gets u = clip(0), keeps q (0 where q is such a value) and raises every
+ * flag but the in-range, in-box states' x_outside. Compile with any C99 compiler and libm
+ * (-lm); at -O3 (without -ffast-math, which would reorder the sums and drop the NaN checks)
+ * gcc vectorises the dense layers.
  */
 #include <math.h>
 
 #define FLINN_N {model.n}
 #define FLINN_M {model.m}
 #define FLINN_DT {c["dt"]!r}
+/* 2^128 - 2^103: the smallest magnitude float32 rounds to infinity. */
+#define FLINN_FLOAT32_OVERFLOW {FLOAT32_OVERFLOW!r}
 
 typedef {real} flinn_real;
 
@@ -207,63 +208,175 @@ def coupling_lines(model: NumpyModel, w: Writer) -> list[str]:
     return lines
 
 
-def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
-    gain = model.W.T @ np.asarray(c["K"], dtype=np.float64)  # v = cols . (W^T K) + offset
-    offset = float(c["v_eq"]) + float((model.bias - np.asarray(c["z_eq"])) @ np.asarray(c["K"]))
+def _gain_lines(model: NumpyModel, num: Any) -> list[str]:
+    """Statements giving ``g`` = P L D U (m x m, row-major) from the raw outputs ``raw``."""
+    m, k = model.m, model.m * (model.m - 1) // 2
+    eps = num(model.eps1)
+    floor = f"if (!(d[i] >= {eps} || d[i] <= -{eps})) d[i] = d[i] >= 0 ? {eps} : -{eps};"
+    lines = [
+        f"    flinn_real d[{m}], lower[{m * m}] = {{0}}, upper[{m * m}] = {{0}}, ldu[{m * m}];",
+        f"    for (int i = 0; i < {m}; ++i) {{",
+        "        d[i] = raw[i];",
+        f"        {floor}",
+        f"        lower[i * {m} + i] = 1;",
+        f"        upper[i * {m} + i] = 1;",
+        "    }",
+    ]
+    for j, (r, c) in enumerate(zip(*np.tril_indices(m, -1), strict=True)):
+        lines.append(f"    lower[{r * m + c}] = raw[{m + j}];")
+    for j, (r, c) in enumerate(zip(*np.triu_indices(m, 1), strict=True)):
+        lines.append(f"    upper[{r * m + c}] = raw[{m + k + j}];")
+    order = model.permutation or list(range(m))
+    lines += [
+        f"    for (int r = 0; r < {m}; ++r)",
+        f"        for (int c = 0; c < {m}; ++c) {{",
+        "            flinn_real acc = 0;",
+        f"            for (int j = 0; j < {m}; ++j) acc += lower[r * {m} + j] * d[j] * "
+        f"upper[j * {m} + c];",
+        f"            ldu[r * {m} + c] = acc;",
+        "        }",
+        f"    static const int flinn_perm[{m}] = {{{', '.join(str(p) for p in order)}}};",
+        f"    for (int r = 0; r < {m}; ++r)",
+        f"        for (int c = 0; c < {m}; ++c) g[r * {m} + c] = ldu[flinn_perm[r] * {m} + c];",
+    ]
+    return lines
+
+
+def _arrays(model: NumpyModel, c: dict[str, Any], w: Writer) -> None:
+    """The law's constant arrays and its two networks."""
+    w.array("flinn_gain", (c["K"] @ model.W).ravel())  # (m, n): v = off + G cols + K_i q
+    w.array("flinn_v_off", c["v_eq"] + c["K"] @ (model.bias - c["z_eq"]))
+    w.array("flinn_k_i", c["K_i"].ravel())
     w.array("flinn_x_mean", model.x_mean)
     w.array("flinn_x_inv_std", 1.0 / model.x_std)
-    w.array("flinn_gain", gain)
+    w.array("flinn_u_mean", model.u_mean)
+    w.array("flinn_u_std", model.u_std)
+    w.array("flinn_lo", c["lo"])
+    w.array("flinn_hi", c["hi"])
+    w.array("flinn_u_safe", safe_input(c["lo"], c["hi"]))
+    w.array("flinn_u_min", c["u_min"])
+    w.array("flinn_u_max", c["u_max"])
     w.array("flinn_x_min", c["x_min"])
     w.array("flinn_x_max", c["x_max"])
+    w.array("flinn_y_eq", c["y_eq"])
     w.network("flinn_alpha_net", model.alpha_net.layers)
     w.network("flinn_beta_net", model.beta_net.layers)
-    eps, num = model.eps1, w.number
-    lo, hi = (num(b) for b in c["u_bounds"])
-    gamma = f"    a = {num(-model.u_mean / model.u_std)} - a * b;\n" if model.gamma_form else ""
-    integrate = (
-        f"""    {{
-        const flinn_real err = x[{c["output"]}] - {num(c["x_eq"][c["output"]])};
-        const flinn_real push = beta * {num(c["k_i"])} * err;
-        const int wind = (u_raw > {hi} && push > 0) || (u_raw < {lo} && push < 0);
-        *q_next = wind ? q : q + {num(c["dt"])} * err;
-    }}
-"""
-        if c["integral"]
-        else "    *q_next = 0;\n"
-    )
-    coupling = "\n".join(coupling_lines(model, w))
-    return f"""void flinn_controller(const flinn_real x[FLINN_N], flinn_real q, flinn_real *u,
-                      flinn_real *q_next, int x_outside[FLINN_N], int *u_outside,
-                      int *saturated) {{
-    flinn_real cols[FLINN_N], a, b, beta, v, u_raw;
-    for (int i = 0; i < FLINN_N; ++i) cols[i] = (x[i] - flinn_x_mean[i]) * flinn_x_inv_std[i];
-    flinn_alpha_net(cols, &a);
-    flinn_beta_net(cols, &b);
-    if (!(b >= {num(eps)} || b <= -{num(eps)})) b = b >= 0 ? {num(eps)} : -{num(eps)};
-{gamma}{coupling}
-    v = {num(offset)} + {num(c["k_i"])} * q;
-    for (int i = 0; i < FLINN_N; ++i) v += cols[i] * flinn_gain[i];
-    beta = b * {num(model.u_std)};
-    u_raw = a * {num(model.u_std)} + {num(model.u_mean)} + beta * v;
-    *u = u_raw < {lo} ? {lo} : (u_raw > {hi} ? {hi} : u_raw);
-{integrate}    int faulty = isnan(u_raw) || !isfinite(q);
-    for (int i = 0; i < FLINN_N; ++i) {{
-        x_outside[i] = !(x[i] >= flinn_x_min[i] && x[i] <= flinn_x_max[i]);
-        faulty |= !isfinite(x[i]);
-    }}
-    *u_outside = faulty || u_raw < {num(c["u_min"])} || u_raw > {num(c["u_max"])};
-    *saturated = faulty || *u != u_raw;
-    if (faulty) {{ /* a dropped sensor: the safe input, the integrator kept */
-        *u = {num(float(safe_input(*c["u_bounds"])))};
-        *q_next = isfinite(q) ? q : 0;
-    }}
-}}
 
-void flinn_controller_batch(int batch, const flinn_real *x, const flinn_real *q,
-                            flinn_real *u, flinn_real *q_next, int *x_outside,
-                            int *u_outside, int *saturated) {{
-    for (int k = 0; k < batch; ++k)
-        flinn_controller(x + k * FLINN_N, q[k], u + k, q_next + k, x_outside + k * FLINN_N,
-                         u_outside + k, saturated + k);
-}}
+
+def _gamma_lines(m: int) -> list[str]:
+    """``a = -mean_u / std_u - g a``: the gamma-beta form's alpha."""
+    return [
+        f"    for (int r = 0; r < {m}; ++r) {{",
+        "        flinn_real acc = 0;",
+        f"        for (int j = 0; j < {m}; ++j) acc += g[r * {m} + j] * a[j];",
+        "        a_gamma[r] = -flinn_u_mean[r] / flinn_u_std[r] - acc;",
+        "    }",
+        f"    for (int r = 0; r < {m}; ++r) a[r] = a_gamma[r];",
+    ]
+
+
+def _integrator_lines(m: int, c: dict[str, Any], num: Any) -> list[str]:
+    """``q_next``, each integrator frozen where it would wind a clipped input up."""
+    if not c["integral"]:
+        return [f"    for (int i = 0; i < {m}; ++i) q_next[i] = 0;"]
+    return f"""    for (int i = 0; i < {m}; ++i) {{
+        const flinn_real err = x[flinn_outputs[i]] - flinn_y_eq[i];
+        int wind = 0;
+        for (int j = 0; j < {m}; ++j) {{
+            flinn_real bk = 0; /* (beta K_i)[j][i] */
+            for (int l = 0; l < {m}; ++l) bk += beta[j * {m} + l] * flinn_k_i[l * {m} + i];
+            const flinn_real push = bk * err;
+            wind |= (u_raw[j] > flinn_hi[j] && push > 0) || (u_raw[j] < flinn_lo[j] && push < 0);
+        }}
+        q_next[i] = wind ? q[i] : q[i] + {num(c["dt"])} * err;
+    }}""".split("\n")
+
+
+def _fault_lines(n: int, m: int) -> list[str]:
+    """The fault rule and the flags (the module doc of :mod:`~flinn.export.graph`)."""
+    return [
+        "    int faulty = 0;",
+        f"    for (int i = 0; i < {n}; ++i) {{",
+        "        x_outside[i] = !(x[i] >= flinn_x_min[i] && x[i] <= flinn_x_max[i]);",
+        "        faulty |= !(fabs(x[i]) < FLINN_FLOAT32_OVERFLOW);",
+        "    }",
+        f"    for (int r = 0; r < {m}; ++r)",
+        "        faulty |= !(fabs(u_raw[r]) < FLINN_FLOAT32_OVERFLOW && "
+        "fabs(q[r]) < FLINN_FLOAT32_OVERFLOW);",
+        f"    for (int r = 0; r < {m}; ++r) {{",
+        "        u_outside[r] = faulty || u_raw[r] < flinn_u_min[r] || u_raw[r] > flinn_u_max[r];",
+        "        saturated[r] = faulty || u[r] != u_raw[r];",
+        "        if (faulty) { /* a dropped sensor: the safe input, the integrators kept */",
+        "            u[r] = flinn_u_safe[r];",
+        "            q_next[r] = fabs(q[r]) < FLINN_FLOAT32_OVERFLOW ? q[r] : 0;",
+        "        }",
+        "    }",
+    ]
+
+
+_ONE_INPUT = """
+void flinn_controller(const flinn_real x[FLINN_N], flinn_real q, flinn_real *u,
+                      flinn_real *q_next, int x_outside[FLINN_N], int *u_outside,
+                      int *saturated) {
+    flinn_law(x, &q, u, q_next, x_outside, u_outside, saturated);
+}
 """
+
+
+def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
+    """The law as C: ``flinn_controller`` (arrays; one input: ``flinn_law`` and the scalar
+    wrapper) and ``flinn_controller_batch``."""
+    n, m, num = model.n, model.m, w.number
+    _arrays(model, c, w)
+    outputs = ", ".join(str(int(i)) for i in c["outputs"])
+    name = "flinn_controller" if m > 1 else "static void flinn_law"
+    lines = [
+        f"{'void ' if m > 1 else ''}{name}(const flinn_real x[FLINN_N], const flinn_real "
+        "q[FLINN_M],",
+        "    flinn_real u[FLINN_M], flinn_real q_next[FLINN_M], int x_outside[FLINN_N],",
+        "    int u_outside[FLINN_M], int saturated[FLINN_M]) {",
+        f"    static const int flinn_outputs[{m}] = {{{outputs}}};",
+        f"    flinn_real cols[{n}], a[{m}], a_gamma[{m}], raw[{m * m}], g[{m * m}], "
+        f"beta[{m * m}], v[{m}], u_raw[{m}];",
+        "    (void)a_gamma;",
+        f"    for (int i = 0; i < {n}; ++i) cols[i] = (x[i] - flinn_x_mean[i]) * "
+        "flinn_x_inv_std[i];",
+        "    flinn_alpha_net(cols, a);",
+        "    flinn_beta_net(cols, raw);",
+        "    {",
+        *("    " + line for line in _gain_lines(model, num)),
+        "    }",
+        *(_gamma_lines(m) if model.gamma_form else []),
+        *coupling_lines(model, w),
+        f"    for (int j = 0; j < {m}; ++j) {{",
+        "        flinn_real acc = flinn_v_off[j];",
+        f"        for (int i = 0; i < {n}; ++i) acc += flinn_gain[j * {n} + i] * cols[i];",
+        f"        for (int l = 0; l < {m}; ++l) acc += flinn_k_i[j * {m} + l] * q[l];",
+        "        v[j] = acc;",
+        "    }",
+        f"    for (int r = 0; r < {m}; ++r)",
+        f"        for (int c = 0; c < {m}; ++c) beta[r * {m} + c] = flinn_u_std[r] * "
+        f"g[r * {m} + c];",
+        f"    for (int r = 0; r < {m}; ++r) {{",
+        "        flinn_real acc = 0;",
+        f"        for (int c = 0; c < {m}; ++c) acc += beta[r * {m} + c] * v[c];",
+        "        u_raw[r] = a[r] * flinn_u_std[r] + flinn_u_mean[r] + acc;",
+        "        u[r] = u_raw[r] > flinn_lo[r] ? u_raw[r] : flinn_lo[r];",
+        "        u[r] = u[r] < flinn_hi[r] ? u[r] : flinn_hi[r];",
+        "    }",
+        *_integrator_lines(m, c, num),
+        *_fault_lines(n, m),
+        "}",
+        _ONE_INPUT if m == 1 else "",
+        "void flinn_controller_batch(int batch, const flinn_real *x, const flinn_real *q,",
+        "                            flinn_real *u, flinn_real *q_next, int *x_outside,",
+        "                            int *u_outside, int *saturated) {",
+        "    for (int k = 0; k < batch; ++k)",
+        f"        {'flinn_controller' if m > 1 else 'flinn_law'}(x + k * FLINN_N, "
+        "q + k * FLINN_M, u + k * FLINN_M,",
+        "                         q_next + k * FLINN_M, x_outside + k * FLINN_N,",
+        "                         u_outside + k * FLINN_M, saturated + k * FLINN_M);",
+        "}",
+        "",
+    ]
+    return "\n".join(lines)

@@ -15,9 +15,7 @@ from torch import Tensor, nn
 from ..atomic import atomic_write, atomic_write_text
 from ..errors import ArgumentError, FlinnError
 from .c_source import c_controller_source
-from .c_source_multi import multi_c_controller_source
-from .graph import INPUTS, OUTPUTS, ControllerGraph, controller_constants
-from .graph_multi import GainGraph, MultiControllerGraph, multi_controller_constants
+from .graph import INPUTS, OUTPUTS, ControllerGraph, GainGraph, controller_constants
 from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
 
 __all__ = ["FORMATS", "OnnxController", "export_controller", "export_model_parts"]
@@ -40,8 +38,8 @@ class _ModelParts(nn.Module):
         self.register_buffer("a", a.detach().clone())
         self.register_buffer("b", b.detach().clone())
         self.register_buffer("w_inv", w_inv.detach().clone())
-        # m >= 2: the model's beta fills L and U by indexed assignment, which ONNX mangles.
-        self.gains = GainGraph(model) if int(model.m) > 1 else None
+        # The model's beta fills L and U by indexed assignment, which ONNX mangles.
+        self.gains = GainGraph(model)
 
     def _phi_inverse(self, z: Tensor) -> Tensor:
         # The model's inverse solves triangular systems, which ONNX has no operator for; the
@@ -53,11 +51,10 @@ class _ModelParts(nn.Module):
         return self.model.x_norm.inverse(y)
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, ...]:
-        m = self.model
-        if self.gains is not None:
-            alpha, beta = self.gains(x)
-            return m.phi(x), self._phi_inverse(z), alpha, beta, self.a, self.b
-        return m.phi(x), self._phi_inverse(z), m.alpha(x), m.beta(x), self.a, self.b
+        alpha, beta = self.gains(x)
+        if self.gains.m == 1:  # one input: alpha and beta (B,), as the model gives them
+            alpha, beta = alpha[:, 0], beta[:, 0, 0]
+        return self.model.phi(x), self._phi_inverse(z), alpha, beta, self.a, self.b
 
 
 def _onnx_extra() -> None:
@@ -144,14 +141,13 @@ def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
     atomic_write(path, write)
 
 
-def _write_c(ctrl: Any, path: Path, multi: bool) -> None:
+def _write_c(ctrl: Any, path: Path) -> None:
     """The controller as C99 source, from the numbers of its numpy export."""
-    constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
-    payload = _numpy_payload(ctrl.model, constants)
+    payload = _numpy_payload(ctrl.model, controller_constants(ctrl))
     meta = json.loads(str(payload.pop("__meta__")))
     real = "double" if ctrl.model.A.dtype == torch.float64 else "float"
-    write = multi_c_controller_source if multi else c_controller_source
-    atomic_write_text(path, write(NumpyModel(payload, meta), meta["controller"], real))
+    source = c_controller_source(NumpyModel(payload, meta), meta["controller"], real)
+    atomic_write_text(path, source)
 
 
 def _check_format(fmt: str, path: str | Path) -> Path:
@@ -161,31 +157,29 @@ def _check_format(fmt: str, path: str | Path) -> Path:
 
 
 def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
-    """Write a :class:`~flinn.feedback.LinearizingController` or, for a model with
-    ``m >= 2`` inputs, a :class:`~flinn.feedback.controller_multi.MultiLinearizingController`
-    (regulation to its ``x_eq``).
+    """Write a linearizing controller of a model with ``m`` inputs
+    (:class:`~flinn.feedback.LinearizingController`, or for ``m >= 2``
+    :class:`~flinn.feedback.controller_multi.MultiLinearizingController`), regulating to its
+    ``x_eq``, with the law of :class:`~flinn.export.graph.ControllerGraph`.
 
-    ONNX and TorchScript, one input: inputs ``x (B, n)`` and the integrator ``q (B,)``;
-    outputs ``u (B,)``, ``q_next (B,)``, ``x_outside (B, n)``, ``u_outside (B,)``,
-    ``saturated (B,)``. ``m >= 2`` inputs, the same names: ``x (B, n)``, ``q (B, m)`` (one
-    integrator per output) -> ``u (B, m)``, ``q_next (B, m)``, ``x_outside (B, n)``,
-    ``u_outside (B, m)``, ``saturated (B, m)``. Flags as 0/1, all in the model's dtype. Feed
-    ``q_next`` back as ``q`` at the next sample (start from zeros). numpy: weights plus
-    constants, read by :class:`~flinn.export.numpy_runtime.NumpyController`. c: a
-    self-contained C99 file (:mod:`flinn.export.c_source`, ``m >= 2``:
-    :mod:`flinn.export.c_source_multi`). Returns the path written.
+    ONNX and TorchScript: inputs ``x (B, n)`` and ``q (B, m)`` (one integrator per output)
+    -> outputs ``u (B, m)``, ``q_next (B, m)``, ``x_outside (B, n)``, ``u_outside (B, m)``,
+    ``saturated (B, m)``; for one input ``q``, ``u``, ``q_next``, ``u_outside`` and
+    ``saturated`` are ``(B,)``. Flags as 0/1, all in the model's dtype. Feed ``q_next`` back
+    as ``q`` at the next sample (start from zeros). numpy: weights plus constants, read by
+    :class:`~flinn.export.numpy_runtime.NumpyController` (header version 1 for one input, 2
+    for more). c: a self-contained C99 file (:mod:`flinn.export.c_source`). Returns the path
+    written.
     """
     path = _check_format(fmt, path)
-    multi = int(getattr(ctrl, "m", 1)) > 1
     if fmt == "c":
-        _write_c(ctrl, path, multi)
+        _write_c(ctrl, path)
         return path
     if fmt == "numpy":
-        constants = multi_controller_constants(ctrl) if multi else controller_constants(ctrl)
-        _write_numpy(_numpy_payload(ctrl.model, constants), path)
+        _write_numpy(_numpy_payload(ctrl.model, controller_constants(ctrl)), path)
         return path
-    graph = (MultiControllerGraph(ctrl) if multi else ControllerGraph(ctrl)).eval()
-    example = _example(ctrl.n, ctrl.model.A.dtype, int(getattr(ctrl, "m", 1)))
+    graph = ControllerGraph(ctrl).eval()
+    example = _example(ctrl.n, ctrl.model.A.dtype, int(ctrl.model.m))
     if fmt == "onnx":
         _write_onnx(graph, example, INPUTS, OUTPUTS, path)
     else:
@@ -240,5 +234,6 @@ class OnnxController:
 
     def step(self, x: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
         """``[u, q_next, x_outside, u_outside, saturated]``."""
-        feed = {"x": np.asarray(x, self.dtype), "q": np.asarray(q, self.dtype)}
+        with np.errstate(over="ignore"):  # beyond float32's range: infinity, a faulty sample
+            feed = {"x": np.asarray(x, self.dtype), "q": np.asarray(q, self.dtype)}
         return self.session.run(None, feed)
