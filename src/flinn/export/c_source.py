@@ -128,9 +128,11 @@ def header(model: NumpyModel, c: dict[str, Any], real: str) -> str:
     """The file's comment, includes, sizes, types and the dense layer (``c`` as
     :func:`~flinn.export.numpy_runtime.chain_constants` gives it)."""
     suffix = "f" if real == "float" else ""
-    bounds = ", ".join(f"[{lo!r}, {hi!r}]" for lo, hi in zip(c["lo"], c["hi"], strict=True))
+    pairs = zip(c["lo"].tolist(), c["hi"].tolist(), strict=True)
+    bounds = ", ".join(f"[{lo!r}, {hi!r}]" for lo, hi in pairs)
+    inputs = "One input" if model.m == 1 else f"{model.m} inputs"
     setting = (
-        f"{model.m} input(s), n = {model.n} states, sampled every {c['dt']!r} s. Regulation "
+        f"{inputs}, n = {model.n} states, sampled every {c['dt']!r} s. Regulation "
         f"to\n * x_eq = {c['x_eq'].tolist()}, u clipped to {bounds},\n * integrators "
         f"{'on' if c['integral'] else 'off'} (output states {c['outputs']})."
     )
@@ -373,9 +375,8 @@ def _controller_body(model: NumpyModel, c: dict[str, Any], w: Writer) -> str:
         "                            int *u_outside, int *saturated) {",
         "    for (int k = 0; k < batch; ++k)",
         f"        {'flinn_controller' if m > 1 else 'flinn_law'}(x + k * FLINN_N, "
-        "q + k * FLINN_M, u + k * FLINN_M,",
-        "                         q_next + k * FLINN_M, x_outside + k * FLINN_N,",
-        "                         u_outside + k * FLINN_M, saturated + k * FLINN_M);",
+        "q + k * FLINN_M, u + k * FLINN_M, q_next + k * FLINN_M,",
+        "            x_outside + k * FLINN_N, u_outside + k * FLINN_M, saturated + k * FLINN_M);",
         "}",
         "",
     ]
