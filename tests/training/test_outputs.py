@@ -43,17 +43,30 @@ def _all_driven(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.stack([-x[:, 0] + u[:, 0], -x[:, 1] + u[:, 1], -x[:, 2] + u[:, 0] - u[:, 1]], axis=1)
 
 
-def _simulate(rates: Rates, n: int, names: tuple[str, ...], noise: float = 0.0) -> Dataset:
-    """12 trajectories of 2 s at 100 Hz, sums of sines held over each sample, RK4."""
+def _simulate(
+    rates: Rates,
+    n: int,
+    names: tuple[str, ...],
+    noise: float = 0.0,
+    gain: np.ndarray | None = None,
+    dither: float = 1.0,
+) -> Dataset:
+    """12 trajectories of 2 s at 100 Hz, RK4, inputs held over each sample: ``dither`` times
+    sums of sines, minus ``gain @ x`` (closed-loop logs) where a gain ``(2, n)`` is given."""
     rng = np.random.default_rng(0)
     trajectories, steps, dt, m = 12, 200, 0.01, 2
     t = np.arange(steps + 1) * dt
     freq = rng.uniform(0.2, 3.0, size=(trajectories, m, 4))
     phase = rng.uniform(0, 2 * np.pi, size=(trajectories, m, 4))
     u = np.sin(2 * np.pi * freq[..., None] * t + phase[..., None]).sum(axis=2).transpose(0, 2, 1)
+    u = dither * u
     x = np.empty((trajectories, steps + 1, n))
     x[:, 0] = rng.uniform(-1.0, 1.0, size=(trajectories, n))
-    for k in range(steps):
+    for k in range(steps + 1):
+        if gain is not None:
+            u[:, k] -= x[:, k] @ gain.T
+        if k == steps:
+            break
         xk, uk = x[:, k], u[:, k]
         k1 = rates(xk, uk)
         k2 = rates(xk + dt / 2 * k1, uk)
@@ -110,6 +123,18 @@ def test_a_plant_without_chains_is_refused_with_what_to_pass() -> None:
     # Named outputs settle it.
     given = TrainConfig(outputs=("a", "c"))
     assert with_data_inputs(data, given).model.outputs == (0, 2)
+
+
+def test_closed_loop_logs_with_little_dither_are_refused() -> None:
+    # Under state feedback the inputs are almost functions of the states, and the fit cannot
+    # tell what the input does from what the states do: 1% dither is refused, 100% is read.
+    gain = np.array([[10.0, 0.0, 4.0, 0.0], [0.0, 6.0, 0.0, 3.0]])
+    names = ("q1", "q2", "dq1", "dq2")
+    weak = _simulate(_arm_like, 4, names, noise=1e-3, gain=gain, dither=0.01)
+    with pytest.raises(ConfigError, match=r"the inputs follow the states: .* u1 0\.\d%"):
+        infer_outputs(weak)
+    strong = _simulate(_arm_like, 4, names, noise=1e-3, gain=gain, dither=1.0)
+    assert infer_outputs(strong).outputs == (0, 1)
 
 
 def test_outputs_by_name_index_or_digits(arm: Dataset) -> None:

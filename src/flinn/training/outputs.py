@@ -41,6 +41,15 @@ __all__ = ["GAP", "OutputChoice", "choose_outputs", "infer_outputs", "resolve_ou
 GAP = 5.0
 #: Least ratio between the largest and the second-largest feeder of an undriven state's rate.
 FEEDER_GAP = 2.0
+#: Least share of each input's spread that the states do not explain. Below it (closed-loop
+#: logs with little dither) the input's effect cannot be told from the states': on the
+#: two-link test plant under state feedback, 1% dither (0.9% apart from the states) with
+#: 1e-3 measurement noise gave wrong outputs; 10% dither (7%) gave the right ones or a
+#: refusal.
+MIN_EXCITATION = 0.03
+#: Largest believable direct share: a fit that puts several times a state's whole rate on
+#: the input is not reading the plant.
+MAX_SHARE = 2.0
 #: At most this many samples enter the fit (evenly spaced over the data): plenty for the
 #: few dozen coefficients, and the fit stays a fraction of a second.
 MAX_SAMPLES = 200_000
@@ -162,7 +171,13 @@ def infer_outputs(dataset: Dataset) -> OutputChoice:
         return OutputChoice(
             tuple(range(n)), "inferred from the data", tuple((i,) for i in range(n))
         )
-    a_c, b_c, shares, rate_scale, x_scale = _continuous_fit(dataset)
+    fit = _continuous_fit(dataset)
+    if fit.excitation.min() < MIN_EXCITATION:
+        spread = ", ".join(f"u{j + 1} {e:.1%}" for j, e in enumerate(fit.excitation))
+        return _refuse(dataset, f"the inputs follow the states: apart from them they vary {spread}")
+    shares = fit.shares
+    if shares.max() > MAX_SHARE:
+        return _refuse(dataset, f"the fit is not consistent: shares {_shares(dataset, shares)}")
     order = np.argsort(shares)[::-1]
     ratios = shares[order[:-1]] / np.maximum(shares[order[1:]], 1e-300)
     split = int(np.argmax(ratios)) + 1
@@ -171,7 +186,7 @@ def infer_outputs(dataset: Dataset) -> OutputChoice:
         return _refuse(
             dataset, f"the input's direct shares of the rates are {_shares(dataset, shares)}"
         )
-    weight = np.abs(a_c) * x_scale[None, :] / rate_scale[:, None]
+    weight = np.abs(fit.a_c) * fit.x_scale[None, :] / fit.rate_scale[:, None]
     feeder = {}
     for a in range(n):
         if a in driven:
@@ -212,10 +227,25 @@ def _chains(driven: list[int], feeder: dict[int, int], n: int) -> list[list[int]
     return chains if covered == list(range(n)) else None
 
 
-def _continuous_fit(
-    dataset: Dataset,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(A_c (n, n), B_c (n, m), shares (n,), rate std (n,), x std (n,))`` of the data."""
+@dataclass(frozen=True)
+class _Fit:
+    """The continuous-time reading of the one-step fit (float64 arrays).
+
+    ``a_c (n, n)``; ``shares (n,)``: the input's direct share of each state's rate;
+    ``rate_scale (n,)``, ``x_scale (n,)``: standard deviations of the rates and states;
+    ``excitation (m,)``: the share of each input's spread that the states do not explain
+    (near 0 in closed-loop logs with little dither, where ``B`` cannot be told from ``A``).
+    """
+
+    a_c: np.ndarray
+    shares: np.ndarray
+    rate_scale: np.ndarray
+    x_scale: np.ndarray
+    excitation: np.ndarray
+
+
+def _continuous_fit(dataset: Dataset) -> _Fit:
+    """The least-squares fit of the module's docstring, over (at most MAX_SAMPLES) samples."""
     x0 = np.concatenate([t.x[:-1] for t in dataset])
     dx = np.concatenate([t.x[1:] - t.x[:-1] for t in dataset])
     u = np.concatenate([t.u[:-1] for t in dataset]).reshape(len(x0), -1)
@@ -227,15 +257,22 @@ def _continuous_fit(
     u_scale = _scale(u.std(axis=0))
     z = (x0 - x0.mean(axis=0)) / x_scale
     uc = u - u.mean(axis=0)
-    features = np.hstack([z, uc / u_scale, _nonlinear_terms(z), np.ones((len(z), 1))])
+    state_terms = np.hstack([z, _nonlinear_terms(z), np.ones((len(z), 1))])
+    explained, *_ = np.linalg.lstsq(state_terms, uc, rcond=None)
+    excitation = (uc - state_terms @ explained).std(axis=0) / u_scale
+    features = np.hstack([z, uc / u_scale, state_terms[:, n:]])
     coef, *_ = np.linalg.lstsq(features, dx, rcond=None)
     d = (coef[:n] / x_scale[:, None]).T  # A_d - I
     b_d = (coef[n : n + m] / u_scale[:, None]).T
-    a_c = (d - d @ d / 2) / dt
     b_c = (b_d - d @ b_d / 2) / dt
     rate_scale = _scale(dx.std(axis=0) / dt)
-    shares = (uc @ b_c.T).std(axis=0) / rate_scale
-    return a_c, b_c, shares, rate_scale, x_scale
+    return _Fit(
+        a_c=(d - d @ d / 2) / dt,
+        shares=(uc @ b_c.T).std(axis=0) / rate_scale,
+        rate_scale=rate_scale,
+        x_scale=x_scale,
+        excitation=excitation,
+    )
 
 
 def _nonlinear_terms(z: np.ndarray) -> np.ndarray:
