@@ -4,6 +4,7 @@ name or index; recorded in the run folder and used by the controller."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -217,3 +218,28 @@ def test_train_refuses_ambiguous_logs_before_making_the_run_folder(
     err = capsys.readouterr().err.strip()
     assert "cannot tell the 2 integrated outputs" in err and "--outputs" in err
     assert len(err.splitlines()) == 1 and not run.exists()
+
+
+def test_fine_tuning_keeps_the_initial_outputs_or_takes_new_ones(
+    arm: Dataset, tmp_path: Path
+) -> None:
+    logs = tmp_path / "arm.csv"
+    arm.with_state_order(("q1", "dq1", "q2", "dq2")).to_csv(logs)
+    first = tmp_path / "first"
+    assert (
+        main(["train", "--data", str(logs), "--config", _tiny(tmp_path), "--out", str(first)]) == 0
+    )
+    again = ["train", "--init", str(first), "--data", str(logs), "--epochs", "1"]
+    assert main([*again, "--out", str(tmp_path / "kept")]) == 0
+    assert load_run(tmp_path / "kept").model.config.outputs == (0, 2)
+    assert main([*again, "--out", str(tmp_path / "new"), "--outputs", "2", "0"]) == 0
+    tuned = load_run(tmp_path / "new").model
+    assert tuned.config.outputs == (2, 0)
+    # Only the outputs changed, not the architecture.
+    assert tuned.config == dataclasses.replace(load_run(first).model.config, outputs=(2, 0))
+
+
+def _tiny(folder: Path) -> str:
+    path = folder / "tiny.toml"
+    path.write_text(TINY)
+    return str(path)
