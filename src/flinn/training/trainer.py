@@ -79,7 +79,8 @@ def train(
         zero_input: zero-input trajectories for stage 1 of the two-stage strategy.
         default_state_weights: L1 weights when the config sets none (e.g. the system's).
         device: "auto" (CUDA when present), "cpu" or "cuda".
-        progress: show a progress bar with loss and ETA on stderr.
+        progress: show a progress bar on stderr: L1 (and L5 where weighted), the
+            validation error, the barriers while active, the ETA.
         log: where to send one-line messages (default: stderr).
         init: start from this trained model instead of new weights (fine-tuning on added
             data): its architecture, normalisers and weights are kept, and its training
