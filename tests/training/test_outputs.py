@@ -154,7 +154,8 @@ def test_outputs_by_name_index_or_digits(arm: Dataset) -> None:
     # The config's outputs replace the [model] table's, and a built-in system's come next.
     assert choose_outputs(arm, ["q2", "q1"], (0, 1)).outputs == (1, 0)
     assert choose_outputs(arm, None, (0, 2)).how == "given"
-    assert choose_outputs(Dataset(arm.x, arm.u, arm.dt, "two-link-arm")).how.startswith("system")
+    named = Dataset(arm.x, arm.u, arm.dt, "two-link-arm", arm.state_names)
+    assert choose_outputs(named).how == "system two-link-arm"
 
 
 def test_config_outputs_round_trip_and_are_checked(tmp_path: Path) -> None:
@@ -243,3 +244,13 @@ def _tiny(folder: Path) -> str:
     path = folder / "tiny.toml"
     path.write_text(TINY)
     return str(path)
+
+
+def test_a_built_in_system_lends_its_outputs_only_to_its_own_columns(arm: Dataset) -> None:
+    names = ("q1", "q2", "dq1", "dq2")  # the two-link arm's state names and order
+    logs = Dataset(arm.x, arm.u, arm.dt, state_names=names)
+    lent = choose_outputs(logs, system="two-link-arm")
+    assert lent.outputs == (0, 1) and lent.how == "system two-link-arm"
+    reordered = logs.with_state_order(("q1", "dq1", "q2", "dq2"))
+    inferred = choose_outputs(reordered, system="two-link-arm")
+    assert inferred.outputs == (0, 2) and inferred.how == "inferred from the data"

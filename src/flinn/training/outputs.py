@@ -126,13 +126,15 @@ def choose_outputs(
     given: Sequence[str | int] | None = None,
     recorded: Sequence[int] | None = None,
     infer: bool = True,
+    system: str | None = None,
 ) -> OutputChoice | None:
     """The outputs of a model of ``dataset`` (None for one input).
 
     ``given`` (names or indices, the config's ``outputs`` or ``--outputs``) comes first
     (it replaces ``recorded``: an edited config file, a fine-tuned model), then ``recorded``
     (the ``[model]`` table's ``outputs``), then a built-in system's ``output_states`` when
-    the data name one, then, if ``infer``, :func:`infer_outputs`; None where none applies.
+    the data (or else ``system``, the built-in the logs came from) name one, then, if
+    ``infer``, :func:`infer_outputs`; None where none applies.
     """
     if dataset.m == 1 and given is None:
         return None
@@ -140,22 +142,26 @@ def choose_outputs(
         return OutputChoice(resolve_outputs(given, dataset.state_names, dataset.m), "given")
     if recorded is not None:
         return OutputChoice(tuple(recorded), "given")
-    system = _system_outputs(dataset)
-    if system is not None:
-        return OutputChoice(system, f"system {dataset.system}")
+    name = dataset.system or system
+    lent = _system_outputs(dataset, name)
+    if lent is not None:
+        return OutputChoice(lent, f"system {name}")
     return infer_outputs(dataset) if infer else None
 
 
-def _system_outputs(dataset: Dataset) -> tuple[int, ...] | None:
-    """The ``output_states`` of the built-in multi-input system the data name, if any."""
-    if not dataset.system:
+def _system_outputs(dataset: Dataset, name: str | None) -> tuple[int, ...] | None:
+    """The ``output_states`` of the built-in multi-input system ``name``, if it is one and
+    the data's states are its states, in its order."""
+    if not name:
         return None
     try:
-        system = get_system(dataset.system)
+        system = get_system(name)
     except KeyError:
         return None
     outputs = tuple(getattr(system, "output_states", ()) or ())
     if getattr(system, "m", 1) != dataset.m or getattr(system, "n", 0) != dataset.n:
+        return None
+    if tuple(system.state_names) != dataset.state_names:  # other columns, another order
         return None
     return outputs if len(outputs) == dataset.m else None
 

@@ -132,9 +132,19 @@ def _start_run(
         )
     check_training_data(dataset, config, zero_input)
     recorded = (initial.config if initial is not None else config.model).outputs
-    outputs = choose_outputs(dataset, config.outputs, recorded, infer=initial is None)
+    outputs = choose_outputs(
+        dataset,
+        config.outputs,
+        recorded,
+        infer=initial is None,
+        system=chosen.name if chosen is not None else None,
+    )
     if outputs is not None:
         source["outputs"] = outputs.to_json(dataset.state_names)
+        if outputs.how.startswith("system") and not dataset.system:
+            # Logs that do not name the system given with them (a CSV): training reads
+            # only the data, so it gets the system's outputs as the config's.
+            config = config.replace(outputs=outputs.outputs)
     created, held = not folder.root.exists(), False
     try:
         with folder.hold(new=True, allow_inputs=False):
