@@ -57,7 +57,7 @@ MAX_SAMPLES = 200_000
 
 @dataclass(frozen=True)
 class OutputChoice:
-    """The states a multi-input controller integrates, and how they were chosen.
+    """The states a controller integrates (one per input), and how they were chosen.
 
     Attributes:
         outputs: one state index per input.
@@ -107,7 +107,7 @@ def resolve_outputs(
     for item in spec:
         if isinstance(item, str) and item in names:
             indices.append(names.index(item))
-        elif isinstance(item, str) and item.isdigit() or _is_int(item):
+        elif (isinstance(item, str) and item.isascii() and item.isdigit()) or _is_int(item):
             index = int(item)
             if not 0 <= index < len(names):
                 raise ConfigError(
