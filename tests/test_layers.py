@@ -15,9 +15,8 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
-    {"simulate_multi"},  # above simulate: it runs simulate.rk4_step, the one RK4
     {"generation"},
-    {"models", "analytic", "analytic_multi"},
+    {"models", "analytic"},
     {"losses"},
     {"training", "feedback"},
     {"evaluation", "export"},

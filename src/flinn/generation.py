@@ -18,9 +18,8 @@ import torch
 from .data import Dataset
 from .errors import ArgumentError
 from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
-from .simulate import Simulation, sampling_periods, simulate
+from .simulate import MultiInput, Simulation, multi_sine_input, sampling_periods, simulate
 from .systems import ControlAffineSystem
-from .systems.multi_input import MultiInputSystem
 
 __all__ = ["Experiment", "simulate_dataset", "simulate_experiment"]
 
@@ -32,12 +31,13 @@ class Experiment:
     Attributes:
         dataset: the logged data (measured states, inputs, metadata that rebuilds the input).
         simulation: the true states as well as the measured ones.
-        signal: the continuous-time input that drove it, ``signal(t) -> (N,)``.
+        signal: the continuous-time input that drove it, ``signal(t) -> (N,)`` for one input,
+            a :class:`~flinn.simulate.MultiInput` ``(N, m)`` for m inputs.
     """
 
     dataset: Dataset
     simulation: Simulation
-    signal: InputSignal
+    signal: InputSignal | MultiInput
 
 
 def simulate_experiment(
@@ -63,21 +63,33 @@ def simulate_experiment(
     experiment is re-created from ``seed`` and the arguments; the dataset's metadata records
     them. The dataset holds the measured states (true states plus measurement noise).
     Noise and ``substeps`` are as in :func:`flinn.simulate.simulate`.
+
+    A system with m >= 2 inputs gets one independent multi-sine per input on its
+    ``input_box`` (:func:`flinn.simulate.multi_sine_input`, the same seeds), held over each
+    sampling period (``hold = "zoh"``, recorded in the metadata); its zero-input data are not
+    supported yet.
     """
     trajectories, duration, rate = _sizes(system, trajectories, duration, rate)
     steps = sampling_periods(duration, 1.0 / rate)
     init_seq, excite_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
     gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
     x0 = system.sample_initial_states(trajectories, gen, dtype=torch.float64)
-    signal: InputSignal
+    excite_seed = int(excite_seq.generate_state(1)[0])
+    signal: InputSignal | MultiInput
+    if zero_input and system.m > 1:
+        raise ArgumentError(
+            f"zero-input data of multi-input systems ({system.name or type(system).__name__}) "
+            "are not supported yet"
+        )
     if zero_input:
         signal = ConstantInput(trajectories, 0.0)
+    elif system.m > 1:
+        signal = multi_sine_input(
+            trajectories, steps / rate, system.input_box, excitation, seed=excite_seed
+        )
     else:
         signal = MultiSine.sample(
-            trajectories,
-            steps / rate,
-            excitation or MultiSineConfig(),
-            seed=int(excite_seq.generate_state(1)[0]),
+            trajectories, steps / rate, excitation or MultiSineConfig(), seed=excite_seed
         )
     sim = simulate(
         system,
@@ -96,6 +108,9 @@ def simulate_experiment(
             "system_parameters": asdict(system) if hasattr(system, "__dataclass_fields__") else {},
             "seed": seed,
             "substeps": substeps,
+            # One input's data were always made with the signal hold: not recorded (the
+            # metadata of m = 1 stays what it was).
+            **({"hold": sim.hold} if system.m > 1 else {}),
             "measurement_noise_var": measurement_noise_var,
             "process_noise_var": process_noise_var,
         },
@@ -125,27 +140,9 @@ def simulate_dataset(
     process_noise_var: float = 0.0,
     progress: bool = False,
 ) -> Dataset:
-    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log.
-
-    A :class:`~flinn.systems.multi_input.MultiInputSystem` is simulated by
-    :func:`flinn.simulate_multi.simulate_multi_experiment` (the same seeds and sizes, inputs
-    ``(N, K+1, m)``, noise as for one input); zero-input data and progress bars are
-    single-input only yet.
-    """
+    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log."""
     if None not in (trajectories, duration, rate):
         _check_memory(system, trajectories, duration, rate)
-    if isinstance(system, MultiInputSystem):
-        return _multi_input_dataset(
-            system,
-            trajectories,
-            duration,
-            rate,
-            seed,
-            excitation,
-            substeps,
-            zero_input=zero_input,
-            noise=(measurement_noise_var, process_noise_var),
-        )
     return simulate_experiment(
         system,
         trajectories,
@@ -159,61 +156,6 @@ def simulate_dataset(
         process_noise_var,
         progress,
     ).dataset
-
-
-def _multi_input_dataset(
-    system: MultiInputSystem,
-    trajectories: int | None,
-    duration: float | None,
-    rate: float | None,
-    seed: int,
-    excitation: MultiSineConfig | None,
-    substeps: int,
-    zero_input: bool,
-    noise: tuple[float, float],
-) -> Dataset:
-    """:func:`simulate_dataset` of a multi-input system: measured states and inputs.
-
-    ``noise`` is ``(measurement_noise_var, process_noise_var)``.
-    """
-    from .simulate_multi import simulate_multi_experiment
-
-    label = system.name or type(system).__name__
-    if zero_input:
-        raise ArgumentError(
-            f"zero-input data of multi-input systems ({label}) are not supported yet"
-        )
-    measurement, process = noise
-    sim = simulate_multi_experiment(
-        system,
-        trajectories,
-        duration,
-        rate,
-        seed=seed,
-        excitation=excitation,
-        substeps=substeps,
-        measurement_noise_var=measurement,
-        process_noise_var=process,
-    )
-    metadata = {
-        "generator": {
-            "system_parameters": asdict(system) if hasattr(system, "__dataclass_fields__") else {},
-            "seed": seed,
-            "substeps": substeps,
-            "hold": sim.hold,
-            "measurement_noise_var": measurement,
-            "process_noise_var": process,
-        },
-        "excitation": sim.signal.to_metadata(),
-    }
-    return Dataset(
-        sim.measured,
-        sim.u,
-        dt=sim.dt,
-        system=system.name or None,
-        state_names=system.state_names,
-        metadata=metadata,
-    )
 
 
 def _check_memory(system: Any, trajectories: Any, duration: Any, rate: Any) -> None:

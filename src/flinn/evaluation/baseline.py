@@ -10,15 +10,12 @@ import torch
 from torch import Tensor
 
 from ..analytic import AnalyticLinearization
-from ..analytic_multi import MultiInputLinearization
 from ..data import Dataset
 from ..errors import ArgumentError, DataError
 from ..signals import MultiSine, SampledInput
-from ..simulate_multi import MultiInput
+from ..simulate import MultiInput
 from ..systems import ControlAffineSystem
-from ..systems.multi_input import MultiInputSystem
 from .analytic_prediction import BaselinePrediction, baseline_predict
-from .analytic_prediction_multi import baseline_predict_multi
 from .metrics import DEFAULT_HORIZONS, ErrorCurve, ErrorStats, error_at_horizons, error_curve
 
 __all__ = ["BaselineEvaluation", "dataset_input", "dataset_inputs_multi", "evaluate_analytic"]
@@ -82,11 +79,11 @@ def dataset_input(dataset: Dataset) -> tuple[Callable[[float], Tensor], str]:
 def dataset_inputs_multi(dataset: Dataset, m: int) -> tuple[np.ndarray | MultiInput, str]:
     """The input behind a dense dataset of a system with ``m`` inputs, and its source.
 
-    The dataset's own excitation (a :class:`~flinn.simulate_multi.MultiInput` in its
+    The dataset's own excitation (a :class:`~flinn.simulate.MultiInput` in its
     metadata) where the data were simulated with ``hold = "signal"`` and it reproduces the
     recorded samples (to 1e-9): ``(signal, "excitation")``. Otherwise the logged samples,
     (N, K+1, m), held over each sampling period: ``(u, "held samples")``; exact for data
-    from :func:`flinn.simulate_multi.simulate_multi` with its default ``hold = "zoh"``.
+    from :func:`flinn.simulate.simulate` with its m-input default ``hold = "zoh"``.
     """
     u = np.array(dataset.u, dtype=np.float64).reshape(dataset.num_trajectories, -1, m)
     meta = dataset.metadata or {}
@@ -104,8 +101,8 @@ def dataset_inputs_multi(dataset: Dataset, m: int) -> tuple[np.ndarray | MultiIn
 
 def evaluate_analytic(
     dataset: Dataset,
-    true_system: ControlAffineSystem | MultiInputSystem,
-    model_system: ControlAffineSystem | MultiInputSystem | None = None,
+    true_system: ControlAffineSystem,
+    model_system: ControlAffineSystem | None = None,
     horizons: Sequence[float] = DEFAULT_HORIZONS,
     method: str = "auto",
     batch_size: int = 50,
@@ -118,11 +115,9 @@ def evaluate_analytic(
     (section IV.B of the paper), from each trajectory's recorded initial state and input.
     ``progress`` is called with the number of trajectories finished after each batch.
 
-    A :class:`~flinn.systems.multi_input.MultiInputSystem` runs the multi-input baseline
-    (:func:`~flinn.evaluation.analytic_prediction_multi.baseline_predict_multi`) through its
-    declared outputs (the first state of each chain) with the input of
-    :func:`dataset_inputs_multi`; a
-    :class:`~flinn.analytic_multi.SingularDecouplingError` is raised first where the model's
+    A system with m >= 2 inputs runs through its declared outputs (the first state of each
+    chain) with the input of :func:`dataset_inputs_multi`; a
+    :class:`~flinn.analytic.SingularDecouplingError` is raised first where the model's
     decoupling matrix is singular at some recorded state.
     """
     if dataset.n != true_system.n:
@@ -134,10 +129,7 @@ def evaluate_analytic(
         if uncertain is None:
             raise ArgumentError("the system has no uncertain model: pass model_system")
         model_system = uncertain()
-    if isinstance(true_system, MultiInputSystem):
-        predict, source = _multi_input_predictor(dataset, true_system, model_system, method)
-    else:
-        predict, source = _single_input_predictor(dataset, true_system, model_system, method)
+    predict, source = _predictor(dataset, true_system, model_system, method)
     x_data = dataset.x
     x_hat = np.empty_like(x_data)
     x_true = np.empty_like(x_data)
@@ -163,60 +155,37 @@ def evaluate_analytic(
 _Predictor = Callable[[slice], BaselinePrediction]
 
 
-def _single_input_predictor(
+def _predictor(
     dataset: Dataset,
     true_system: ControlAffineSystem,
     model_system: ControlAffineSystem,
     method: str,
 ) -> tuple[_Predictor, str]:
-    if dataset.m != 1:
-        raise DataError(f"dataset has {dataset.m} inputs but system {true_system.name!r} has 1")
-    linearization = AnalyticLinearization(model_system)
-    u_all, source = dataset_input(dataset)
-
-    def predict(rows: slice) -> BaselinePrediction:
-        def u_fn(t: float) -> Tensor:
-            return u_all(t)[rows]
-
-        x0 = torch.tensor(dataset.x[rows, 0], dtype=torch.float64)
-        return baseline_predict(true_system, linearization, x0, u_fn, dataset.times, method=method)
-
-    return predict, source
-
-
-def _multi_input_predictor(
-    dataset: Dataset,
-    true_system: MultiInputSystem,
-    model_system: ControlAffineSystem | MultiInputSystem,
-    method: str,
-) -> tuple[_Predictor, str]:
-    if dataset.m != true_system.m:
-        raise DataError(
-            f"dataset has {dataset.m} inputs but system {true_system.name!r} has {true_system.m}"
-        )
-    if not isinstance(model_system, MultiInputSystem):
+    m = true_system.m
+    if dataset.m != m:
+        raise DataError(f"dataset has {dataset.m} inputs but system {true_system.name!r} has {m}")
+    if model_system.m != m:
         raise ArgumentError(
-            f"model_system must be a multi-input system like {true_system.name!r}, "
-            f"got {type(model_system).__name__}"
+            f"model_system must have {m} input(s) like {true_system.name!r}, "
+            f"got {type(model_system).__name__} with {model_system.m}"
         )
-    linearization = MultiInputLinearization(model_system)
-    states = dataset.x.reshape(-1, dataset.n)
-    stride = max(1, states.shape[0] // _CHECKED_STATES)
-    linearization.check(torch.from_numpy(np.array(states[::stride])))
-    inputs, source = dataset_inputs_multi(dataset, true_system.m)
+    linearization = AnalyticLinearization(model_system)
+    if m > 1:  # one output of relative degree n is the single-input model's premise
+        states = dataset.x.reshape(-1, dataset.n)
+        stride = max(1, states.shape[0] // _CHECKED_STATES)
+        linearization.check(torch.from_numpy(np.array(states[::stride])))
+    inputs, source = dataset_input(dataset) if m == 1 else dataset_inputs_multi(dataset, m)
 
     def predict(rows: slice) -> BaselinePrediction:
-        if isinstance(inputs, MultiInput):
+        batch: np.ndarray | Callable[[float], Tensor]
+        if callable(inputs):
 
-            def u_rows(t: float) -> Tensor:
+            def batch(t: float) -> Tensor:
                 return inputs(t)[rows]
 
-            batch_inputs: np.ndarray | Callable[[float], Tensor] = u_rows
         else:
-            batch_inputs = inputs[rows]
+            batch = inputs[rows]
         x0 = torch.tensor(dataset.x[rows, 0], dtype=torch.float64)
-        return baseline_predict_multi(
-            true_system, linearization, x0, batch_inputs, dataset.times, method=method
-        )
+        return baseline_predict(true_system, linearization, x0, batch, dataset.times, method=method)
 
     return predict, source

@@ -17,7 +17,6 @@ from ..errors import ControlError
 from ..feedback import poles_from_continuous
 from ..models import FLNet
 from ..systems.base import ControlAffineSystem
-from ..systems.multi_input import MultiInputSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import dithered_closed_loop_data
 from .control_targets import default_poles, equilibrium_at, equilibrium_at_outputs
@@ -27,7 +26,7 @@ __all__ = ["identification_data"]
 
 def identification_data(
     model: FLNet,
-    system: ControlAffineSystem | MultiInputSystem,
+    system: ControlAffineSystem,
     targets: Sequence[float],
     *,
     runs: int = 40,

@@ -10,10 +10,8 @@ import torch
 
 from ..data import Dataset
 from ..models import FLNet
-from ..signals import ConstantInput
 from ..simulate import rk4
-from ..simulate_multi import simulate_multi
-from ..systems import ControlAffineSystem, is_multi_input
+from ..systems import ControlAffineSystem
 
 __all__ = [
     "SingleStepError",
@@ -144,10 +142,8 @@ def single_step_truth(
     """The true x(T) from states (S, n) under inputs (S,) (or (S, m) for a multi-input
     system) held for one period dt (RK4)."""
     start = torch.as_tensor(np.asarray(x0, dtype=np.float64))
-    if is_multi_input(system):
-        held = np.repeat(np.asarray(u0, dtype=np.float64)[:, None, :], 2, axis=1)
-        return simulate_multi(system, start, held, dt, 1, substeps).x[:, 1]
-    return rk4(system, start, ConstantInput(len(u0), u0), dt, 1, substeps)[:, 1].numpy()
+    held = np.asarray(u0, dtype=np.float64).reshape(len(start), 1, -1).repeat(2, axis=1)
+    return rk4(system, start, held, dt, 1, substeps, hold="zoh")[:, 1].numpy()
 
 
 def single_step_on_dataset(model: FLNet, dataset: Dataset) -> SingleStepError:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic_multi import MultiInputLinearization, check_decoupling, vector_relative_degree
+from ..analytic import MultiInputLinearization, check_decoupling, vector_relative_degree
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from ..systems.multi_input import MultiInputSystem

@@ -1,4 +1,4 @@
-"""The single-input control-affine system interface: x' = f(x) + g(x) u."""
+"""The control-affine system interface ``x' = f(x) + G(x) u`` with m inputs (m = 1: ``g``)."""
 
 from __future__ import annotations
 
@@ -37,15 +37,22 @@ class ExperimentDefaults:
         return 1.0 / self.rate
 
 
+Box = tuple[tuple[float, ...], tuple[float, ...]]
+
+
 class ControlAffineSystem(abc.ABC):
-    """A single-input control-affine system ``x' = f(x) + g(x) u``.
+    """A control-affine system with ``m`` inputs, ``x' = f(x) + G(x) u``.
 
     Conventions used everywhere in flinn:
-        * states are batched, ``x`` of shape ``(batch, n)``;
-        * inputs are batched scalars, ``u`` of shape ``(batch,)``;
-        * ``f(x)`` and ``g(x)`` return tensors of shape ``(batch, n)`` with the dtype and
-          device of ``x``; they must be written with differentiable torch operations, so
-          that Lie derivatives can be taken by automatic differentiation.
+        * states are batched, ``x`` of shape ``(batch, n)``; inputs ``u`` of shape
+          ``(batch, m)`` (for ``m = 1`` also the public ``(batch,)``);
+        * ``f(x)`` is ``(batch, n)`` and ``G(x)`` is ``(batch, n, m)`` (column ``j`` is the
+          input vector field ``g_j``), both with the dtype and device of ``x`` and written
+          with differentiable torch operations, so that Lie derivatives can be taken by
+          automatic differentiation;
+        * a single-input system defines ``g(x)`` of shape ``(batch, n)`` instead of ``G``
+          (``G = g[..., None]``); a system with several inputs defines ``G`` and sets
+          :attr:`input_names`.
 
     Subclasses are frozen dataclasses whose fields are the physical parameters, so that a
     slightly wrong model is the same class with other numbers (``dataclasses.replace``).
@@ -57,11 +64,21 @@ class ControlAffineSystem(abc.ABC):
     state_names: ClassVar[tuple[str, ...]] = ()
     #: One unit per state, used on plot axes ("" when dimensionless).
     state_units: ClassVar[tuple[str, ...]] = ()
-    #: False where f or g is not continuously differentiable (e.g. Coulomb friction):
+    #: One name and one unit per input; the default is one input ``u``.
+    input_names: ClassVar[tuple[str, ...]] = ("u",)
+    input_units: ClassVar[tuple[str, ...]] = ("",)
+    #: False where f or G is not continuously differentiable (e.g. Coulomb friction):
     #: adaptive integrators then need care, and integration accuracy is limited.
     smooth: ClassVar[bool] = True
     #: Box from which initial states are drawn uniformly: (low, high), each of length n.
-    initial_box: ClassVar[tuple[tuple[float, ...], tuple[float, ...]]] = ((), ())
+    initial_box: ClassVar[Box] = ((), ())
+    #: ``(low, high)``, each of length m, input units: the scale of the excitation, per
+    #: input. :func:`flinn.simulate.multi_sine_input` maps the paper's multi-sine ``s_j(t)``
+    #: to ``u_j = centre_j + half_width_j s_j(t)``: one unit of the excitation, not a bound.
+    input_box: ClassVar[Box] = ((-1.0,), (1.0,))
+    #: The index of the first state of each chain: the outputs whose vector relative degree
+    #: is :attr:`indices` (:mod:`flinn.analytic`'s default outputs).
+    output_states: ClassVar[tuple[int, ...]] = (0,)
     #: The paper's data-generation settings for this system, where it has them.
     paper: ClassVar[ExperimentDefaults | None] = None
 
@@ -70,17 +87,45 @@ class ControlAffineSystem(abc.ABC):
         """State dimension."""
         return len(self.state_names)
 
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return len(self.input_names)
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """Controllability indices ``(k_1, ..., k_m)`` of the linearization, summing to n (the
+        block Brunovsky target); one chain ``(n,)`` for a single-input system."""
+        return (self.n,)
+
     @abc.abstractmethod
     def f(self, x: Tensor) -> Tensor:
         """Drift vector field, ``(batch, n) -> (batch, n)``."""
 
-    @abc.abstractmethod
     def g(self, x: Tensor) -> Tensor:
-        """Input vector field, ``(batch, n) -> (batch, n)``."""
+        """The input vector field of a single-input system, ``(batch, n) -> (batch, n)``."""
+        if self.m != 1:
+            label = self.name or type(self).__name__
+            raise ArgumentError(f"{label} has {self.m} inputs: use G(x), not g(x)")
+        return self.G(x)[..., 0]
+
+    def G(self, x: Tensor) -> Tensor:
+        """Input vector fields as columns, ``(batch, n) -> (batch, n, m)``."""
+        if type(self).g is ControlAffineSystem.g:
+            raise NotImplementedError(f"{type(self).__name__} defines neither g(x) nor G(x)")
+        return self.g(x).unsqueeze(-1)
 
     def dynamics(self, x: Tensor, u: Tensor) -> Tensor:
-        """State derivative ``f(x) + g(x) u`` for ``x`` (batch, n) and ``u`` (batch,)."""
-        return self.f(x) + self.g(x) * u.reshape(-1, 1)
+        """``f(x) + G(x) u``, (batch, n), for ``x`` (batch, n) and ``u`` (batch, m) (or
+        (batch,) for m = 1)."""
+        if u.ndim == 1 and self.m == 1 and u.shape[0] == x.shape[0]:
+            u = u.unsqueeze(-1)
+        if u.ndim != 2 or u.shape[1] != self.m or u.shape[0] != x.shape[0]:
+            raise ArgumentError(
+                f"u must have shape ({x.shape[0]}, {self.m}) for states {tuple(x.shape)}, "
+                f"got {tuple(u.shape)}"
+            )
+        return self.f(x) + (self.G(x) @ u.unsqueeze(-1)).squeeze(-1)
 
     def sample_initial_states(
         self, count: int, generator: torch.Generator, dtype: torch.dtype = torch.float64

@@ -1,112 +1,27 @@
-"""Multi-input control-affine systems ``x' = f(x) + G(x) u``: the interface and two examples.
+"""Two control-affine systems with two inputs: the two-link arm and the mixed chains.
 
-The foundations of multi-input support: nothing in the single-input pipeline uses these yet.
-Conventions, as for :class:`~flinn.systems.base.ControlAffineSystem` but with ``m`` inputs:
-
-* states are batched, ``x`` of shape ``(batch, n)``; inputs ``u`` of shape ``(batch, m)``;
-* ``f(x)`` is ``(batch, n)`` and ``G(x)`` is ``(batch, n, m)`` (column ``j`` is the input
-  vector field ``g_j``), both with the dtype and device of ``x`` and written with
-  differentiable torch operations (Lie derivatives are taken by automatic differentiation);
-* subclasses are frozen dataclasses whose fields are the physical parameters, so that a
-  slightly wrong model is ``dataclasses.replace`` of the true one (:meth:`uncertain`).
+Both are :class:`~flinn.systems.base.ControlAffineSystem` s that define ``G(x)`` (batch, n, m)
+and their inputs; ``MultiInputSystem`` is a deprecated name of that one interface.
 """
 
 from __future__ import annotations
 
-import abc
 import math
 from dataclasses import dataclass, replace
-from typing import ClassVar
 
 import torch
 from torch import Tensor
 
-from ..errors import ArgumentError
 from .base import ControlAffineSystem, ExperimentDefaults
 
-__all__ = ["AsMultiInput", "MixedChains", "MultiInputSystem", "TwoLinkArm"]
+__all__ = ["MixedChains", "TwoLinkArm"]
 
-Box = tuple[tuple[float, ...], tuple[float, ...]]
-
-
-class MultiInputSystem(abc.ABC):
-    """A control-affine system with ``m`` inputs, ``x' = f(x) + G(x) u``.
-
-    Class attributes (a subclass sets them; :class:`AsMultiInput` has them per instance):
-        name: a short name (``"two-link-arm"``); empty for anonymous systems.
-        state_names, state_units: one per state ("" when dimensionless).
-        input_names, input_units: one per input.
-        initial_box: ``(low, high)``, each of length n: initial states are drawn uniformly.
-        input_box: ``(low, high)``, each of length m, input units: the scale of the
-            excitation, per input. :func:`flinn.simulate_multi.multi_sine_input` maps the
-            paper's multi-sine ``s_j(t)`` to ``u_j = centre_j + half_width_j s_j(t)``: the box
-            is one unit of the paper's excitation, not a bound (see there).
-        output_states: the index of the first state of each chain, the outputs whose vector
-            relative degree is :attr:`indices` (:mod:`flinn.analytic_multi`'s default).
-        indices: the controllability indices ``(k_1, ..., k_m)`` of the linearization,
-            summing to n: the block Brunovsky target :func:`flinn.brunovsky.block_brunovsky`.
-        paper: data-generation settings (trajectories, duration, rate), where known.
-        smooth: False where f or G is not continuously differentiable.
-    """
-
-    name: ClassVar[str] = ""
-    state_names: ClassVar[tuple[str, ...]] = ()
-    state_units: ClassVar[tuple[str, ...]] = ()
-    input_names: ClassVar[tuple[str, ...]] = ()
-    input_units: ClassVar[tuple[str, ...]] = ()
-    initial_box: ClassVar[Box] = ((), ())
-    input_box: ClassVar[Box] = ((), ())
-    output_states: ClassVar[tuple[int, ...]] = ()
-    indices: ClassVar[tuple[int, ...]] = ()
-    paper: ClassVar[ExperimentDefaults | None] = None
-    smooth: ClassVar[bool] = True
-
-    @property
-    def n(self) -> int:
-        """State dimension."""
-        return len(self.state_names)
-
-    @property
-    def m(self) -> int:
-        """Input dimension."""
-        return len(self.input_names)
-
-    @abc.abstractmethod
-    def f(self, x: Tensor) -> Tensor:
-        """Drift vector field, ``(batch, n) -> (batch, n)``."""
-
-    @abc.abstractmethod
-    def G(self, x: Tensor) -> Tensor:
-        """Input vector fields as columns, ``(batch, n) -> (batch, n, m)``."""
-
-    @abc.abstractmethod
-    def uncertain(self) -> MultiInputSystem:
-        """The slightly wrong model an analytic baseline would be built from."""
-
-    def dynamics(self, x: Tensor, u: Tensor) -> Tensor:
-        """``f(x) + G(x) u``, (batch, n), for ``x`` (batch, n) and ``u`` (batch, m)."""
-        if u.ndim != 2 or u.shape[1] != self.m or u.shape[0] != x.shape[0]:
-            raise ArgumentError(
-                f"u must have shape ({x.shape[0]}, {self.m}) for states {tuple(x.shape)}, "
-                f"got {tuple(u.shape)}"
-            )
-        return self.f(x) + (self.G(x) @ u.unsqueeze(-1)).squeeze(-1)
-
-    def sample_initial_states(
-        self, count: int, generator: torch.Generator, dtype: torch.dtype = torch.float64
-    ) -> Tensor:
-        """Draw ``count`` initial states uniformly from :attr:`initial_box`, shape (count, n)."""
-        low = torch.tensor(self.initial_box[0], dtype=dtype)
-        high = torch.tensor(self.initial_box[1], dtype=dtype)
-        return low + (high - low) * torch.rand(count, self.n, generator=generator, dtype=dtype)
-
-    def describe(self) -> str:
-        """One line naming the system and its parameters."""
-        return repr(self)
+#: Deprecated: the one interface is :class:`~flinn.systems.base.ControlAffineSystem`.
+MultiInputSystem = ControlAffineSystem
 
 
 @dataclass(frozen=True)
-class TwoLinkArm(MultiInputSystem):
+class TwoLinkArm(ControlAffineSystem):
     """The planar two-link (elbow) manipulator in a vertical plane, one torque per joint.
 
     ``M(q) q'' + C(q, q') q' + g(q) + F q' = tau``, as in Spong, Hutchinson and Vidyasagar,
@@ -213,7 +128,7 @@ class TwoLinkArm(MultiInputSystem):
 
 
 @dataclass(frozen=True)
-class MixedChains(MultiInputSystem):
+class MixedChains(ControlAffineSystem):
     """A synthetic two-input system with unequal controllability indices (2, 1).
 
     The smallest system on which a block Brunovsky target differs from equal chains: the
@@ -272,82 +187,3 @@ class MixedChains(MultiInputSystem):
         """The baseline's model: C1's ``d1 = d3 = -0.255`` and the ``d5 x1 x2`` coupling
         unknown."""
         return replace(self, d1=-0.255, d3=-0.255, d5=0.0)
-
-
-@dataclass(frozen=True)
-class AsMultiInput(MultiInputSystem):
-    """A single-input system seen as one with ``m = 1``: ``G(x) = g(x)[:, :, None]``.
-
-    Names, boxes and paper settings are the wrapped system's; the input is ``"u"``, with
-    :attr:`input_box` ``(-1, 1)`` (the paper's multi-sine, unscaled). Example:
-
-        >>> import torch
-        >>> from flinn.systems import C1
-        >>> sys1 = AsMultiInput(C1())
-        >>> x, u = torch.ones(3, 2, dtype=torch.float64), torch.ones(3, 1, dtype=torch.float64)
-        >>> bool((sys1.dynamics(x, u) == C1().dynamics(x, u[:, 0])).all())
-        True
-    """
-
-    system: ControlAffineSystem
-
-    input_names = ("u",)
-    input_units = ("",)
-    input_box = ((-1.0,), (1.0,))
-    output_states = (0,)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.system, ControlAffineSystem):
-            raise ArgumentError(
-                f"AsMultiInput wraps a ControlAffineSystem, got {type(self.system).__name__}"
-            )
-
-    @property  # type: ignore[misc]
-    def name(self) -> str:  # type: ignore[override]
-        return self.system.name
-
-    @property  # type: ignore[misc]
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
-        return self.system.state_names
-
-    @property  # type: ignore[misc]
-    def state_units(self) -> tuple[str, ...]:  # type: ignore[override]
-        return self.system.state_units
-
-    @property  # type: ignore[misc]
-    def initial_box(self) -> Box:  # type: ignore[override]
-        return self.system.initial_box
-
-    @property  # type: ignore[misc]
-    def paper(self) -> ExperimentDefaults | None:  # type: ignore[override]
-        return self.system.paper
-
-    @property  # type: ignore[misc]
-    def smooth(self) -> bool:  # type: ignore[override]
-        return self.system.smooth
-
-    @property  # type: ignore[misc]
-    def indices(self) -> tuple[int, ...]:  # type: ignore[override]
-        return (self.system.n,)
-
-    def f(self, x: Tensor) -> Tensor:
-        return self.system.f(x)
-
-    def G(self, x: Tensor) -> Tensor:
-        return self.system.g(x).unsqueeze(-1)
-
-    def dynamics(self, x: Tensor, u: Tensor) -> Tensor:
-        """The wrapped system's ``dynamics(x, u[:, 0])``, the same floats, (batch, n)."""
-        if u.ndim != 2 or u.shape[1] != 1 or u.shape[0] != x.shape[0]:
-            raise ArgumentError(
-                f"u must have shape ({x.shape[0]}, 1) for states {tuple(x.shape)}, "
-                f"got {tuple(u.shape)}"
-            )
-        return self.system.dynamics(x, u[:, 0])
-
-    def uncertain(self) -> AsMultiInput:
-        """The wrapped system's ``uncertain()``, wrapped."""
-        wrong = getattr(self.system, "uncertain", None)
-        if wrong is None:
-            raise ArgumentError(f"{self.system!r} has no uncertain() model")
-        return AsMultiInput(wrong())

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..errors import ArgumentError, FlinnError
+from ..errors import ArgumentError
 from .base import ControlAffineSystem
-from .multi_input import MixedChains, MultiInputSystem, TwoLinkArm
+from .multi_input import MixedChains, TwoLinkArm
 from .paper import C1, C2, C3
 
 __all__ = [
@@ -14,14 +14,11 @@ __all__ = [
     "get_system",
     "is_multi_input",
     "register_system",
-    "require_single_input",
     "system_names",
 ]
 
-AnySystem = ControlAffineSystem | MultiInputSystem
-
 #: Registered system factories; each is called with parameter overrides as keywords.
-SYSTEMS: dict[str, Callable[..., AnySystem]] = {
+SYSTEMS: dict[str, Callable[..., ControlAffineSystem]] = {
     "c1": C1,
     "c2": C2,
     "c3": C3,
@@ -30,7 +27,7 @@ SYSTEMS: dict[str, Callable[..., AnySystem]] = {
 }
 
 
-def register_system(name: str, factory: Callable[..., AnySystem]) -> None:
+def register_system(name: str, factory: Callable[..., ControlAffineSystem]) -> None:
     """Make ``factory`` available as ``get_system(name)`` (and to the CLI)."""
     key = name.lower()
     if key in SYSTEMS:
@@ -43,7 +40,7 @@ def system_names() -> list[str]:
     return sorted(SYSTEMS)
 
 
-def get_system(name: str, **params: float) -> AnySystem:
+def get_system(name: str, **params: float) -> ControlAffineSystem:
     """The registered system ``name``, with any parameters overridden by keyword.
 
     A system's own ``name`` (what a dataset records, ``"two-link-arm"`` for ``"arm"``) is
@@ -59,17 +56,8 @@ def get_system(name: str, **params: float) -> AnySystem:
 
 
 def is_multi_input(system: object) -> bool:
-    """True for a system with several inputs (a :class:`MultiInputSystem` with m >= 2)."""
-    return isinstance(system, MultiInputSystem) and system.m > 1
-
-
-def require_single_input(system: object, what: str) -> None:
-    """Raise FlinnError ``"<what> does not support multi-input systems yet"`` for one."""
-    if is_multi_input(system):
-        label = getattr(system, "name", "") or type(system).__name__
-        raise FlinnError(
-            f"{what} does not support multi-input systems yet ({label} has {system.m} inputs)"
-        )
+    """True for a system with several inputs: ``system.m > 1``."""
+    return getattr(system, "m", 1) > 1
 
 
 def _registered_key(key: str) -> str:
