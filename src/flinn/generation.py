@@ -52,6 +52,8 @@ def simulate_experiment(
     measurement_noise_var: float = 0.0,
     process_noise_var: float = 0.0,
     progress: bool = False,
+    *,
+    hold: str | None = None,
 ) -> Experiment:
     """Simulate ``trajectories`` runs of ``duration`` s sampled at ``rate`` Hz.
 
@@ -66,8 +68,8 @@ def simulate_experiment(
 
     A system with m >= 2 inputs gets one independent multi-sine per input on its
     ``input_box`` (:func:`flinn.simulate.multi_sine_input`, the same seeds), held over each
-    sampling period (``hold = "zoh"``, recorded in the metadata); its zero-input data are not
-    supported yet.
+    sampling period (``hold = "zoh"`` unless ``hold`` says otherwise, recorded in the
+    metadata); its zero-input data are not supported yet.
     """
     trajectories, duration, rate = _sizes(system, trajectories, duration, rate)
     steps = sampling_periods(duration, 1.0 / rate)
@@ -102,15 +104,16 @@ def simulate_experiment(
         process_noise_var=process_noise_var,
         seed=int(noise_seq.generate_state(1)[0]),
         progress=progress,
+        hold=hold,
     )
     metadata = {
         "generator": {
             "system_parameters": asdict(system) if hasattr(system, "__dataclass_fields__") else {},
             "seed": seed,
             "substeps": substeps,
-            # One input's data were always made with the signal hold: not recorded (the
-            # metadata of m = 1 stays what it was).
-            **({"hold": sim.hold} if system.m > 1 else {}),
+            # One input's data were made with the signal hold: not recorded (the metadata of
+            # m = 1 stays what it was).
+            **({"hold": sim.hold} if system.m > 1 or sim.hold != "signal" else {}),
             "measurement_noise_var": measurement_noise_var,
             "process_noise_var": process_noise_var,
         },

@@ -9,9 +9,9 @@ The last input sample, at ``K dt``, drives nothing: it is logged.
 Two ways to hold the input inside a sampling period (``hold``):
 
 * ``"signal"``: a continuous-time signal evaluated at every RK4 stage time (the paper's
-  convention, and the default for a single-input system);
+  convention, and the default for a signal driving one input);
 * ``"zoh"``: ``u(t) = u(k dt)`` on ``[k dt, (k + 1) dt)``, what a digital controller applies;
-  the only choice for logged arrays, and the default for m >= 2 inputs.
+  the only choice for logged arrays, and the default for them and for m >= 2 inputs.
 """
 
 from __future__ import annotations
@@ -559,11 +559,12 @@ def rk4_step(rhs: Callable[[float, Tensor], Tensor], t: float, y: Tensor, h: flo
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def _hold(system: ControlAffineSystem, hold: str | None) -> str:
-    """``hold``, or the system's default: ``"signal"`` for one input (the paper's convention,
-    what every single-input dataset was made with), ``"zoh"`` for m >= 2."""
+def _hold(system: ControlAffineSystem, hold: str | None, inputs: _Inputs) -> str:
+    """``hold``, or the default: ``"zoh"`` for logged inputs and for m >= 2 inputs,
+    ``"signal"`` for a signal driving one input (the paper's convention, what every
+    single-input dataset was made with)."""
     if hold is None:
-        return "signal" if system.m == 1 else "zoh"
+        return "signal" if system.m == 1 and inputs.table is None else "zoh"
     if hold not in HOLDS:
         raise ArgumentError(f"hold must be one of {HOLDS}, got {hold!r}")
     return hold
@@ -601,7 +602,8 @@ def rk4(
         dt: sampling period, seconds.
         steps: number of sampling periods K (default: a logged array's K).
         substeps: RK4 steps of length ``dt / substeps`` inside each period.
-        hold: ``"signal"`` or ``"zoh"`` (see the module docstring); default the system's.
+        hold: ``"signal"`` or ``"zoh"`` (see the module docstring); default ``"zoh"`` for
+            logged inputs and m >= 2 inputs, ``"signal"`` for one input.
 
     Returns:
         States at ``k * dt``, float64 tensor (N, K+1, n).
@@ -609,10 +611,10 @@ def rk4(
     Raises:
         FloatingPointError: a trajectory became NaN or inf (names it and the time).
     """
-    hold = _hold(system, hold)
     _check_dt(dt)
     x = _initial_states(system, x0)
     inputs = _Inputs(u_fn, x.shape[0], system.m)
+    hold = _hold(system, hold, inputs)
     steps = _steps(inputs, steps, hold)
     substeps = _check_positive_int("substeps", substeps)
     xs, _ = _integrate(system, x, inputs, dt, steps, substeps, hold)
@@ -716,12 +718,12 @@ def simulate(
     Args: as in :func:`rk4`, plus the two variances, ``seed`` and ``progress`` (a tqdm bar over
     sampling periods on stderr). ``Simulation.u`` is (N, K+1) for a single-input system.
     """
-    hold = _hold(system, hold)
     _check_dt(dt)
     substeps = _check_positive_int("substeps", substeps)
     _check_variance("measurement_noise_var", measurement_noise_var)
     x = _initial_states(system, x0)
     inputs = _Inputs(u_fn, x.shape[0], system.m)
+    hold = _hold(system, hold, inputs)
     steps = _steps(inputs, steps, hold)
     kick = process_noise(process_noise_var, seed)
     after_period = None if kick is None else (lambda k, x: kick(x))

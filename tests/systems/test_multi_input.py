@@ -1,5 +1,5 @@
 """Multi-input systems: the contract, the two-link arm against Spong's equations and energy,
-the mixed-chains system by hand, the single-input adapter."""
+the mixed-chains system by hand, one input as the m = 1 case of the one interface."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import torch
 
 from flinn.brunovsky import controllability_indices
 from flinn.errors import ArgumentError
-from flinn.systems import C1, C3
-from flinn.systems.multi_input import AsMultiInput, MixedChains, MultiInputSystem, TwoLinkArm
+from flinn.systems import C1, C3, ControlAffineSystem, FunctionSystem
+from flinn.systems.multi_input import MixedChains, MultiInputSystem, TwoLinkArm
 
 torch.set_num_threads(1)
 
@@ -22,17 +22,17 @@ SYSTEMS = [
     TwoLinkArm().uncertain(),
     MixedChains(),
     MixedChains().uncertain(),
-    AsMultiInput(C1()),
-    AsMultiInput(C3()),
+    C1(),
+    C3(),
 ]
 
 
-def _ids(s: MultiInputSystem) -> str:
+def _ids(s: ControlAffineSystem) -> str:
     return repr(s)[:40]
 
 
 @pytest.mark.parametrize("system", SYSTEMS, ids=_ids)
-def test_contract(system: MultiInputSystem) -> None:
+def test_contract(system: ControlAffineSystem) -> None:
     gen = torch.Generator().manual_seed(0)
     x = system.sample_initial_states(9, gen)
     u = torch.randn(9, system.m, generator=gen, dtype=torch.float64)
@@ -55,8 +55,8 @@ def test_contract(system: MultiInputSystem) -> None:
     assert type(system.uncertain()) is type(system)
 
 
-@pytest.mark.parametrize("system", [TwoLinkArm(), MixedChains(), AsMultiInput(C1())], ids=_ids)
-def test_the_uncertain_model_is_wrong(system: MultiInputSystem) -> None:
+@pytest.mark.parametrize("system", [TwoLinkArm(), MixedChains(), C1()], ids=_ids)
+def test_the_uncertain_model_is_wrong(system: ControlAffineSystem) -> None:
     gen = torch.Generator().manual_seed(4)
     x = system.sample_initial_states(9, gen)
     u = torch.randn(9, system.m, generator=gen, dtype=torch.float64)
@@ -65,9 +65,10 @@ def test_the_uncertain_model_is_wrong(system: MultiInputSystem) -> None:
 
 
 @pytest.mark.parametrize("system", SYSTEMS, ids=_ids)
-def test_bad_input_shapes(system: MultiInputSystem) -> None:
+def test_bad_input_shapes(system: ControlAffineSystem) -> None:
     x = torch.zeros(3, system.n, dtype=torch.float64)
-    for u in (torch.zeros(3), torch.zeros(3, system.m + 1), torch.zeros(2, system.m)):
+    wrong = [torch.zeros(3, system.m + 1), torch.zeros(2, system.m), torch.zeros(2)]
+    for u in wrong + ([torch.zeros(3)] if system.m > 1 else []):
         with pytest.raises(ArgumentError, match="u must have shape"):
             system.dynamics(x, u.double())
 
@@ -194,23 +195,40 @@ def test_mixed_chains_by_hand() -> None:
     assert (wrong.d2, wrong.d4, wrong.c, wrong.b0, wrong.b1) == (0.7, 1.5, 0.3, 2.5, -1.0)
 
 
-# -- the single-input adapter ----------------------------------------------------------------
+# -- one input: the m = 1 case -----------------------------------------------------------------
 
 
-@pytest.mark.parametrize("inner", [C1(), C3()], ids=["c1", "c3"])
-def test_adapter_is_the_single_input_system(inner: C1 | C3) -> None:
-    s = AsMultiInput(inner)
-    assert (s.n, s.m, s.indices, s.output_states) == (inner.n, 1, (inner.n,), (0,))
-    assert s.state_names == inner.state_names and s.initial_box == inner.initial_box
-    assert s.paper == inner.paper and s.name == inner.name and s.smooth == inner.smooth
+@pytest.mark.parametrize("system", [C1(), C3()], ids=["c1", "c3"])
+def test_one_input_is_one_chain(system: C1 | C3) -> None:
+    assert (system.m, system.indices, system.output_states) == (1, (system.n,), (0,))
+    assert system.input_box == ((-1.0,), (1.0,)) and system.input_names == ("u",)
     gen = torch.Generator().manual_seed(3)
-    x = inner.sample_initial_states(8, gen)
+    x = system.sample_initial_states(8, gen)
     u = torch.randn(8, generator=gen, dtype=torch.float64)
-    assert torch.equal(s.dynamics(x, u[:, None]), inner.dynamics(x, u))  # bit for bit
-    assert torch.equal(s.G(x)[:, :, 0], inner.g(x))
-    assert s.uncertain() == AsMultiInput(inner.uncertain())
+    assert torch.equal(system.G(x)[:, :, 0], system.g(x))
+    # (batch,) and (batch, 1) are the same input, and the floats are the pre-merge
+    # single-input formula f + g u, bit for bit
+    assert torch.equal(system.dynamics(x, u), system.dynamics(x, u[:, None]))
+    assert torch.equal(system.dynamics(x, u), system.f(x) + system.g(x) * u[:, None])
 
 
-def test_adapter_refuses_other_objects() -> None:
-    with pytest.raises(ArgumentError, match="ControlAffineSystem"):
-        AsMultiInput(TwoLinkArm())  # type: ignore[arg-type]
+def test_g_is_for_one_input_and_a_system_needs_an_input_field() -> None:
+    x = torch.zeros(2, 4, dtype=torch.float64)
+    with pytest.raises(ArgumentError, match="two-link-arm has 2 inputs: use G"):
+        TwoLinkArm().g(x)
+
+    class Drift(ControlAffineSystem):
+        state_names = ("x",)
+
+        def f(self, x: torch.Tensor) -> torch.Tensor:
+            return x
+
+    with pytest.raises(NotImplementedError, match="neither g"):
+        Drift().G(torch.zeros(1, 1))
+    pendulum = FunctionSystem(lambda x: -x, lambda x: torch.ones_like(x), dim=2)
+    assert pendulum.G(torch.zeros(5, 2)).shape == (5, 2, 1) and pendulum.m == 1
+
+
+def test_the_old_base_name_is_the_one_interface() -> None:
+    assert MultiInputSystem is ControlAffineSystem
+    assert isinstance(TwoLinkArm(), ControlAffineSystem)
