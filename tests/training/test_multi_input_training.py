@@ -11,9 +11,9 @@ import torch
 from flinn import cli
 from flinn.data import Dataset
 from flinn.errors import ConfigError, DataError, FlinnError
-from flinn.generation import simulate_dataset
+from flinn.generation import simulate_dataset, simulate_experiment
 from flinn.models import ModelConfig
-from flinn.simulate_multi import MultiInput, simulate_multi_experiment
+from flinn.simulate import MultiInput
 from flinn.systems import C1, get_system, system_names
 from flinn.systems.multi_input import MixedChains, TwoLinkArm
 from flinn.training import TrainConfig, load_run, train
@@ -79,7 +79,7 @@ def test_systems_command_shows_m_only_for_several_inputs(
 
 
 def test_simulate_dataset_of_a_multi_input_system(mixed: Dataset) -> None:
-    sim = simulate_multi_experiment(MixedChains(), 8, 0.3, 200.0, seed=1)
+    sim = simulate_experiment(MixedChains(), 8, 0.3, 200.0, seed=1).simulation
     assert mixed.m == 2 and mixed.n == 3 and mixed.num_trajectories == 8
     np.testing.assert_array_equal(mixed.x, sim.x)
     np.testing.assert_array_equal(np.stack([t.u for t in mixed]), sim.u)

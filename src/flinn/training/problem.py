@@ -150,8 +150,9 @@ def model_config(dataset: Dataset, config: TrainConfig) -> ModelConfig:
 
 
 def _system_outputs(dataset: Dataset) -> tuple[int, ...] | None:
-    """The ``output_states`` of the built-in multi-input system the data name, if any."""
-    if not dataset.system:
+    """The ``output_states`` of the built-in multi-input system the data name, if any (one
+    input keeps ``outputs = None``, the first state, as its configs always had)."""
+    if not dataset.system or dataset.m < 2:
         return None
     try:
         system = get_system(dataset.system)

@@ -13,7 +13,7 @@ from flinn.data import Dataset
 from flinn.errors import DataError
 from flinn.evaluation.peers import DMDc, EDMDc, SINDYc, SINDYcLinearization, evaluate_peers
 from flinn.generation import simulate_dataset
-from flinn.systems.multi_input import MultiInputSystem
+from flinn.systems import ControlAffineSystem
 
 torch.set_num_threads(1)
 
@@ -55,7 +55,7 @@ def test_edmdc_on_two_inputs_has_one_input_column_per_input_and_is_exact_on_line
 
 
 @dataclass(frozen=True)
-class _Poly2(MultiInputSystem):
+class _Poly2(ControlAffineSystem):
     """Polynomial, control-affine, two inputs: inside a degree-3 SINDYc library."""
 
     state_names = ("x1", "x2")
