@@ -310,9 +310,13 @@ class _Inputs:
         if self.m == 1 and u.shape == (self.count,):
             return u.unsqueeze(-1)
         if u.shape != (self.count, self.m):
-            want = f"({self.count},)" if self.m == 1 else f"({self.count}, {self.m})"
-            raise ArgumentError(f"u_fn(t) must return shape {want}, got {tuple(u.shape)}")
+            raise ArgumentError(f"u_fn(t) must return shape {self.shape}, got {tuple(u.shape)}")
         return u
+
+    @property
+    def shape(self) -> str:
+        """The shape ``u_fn(t)`` must have, as text: (N, m), or (N,) for one input."""
+        return f"({self.count},)" if self.m == 1 else f"({self.count}, {self.m})"
 
     def grid(self, first: int, last: int, dt: float, substeps: int, hold: str) -> Tensor:
         """Inputs at the RK4 stage times of periods ``first..last-1`` (:func:`_grid_times`),
@@ -325,10 +329,12 @@ class _Inputs:
         if isinstance(self.fn, (InputSignal, MultiInput)):
             values = torch.as_tensor(self.fn.sample_at(times.reshape(-1)), dtype=torch.float64)
             if values.shape[0] != self.count or values.numel() != self.count * times.size * self.m:
-                want = f"({self.count},)" if self.m == 1 else f"({self.count}, {self.m})"
-                raise ArgumentError(
-                    f"u_fn(t) must return shape {want}, got {tuple(values.shape[:1])}"
+                got = (
+                    tuple(values.shape[:1])
+                    if values.ndim == 2
+                    else (values.shape[0], values.shape[-1])
                 )
+                raise ArgumentError(f"u_fn(t) must return shape {self.shape}, got {got}")
             return values.reshape(self.count, *times.shape, self.m)
         flat = [self.at(first, float(t)) for t in times.reshape(-1).tolist()]
         return torch.stack(flat, dim=1).reshape(self.count, *times.shape, self.m)

@@ -125,7 +125,11 @@ class ControlAffineSystem(abc.ABC):
                 f"u must have shape ({x.shape[0]}, {self.m}) for states {tuple(x.shape)}, "
                 f"got {tuple(u.shape)}"
             )
-        return self.f(x) + (self.G(x) @ u.unsqueeze(-1)).squeeze(-1)
+        gx = self.G(x)
+        if u.dtype != gx.dtype:  # promote as an elementwise product would
+            dtype = torch.promote_types(u.dtype, gx.dtype)
+            gx, u = gx.to(dtype), u.to(dtype)
+        return self.f(x) + (gx @ u.unsqueeze(-1)).squeeze(-1)
 
     def sample_initial_states(
         self, count: int, generator: torch.Generator, dtype: torch.dtype = torch.float64
