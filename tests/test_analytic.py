@@ -27,7 +27,6 @@ from flinn.analytic import (
     input_gain_rows,
     input_gains,
     lie_derivatives,
-    output_lie_derivatives,
     vector_relative_degree,
 )
 from flinn.errors import ArgumentError, FlinnError
@@ -321,7 +320,7 @@ def test_arm_lie_derivatives_by_hand() -> None:
     arm = TwoLinkArm()
     x = _states(arm, 6, 2)
     q2 = default_outputs(arm)[1]
-    values = output_lie_derivatives(arm, x, 2, q2)
+    values = lie_derivatives(arm, x, 2, q2)
     assert torch.equal(values[0], x[:, 1]) and torch.equal(values[1], x[:, 3])
     assert torch.allclose(values[2], arm.f(x)[:, 3], rtol=1e-14, atol=1e-13)
     rows = input_gain_rows(arm, x, 1, q2)
@@ -445,7 +444,7 @@ def test_mistakes() -> None:
     with pytest.raises(ArgumentError, match="outputs"):
         decoupling(arm, x, outputs=[])
     with pytest.raises(ArgumentError, match="order"):
-        output_lie_derivatives(arm, x, -1, default_outputs(arm)[0])
+        lie_derivatives(arm, x, -1, default_outputs(arm)[0])
     with pytest.raises(ArgumentError, match=r"\(batch,\)"):
         vector_relative_degree(arm, x, [lambda y: y])
     with pytest.raises(ArgumentError, match="no output_states"):

@@ -47,7 +47,6 @@ __all__ = [
     "input_gain_rows",
     "input_gains",
     "lie_derivatives",
-    "output_lie_derivatives",
     "state_batch",
     "vector_relative_degree",
 ]
@@ -183,10 +182,6 @@ def lie_derivatives(
     x = state_batch(x, system.n, "x")
     values, _, _ = _lie_chain(system, x, order, output or _first_state, gradients=0)
     return values
-
-
-#: The former multi-input name of :func:`lie_derivatives` (same arguments).
-output_lie_derivatives = lie_derivatives
 
 
 def input_gain_rows(

@@ -33,7 +33,6 @@ from .systems.base import ControlAffineSystem
 __all__ = [
     "HOLDS",
     "MultiInput",
-    "MultiInputSimulation",
     "Simulation",
     "check_finite",
     "measurement_noise",
@@ -212,10 +211,6 @@ class Simulation:
     def trajectories(self) -> int:
         """Number of trajectories N."""
         return self.x_true.shape[0]
-
-
-#: The former multi-input result: one result type for every m.
-MultiInputSimulation = Simulation
 
 
 def _system_label(system: ControlAffineSystem) -> str:

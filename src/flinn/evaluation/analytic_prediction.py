@@ -24,7 +24,7 @@ from ..errors import ArgumentError, FlinnError
 from ..simulate import rk4_step
 from ..systems.base import ControlAffineSystem
 
-__all__ = ["BaselinePrediction", "baseline_predict", "baseline_predict_multi"]
+__all__ = ["BaselinePrediction", "baseline_predict"]
 
 _METHODS = ("auto", "adaptive", "rk4")
 # States per batched evaluation of v (Lie derivatives by nested autograd): per-call overhead
@@ -178,10 +178,6 @@ def baseline_predict(
         unconverged=unconverged,
         max_residual=worst,
     )
-
-
-#: The former multi-input name: one baseline for every m (its ``inputs`` is ``u_fn``).
-baseline_predict_multi = baseline_predict
 
 
 def _sample_times(times: Sequence[float] | np.ndarray) -> np.ndarray:
