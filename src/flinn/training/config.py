@@ -13,7 +13,14 @@ from ..losses import EPS2, LossWeights
 from ..models import ModelConfig
 from .toml_format import dumps, load_toml
 
-__all__ = ["STRATEGIES", "TrainConfig", "load_config", "save_config"]
+__all__ = [
+    "STRATEGIES",
+    "TrainConfig",
+    "changed_keys",
+    "load_config",
+    "overlay_config",
+    "save_config",
+]
 
 #: Training strategies: the paper's joint training, and Remark 3's two-stage training.
 STRATEGIES = ("joint", "two-stage")
@@ -54,6 +61,11 @@ class TrainConfig:
         eps3: L3 bound on |v| (None: 1.1 x the largest normalized training input).
         loss: the weights a1..a5 (a5, flinn's one-step term, defaults to 0: the paper's
             loss; config files written before it existed read the same).
+        outputs: the states a multi-input controller integrates, one per input, as state
+            names or indices (``["q1", "q2"]``); None: the ``[model]`` table's, else a
+            built-in system's, else inferred from the data
+            (:func:`flinn.training.outputs.infer_outputs`). Training records the states
+            chosen in ``model.outputs``.
         model: the architecture.
     """
 
@@ -81,6 +93,7 @@ class TrainConfig:
     eps2: float = EPS2
     eps3: float | None = None
     loss: LossWeights = field(default_factory=LossWeights)
+    outputs: tuple[str | int, ...] | None = None
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -131,6 +144,8 @@ class TrainConfig:
             )
         if self.state_weights is not None:
             object.__setattr__(self, "state_weights", _state_weights(self.state_weights))
+        if self.outputs is not None:
+            object.__setattr__(self, "outputs", _outputs(self.outputs))
         if isinstance(self.loss, Mapping):
             object.__setattr__(self, "loss", _loss_weights(self.loss))
         elif not isinstance(self.loss, LossWeights):
@@ -229,6 +244,21 @@ def _state_weights(weights: Any) -> tuple[float, ...]:
     return tuple(float(w) for w in weights)
 
 
+def _outputs(outputs: Any) -> tuple[str | int, ...]:
+    """State names (non-empty strings) or indices (ints >= 0), at least one, none twice."""
+    ok = isinstance(outputs, (list, tuple)) and len(outputs) > 0
+    ok = ok and all(
+        (isinstance(o, str) and 0 < len(o) <= 200) or (_is_int(o) and 0 <= o <= _MAX_INT)
+        for o in outputs
+    )
+    if not ok or len(set(outputs)) != len(outputs):
+        raise ConfigError(
+            "config outputs must be a list of distinct state names or indices, one per input, "
+            f"got {_show(outputs)}"
+        )
+    return tuple(outputs)
+
+
 def _loss_weights(table: Mapping[str, Any]) -> LossWeights:
     known = {f.name for f in dataclasses.fields(LossWeights)}
     unknown = sorted(_key(k) for k in set(table) - known)
@@ -259,8 +289,13 @@ def save_config(config: TrainConfig, path: str | Path) -> None:
     atomic_write_text(path, text)
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """Read a TOML file written by :func:`save_config` (any subset of keys)."""
+def load_config(path: str | Path, base: TrainConfig | None = None) -> TrainConfig:
+    """Read a TOML file written by :func:`save_config` (any subset of keys).
+
+    ``base``: the configuration the file's keys overlay (a system's recipe); the
+    ``[loss]`` and ``[model]`` tables overlay key by key. None: :class:`TrainConfig`'s
+    defaults.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
@@ -268,4 +303,34 @@ def load_config(path: str | Path) -> TrainConfig:
         data = load_toml(path)
     except Exception as exc:  # tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError...
         raise ConfigError(f"config file {path} is not valid TOML: {_one_line(exc)}") from None
-    return TrainConfig.from_dict(data)
+    return TrainConfig.from_dict(data) if base is None else overlay_config(base, data)
+
+
+def overlay_config(base: TrainConfig, data: Mapping[str, Any]) -> TrainConfig:
+    """``base`` with the keys of ``data`` (a partial config table) on top; the ``loss`` and
+    ``model`` tables overlay key by key, so ``{"loss": {"a5": 1}}`` keeps the base's a1..a4."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a config must be a table of fields, got {type(data).__name__}")
+    merged = base.to_dict()
+    for key, value in data.items():
+        if key in ("loss", "model") and isinstance(value, Mapping):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return TrainConfig.from_dict(merged)
+
+
+def changed_keys(base: TrainConfig, config: TrainConfig) -> list[str]:
+    """The keys (``loss.a5`` for a table's) whose values differ between two configs."""
+    old, new = _flat(base.to_dict()), _flat(config.to_dict())
+    return [key for key in new if old.get(key) != new[key]] + [k for k in old if k not in new]
+
+
+def _flat(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
