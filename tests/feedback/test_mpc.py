@@ -161,8 +161,18 @@ def test_reset_keeps_parallel_loops_apart() -> None:
         mpc(x0[:2])
 
 
-def test_it_is_offset_free_under_a_constant_input_disturbance() -> None:
-    mpc = MPCController(identity_flnet(), 1.0, Q, R, u_limits=1.0, x_eq=[1.0, 0.0])
+@pytest.mark.parametrize("model", ["input", "state"])
+def test_it_is_offset_free_under_a_constant_input_disturbance(model: str) -> None:
+    mpc = MPCController(
+        identity_flnet(),
+        1.0,
+        Q,
+        R,
+        u_limits=1.0,
+        x_eq=[1.0, 0.0],
+        disturbance=model,
+        disturbance_time=0.3,
+    )
     x = np.array([[0.0, 0.0]])
     for _ in range(150):
         x = step_plant(x, mpc(x) - 0.3)

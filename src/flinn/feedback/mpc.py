@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -161,11 +161,18 @@ class MPCController:
         outputs: the ``m`` state indices held offset-free (default ``x1`` for one input, the
             model's outputs for several).
         disturbance_time: the disturbance estimator's time constant, s (0: dead-beat;
-            ``math.inf``: no estimate, not offset-free). On a learned C1 model (|u| <= 2,
-            20 moves of 50 ms, 6 starts, 5 s) 0.5 s cost 1.05x the saturated linear law's
-            realized cost, 0.05 s 1.18x (the estimate then chases the model's state-dependent
-            error) and no estimate 1.13x with offsets.
+            ``math.inf``: no estimate, not offset-free).
+        disturbance: the disturbance model, ``"input"`` (default: ``d = B d_v``, offset-free
+            for the ``m`` outputs) or ``"state"`` (all ``n`` components of the one-step
+            error). Measured on two learned C1 models (|u| <= 2, 20 moves of 50 ms, 6
+            starts, 5 s; realized cost over the saturated linear law's): the control-recipe
+            model 0.85x with "input" and 0.94x with "state" (the state estimate then chases
+            the model's state-dependent error and the loop rings), the paper-loss model 1.11x
+            and 1.05x; tau = 0.5 s against 0.05 s: no change with "input", 1.05x against
+            1.18x with "state".
         solver: ``"daqp"`` (default), ``"osqp"`` or ``"proxsuite"``: the extra ``flinn[mpc]``.
+        hold: what is held between solves: ``"u"`` (the input) or ``"v"`` (the move, as the
+            lifted prediction assumes: ``u = sat(alpha(x) + beta(x) v)`` every sample).
         dt: the period the caller samples at; refused unless it is the model's.
     """
 
@@ -183,6 +190,8 @@ class MPCController:
         outputs: Sequence[int] | None = None,
         disturbance_time: float = 0.5,
         solver: str = "daqp",
+        hold: str = "u",
+        disturbance: str = "input",
         dt: float | None = None,
     ) -> None:
         if solver not in QP_SOLVERS:
@@ -195,10 +204,14 @@ class MPCController:
         self.model, self.region = model, self.maps.region
         self.n, self.m, self.dt = int(model.n), self.maps.m, float(model.dt)
         a, b = _pair(model)
+        if hold not in ("u", "v"):
+            raise ControlError(f"hold must be 'u' or 'v', got {hold!r}")
+        if disturbance not in ("input", "state"):
+            raise ControlError(f"disturbance must be 'input' or 'state', got {disturbance!r}")
         settings = self._settings(
             horizon_s, Q, R, u_limits, x_limits, x_eq, period, outputs, disturbance_time, solver
         )
-        self.settings = settings
+        self.settings = settings = replace(settings, hold=hold, disturbance=disturbance)
         try:
             self.core = MPCCore(self.maps, a, b, settings)
         except (np.linalg.LinAlgError, ValueError) as exc:

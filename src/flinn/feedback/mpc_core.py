@@ -16,7 +16,8 @@ held for ``p`` samples each (the lifted pair ``A^p``, ``sum_i A^i B``), is solve
   measured), on ``xbar_k`` along the horizon;
 * **state limits** on the same linearised ``x_k``, hard, at ``k = 1..N``;
 * **offset-free**: a disturbance ``d`` in ``z[k+1] = A z + B v + d`` is estimated from the
-  one-step prediction error (first-order filter of time constant ``tau``), and the target
+  one-step prediction error (first-order filter of time constant ``tau``; by default only
+  its least-squares part in the range of ``B``, an input disturbance), and the target
   ``(z_s, v_s)`` is the model's steady state under ``d`` whose outputs sit on ``x_eq``'s
   (one Newton step per move on ``y(phi^-1(z_s)) = y_eq``). At rest the prediction error is
   the estimate, and the outputs are on their targets whatever the model error.
@@ -68,6 +69,10 @@ class MPCSettings:
         x_eq: ``(n,)`` target; outputs: the ``m`` state indices held offset-free.
         disturbance_time: the estimator's time constant, s (0: dead-beat, inf: off).
         solver: one of :data:`flinn.feedback.qp.QP_SOLVERS`.
+        disturbance: ``"input"`` (``d = B d_v``, the one-step error's least-squares part in
+            the range of ``B``) or ``"state"`` (all of it, ``n`` components).
+        hold: between solves, hold ``"u"`` (the plant input) or ``"v"`` (the move the
+            lifted prediction holds: ``u = sat(alpha(x) + beta(x) v)`` every sample).
     """
 
     dt: float
@@ -83,6 +88,8 @@ class MPCSettings:
     outputs: tuple[int, ...]
     disturbance_time: float
     solver: str
+    hold: str = "u"
+    disturbance: str = "input"
 
     def to_dict(self) -> dict[str, Any]:
         """Arrays as lists, infinite limits and time constants as None."""
@@ -114,6 +121,8 @@ class MPCSettings:
             outputs=tuple(int(i) for i in data["outputs"]),
             disturbance_time=math.inf if tau is None else float(tau),
             solver=str(data["solver"]),
+            hold=str(data.get("hold", "u")),
+            disturbance=str(data.get("disturbance", "input")),
             **arrays,
         )
 
@@ -183,6 +192,7 @@ class MPCCore:
         self._p_term, self._k_move = _lqr(self._ap, self._bp, 0.5 * (q_z + q_z.T), r_v)
         _, self.K = _lqr(a, b, 0.5 * (q_z + q_z.T), r_v)  # the fallback's gain at dt
         self.v_eq = np.linalg.pinv(b) @ (self.z_eq - a @ self.z_eq)
+        self._b_proj = b @ np.linalg.pinv(b)  # onto the range of B
         self._prediction_matrices(big_n)
         self._check_target(j_inv)
         self.reset(None)
@@ -245,6 +255,7 @@ class MPCCore:
         self._batch = batch
         self._d = np.zeros((batch, n))
         self._u_hold = np.zeros((batch, m))
+        self._v_hold = np.zeros((batch, m))
         self._z_s0 = np.broadcast_to(self.z_eq, (batch, n)).copy()
         self._fallback = np.zeros(batch, dtype=bool)
         self._dual = [None] * batch
@@ -264,13 +275,19 @@ class MPCCore:
         alpha, beta = self.maps.alpha_beta(x)
         if self._z_prev is not None:
             resid = z - self._z_prev @ self._a.T - self._v_prev @ self._b.T
+            if self.s.disturbance == "input":
+                resid = resid @ self._b_proj.T
             self._d = self._d + self._lam * (resid - self._d)
         solved = self._k % self.s.period == 0
         seconds = cpu = np.full(batch, np.nan)
         status = ("",) * batch
         if solved:
             seconds, cpu, status = self._solve(x, z, alpha, beta)
-        u = np.where(self._fallback[:, None], self._fallback_law(z, alpha, beta), self._u_hold)
+        held = self._u_hold
+        if self.s.hold == "v" and not solved:
+            u_v = alpha + (beta @ self._v_hold[..., None])[..., 0]
+            held = np.minimum(np.maximum(u_v, self.s.u_lo), self.s.u_hi)
+        u = np.where(self._fallback[:, None], self._fallback_law(z, alpha, beta), held)
         bad = ~np.isfinite(u).all(axis=1)
         u[bad] = np.minimum(np.maximum(0.0, self.s.u_lo), self.s.u_hi)
         self._z_prev = z
@@ -338,6 +355,7 @@ class MPCCore:
         moves = sol.x.reshape(self.s.moves, self.m)
         u = alpha + beta @ moves[0]
         self._u_hold[i] = np.minimum(np.maximum(u, self.s.u_lo), self.s.u_hi)  # solver tolerance
+        self._v_hold[i] = moves[0]
         self._guess[i] = np.concatenate([moves[1:], moves[-1:]], axis=0)
         self._dual[i] = sol.dual
         self._z_s0[i] = z_s
