@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from flinn import FLNet  # the network with .controller
 from flinn.export import (
     CController,
     NumpyController,
@@ -30,7 +31,6 @@ from flinn.export import (
 )
 from flinn.export.c_build import CFLAGS, find_compiler
 from flinn.feedback import poles_from_continuous
-from flinn.models import FLNet
 
 
 def _controller(n: int):  # noqa: ANN202

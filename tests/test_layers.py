@@ -19,7 +19,10 @@ LAYERS = [
     {"generation"},
     {"models", "analytic", "analytic_multi"},
     {"losses"},
-    {"training", "feedback"},
+    # Above models: the controller wraps the model. Below training: what training builds and
+    # loads is the model with its controller (feedback.ControllableFLNet).
+    {"feedback"},
+    {"training"},
     {"evaluation", "export"},
     {"studies"},
     {"reproduce"},

@@ -5,9 +5,10 @@ from .api import fit, load, load_run  # noqa: E402
 from .data import Dataset  # noqa: E402
 from .errors import CheckpointError, DataError, FlinnError, TrainingDiverged  # noqa: E402
 from .evaluation.evaluate import evaluate_model  # noqa: E402
-from .feedback import LinearizingController  # noqa: E402  (registers FLNet.controller)
+from .feedback import ControllableFLNet as FLNet  # noqa: E402  (the network, with .controller)
+from .feedback import LinearizingController  # noqa: E402
 from .generation import simulate_dataset  # noqa: E402
-from .models import FLNet, ModelConfig  # noqa: E402
+from .models import ModelConfig  # noqa: E402
 from .systems import (  # noqa: E402
     C1,
     C2,

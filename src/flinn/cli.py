@@ -875,7 +875,6 @@ def _cmd_control(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from .export import export_controller, export_model_parts
-    from .feedback import poles_from_continuous
     from .training import load_run
 
     _require_file_path(args.out)
@@ -889,11 +888,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
     options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
     options.update(_export_outputs(model, args.outputs))
     if args.poles is not None:
-        options["poles"] = poles_from_continuous(_stable_poles(args.poles), model.dt)
+        options["poles_per_second"] = _stable_poles(args.poles)
     else:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
+    print(f"  poles: {_poles_both(ctrl.describe())}")
     if model.m > 1:
         lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
@@ -960,18 +960,31 @@ def _require_matching_system(model, system) -> int:  # noqa: ANN001
     return inputs
 
 
+def _show_poles(poles: list, digits: int = 3) -> str:
+    """``[[re, im], ...]`` as ``-3, -4, -1+2j``."""
+    return ", ".join(
+        f"{re:.{digits}g}" if abs(im) < 1e-9 else f"{re:.{digits}g}{im:+.{digits}g}j"
+        for re, im in poles
+    )
+
+
+def _poles_both(design: dict) -> str:
+    """A design's poles both ways: continuous (1/s) and discrete (at the design's dt), in
+    the same order, fastest first."""
+    pairs = sorted(
+        zip(design["poles_continuous"], design["poles"], strict=True), key=lambda p: p[0][0]
+    )
+    continuous = _show_poles([c for c, _ in pairs])
+    discrete = _show_poles([d for _, d in pairs], digits=6)
+    return f"{continuous} 1/s (discrete {discrete} at dt = {design['dt']:g} s)"
+
+
 def _poles_line(design: dict) -> str:
-    """Designed and on-the-plant continuous poles (1/s) of one design, for the terminal."""
-
-    def show(poles: list) -> str:
-        return ", ".join(
-            f"{re:.3g}" if abs(im) < 1e-9 else f"{re:.3g}{im:+.3g}j" for re, im in poles
-        )
-
+    """Designed poles, continuous (1/s) and discrete, and the continuous poles on the plant,
+    of one design, for the terminal."""
     plant = design["poles_on_plant"]
-    on_plant = plant if isinstance(plant, str) else show(plant)
-    designed = sorted(design["poles_continuous"], key=lambda p: p[0])
-    return f"designed {show(designed)}; on the plant {on_plant}"
+    on_plant = plant if isinstance(plant, str) else _show_poles(plant)
+    return f"designed {_poles_both(design)}; on the plant {on_plant}"
 
 
 def _control_line(m: dict) -> str:

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.errors import ControlError, FlinnError
 from flinn.evaluation.closed_loop import (
     ClosedLoopDiverged,
@@ -19,7 +20,7 @@ from flinn.evaluation.closed_loop import (
     simulate_closed_loop,
 )
 from flinn.feedback import poles_from_continuous
-from flinn.models import FLNet, ModelConfig
+from flinn.models import ModelConfig
 from flinn.systems import C1, FunctionSystem
 
 torch.set_num_threads(1)

@@ -122,5 +122,9 @@ def test_cli_control(tiny_run, tmp_path, capsys) -> None:  # noqa: ANN001
     assert (tmp_path / "origin.png").stat().st_size > 1000
     printed = capsys.readouterr().out
     assert "learned" in printed
-    assert printed.count("learned loop's poles: designed -12, -4, -3; on the plant ") == 2
+    # Both ways: continuous (1/s) and the discrete exp(s dt) the law was placed with.
+    dt = result["dt"]
+    discrete = ", ".join(f"{np.exp(s * dt):.6g}" for s in (-12.0, -4.0, -3.0))
+    both = f"designed -12, -4, -3 1/s (discrete {discrete} at dt = {dt:g} s); on the plant "
+    assert printed.count(f"learned loop's poles: {both}") == 2
     assert main(argv[:5] + ["--lqr", "1", "2"]) == 2  # n + 1 = 3 numbers needed

@@ -8,9 +8,10 @@ from collections.abc import Callable
 import pytest
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.feedback import poles_from_continuous
 from flinn.generation import simulate_dataset
-from flinn.models import FLNet, ModelConfig
+from flinn.models import ModelConfig
 from flinn.systems import C1
 
 

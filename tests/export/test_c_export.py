@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.errors import FlinnError
 from flinn.export import CController, compile_controller, export_controller, export_model_parts
 from flinn.export.c_build import find_compiler
 from flinn.feedback import poles_from_continuous
-from flinn.models import FLNet, ModelConfig
+from flinn.models import ModelConfig
 
 torch.set_num_threads(1)
 ModelFactory = Callable[..., FLNet]

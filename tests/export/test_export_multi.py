@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.export import (
     CController,
     NumpyController,
@@ -21,7 +22,7 @@ from flinn.export import (
 )
 from flinn.export.numpy_runtime import VERSION_MULTI, NumpyModel
 from flinn.feedback import poles_from_continuous
-from flinn.models import FLNet, ModelConfig
+from flinn.models import ModelConfig
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")

@@ -8,10 +8,11 @@ import pytest
 import scipy.linalg
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.errors import FlinnError
 from flinn.evaluation.closed_loop import simulate_closed_loop
 from flinn.feedback import LinearizingController, place_gain, poles_from_continuous
-from flinn.models import FLNet, ModelConfig, brunovsky_zoh
+from flinn.models import ModelConfig, brunovsky_zoh
 from flinn.systems import FunctionSystem
 
 torch.set_num_threads(1)

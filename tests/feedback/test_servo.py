@@ -8,18 +8,18 @@ import pytest
 import torch
 from test_feedback import chain_system, linear_flnet, matched
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.errors import ControlError
 from flinn.evaluation.closed_loop import simulate_closed_loop
 from flinn.feedback import (
     AnalyticController,
     TrustRegion,
     augment_integral,
-    chain_zoh,
     controllability_rank,
     lqr_gain,
     place_gain,
 )
-from flinn.models import FLNet, ModelConfig, brunovsky_zoh
+from flinn.models import ModelConfig, brunovsky_zoh
 from flinn.systems import FunctionSystem
 
 torch.set_num_threads(1)
@@ -40,14 +40,6 @@ def test_augment_integral_and_place() -> None:
     assert controllability_rank(augment_integral((a, b), [0.0, 1.0], DT)) == 2
     with pytest.raises(ControlError, match="output row"):
         augment_integral((a, b), [1.0], DT)
-
-
-def test_chain_zoh_is_brunovsky_zoh() -> None:
-    for n in (1, 2, 4):
-        a, b = chain_zoh(n, 0.05)
-        a_ref, b_ref = brunovsky_zoh(n, 0.05)
-        assert np.allclose(a, a_ref, rtol=0, atol=1e-14)
-        assert np.allclose(b, b_ref, rtol=0, atol=1e-14)
 
 
 def test_lqr_gain_is_dlqr_in_flinn_sign() -> None:

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from flinn import FLNet  # the model flinn hands out: the network with .controller
 from flinn.brunovsky import block_brunovsky_zoh, controllability_indices
 from flinn.errors import ArgumentError, CheckpointError, ConfigError, DataError
 from flinn.losses import LossWeights, eps3_from_inputs, flinn_loss, one_step_loss
-from flinn.models import FLNet, ModelConfig, default_indices
+from flinn.models import ModelConfig, default_indices
 from flinn.models.linear import DiscreteLinearModel, kronecker_columns
 from flinn.training.checkpoint import load_checkpoint, save_checkpoint
 

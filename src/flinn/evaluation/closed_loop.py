@@ -21,6 +21,7 @@ from torch import Tensor
 
 from ..errors import ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
+from ..feedback.design import discrete_poles
 from ..simulate import rk4, rk4_step, sampling_periods
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
@@ -307,7 +308,7 @@ def closed_loop_study(
     model: Any,
     system: ControlAffineSystem,
     x_eq: Sequence[float] | np.ndarray,
-    poles: Sequence[complex] | np.ndarray,
+    poles: Sequence[complex] | np.ndarray | None,
     x0: Tensor | np.ndarray,
     duration: float,
     radius: float,
@@ -315,6 +316,8 @@ def closed_loop_study(
     norm: str = "inf",
     u_limit: float | None = None,
     on_blowup: str = "raise",
+    *,
+    poles_per_second: Sequence[complex] | np.ndarray | None = None,
 ) -> ClosedLoopStudy:
     """Run the true ``system`` from ``x0`` ``(N, n)`` under ``v = 0`` and under the placed
     gain, both through ``model`` and sampled at ``model.dt``.
@@ -323,8 +326,8 @@ def closed_loop_study(
         model: a learned :class:`~flinn.models.FLNet`.
         system: the true system.
         x_eq: target state ``(n,)``.
-        poles: ``n`` discrete poles for ``eig(A + B K)`` (see
-            :func:`~flinn.feedback.poles_from_continuous`).
+        poles: ``n`` discrete poles for ``eig(A + B K)``; None with ``poles_per_second``,
+            the same as continuous poles (1/s).
         x0: initial states ``(N, n)``.
         duration: seconds; radius, norm: the convergence ball.
         substeps, on_blowup, u_limit: see :func:`simulate_closed_loop` and
@@ -333,6 +336,9 @@ def closed_loop_study(
             unit circle) instead of stopping it.
     """
     eq = np.asarray(x_eq, dtype=np.float64).reshape(-1)
+    poles = discrete_poles(poles, poles_per_second, float(model.dt))
+    if poles is None:
+        raise ControlError("closed_loop_study needs poles (discrete) or poles_per_second (1/s)")
     gain = place_gain(model, poles)
     free = LinearizingController(model, None, x_eq=eq, u_limit=u_limit)
     placed = LinearizingController(model, gain, x_eq=eq, u_limit=u_limit)

@@ -14,10 +14,9 @@ units of the training box width (``system.initial_box``): "settled" means inside
 ``radius`` (default 1 %) of the box width around the target and staying there.
 
 A system with ``m >= 2`` inputs (:class:`~flinn.systems.multi_input.MultiInputSystem`) runs
-the same scenarios with :class:`~flinn.feedback.MultiLinearizingController` and
-:class:`~flinn.feedback.MultiAnalyticController`, integrating and linearizing on the
-system's ``output_states`` (one per input), saturating each input to its own training
-range. Its non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the
+the same scenarios with the same controllers, integrating and linearizing on the system's
+``output_states`` (one per input), saturating each input to its own training range. Its
+non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the
 tracked output is the first one, ``x[output_states[0]]``, while the others hold their
 equilibrium values, and ``peak_u`` is the largest ``|u_j|`` over the inputs (the per-input
 peaks are in ``peak_u_per_input``).
@@ -41,13 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ControlError
-from ..feedback import (
-    AnalyticController,
-    LinearizingController,
-    MultiAnalyticController,
-    MultiLinearizingController,
-    TrustRegion,
-)
+from ..feedback import AnalyticController, LinearizingController, TrustRegion, input_bounds
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
@@ -230,7 +223,8 @@ class BenchmarkConfig:
     """What the benchmark runs.
 
     Attributes:
-        poles: continuous poles (1/s), ``n`` of them (the learned controller adds its
+        poles: continuous poles (1/s), ``n`` of them, given to every controller as
+            ``poles_per_second`` (the learned controller adds its
             integrator pole, see :class:`~flinn.feedback.LinearizingController`); default
             :data:`DEFAULT_POLES` for a built-in system. Exclusive with ``lqr``.
         lqr: ``(Q, R)`` on ``x - x_eq`` and ``u - u_eq`` for every controller.
@@ -392,52 +386,32 @@ def run_control_benchmark(
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     width = high - low
     x0 = _initial_states(system, cfg.starts, cfg.seed)
-    if model is not None:
-        region = TrustRegion.of_model(model)
-    else:
-        region = TrustRegion.unbounded_multi(n, system.m) if multi else TrustRegion.unbounded(n)
-    from ..feedback.trust_region import input_bounds, input_bounds_multi
-
-    if multi:
-        u_bounds: tuple[Any, Any] = input_bounds_multi(cfg.u_limit, region, system.m)
-    else:
-        u_bounds = input_bounds(cfg.u_limit, region)
-    output = system.output_states[0] if multi else 0
+    m = int(getattr(system, "m", 1))
+    region = TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(n, m)
+    lo, hi = input_bounds(cfg.u_limit, region, m)
+    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
+    outputs = tuple(system.output_states) if multi else (0,)
+    output = outputs[0]
     if cfg.x_eq is not None:
         x_eq_nz = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
     elif multi:
-        outs = list(system.output_states)
+        outs = list(outputs)
         values = EQUILIBRIUM_OUTPUTS.get(name, low[outs] + 0.6 * width[outs])
         x_eq_nz, _ = equilibrium_at_outputs(system, values)
     else:
         value = EQUILIBRIUM_OUTPUT.get(name, float(low[0] + 0.6 * width[0]))
         x_eq_nz, _ = equilibrium_at(system, value)
 
-    def design(x_eq: np.ndarray) -> dict[str, Any]:
-        if poles_s is not None:
-            return {"poles": np.exp(np.asarray(poles_s, dtype=complex) * dt)}
-        return {"lqr": cfg.lqr}
-
     def controllers(x_eq: np.ndarray) -> dict[str, Any]:
-        spec = design(x_eq)
-        if "poles" in spec and np.all(np.imag(spec["poles"]) == 0):
-            spec["poles"] = np.real(spec["poles"])
-        if multi:
-            return _multi_controllers(
-                model, system, wrong_model, dt, x_eq, u_bounds, region, spec, cfg
-            )
-        out = {}
+        """The learned and analytic controllers, one design, integrating ``outputs``."""
+        design = {"poles_per_second": poles_s} if poles_s is not None else {"lqr": cfg.lqr}
+        shared = {"x_eq": x_eq, "u_limit": np.stack([lo, hi]), "outputs": outputs, **design}
+        out: dict[str, Any] = {}
         if model is not None:
-            out["learned"] = LinearizingController(
-                model, x_eq=x_eq, u_limit=u_bounds, **spec, **cfg.learned_options
-            )
-        out["analytic_exact"] = AnalyticController(
-            system, dt, x_eq=x_eq, u_limit=u_bounds, domain=region, **spec
-        )
+            out["learned"] = LinearizingController(model, **{**shared, **cfg.learned_options})
+        out["analytic_exact"] = AnalyticController(system, dt, domain=region, **shared)
         if wrong_model is not None:
-            out["analytic_wrong"] = AnalyticController(
-                wrong_model, dt, x_eq=x_eq, u_limit=u_bounds, domain=region, **spec
-            )
+            out["analytic_wrong"] = AnalyticController(wrong_model, dt, domain=region, **shared)
         return out
 
     scenarios: list[ScenarioResult] = []
@@ -514,33 +488,3 @@ def _hold_period(model: Any, system: Any, cfg: BenchmarkConfig) -> float:
     if paper is None:
         raise ControlError("without a learned model give BenchmarkConfig.dt (the hold period)")
     return float(paper.dt)
-
-
-def _multi_controllers(
-    model: Any,
-    system: Any,
-    wrong_model: Any,
-    dt: float,
-    x_eq: np.ndarray,
-    u_bounds: tuple[np.ndarray, np.ndarray],
-    region: TrustRegion,
-    spec: dict[str, Any],
-    cfg: BenchmarkConfig,
-) -> dict[str, Any]:
-    """The benchmark's controllers for ``m >= 2`` inputs, all on ``system.output_states``."""
-    outputs = tuple(system.output_states)
-    limit = np.stack(u_bounds)  # (2, m): (lo, hi) per input
-    out: dict[str, Any] = {}
-    if model is not None:
-        options = {"outputs": outputs, **cfg.learned_options}
-        out["learned"] = MultiLinearizingController(
-            model, x_eq=x_eq, u_limit=limit, **spec, **options
-        )
-    out["analytic_exact"] = MultiAnalyticController(
-        system, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
-    )
-    if wrong_model is not None:
-        out["analytic_wrong"] = MultiAnalyticController(
-            wrong_model, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
-        )
-    return out

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import ControlError
-from ..feedback import poles_from_continuous
+from ..feedback import LinearizingController
 from ..models import FLNet
 from ..systems.base import ControlAffineSystem
 from ..systems.multi_input import MultiInputSystem
@@ -67,7 +67,6 @@ def identification_data(
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
     name = getattr(system, "name", "")
     chosen = list(poles) if poles is not None else default_poles(system)
-    discrete = poles_from_continuous(chosen, model.dt)
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
@@ -76,12 +75,13 @@ def identification_data(
         if is_multi_input(system):
             values = [float(target)] + [0.0] * (system.m - 1)
             x_eq, _ = equilibrium_at_outputs(system, values)
-            controller = model.controller(
-                poles=discrete, x_eq=x_eq, outputs=tuple(system.output_states)
-            )
+            outputs = tuple(system.output_states)
         else:
             x_eq, _ = equilibrium_at(system, float(target))
-            controller = model.controller(poles=discrete, x_eq=x_eq)
+            outputs = (0,)
+        controller = LinearizingController(
+            model, poles_per_second=chosen, x_eq=x_eq, outputs=outputs
+        )
         offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, system.n))
         x0 = np.clip(x_eq + offsets, low, high)
         part = dithered_closed_loop_data(

@@ -1,18 +1,17 @@
-"""Controllers through a feedback linearisation (the paper's section V, made offset-free).
+"""Controllers through a feedback linearisation (the paper's section V, made offset-free), one
+path for ``m >= 1`` inputs.
 
 The control layer wraps a model (as python-control's ``feedback()`` wraps two systems); the
-model never imports it. Importing this package registers :func:`controller_for` as the
-factory behind :meth:`flinn.models.FLNet.controller`: a :class:`LinearizingController` for a
-single-input model, a :class:`MultiLinearizingController` for ``m >= 2`` inputs.
+model never imports it. :class:`ControllableFLNet` is the learned model with
+:meth:`~ControllableFLNet.controller`, and every model flinn builds or loads is one.
+``MultiLinearizingController``, ``MultiServoController`` and ``MultiAnalyticController`` are
+the older ``m >= 2`` names of the same classes.
 """
 
 from typing import Any
 
-from ..models.flnet import set_controller_factory
-from .analytic_controller import AnalyticController, chain_zoh
-from .analytic_multi_controller import BlockLinearization, MultiAnalyticController
-from .controller import LinearizingController
-from .controller_multi import MultiLinearizingController
+from .analytic_controller import AnalyticController, BlockLinearization, MultiAnalyticController
+from .controller import LinearizingController, MultiLinearizingController
 from .design import (
     augment_integral,
     controllability_rank,
@@ -20,13 +19,14 @@ from .design import (
     place_gain,
     poles_from_continuous,
 )
-from .servo import ServoController
-from .servo_multi import MultiServoController, chain_outputs
+from .model import ControllableFLNet
+from .servo import MultiServoController, ServoController, chain_outputs
 from .trust_region import DomainFlags, TrustRegion, input_bounds, input_bounds_multi
 
 __all__ = [
     "AnalyticController",
     "BlockLinearization",
+    "ControllableFLNet",
     "DomainFlags",
     "LinearizingController",
     "MultiAnalyticController",
@@ -36,7 +36,6 @@ __all__ = [
     "TrustRegion",
     "augment_integral",
     "chain_outputs",
-    "chain_zoh",
     "controllability_rank",
     "controller_for",
     "input_bounds",
@@ -47,13 +46,7 @@ __all__ = [
 ]
 
 
-def controller_for(model: Any, K: Any = None, **options: Any) -> Any:  # noqa: N803
-    """The linearizing controller of a learned model: :class:`LinearizingController` for one
-    input, :class:`MultiLinearizingController` for ``model.m >= 2`` (``u`` then
-    ``(batch, m)``)."""
-    if int(getattr(model, "m", 1)) > 1:
-        return MultiLinearizingController(model, K, **options)
+def controller_for(model: Any, K: Any = None, **options: Any) -> LinearizingController:  # noqa: N803
+    """The linearizing controller of a learned model (any :class:`~flinn.models.FLNet`, also
+    one built by hand as the bare network): ``LinearizingController(model, K, **options)``."""
     return LinearizingController(model, K, **options)
-
-
-set_controller_factory(controller_for)

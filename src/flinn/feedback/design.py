@@ -13,7 +13,8 @@ Conventions:
   returns ``K = -K_pc``.
 * **Discrete poles.** Poles are discrete-time eigenvalues (inside the unit circle for
   stability); :func:`poles_from_continuous` maps continuous-time poles ``s`` (1/s) to
-  ``exp(s dt)``.
+  ``exp(s dt)``. The controllers take either (``poles=`` discrete, ``poles_per_second=``
+  continuous) and convert once, at their edge (:func:`discrete_poles`).
 * **Sampled data.** Because ``(A, B)`` is discrete at ``dt``, the controller is a
   sampled-data controller: ``u`` is computed from the state sampled at ``k dt`` and held
   constant (zero-order hold) until ``(k + 1) dt``. Evaluating it continuously, or at
@@ -37,6 +38,7 @@ from ..errors import ControlError
 __all__ = [
     "augment_integral",
     "controllability_rank",
+    "discrete_poles",
     "lqr_gain",
     "place_gain",
     "poles_from_continuous",
@@ -158,6 +160,20 @@ def _place_multi(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
     return control.place(a, b, p)
 
 
+def _refuse_unconverged(caught: list[warnings.WarningMessage]) -> None:
+    """Raise on SciPy's "Convergence was not reached" from ``place_poles`` (a design that
+    would run with badly conditioned eigenvectors: on a learned model usually a nearly
+    uncontrollable pair, e.g. integrators on the wrong states); pass other warnings on."""
+    for w in caught:
+        text = " ".join(str(w.message).split())
+        if "convergence was not reached" in text.lower():
+            raise ControlError(
+                f"pole placement did not converge ({text}): is (A, B) nearly uncontrollable "
+                "for these poles, or are the integrated outputs the right states?"
+            )
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
 def place_gain(
     model_or_AB: Any,  # noqa: N803
     poles: Sequence[complex] | np.ndarray,
@@ -185,8 +201,10 @@ def place_gain(
 
     Raises:
         ControlError: wrong number of poles, unpaired complex poles, ``|p| >= 1``, a
-            malformed pair, a pole repeated more than ``rank(B)`` times (``m >= 2``), or a
-            pair that is not (numerically) controllable.
+            malformed pair, a pole repeated more than ``rank(B)`` times (``m >= 2``), a
+            pair that is not (numerically) controllable, or a placement that SciPy reports
+            as not converged (an error, not a warning: the loop would not be the designed
+            one to trust).
 
     Example:
         >>> import numpy as np
@@ -202,12 +220,15 @@ def place_gain(
     n, m = b.shape
     p = _check_poles(poles, n, allow_unstable)
     try:
-        if m > 1:
-            k_pc = _place_multi(a, b, p)
-        else:
-            k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if m > 1:
+                k_pc = _place_multi(a, b, p)
+            else:
+                k_pc = control.acker(a, b, p) if _has_repeats(p) else control.place(a, b, p)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ControlError(f"pole placement failed (is (A, B) controllable?): {exc}") from None
+    _refuse_unconverged(caught)
     k = -np.real(np.atleast_2d(np.asarray(k_pc, dtype=np.complex128))).astype(np.float64)
     if k.shape != (m, n) or not np.isfinite(k).all():
         raise ControlError("pole placement failed (is (A, B) controllable?): non-finite gain")
@@ -239,6 +260,27 @@ def poles_from_continuous(poles_s: Sequence[complex] | np.ndarray, dt: float) ->
         raise ControlError(f"poles_s must be a 1-D sequence of finite poles, got {poles_s!r}")
     z = np.exp(s * dt)
     return z.real.copy() if (s.imag == 0).all() else z
+
+
+def discrete_poles(
+    poles: Sequence[complex] | np.ndarray | None,
+    poles_per_second: Sequence[complex] | np.ndarray | None,
+    dt: float,
+) -> Sequence[complex] | np.ndarray | None:
+    """The one representation every design sees: discrete poles. ``poles`` are discrete
+    already and pass through; ``poles_per_second`` (continuous, 1/s) become ``exp(s dt)``
+    (:func:`poles_from_continuous`). The controllers call this at their edge, so a caller
+    names whichever it has and nothing below converts again.
+
+    Example:
+        >>> discrete_poles(None, [-5.0], 0.1).round(4).tolist()
+        [0.6065]
+    """
+    if poles_per_second is None:
+        return poles
+    if poles is not None:
+        raise ControlError("give poles (discrete) or poles_per_second (1/s), not both")
+    return poles_from_continuous(poles_per_second, dt)
 
 
 def controllability_rank(model_or_AB: Any, rtol: float = 1e-9) -> int:  # noqa: N803

@@ -1,6 +1,6 @@
 """How a controller reads a learned model: phi, alpha, beta, phi's Jacobian and inverse.
 
-One mixin for the single- and multi-input linearizing controllers, so both evaluate the model
+One mixin for the linearizing controller of any number of inputs, so every model is evaluated
 the same way: in the model's own dtype and device, without gradients, and hand float64 CPU
 tensors (or numpy arrays) back to the servo law.
 """
@@ -59,10 +59,15 @@ class LearnedMaps:
             return self.model.phi(self._cast(x)).to(device="cpu", dtype=torch.float64)
 
     def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(alpha (batch, m), beta (batch, m, m))``; a single-input model's ``(batch,)``
+        maps are the case ``m = 1``."""
         with torch.no_grad():
             xm = self._cast(x)
-            out = (self.model.alpha(xm), self.model.beta(xm))
-        return tuple(t.to(device="cpu", dtype=torch.float64) for t in out)  # type: ignore[return-value]
+            alpha, beta = self.model.alpha(xm), self.model.beta(xm)
+        alpha, beta = (t.to(device="cpu", dtype=torch.float64) for t in (alpha, beta))
+        if alpha.ndim == 1:
+            alpha, beta = alpha[:, None], beta[:, None, None]
+        return alpha, beta
 
     def _jacobian(self, x: np.ndarray) -> np.ndarray:
         xt = self._cast(torch.as_tensor(x))

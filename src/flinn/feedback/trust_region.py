@@ -8,7 +8,6 @@ range by default, and says, sample by sample, when the loop has left it.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,14 +35,17 @@ class TrustRegion:
     u_max: float | np.ndarray
 
     @classmethod
-    def unbounded(cls, n: int) -> TrustRegion:
-        """No known domain: every state and input is inside."""
-        return cls(np.full(n, -np.inf), np.full(n, np.inf), -math.inf, math.inf)
+    def unbounded(cls, n: int, m: int = 1) -> TrustRegion:
+        """No known domain: every state and input is inside (input bounds floats for one
+        input, ``(m,)`` arrays for ``m >= 2``)."""
+        if m == 1:
+            return cls(np.full(n, -np.inf), np.full(n, np.inf), -math.inf, math.inf)
+        return cls(np.full(n, -np.inf), np.full(n, np.inf), np.full(m, -np.inf), np.full(m, np.inf))
 
     @classmethod
     def unbounded_multi(cls, n: int, m: int) -> TrustRegion:
-        """No known domain for ``m >= 2`` inputs: every state and input is inside."""
-        return cls(np.full(n, -np.inf), np.full(n, np.inf), np.full(m, -np.inf), np.full(m, np.inf))
+        """:meth:`unbounded` for ``m`` inputs (the older spelling)."""
+        return cls.unbounded(n, m)
 
     @classmethod
     def of_model(cls, model: Any) -> TrustRegion:
@@ -51,7 +53,7 @@ class TrustRegion:
         (a model built by hand, or a checkpoint saved before the domain was stored)."""
         m = int(getattr(model, "m", 1))
         if not hasattr(model, "training_domain"):
-            return cls.unbounded(int(model.n)) if m == 1 else cls.unbounded_multi(model.n, m)
+            return cls.unbounded(int(model.n), m)
         x_min, x_max, u_min, u_max = (
             t.detach().cpu().to(torch.float64).numpy() for t in model.training_domain()
         )
@@ -151,66 +153,51 @@ class DomainFlags:
 
 
 def input_bounds(
-    u_limit: float | Sequence[float] | None, region: TrustRegion
-) -> tuple[float, float]:
-    """The saturation ``(lo, hi)`` for a controller's ``u_limit``.
-
-    * ``None`` (the default): the training input range ``[u_min, u_max]`` (no saturation
-      when the model does not know it);
-    * a positive number ``L``: ``[-L, L]``; ``math.inf`` switches saturation off;
-    * a pair ``(lo, hi)`` with ``lo < hi``.
-    """
-    if u_limit is None:
-        return float(region.u_min), float(region.u_max)
-    if isinstance(u_limit, (int, float)) and not isinstance(u_limit, bool):
-        if not (u_limit > 0 and not math.isnan(u_limit)):
-            raise ControlError(
-                f"u_limit must be a positive number, a pair or None, got {u_limit!r}"
-            )
-        return -float(u_limit), float(u_limit)
-    try:
-        lo, hi = (float(v) for v in u_limit)
-    except (TypeError, ValueError):
-        raise ControlError(
-            f"u_limit must be a positive number, a pair (lo, hi) or None, got {u_limit!r}"
-        ) from None
-    if not lo < hi:
-        raise ControlError(f"u_limit (lo, hi) needs lo < hi, got ({lo:g}, {hi:g})")
-    return lo, hi
-
-
-def input_bounds_multi(u_limit: Any, region: TrustRegion, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """The saturation ``(lo (m,), hi (m,))`` of a controller with ``m >= 2`` inputs.
+    u_limit: Any, region: TrustRegion, m: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The saturation ``(lo (m,), hi (m,))``, float64, for a controller's ``u_limit``
+    (``m`` inputs, default ``region.m``).
 
     * ``None`` (the default): the training input range of each input (no saturation of an
       input whose range the model does not know);
     * a positive number ``L``: ``[-L, L]`` for every input; ``math.inf`` switches it off;
-    * ``m`` positive numbers ``(L_1, ..., L_m)``: ``[-L_j, L_j]`` per input (so for two
+    * ``m >= 2`` positive numbers ``(L_1, ..., L_m)``: ``[-L_j, L_j]`` per input (so for two
       inputs a flat pair means two symmetric limits, not ``(lo, hi)``);
-    * ``(lo, hi)`` as two sequences of ``m`` values (shape ``(2, m)``), ``lo < hi``.
+    * ``(lo, hi)`` with ``lo < hi``: two numbers for one input, two sequences of ``m``
+      values (shape ``(2, m)``) for any ``m``.
     """
+    m = region.m if m is None else int(m)
     if u_limit is None:
         lo = np.broadcast_to(np.asarray(region.u_min, dtype=np.float64), (m,)).copy()
         hi = np.broadcast_to(np.asarray(region.u_max, dtype=np.float64), (m,)).copy()
         return lo, hi
+    forms = (
+        "a positive number, a pair (lo, hi) or None"
+        if m == 1
+        else f"a positive number, {m} positive numbers (one per input), (lo, hi) of shape "
+        f"(2, {m}) or None"
+    )
     try:
         given = np.asarray(u_limit, dtype=np.float64)
     except (TypeError, ValueError):
-        given = np.full(1, np.nan)
-    if given.ndim == 0 or given.shape == (m,):
+        given = np.full(3, np.nan)
+    if m == 1 and given.shape == (2,):
+        given = given[:, None]  # one input's (lo, hi)
+    if given.ndim == 0 or (m > 1 and given.shape == (m,)):
         limit = np.broadcast_to(given, (m,)).copy()
         if not (limit > 0).all() or isinstance(u_limit, bool):
-            raise ControlError(
-                f"u_limit must be a positive number, {m} positive numbers (one per input), "
-                f"(lo, hi) of shape (2, {m}) or None, got {u_limit!r}"
-            )
+            raise ControlError(f"u_limit must be {forms}, got {u_limit!r}")
         return -limit, limit
     if given.shape != (2, m) or np.isnan(given).any():
-        raise ControlError(
-            f"u_limit must be a positive number, {m} positive numbers (one per input), "
-            f"(lo, hi) of shape (2, {m}) or None, got {u_limit!r}"
-        )
+        raise ControlError(f"u_limit must be {forms}, got {u_limit!r}")
     lo, hi = given[0].copy(), given[1].copy()
     if not (lo < hi).all():
+        if m == 1:
+            raise ControlError(f"u_limit (lo, hi) needs lo < hi, got ({lo[0]:g}, {hi[0]:g})")
         raise ControlError(f"u_limit (lo, hi) needs lo < hi for every input, got {given.tolist()}")
     return lo, hi
+
+
+def input_bounds_multi(u_limit: Any, region: TrustRegion, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`input_bounds` for ``m`` inputs (the older spelling, kept for callers)."""
+    return input_bounds(u_limit, region, m)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
 
-from ..errors import ArgumentError, ConfigError, DataError, FlinnError
+from ..errors import ArgumentError, ConfigError, DataError
 from .coupling import InvertibleMap
 from .input_gain import InvertibleGain
 from .linear import DiscreteLinearModel
@@ -21,18 +21,7 @@ from .normalization import Normalizer
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
 
-__all__ = ["FLNet", "ModelConfig", "Rollout", "default_indices", "set_controller_factory"]
-
-# Builds FLNet.controller's result. The control layer (flinn.feedback) registers it on import,
-# so that this module never imports the layer above it.
-_controller_factory: Callable[..., Any] | None = None
-
-
-def set_controller_factory(factory: Callable[..., Any]) -> None:
-    """Register ``factory(model, K, **options)`` as what :meth:`FLNet.controller` returns."""
-    global _controller_factory
-    _controller_factory = factory
-
+__all__ = ["FLNet", "ModelConfig", "Rollout", "default_indices"]
 
 _DOMAIN = ("x_min", "x_max", "u_min", "u_max")
 
@@ -594,21 +583,6 @@ class FLNet(nn.Module):
     def state_space(self) -> control.StateSpace:
         """The learned ``(A, B)`` as ``control.StateSpace(A, B, I, 0, dt)`` (float64)."""
         return self.linear.to_state_space()
-
-    def controller(self, K: Any = None, **options: Any) -> Any:  # noqa: N803
-        """The paper's ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` through this model.
-
-        Give a gain ``K`` ``(1, n)`` (acting as ``v = K (z - z_eq)``) or ``n`` discrete
-        ``poles`` for ``eig(A + B K)``; neither gives ``v = 0``, ``u = alpha(x)``. ``x_eq``
-        defaults to the origin. A sampled-data controller at :attr:`dt` (zero-order hold);
-        ``options`` and the result are those of :class:`flinn.feedback.LinearizingController`
-        (for ``m >= 2`` inputs :class:`flinn.feedback.MultiLinearizingController`: ``K``
-        ``(m, n)``, ``u`` ``(batch, m)``), which the control layer registers (this module
-        never imports it).
-        """
-        if _controller_factory is None:
-            raise FlinnError("no controller factory registered: import flinn.feedback first")
-        return _controller_factory(self, K, **options)
 
     def extra_repr(self) -> str:
         if self._m > 1:

@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 from ..evaluation.closed_loop import closed_loop_study, plot_closed_loop
-from ..feedback import poles_from_continuous
 from ..models import FLNet
 from .context import StudyContext
 
@@ -23,7 +22,6 @@ def closed_loop_regulation_study(ctx: StudyContext, model: FLNet) -> dict[str, A
     system = ctx.system
     x_eq = np.zeros(system.n)
     poles_s = -10.0 * (1.0 + 0.2 * np.arange(system.n))  # continuous-time, 1/s
-    poles = poles_from_continuous(poles_s, model.dt)
     low, high = (np.asarray(b) for b in system.initial_box)
     x0 = np.random.default_rng(5).uniform(0.5 * low, 0.5 * high, size=(6, system.n))
     # The ball: 5 % of the largest half-width of the training box (0.5 for C1's +-10).
@@ -31,7 +29,7 @@ def closed_loop_regulation_study(ctx: StudyContext, model: FLNet) -> dict[str, A
     out: dict[str, Any] = {
         "x_eq": x_eq.tolist(),
         "poles_continuous": poles_s.tolist(),
-        "poles_discrete": np.real(poles).tolist(),
+        "poles_discrete": None,  # the study's own conversion, below
         "radius": radius,
         "duration_s": CLOSED_LOOP_SECONDS,
         "initial_states": x0.tolist(),
@@ -41,12 +39,14 @@ def closed_loop_regulation_study(ctx: StudyContext, model: FLNet) -> dict[str, A
         model,
         system,
         x_eq,
-        poles,
+        None,
         x0,
         duration=CLOSED_LOOP_SECONDS,
         radius=radius,
         on_blowup="mark",
+        poles_per_second=poles_s,
     )
+    out["poles_discrete"] = np.real(study.poles).tolist()
     out["diverged_v0"] = study.before.diverged.tolist()
     out["diverged_K"] = study.after.diverged.tolist()
     # JSON has no infinity: a run that never settles is recorded as null.

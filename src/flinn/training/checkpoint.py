@@ -305,7 +305,7 @@ def load_checkpoint(
     path: str | Path, device: torch.device | str = "cpu", expect_n: int | None = None
 ) -> Checkpoint:
     """Rebuild the model saved in ``path``; clear CheckpointError for any bad file."""
-    from ..models import FLNet
+    from ..feedback import ControllableFLNet
 
     path = Path(path)
     entries, header = _read_index(path)
@@ -316,7 +316,8 @@ def load_checkpoint(
     if not isinstance(info, dict):
         raise CheckpointError(f"{path} has a damaged header: info is not a JSON object")
     try:
-        model = FLNet(n, dt, config)  # as large as the file's tensors, at most (checked)
+        # As large as the file's tensors, at most (checked).
+        model = ControllableFLNet(n, dt, config)
     except FlinnError as exc:
         raise CheckpointError(f"{path} has an impossible model description: {exc}") from None
     _check_shapes(path, model, entries)

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from ..data import Dataset
 from ..errors import ConfigError, DataError
+from ..feedback import ControllableFLNet
 from ..losses import eps3_from_inputs, increment_scale
 from ..models import FLNet, ModelConfig
 from ..runtime import resolve_device
@@ -185,7 +186,7 @@ def prepare(
         # Initial weights from the seed, without touching the caller's global RNG.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            model = FLNet(dataset.n, dataset.dt, config.model)
+            model = ControllableFLNet(dataset.n, dataset.dt, config.model)
         model.from_data_statistics(flat_x, flat_u)
     model.to(dev)
     eps3 = config.eps3 or eps3_from_inputs(model, flat_u)
@@ -221,7 +222,12 @@ def _fine_tuned(init: FLNet, dataset: Dataset, config: TrainConfig) -> FLNet:
             "the config's [model] table differs from the initial model's architecture: "
             "fine-tuning keeps the architecture (drop [model] from the config)"
         )
-    return copy.deepcopy(init).cpu()
+    if isinstance(init, ControllableFLNet):
+        return copy.deepcopy(init).cpu()
+    # A bare network (built by hand): the same weights in the model flinn hands out.
+    tuned = ControllableFLNet(init.n, init.dt, init.config)
+    tuned.load_state_dict(init.state_dict())
+    return tuned.to(next(init.parameters()).dtype)
 
 
 def validation_error(model: FLNet, x: Tensor, u: Tensor, chunk: int = 64) -> float:

@@ -1,0 +1,41 @@
+"""The learned model as flinn hands it out: an FLNet that can build its own controller.
+
+The network (:class:`flinn.models.FLNet`) knows nothing of controllers: the models layer never
+imports this one. The control layer wraps it, as python-control's ``feedback()`` wraps two
+systems, and this subclass adds the one method that needs both: :meth:`controller`. It holds no
+state of its own (same parameters, buffers and checkpoints), and every model flinn builds or
+loads (``flinn.fit``, ``flinn.load``, training, ``load_run``) is one, so
+``model.controller(...)`` works whatever was imported first.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..models import FLNet
+from .controller import LinearizingController
+
+__all__ = ["ControllableFLNet"]
+
+
+class ControllableFLNet(FLNet):
+    """An :class:`~flinn.models.FLNet` with :meth:`controller`; ``flinn.FLNet`` is this class.
+
+    Example:
+        >>> model = ControllableFLNet(2, 0.01)
+        >>> model.controller(poles_per_second=[-3.0, -4.0]).poles.round(4).tolist()[:2]
+        [0.9704, 0.9608]
+    """
+
+    def controller(self, K: Any = None, **options: Any) -> LinearizingController:  # noqa: N803
+        """The paper's ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` through this model,
+        made offset-free (:class:`~flinn.feedback.LinearizingController`).
+
+        Give a gain ``K`` ``(m, n)`` (acting as ``v = K (z - z_eq)``), ``n`` discrete
+        ``poles`` for ``eig(A + B K)``, the same as continuous ``poles_per_second`` (1/s), or
+        ``lqr=(Q, R)``; none gives ``v = 0``, ``u = alpha(x)``. ``x_eq`` defaults to the origin.
+        A sampled-data controller at :attr:`dt` (zero-order hold); ``u = ctrl(x)`` is
+        ``(batch,)`` for one input and ``(batch, m)`` for ``m >= 2``. ``options``: those of
+        :class:`~flinn.feedback.LinearizingController`.
+        """
+        return LinearizingController(self, K, **options)
