@@ -168,8 +168,9 @@ def _refuse_unconverged(caught: list[warnings.WarningMessage]) -> None:
         text = " ".join(str(w.message).split())
         if "convergence was not reached" in text.lower():
             raise ControlError(
-                f"pole placement did not converge ({text}): is (A, B) nearly uncontrollable "
-                "for these poles, or are the integrated outputs the right states?"
+                f"pole placement did not converge ({text}): the loop's eigenvectors are badly "
+                "conditioned; check that the integrated outputs are the right states, or "
+                "move the poles"
             )
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 

@@ -210,8 +210,8 @@ class ServoController:
 
     @property
     def v_eq(self) -> Any:
-        """The equilibrium feed-forward: a float for one input, ``(m,)`` else."""
-        return float(self._v_eq[0]) if self.m == 1 else self._v_eq
+        """The equilibrium feed-forward: a float64 scalar for one input, ``(m,)`` else."""
+        return self._v_eq[0] if self.m == 1 else self._v_eq
 
     @property
     def u_bounds(self) -> tuple[Any, Any]:
@@ -524,7 +524,7 @@ class ServoController:
             out["v_eq"] = self._v_eq.tolist()
             out["u_bounds"] = [[_bound(v) for v in side] for side in (self._lo, self._hi)]
         else:
-            out["v_eq"] = self.v_eq
+            out["v_eq"] = float(self._v_eq[0])
             out["u_bounds"] = [_bound(float(v[0])) for v in (self._lo, self._hi)]
         return out
 
