@@ -158,8 +158,7 @@ def _check_format(fmt: str, path: str | Path) -> Path:
 
 def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
     """Write a linearizing controller of a model with ``m`` inputs
-    (:class:`~flinn.feedback.LinearizingController`, or for ``m >= 2``
-    :class:`~flinn.feedback.controller_multi.MultiLinearizingController`), regulating to its
+    (:class:`~flinn.feedback.LinearizingController`, one class for every ``m``), regulating to its
     ``x_eq``, with the law of :class:`~flinn.export.graph.ControllerGraph`.
 
     ONNX and TorchScript: inputs ``x (B, n)`` and ``q (B, m)`` (one integrator per output)

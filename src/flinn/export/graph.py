@@ -1,8 +1,7 @@
 """The deployed controller as one pure function: ``(x, q) -> (u, q_next, flags)``.
 
 :class:`ControllerGraph` freezes a linearizing controller of a model with ``m`` inputs
-(:class:`~flinn.feedback.LinearizingController`, or the ``m >= 2``
-:class:`~flinn.feedback.controller_multi.MultiLinearizingController`) in regulation mode
+(:class:`~flinn.feedback.LinearizingController`, one class for every ``m``) in regulation mode
 (target ``x_eq``) into a plain ``nn.Module`` whose only state is passed in and out, so that
 ONNX, TorchScript, the numpy evaluator and the C file run exactly the same law::
 
