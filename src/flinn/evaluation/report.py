@@ -515,6 +515,14 @@ def _two_stage_blocks(metrics: dict[str, Any]) -> list[_Block]:
     ]
 
 
+def _discrete_poles(cl: dict[str, Any]) -> str:
+    """`` (z = exp(s T) = ...)``: the discrete poles the gain was placed with, where stored."""
+    poles = cl.get("poles_discrete")
+    if not poles:
+        return ""
+    return " (z = exp(s T) = " + ", ".join(f"{float(p):.6g}" for p in poles) + ")"
+
+
 def _closed_loop_blocks(cl: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     """The paper's section V regulation: settling time of each start, v = 0 and with K."""
     b = [
@@ -527,7 +535,9 @@ def _closed_loop_blocks(cl: dict[str, Any], figures: dict[str, str]) -> list[_Bl
             f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
             "learned (A, B)'s poles at s = "
             + ", ".join(fmt(p) for p in cl["poles_continuous"])
-            + " /s; convergence time: first time after which the state stays "
+            + " /s"
+            + _discrete_poles(cl)
+            + "; convergence time: first time after which the state stays "
             f"within {fmt(cl['radius'])} (max norm) of x_eq.",
         ),
     ]
