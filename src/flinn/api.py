@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from .data import Dataset
-from .models import FLNet
+from .feedback import ControllableFLNet
 from .training import TrainConfig, load_run, train
 
 __all__ = ["fit", "load", "load_run"]
@@ -17,8 +17,9 @@ def fit(
     config: TrainConfig | None = None,
     run_dir: str | Path | None = None,
     **options: Any,
-) -> FLNet:
-    """Learn a feedback linearization from ``dataset``; returns the best model.
+) -> ControllableFLNet:
+    """Learn a feedback linearization from ``dataset``; returns the best model (with
+    ``model.controller(...)``).
 
     ``options`` go to :func:`flinn.training.train` (``device``, ``progress``, ``zero_input``...),
     which returns the whole :class:`~flinn.training.TrainingResult` (history, run folder).
@@ -30,7 +31,7 @@ def fit(
     return train(dataset, config, run_dir, **options).model
 
 
-def load(path: str | Path, device: str = "cpu") -> FLNet:
+def load(path: str | Path, device: str = "cpu") -> ControllableFLNet:
     """The best model of a run folder, or the model in a ``.safetensors`` checkpoint, in
     eval mode: ready to predict and control. :func:`load_run` gives the whole checkpoint
     (the model with its training metadata, ``which="last"`` for the last one)."""

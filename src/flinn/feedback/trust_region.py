@@ -86,21 +86,11 @@ class TrustRegion:
         nothing saturated."""
         xa = np.asarray(torch.as_tensor(x).detach().cpu().to(torch.float64))
         ua = np.asarray(torch.as_tensor(u).detach().cpu().to(torch.float64))
-        if self.m > 1:
-            if xa.shape[-1:] != (self.n,) or ua.shape != (*xa.shape[:-1], self.m):
-                raise ControlError(
-                    f"x must have shape (..., {self.n}) and u shape (..., {self.m}) with the "
-                    f"same leading shape, got {xa.shape} and {ua.shape}"
-                )
-            return DomainFlags(
-                x_outside=self.outside(xa),
-                u_outside=(ua < self.u_min) | (ua > self.u_max),
-                saturated=np.zeros(ua.shape, dtype=bool),
-            )
-        if xa.shape[-1:] != (self.n,) or ua.shape != xa.shape[:-1]:
+        inputs = (self.m,) if self.m > 1 else ()  # one input: u has x's leading shape
+        if xa.shape[-1:] != (self.n,) or ua.shape != (*xa.shape[:-1], *inputs):
+            shape = f"shape (..., {self.m})" if self.m > 1 else "its leading shape"
             raise ControlError(
-                f"x must have shape (..., {self.n}) and u its leading shape, got "
-                f"{xa.shape} and {ua.shape}"
+                f"x must have shape (..., {self.n}) and u {shape}, got {xa.shape} and {ua.shape}"
             )
         return DomainFlags(
             x_outside=self.outside(xa),
