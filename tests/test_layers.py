@@ -15,9 +15,8 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
-    {"simulate_multi"},  # above simulate: it runs simulate.rk4_step, the one RK4
     {"generation"},
-    {"models", "analytic", "analytic_multi"},
+    {"models", "analytic"},
     {"losses"},
     # Above models: the controller wraps the model. Below training: what training builds and
     # loads is the model with its controller (feedback.ControllableFLNet).

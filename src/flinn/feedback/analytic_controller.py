@@ -2,7 +2,7 @@
 ``m >= 1`` inputs.
 
 For ``x' = f(x) + G(x) u`` with ``m`` inputs and outputs ``h_i(x) = x[outputs[i]]`` of vector
-relative degree ``(r_1, ..., r_m)`` summing to ``n`` (:mod:`flinn.analytic_multi`), the
+relative degree ``(r_1, ..., r_m)`` summing to ``n`` (:mod:`flinn.analytic`), the
 coordinates ``z = (h_1, L_f h_1, ..., L_f^{r_1 - 1} h_1, h_2, ...)`` and the input
 ``u = A(x)^{-1} (v - b(x))`` (decoupling matrix ``A``, drift ``b``) turn the model into the
 block Brunovsky chain of indices ``r``. One input is the case ``m = 1``:
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic_multi import MultiInputLinearization, check_decoupling, vector_relative_degree
+from ..analytic import AnalyticLinearization, check_decoupling, vector_relative_degree
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from .servo import ServoController
@@ -42,20 +42,10 @@ def _state_output(index: int) -> Any:
     return h
 
 
-def _with_input_matrix(system: Any) -> Any:
-    """The system as ``x' = f(x) + G(x) u`` with ``G`` ``(batch, n, m)``; a single-input
-    system that has only ``g`` ``(batch, n)`` is seen as ``m = 1``."""
-    if hasattr(system, "G"):
-        return system
-    from ..systems.multi_input import AsMultiInput  # a g-only system: G = g[..., None]
-
-    return AsMultiInput(system)
-
-
 class BlockLinearization:
     """``z = phi(x)``, ``phi^{-1}`` and ``u = A(x)^{-1} (v - b(x))`` of a model with ``m >= 1``
     inputs, on state outputs, checked where it is built (a controller's view of
-    :class:`~flinn.analytic_multi.MultiInputLinearization`).
+    :class:`~flinn.analytic.AnalyticLinearization`).
 
     Args:
         system: the model (true or wrong).
@@ -68,7 +58,7 @@ class BlockLinearization:
     """
 
     def __init__(self, system: Any, outputs: Sequence[int] | None = None) -> None:
-        self.system = system = _with_input_matrix(system)
+        self.system = system
         self.outputs = tuple(system.output_states if outputs is None else outputs)
         if len(self.outputs) != system.m:
             raise ControlError(
@@ -90,8 +80,8 @@ class BlockLinearization:
         except FlinnError as exc:
             raise ControlError(str(exc)) from None
         self.relative_degree = rel
-        # z, its Jacobian, b and A: the linearization of flinn.analytic_multi, on these outputs.
-        self._maps = MultiInputLinearization(system, self._h, rel)
+        # z, its Jacobian, b and A: the linearization of flinn.analytic, on these outputs.
+        self._maps = AnalyticLinearization(system, self._h, rel)
 
     def phi_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """``(phi(x) (batch, n), d phi / d x (batch, n, n))`` for float64 ``x`` ``(batch, n)``."""
@@ -109,26 +99,17 @@ class BlockLinearization:
         beta = torch.linalg.inv(matrix.detach())
         return -(beta @ drift.detach()[..., None])[..., 0], beta
 
-    def phi_inverse(self, z: Tensor, guess: Tensor, iterations: int = 50) -> Tensor:
-        """``x`` ``(batch, n)`` with ``phi(x) = z`` by Newton's method from ``guess``.
+    def phi_inverse(self, z: Tensor, guess: Tensor) -> Tensor:
+        """``x`` ``(batch, n)`` with ``phi(x) = z`` by damped Newton from ``guess``
+        (:meth:`flinn.analytic.AnalyticLinearization.phi_inverse`).
 
         Raises:
-            ControlError: no convergence to ``1e-10`` (relative) within ``iterations``.
+            ControlError: no convergence (one line, with the largest residual).
         """
-        x = guess.detach().to(torch.float64).clone()
-        z = z.detach().to(torch.float64)
-        tol = 1e-10 * (1.0 + z.abs().amax(dim=1))
-        for _ in range(iterations):
-            value, jac = self.phi_and_jacobian(x)
-            resid = value - z
-            if bool((resid.abs().amax(dim=1) <= tol).all()):
-                return x
-            x = x - torch.linalg.solve(jac, resid[..., None])[..., 0]
-        value, _ = self.phi_and_jacobian(x)
-        worst = float((value - z).abs().max())
-        if not worst <= float(tol.max()):
-            raise ControlError(f"phi^-1 did not converge (residual {worst:.3g})")
-        return x
+        try:
+            return self._maps.phi_inverse(z.detach().to(torch.float64), guess.detach())
+        except FlinnError as exc:
+            raise ControlError(str(exc)) from None
 
 
 class AnalyticController(ServoController):
@@ -176,7 +157,7 @@ class AnalyticController(ServoController):
             outputs = (output,)
         self.linearization = BlockLinearization(model, outputs)
         self.system = model
-        n, m = self.linearization.system.n, self.linearization.system.m
+        n, m = model.n, model.m
         super().__init__(
             block_brunovsky_zoh(self.linearization.relative_degree, float(dt)),
             float(dt),

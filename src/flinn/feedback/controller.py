@@ -57,8 +57,8 @@ class LinearizingController(LearnedMaps, ServoController):
         integral_weight: ``Q`` weight of an integrator relative to ``Q[out, out]`` when
             ``lqr``'s ``Q`` is ``(n, n)``.
         outputs: the state index of each integrated output, one per input; default the
-            model's ``config.outputs`` (set in training from a built-in system's
-            ``output_states``, e.g. the arm's joint angles ``(0, 1)``), else the first state
+            model's ``config.outputs`` (recorded in training: ``--outputs``, or a built-in
+            system's ``output_states``, e.g. the arm's joint angles ``(0, 1)``), else the first state
             of each chain of ``model.indices`` (``(0, k_1, ...)``; ``(0,)`` for one input).
         output: one input's output index (the single-input spelling of ``outputs``).
         feedforward: the least-squares equilibrium (and reference) feed-forward ``v_eq``.

@@ -79,7 +79,8 @@ def train(
         zero_input: zero-input trajectories for stage 1 of the two-stage strategy.
         default_state_weights: L1 weights when the config sets none (e.g. the system's).
         device: "auto" (CUDA when present), "cpu" or "cuda".
-        progress: show a progress bar with loss and ETA on stderr.
+        progress: show a progress bar on stderr: L1 (and L5 where weighted), the
+            validation error, the barriers while active, the ETA.
         log: where to send one-line messages (default: stderr).
         init: start from this trained model instead of new weights (fine-tuning on added
             data): its architecture, normalisers and weights are kept, and its training
@@ -111,7 +112,7 @@ def train(
             with _hold(folder, group, new=False):
                 config = load_config(folder.config)
                 problem, model = prepare(
-                    dataset, config, zero_input, default_state_weights, device, init
+                    dataset, config, zero_input, default_state_weights, device, init, False
                 )
                 return run(
                     problem, model, folder, resume=True, progress=progress, say=say, group=group
@@ -229,12 +230,7 @@ def _train(
                     state = new
                     state.history.append(row)
                 if bar is not None:
-                    bar.set_postfix(
-                        loss=f"{row['total']:.3g}",
-                        val=f"{row['val_error']:.3g}",
-                        best=f"{state.best_val:.3g}",
-                        m=row["window"],
-                    )
+                    bar.set_postfix(_bar_terms(row, problem, state.best_val))
                     bar.update(1)
                 if on_epoch is not None:
                     on_epoch(row["epoch"], row["val_error"])
@@ -551,6 +547,33 @@ def _state_digest(state: TrainState) -> str:
 
 def _silent(message: str) -> None:
     """Where the ranks other than 0 send their messages (rank 0 prints the same ones)."""
+
+
+def _bar_terms(row: dict[str, Any], problem: Problem, best: float) -> dict[str, str]:
+    """What the progress bar shows after an epoch: the terms that move.
+
+    Not the total: in their good regimes L2 and L3 are the constants ``1/eps2`` and
+    ``eps3``, so ``a2 L2`` (1.0 by default) buries the fit. An engineer watches the
+    prediction error L1 (and L5, the one-step term, where it is weighted) fall and the
+    validation error follow; a barrier is named only while it steers the fit (the
+    controllability or ``|v|`` left its safe range), since that is worth knowing at once.
+    """
+    config = problem.config
+    terms = {"l1": f"{row['l1']:.3g}"}
+    if config.loss.a5 > 0:
+        terms["l5"] = f"{row['l5']:.3g}"
+    terms.update(val=f"{row['val_error']:.3g}", best=f"{best:.3g}", m=str(row["window"]))
+    active = [
+        name
+        for name, value, floor, weight in (
+            ("L2", row["l2"], 1.0 / config.eps2, config.loss.a2),
+            ("L3", row["l3"], problem.eps3, config.loss.a3),
+        )
+        if weight > 0 and value > floor * (1.0 + 1e-6)
+    ]
+    if active:
+        terms["barrier"] = "+".join(active)
+    return terms
 
 
 @contextmanager
