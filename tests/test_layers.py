@@ -15,7 +15,8 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
-    {"simulate_multi"},  # above simulate: it runs simulate.rk4_step, the one RK4
+    {"simulate_multi", "dither"},  # above simulate: it runs simulate.rk4_step, the one RK4
+    {"plants"},  # wraps the simulators (and gymnasium) for the closed-loop runners
     {"generation"},
     {"models", "analytic", "analytic_multi"},
     {"losses"},

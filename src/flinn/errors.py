@@ -14,6 +14,7 @@ __all__ = [
     "ControlError",
     "DataError",
     "FlinnError",
+    "PlantError",
     "RunFolderError",
     "RunLockedError",
     "TrainingDiverged",
@@ -50,6 +51,11 @@ class RunLockedError(RunFolderError):
 
 class ControlError(FlinnError, ValueError):
     """A controller cannot be designed or run as asked (poles, gain shape, sampling period)."""
+
+
+class PlantError(FlinnError, ValueError):
+    """A plant cannot be built or run as asked: a bad ``--plant`` spec, a file that does not
+    load, an environment without a state map, a sampling period that is not the model's."""
 
 
 class TrainingDiverged(FlinnError):

@@ -19,11 +19,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..errors import ControlError, FlinnError
+from ..dither import DITHER_BAND_HZ, dither_schedule
+from ..errors import ArgumentError, ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
-from ..simulate import rk4, rk4_step, sampling_periods
+from ..plants import as_plant
+from ..simulate import sampling_periods
 from ..systems.base import ControlAffineSystem
-from ..systems.registry import is_multi_input
 
 __all__ = [
     "ClosedLoopDiverged",
@@ -79,49 +80,8 @@ class ClosedLoopResult:
         return ~np.isfinite(self.x[:, -1]).all(axis=1)
 
 
-def _label(system: ControlAffineSystem) -> str:
-    return getattr(system, "name", "") or type(system).__name__
-
-
-def _held(u: Tensor) -> Callable[[float], Tensor]:
-    """The input held constant over one period (zero-order hold), as an ``u_fn(t)``."""
-    return lambda t: u
-
-
-def _integrate_period(
-    system: ControlAffineSystem, x: Tensor, u: Tensor, dt: float, substeps: int
-) -> tuple[Tensor, Tensor]:
-    """One held-input period for states ``(M, n)``: ``(x_next (M, n), blew_up (M,) bool)``."""
-    try:
-        return rk4(system, x, _held(u), dt, 1, substeps)[:, 1], torch.zeros(len(x), dtype=bool)
-    except FloatingPointError:
-        pass
-    # Rare path: redo the period one trajectory at a time to know which blew up.
-    out = torch.full_like(x, math.nan)
-    bad = torch.zeros(len(x), dtype=bool)
-    for i in range(len(x)):
-        try:
-            out[i] = rk4(system, x[i : i + 1], _held(u[i : i + 1]), dt, 1, substeps)[0, 1]
-        except FloatingPointError:
-            bad[i] = True
-    return out, bad
-
-
-def _integrate_period_multi(
-    system: Any, x: Tensor, u: Tensor, dt: float, substeps: int
-) -> tuple[Tensor, Tensor]:
-    """One held-input period of an ``m``-input system, ``u`` ``(M, m)``: ``(x_next (M, n),
-    blew_up (M,) bool)``; a row that blew up is NaN."""
-    h = dt / substeps
-    with torch.inference_mode():
-        for j in range(substeps):
-            x = rk4_step(lambda t, xx: system.dynamics(xx, u), j * h, x, h)
-    bad = ~torch.isfinite(x).all(dim=1)
-    return torch.where(bad[:, None], math.nan, x), bad
-
-
 def simulate_closed_loop(
-    system: ControlAffineSystem,
+    system: Any,
     controller: Controller,
     x0: Tensor | np.ndarray,
     duration: float,
@@ -129,15 +89,18 @@ def simulate_closed_loop(
     substeps: int = 10,
     on_blowup: str = "raise",
 ) -> ClosedLoopResult:
-    """Run the true ``system`` under ``controller`` with a zero-order hold at period ``dt``.
+    """Run the true ``system`` (or any plant) under ``controller`` at period ``dt``.
 
     At each sample ``k`` the controller sees the current true state ``x[k]`` (batched) and
-    returns ``u[k]``, which is held while RK4 integrates ``x' = f(x) + g(x) u[k]`` over
-    ``substeps`` sub-steps to ``x[k+1]``.
+    returns ``u[k]``, which the plant holds for one period (zero-order hold) to ``x[k+1]``:
+    a built-in system integrates ``x' = f(x) + g(x) u[k]`` with ``substeps`` RK4 steps
+    (:class:`~flinn.plants.SystemPlant`).
 
     Args:
-        system: the true control-affine system, or a
-            :class:`~flinn.systems.multi_input.MultiInputSystem` with ``m >= 2`` inputs.
+        system: the true control-affine system, a
+            :class:`~flinn.systems.multi_input.MultiInputSystem` with ``m >= 2`` inputs, or
+            a :class:`~flinn.plants.Plant` (a gymnasium environment, a user's model), which
+            must step at ``dt``.
         controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``
             (``(M, m)`` for ``m >= 2`` inputs), e.g. a
             :class:`~flinn.feedback.LinearizingController`.
@@ -145,7 +108,7 @@ def simulate_closed_loop(
         duration: run length, seconds; a whole number of periods.
         dt: hold period, seconds; default ``controller.dt``. A different ``dt`` from the
             controller's is refused: its poles were placed for its own period.
-        substeps: RK4 steps per period.
+        substeps: RK4 steps per period (a built-in system).
         on_blowup: what to do when a trajectory's state or input becomes NaN or inf:
             ``"raise"`` (stop there with :class:`ClosedLoopDiverged`) or ``"mark"`` (that
             trajectory's ``x`` and ``u`` are NaN from then on, the others run to the end;
@@ -154,8 +117,8 @@ def simulate_closed_loop(
     Raises:
         ClosedLoopDiverged: with ``on_blowup="raise"``, a state or an input became NaN or
             inf (names the trajectories and the period).
-        FlinnError: bad ``x0``, ``duration``, ``dt`` or ``on_blowup``, or ``u`` of the wrong
-            shape.
+        FlinnError: bad ``x0``, ``duration``, ``dt`` or ``on_blowup``, ``u`` of the wrong
+            shape, or a plant at another period (:class:`~flinn.errors.PlantError`).
     """
     if on_blowup not in ("raise", "mark"):
         raise FlinnError(f"on_blowup must be 'raise' or 'mark', got {on_blowup!r}")
@@ -170,71 +133,69 @@ def simulate_closed_loop(
             f"dt = {own_dt:g} s: its poles do not hold at this period"
         )
     steps = sampling_periods(duration, dt)
-    x = torch.as_tensor(x0, dtype=torch.float64).detach().clone()
-    if x.ndim != 2 or x.shape[1] != system.n or x.shape[0] < 1:
-        raise FlinnError(f"x0 must have shape (N, {system.n}), got {tuple(x.shape)}")
-    if not bool(torch.isfinite(x).all()):
+    plant = as_plant(system, dt, substeps)
+    x_start = torch.as_tensor(x0, dtype=torch.float64).detach().clone().numpy()
+    if x_start.ndim != 2 or x_start.shape[1] != plant.n or x_start.shape[0] < 1:
+        raise FlinnError(f"x0 must have shape (N, {plant.n}), got {tuple(x_start.shape)}")
+    if not np.isfinite(x_start).all():
         raise FlinnError("x0 must be finite")
-    count = x.shape[0]
-    multi = is_multi_input(system)
-    u_shape = (count, system.m) if multi else (count,)
-    integrate = _integrate_period_multi if multi else _integrate_period
-    xs = torch.full((count, steps + 1, system.n), math.nan, dtype=torch.float64)
-    us = torch.full((count, steps + 1, *u_shape[1:]), math.nan, dtype=torch.float64)
-    xs[:, 0] = x
-    x0_rows = x.clone()
-    alive = torch.arange(count)  # trajectories still running
+    count, m = x_start.shape[0], plant.m
+    u_shape = (count, m) if m > 1 else (count,)
+    xs = np.full((count, steps + 1, plant.n), np.nan)
+    us = np.full((count, steps + 1, *u_shape[1:]), np.nan)
     if callable(getattr(controller, "reset", None)):
         controller.reset(count)
     flagged = getattr(controller, "last_flags", False) is not False
     out_dom = np.zeros((count, steps + 1), dtype=bool) if flagged else None
     sat = np.zeros((count, steps + 1, *u_shape[1:]), dtype=bool) if flagged else None
 
-    def blew_up(k: int, which: Tensor, what: str) -> None:
+    def blew_up(k: int, which: np.ndarray, what: str) -> None:
         if on_blowup == "raise":
-            shown = which.tolist()[:10]
+            rows = np.flatnonzero(which)
             raise ClosedLoopDiverged(
-                f"closed loop on {_label(system)!r}: trajectories {shown} (of {count}) {what} "
-                f"in the period [{k * dt:.6g}, {(k + 1) * dt:.6g}] s; |x| was up to "
-                f"{float(xs[which, k].abs().max()):.3g} at its start"
+                f"closed loop on {plant.name!r}: trajectories {rows.tolist()[:10]} (of {count}) "
+                f"{what} in the period [{k * dt:.6g}, {(k + 1) * dt:.6g}] s; |x| was up to "
+                f"{float(np.abs(xs[rows, k]).max()):.3g} at its start"
             )
 
-    def control(x: Tensor, k: int) -> Tensor:
+    def control(x: np.ndarray, alive: np.ndarray, k: int) -> np.ndarray:
         # The controller always sees all `count` loops (its internal state, e.g. an
         # integrator, is per loop); a loop that blew up is shown its finite initial state
         # and its input ignored.
-        full = x0_rows.clone()
-        full[alive] = x
-        u = torch.as_tensor(controller(full), dtype=torch.float64).detach()
+        shown = torch.as_tensor(np.where(alive[:, None], x, x_start))
+        u = torch.as_tensor(controller(shown), dtype=torch.float64).detach()
         if u.shape != u_shape:
             raise FlinnError(f"controller(x) must return shape {u_shape}, got {tuple(u.shape)}")
         flags = getattr(controller, "last_flags", None)
         if flags is not None and out_dom is not None and sat is not None:
-            idx = alive.numpy()
-            out_dom[idx, k] = np.asarray(flags.out_of_domain)[idx]
-            sat[idx, k] = np.asarray(flags.saturated)[idx]
-        return u[alive]
+            out_dom[alive, k] = np.asarray(flags.out_of_domain)[alive]
+            sat[alive, k] = np.asarray(flags.saturated)[alive]
+        return u.numpy().reshape(count, m)
 
+    x = plant.reset(x_start)
+    alive = np.isfinite(x).all(axis=1)
+    xs[alive, 0] = x[alive]
     for k in range(steps + 1):
-        if len(alive) == 0:
+        if not alive.any():
             break
-        u = control(x, k)
-        bad = ~torch.isfinite(u).all(dim=1) if multi else ~torch.isfinite(u)
-        if bool(bad.any()):
-            blew_up(k, alive[bad], "got a non-finite input from the controller")
-            alive, x, u = alive[~bad], x[~bad], u[~bad]
-        us[alive, k] = u
-        if k == steps or len(alive) == 0:
+        u = control(x, alive, k)
+        bad = alive & ~np.isfinite(u).all(axis=1)
+        if bad.any():
+            blew_up(k, bad, "got a non-finite input from the controller")
+            alive = alive & ~bad
+        us[alive, k] = u[alive].reshape(-1, *u_shape[1:])
+        if k == steps or not alive.any():
             break
-        x, bad = integrate(system, x, u, dt, substeps)
-        if bool(bad.any()):
-            blew_up(k, alive[bad], "blew up (NaN/inf)")
-            alive, x = alive[~bad], x[~bad]
-        xs[alive, k + 1] = x
+        x = plant.step(np.where(alive[:, None], u, 0.0))
+        bad = alive & ~np.isfinite(x).all(axis=1)
+        if bad.any():
+            blew_up(k, bad, "blew up (NaN/inf)")
+            alive = alive & ~bad
+        xs[alive, k + 1] = x[alive]
     return ClosedLoopResult(
         times=np.arange(steps + 1) * float(dt),
-        x=xs.numpy(),
-        u=us.numpy(),
+        x=xs,
+        u=us,
         out_of_domain=out_dom,
         saturated=sat,
     )
@@ -526,14 +487,14 @@ class _Dithered:
 
 
 def dithered_closed_loop_data(
-    system: ControlAffineSystem,
+    system: Any,
     controller: Any,
     x0: Tensor | np.ndarray,
     duration: float,
     dither_rms: float,
     seed: int,
     substeps: int = 10,
-    band: tuple[float, float] = (0.2, 5.0),
+    band: tuple[float, float] = DITHER_BAND_HZ,
 ) -> Any:
     """Closed-loop logs for "identification for control": the plant under ``controller``
     plus a dither, as a :class:`~flinn.data.Dataset` to fine-tune the model on.
@@ -541,41 +502,43 @@ def dithered_closed_loop_data(
     Data from the paper's open-loop excitation rarely visits the equilibria a controller
     holds, and there the drift is small and the input effect is what matters. Running the
     current controller with a dither puts samples exactly where the loop lives and excites
-    the input there. The dither per loop is a sum of 8 sines, with frequencies uniform in
-    ``band`` (Hz), random phases and total rms ``dither_rms`` (input units). ``controller``
-    plus dither is clipped to the controller's ``u_bounds`` (default: unbounded). Loops
-    that blow up are dropped. For ``m >= 2`` inputs each input gets its own dither (drawn
-    after the single-input one from the same generator), of rms ``dither_rms`` (a number,
-    or ``m`` numbers, one per input).
+    the input there. The dither (:func:`flinn.dither.dither_schedule`) per loop is a sum of
+    8 sines, with frequencies uniform in ``band`` (Hz), random phases and total rms
+    ``dither_rms`` (input units). ``controller`` plus dither is clipped to the controller's
+    ``u_bounds`` (default: unbounded). Loops that blow up are dropped. For ``m >= 2`` inputs
+    each input gets its own dither (drawn after the single-input one from the same
+    generator), of rms ``dither_rms`` (a number, or ``m`` numbers, one per input).
 
     Args:
-        system: the plant (a simulator; on hardware, log the same signals instead).
+        system: the plant: a built-in system or any :class:`~flinn.plants.Plant` (on
+            hardware, run the exported controller and the dither of ``flinn export
+            --dither-rms`` and log the same signals instead).
         controller: e.g. ``model.controller(poles=..., x_eq=...)``; its ``dt`` is the period.
         x0: initial states ``(N, n)``.
         duration: seconds per loop; seed: the dither's seed.
 
     Returns:
         A dense Dataset ``x (N', K+1, n)``, ``u (N', K+1)`` (``(N', K+1, m)``; the last input
-        repeats the one before it; it is never applied), ``dt = controller.dt``.
+        repeats the one before it; it is never applied), ``dt = controller.dt``; its system
+        is the plant's known model's name (None for a plant without one).
     """
     from ..data import Dataset
 
     dt = float(controller.dt)
+    plant = as_plant(system, dt, substeps)
     steps = sampling_periods(duration, dt)
     x0 = np.asarray(torch.as_tensor(x0, dtype=torch.float64))
-    count = x0.shape[0]
-    rng = np.random.default_rng(seed)
-    freqs = rng.uniform(band[0], band[1], size=(count, 8))
-    phases = rng.uniform(0.0, 2 * np.pi, size=(count, 8))
-    t = np.arange(steps + 1) * dt
-    waves = np.sin(2 * np.pi * freqs[:, None, :] * t[None, :, None] + phases[:, None, :])
-    if is_multi_input(system):
-        dither = _dither_multi(rng, count, t, band, dither_rms, system.m)
-    else:
-        dither = waves.sum(axis=-1) * (dither_rms * np.sqrt(2.0 / 8.0))
+    try:
+        dither = dither_schedule(
+            seed, x0.shape[0], np.arange(steps + 1) * dt, dither_rms, plant.m, band
+        )
+    except ArgumentError as exc:
+        raise ControlError(f"dither_rms: {exc}") from None
+    if plant.m == 1:
+        dither = dither[:, :, 0]
     bounds = tuple(getattr(controller, "u_bounds", (-math.inf, math.inf)))
     run = simulate_closed_loop(
-        system,
+        plant,
         _Dithered(controller, dither, bounds),
         x0,
         duration,
@@ -585,41 +548,22 @@ def dithered_closed_loop_data(
     keep = ~run.diverged
     u = run.u[keep].copy()
     u[:, -1] = u[:, -2]
+    known = plant.system
+    generator = {
+        "kind": "closed-loop with dither",
+        "controller": repr(controller),
+        "dither_rms": np.asarray(dither_rms, dtype=float).tolist(),
+        "dither_band_hz": list(band),
+        "seed": int(seed),
+        "substeps": int(substeps),
+    }
+    if known is None:
+        generator["plant"] = plant.name
     return Dataset(
         run.x[keep],
         u,
         dt,
-        getattr(system, "name", None) or None,
-        getattr(system, "state_names", None),
-        metadata={
-            "generator": {
-                "kind": "closed-loop with dither",
-                "controller": repr(controller),
-                "dither_rms": np.asarray(dither_rms, dtype=float).tolist(),
-                "dither_band_hz": list(band),
-                "seed": int(seed),
-                "substeps": int(substeps),
-            }
-        },
+        (getattr(known, "name", None) or None) if known is not None else None,
+        plant.state_names,
+        metadata={"generator": generator},
     )
-
-
-def _dither_multi(
-    rng: np.random.Generator,
-    count: int,
-    t: np.ndarray,
-    band: tuple[float, float],
-    dither_rms: Any,
-    m: int,
-) -> np.ndarray:
-    """``(count, K+1, m)``: one 8-sine dither per loop and input, rms ``dither_rms`` (a number
-    or ``(m,)``, input units)."""
-    rms = np.broadcast_to(np.asarray(dither_rms, dtype=np.float64), (m,))
-    if not (np.isfinite(rms).all() and (rms > 0).all()):
-        raise ControlError(f"dither_rms must be positive (one number or {m}), got {dither_rms!r}")
-    freqs = rng.uniform(band[0], band[1], size=(count, m, 8))
-    phases = rng.uniform(0.0, 2 * np.pi, size=(count, m, 8))
-    waves = np.sin(
-        2 * np.pi * freqs[:, None, :, :] * t[None, :, None, None] + phases[:, None, :, :]
-    )
-    return waves.sum(axis=-1) * (rms * np.sqrt(2.0 / 8.0))

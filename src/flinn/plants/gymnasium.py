@@ -1,0 +1,227 @@
+"""A gymnasium environment with a continuous action space as a plant, through a state map.
+
+flinn learns from *states*, and a gymnasium observation is not always one: Pendulum-v1
+observes ``(cos theta, sin theta, theta_dot)``. A :class:`StateMap` says how to read the
+state and how to put the environment at a given state (the loops start where flinn asks):
+
+* ``Pendulum-v1`` (:data:`PENDULUM`): ``x = (theta, theta_dot)``, ``theta = atan2(sin, cos)``
+  in ``(-pi, pi]`` (0 upright), rad and rad/s; set through ``env.unwrapped.state``.
+* MuJoCo environments (:class:`MujocoStateMap`, chosen for any env with ``data.qpos``):
+  ``x = (qpos, qvel)`` of ``env.unwrapped.data``, set with ``env.unwrapped.set_state``; the
+  box of a limited joint is its ``jnt_range``, else unknown (``+-inf``).
+
+Another environment needs a state map of its own: write a plant file
+(``--plant file.py:NAME``) whose ``NAME()`` returns ``GymnasiumLoop(env, your_map)``.
+
+flinn steps the raw environment (``env.unwrapped``): no time limit, and termination is
+ignored, so a loop runs for as long as flinn asks. The action is clipped to the action space.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import PlantError
+from .base import require_period
+
+__all__ = [
+    "PENDULUM",
+    "GymnasiumLoop",
+    "MujocoStateMap",
+    "PendulumStateMap",
+    "StateMap",
+    "gymnasium_plant",
+    "state_map_for",
+]
+
+
+class StateMap(Protocol):
+    """How to read an environment's state and put it at one (``env`` is ``env.unwrapped``)."""
+
+    state_names: tuple[str, ...]
+
+    def box(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of the state, ``(n,)`` each (``+-inf`` where unknown)."""
+        ...
+
+    def observe(self, env: Any, observation: Any) -> np.ndarray:
+        """The state ``(n,)`` after a reset or a step that returned ``observation``."""
+        ...
+
+    def restore(self, env: Any, x: np.ndarray) -> Any:
+        """Put ``env`` at state ``x`` ``(n,)``; return its observation there."""
+        ...
+
+
+@dataclass(frozen=True)
+class PendulumStateMap:
+    """Pendulum-v1: observation ``(cos theta, sin theta, theta_dot)`` -> ``(theta, theta_dot)``.
+
+    The environment integrates ``theta_ddot = 3 g / (2 l) sin(theta) + 3 / (m l^2) u`` by
+    semi-implicit Euler at ``dt = 0.05`` s, with ``theta_dot`` clipped to +-8 rad/s and
+    ``u`` to +-2 N m; ``theta = 0`` is upright."""
+
+    state_names: tuple[str, ...] = ("theta", "theta_dot")
+
+    def box(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        speed = float(getattr(env, "max_speed", 8.0))
+        return np.array([-math.pi, -speed]), np.array([math.pi, speed])
+
+    def observe(self, env: Any, observation: Any) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float64)
+        return np.array([math.atan2(obs[1], obs[0]), obs[2]])
+
+    def restore(self, env: Any, x: np.ndarray) -> Any:
+        env.state = np.asarray(x, dtype=np.float64).copy()
+        return env._get_obs()
+
+
+#: The state map of Pendulum-v1.
+PENDULUM = PendulumStateMap()
+
+
+@dataclass(frozen=True)
+class MujocoStateMap:
+    """A MuJoCo environment: ``x = (qpos, qvel)`` of ``env.data`` (``nq + nv`` states).
+
+    Names: ``q<i>`` and ``q<i>dot`` by joint coordinate. The restore goes through
+    ``env.set_state`` (which runs ``mj_forward``); an environment with actuator activations
+    (``model.na > 0``) has more state than that and is refused."""
+
+    nq: int
+    nv: int
+
+    @property
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(f"q{i + 1}" for i in range(self.nq)) + tuple(
+            f"q{i + 1}dot" for i in range(self.nv)
+        )
+
+    def box(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        low, high = np.full(self.nq + self.nv, -np.inf), np.full(self.nq + self.nv, np.inf)
+        if self.nq == self.nv:  # hinge and slide joints: one qpos per joint coordinate
+            model = env.model
+            for j in range(model.njnt):
+                if model.jnt_limited[j]:
+                    adr = int(model.jnt_qposadr[j])
+                    low[adr], high[adr] = model.jnt_range[j]
+        return low, high
+
+    def observe(self, env: Any, observation: Any) -> np.ndarray:
+        return np.concatenate([env.data.qpos, env.data.qvel]).astype(np.float64)
+
+    def restore(self, env: Any, x: np.ndarray) -> Any:
+        x = np.asarray(x, dtype=np.float64)
+        env.set_state(x[: self.nq], x[self.nq :])
+        return env._get_obs()
+
+
+#: State maps by environment id (MuJoCo environments are recognised without one).
+STATE_MAPS: dict[str, StateMap] = {"Pendulum-v1": PENDULUM}
+
+
+def state_map_for(env_id: str, env: Any) -> StateMap:
+    """The state map of ``env_id`` (``env``: its ``env.unwrapped``), or a one-line refusal."""
+    if env_id in STATE_MAPS:
+        return STATE_MAPS[env_id]
+    data, model = getattr(env, "data", None), getattr(env, "model", None)
+    if data is not None and hasattr(data, "qpos") and hasattr(env, "set_state"):
+        if int(getattr(model, "na", 0)) > 0:
+            raise PlantError(
+                f"gymnasium:{env_id} has actuator activations beyond qpos/qvel: write a plant "
+                "file with its own state map (see flinn.plants.gymnasium)"
+            )
+        return MujocoStateMap(int(model.nq), int(model.nv))
+    known = ", ".join(sorted(STATE_MAPS))
+    raise PlantError(
+        f"gymnasium:{env_id}: flinn has no state map for it (it knows {known} and MuJoCo "
+        "envs); write a plant file whose NAME() returns GymnasiumLoop(env, your_state_map)"
+    )
+
+
+class GymnasiumLoop:
+    """One gymnasium environment as a :class:`~flinn.plants.base.LoopPlant`.
+
+    Args:
+        env: a gymnasium environment (``gym.make(...)``) with a ``Box`` action space.
+        state_map: how to read and set its state (:class:`StateMap`).
+        name: a label (default the env's id).
+        seed: the seed of the environment's own generator (its first reset).
+    """
+
+    def __init__(self, env: Any, state_map: StateMap, name: str = "", seed: int = 0) -> None:
+        space = env.action_space
+        label = name or getattr(getattr(env, "spec", None), "id", "") or type(env).__name__
+        if type(space).__name__ != "Box" or len(getattr(space, "shape", ())) != 1:
+            raise PlantError(
+                f"gymnasium:{label} has a {type(space).__name__} action space; flinn needs a "
+                "continuous (Box) one of shape (m,)"
+            )
+        self.name = f"gymnasium:{label}"
+        self.env = env.unwrapped
+        self.state_map = state_map
+        self.dt = float(self.env.dt)
+        self.input_range = (
+            np.asarray(space.low, dtype=np.float64),
+            np.asarray(space.high, dtype=np.float64),
+        )
+        self._dtype = space.dtype
+        self.state_names = tuple(state_map.state_names)
+        self.env.reset(seed=seed)
+        self.state_box = state_map.box(self.env)
+
+    def reset(self, x0: np.ndarray) -> np.ndarray:
+        """Put the environment at ``x0`` ``(n,)``; the state it reads back."""
+        return self.state_map.observe(self.env, self.state_map.restore(self.env, x0))
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply ``u`` ``(m,)`` (clipped to the action space) for one ``env.dt``."""
+        action = np.clip(np.asarray(u, dtype=np.float64), *self.input_range).astype(self._dtype)
+        observation = self.env.step(action)[0]
+        return self.state_map.observe(self.env, observation)
+
+    def __repr__(self) -> str:
+        return f"GymnasiumLoop({self.name!r}, dt={self.dt:g})"
+
+
+def gymnasium_plant(env_id: str, dt: float | None = None, seed: int = 0) -> Any:
+    """``gymnasium:ENV_ID`` as a batched plant: a :class:`~flinn.plants.batch.LoopBatch` of
+    :class:`GymnasiumLoop` copies (copy ``i`` seeded ``seed + i``).
+
+    Args:
+        env_id: a registered environment with a continuous action space and a state map.
+        dt: the model's sampling period, s: refused unless it is the environment's.
+
+    Raises:
+        PlantError: gymnasium missing, an unknown id, a discrete action space, no state
+            map, or another sampling period (one line each).
+    """
+    from .batch import LoopBatch
+
+    try:
+        import gymnasium as gym
+    except ImportError:
+        raise PlantError(
+            f"--plant gymnasium:{env_id}: gymnasium is not installed "
+            "(pip install 'flinn[gymnasium]')"
+        ) from None
+    try:
+        probe = gym.make(env_id)
+    except Exception as exc:  # gymnasium raises its own Error, or ImportError for an extra
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise PlantError(f"--plant gymnasium:{env_id}: {reason}") from None
+    state_map = state_map_for(env_id, probe.unwrapped)
+    made = [0]
+
+    def make() -> GymnasiumLoop:
+        i, made[0] = made[0], made[0] + 1
+        env = probe if i == 0 else gym.make(env_id)
+        return GymnasiumLoop(env, state_map, env_id, seed=seed + i)
+
+    plant = LoopBatch(make, name=f"gymnasium:{env_id}")
+    require_period(plant, dt)
+    return plant
