@@ -71,6 +71,18 @@ def _add_results(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the results as JSON to this file")
 
 
+def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
+    """``--system NAME`` or ``--plant SPEC``, one of them required (collect, control)."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--system", help=system_help)
+    where.add_argument(
+        "--plant",
+        metavar="SPEC",
+        help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
+        "(a class or factory of a plant), or system:NAME",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flinn",
@@ -224,7 +236,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the true system to run the loops on")
+    _add_plant(p, "the true system to run the loops on")
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
@@ -261,7 +273,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "collect", help="log the model's own controller with dither on a plant (for --init)"
     )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the plant (a built-in system) to run")
+    _add_plant(p, "the plant (a built-in system) to run")
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
@@ -794,10 +806,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    _require_matching_system(model, system)
+    system = _load_plant(args, model)
     data = identification_data(
         model,
         system,
@@ -824,10 +835,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from .evaluation.plots import save_figure
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    inputs = _require_matching_system(model, system)
+    system = _load_plant(args, model)
+    inputs = int(getattr(model, "m", 1))
     lqr = None
     if args.lqr is not None:
         n = system.n
@@ -853,6 +864,8 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     bench = run_control_benchmark(model, system, config, progress=print)
     result = bench.to_dict()
+    for note in result.get("notes", []):
+        print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
         for key in ("learned", "analytic_exact", "analytic_wrong"):
@@ -944,6 +957,20 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
             f"got {len(weights)}"
         )
     return np.diag(weights[:-1]), weights[-1]
+
+
+def _load_plant(args: argparse.Namespace, model):  # noqa: ANN001, ANN202
+    """The built-in ``--system`` or the ``--plant SPEC`` to run ``model`` on, refusing one
+    with another number of inputs or states (one line)."""
+    from .plants import plant_from_spec, require_dimensions
+
+    if args.plant is None:
+        system = _load_system(args.system)
+        _require_matching_system(model, system)
+        return system
+    plant = plant_from_spec(args.plant, dt=float(model.dt), seed=getattr(args, "seed", 0) or 0)
+    require_dimensions(plant, int(model.n), int(getattr(model, "m", 1)))
+    return plant
 
 
 def _require_matching_system(model, system) -> int:  # noqa: ANN001

@@ -48,6 +48,7 @@ from ..feedback import (
     MultiLinearizingController,
     TrustRegion,
 )
+from ..plants import as_plant
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
@@ -62,6 +63,7 @@ from .control_targets import (
     reference_states_multi,
 )
 from .plant_poles import plant_loop_poles
+from .plant_targets import start_box
 
 __all__ = [
     "BenchmarkConfig",
@@ -288,6 +290,7 @@ class ControlBenchmark:
     x0: np.ndarray
     scenarios: list[ScenarioResult]
     designs: dict[str, dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (medians, extremes, ratios to the exact analytic controller)."""
@@ -307,6 +310,8 @@ class ControlBenchmark:
             "designs": self.designs,
             "scenarios": {},
         }
+        if self.notes:
+            out["notes"] = list(self.notes)
         for sc in self.scenarios:
             entry: dict[str, Any] = {"x_target": sc.x_target.tolist()}
             for name, m in sc.metrics.items():
@@ -369,15 +374,24 @@ def run_control_benchmark(
             then means no saturation).
         system: the true system (``initial_box`` gives the starts and the box width): a
             single-input one or a :class:`~flinn.systems.multi_input.MultiInputSystem` with
-            ``m >= 2`` inputs (see the module docstring).
+            ``m >= 2`` inputs (see the module docstring); or any
+            :class:`~flinn.plants.Plant` at the model's period. A plant without a known
+            model (a gymnasium environment, a user's plant) has no analytic law to compare
+            with: the learned controller runs alone, regulating to the origin and to
+            ``config.x_eq`` when given, without the tracking scenario (see
+            :func:`_black_box_benchmark`).
         config: what to run (:class:`BenchmarkConfig`).
         wrong_model: the analytic baseline's model, default ``system.uncertain()`` when it
             exists (skipped otherwise).
         progress: called with a line of text before each closed-loop run.
     """
     cfg = config or BenchmarkConfig()
-    multi = is_multi_input(system)
     dt = _hold_period(model, system, cfg)
+    plant = as_plant(system, dt, cfg.substeps)
+    if plant.system is None:
+        return _black_box_benchmark(model, plant, cfg, progress)
+    system = plant.system
+    multi = is_multi_input(system)
     n = system.n
     name = getattr(system, "name", "") or type(system).__name__
     if cfg.poles is not None and cfg.lqr is not None:
@@ -505,12 +519,15 @@ def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
 
 
 def _hold_period(model: Any, system: Any, cfg: BenchmarkConfig) -> float:
-    """The model's period, else ``cfg.dt``, else the system's paper sampling period."""
+    """The model's period, else ``cfg.dt``, else the system's paper sampling period (or a
+    plant's own period)."""
     if model is not None:
         return float(model.dt)
     if cfg.dt is not None:
         return float(cfg.dt)
     paper = getattr(system, "paper", None)
+    if paper is None and isinstance(getattr(system, "dt", None), (int, float)):
+        return float(system.dt)
     if paper is None:
         raise ControlError("without a learned model give BenchmarkConfig.dt (the hold period)")
     return float(paper.dt)
@@ -544,3 +561,78 @@ def _multi_controllers(
             wrong_model, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
         )
     return out
+
+
+def _black_box_benchmark(
+    model: Any,
+    plant: Any,
+    cfg: BenchmarkConfig,
+    progress: Callable[[str], None] | None,
+) -> ControlBenchmark:
+    """The benchmark on a plant without a known model: the learned controller alone.
+
+    There is no analytic law (it needs ``f`` and ``g``), no plant-linearized poles and no
+    tracking reference (a reference *state* trajectory needs the model), so it runs the
+    regulation to the origin and, when ``cfg.x_eq`` is given, to that state; starts and
+    box widths come from :func:`~flinn.evaluation.plant_targets.start_box`.
+    """
+    if model is None:
+        raise ControlError(f"plant {plant.name!r} has no known model: give a learned model")
+    if cfg.lqr is not None and cfg.poles is not None:
+        raise ControlError("give poles or lqr, not both")
+    n, m = plant.n, plant.m
+    low, high = start_box(plant, model)
+    width = high - low
+    mid, half = (low + high) / 2, (high - low) / 2
+    x0 = mid + np.random.default_rng(cfg.seed).uniform(-0.5, 0.5, size=(cfg.starts, n)) * half
+    region = TrustRegion.of_model(model)
+    from ..feedback.trust_region import input_bounds, input_bounds_multi
+
+    u_bounds: tuple[Any, Any] = (
+        input_bounds_multi(cfg.u_limit, region, m) if m > 1 else input_bounds(cfg.u_limit, region)
+    )
+    poles_s = None
+    spec: dict[str, Any] = {"lqr": cfg.lqr}
+    if cfg.lqr is None:
+        poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(plant)
+        if len(poles_s) != n:
+            raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
+        discrete = np.exp(np.asarray(poles_s, dtype=complex) * model.dt)
+        spec = {"poles": np.real(discrete) if np.all(np.imag(discrete) == 0) else discrete}
+    limit = np.stack(u_bounds) if m > 1 else u_bounds
+    plan = [("origin", np.zeros(n))]
+    notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
+    if cfg.x_eq is not None:
+        x_eq = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
+        if x_eq.shape != (n,):
+            raise ControlError(f"x_eq: give {n} values, got {x_eq.size}")
+        plan.append(("equilibrium", x_eq))
+    else:
+        notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")
+    if cfg.tracking:
+        notes.append("tracking skipped: its reference states need the plant's model")
+    scenarios, designs = [], {}
+    output = 0
+    for label, target in plan:
+        ctrl = model.controller(x_eq=target, u_limit=limit, **spec, **cfg.learned_options)
+        if m > 1:
+            output = int(ctrl.outputs[0])
+        if progress:
+            progress(f"{plant.name} {label}: learned")
+        designs[f"{label}/learned"] = ctrl.describe()
+        res = simulate_closed_loop(plant, ctrl, x0, cfg.duration, on_blowup="mark")
+        metric = loop_metrics(res, target, width, cfg.radius, output=output)
+        scenarios.append(ScenarioResult(label, target, {"learned": res}, {"learned": metric}))
+    return ControlBenchmark(
+        system=plant.name,
+        dt=float(model.dt),
+        poles_continuous=poles_s,
+        lqr=cfg.lqr,
+        u_bounds=u_bounds,
+        width=width,
+        radius=cfg.radius,
+        x0=x0,
+        scenarios=scenarios,
+        designs=designs,
+        notes=notes,
+    )

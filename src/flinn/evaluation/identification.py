@@ -9,6 +9,7 @@ fine-tunes the model on them together with its own data (docs/closed_loop_notes.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -16,18 +17,18 @@ from ..data import Dataset
 from ..errors import ControlError
 from ..feedback import poles_from_continuous
 from ..models import FLNet
-from ..systems.base import ControlAffineSystem
-from ..systems.multi_input import MultiInputSystem
+from ..plants import as_plant
 from ..systems.registry import is_multi_input
 from .closed_loop import dithered_closed_loop_data
-from .control_targets import default_poles, equilibrium_at, equilibrium_at_outputs
+from .control_targets import default_poles
+from .plant_targets import plant_equilibrium, start_box
 
 __all__ = ["identification_data"]
 
 
 def identification_data(
     model: FLNet,
-    system: ControlAffineSystem | MultiInputSystem,
+    system: Any,
     targets: Sequence[float],
     *,
     runs: int = 40,
@@ -40,18 +41,22 @@ def identification_data(
     """Closed-loop logs of ``model``'s controller on ``system``, regulating ``x1`` to each
     of ``targets`` in turn (``runs`` loops shared among them, ``duration`` seconds each).
 
-    Each loop starts within ``start_fraction`` of the system's initial box (default a quarter)
-    around its equilibrium, clipped to the box;
-    the controller has integral action and saturates to the model's training input range,
-    and the dither (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before
-    the clip. ``poles``: continuous-time, 1/s (default: the benchmark's for the system).
+    ``system``: a built-in system, or any :class:`~flinn.plants.Plant` that steps at
+    ``model.dt`` (a gymnasium environment, a user's plant). Each loop starts within
+    ``start_fraction`` of the plant's box (default a quarter) around its equilibrium,
+    clipped to the box (:func:`~flinn.evaluation.plant_targets.start_box`: the plant's
+    ``state_box``, the model's training box where that is infinite). The equilibrium is the
+    known model's, or for a black box the target in the output and 0 elsewhere
+    (:func:`~flinn.evaluation.plant_targets.plant_equilibrium`). The controller has
+    integral action and saturates to the model's training input range, and the dither
+    (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before the clip.
+    ``poles``: continuous-time, 1/s (default: the benchmark's for the system).
     Loops that blow up are dropped.
 
-    A system with ``m >= 2`` inputs: each target is the value of the first output,
-    ``x[system.output_states[0]]``, with the other outputs at 0 (the equilibrium of
-    :func:`~flinn.evaluation.control_targets.equilibrium_at_outputs`); the controller
-    integrates ``system.output_states``, each input gets its own dither of rms
-    ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
+    A plant with ``m >= 2`` inputs: each target is the value of the first output (a built-in
+    system's ``output_states[0]``, else the controller's first output), with the other
+    outputs at 0; the controller integrates every output, each input gets its own dither of
+    rms ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
     """
     if not targets:
         raise ControlError("give at least one target value of x1")
@@ -65,27 +70,25 @@ def identification_data(
         raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
     if runs < len(targets):
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
-    name = getattr(system, "name", "")
-    chosen = list(poles) if poles is not None else default_poles(system)
+    plant = as_plant(system, model.dt)
+    chosen = list(poles) if poles is not None else default_poles(plant.system or plant)
     discrete = poles_from_continuous(chosen, model.dt)
-    low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
+    low, high = start_box(plant, model)
+    outputs = _outputs(model, plant, discrete)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
-        if is_multi_input(system):
-            values = [float(target)] + [0.0] * (system.m - 1)
-            x_eq, _ = equilibrium_at_outputs(system, values)
-            controller = model.controller(
-                poles=discrete, x_eq=x_eq, outputs=tuple(system.output_states)
-            )
+        values = [float(target)] + [0.0] * (len(outputs) - 1)
+        x_eq = plant_equilibrium(plant, values, outputs)
+        if plant.m > 1:
+            controller = model.controller(poles=discrete, x_eq=x_eq, outputs=outputs)
         else:
-            x_eq, _ = equilibrium_at(system, float(target))
             controller = model.controller(poles=discrete, x_eq=x_eq)
-        offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, system.n))
+        offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, plant.n))
         x0 = np.clip(x_eq + offsets, low, high)
         part = dithered_closed_loop_data(
-            system, controller, x0, duration, dither_rms, seed=seed * 1000 + i
+            plant, controller, x0, duration, dither_rms, seed=seed * 1000 + i
         )
         xs.extend(t.x for t in part)
         us.extend(t.u for t in part)
@@ -99,9 +102,23 @@ def identification_data(
         "start_fraction": float(start_fraction),
         "seed": int(seed),
     }
-    return Dataset(
-        xs, us, model.dt, name or None, system.state_names, metadata={"generator": generator}
-    )
+    known = plant.system
+    if known is None:
+        generator["plant"] = plant.name
+    name = (getattr(known, "name", "") or None) if known is not None else None
+    return Dataset(xs, us, model.dt, name, plant.state_names, metadata={"generator": generator})
+
+
+def _outputs(model: FLNet, plant: Any, discrete: Any) -> tuple[int, ...]:
+    """The integrated outputs: a built-in system's ``output_states``, else the model's
+    controller's own (its recorded outputs or the first state of each chain); ``(0,)`` for
+    one input."""
+    if plant.m == 1:
+        return (0,)
+    known = plant.system
+    if known is not None and is_multi_input(known):
+        return tuple(known.output_states)
+    return tuple(model.controller(poles=discrete).outputs)
 
 
 def _shares(total: int, count: int) -> list[int]:

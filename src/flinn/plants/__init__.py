@@ -13,7 +13,8 @@ from .batch import LoopBatch
 from .checked import CheckedPlant
 from .gymnasium import PENDULUM, GymnasiumLoop, MujocoStateMap, StateMap, gymnasium_plant
 from .python_file import load_plant_file
-from .spec import as_plant, plant_from_spec
+from .rollout import open_loop_data
+from .spec import as_plant, plant_from_spec, require_dimensions
 from .system import SystemPlant
 
 __all__ = [
@@ -29,6 +30,8 @@ __all__ = [
     "as_plant",
     "gymnasium_plant",
     "load_plant_file",
+    "open_loop_data",
     "plant_from_spec",
+    "require_dimensions",
     "require_period",
 ]

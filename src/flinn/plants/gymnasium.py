@@ -156,11 +156,7 @@ class GymnasiumLoop:
     def __init__(self, env: Any, state_map: StateMap, name: str = "", seed: int = 0) -> None:
         space = env.action_space
         label = name or getattr(getattr(env, "spec", None), "id", "") or type(env).__name__
-        if type(space).__name__ != "Box" or len(getattr(space, "shape", ())) != 1:
-            raise PlantError(
-                f"gymnasium:{label} has a {type(space).__name__} action space; flinn needs a "
-                "continuous (Box) one of shape (m,)"
-            )
+        _require_box(space, label)
         self.name = f"gymnasium:{label}"
         self.env = env.unwrapped
         self.state_map = state_map
@@ -214,6 +210,7 @@ def gymnasium_plant(env_id: str, dt: float | None = None, seed: int = 0) -> Any:
     except Exception as exc:  # gymnasium raises its own Error, or ImportError for an extra
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise PlantError(f"--plant gymnasium:{env_id}: {reason}") from None
+    _require_box(probe.action_space, env_id)
     state_map = state_map_for(env_id, probe.unwrapped)
     made = [0]
 
@@ -225,3 +222,12 @@ def gymnasium_plant(env_id: str, dt: float | None = None, seed: int = 0) -> Any:
     plant = LoopBatch(make, name=f"gymnasium:{env_id}")
     require_period(plant, dt)
     return plant
+
+
+def _require_box(space: Any, label: str) -> None:
+    """Refuse (one line) an action space that is not a continuous ``Box`` of shape ``(m,)``."""
+    if type(space).__name__ != "Box" or len(getattr(space, "shape", ())) != 1:
+        raise PlantError(
+            f"gymnasium:{label} has a {type(space).__name__} action space; flinn needs a "
+            "continuous (Box) one of shape (m,)"
+        )

@@ -20,7 +20,7 @@ from .base import require_period
 from .checked import CheckedPlant
 from .system import SystemPlant
 
-__all__ = ["as_plant", "plant_from_spec"]
+__all__ = ["as_plant", "plant_from_spec", "require_dimensions"]
 
 _FORMS = "gymnasium:ENV_ID, path/to/file.py:NAME, or a built-in system (system:c1)"
 
@@ -81,3 +81,12 @@ def as_plant(obj: Any, dt: float | None = None, substeps: int = 10) -> CheckedPl
     plant = CheckedPlant(obj)
     require_period(plant, dt)
     return plant
+
+
+def require_dimensions(plant: CheckedPlant, n: int, m: int) -> None:
+    """Refuse (one line) a plant with another number of inputs (first) or states than a
+    model's ``n`` states and ``m`` inputs."""
+    if plant.m != m:
+        raise PlantError(f"the model has {m} inputs but plant {plant.name!r} has {plant.m}")
+    if plant.n != n:
+        raise PlantError(f"the model has {n} states but plant {plant.name!r} has {plant.n}")
