@@ -348,6 +348,19 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
+    p.add_argument(
+        "--dither-rms",
+        type=_positive_float,
+        nargs="+",
+        metavar="RMS",
+        help="also write OUT's name + .dither.csv: the dither of identification for control "
+        "(rms in input units, one or one per input) to add to u on a plant flinn cannot run",
+    )
+    p.add_argument(
+        "--dither-duration", type=_positive_float, default=2.0, help="seconds per run (2)"
+    )
+    p.add_argument("--dither-runs", type=_positive_int, default=10, help="runs of dither (10)")
+    p.add_argument("--dither-seed", type=_seed, default=0, help="seed of the dither (0)")
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
     return parser
@@ -893,6 +906,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     _require_file_path(args.out)
     model = load_run(args.model).model.eval()
+    dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
@@ -907,6 +921,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
+    if dither is not None:
+        _write_dither(args, dither, ctrl.dt, int(model.m))
     if model.m > 1:
         lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
@@ -921,6 +937,36 @@ def _cmd_export(args: argparse.Namespace) -> int:
         f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
     )
     return 0
+
+
+def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
+    """Where ``flinn export --dither-rms`` writes the schedule (refused before any work if
+    it exists, with ``--what model``, or with another count of rms values than 1 or m)."""
+    if args.dither_rms is None:
+        return None
+    if args.what != "controller":
+        raise FlinnError("--dither-rms goes with a controller, not --what model")
+    if len(args.dither_rms) not in (1, m):
+        raise FlinnError(f"--dither-rms: give 1 or {m} values, got {len(args.dither_rms)}")
+    from .simulate import sampling_periods
+
+    sampling_periods(args.dither_duration, dt)  # a whole number of periods, or one line
+    path = Path(args.out).with_suffix(".dither.csv")
+    if path.exists():
+        raise FlinnError(f"{path} exists: flinn does not overwrite it; remove it or pick --out")
+    return path
+
+
+def _write_dither(args: argparse.Namespace, path: Path, dt: float, m: int) -> None:
+    from .dither import write_dither_csv
+
+    rms = args.dither_rms[0] if len(args.dither_rms) == 1 else args.dither_rms
+    write_dither_csv(path, dt, args.dither_duration, rms, m, args.dither_seed, args.dither_runs)
+    print(
+        f"wrote {path}: {args.dither_runs} runs of {args.dither_duration:g} s of dither; at "
+        "sample k apply u = clip(controller u + d, its bounds), log trajectory,t,<states>,u "
+        f"to a CSV and fine-tune with: flinn train --init {args.model} --data LOG.csv"
+    )
 
 
 def _stable_poles(poles: list[float]) -> list[float]:
