@@ -506,5 +506,102 @@ def _main() -> int:
         return 1 if bad else 0
 
 
+# ----- plants: --plant SPEC of flinn collect and flinn control, flinn export --dither-rms -----
+# The fixture run is C1-like: 2 states, 1 input, dt = 1 ms. Each case writes its own plant file.
+
+_PLANT = """
+import numpy as np
+
+
+class Plant:
+    dt = 0.001
+    state_box = ([-1.0] * {n}, [1.0] * {n})
+    input_range = ([-1.0], [1.0])
+
+    def reset(self, x0):
+        self.x = np.array(x0, dtype=float)
+        return {reset}
+
+    def step(self, u):
+        return self.x.copy()
+"""
+
+
+def _plant_file(root: Path, name: str, n: int = 2, reset: str = "self.x.copy()") -> str:
+    return str(_write(root / f"{name}.py", _PLANT.format(n=n, reset=reset)))
+
+
+def _on_plant(command: str, root: Path, spec: str) -> list[str]:
+    argv = [command, "--model", str(root / "run"), "--plant", spec]
+    if command == "collect":
+        # -4: inside the fixture run's training box (x1 in about [-6, -2]).
+        argv += ["--targets", "-4", "--runs", "1", "--duration", "0.01"]
+        argv += ["--out", str(root / "plant-logs.npz")]
+    return argv + (["--starts", "1", "--duration", "0.01"] if command == "control" else [])
+
+
+def _export_dither(root: Path, *extra: str) -> list[str]:
+    argv = ["export", "--model", str(root / "run"), "--format", "numpy", "--poles", "-3", "-4"]
+    return [*argv, "--out", str(root / "dithered.npz"), *extra]
+
+
+PLANT_CASES = [
+    Case(
+        "--plant of no known form", lambda r: _on_plant("control", r, "nonsense:x"), mention="give"
+    ),
+    Case(
+        "--plant gymnasium env at another dt",
+        lambda r: _on_plant("collect", r, "gymnasium:Pendulum-v1"),
+        mention="gymnasium",
+    ),
+    Case(
+        "--plant gymnasium env with discrete actions",
+        lambda r: _on_plant("control", r, "gymnasium:CartPole-v1"),
+        mention="gymnasium",
+    ),
+    Case(
+        "--plant file that does not exist",
+        lambda r: _on_plant("control", r, str(r / "absent.py") + ":Plant"),
+        mention="no such file",
+    ),
+    Case(
+        "--plant file with a syntax error",
+        lambda r: _on_plant("control", r, str(_write(r / "broken.py", "def (:\n")) + ":Plant"),
+        mention="SyntaxError",
+    ),
+    Case(
+        "--plant name not in the file",
+        lambda r: _on_plant("collect", r, _plant_file(r, "plant2") + ":Nope"),
+        mention="defines no",
+    ),
+    Case(
+        "--plant with 3 states for a 2-state model",
+        lambda r: _on_plant("control", r, _plant_file(r, "plant3", n=3) + ":Plant"),
+        mention="3",
+    ),
+    Case(
+        "--plant whose reset returns a scalar",
+        lambda r: _on_plant("collect", r, _plant_file(r, "scalar", reset="0.0") + ":Plant"),
+        mention="reset returned",
+    ),
+    Case(
+        "export --dither-rms with --what model",
+        lambda r: _export_dither(r, "--what", "model", "--dither-rms", "1"),
+        mention="--dither-rms",
+    ),
+    Case(
+        "export --dither-rms with 2 values for 1 input",
+        lambda r: _export_dither(r, "--dither-rms", "1", "2"),
+        mention="--dither-rms",
+    ),
+    Case(
+        "export --dither-duration not whole periods",
+        lambda r: _export_dither(r, "--dither-rms", "1", "--dither-duration", "0.0015"),
+        mention="whole number",
+    ),
+]
+CASES.extend(PLANT_CASES)
+
+
 if __name__ == "__main__":
     sys.exit(_main())

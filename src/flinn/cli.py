@@ -947,10 +947,14 @@ def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
     if args.what != "controller":
         raise FlinnError("--dither-rms goes with a controller, not --what model")
     if len(args.dither_rms) not in (1, m):
-        raise FlinnError(f"--dither-rms: give 1 or {m} values, got {len(args.dither_rms)}")
+        counts = "1 value" if m == 1 else f"1 or {m} values"
+        raise FlinnError(f"--dither-rms: give {counts}, got {len(args.dither_rms)}")
     from .simulate import sampling_periods
 
-    sampling_periods(args.dither_duration, dt)  # a whole number of periods, or one line
+    try:
+        sampling_periods(args.dither_duration, dt)
+    except FlinnError as exc:
+        raise FlinnError(f"--dither-duration: {exc}") from None
     path = Path(args.out).with_suffix(".dither.csv")
     if path.exists():
         raise FlinnError(f"{path} exists: flinn does not overwrite it; remove it or pick --out")

@@ -67,8 +67,8 @@ class LoopBatch:
         out = np.asarray(x, dtype=np.float64).reshape(-1)
         if n is not None and out.shape != (n,):
             raise PlantError(
-                f"plant {self.name!r}: one loop's {call} returned {out.shape[0]} values, "
-                f"expected {n}"
+                f"plant {self.name!r}: one loop's {call} returned {out.shape[0]} numbers, "
+                f"expected a state of {n}"
             )
         return out
 
