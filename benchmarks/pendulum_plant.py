@@ -1,0 +1,79 @@
+"""Gymnasium's Pendulum-v1 through ``--plant``: open-loop logs, a model, one identification
+round, and the closed loop, as a user of a black-box simulator would run them.
+
+    PYTHONPATH=src python benchmarks/pendulum_plant.py OUT_FOLDER [--minutes M]
+
+Writes OUT_FOLDER/logs.npz (open loop) and OUT_FOLDER/train.toml, then prints the commands
+to run (train, control, collect, train --init, control). Pendulum-v1 steps at 0.05 s, the
+torque is limited to +-2 N m, and gravity needs 5 sin(theta) N m: beyond 0.41 rad from
+upright no torque holds it, so loops from far out must swing; the benchmark's starts are
+within half the box (|theta| <= pi / 2, |theta_dot| <= 4 rad/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flinn.data import Dataset
+from flinn.plants import open_loop_data, plant_from_spec
+from flinn.signals import MultiSine, MultiSineConfig
+
+CONFIG = """# Pendulum-v1: windows of up to 20 samples (1 s), the one-step term for control.
+epochs = {epochs}
+window = 20
+curriculum = [5, 10]
+curriculum_epochs = 3
+[loss]
+a5 = 1.0
+"""
+
+
+def logs(count: int, duration: float, seed: int) -> Dataset:
+    """Open-loop runs from |theta| <= 1.5, |theta_dot| <= 3 under a clipped multi-sine,
+    each cut before it comes within 0.5 rad of the wrap at +-pi (where theta jumps)."""
+    plant = plant_from_spec("gymnasium:Pendulum-v1", dt=0.05, seed=seed)
+    rng = np.random.default_rng(seed)
+    x0 = np.c_[rng.uniform(-1.5, 1.5, count), rng.uniform(-3, 3, count)]
+    steps = round(duration / 0.05)
+    times = np.arange(steps + 1) * 0.05
+    excitation = MultiSine.sample(count, duration, MultiSineConfig(amplitude_mean=1.5), seed)
+    u = np.clip(excitation.sample_at(times).numpy(), -2.0, 2.0)
+    data = open_loop_data(plant, x0, u)
+    xs, us = [], []
+    for traj in data:
+        far = np.flatnonzero(np.abs(traj.x[:, 0]) > math.pi - 0.5)
+        end = int(far[0]) if far.size else len(traj.x)
+        if end >= 12:
+            xs.append(traj.x[:end])
+            us.append(traj.u[:end])
+    return Dataset(xs, us, data.dt, None, data.state_names, metadata=data.metadata)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--trajectories", type=int, default=1000)
+    parser.add_argument("--epochs", type=int, default=60)
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    data = logs(args.trajectories, 2.0, seed=0)
+    data.save(args.out / "logs.npz")
+    (args.out / "train.toml").write_text(CONFIG.format(epochs=args.epochs))
+    print(f"{data.num_trajectories} trajectories, {sum(len(t.x) for t in data)} samples")
+    o = args.out
+    print(f"flinn train --data {o}/logs.npz --config {o}/train.toml --out {o}/run")
+    print(f"flinn control --model {o}/run --plant gymnasium:Pendulum-v1 --json {o}/control0.json")
+    print(
+        f"flinn collect --model {o}/run --plant gymnasium:Pendulum-v1 --targets 0 "
+        f"--start-fraction 0.5 --dither-rms 0.3 --out {o}/closed.npz"
+    )
+    print(f"flinn train --init {o}/run --data {o}/closed.npz --out {o}/run-r1 --epochs 20")
+    print(f"flinn control --model {o}/run-r1 --plant gymnasium:Pendulum-v1 --json {o}/control1.json")
+
+
+if __name__ == "__main__":
+    main()
