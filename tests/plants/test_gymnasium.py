@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from flinn.errors import PlantError
-from flinn.plants import PENDULUM, GymnasiumLoop, plant_from_spec
+from flinn.plants import PENDULUM, GymnasiumLoop, open_loop_data, plant_from_spec
 
 gym = pytest.importorskip("gymnasium")
 
@@ -100,3 +100,15 @@ def test_a_mujoco_environment_runs_on_qpos_and_qvel() -> None:
     data = [loop.env.data for loop in plant.plant.loops]
     np.testing.assert_allclose(x1, [np.r_[d.qpos, d.qvel] for d in data], atol=1e-12)
     assert x1[0, 2] > 0 > x1[1, 2]  # the cart accelerates along the push
+
+
+def test_logs_are_cut_where_the_angle_wraps() -> None:
+    plant = plant_from_spec("gymnasium:Pendulum-v1", dt=DT)
+    assert plant.periodic == (0,)
+    # Swinging through the bottom (theta = pi) and back: theta jumps between pi and -pi.
+    data = open_loop_data(plant, np.array([[2.0, 6.0], [0.1, 0.0]]), np.zeros((2, 21)))
+    assert data.num_trajectories >= 3  # the swinging run is cut, the other is whole
+    assert 21 in data.lengths and sum(data.lengths) <= 2 * 21
+    for traj in data:
+        assert np.abs(np.diff(traj.x[:, 0])).max() < math.pi
+        assert (np.abs(traj.x[:, 0]) <= math.pi).all()

@@ -22,7 +22,7 @@ from torch import Tensor
 from ..dither import DITHER_BAND_HZ, dither_schedule
 from ..errors import ArgumentError, ControlError, FlinnError
 from ..feedback import LinearizingController, place_gain
-from ..plants import as_plant
+from ..plants import as_plant, split_at_wraps
 from ..simulate import sampling_periods
 from ..systems.base import ControlAffineSystem
 
@@ -520,7 +520,8 @@ def dithered_closed_loop_data(
     Returns:
         A dense Dataset ``x (N', K+1, n)``, ``u (N', K+1)`` (``(N', K+1, m)``; the last input
         repeats the one before it; it is never applied), ``dt = controller.dt``; its system
-        is the plant's known model's name (None for a plant without one).
+        is the plant's known model's name (None for a plant without one). A plant with
+        ``periodic`` angles has its runs cut where they wrap (then a ragged Dataset).
     """
     from ..data import Dataset
 
@@ -548,6 +549,10 @@ def dithered_closed_loop_data(
     keep = ~run.diverged
     u = run.u[keep].copy()
     u[:, -1] = u[:, -2]
+    x: Any = run.x[keep]
+    if plant.periodic:  # an angle that wraps: cut the runs there (ragged)
+        pieces = [p for xu in zip(x, u, strict=True) for p in split_at_wraps(*xu, plant.periodic)]
+        x, u = [p[0] for p in pieces], [p[1] for p in pieces]
     known = plant.system
     generator = {
         "kind": "closed-loop with dither",
@@ -560,7 +565,7 @@ def dithered_closed_loop_data(
     if known is None:
         generator["plant"] = plant.name
     return Dataset(
-        run.x[keep],
+        x,
         u,
         dt,
         (getattr(known, "name", None) or None) if known is not None else None,

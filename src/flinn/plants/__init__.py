@@ -16,6 +16,7 @@ from .python_file import load_plant_file
 from .rollout import open_loop_data
 from .spec import as_plant, plant_from_spec, require_dimensions
 from .system import SystemPlant
+from .wraps import split_at_wraps
 
 __all__ = [
     "PENDULUM",
@@ -34,4 +35,5 @@ __all__ = [
     "plant_from_spec",
     "require_dimensions",
     "require_period",
+    "split_at_wraps",
 ]

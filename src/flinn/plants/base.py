@@ -40,6 +40,9 @@ class Plant(Protocol):
             scale of "settled" (1 % of its width); ``+-inf`` where the plant does not know.
         input_range: ``(low, high)``, float64 ``(m,)`` each: the inputs the plant accepts
             (it clips beyond them); ``+-inf`` where unbounded.
+
+    Optional: ``periodic``, the indices of angle states read in ``(-pi, pi]`` (their logs are
+    cut where they wrap, :func:`~flinn.plants.wraps.split_at_wraps`); default none.
     """
 
     name: str

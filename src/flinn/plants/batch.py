@@ -34,6 +34,7 @@ class LoopBatch:
         self.dt = getattr(first, "dt", None)
         self.state_box = getattr(first, "state_box", None)
         self.input_range = getattr(first, "input_range", None)
+        self.periodic = tuple(getattr(first, "periodic", ()))
         names = getattr(first, "state_names", None)
         if names is not None:
             self.state_names = tuple(names)

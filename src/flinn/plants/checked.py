@@ -47,6 +47,13 @@ class CheckedPlant:
                 f"{self.n} states"
             )
         self.state_names = names
+        periodic = tuple(getattr(plant, "periodic", ()) or ())
+        if not all(isinstance(i, (int, np.integer)) and 0 <= i < self.n for i in periodic):
+            raise PlantError(
+                f"plant {self.name!r}: periodic must be state indices in 0..{self.n - 1}, "
+                f"got {periodic}"
+            )
+        self.periodic = tuple(int(i) for i in periodic)
         self.system = getattr(plant, "system", None)  # the known model, if any
         self._count = 0
 

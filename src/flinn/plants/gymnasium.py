@@ -5,7 +5,8 @@ observes ``(cos theta, sin theta, theta_dot)``. A :class:`StateMap` says how to 
 state and how to put the environment at a given state (the loops start where flinn asks):
 
 * ``Pendulum-v1`` (:data:`PENDULUM`): ``x = (theta, theta_dot)``, ``theta = atan2(sin, cos)``
-  in ``(-pi, pi]`` (0 upright), rad and rad/s; set through ``env.unwrapped.state``.
+  in ``(-pi, pi]`` (0 upright), rad and rad/s; set through ``env.unwrapped.state``. theta
+  is ``periodic``: a swing over the top jumps by ``2 pi``, and logs are cut there.
 * MuJoCo environments (:class:`MujocoStateMap`, chosen for any env with ``data.qpos``):
   ``x = (qpos, qvel)`` of ``env.unwrapped.data``, set with ``env.unwrapped.set_state``; the
   box of a limited joint is its ``jnt_range``, else unknown (``+-inf``).
@@ -66,6 +67,8 @@ class PendulumStateMap:
     ``u`` to +-2 N m; ``theta = 0`` is upright."""
 
     state_names: tuple[str, ...] = ("theta", "theta_dot")
+    #: theta wraps at +-pi: logs are cut there (:func:`~flinn.plants.wraps.split_at_wraps`).
+    periodic: tuple[int, ...] = (0,)
 
     def box(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
         speed = float(getattr(env, "max_speed", 8.0))
@@ -167,6 +170,7 @@ class GymnasiumLoop:
         )
         self._dtype = space.dtype
         self.state_names = tuple(state_map.state_names)
+        self.periodic = tuple(getattr(state_map, "periodic", ()))
         self.env.reset(seed=seed)
         self.state_box = state_map.box(self.env)
 

@@ -10,6 +10,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import PlantError
 from .spec import as_plant
+from .wraps import split_at_wraps
 
 __all__ = ["open_loop_data"]
 
@@ -26,8 +27,9 @@ def open_loop_data(plant: Any, x0: np.ndarray, u: np.ndarray) -> Dataset:
             plant's input range are clipped by the plant, and the logs hold what was asked.
 
     Returns:
-        A dense :class:`~flinn.data.Dataset` at the plant's ``dt``, trajectories that blew
-        up (a NaN state) dropped; its metadata names the plant.
+        A :class:`~flinn.data.Dataset` at the plant's ``dt``, trajectories that blew up (a
+        NaN state) dropped, each cut where a ``periodic`` angle wraps (then ragged); its
+        metadata names the plant.
 
     Raises:
         PlantError: shapes that do not match the plant, or every trajectory blew up.
@@ -50,10 +52,17 @@ def open_loop_data(plant: Any, x0: np.ndarray, u: np.ndarray) -> Dataset:
     if not keep.any():
         raise PlantError(f"plant {checked.name!r}: every open-loop trajectory blew up")
     logged = inputs[keep] if checked.m > 1 else inputs[keep, :, 0]
+    pieces = [
+        p
+        for x, u in zip(xs[keep], logged, strict=True)
+        for p in split_at_wraps(x, u, checked.periodic)
+    ]
+    if not pieces:
+        raise PlantError(f"plant {checked.name!r}: no piece of 3 samples between angle wraps")
     known = checked.system
     return Dataset(
-        xs[keep],
-        logged,
+        [x for x, _ in pieces],
+        [u for _, u in pieces],
         checked.dt,
         (getattr(known, "name", "") or None) if known is not None else None,
         checked.state_names,
