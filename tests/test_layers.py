@@ -15,10 +15,10 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
-    {"simulate_multi", "dither"},  # above simulate: it runs simulate.rk4_step, the one RK4
+    {"dither"},  # above simulate: it checks periods with simulate.sampling_periods
     {"plants"},  # wraps the simulators (and gymnasium) for the closed-loop runners
     {"generation"},
-    {"models", "analytic", "analytic_multi"},
+    {"models", "analytic"},
     {"losses"},
     {"training", "feedback"},
     {"evaluation", "export"},

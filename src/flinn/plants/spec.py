@@ -14,7 +14,6 @@ from typing import Any
 
 from ..errors import PlantError
 from ..systems.base import ControlAffineSystem
-from ..systems.multi_input import MultiInputSystem
 from ..systems.registry import get_system
 from .base import require_period
 from .checked import CheckedPlant
@@ -74,7 +73,7 @@ def as_plant(obj: Any, dt: float | None = None, substeps: int = 10) -> CheckedPl
     if isinstance(obj, CheckedPlant):
         require_period(obj, dt)
         return obj
-    if isinstance(obj, (ControlAffineSystem, MultiInputSystem)):
+    if isinstance(obj, ControlAffineSystem):
         if dt is None:
             raise PlantError("a system as a plant needs the sampling period dt (s)")
         return CheckedPlant(SystemPlant(obj, dt, substeps))
