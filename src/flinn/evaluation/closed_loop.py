@@ -97,8 +97,7 @@ def simulate_closed_loop(
     (:class:`~flinn.plants.SystemPlant`).
 
     Args:
-        system: the true control-affine system, a
-            :class:`~flinn.systems.multi_input.MultiInputSystem` with ``m >= 2`` inputs, or
+        system: the true control-affine system (one input or ``m >= 2``), or
             a :class:`~flinn.plants.Plant` (a gymnasium environment, a user's model), which
             must step at ``dt``.
         controller: ``controller(x)`` for float64 ``x`` ``(M, n)`` returns ``u`` ``(M,)``

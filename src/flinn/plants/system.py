@@ -25,8 +25,7 @@ class SystemPlant:
     unbounded (``input_range`` to give one), the controllers saturate to their own.
 
     Args:
-        system: a :class:`~flinn.systems.base.ControlAffineSystem` or a
-            :class:`~flinn.systems.multi_input.MultiInputSystem`.
+        system: a :class:`~flinn.systems.base.ControlAffineSystem` (any number of inputs).
         dt: the hold period, seconds (the model's).
         substeps: RK4 steps per period.
         input_range: ``(low, high)`` per input, default unbounded.
