@@ -25,11 +25,11 @@ from flinn.training.tuning import (
     Float,
     Int,
     Widths,
-    _sampler_seed,
     space_to_dict,
     suggest_config,
     tune,
 )
+from flinn.training.tuning.search import _sampler_seed
 
 optuna = pytest.importorskip("optuna")
 
