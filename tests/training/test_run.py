@@ -313,3 +313,76 @@ def test_init_from_a_missing_run_is_one_line(
     assert main(["train", "--init", str(tmp_path / "nope"), "--data", str(files["data"])]) == 2
     assert "nope" in _one_error_line(capsys)
     assert not any(tmp_path.iterdir())
+
+
+class _Killed(BaseException):
+    """A SIGKILL played in-process: nothing after it runs (no clean-up, no summary)."""
+
+
+def _killed_before_first_epoch(
+    files: dict[str, Path], out: Path, monkeypatch: pytest.MonkeyPatch, *, in_epoch_0: bool
+) -> None:
+    """Leave ``out`` as a train killed just after writing source.json (``in_epoch_0``: or
+    during its first epoch, once the trainer wrote config, metrics and summary)."""
+    import flinn.training.run as run_module
+    from flinn.training.run_folder import RunFolder
+
+    def killed(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise _Killed
+
+    with monkeypatch.context() as patch:
+        patch.setattr(run_module, "_discard", lambda folder: None)
+        patch.setattr(RunFolder, "write_summary_best_effort", lambda self, summary: None)
+        if in_epoch_0:
+            patch.setattr(trainer_module, "_train", killed)
+        else:
+            patch.setattr(run_module, "train", killed)
+        with pytest.raises(_Killed):
+            _train(files, out)
+    expected = {".lock", "config.toml", "source.json"}
+    if in_epoch_0:
+        expected |= {"metrics.jsonl", "summary.json"}
+    assert {p.name for p in out.iterdir()} == expected
+
+
+@pytest.mark.parametrize("in_epoch_0", [False, True])
+def test_a_run_killed_before_its_first_epoch_starts_again(
+    in_epoch_0: bool,
+    files: dict[str, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    config = load_config(files["config"])
+    for how in ("the same command", "--resume"):
+        out = tmp_path / how.replace(" ", "-")
+        _killed_before_first_epoch(files, out, monkeypatch, in_epoch_0=in_epoch_0)
+        capsys.readouterr()
+        code = (
+            _train(files, out)
+            if how == "the same command"
+            else main(["train", "--resume", str(out)])
+        )
+        printed = capsys.readouterr().out
+        assert code == 0, how
+        assert "stopped before its first epoch: starting it again" in printed, how
+        rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+        assert [r["epoch"] for r in rows] == list(range(config.epochs)), how
+        assert load_config(out / "config.toml") == config
+        assert json.loads((out / "summary.json").read_text())["stopped"] == "epochs"
+
+
+def test_a_run_that_diverged_before_its_first_epoch_is_not_started_over(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Only a run stopped from outside starts again: a failure's summary says why, and stays."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".lock").write_text("")
+    (out / "source.json").write_text(json.dumps({"data": str(files["data"])}))
+    (out / "metrics.jsonl").write_text("")
+    summary = json.dumps({"stopped": "diverged", "error": "the loss is NaN"})
+    (out / "summary.json").write_text(summary)
+    assert _train(files, out) == 2
+    assert "saved no checkpoint" in _one_error_line(capsys)
+    assert (out / "summary.json").read_text() == summary

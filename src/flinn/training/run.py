@@ -23,7 +23,7 @@ from ..models import FLNet
 from ..systems import ControlAffineSystem, get_system
 from . import distributed
 from .checkpoint import load_checkpoint
-from .config import TrainConfig
+from .config import TrainConfig, load_config, save_config
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
 from .problem import check_training_data
@@ -99,8 +99,11 @@ def _start_run(
     initial = _initial_model(init)
     name = chosen.name if chosen is not None else "data"
     folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
+    restarting = folder.stopped_before_first_epoch()
     folder.check_new(allow_inputs=False)  # before minutes of simulation
     say(f"run folder: {folder.root}")
+    if restarting:
+        say(f"note: {folder.root} holds a run stopped before its first epoch: starting it again")
     if initial is not None:
         dataset, source = _fine_tuning_data(Path(init), files, chosen, config, progress, say)
         if chosen is None and dataset.system:
@@ -141,6 +144,9 @@ def _start_run(
                 folder.write(folder.init, lambda path: shutil.copyfile(chosen_init, path))
             if zero_input is not None:
                 folder.write(folder.zero_input, zero_input.save)
+            # The configuration goes with the source, so that a run killed before its first
+            # epoch can still be started again by --resume.
+            folder.write(folder.config, lambda path: save_config(config, path))
             folder.write_json(folder.source, source)
             say(dataset.summary())
             ready((str(folder.root), config))
@@ -156,7 +162,7 @@ def _start_run(
                 init=initial,
             )
     except BaseException:
-        if created and held and not folder.config.exists():
+        if created and held and not folder.metrics.exists():
             _discard(folder)  # refused before training began (a bad device, say): leave nothing
         raise
 
@@ -172,14 +178,34 @@ def resume_run(
     """Continue the interrupted run in folder ``run`` on the data its ``source.json`` names
     (or ``data``, if that file moved); the result is as if it had never stopped."""
     folder = RunFolder(Path(run))
-    if not folder.last.is_file():
+    # Killed before its first epoch: nothing to continue, so the run starts again (every
+    # rank decides from the files as they are before rank 0 writes anything).
+    config = _restart_config(folder)
+    if config is None and not folder.last.is_file():
         raise RunFolderError(f"cannot resume: {run} holds no last.safetensors checkpoint")
     with distributed.session(device) as group:
         if group is not None and not group.is_main:
             group.follow()  # rank 0 holds the folder and has read its inputs
-            return _train_recorded(folder, data, None, device)
+            return _train_recorded(folder, data, config, device)
         with distributed.leading(group) as ready, folder.hold(new=False):
-            return _train_recorded(folder, data, None, device, progress, log, ready)
+            if config is not None:
+                (log or _stderr)(
+                    f"note: {run} was stopped before its first epoch: starting it again"
+                )
+            return _train_recorded(folder, data, config, device, progress, log, ready)
+
+
+def _restart_config(folder: RunFolder) -> TrainConfig | None:
+    """The configuration to start ``folder``'s run again with, when it was stopped before
+    its first epoch (None: it has a checkpoint to resume, or is not a run)."""
+    if folder.last.is_file() or not folder.stopped_before_first_epoch():
+        return None
+    if not folder.config.is_file():
+        raise RunFolderError(
+            f"cannot resume: {folder.root} was stopped before its first epoch and saved no "
+            "config.toml: run the command that started it again"
+        )
+    return load_config(folder.config)
 
 
 def _train_recorded(
@@ -301,6 +327,7 @@ def _run_training_data(run: Path) -> Path | None:
 def _discard(folder: RunFolder) -> None:
     """Remove a run folder this run created, holding only what this run wrote into it."""
     for path in (
+        folder.config,
         folder.source,
         folder.data,
         folder.zero_input,

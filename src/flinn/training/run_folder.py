@@ -32,6 +32,10 @@ MAX_JSON_BYTES = 1 << 20
 _RUN_INPUTS = frozenset(
     {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors"}
 )
+#: What a run writes when it starts, before its first epoch is saved.
+_FIRST_FILES = frozenset({"config.toml", "metrics.jsonl", "summary.json"})
+#: The outcomes of a run stopped from outside (killed: still "running"; Ctrl-C).
+_STOPPED_FROM_OUTSIDE = (None, "running", "interrupted")
 
 
 def new_run_path(root: str | Path = "runs", prefix: str = "train") -> Path:
@@ -134,12 +138,34 @@ class RunFolder:
                         f"{root} cannot be a run folder: {parent} is a file, not a folder"
                     )
 
+    def stopped_before_first_epoch(self) -> bool:
+        """Whether the folder holds a run flinn began that was killed or interrupted before
+        it saved an epoch: its lock, its source or configuration, nothing but the files flinn
+        writes first, no checkpoint, no epoch in the log. Such a run has nothing to lose, so
+        a new run (or ``--resume``) may start it again."""
+        root = self.root
+        if not root.is_dir():
+            return False
+        names = {p.name for p in root.iterdir()} - {p.name for p in temporary_files(root)}
+        if LOCK_NAME not in names or not names & {self.source.name, self.config.name}:
+            return False
+        if names - _RUN_INPUTS - _FIRST_FILES:
+            return False
+        rows, _ = self._metrics_rows()
+        try:
+            stopped = self.read_summary().get("stopped")
+        except RunFolderError:
+            return False
+        return not rows and stopped in _STOPPED_FROM_OUTSIDE
+
     def _check_contents(self, allow_inputs: bool) -> None:
         root = self.root
         if self.last.exists():
             raise RunFolderError(
                 f"{root} already holds a training run: use --resume {root} or another --out"
             )
+        if self.stopped_before_first_epoch():
+            return
         names = {p.name for p in root.iterdir()} - {p.name for p in temporary_files(root)}
         extra = sorted(names - (_RUN_INPUTS if allow_inputs else {LOCK_NAME}))
         if not extra:
@@ -172,8 +198,17 @@ class RunFolder:
         with hold_run_lock(self.root):
             if new:
                 self._check_contents(allow_inputs)
+                if not allow_inputs and self.stopped_before_first_epoch():
+                    self._clear_first_files()
             remove_orphan_temporaries(self.root)
             yield self
+
+    def _clear_first_files(self) -> None:
+        """Remove what a run stopped before its first epoch wrote (the lock is held), so a
+        new start finds no file of the old one (its data, say, when the new one has others)."""
+        for name in (_RUN_INPUTS | _FIRST_FILES) - {LOCK_NAME}:
+            with self.writing(self.root / name):
+                (self.root / name).unlink(missing_ok=True)
 
     @contextmanager
     def writing(self, path: Path) -> Iterator[None]:
