@@ -506,5 +506,136 @@ def _main() -> int:
         return 1 if bad else 0
 
 
+# -------------------------------------------------------------------------------------------------
+# Tune storage and runs stopped from outside (issue 25: defects 4, 5, 9, 10, 12).
+# Kept in one block, apart from the cases above, to ease merging.
+# -------------------------------------------------------------------------------------------------
+
+
+def _tune_argv(root: Path, out: str, *extra: str) -> list[str]:
+    return [
+        "tune",
+        "--data",
+        _data(root),
+        "--config",
+        str(root / "tiny.toml"),
+        "--trials",
+        "1",
+        "--device",
+        "cpu",
+        "--out",
+        str(root / out),
+        *extra,
+    ]
+
+
+def _tuned(root: Path, name: str = "tuned") -> Path:
+    """A one-trial search of the probe's data (made once), or a copy of it named ``name``."""
+    import shutil
+
+    from flinn import cli
+
+    first = root / "tuned"
+    if not first.exists():
+        assert cli.main(_tune_argv(root, "tuned")) == 0, "the probe's fixture search failed"
+    target = root / name
+    if not target.exists():
+        shutil.copytree(first, target)
+        # provenance.json names its journal by its absolute path: the copy's is its own.
+        provenance = json.loads((target / "provenance.json").read_text())
+        provenance["storage"] = f"journal file {(target / 'study.journal').resolve()}"
+        (target / "provenance.json").write_text(json.dumps(provenance))
+    return target
+
+
+def _journal_damaged_mid_file(root: Path) -> list[str]:
+    journal = _tuned(root, "damaged") / "study.journal"
+    lines = journal.read_bytes().splitlines(keepends=True)
+    journal.write_bytes(b"".join([lines[0], b"not a record\n", *lines[1:]]))
+    return _tune_argv(root, "damaged")
+
+
+def _journal_a_folder(root: Path) -> list[str]:
+    (root / "nojournal" / "study.journal").mkdir(parents=True, exist_ok=True)
+    return _tune_argv(root, "nojournal")
+
+
+TUNE_CASES = [
+    Case(
+        "tune continued with other --epochs",
+        lambda r: [*_tune_argv(r, _tuned(r).name), "--epochs", "5"],
+        keep=("tuned/provenance.json", "tuned/best_config.toml"),
+        mention="epochs = 2 there, 5 here",
+    ),
+    Case(
+        "tune on a journal damaged mid-file",
+        _journal_damaged_mid_file,
+        keep=("damaged/study.journal", "damaged/provenance.json"),
+        mention="damaged at line 2",
+    ),
+    Case(
+        "tune whose default journal cannot open",
+        _journal_a_folder,
+        mention="study storage journal file",
+    ),
+]
+CASES.extend(TUNE_CASES)
+
+
+def _torn_journal(root: Path) -> list[str]:
+    journal = _tuned(root, "torn") / "study.journal"
+    journal.write_bytes(journal.read_bytes()[:-37])  # a write torn by a crash
+    return _tune_argv(root, "torn")
+
+
+def _killed_before_first_epoch(root: Path, name: str) -> Path:
+    """A run folder as ``train`` leaves it when killed just after writing source.json."""
+    run = root / name
+    _write(run / "config.toml", TINY_TOML)
+    _write(run / "source.json", json.dumps({"data": _data(root), "system": "c1"}))
+    _write(run / ".lock", "")
+    return run
+
+
+#: Invocations that used to be refused or to fail, and now recover: exit 0, no traceback,
+#: and ``keep`` are the files that must exist afterwards (the backup of what was repaired).
+RECOVERIES = [
+    Case("tune on a journal torn by a crash", _torn_journal, keep=("torn/study.journal.torn-*",)),
+    Case(
+        "train again after a kill before the first epoch",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--config",
+            str(r / "tiny.toml"),
+            "--out",
+            str(_killed_before_first_epoch(r, "killed")),
+        ],
+        keep=("killed/last.safetensors",),
+    ),
+    Case(
+        "resume a run killed before the first epoch",
+        lambda r: ["train", "--resume", str(_killed_before_first_epoch(r, "killed2"))],
+        keep=("killed2/last.safetensors",),
+    ),
+]
+
+
+def test_every_recovery_case_exits_0_and_keeps_what_it_repaired(tmp_path, capsys) -> None:  # noqa: ANN001
+    from flinn import cli
+
+    prepare(tmp_path)
+    capsys.readouterr()
+    failures = []
+    for case in RECOVERIES:
+        code = cli.main(case.argv(tmp_path))
+        err = capsys.readouterr().err
+        missing = [k for k in case.keep if not list(tmp_path.glob(k))]
+        if code != 0 or "Traceback" in err or missing:
+            failures.append(f"{case.name}: exit {code}, missing {missing}: {err[-300:]!r}")
+    assert not failures, "\n".join(failures)
+
+
 if __name__ == "__main__":
     sys.exit(_main())
