@@ -15,6 +15,7 @@ loop takes minutes; it prints one line per round and a verdict per storage, and 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -61,21 +62,26 @@ def _worker(args: list[str], log: Path) -> subprocess.Popen:
         )
 
 
-def _round(args: list[str], logs: Path, number: int, rng: random.Random) -> str:
-    """Start 3 workers together, SIGKILL a random non-empty subset after a random time."""
+def _round(args: list[str], storage: str, logs: Path, number: int, rng: random.Random) -> str:
+    """Start 3 workers together; once trials run, SIGKILL a random non-empty subset."""
     workers = [_worker(args, logs / f"round{number}-w{k}.log") for k in range(3)]
-    time.sleep(rng.uniform(6.0, 14.0))
+    deadline, running = time.monotonic() + 180.0, 0
+    while time.monotonic() < deadline and running < 2:
+        time.sleep(0.5)
+        with contextlib.suppress(Exception):  # the study may not exist yet
+            running = sum(t.state.name == "RUNNING" for t in _study(storage).trials)
+    time.sleep(rng.uniform(0.5, 4.0))  # somewhere inside the trials
     doomed = rng.sample(range(3), rng.randint(1, 3))
     for k in doomed:
         workers[k].send_signal(signal.SIGKILL)
     codes = []
     for w in workers:
         try:
-            codes.append(w.wait(timeout=240))
+            codes.append(w.wait(timeout=300))
         except subprocess.TimeoutExpired:
             w.kill()
             codes.append(w.wait())
-    return f"killed workers {sorted(doomed)}; exit codes {codes}"
+    return f"{running} trials running, killed workers {sorted(doomed)}; exit codes {codes}"
 
 
 def _study(storage: str) -> optuna.Study:
@@ -149,7 +155,8 @@ def main() -> int:
             logs.mkdir()
             started = time.monotonic()
             for number in range(options.rounds):
-                print(f"{kind} round {number}: {_round(tune(3), logs, number, rng)}", flush=True)
+                line = _round(tune(2), storage or str(out / "study.journal"), logs, number, rng)
+                print(f"{kind} round {number}: {line}", flush=True)
             time.sleep(GRACE + 1)  # every killed worker's heartbeat is now stale
             final = _worker(tune(1), logs / "final.log")
             code = final.wait(timeout=600)
@@ -159,8 +166,7 @@ def main() -> int:
                 for line in log.read_text(errors="replace").splitlines()
                 if "Traceback" in line or line.startswith("flinn: error")
             ]
-            journal = storage or str(out / "study.journal")
-            good, line = _verdict(_study(journal), out)
+            good, line = _verdict(_study(storage or str(out / "study.journal")), out)
             good = good and code == 0 and not errors
             ok &= good
             print(

@@ -28,9 +28,12 @@ TRIALS = "trials"
 
 #: What an output folder may hold before provenance.json exists (a concurrent first start).
 _TUNE_FILES = frozenset({PROVENANCE, BEST_CONFIG, JOURNAL, JOURNAL + ".lock", DATA, TRIALS})
-#: The lock file of one worker number (:func:`~flinn.training.lock.worker_slot`), and the
-#: copy of a journal that a crash tore (:func:`~flinn.training.tuning.journal.repair_journal`).
-_TUNE_PATTERNS = re.compile(r"\.worker-[0-9]+\.lock|" + re.escape(JOURNAL) + r"\.torn-[0-9-]+")
+#: The lock file of one worker number (:func:`~flinn.training.lock.worker_slot`), the copy
+#: of a journal that a crash tore (:func:`~flinn.training.tuning.journal.repair_journal`), and
+#: the journal lock's name while Optuna releases it (left behind by a kill at that moment).
+_TUNE_PATTERNS = re.compile(
+    r"\.worker-[0-9]+\.lock|" + re.escape(JOURNAL) + r"(\.torn-[0-9-]+|\.lock[0-9a-f-]+\.rename)"
+)
 #: How many changed fields a refusal names.
 _SHOWN = 3
 
