@@ -86,7 +86,7 @@ def repair_journal(path: Path, lock: Any = None) -> str | None:
                 notes.append(
                     "its last line lacked its end (completed)"
                     if _is_record(line)
-                    else f"its last record was torn by a crash ({len(line)} bytes cut off)"
+                    else f"its last record was torn by a crash (its {len(line)} bytes removed)"
                 )
             else:
                 record = _glued_record(line)
