@@ -26,6 +26,7 @@ from .checkpoint import load_checkpoint
 from .config import TrainConfig, load_config, save_config
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
+from .outputs import choose_outputs
 from .problem import check_training_data
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
@@ -133,6 +134,20 @@ def _start_run(
             chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
         )
     check_training_data(dataset, config, zero_input)
+    recorded = (initial.config if initial is not None else config.model).outputs
+    outputs = choose_outputs(
+        dataset,
+        config.outputs,
+        recorded,
+        infer=initial is None,
+        system=chosen.name if chosen is not None else None,
+    )
+    if outputs is not None:
+        source["outputs"] = outputs.to_json(dataset.state_names)
+        if outputs.how.startswith("system") and not dataset.system:
+            # Logs that do not name the system given with them (a CSV): training reads
+            # only the data, so it gets the system's outputs as the config's.
+            config = config.replace(outputs=outputs.outputs)
     created, held = not folder.root.exists(), False
     try:
         with folder.hold(new=True, allow_inputs=False):
@@ -149,6 +164,8 @@ def _start_run(
             folder.write(folder.config, lambda path: save_config(config, path))
             folder.write_json(folder.source, source)
             say(dataset.summary())
+            if outputs is not None:
+                say(outputs.describe(dataset.state_names))
             ready((str(folder.root), config))
             return train(
                 dataset,
@@ -279,7 +296,7 @@ def _fine_tuning_data(
     where they are; else the paper's set of ``system`` when no files are given), then
     ``files``. Always saved in the new run folder (its ``source.json`` says what went in)."""
     parts, sources = [], []
-    earlier = _run_training_data(init) if init.is_dir() else None
+    earlier = RunFolder(init).training_data() if init.is_dir() else None
     if earlier is not None:
         parts.append(Dataset.load(earlier))
         sources.append(str(earlier.resolve()))
@@ -309,19 +326,6 @@ def _fine_tuning_data(
         "init_from": str(checkpoint_path(init).resolve()),
     }
     return dataset, source
-
-
-def _run_training_data(run: Path) -> Path | None:
-    """The data file a run folder trained on, or None where it does not say or it moved."""
-    folder = RunFolder(run)
-    if not folder.source.is_file():
-        return None
-    recorded = folder.read_source().get("data")
-    if not recorded:
-        return None
-    path = Path(recorded)
-    path = path if path.is_absolute() else folder.root / path
-    return path if path.is_file() else None
 
 
 def _discard(folder: RunFolder) -> None:
