@@ -353,10 +353,10 @@ def test_a_run_killed_before_its_first_epoch_starts_again(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    config = load_config(files["config"])
     for how in ("the same command", "--resume"):
         out = tmp_path / how.replace(" ", "-")
         _killed_before_first_epoch(files, out, monkeypatch, in_epoch_0=in_epoch_0)
+        config = load_config(out / "config.toml")  # what the killed run was to train with
         capsys.readouterr()
         code = (
             _train(files, out)
