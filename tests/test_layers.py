@@ -15,6 +15,8 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
+    {"dither"},  # above simulate: it checks periods with simulate.sampling_periods
+    {"plants"},  # wraps the simulators (and gymnasium) for the closed-loop runners
     {"generation"},
     {"models", "analytic"},
     {"losses"},

@@ -71,6 +71,18 @@ def _add_results(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the results as JSON to this file")
 
 
+def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
+    """``--system NAME`` or ``--plant SPEC``, one of them required (collect, control)."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--system", help=system_help)
+    where.add_argument(
+        "--plant",
+        metavar="SPEC",
+        help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
+        "(a class or factory of a plant), or system:NAME",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flinn",
@@ -236,7 +248,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the true system to run the loops on")
+    _add_plant(p, "the true system to run the loops on")
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
@@ -273,7 +285,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "collect", help="log the model's own controller with dither on a plant (for --init)"
     )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the plant (a built-in system) to run")
+    _add_plant(p, "the plant (a built-in system) to run")
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
@@ -348,6 +360,19 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
+    p.add_argument(
+        "--dither-rms",
+        type=_positive_float,
+        nargs="+",
+        metavar="RMS",
+        help="also write OUT's name + .dither.csv: the dither of identification for control "
+        "(rms in input units, one or one per input) to add to u on a plant flinn cannot run",
+    )
+    p.add_argument(
+        "--dither-duration", type=_positive_float, default=2.0, help="seconds per run (2)"
+    )
+    p.add_argument("--dither-runs", type=_positive_int, default=10, help="runs of dither (10)")
+    p.add_argument("--dither-seed", type=_seed, default=0, help="seed of the dither (0)")
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
     return parser
@@ -814,10 +839,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    _require_matching_system(model, system)
+    system = _load_plant(args, model)
     data = identification_data(
         model,
         system,
@@ -844,10 +868,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from .evaluation.plots import save_figure
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    inputs = _require_matching_system(model, system)
+    system = _load_plant(args, model)
+    inputs = int(getattr(model, "m", 1))
     lqr = None
     if args.lqr is not None:
         n = system.n
@@ -873,6 +897,8 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     bench = run_control_benchmark(model, system, config, progress=print)
     result = bench.to_dict()
+    for note in result.get("notes", []):
+        print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
         for key in ("learned", "analytic_exact", "analytic_wrong"):
@@ -899,6 +925,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     _require_file_path(args.out)
     model = load_run(args.model).model.eval()
+    dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
@@ -913,7 +940,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
-    print(f"  poles: {_poles_both(ctrl.describe())}")
+    if dither is not None:
+        _write_dither(args, dither, ctrl.dt, int(model.m))
     if model.m > 1:
         lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
@@ -921,13 +949,48 @@ def _cmd_export(args: argparse.Namespace) -> int:
             f"{ctrl.x_eq.tolist()}, u from ({lo}) to ({hi}), outputs {ctrl.outputs}, "
             f"integrators {'on' if ctrl.integral else 'off'}"
         )
-        return 0
-    lo, hi = ctrl.u_bounds
-    print(
-        f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
-        f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
-    )
+    else:
+        lo, hi = ctrl.u_bounds
+        print(
+            f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
+            f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
+        )
+    print(f"  poles: {_poles_both(ctrl.describe())}")
     return 0
+
+
+def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
+    """Where ``flinn export --dither-rms`` writes the schedule (refused before any work if
+    it exists, with ``--what model``, or with another count of rms values than 1 or m)."""
+    if args.dither_rms is None:
+        return None
+    if args.what != "controller":
+        raise FlinnError("--dither-rms goes with a controller, not --what model")
+    if len(args.dither_rms) not in (1, m):
+        counts = "1 value" if m == 1 else f"1 or {m} values"
+        raise FlinnError(f"--dither-rms: give {counts}, got {len(args.dither_rms)}")
+    from .simulate import sampling_periods
+
+    try:
+        sampling_periods(args.dither_duration, dt)
+    except FlinnError as exc:
+        raise FlinnError(f"--dither-duration: {exc}") from None
+    path = Path(args.out).with_suffix(".dither.csv")
+    if path.exists():
+        raise FlinnError(f"{path} exists: flinn does not overwrite it; remove it or pick --out")
+    return path
+
+
+def _write_dither(args: argparse.Namespace, path: Path, dt: float, m: int) -> None:
+    from .dither import write_dither_csv
+
+    rms = args.dither_rms[0] if len(args.dither_rms) == 1 else args.dither_rms
+    write_dither_csv(path, dt, args.dither_duration, rms, m, args.dither_seed, args.dither_runs)
+    print(
+        f"wrote {path}: {args.dither_runs} runs of {args.dither_duration:g} s of dither; at "
+        "sample k apply u = clip(controller u + d, its bounds), log trajectory,t,<states>,u "
+        f"to a CSV and fine-tune with: flinn train --init {args.model} --data LOG.csv"
+    )
 
 
 def _stable_poles(poles: list[float]) -> list[float]:
@@ -964,6 +1027,20 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
             f"got {len(weights)}"
         )
     return np.diag(weights[:-1]), weights[-1]
+
+
+def _load_plant(args: argparse.Namespace, model):  # noqa: ANN001, ANN202
+    """The built-in ``--system`` or the ``--plant SPEC`` to run ``model`` on, refusing one
+    with another number of inputs or states (one line)."""
+    from .plants import plant_from_spec, require_dimensions
+
+    if args.plant is None:
+        system = _load_system(args.system)
+        _require_matching_system(model, system)
+        return system
+    plant = plant_from_spec(args.plant, dt=float(model.dt), seed=getattr(args, "seed", 0) or 0)
+    require_dimensions(plant, int(model.n), int(getattr(model, "m", 1)))
+    return plant
 
 
 def _require_matching_system(model, system) -> int:  # noqa: ANN001

@@ -58,8 +58,9 @@ class LinearizingController(LearnedMaps, ServoController):
             ``lqr``'s ``Q`` is ``(n, n)``.
         outputs: the state index of each integrated output, one per input; default the
             model's ``config.outputs`` (recorded in training: ``--outputs``, or a built-in
-            system's ``output_states``, e.g. the arm's joint angles ``(0, 1)``), else the first state
-            of each chain of ``model.indices`` (``(0, k_1, ...)``; ``(0,)`` for one input).
+            system's ``output_states``, e.g. the arm's joint angles ``(0, 1)``), else the
+            first state of each chain of ``model.indices`` (``(0, k_1, ...)``; ``(0,)`` for
+            one input).
         output: one input's output index (the single-input spelling of ``outputs``).
         feedforward: the least-squares equilibrium (and reference) feed-forward ``v_eq``.
         dt: the period the caller will sample at; refused unless it is the model's.
