@@ -287,12 +287,11 @@ class RunFolder:
 
     def training_data(self) -> Path | None:
         """The data file the run trained on, as ``source.json`` names it (relative to the
-        folder where flinn wrote it there); None where it does not say, or it has moved."""
-        if not self.source.is_file():
-            return None
-        recorded = self.read_source().get("data")
+        folder where flinn wrote it there), else the folder's own data.npz (a reproduction's
+        main run keeps its data there); None where neither says, or the file has moved."""
+        recorded = self.read_source().get("data") if self.source.is_file() else None
         if not recorded:
-            return None
+            return self.data if self.data.is_file() else None
         path = Path(recorded)
         path = path if path.is_absolute() else self.root / path
         return path if path.is_file() else None
