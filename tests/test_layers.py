@@ -15,10 +15,15 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
+    {"dither"},  # above simulate: it checks periods with simulate.sampling_periods
+    {"plants"},  # wraps the simulators (and gymnasium) for the closed-loop runners
     {"generation"},
     {"models", "analytic"},
     {"losses"},
-    {"training", "feedback"},
+    # Above models: the controller wraps the model. Below training: what training builds and
+    # loads is the model with its controller (feedback.ControllableFLNet).
+    {"feedback"},
+    {"training"},
     {"evaluation", "export"},
     {"studies"},
     {"reproduce"},

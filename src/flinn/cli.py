@@ -71,6 +71,18 @@ def _add_results(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the results as JSON to this file")
 
 
+def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
+    """``--system NAME`` or ``--plant SPEC``, one of them required (collect, control)."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--system", help=system_help)
+    where.add_argument(
+        "--plant",
+        metavar="SPEC",
+        help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
+        "(a class or factory of a plant), or system:NAME",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flinn",
@@ -236,7 +248,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the true system to run the loops on")
+    _add_plant(p, "the true system to run the loops on")
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
@@ -287,7 +299,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "collect", help="log the model's own controller with dither on a plant (for --init)"
     )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the plant (a built-in system) to run")
+    _add_plant(p, "the plant (a built-in system) to run")
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
@@ -362,6 +374,19 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
+    p.add_argument(
+        "--dither-rms",
+        type=_positive_float,
+        nargs="+",
+        metavar="RMS",
+        help="also write OUT's name + .dither.csv: the dither of identification for control "
+        "(rms in input units, one or one per input) to add to u on a plant flinn cannot run",
+    )
+    p.add_argument(
+        "--dither-duration", type=_positive_float, default=2.0, help="seconds per run (2)"
+    )
+    p.add_argument("--dither-runs", type=_positive_int, default=10, help="runs of dither (10)")
+    p.add_argument("--dither-seed", type=_seed, default=0, help="seed of the dither (0)")
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
     return parser
@@ -828,10 +853,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    _require_matching_system(model, system)
+    system = _load_plant(args, model)
     data = identification_data(
         model,
         system,
@@ -858,10 +882,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from .evaluation.plots import save_figure
     from .training import load_run
 
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    inputs = _require_matching_system(model, system)
+    system = _load_plant(args, model)
+    inputs = int(getattr(model, "m", 1))
     lqr = None
     if args.lqr is not None:
         n = system.n
@@ -889,6 +913,8 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     bench = run_control_benchmark(model, system, config, progress=print)
     result = bench.to_dict()
+    for note in result.get("notes", []):
+        print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
         for key in ("learned", "analytic_exact", "analytic_wrong"):
@@ -936,11 +962,11 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from .export import export_controller, export_model_parts
-    from .feedback import poles_from_continuous
     from .training import load_run
 
     _require_file_path(args.out)
     model = load_run(args.model).model.eval()
+    dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
@@ -950,11 +976,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
     options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
     options.update(_export_outputs(model, args.outputs))
     if args.poles is not None:
-        options["poles"] = poles_from_continuous(_stable_poles(args.poles), model.dt)
+        options["poles_per_second"] = _stable_poles(args.poles)
     else:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
+    if dither is not None:
+        _write_dither(args, dither, ctrl.dt, int(model.m))
     if model.m > 1:
         lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
@@ -962,13 +990,48 @@ def _cmd_export(args: argparse.Namespace) -> int:
             f"{ctrl.x_eq.tolist()}, u from ({lo}) to ({hi}), outputs {ctrl.outputs}, "
             f"integrators {'on' if ctrl.integral else 'off'}"
         )
-        return 0
-    lo, hi = ctrl.u_bounds
-    print(
-        f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
-        f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
-    )
+    else:
+        lo, hi = ctrl.u_bounds
+        print(
+            f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
+            f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
+        )
+    print(f"  poles: {_poles_both(ctrl.describe())}")
     return 0
+
+
+def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
+    """Where ``flinn export --dither-rms`` writes the schedule (refused before any work if
+    it exists, with ``--what model``, or with another count of rms values than 1 or m)."""
+    if args.dither_rms is None:
+        return None
+    if args.what != "controller":
+        raise FlinnError("--dither-rms goes with a controller, not --what model")
+    if len(args.dither_rms) not in (1, m):
+        counts = "1 value" if m == 1 else f"1 or {m} values"
+        raise FlinnError(f"--dither-rms: give {counts}, got {len(args.dither_rms)}")
+    from .simulate import sampling_periods
+
+    try:
+        sampling_periods(args.dither_duration, dt)
+    except FlinnError as exc:
+        raise FlinnError(f"--dither-duration: {exc}") from None
+    path = Path(args.out).with_suffix(".dither.csv")
+    if path.exists():
+        raise FlinnError(f"{path} exists: flinn does not overwrite it; remove it or pick --out")
+    return path
+
+
+def _write_dither(args: argparse.Namespace, path: Path, dt: float, m: int) -> None:
+    from .dither import write_dither_csv
+
+    rms = args.dither_rms[0] if len(args.dither_rms) == 1 else args.dither_rms
+    write_dither_csv(path, dt, args.dither_duration, rms, m, args.dither_seed, args.dither_runs)
+    print(
+        f"wrote {path}: {args.dither_runs} runs of {args.dither_duration:g} s of dither; at "
+        "sample k apply u = clip(controller u + d, its bounds), log trajectory,t,<states>,u "
+        f"to a CSV and fine-tune with: flinn train --init {args.model} --data LOG.csv"
+    )
 
 
 def _stable_poles(poles: list[float]) -> list[float]:
@@ -1007,6 +1070,20 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
     return np.diag(weights[:-1]), weights[-1]
 
 
+def _load_plant(args: argparse.Namespace, model):  # noqa: ANN001, ANN202
+    """The built-in ``--system`` or the ``--plant SPEC`` to run ``model`` on, refusing one
+    with another number of inputs or states (one line)."""
+    from .plants import plant_from_spec, require_dimensions
+
+    if args.plant is None:
+        system = _load_system(args.system)
+        _require_matching_system(model, system)
+        return system
+    plant = plant_from_spec(args.plant, dt=float(model.dt), seed=getattr(args, "seed", 0) or 0)
+    require_dimensions(plant, int(model.n), int(getattr(model, "m", 1)))
+    return plant
+
+
 def _require_matching_system(model, system) -> int:  # noqa: ANN001
     """The number of inputs, refusing a model and a system that differ in it or in the
     number of states (one line)."""
@@ -1021,18 +1098,31 @@ def _require_matching_system(model, system) -> int:  # noqa: ANN001
     return inputs
 
 
+def _show_poles(poles: list, digits: int = 3) -> str:
+    """``[[re, im], ...]`` as ``-3, -4, -1+2j``."""
+    return ", ".join(
+        f"{re:.{digits}g}" if abs(im) < 1e-9 else f"{re:.{digits}g}{im:+.{digits}g}j"
+        for re, im in poles
+    )
+
+
+def _poles_both(design: dict) -> str:
+    """A design's poles both ways: continuous (1/s) and discrete (at the design's dt), in
+    the same order, fastest first."""
+    pairs = sorted(
+        zip(design["poles_continuous"], design["poles"], strict=True), key=lambda p: p[0][0]
+    )
+    continuous = _show_poles([c for c, _ in pairs])
+    discrete = _show_poles([d for _, d in pairs], digits=6)
+    return f"{continuous} 1/s (discrete {discrete} at dt = {design['dt']:g} s)"
+
+
 def _poles_line(design: dict) -> str:
-    """Designed and on-the-plant continuous poles (1/s) of one design, for the terminal."""
-
-    def show(poles: list) -> str:
-        return ", ".join(
-            f"{re:.3g}" if abs(im) < 1e-9 else f"{re:.3g}{im:+.3g}j" for re, im in poles
-        )
-
+    """Designed poles, continuous (1/s) and discrete, and the continuous poles on the plant,
+    of one design, for the terminal."""
     plant = design["poles_on_plant"]
-    on_plant = plant if isinstance(plant, str) else show(plant)
-    designed = sorted(design["poles_continuous"], key=lambda p: p[0])
-    return f"designed {show(designed)}; on the plant {on_plant}"
+    on_plant = plant if isinstance(plant, str) else _show_poles(plant)
+    return f"designed {_poles_both(design)}; on the plant {on_plant}"
 
 
 def _control_line(m: dict) -> str:

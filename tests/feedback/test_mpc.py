@@ -11,9 +11,9 @@ import scipy.optimize
 import torch
 
 from flinn.errors import ControlError
-from flinn.feedback import LinearizingController
+from flinn.feedback import ControllableFLNet, LinearizingController
 from flinn.feedback.mpc import MPCController
-from flinn.models import FLNet, ModelConfig, brunovsky_zoh
+from flinn.models import ModelConfig, brunovsky_zoh
 
 pytest.importorskip("daqp")
 torch.set_num_threads(1)
@@ -22,11 +22,11 @@ DT = 0.1
 Q, R = np.diag([1.0, 0.5]), 0.2
 
 
-def identity_flnet(dt: float = DT) -> FLNet:
+def identity_flnet(dt: float = DT) -> ControllableFLNet:
     """A float64 n = 2 FLNet set by hand: ``phi(x) = x``, ``alpha = 0``, ``beta = 1`` and
     ``(A, B)`` the double integrator's zero-order hold at ``dt`` (its initial chain)."""
     config = ModelConfig(dtype="float64", alpha_hidden=(), beta_hidden=(), coupling_hidden=(8,))
-    model = FLNet(2, dt, config)
+    model = ControllableFLNet(2, dt, config)
     with torch.no_grad():
         for net in model.inn.blocks[0].nets:  # s_i = t_i = 0: the coupling is the identity
             net.net[-1].weight.zero_()

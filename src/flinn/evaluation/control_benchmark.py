@@ -14,13 +14,12 @@ units of the training box width (``system.initial_box``): "settled" means inside
 ``radius`` (default 1 %) of the box width around the target and staying there.
 
 A system with ``m >= 2`` inputs (:class:`~flinn.systems.multi_input.MultiInputSystem`) runs
-the same scenarios with :class:`~flinn.feedback.MultiLinearizingController` and
-:class:`~flinn.feedback.MultiAnalyticController`, integrating and linearizing on the
-system's ``output_states`` (one per input), saturating each input to its own training
-range. Its non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the
-tracked output is the first one, ``x[output_states[0]]``, while the others hold their
-equilibrium values, and ``peak_u`` is the largest ``|u_j|`` over the inputs (the per-input
-peaks are in ``peak_u_per_input``).
+the same scenarios with the same controllers, integrating and linearizing on the system's
+``output_states`` (one per input), saturating each input to its own training range. Its
+non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the tracked output is
+the first one, ``x[output_states[0]]``, while the others hold their equilibrium values, and
+``peak_u`` is the largest ``|u_j|`` over the inputs (the per-input peaks are in
+``peak_u_per_input``).
 
 For one input, each regulation design also records ``poles_on_plant``: the continuous poles
 (1/s) of the loop the controller closes on the true system, linearized at the target
@@ -41,13 +40,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ControlError
-from ..feedback import (
-    AnalyticController,
-    LinearizingController,
-    MultiAnalyticController,
-    MultiLinearizingController,
-    TrustRegion,
-)
+from ..feedback import AnalyticController, LinearizingController, TrustRegion, input_bounds
+from ..plants import as_plant
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
@@ -62,6 +56,7 @@ from .control_targets import (
     reference_states_multi,
 )
 from .plant_poles import plant_loop_poles
+from .plant_targets import start_box
 
 __all__ = [
     "BenchmarkConfig",
@@ -230,7 +225,8 @@ class BenchmarkConfig:
     """What the benchmark runs.
 
     Attributes:
-        poles: continuous poles (1/s), ``n`` of them (the learned controller adds its
+        poles: continuous poles (1/s), ``n`` of them, given to every controller as
+            ``poles_per_second`` (the learned controller adds its
             integrator pole, see :class:`~flinn.feedback.LinearizingController`); default
             :data:`DEFAULT_POLES` for a built-in system. Exclusive with ``lqr``.
         lqr: ``(Q, R)`` on ``x - x_eq`` and ``u - u_eq`` for every controller.
@@ -288,6 +284,7 @@ class ControlBenchmark:
     x0: np.ndarray
     scenarios: list[ScenarioResult]
     designs: dict[str, dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (medians, extremes, ratios to the exact analytic controller)."""
@@ -307,6 +304,8 @@ class ControlBenchmark:
             "designs": self.designs,
             "scenarios": {},
         }
+        if self.notes:
+            out["notes"] = list(self.notes)
         for sc in self.scenarios:
             entry: dict[str, Any] = {"x_target": sc.x_target.tolist()}
             for name, m in sc.metrics.items():
@@ -369,15 +368,24 @@ def run_control_benchmark(
             then means no saturation).
         system: the true system (``initial_box`` gives the starts and the box width): a
             single-input one or a :class:`~flinn.systems.multi_input.MultiInputSystem` with
-            ``m >= 2`` inputs (see the module docstring).
+            ``m >= 2`` inputs (see the module docstring); or any
+            :class:`~flinn.plants.Plant` at the model's period. A plant without a known
+            model (a gymnasium environment, a user's plant) has no analytic law to compare
+            with: the learned controller runs alone, regulating to the origin and to
+            ``config.x_eq`` when given, without the tracking scenario (see
+            :func:`_black_box_benchmark`).
         config: what to run (:class:`BenchmarkConfig`).
         wrong_model: the analytic baseline's model, default ``system.uncertain()`` when it
             exists (skipped otherwise).
         progress: called with a line of text before each closed-loop run.
     """
     cfg = config or BenchmarkConfig()
-    multi = is_multi_input(system)
     dt = _hold_period(model, system, cfg)
+    plant = as_plant(system, dt, cfg.substeps)
+    if plant.system is None:
+        return _black_box_benchmark(model, plant, cfg, progress)
+    system = plant.system
+    multi = is_multi_input(system)
     n = system.n
     name = getattr(system, "name", "") or type(system).__name__
     if cfg.poles is not None and cfg.lqr is not None:
@@ -392,52 +400,32 @@ def run_control_benchmark(
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     width = high - low
     x0 = _initial_states(system, cfg.starts, cfg.seed)
-    if model is not None:
-        region = TrustRegion.of_model(model)
-    else:
-        region = TrustRegion.unbounded_multi(n, system.m) if multi else TrustRegion.unbounded(n)
-    from ..feedback.trust_region import input_bounds, input_bounds_multi
-
-    if multi:
-        u_bounds: tuple[Any, Any] = input_bounds_multi(cfg.u_limit, region, system.m)
-    else:
-        u_bounds = input_bounds(cfg.u_limit, region)
-    output = system.output_states[0] if multi else 0
+    m = int(getattr(system, "m", 1))
+    region = TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(n, m)
+    lo, hi = input_bounds(cfg.u_limit, region, m)
+    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
+    outputs = tuple(system.output_states) if multi else (0,)
+    output = outputs[0]
     if cfg.x_eq is not None:
         x_eq_nz = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
     elif multi:
-        outs = list(system.output_states)
+        outs = list(outputs)
         values = EQUILIBRIUM_OUTPUTS.get(name, low[outs] + 0.6 * width[outs])
         x_eq_nz, _ = equilibrium_at_outputs(system, values)
     else:
         value = EQUILIBRIUM_OUTPUT.get(name, float(low[0] + 0.6 * width[0]))
         x_eq_nz, _ = equilibrium_at(system, value)
 
-    def design(x_eq: np.ndarray) -> dict[str, Any]:
-        if poles_s is not None:
-            return {"poles": np.exp(np.asarray(poles_s, dtype=complex) * dt)}
-        return {"lqr": cfg.lqr}
-
     def controllers(x_eq: np.ndarray) -> dict[str, Any]:
-        spec = design(x_eq)
-        if "poles" in spec and np.all(np.imag(spec["poles"]) == 0):
-            spec["poles"] = np.real(spec["poles"])
-        if multi:
-            return _multi_controllers(
-                model, system, wrong_model, dt, x_eq, u_bounds, region, spec, cfg
-            )
-        out = {}
+        """The learned and analytic controllers, one design, integrating ``outputs``."""
+        design = {"poles_per_second": poles_s} if poles_s is not None else {"lqr": cfg.lqr}
+        shared = {"x_eq": x_eq, "u_limit": np.stack([lo, hi]), "outputs": outputs, **design}
+        out: dict[str, Any] = {}
         if model is not None:
-            out["learned"] = LinearizingController(
-                model, x_eq=x_eq, u_limit=u_bounds, **spec, **cfg.learned_options
-            )
-        out["analytic_exact"] = AnalyticController(
-            system, dt, x_eq=x_eq, u_limit=u_bounds, domain=region, **spec
-        )
+            out["learned"] = LinearizingController(model, **{**shared, **cfg.learned_options})
+        out["analytic_exact"] = AnalyticController(system, dt, domain=region, **shared)
         if wrong_model is not None:
-            out["analytic_wrong"] = AnalyticController(
-                wrong_model, dt, x_eq=x_eq, u_limit=u_bounds, domain=region, **spec
-            )
+            out["analytic_wrong"] = AnalyticController(wrong_model, dt, domain=region, **shared)
         return out
 
     scenarios: list[ScenarioResult] = []
@@ -505,42 +493,88 @@ def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
 
 
 def _hold_period(model: Any, system: Any, cfg: BenchmarkConfig) -> float:
-    """The model's period, else ``cfg.dt``, else the system's paper sampling period."""
+    """The model's period, else ``cfg.dt``, else the system's paper sampling period (or a
+    plant's own period)."""
     if model is not None:
         return float(model.dt)
     if cfg.dt is not None:
         return float(cfg.dt)
     paper = getattr(system, "paper", None)
+    if paper is None and isinstance(getattr(system, "dt", None), (int, float)):
+        return float(system.dt)
     if paper is None:
         raise ControlError("without a learned model give BenchmarkConfig.dt (the hold period)")
     return float(paper.dt)
 
 
-def _multi_controllers(
+def _black_box_benchmark(
     model: Any,
-    system: Any,
-    wrong_model: Any,
-    dt: float,
-    x_eq: np.ndarray,
-    u_bounds: tuple[np.ndarray, np.ndarray],
-    region: TrustRegion,
-    spec: dict[str, Any],
+    plant: Any,
     cfg: BenchmarkConfig,
-) -> dict[str, Any]:
-    """The benchmark's controllers for ``m >= 2`` inputs, all on ``system.output_states``."""
-    outputs = tuple(system.output_states)
-    limit = np.stack(u_bounds)  # (2, m): (lo, hi) per input
-    out: dict[str, Any] = {}
-    if model is not None:
-        options = {"outputs": outputs, **cfg.learned_options}
-        out["learned"] = MultiLinearizingController(
-            model, x_eq=x_eq, u_limit=limit, **spec, **options
+    progress: Callable[[str], None] | None,
+) -> ControlBenchmark:
+    """The benchmark on a plant without a known model: the learned controller alone.
+
+    There is no analytic law (it needs ``f`` and ``g``), no plant-linearized poles and no
+    tracking reference (a reference *state* trajectory needs the model), so it runs the
+    regulation to the origin and, when ``cfg.x_eq`` is given, to that state; starts and
+    box widths come from :func:`~flinn.evaluation.plant_targets.start_box`.
+    """
+    if model is None:
+        raise ControlError(f"plant {plant.name!r} has no known model: give a learned model")
+    if cfg.lqr is not None and cfg.poles is not None:
+        raise ControlError("give poles or lqr, not both")
+    n, m = plant.n, plant.m
+    low, high = start_box(plant, model)
+    width = high - low
+    mid, half = (low + high) / 2, (high - low) / 2
+    x0 = mid + np.random.default_rng(cfg.seed).uniform(-0.5, 0.5, size=(cfg.starts, n)) * half
+    region = TrustRegion.of_model(model)
+    lo, hi = input_bounds(cfg.u_limit, region, m)
+    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
+    poles_s = None
+    spec: dict[str, Any] = {"lqr": cfg.lqr}
+    if cfg.lqr is None:
+        poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(plant)
+        if len(poles_s) != n:
+            raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
+        spec = {"poles_per_second": poles_s}
+    limit = np.stack([lo, hi])
+    plan = [("origin", np.zeros(n))]
+    notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
+    if cfg.x_eq is not None:
+        x_eq = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
+        if x_eq.shape != (n,):
+            raise ControlError(f"x_eq: give {n} values, got {x_eq.size}")
+        plan.append(("equilibrium", x_eq))
+    else:
+        notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")
+    if cfg.tracking:
+        notes.append("tracking skipped: its reference states need the plant's model")
+    scenarios, designs = [], {}
+    output = 0
+    for label, target in plan:
+        ctrl = LinearizingController(
+            model, x_eq=target, u_limit=limit, **{**spec, **cfg.learned_options}
         )
-    out["analytic_exact"] = MultiAnalyticController(
-        system, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
+        if m > 1:
+            output = int(ctrl.outputs[0])
+        if progress:
+            progress(f"{plant.name} {label}: learned")
+        designs[f"{label}/learned"] = ctrl.describe()
+        res = simulate_closed_loop(plant, ctrl, x0, cfg.duration, on_blowup="mark")
+        metric = loop_metrics(res, target, width, cfg.radius, output=output)
+        scenarios.append(ScenarioResult(label, target, {"learned": res}, {"learned": metric}))
+    return ControlBenchmark(
+        system=plant.name,
+        dt=float(model.dt),
+        poles_continuous=poles_s,
+        lqr=cfg.lqr,
+        u_bounds=u_bounds,
+        width=width,
+        radius=cfg.radius,
+        x0=x0,
+        scenarios=scenarios,
+        designs=designs,
+        notes=notes,
     )
-    if wrong_model is not None:
-        out["analytic_wrong"] = MultiAnalyticController(
-            wrong_model, dt, x_eq=x_eq, u_limit=limit, domain=region, outputs=outputs, **spec
-        )
-    return out

@@ -210,6 +210,8 @@ def compare_mpc(
     default) on the true single-input ``system``; see the module docstring."""
     if int(getattr(model, "m", 1)) != 1:
         raise ControlError("the MPC comparison runs single-input systems for now")
+    if not hasattr(system, "initial_box") or not hasattr(system, "f"):
+        raise ControlError("the MPC comparison runs the built-in systems (a plant has no model)")
     say = progress or (lambda _msg: None)
     cfg = config
     q = np.asarray(cfg.Q, dtype=np.float64)

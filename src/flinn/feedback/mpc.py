@@ -23,7 +23,7 @@ from .design import _as_numpy, _pair
 from .learned_maps import LearnedMaps
 from .mpc_core import MPCCore, MPCSettings, MPCStep
 from .qp import QP_SOLVERS, SolverMissing, _solver_module
-from .servo_multi import chain_outputs
+from .servo import chain_outputs
 from .trust_region import DomainFlags, input_bounds, input_bounds_multi
 
 __all__ = ["MPCController", "MPCFlags", "TorchMaps", "state_limits"]
