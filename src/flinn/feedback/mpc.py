@@ -24,7 +24,7 @@ from .learned_maps import LearnedMaps
 from .mpc_core import MPCCore, MPCSettings, MPCStep
 from .qp import QP_SOLVERS, SolverMissing, _solver_module
 from .servo import chain_outputs
-from .trust_region import DomainFlags, input_bounds, input_bounds_multi
+from .trust_region import DomainFlags, input_bounds
 
 __all__ = ["MPCController", "MPCFlags", "TorchMaps", "state_limits"]
 
@@ -223,10 +223,10 @@ class MPCController:
         n, m, dt = self.n, self.m, self.dt
         p = 1 if period is None else _samples(period, dt, "period", "model periods")
         moves = _samples(horizon_s, p * dt, "horizon_s", "periods")
-        if m == 1:
-            lo, hi = (np.array([v]) for v in input_bounds(u_limits, self.region))
-        else:
-            lo, hi = input_bounds_multi(u_limits, self.region, m)
+        lo, hi = (
+            np.asarray(b, dtype=np.float64).reshape(m)
+            for b in input_bounds(u_limits, self.region, m)
+        )
         x_lo, x_hi = state_limits(x_limits, n)
         target = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
         if target.shape != (n,) or not np.isfinite(target).all():
