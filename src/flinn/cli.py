@@ -287,8 +287,9 @@ def _build_parser() -> argparse.ArgumentParser:
         "--x-limit",
         nargs="+",
         action="append",
-        metavar="STATE L | STATE LO HI",
-        help="with --mpc: a state limit, e.g. --x-limit x2 3 (repeat per state)",
+        metavar="ARG",
+        help="with --mpc: a state limit, STATE L (|x| <= L) or STATE LO HI, e.g. "
+        "--x-limit x2 3 (repeat per state)",
     )
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
