@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "flinn"
 #: Lowest first. A module may import only from layers strictly below its own.
 LAYERS = [
     {"errors", "_version"},
-    {"atomic", "runtime", "brunovsky"},
+    {"atomic", "runtime", "brunovsky", "output_paths", "memory_budget"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
     {"simulate_multi"},  # above simulate: it runs simulate.rk4_step, the one RK4

@@ -55,6 +55,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_force(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force", action="store_true", help="replace an output file that already exists"
+    )
+
+
 def _add_device(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda[:N]")
 
@@ -69,6 +75,7 @@ def _add_results(p: argparse.ArgumentParser) -> None:
         help="default: 0.1 0.5 1 2 (those within the data)",
     )
     p.add_argument("--json", help="write the results as JSON to this file")
+    _add_force(p)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -104,6 +111,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="variance of Gaussian process noise per sample",
     )
     p.add_argument("--out", required=True, help="output file, .npz or .csv")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_simulate)
 
@@ -153,6 +161,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
     p.add_argument("--data", required=True, help="data to predict, .npz or .csv")
     p.add_argument("--out", required=True, help="predicted trajectories, .npz or .csv")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_predict)
 
@@ -254,6 +263,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_control)
 
@@ -286,6 +296,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default=0.25,
         help="loops start within this fraction of the box around each target (0.25)",
     )
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_collect)
 
@@ -336,6 +347,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
     return parser
@@ -378,7 +390,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix not in (".npz", ".csv"):
         raise FlinnError(f"--out must end in .npz or .csv, got {out.name!r}")
-    _require_file_path(args.out)
+    _check_out(args, args.out)
     start = time.perf_counter()
     dataset = simulate_dataset(
         system,
@@ -429,6 +441,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     from .evaluation import format_error_table
     from .evaluation.evaluate import horizons_within
 
+    _check_out(args, args.json, "--json", {"--data": args.data})
     dataset = Dataset.load(args.data)
     system = _load_system(args.system, dataset.system)
     horizons = horizons_within(dataset, args.horizons)
@@ -543,8 +556,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .feedback import TrustRegion
     from .training import load_run
 
-    _require_file_path(args.out)
-    _refuse_overwriting_inputs(args.out, {"--data": args.data, "the model": args.model})
+    _check_out(args, args.out, "--out", {"--data": args.data, "the model": args.model})
     ckpt = load_run(args.model)
     dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     preds = predict_dataset(ckpt.model, dataset)
@@ -576,22 +588,17 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
-def _require_file_path(out: str) -> None:
-    """FlinnError if ``--out`` names a folder: these commands write one file."""
-    if Path(out).is_dir():
-        raise FlinnError(f"--out {out} is a folder: give the name of the file to write")
+def _check_out(
+    args: argparse.Namespace,
+    path: str | None,
+    option: str = "--out",
+    inputs: dict[str, str | None] | None = None,
+) -> None:
+    """The one rule for a file a command writes (:mod:`flinn.output_paths`), before any work."""
+    from .output_paths import check_output_file
 
-
-def _refuse_overwriting_inputs(out: str, inputs: dict[str, str]) -> None:
-    """FlinnError if ``out`` is one of the command's input files, or a file that is already
-    in an input run folder."""
-    target = Path(out).resolve()
-    for what, path in inputs.items():
-        source = Path(path).resolve()
-        inside = source.is_dir() and source == target.parent and target.exists()
-        same = target.exists() and source.exists() and target.samefile(source)
-        if target == source or inside or same:
-            raise FlinnError(f"--out {out} would overwrite {what} ({path}): choose another file")
+    if path is not None:
+        check_output_file(path, option, inputs=inputs, force=getattr(args, "force", False))
 
 
 def _logs_for_model(dataset, info: dict):  # noqa: ANN001, ANN202
@@ -640,6 +647,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .training import load_run
 
     analytic, peers = _baselines(args.baselines)
+    inputs = {"--data": args.data, "the model": args.model, "--train-data": args.train_data}
+    _check_out(args, args.json, "--json", inputs)
     ckpt = load_run(args.model)
     dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     system = None
@@ -794,6 +803,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
+    _check_out(args, args.out, "--out", {"the model": args.model})
     system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
@@ -824,6 +834,14 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from .evaluation.plots import save_figure
     from .training import load_run
 
+    _check_out(args, args.json, "--json", {"the model": args.model})
+    if args.plots:
+        from .output_paths import check_output_folder
+
+        figures = [
+            f"{sc}.{ext}" for sc in ("origin", "equilibrium", "tracking") for ext in ("png", "pdf")
+        ]
+        check_output_folder(args.plots, "--plots", figures, force=args.force)
     system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
@@ -878,7 +896,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from .feedback import poles_from_continuous
     from .training import load_run
 
-    _require_file_path(args.out)
+    _check_out(args, args.out, "--out", {"the model": args.model})
     model = load_run(args.model).model.eval()
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)

@@ -14,6 +14,7 @@ __all__ = [
     "ControlError",
     "DataError",
     "FlinnError",
+    "OutputPathError",
     "RunFolderError",
     "RunLockedError",
     "TrainingDiverged",
@@ -42,6 +43,10 @@ class CheckpointError(FlinnError):
 
 class RunFolderError(FlinnError):
     """A run folder cannot be used: not a flinn run, would overwrite a user's files..."""
+
+
+class OutputPathError(FlinnError):
+    """A command's output file or folder would overwrite an input, a run or a user's file."""
 
 
 class RunLockedError(RunFolderError):

@@ -5,9 +5,10 @@ This module only sequences the studies of :mod:`flinn.studies` and writes the re
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,10 +16,11 @@ import torch
 
 from ._version import __version__
 from .data import Dataset
-from .errors import FlinnError
+from .errors import FlinnError, RunLockedError
 from .evaluation.metrics import DEFAULT_HORIZONS
 from .evaluation.report import write_report
 from .models import FLNet
+from .output_paths import is_run_folder
 from .runtime import resolve_device
 from .studies import (
     BUDGETS,
@@ -36,6 +38,7 @@ from .studies import (
 from .studies.peers import peers_study
 from .systems import get_system
 from .training import RunFolder, TrainingResult, load_run
+from .training.lock import LOCK_NAME, hold_run_lock
 
 __all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
 
@@ -83,13 +86,22 @@ def reproduce(
         raise FlinnError(f"unknown studies {unknown}: choose from {list(STUDIES)}")
     # What can be refused at once is, before the report folder exists.
     resolve_device(device)
-    if model_run is not None and not Path(model_run).exists():
-        raise FlinnError(f"--model {model_run} does not exist")
+    _check_model_run(model_run, studies)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     folder = Path(out) if out else Path("reports") / f"{system.name}-{plan.name}-{stamp}"
+    check_report_folder(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    say(f"report folder: {folder}")
-    ctx = StudyContext(system, plan, folder, say, device)
+    with _report_lock(folder):
+        check_report_folder(folder)  # again, now that no other reproduce can start in it
+        say(f"report folder: {folder}")
+        return _run_studies(StudyContext(system, plan, folder, say, device), model_run, studies)
+
+
+def _run_studies(
+    ctx: StudyContext, model_run: str | Path | None, studies: tuple[str, ...]
+) -> Path:
+    """Every study of ``studies`` into ``ctx.out``, then the report; returns the folder."""
+    system, plan, folder, say = ctx.system, ctx.budget, ctx.out, ctx.say
     started = time.perf_counter()
 
     main_model, main_result, train = _main_model(ctx, model_run)
@@ -120,6 +132,72 @@ def reproduce(
         f"({metrics['wall_time_s'] / 60:.1f} min)"
     )
     return folder
+
+
+#: What a report folder holds: :func:`~flinn.evaluation.report.write_report`'s files, the
+#: figures, the studies' runs and the lock.
+REPORT_ENTRIES = frozenset(
+    {"metrics.json", "report.md", "report.html", "figures", "runs", LOCK_NAME}
+)
+#: The studies that read the main run's training data.
+_NEED_DATA = {"l4": "L4", "two-stage": "two-stage", "control": "control", "peers": "peers"}
+
+
+def check_report_folder(folder: Path) -> None:
+    """FlinnError unless ``folder`` may take a new report: absent, empty, or an earlier
+    report of this command without its training runs (which would clash with the new ones)."""
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise FlinnError(f"--out {folder} is a file, not a report folder")
+    if is_run_folder(folder):
+        raise FlinnError(f"--out {folder} is a training run's folder: choose a report folder")
+    names = {p.name for p in folder.iterdir()} - {LOCK_NAME}
+    if not names:
+        return
+    own = names <= REPORT_ENTRIES and (folder / "metrics.json").is_file()
+    if not own:
+        shown = ", ".join(sorted(names)[:3]) + (", ..." if len(names) > 3 else "")
+        raise FlinnError(
+            f"--out {folder} is not empty and not a flinn report ({shown}): refusing to "
+            "overwrite its files; choose a new or empty folder"
+        )
+    if (folder / "runs").exists():
+        raise FlinnError(
+            f"--out {folder} holds an earlier report with its training runs: choose a new "
+            f"folder (or reuse its model with --model {folder / 'runs' / 'main'})"
+        )
+
+
+@contextlib.contextmanager
+def _report_lock(folder: Path) -> Iterator[None]:
+    """The report folder's lock: two reproductions never write one folder at once."""
+    try:
+        with hold_run_lock(folder):
+            yield
+    except RunLockedError as exc:
+        if "in use" not in str(exc):
+            raise
+        raise RunLockedError(
+            f"{folder} is in use by another flinn reproduce: wait for it, or choose another --out"
+        ) from None
+
+
+def _check_model_run(model_run: str | Path | None, studies: tuple[str, ...]) -> None:
+    """Before any work: a reused ``--model`` run exists, loads, and has the training data
+    (``data.npz``) that the studies asked for read."""
+    if model_run is None:
+        return
+    if not Path(model_run).exists():
+        raise FlinnError(f"--model {model_run} does not exist")
+    load_run(model_run)  # a checkpoint that does not load is refused now, not after hours
+    needing = [label for key, label in _NEED_DATA.items() if key in studies]
+    data = RunFolder(Path(model_run)).data
+    if needing and not data.is_file():
+        raise FlinnError(
+            f"the {', '.join(needing)} {'study needs' if len(needing) == 1 else 'studies need'} "
+            f"the main run's training data, but --model {model_run} has no {data.name}"
+        )
 
 
 def _needs(train: Dataset | None, study: str) -> Dataset:

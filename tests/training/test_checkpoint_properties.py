@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
@@ -87,6 +87,9 @@ checkpoints = st.fixed_dictionaries(
 @given(checkpoints, infos)
 def test_valid_checkpoints_round_trip_exactly(spec: dict, info: dict) -> None:
     model, optimizer = _build(**spec)
+    # A step that overflowed float32 gives non-finite weights, which loading refuses (tested
+    # in test_checkpoint.py): such a file is not a valid checkpoint.
+    assume(all(bool(torch.isfinite(p).all()) for p in model.parameters()))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.safetensors"
         save_checkpoint(path, model, info, optimizer)

@@ -21,6 +21,12 @@ from torch import Tensor
 
 from ..atomic import atomic_write
 from ..errors import CheckpointError, FlinnError
+from .checkpoint_integrity import (
+    CHECKSUMS_KEY,
+    check_checksums,
+    check_tensor_values,
+    tensor_checksums,
+)
 
 __all__ = ["CHECKPOINT_FORMAT", "LIMITS", "Checkpoint", "load_checkpoint", "save_checkpoint"]
 
@@ -95,6 +101,7 @@ def save_checkpoint(
         "format": CHECKPOINT_FORMAT,
         "version": str(CHECKPOINT_VERSION),
         "header": json.dumps(header),
+        CHECKSUMS_KEY: tensor_checksums(tensors),
     }
     return atomic_write(path, lambda p: save_file(tensors, str(p), metadata=metadata))
 
@@ -161,8 +168,9 @@ def _parse_header(path: Path, text: Any) -> dict[str, Any]:
     return header
 
 
-def _read_index(path: Path) -> tuple[dict[str, _Entry], dict[str, Any]]:
-    """The tensors' names, shapes and dtypes, and flinn's header; no tensor data is read."""
+def _read_index(path: Path) -> tuple[dict[str, _Entry], dict[str, Any], str | None]:
+    """The tensors' names, shapes and dtypes, flinn's header and the tensors' checksums
+    (None in a checkpoint saved before them); no tensor data is read."""
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
@@ -182,7 +190,8 @@ def _read_index(path: Path) -> tuple[dict[str, _Entry], dict[str, Any]]:
             f"{path} has checkpoint version {_one_line(repr(metadata.get('version')), 40)}; "
             f"this flinn reads version {CHECKPOINT_VERSION}"
         )
-    return entries, _parse_header(path, metadata.get("header"))
+    checksums = metadata.get(CHECKSUMS_KEY)
+    return entries, _parse_header(path, metadata.get("header")), checksums
 
 
 def _mlp_size(inputs: int, hidden: tuple[int, ...], outputs: int) -> tuple[int, int]:
@@ -308,7 +317,7 @@ def load_checkpoint(
     from ..models import FLNet
 
     path = Path(path)
-    entries, header = _read_index(path)
+    entries, header, checksums = _read_index(path)
     n, dt, config = _architecture(path, header, entries)
     if expect_n is not None and n != expect_n:
         raise CheckpointError(f"{path} holds a model for {n} states, but {expect_n} were expected")
@@ -326,6 +335,7 @@ def load_checkpoint(
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
         raise _unreadable(path, exc) from None
     weights = {k[len(_MODEL) :]: v for k, v in tensors.items() if k.startswith(_MODEL)}
+    check_tensor_values(path, weights)
     try:
         model.load_state_dict(weights, strict=True)
     except RuntimeError as exc:
@@ -334,4 +344,6 @@ def load_checkpoint(
         ) from None
     model.to(device)
     optimizer_state = _optimizer_state(path, header, tensors, len(list(model.parameters())))
+    # Last: a file whose structure is wrong gets the more telling message above.
+    check_checksums(path, tensors, checksums)
     return Checkpoint(model=model, info=info, optimizer_state=optimizer_state)
