@@ -18,6 +18,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import DataError
+from .memory_budget import require_fits
 
 __all__ = [
     "CSV_DT_RTOL",
@@ -45,6 +46,8 @@ _INPUT_COLUMN = re.compile(r"u[0-9]+")
 MAX_ARRAY_BYTES = 8 * 2**30
 #: The largest magnitude a state or input may have: float32's largest finite value.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: The arrays of an .npz that flinn reads; any other member is never read.
+NPZ_KEYS = frozenset({"x", "u", "dt", "lengths", "metadata"})
 _NPY_MAGIC = b"\x93NUMPY"
 _CHUNK_BYTES = 2**24
 _MAX_NPY_HEADER = 10_000  # numpy's own default limit; real headers are about 100 bytes
@@ -123,12 +126,12 @@ def write_npz(
 
 def read_npz(path: PathLike) -> FileContents:
     """Read a file written by :func:`write_npz`, or a plain .npz with x, u, dt."""
-    arrays = _npz_members(path)
+    arrays, names = _npz_members(path)
     missing = [key for key in ("x", "u", "dt") if key not in arrays]
     if missing:
         raise DataError(
             f"{path}: not a flinn dataset: missing array(s) {', '.join(missing)} "
-            f"(found: {', '.join(sorted(arrays)) or 'none'}; need x, u, dt)"
+            f"(found: {', '.join(sorted(names)) or 'none'}; need x, u, dt)"
         )
     header = _parse_header(path, arrays.get("metadata"))
     x, u, dt = arrays["x"], arrays["u"], arrays["dt"]
@@ -151,12 +154,15 @@ def read_npz(path: PathLike) -> FileContents:
     )
 
 
-def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
-    """Every array of an .npz; DataError for anything unreadable, pickled or oversized.
+def _npz_members(path: PathLike) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The arrays flinn uses (:data:`NPZ_KEYS`) of an .npz, and the names of all its
+    members; DataError for anything unreadable, pickled or oversized. Other members are
+    listed but never read.
 
     The archive is read with :mod:`zipfile` and each member's .npy header is checked before
     any of its data is read, so a file that lies about its shapes cannot make flinn allocate
-    memory it does not hold, and nothing is ever unpickled.
+    memory it does not hold, and nothing is ever unpickled. Together the arrays read may
+    take at most half this machine's memory.
     """
     try:
         with open(path, "rb") as f:
@@ -164,13 +170,14 @@ def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
                 raise DataError(f"{path}: holds a single .npy array, not an .npz dataset")
             f.seek(0)
             with zipfile.ZipFile(f) as archive:
+                chosen = _used_members(path, archive)
+                total = sum(_declared_bytes(path, archive, info, key) for key, info in chosen)
+                require_fits(total, f"{path}: its arrays", "use a smaller dataset", error=DataError)
                 members: dict[str, np.ndarray] = {}
-                for info in archive.infolist():
-                    key = info.filename.removesuffix(".npy")
-                    if key in members:
-                        raise DataError(f"{path}: array {key!r} appears twice in the archive")
+                for key, info in chosen:
                     members[key] = _read_member(path, archive, info, key)
-                return members
+                names = [i.filename.removesuffix(".npy") for i in archive.infolist()]
+                return members, names
     except DataError:
         raise
     except OSError as error:
@@ -184,6 +191,45 @@ def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
         RuntimeError,
     ) as error:
         raise DataError(f"{path}: not a readable .npz archive ({_one_line(error)})") from None
+
+
+def _used_members(path: PathLike, archive: zipfile.ZipFile) -> list[tuple[str, zipfile.ZipInfo]]:
+    """``(key, member)`` of the arrays flinn reads; the rest of the archive is skipped."""
+    chosen: dict[str, zipfile.ZipInfo] = {}
+    for info in archive.infolist():
+        key = info.filename.removesuffix(".npy")
+        if key not in NPZ_KEYS:
+            continue
+        if key in chosen:
+            raise DataError(f"{path}: array {key!r} appears twice in the archive")
+        chosen[key] = info
+    return list(chosen.items())
+
+
+def _declared_bytes(
+    path: PathLike, archive: zipfile.ZipFile, info: zipfile.ZipInfo, key: str
+) -> int:
+    """The bytes reading a member would take: what its .npy header declares, at most what
+    the member holds (a header that claims more is refused when the member is read). Only
+    its header is read."""
+    where = f"{path}: array {key!r}"
+    try:
+        with archive.open(info) as fp:
+            shape, _, dtype = _read_npy_header(fp, where)
+    except DataError:
+        raise
+    except (
+        ValueError,
+        OSError,
+        EOFError,
+        OverflowError,
+        zipfile.BadZipFile,
+        zlib.error,
+        NotImplementedError,
+        RuntimeError,
+    ) as error:
+        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+    return max(0, min(math.prod(shape) * dtype.itemsize, info.file_size))
 
 
 def _unreadable_file(path: PathLike, error: OSError) -> DataError:

@@ -8,7 +8,6 @@ states, multi-sine inputs, noise) and returns everything a simulation knows;
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -17,6 +16,7 @@ import torch
 
 from .data import Dataset
 from .errors import ArgumentError
+from .memory_budget import require_fits, trajectory_bytes
 from .signals import ConstantInput, InputSignal, MultiSine, MultiSineConfig
 from .simulate import Simulation, sampling_periods, simulate
 from .systems import ControlAffineSystem
@@ -132,8 +132,9 @@ def simulate_dataset(
     ``(N, K+1, m)``, noise as for one input); zero-input data and progress bars are
     single-input only yet.
     """
-    if None not in (trajectories, duration, rate):
-        _check_memory(system, trajectories, duration, rate)
+    if None not in (trajectories, duration, rate) or system.paper is not None:
+        # Before any work, with the paper's sizes for those not given.
+        _check_memory(system, *_sizes(system, trajectories, duration, rate))
     if isinstance(system, MultiInputSystem):
         return _multi_input_dataset(
             system,
@@ -216,21 +217,18 @@ def _multi_input_dataset(
     )
 
 
-def _check_memory(system: Any, trajectories: Any, duration: Any, rate: Any) -> None:
+def _check_memory(system: Any, trajectories: int, duration: float, rate: float) -> None:
     """ArgumentError for a request whose arrays alone would take over half this machine's
     memory (the states, inputs and times in float64, kept about three times over)."""
-    try:
-        samples = float(trajectories) * (float(duration) * float(rate) + 1.0)
-        total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (TypeError, ValueError, OSError, AttributeError):
-        return  # malformed sizes get their own message; unknown memory: no guard
-    needed = samples * (int(system.n) + int(getattr(system, "m", 1)) + 1) * 8 * 3
-    if needed > total / 2:
-        raise ArgumentError(
-            f"{trajectories} trajectories of {duration:g} s at {rate:g} Hz are {samples:.3g} "
-            f"samples, about {needed / 1e9:.3g} GB, over half of this machine's "
-            f"{total / 1e9:.3g} GB: simulate fewer, shorter or slower"
-        )
+    if not (math.isfinite(duration) and duration > 0):
+        raise ArgumentError(f"duration must be a positive number of seconds, got {duration}")
+    width = int(system.n) + int(getattr(system, "m", 1)) + 1
+    samples = trajectories * (duration * rate + 1.0)
+    require_fits(
+        trajectory_bytes(trajectories, duration, 1.0 / rate, width),
+        f"{trajectories} trajectories of {duration:g} s at {rate:g} Hz ({samples:.3g} samples)",
+        "simulate fewer, shorter or slower",
+    )
 
 
 def _sizes(

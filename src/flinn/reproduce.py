@@ -97,9 +97,7 @@ def reproduce(
         return _run_studies(StudyContext(system, plan, folder, say, device), model_run, studies)
 
 
-def _run_studies(
-    ctx: StudyContext, model_run: str | Path | None, studies: tuple[str, ...]
-) -> Path:
+def _run_studies(ctx: StudyContext, model_run: str | Path | None, studies: tuple[str, ...]) -> Path:
     """Every study of ``studies`` into ``ctx.out``, then the report; returns the folder."""
     system, plan, folder, say = ctx.system, ctx.budget, ctx.out, ctx.say
     started = time.perf_counter()

@@ -48,6 +48,7 @@ from ..feedback import (
     MultiLinearizingController,
     TrustRegion,
 )
+from ..memory_budget import require_fits, trajectory_bytes
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
@@ -354,6 +355,10 @@ def _initial_states(system: ControlAffineSystem, count: int, seed: int) -> np.nd
     return mid + rng.uniform(-0.5, 0.5, size=(count, system.n)) * half
 
 
+#: Closed loops run per start: three scenarios, up to three controllers each.
+_LOOPS_PER_START = 9
+
+
 def run_control_benchmark(
     model: Any,
     system: Any,
@@ -389,6 +394,13 @@ def run_control_benchmark(
             raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
     if wrong_model is None and hasattr(system, "uncertain"):
         wrong_model = system.uncertain()
+    m = system.m if multi else 1
+    loops = cfg.starts * _LOOPS_PER_START
+    require_fits(
+        trajectory_bytes(loops, cfg.duration, dt, 2 * n + 3 * m + 2),
+        f"{cfg.starts} starts of {cfg.duration:g} s at dt = {dt:g} s ({loops} closed loops)",
+        "ask for fewer --starts or a shorter --duration",
+    )
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     width = high - low
     x0 = _initial_states(system, cfg.starts, cfg.seed)

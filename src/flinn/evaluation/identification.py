@@ -15,6 +15,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import ControlError
 from ..feedback import poles_from_continuous
+from ..memory_budget import require_fits, trajectory_bytes
 from ..models import FLNet
 from ..systems.base import ControlAffineSystem
 from ..systems.multi_input import MultiInputSystem
@@ -65,6 +66,12 @@ def identification_data(
         raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
     if runs < len(targets):
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
+    m = system.m if is_multi_input(system) else 1
+    require_fits(
+        trajectory_bytes(runs, duration, model.dt, 2 * system.n + 2 * m + 1),
+        f"{runs} runs of {duration:g} s at dt = {model.dt:g} s",
+        "ask for fewer --runs or a shorter --duration",
+    )
     name = getattr(system, "name", "")
     chosen = list(poles) if poles is not None else default_poles(system)
     discrete = poles_from_continuous(chosen, model.dt)
