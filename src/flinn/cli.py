@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
+import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -32,18 +34,47 @@ def _seed(text: str) -> int:
     return value
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite positive number, got {text}")
     return value
 
 
 def _nonnegative_float(text: str) -> float:
     value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be zero or positive, got {text}")
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be zero or a finite positive number, got {text}")
     return value
+
+
+def _input_limit(text: str) -> float:
+    """``--u-limit``: positive, and within float32 (the model's inputs are float32)."""
+    value = _positive_float(text)
+    if value > _FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(f"must be at most {_FLOAT32_MAX:.4g}, got {text}")
+    return value
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that takes ``-1e9`` and ``-inf`` as values (its own rule knows only ``-1``
+    and ``-1.5``), so every numeric list option accepts negative numbers."""
+
+    def __init__(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-inf(inity)?$", re.IGNORECASE
+        )
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -79,7 +110,7 @@ def _add_results(p: argparse.ArgumentParser) -> None:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="flinn",
         description="Learn feedback linearizations of unknown control-affine systems from data.",
     )
@@ -237,7 +268,7 @@ def _build_parser() -> argparse.ArgumentParser:
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="S",
         help="n continuous-time poles, 1/s (default: per system); the learned controller "
@@ -245,18 +276,20 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     design.add_argument(
         "--lqr",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="W",
         help="LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
     )
-    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="non-zero equilibrium")
+    p.add_argument(
+        "--x-eq", type=_finite_float, nargs="+", metavar="X", help="non-zero equilibrium"
+    )
     p.add_argument("--duration", type=_positive_float, default=5.0, help="seconds (default 5)")
     p.add_argument("--starts", type=_positive_int, default=20, help="initial states (20)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the initial states")
     p.add_argument(
         "--u-limit",
-        type=_positive_float,
+        type=_input_limit,
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
@@ -275,7 +308,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
-        type=float,
+        type=float,  # NaN and inf are refused by identification_data, in its words
         nargs="+",
         required=True,
         metavar="X1",
@@ -287,7 +320,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--dither-rms", type=_positive_float, default=1.0, help="dither rms, input units (1)"
     )
     p.add_argument(
-        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+        "--poles", type=_finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     p.add_argument("--seed", type=_seed, default=0, help="seed of the starts and the dither")
     p.add_argument(
@@ -322,16 +355,16 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     design = p.add_mutually_exclusive_group()
     design.add_argument(
-        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+        "--poles", type=_finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     design.add_argument(
         "--lqr",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="W",
         help="n diagonal entries of Q, then R (m >= 2 inputs: one R, or one per input)",
     )
-    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="equilibrium to hold")
+    p.add_argument("--x-eq", type=_finite_float, nargs="+", metavar="X", help="equilibrium to hold")
     p.add_argument(
         "--outputs",
         type=int,
@@ -343,7 +376,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--u-limit",
-        type=_positive_float,
+        type=_input_limit,
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
@@ -388,8 +421,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     system = _load_system(args.system)
     out = Path(args.out)
-    if out.suffix not in (".npz", ".csv"):
-        raise FlinnError(f"--out must end in .npz or .csv, got {out.name!r}")
+    if not out.name.lower().endswith((".npz", ".csv", ".csv.gz")):
+        raise FlinnError(f"--out must end in .npz, .csv or .csv.gz, got {out.name!r}")
     _check_out(args, args.out)
     start = time.perf_counter()
     dataset = simulate_dataset(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import gzip
+import io
 import json
 import math
 import os
@@ -75,19 +77,47 @@ class FileContents:
 
 
 def dataset_suffix(path: PathLike) -> str:
-    """``".npz"`` or ``".csv"`` (lower case), from ``path``'s name; DataError for any other."""
+    """``".npz"`` or ``".csv"`` (lower case; a gzipped ``.csv.gz`` is ``".csv"``), from
+    ``path``'s name; DataError for any other."""
+    if _is_gzip(path):
+        inner = Path(path).with_suffix("").suffix.lower()
+        if inner != ".csv":
+            raise DataError(
+                f"{path}: flinn reads gzipped CSV files (.csv.gz), not {inner or '(none)'!r}.gz; "
+                "use .npz, .csv or .csv.gz"
+            )
+        return ".csv"
     suffix = Path(path).suffix.lower()
     if suffix not in (".npz", ".csv"):
         raise DataError(
-            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz or .csv"
+            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz, .csv or .csv.gz"
         )
     return suffix
+
+
+def _is_gzip(path: PathLike) -> bool:
+    """Whether ``path`` names a gzipped file (``.gz``)."""
+    return Path(path).suffix.lower() == ".gz"
+
+
+def _open_text(path: PathLike, mode: str, encoding: str) -> IO[str]:
+    """A text file for the csv module: plain, or through gzip for a ``.gz`` name."""
+    if _is_gzip(path):
+        return gzip.open(path, mode + "t", newline="", encoding=encoding)
+    return open(path, mode, newline="", encoding=encoding)
 
 
 def _write_file(path: Path, mode: str, write: Callable[[IO[Any]], None]) -> None:
     # A file object, not a name: np.savez would append ".npz" to the temporary name.
     with open(path, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
         write(f)
+
+
+def _write_gzip_text(path: Path, write: Callable[[IO[Any]], None]) -> None:
+    # mtime=0: the same data give the same bytes.
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
+        with io.TextIOWrapper(gz, encoding="utf-8", newline="") as f:
+            write(f)
 
 
 # ----- .npz ---------------------------------------------------------------------------------
@@ -418,7 +448,10 @@ def write_csv(
             block = np.column_stack([times, x, u]).tolist()
             writer.writerows([i, *map(repr, row)] for row in block)
 
-    atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
+    if _is_gzip(path):
+        atomic_write(path, lambda tmp: _write_gzip_text(tmp, write_rows))
+    else:
+        atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
 
 
 def input_columns(m: int) -> tuple[str, ...]:
@@ -444,10 +477,12 @@ def read_csv(path: PathLike) -> FileContents:
         raise DataError(f"{path}: not a UTF-8 text file") from None
     except csv.Error as error:
         raise DataError(f"{path}: not a readable CSV file ({error})") from None
+    except (EOFError, zlib.error) as error:  # a truncated or damaged .gz
+        raise DataError(f"{path}: not a readable gzip file ({_one_line(error)})") from None
 
 
 def _parse_csv(path: Path) -> FileContents:
-    with open(path, newline="", encoding="utf-8-sig") as f:
+    with _open_text(path, "r", "utf-8-sig") as f:
         rows = [(line, row) for line, row in enumerate(csv.reader(f), start=1) if row]
     if not rows:
         raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
@@ -533,7 +568,7 @@ def _parse_rows(
             )
         labels.append(row[label_col].strip())
         try:
-            values[r] = [float(row[col]) for col in numeric]
+            values[r] = [_plain_float(row[col]) for col in numeric]
         except ValueError:
             col = next(col for col in numeric if not _is_float(row[col]))
             raise DataError(
@@ -590,9 +625,17 @@ def _quote(text: str) -> str:
     return quoted if len(quoted) <= _MAX_QUOTE else f"{quoted[: _MAX_QUOTE - 4]}...{quoted[-1]}"
 
 
+def _plain_float(text: str) -> float:
+    """``float(text)`` for a plain ASCII decimal (``-1.5e-3``, also ``nan`` and ``inf``),
+    ValueError for anything else Python would also read: ``1_000``, non-ASCII digits."""
+    if not text.isascii() or "_" in text:
+        raise ValueError(text)
+    return float(text)
+
+
 def _is_float(text: str) -> bool:
     try:
-        float(text)
+        _plain_float(text)
     except ValueError:
         return False
     return True

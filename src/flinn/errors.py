@@ -17,6 +17,7 @@ __all__ = [
     "OutputPathError",
     "RunFolderError",
     "RunLockedError",
+    "SimulationDiverged",
     "TrainingDiverged",
 ]
 
@@ -51,6 +52,10 @@ class OutputPathError(FlinnError):
 
 class RunLockedError(RunFolderError):
     """Another live process holds the run folder's lock."""
+
+
+class SimulationDiverged(FlinnError, FloatingPointError):
+    """A simulated trajectory became NaN or inf (an input, a noise or a start too large)."""
 
 
 class ControlError(FlinnError, ValueError):

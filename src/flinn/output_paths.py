@@ -52,12 +52,12 @@ def check_output_file(
     target = Path(path)
     if target.is_dir():
         raise OutputPathError(f"{option} {path} is a folder: give the name of the file to write")
+    _refuse_run_folder(target, option, path)
     for what, source in (inputs or {}).items():
         if source is not None and _same_file(target, Path(source)):
             raise OutputPathError(
                 f"{option} {path} would overwrite {what} ({source}): choose another file"
             )
-    _refuse_run_folder(target, option, path)
     if (target.exists() or target.is_symlink()) and not force:
         raise OutputPathError(
             f"{option} {path} already exists: choose another file, or give --force to replace it"

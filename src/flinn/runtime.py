@@ -9,9 +9,20 @@ import torch
 
 from .errors import ConfigError
 
-__all__ = ["resolve_device", "set_threads"]
+__all__ = ["max_threads", "resolve_device", "set_threads"]
 
 _DEVICE_FORMS = "auto, cpu, cuda or cuda:N"
+
+
+#: Torch threads allowed per CPU core: more only adds contention (and, by the thousand,
+#: fails to start).
+_THREADS_PER_CORE = 8
+_MIN_THREADS_LIMIT = 64
+
+
+def max_threads() -> int:
+    """The largest thread count :func:`set_threads` accepts on this machine."""
+    return max(_MIN_THREADS_LIMIT, _THREADS_PER_CORE * (os.cpu_count() or 1))
 
 
 def set_threads(threads: int | None = None) -> int:
@@ -21,7 +32,8 @@ def set_threads(threads: int | None = None) -> int:
     50x slower with 2 threads than with 1. Returns the count in force.
 
     Raises:
-        ConfigError: ``threads`` (or ``FLINN_THREADS``) is not an integer >= 1.
+        ConfigError: ``threads`` (or ``FLINN_THREADS``) is not an integer from 1 to
+            :func:`max_threads`.
     """
     if threads is None:
         text = os.environ.get("FLINN_THREADS", "1")
@@ -35,6 +47,12 @@ def set_threads(threads: int | None = None) -> int:
             raise ConfigError(f"threads must be a positive integer, got {threads!r}")
     if threads < 1:
         raise ConfigError(f"{source} must be a positive integer (>= 1), got {threads}")
+    most = max_threads()
+    if threads > most:
+        raise ConfigError(
+            f"{source} must be at most {most} ({_THREADS_PER_CORE} per CPU core of this "
+            f"machine), got {threads}"
+        )
     torch.set_num_threads(threads)
     return torch.get_num_threads()
 

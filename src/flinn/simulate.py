@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import ArgumentError
+from .errors import ArgumentError, SimulationDiverged
 from .signals import InputSignal
 from .systems.base import ControlAffineSystem
 
@@ -134,7 +134,7 @@ def check_finite(system: Any, x: Tensor, dt: float) -> None:
     first = torch.where(bad.any(dim=1), bad.to(torch.int8).argmax(dim=1), bad.shape[1])
     traj = int(first.argmin())
     k = int(first[traj])
-    raise FloatingPointError(
+    raise SimulationDiverged(
         f"system {_system_label(system)!r}: trajectory {traj} became non-finite (NaN/inf) at "
         f"t = {k * dt:.6g} s (sample {k}); {int(bad.any(dim=1).sum())} of {x.shape[0]} "
         "trajectories blew up"
@@ -236,7 +236,13 @@ def _integrate(
                 last = min(steps, first + chunk)
                 grid = _input_grid(u_fn, _grid_times(first, last, dt, substeps), n_traj)
                 us[:, first:last] = grid[:, :, 0]
-                x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
+                try:
+                    x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
+                except (ValueError, OverflowError):  # python's math on an inf or NaN state
+                    raise SimulationDiverged(
+                        f"system {_system_label(system)!r}: a trajectory became non-finite "
+                        f"(NaN/inf) between t = {first * dt:.6g} s and {last * dt:.6g} s"
+                    ) from None
                 if bar is not None:
                     bar.update(last - first)
         else:

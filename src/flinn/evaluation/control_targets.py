@@ -95,9 +95,12 @@ def equilibrium_at(
     p[output] = value
     res = residual(p)
     for _ in range(100):
-        if np.abs(res).max() <= 1e-12 * (1 + abs(value)):
+        if np.abs(res).max() <= 1e-12 * (1 + abs(value)) or not np.isfinite(res).all():
             break
-        step = np.linalg.lstsq(jacobian(p), -res, rcond=None)[0]
+        try:
+            step = np.linalg.lstsq(jacobian(p), -res, rcond=None)[0]
+        except np.linalg.LinAlgError:  # a value so large that the Jacobian is not finite
+            break
         t = 1.0
         while t > 1e-6:  # halve the step until the residual decreases
             cand = p + t * step
@@ -150,10 +153,13 @@ def equilibrium_at_outputs(
     p[outs] = target
     res = residual(p)
     for _ in range(100):
-        if np.abs(res).max() <= 1e-12 * scale:
+        if np.abs(res).max() <= 1e-12 * scale or not np.isfinite(res).all():
             break
         jac = torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
-        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        try:
+            step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        except np.linalg.LinAlgError:  # values so large that the Jacobian is not finite
+            break
         t = 1.0
         while t > 1e-6:
             r_new = residual(p + t * step)

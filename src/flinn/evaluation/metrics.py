@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -75,6 +76,9 @@ def error_curve(x_hat: np.ndarray, x: np.ndarray, dt: float) -> ErrorCurve:
 
 def horizon_index(horizon: float, dt: float, samples: int) -> int:
     """Sample index of ``horizon`` seconds at period ``dt``; error if beyond ``samples``."""
+    length = (samples - 1) * dt
+    if not (math.isfinite(horizon) and horizon / dt < samples + 1):  # before int() overflows
+        raise DataError(f"horizon {horizon} s is beyond the data, which is {length:g} s long")
     k = int(round(horizon / dt))
     if abs(k * dt - horizon) > 1e-6 * max(1.0, horizon):
         raise DataError(f"horizon {horizon} s is not a multiple of the sampling period {dt} s")

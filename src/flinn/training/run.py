@@ -12,21 +12,22 @@ folder's inputs, then read them back as a resume does (so they train on exactly 
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..data import Dataset
-from ..errors import ArgumentError, ConfigError, RunFolderError
-from ..models import FLNet
+from ..dataset_files import dataset_suffix
+from ..errors import ArgumentError, ConfigError, DataError, RunFolderError
 from ..systems import ControlAffineSystem, get_system
 from . import distributed
 from .checkpoint import load_checkpoint
 from .config import TrainConfig
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
-from .problem import check_training_data
+from .problem import check_training_data, dataset_fingerprint
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
 from .zero_input import simulate_zero_input
@@ -95,14 +96,22 @@ def _start_run(
     files = _data_files(data)
     if not files and system is None and init is None:
         raise ArgumentError("give data (a file of logged trajectories) or a system to simulate")
+    _refuse_repeated_files(files)
+    for f in files:  # a file flinn cannot read is refused before anything is said
+        dataset_suffix(f)
+        if not Path(f).is_file():
+            raise DataError(f"{f}: cannot read: no such file")
     chosen = _system(system) if system is not None else None
-    initial = _initial_model(init)
+    initial_checkpoint = None if init is None else load_checkpoint(checkpoint_path(init))
+    initial = None if initial_checkpoint is None else initial_checkpoint.model
     name = chosen.name if chosen is not None else "data"
     folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
     folder.check_new(allow_inputs=False)  # before minutes of simulation
     say(f"run folder: {folder.root}")
-    if initial is not None:
-        dataset, source = _fine_tuning_data(Path(init), files, chosen, config, progress, say)
+    if initial_checkpoint is not None:
+        dataset, source = _fine_tuning_data(
+            Path(init), files, chosen, config, progress, say, initial_checkpoint.info
+        )
         if chosen is None and dataset.system:
             chosen = _known_system(dataset.system)
     elif files:
@@ -237,8 +246,18 @@ def _load_all(files: Sequence[str | Path]) -> Dataset:
     return dataset
 
 
-def _initial_model(init: str | Path | None) -> FLNet | None:
-    return None if init is None else load_checkpoint(checkpoint_path(init)).model
+def _refuse_repeated_files(files: Sequence[str | Path]) -> None:
+    """ArgumentError when one data file is given twice (by any spelling of its path): its
+    trajectories would count twice and land in both the training and validation sets."""
+    seen: dict[str, str | Path] = {}
+    for f in files:
+        key = os.path.realpath(f)
+        if key in seen:
+            raise ArgumentError(
+                f"--data names {f} twice ({seen[key]} is the same file): each file may be "
+                "given once"
+            )
+        seen[key] = f
 
 
 def _fine_tuning_data(
@@ -248,6 +267,7 @@ def _fine_tuning_data(
     config: TrainConfig,
     progress: bool,
     say: Say,
+    init_info: dict,
 ) -> tuple[Dataset, dict]:
     """A fine-tuning run's data: the initial run's own training data (when its folder says
     where they are; else the paper's set of ``system`` when no files are given), then
@@ -255,7 +275,14 @@ def _fine_tuning_data(
     parts, sources = [], []
     earlier = _run_training_data(init) if init.is_dir() else None
     if earlier is not None:
-        parts.append(Dataset.load(earlier))
+        own = Dataset.load(earlier)
+        recorded = init_info.get("data_fingerprint")
+        if recorded is not None and recorded != dataset_fingerprint(own):
+            raise DataError(
+                f"{earlier}, the data {init} was trained on, changed since: restore it, or "
+                f"fine-tune {checkpoint_path(init)} (the file) on --data alone"
+            )
+        parts.append(own)
         sources.append(str(earlier.resolve()))
     elif files:
         say(f"note: {init} does not say where its training data are: training on --data only")
