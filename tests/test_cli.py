@@ -119,7 +119,9 @@ def test_train_predict_evaluate(
     data = Dataset.load(c1_file)
     far = tmp_path / "far.npz"
     Dataset(2.0 * data.x, data.u, data.dt, data.system, data.state_names).save(far)
-    assert main(["predict", "--model", str(run), "--data", str(far), "--out", str(pred)]) == 0
+    again = ["predict", "--model", str(run), "--data", str(far), "--out", str(pred)]
+    assert main(again) == 2  # pred.npz exists: replaced only with --force
+    assert main([*again, "--force"]) == 0
     far_fraction = Dataset.load(pred).metadata["out_of_domain"]["samples_fraction"]
     assert far_fraction > domain["samples_fraction"] + 0.2
     report = tmp_path / "eval.json"
@@ -138,7 +140,7 @@ def test_train_predict_evaluate(
     ("argv", "message"),
     [
         (["simulate", "--system", "c9", "--out", "x.npz"], "unknown system 'c9'"),
-        (["simulate", "--system", "c1", "--out", "x.txt"], "must end in .npz or .csv"),
+        (["simulate", "--system", "c1", "--out", "x.txt"], "must end in .npz, .csv"),
         (["baseline", "--data", "missing.npz"], "missing.npz"),
         (["train"], "give --data"),
         (["evaluate", "--model", "nowhere", "--data", "missing.npz"], "nowhere"),

@@ -98,7 +98,8 @@ def test_evaluate_and_predict_on_mixed_data(
     assert np.array(payload["analytic"]["mean_abs_error"]).shape == (1, 3)
     assert np.array(payload["learned"]["mean_abs_error"]).shape == (1, 3)
     # Asked for by name, with the exact model: it follows the data.
-    assert main([*argv, "--baselines", "analytic", "--exact-baseline", "--json", str(report)]) == 0
+    exact = ["--baselines", "analytic", "--exact-baseline", "--json", str(report), "--force"]
+    assert main([*argv, *exact]) == 0  # --force: replaces the first report
     assert "(analytic: exact model of mixed-chains)" in capsys.readouterr().out
     assert np.array(json.loads(report.read_text())["analytic"]["mean_abs_error"]).max() < 1e-8
     # predict: open-loop predictions with the logged inputs, u1 and u2 kept.

@@ -1,9 +1,10 @@
 """The one rule for every file a command writes (``--out``, ``--json``, ``--plots``).
 
-A command never writes onto one of its own inputs, never into a training run's folder (its
-checkpoints, config and logs are what ``--resume``, ``evaluate`` and ``export`` read), and
-never over a file that already exists unless the user says ``--force``. The check runs
-before any work, so a refused command has changed nothing.
+A command never writes onto one of its own inputs, never onto a training run's files (its
+checkpoints, config and logs are what ``--resume``, ``evaluate`` and ``export`` read; a new
+file of another name beside them is fine), and never over a file that already exists unless
+the user says ``--force``. The check runs before any work, so a refused command has changed
+nothing.
 """
 
 from __future__ import annotations
@@ -14,13 +15,28 @@ from pathlib import Path
 
 from .errors import OutputPathError
 
-__all__ = ["check_output_file", "check_output_folder", "is_run_folder"]
+__all__ = ["RUN_FILE_NAMES", "check_output_file", "check_output_folder", "is_run_folder"]
 
 PathLike = str | os.PathLike
 
 # What marks a folder as a training run's (see flinn.training.run_folder.RunFolder): its
 # config with a log or a checkpoint, or the provenance and lock written before the first epoch.
 _RUN_FILES = ("metrics.jsonl", "last.safetensors", "best.safetensors")
+#: Every file name a run folder uses (RunFolder's paths; a test keeps the two in step).
+RUN_FILE_NAMES = frozenset(
+    {
+        "config.toml",
+        "metrics.jsonl",
+        "best.safetensors",
+        "last.safetensors",
+        "summary.json",
+        "source.json",
+        "data.npz",
+        "zero_input.npz",
+        "init.safetensors",
+        ".lock",
+    }
+)
 
 
 def is_run_folder(folder: PathLike) -> bool:
@@ -52,12 +68,12 @@ def check_output_file(
     target = Path(path)
     if target.is_dir():
         raise OutputPathError(f"{option} {path} is a folder: give the name of the file to write")
-    _refuse_run_folder(target, option, path)
     for what, source in (inputs or {}).items():
         if source is not None and _same_file(target, Path(source)):
             raise OutputPathError(
                 f"{option} {path} would overwrite {what} ({source}): choose another file"
             )
+    _refuse_run_folder(target, option, path)
     if (target.exists() or target.is_symlink()) and not force:
         raise OutputPathError(
             f"{option} {path} already exists: choose another file, or give --force to replace it"
@@ -91,18 +107,21 @@ def check_output_folder(
 
 
 def _refuse_run_folder(target: Path, option: str, given: PathLike) -> None:
-    """OutputPathError when ``target`` lies inside a training run's folder."""
-    for parent in Path(os.path.abspath(target)).parents:
-        if is_run_folder(parent):
-            raise OutputPathError(
-                f"{option} {given} is inside the training run {parent}: flinn never writes "
-                "into a run folder; choose a file outside it"
-            )
+    """OutputPathError when ``target`` is a file of a training run's folder: one of the
+    names a run uses, or any file already there."""
+    folder = Path(os.path.abspath(target)).parent
+    if not is_run_folder(folder):
+        return
+    if target.name in RUN_FILE_NAMES or target.exists() or target.is_symlink():
+        raise OutputPathError(
+            f"{option} {given} is a file of the training run {folder}: flinn never writes "
+            "over a run's files; choose another file"
+        )
 
 
 def _same_file(target: Path, source: Path) -> bool:
     """Whether writing ``target`` would replace ``source`` (the same path, a link to it,
-    or a file inside the input folder ``source``)."""
+    or a file already in the input folder ``source``)."""
     if os.path.abspath(target) == os.path.abspath(source):
         return True
     if target.resolve() == source.resolve():
@@ -112,4 +131,4 @@ def _same_file(target: Path, source: Path) -> bool:
             return True
     except OSError:
         return False
-    return source.is_dir() and source.resolve() in target.resolve().parents
+    return source.is_dir() and target.exists() and source.resolve() == target.resolve().parent
