@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -105,6 +106,427 @@ def _csv_extra_column(root: Path) -> str:
 
 def _data(root: Path) -> str:
     return str(root / "data.npz")
+
+
+def _run(root: Path, name: str = "") -> str:
+    return str(root / "run" / name) if name else str(root / "run")
+
+
+def _tampered(root: Path, name: str, key: str, value: float | None, rehash: bool) -> str:
+    """The run's best checkpoint with tensor ``key`` set to ``value`` (None: its first entry
+    nudged by 1e-3); ``rehash``: its checksums recomputed, as a forger would."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from flinn.training.checkpoint_integrity import CHECKSUMS_KEY, tensor_checksums
+
+    source = root / "run" / "best.safetensors"
+    with safe_open(str(source), framework="pt") as fh:
+        meta = dict(fh.metadata())
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+    t = tensors[key].clone()
+    if value is None:
+        t.view(-1)[0] += 1e-3
+    else:
+        t.fill_(value)
+    tensors[key] = t
+    if rehash:
+        meta[CHECKSUMS_KEY] = tensor_checksums(tensors)
+    path = root / f"{name}.safetensors"
+    save_file(tensors, str(path), metadata=meta)
+    return str(path)
+
+
+def _csv_with_value(root: Path, name: str, value: str) -> str:
+    rows = "".join(f"0,{k * 1e-3:.3f},0.1,0.2,{value if k == 5 else '0.5'}\n" for k in range(20))
+    return str(_write(root / f"{name}.csv", "trajectory,t,x1,x2,u\n" + rows))
+
+
+def _run_with_changed_data(root: Path) -> str:
+    """A copy of the run whose recorded training data changed after it trained."""
+    import json as _json
+
+    run = _copy_run(root, "init-run")
+    moved = root / "moved.npz"  # stands for the run's data file, rewritten since
+    simulate_dataset(C1(), trajectories=4, duration=0.1, rate=1000.0, seed=5).save(moved)
+    (run / "source.json").write_text(_json.dumps({"data": str(moved)}))
+    return str(run)
+
+
+# Issue 25: writers, reproduce, checkpoints, memory, extreme numbers, silent input.
+WRITER_CASES = [
+    Case(
+        "export numpy onto the best checkpoint",
+        lambda r: [
+            "export",
+            "--model",
+            _run(r),
+            "--format",
+            "numpy",
+            "--poles",
+            "-3",
+            "-4",
+            "--out",
+            _run(r, "best.safetensors"),
+        ],
+        keep=("run/best.safetensors",),
+        mention="overwrite",
+    ),
+    Case(
+        "export c onto the last checkpoint",
+        lambda r: [
+            "export",
+            "--model",
+            _run(r, "last.safetensors"),
+            "--format",
+            "c",
+            "--poles",
+            "-3",
+            "-4",
+            "--out",
+            _run(r, "last.safetensors"),
+        ],
+        keep=("run/last.safetensors",),
+        mention="overwrite",
+    ),
+    Case(
+        "control --json onto config.toml",
+        lambda r: [
+            "control",
+            "--model",
+            _run(r),
+            "--system",
+            "c1",
+            "--starts",
+            "1",
+            "--duration",
+            "0.05",
+            "--no-tracking",
+            "--json",
+            _run(r, "config.toml"),
+        ],
+        keep=("run/config.toml",),
+        mention="overwrite",
+    ),
+    Case(
+        "evaluate --json onto summary.json",
+        lambda r: [
+            "evaluate",
+            "--model",
+            _run(r),
+            "--data",
+            _data(r),
+            "--json",
+            _run(r, "summary.json"),
+        ],
+        keep=("run/summary.json",),
+        mention="overwrite",
+    ),
+    Case(
+        "collect --out into the run's data.npz",
+        lambda r: [
+            "collect",
+            "--model",
+            str(_copy_run(r, "collect-run")),
+            "--system",
+            "c1",
+            "--targets",
+            "0",
+            "--runs",
+            "1",
+            "--duration",
+            "0.05",
+            "--out",
+            str(r / "collect-run" / "data.npz"),
+        ],
+        keep=("collect-run/source.json",),
+        mention="training run",
+    ),
+    Case(
+        "simulate --out into the run's data.npz",
+        lambda r: [
+            "simulate",
+            "--system",
+            "c1",
+            "--trajectories",
+            "1",
+            "--duration",
+            "0.05",
+            "--out",
+            _run(r, "data.npz"),
+        ],
+        keep=("run/source.json",),
+        mention="training run",
+    ),
+    Case(
+        "simulate over a user's file without --force",
+        lambda r: [
+            "simulate",
+            "--system",
+            "c1",
+            "--trajectories",
+            "1",
+            "--duration",
+            "0.05",
+            "--out",
+            _data(r),
+        ],
+        keep=("data.npz",),
+        mention="--force",
+    ),
+    Case(
+        "reproduce into a user's folder",
+        lambda r: ["reproduce", "c1", "--out", str(r / "mine")],
+        keep=("mine/config.toml", "mine/notes.txt"),
+        mention="not empty",
+    ),
+    Case(
+        "reproduce with a run that lacks data.npz",
+        lambda r: ["reproduce", "c1", "--model", _run(r), "--out", str(r / "rep")],
+        keep=("run/best.safetensors",),
+        mention="data.npz",
+    ),
+    Case(
+        "one changed weight",
+        lambda r: [
+            "export",
+            "--model",
+            _tampered(r, "nudged", "model.alpha_net.net.0.weight", None, rehash=False),
+            "--format",
+            "numpy",
+            "--poles",
+            "-3",
+            "-4",
+            "--out",
+            str(r / "nudged.npz"),
+        ],
+        mention="changed",
+    ),
+    Case(
+        "NaN beta_net weights",
+        lambda r: [
+            "export",
+            "--model",
+            _tampered(r, "nan-beta", "model.beta_net.net.0.weight", float("nan"), rehash=True),
+            "--format",
+            "numpy",
+            "--poles",
+            "-3",
+            "-4",
+            "--out",
+            str(r / "nan-beta.npz"),
+        ],
+        mention="beta_net",
+    ),
+    Case(
+        "a NaN u_max",
+        lambda r: [
+            "control",
+            "--model",
+            _tampered(r, "nan-umax", "model.u_max", float("nan"), rehash=True),
+            "--system",
+            "c1",
+            "--starts",
+            "1",
+            "--duration",
+            "0.05",
+        ],
+        mention="u_max",
+    ),
+    Case(
+        "a layer sign of 0",
+        lambda r: [
+            "export",
+            "--model",
+            _tampered(r, "sign0", "model.inn.linear.sign", 0.0, rehash=True),
+            "--format",
+            "c",
+            "--poles",
+            "-3",
+            "-4",
+            "--out",
+            str(r / "sign0.c"),
+        ],
+        mention="sign",
+    ),
+    Case(
+        "control --starts 1e9",
+        lambda r: ["control", "--model", _run(r), "--system", "c1", "--starts", "1000000000"],
+        mention="memory",
+    ),
+    Case(
+        "simulate --trajectories 1e9 with the paper's duration and rate",
+        lambda r: [
+            "simulate",
+            "--system",
+            "c1",
+            "--trajectories",
+            "1000000000",
+            "--out",
+            str(r / "billion.npz"),
+        ],
+        mention="memory",
+    ),
+    Case(
+        "control --duration 1e9",
+        lambda r: [
+            "control",
+            "--model",
+            _run(r),
+            "--system",
+            "c1",
+            "--starts",
+            "1",
+            "--duration",
+            "1e9",
+        ],
+        mention="memory",
+    ),
+    Case(
+        "collect --runs 1e9",
+        lambda r: [
+            "collect",
+            "--model",
+            _run(r),
+            "--system",
+            "c1",
+            "--targets",
+            "0",
+            "--runs",
+            "1000000000",
+            "--out",
+            str(r / "runs.npz"),
+        ],
+        mention="memory",
+    ),
+    Case(
+        "collect --duration 1e9",
+        lambda r: [
+            "collect",
+            "--model",
+            _run(r),
+            "--system",
+            "c1",
+            "--targets",
+            "0",
+            "--duration",
+            "1e9",
+            "--out",
+            str(r / "long.npz"),
+        ],
+        mention="memory",
+    ),
+    Case(
+        "evaluate --horizons inf",
+        lambda r: ["evaluate", "--model", _run(r), "--data", _data(r), "--horizons", "inf"],
+        mention="horizons",
+    ),
+    Case(
+        "evaluate --horizons 1e308",
+        lambda r: ["evaluate", "--model", _run(r), "--data", _data(r), "--horizons", "1e308"],
+        mention="horizon",
+    ),
+    Case(
+        "control --u-limit inf",
+        lambda r: ["control", "--model", _run(r), "--system", "c1", "--u-limit", "inf"],
+        mention="u-limit",
+    ),
+    Case(
+        "control --u-limit 1e308",
+        lambda r: ["control", "--model", _run(r), "--system", "c1", "--u-limit", "1e308"],
+        mention="u-limit",
+    ),
+    Case(
+        "simulate --process-noise 1e300",
+        lambda r: [
+            "simulate",
+            "--system",
+            "c1",
+            "--trajectories",
+            "1",
+            "--duration",
+            "0.05",
+            "--process-noise",
+            "1e300",
+            "--out",
+            str(r / "noisy.npz"),
+        ],
+        mention="non-finite",
+    ),
+    Case(
+        "collect --targets 1e200",
+        lambda r: [
+            "collect",
+            "--model",
+            _run(r),
+            "--system",
+            "c1",
+            "--targets",
+            "1e200",
+            "--runs",
+            "1",
+            "--duration",
+            "0.05",
+            "--out",
+            str(r / "far.npz"),
+        ],
+        mention="equilibrium",
+    ),
+    Case(
+        "--threads 100000",
+        lambda r: ["evaluate", "--model", _run(r), "--data", _data(r), "--threads", "100000"],
+        mention="threads",
+    ),
+    Case(
+        "a CSV value 1_000",
+        lambda r: ["evaluate", "--model", _run(r), "--data", _csv_with_value(r, "under", "1_000")],
+        mention="1_000",
+    ),
+    Case(
+        "a CSV value in Arabic-Indic digits",
+        lambda r: [
+            "evaluate",
+            "--model",
+            _run(r),
+            "--data",
+            _csv_with_value(r, "arabic", "\u0661\u0662"),
+        ],
+        mention="not a number",
+    ),
+    Case(
+        "the same --data twice",
+        lambda r: [
+            "train",
+            "--data",
+            _data(r),
+            "--data",
+            f"{r}/./data.npz",  # another spelling of the same file
+            "--out",
+            str(r / "twice"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        mention="twice",
+    ),
+    Case(
+        "--init of a run whose data changed",
+        lambda r: [
+            "train",
+            "--init",
+            _run_with_changed_data(r),
+            "--out",
+            str(r / "fine"),
+            "--config",
+            str(r / "tiny.toml"),
+        ],
+        mention="changed",
+    ),
+    Case(
+        "--poles -1e9 is a value (one pole of two)",
+        lambda r: ["control", "--model", _run(r), "--system", "c1", "--poles", "-1e9"],
+        mention="got 1",
+    ),
+]
 
 
 CASES = [
@@ -376,6 +798,7 @@ CASES = [
         "simulate to a bad suffix",
         lambda r: ["simulate", "--system", "c1", "--out", str(r / "s.txt")],
     ),
+    *WRITER_CASES,
 ]
 
 
@@ -429,13 +852,27 @@ def prepare(root: Path) -> None:
     assert isinstance(Dataset.load(root / "data.npz"), Dataset)
 
 
+_ERROR_LINE = re.compile(r"^flinn(?: [a-z]+)?: error:")
+
+
+def _main_in_process(argv: list[str]) -> int:
+    """``flinn.cli.main``'s exit code, argparse's exit included."""
+    from flinn import cli
+
+    try:
+        return cli.main(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 1
+
+
 def _digest(root: Path, names: tuple[str, ...]) -> dict[str, str]:
     return {n: hashlib.sha256((root / n).read_bytes()).hexdigest() for n in names}
 
 
 def _check(case: Case, code: int, err: str, before: dict[str, str], after: dict[str, str]) -> str:
     """Empty when the case behaved, else what went wrong."""
-    lines = [ln for ln in err.splitlines() if ln.startswith("flinn: error:")]
+    # flinn's own errors, and argparse's (``flinn control: error: argument ...``).
+    lines = [ln for ln in err.splitlines() if _ERROR_LINE.match(ln)]
     if code != 2:
         return f"exit {code}"
     if "Traceback" in err or len(lines) != 1:
@@ -448,15 +885,13 @@ def _check(case: Case, code: int, err: str, before: dict[str, str], after: dict[
 
 
 def test_every_probe_case_is_one_line_and_loses_nothing(tmp_path, capsys) -> None:  # noqa: ANN001
-    from flinn import cli
-
     prepare(tmp_path)
     capsys.readouterr()
     failures = []
     for case in CASES:
         argv = case.argv(tmp_path)
         before = _digest(tmp_path, case.keep)
-        code = cli.main(argv)
+        code = _main_in_process(argv)
         err = capsys.readouterr().err
         problem = _check(case, code, err, before, _digest(tmp_path, case.keep))
         if problem:

@@ -48,6 +48,6 @@ def require_fits(
         return
     size = "more than any machine holds" if not math.isfinite(needed) else f"{needed / 1e9:.3g} GB"
     raise error(
-        f"{what} would take about {size}, over half of this machine's {total / 1e9:.3g} GB: "
-        f"{advice}"
+        f"{what} would take about {size}, over half of this machine's memory "
+        f"({total / 1e9:.3g} GB): {advice}"
     )

@@ -228,28 +228,30 @@ def _integrate(
         from tqdm import tqdm
 
         bar = tqdm(total=steps, desc=f"simulating {_system_label(system)}", file=sys.stderr)
-    with torch.inference_mode():
-        if twin is not None:
-            chunk = max(1, _GRID_ELEMENTS // (n_traj * (2 * substeps + 1)))
-            x = x0
-            for first in range(0, steps, chunk):
-                last = min(steps, first + chunk)
-                grid = _input_grid(u_fn, _grid_times(first, last, dt, substeps), n_traj)
-                us[:, first:last] = grid[:, :, 0]
-                try:
-                    x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
-                except (ValueError, OverflowError):  # python's math on an inf or NaN state
-                    raise SimulationDiverged(
-                        f"system {_system_label(system)!r}: a trajectory became non-finite "
-                        f"(NaN/inf) between t = {first * dt:.6g} s and {last * dt:.6g} s"
-                    ) from None
-                if bar is not None:
-                    bar.update(last - first)
-        else:
-            _periods_torch(system, x0, u_fn, dt, steps, substeps, xs, us, after_period, bar)
-        us[:, steps] = _input(u_fn, steps * dt, n_traj)
-    if bar is not None:
-        bar.close()
+    try:
+        with torch.inference_mode():
+            if twin is not None:
+                chunk = max(1, _GRID_ELEMENTS // (n_traj * (2 * substeps + 1)))
+                x = x0
+                for first in range(0, steps, chunk):
+                    last = min(steps, first + chunk)
+                    grid = _input_grid(u_fn, _grid_times(first, last, dt, substeps), n_traj)
+                    us[:, first:last] = grid[:, :, 0]
+                    try:
+                        x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
+                    except (ValueError, OverflowError):  # python's math on an inf or NaN state
+                        raise SimulationDiverged(
+                            f"system {_system_label(system)!r}: a trajectory became non-finite "
+                            f"(NaN/inf) between t = {first * dt:.6g} s and {last * dt:.6g} s"
+                        ) from None
+                    if bar is not None:
+                        bar.update(last - first)
+            else:
+                _periods_torch(system, x0, u_fn, dt, steps, substeps, xs, us, after_period, bar)
+            us[:, steps] = _input(u_fn, steps * dt, n_traj)
+    finally:
+        if bar is not None:  # before any error, so that it starts a line of its own
+            bar.close()
     check_finite(system, xs, dt)
     return xs, us
 

@@ -229,3 +229,104 @@ def test_bad_optimizer_groups(tmp_path: Path) -> None:
         )
         with pytest.raises(CheckpointError, match="bad parameter groups"):
             load_checkpoint(bad)
+
+
+# ----- integrity: checksums and impossible values (issue 25, defect 6) ----------------------
+
+
+def _resaved(src: Path, dst: Path, key: str, edit, checksums: str) -> Path:  # noqa: ANN001
+    """``src`` with tensor ``key`` edited; ``checksums``: "keep" the old ones, "redo" them
+    (a forger's file), or "drop" them (a checkpoint from before checksums)."""
+    from safetensors import safe_open
+
+    from flinn.training.checkpoint_integrity import CHECKSUMS_KEY, tensor_checksums
+
+    with safe_open(str(src), framework="pt") as fh:
+        meta = dict(fh.metadata())
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+    if key:
+        tensors[key] = edit(tensors[key].clone())
+    if checksums == "redo":
+        meta[CHECKSUMS_KEY] = tensor_checksums(tensors)
+    elif checksums == "drop":
+        meta.pop(CHECKSUMS_KEY)
+    save_file(tensors, str(dst), metadata=meta)
+    return dst
+
+
+def _nudge(t: torch.Tensor) -> torch.Tensor:
+    t.view(-1)[0] = torch.nextafter(t.view(-1)[0], torch.tensor(torch.inf))  # one ulp
+    return t
+
+
+def test_a_checkpoint_records_a_checksum_of_every_tensor(tmp_path: Path) -> None:
+    import json
+
+    from safetensors import safe_open
+
+    model = _model()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model.predict(torch.randn(2, 4, 2), torch.randn(2, 4)).sum().backward()
+    opt.step()
+    save_checkpoint(tmp_path / "m.safetensors", model, optimizer=opt)
+    with safe_open(str(tmp_path / "m.safetensors"), framework="pt") as fh:
+        recorded = json.loads(fh.metadata()["sha256"])
+        assert set(recorded) == set(fh.keys()) and any(k.startswith("optim.") for k in recorded)
+
+
+@pytest.mark.parametrize("key", ["model.alpha_net.net.0.weight", "optim.0.exp_avg"])
+def test_one_changed_number_is_refused_by_its_checksum(tmp_path: Path, key: str) -> None:
+    model = _model()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model.predict(torch.randn(2, 4, 2), torch.randn(2, 4)).sum().backward()
+    opt.step()
+    save_checkpoint(tmp_path / "m.safetensors", model, optimizer=opt)
+    bad = _resaved(tmp_path / "m.safetensors", tmp_path / "bad.safetensors", key, _nudge, "keep")
+    with pytest.raises(CheckpointError, match="changed after flinn wrote it") as info:
+        load_checkpoint(bad)
+    assert key in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_checkpoint_without_checksums_still_loads(tmp_path: Path) -> None:
+    model = _model()
+    save_checkpoint(tmp_path / "m.safetensors", model)
+    old = _resaved(tmp_path / "m.safetensors", tmp_path / "old.safetensors", "", None, "drop")
+    loaded = load_checkpoint(old).model
+    x, u = torch.randn(3, 10, 2), torch.randn(3, 10)
+    assert torch.equal(loaded.predict(x, u), model.predict(x, u))
+
+
+def _fill(value: float):  # noqa: ANN202
+    return lambda t: t.fill_(value)
+
+
+@pytest.mark.parametrize(
+    ("key", "edit", "message"),
+    [
+        ("model.beta_net.net.0.weight", _fill(float("nan")), "beta_net.net.0.weight holds NaN"),
+        ("model.linear.delta_a", _fill(float("inf")), "delta_a holds NaN or infinite"),
+        ("model.u_max", _fill(float("nan")), "u_max is NaN"),
+        ("model.u_max", _fill(-1e9), "u_min/u_max is not a box"),
+        ("model.x_min", _fill(float("inf")), "x_min/x_max is not a box"),
+        ("model.inn.linear.sign", _fill(0.0), "sign must hold only"),
+        ("model.inn.linear.permutation", _fill(1.0), "not a permutation"),
+        ("model.x_norm.std", _fill(0.0), "std must be positive"),
+    ],
+)
+def test_impossible_values_are_refused_even_with_matching_checksums(
+    tmp_path: Path,
+    key: str,
+    edit,
+    message: str,  # noqa: ANN001
+) -> None:
+    save_checkpoint(tmp_path / "m.safetensors", _model())
+    bad = _resaved(tmp_path / "m.safetensors", tmp_path / "bad.safetensors", key, edit, "redo")
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_checkpoint(bad)
+    assert "\n" not in str(info.value)
+
+
+def test_an_untrained_models_unknown_domain_loads(tmp_path: Path) -> None:
+    model = FLNet(2, 0.01, ModelConfig(coupling_hidden=(8,), alpha_hidden=(8,), beta_hidden=(8,)))
+    save_checkpoint(tmp_path / "m.safetensors", model)  # x_min = -inf ... u_max = inf
+    assert torch.isinf(load_checkpoint(tmp_path / "m.safetensors").model.u_max).all()
