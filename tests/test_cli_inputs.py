@@ -157,3 +157,220 @@ def test_commands_refuse_a_negative_seed_a_nan_target_and_another_systems_model(
     assert "targets must be finite numbers" in capsys.readouterr().err
     assert main(["control", "--model", str(run), "--system", "c2", "--starts", "1"]) == 2
     assert "the model has 2 states but c2 has 3" in capsys.readouterr().err
+
+
+# ----- issue 25: writers, extreme numbers, silent input --------------------------------------
+
+
+def _digests(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def test_no_command_writes_onto_a_runs_files(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    kept = _digests(run)
+    poles = ["--poles", "-3", "-4"]
+    short = ["--starts", "1", "--duration", "0.05", "--no-tracking"]
+    attempts = [
+        [
+            "export",
+            "--model",
+            str(run),
+            "--format",
+            "numpy",
+            *poles,
+            "--out",
+            str(run / "best.safetensors"),
+        ],
+        [
+            "export",
+            "--model",
+            str(run / "last.safetensors"),
+            "--format",
+            "c",
+            *poles,
+            "--out",
+            str(run / "last.safetensors"),
+        ],
+        [
+            "control",
+            "--model",
+            str(run),
+            "--system",
+            "c1",
+            *short,
+            "--json",
+            str(run / "config.toml"),
+        ],
+        [
+            "evaluate",
+            "--model",
+            str(run),
+            "--data",
+            str(tmp_path / "d.npz"),
+            "--json",
+            str(run / "summary.json"),
+        ],
+        [
+            "collect",
+            "--model",
+            str(run),
+            "--system",
+            "c1",
+            "--targets",
+            "0",
+            "--runs",
+            "1",
+            "--out",
+            str(run / "data.npz"),
+        ],
+        [
+            "simulate",
+            "--system",
+            "c1",
+            "--trajectories",
+            "1",
+            "--duration",
+            "0.05",
+            "--out",
+            str(run / "data.npz"),
+        ],
+    ]
+    simulate_dataset(C1(), trajectories=1, duration=0.05, rate=200.0).save(tmp_path / "d.npz")
+    for argv in attempts:
+        for force in ([], ["--force"]):
+            assert main([*argv, *force]) == 2, argv
+            err = capsys.readouterr().err
+            assert err.count("flinn: error:") == 1 and ("overwrite" in err or "training run" in err)
+    assert _digests(run) == kept and not (run / "data.npz").exists()
+
+
+def test_an_existing_file_is_replaced_only_with_force(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mine = tmp_path / "mine.npz"
+    mine.write_bytes(b"my own file")
+    argv = ["simulate", "--system", "c1", "--trajectories", "1", "--duration", "0.05"]
+    assert main([*argv, "--out", str(mine)]) == 2
+    assert "already exists" in capsys.readouterr().err and mine.read_bytes() == b"my own file"
+    assert main([*argv, "--out", str(mine), "--force"]) == 0
+    assert Dataset.load(mine).num_trajectories == 1
+
+
+def _exit_code(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse: usage and one error line
+        return int(exc.code)
+
+
+def test_extreme_numbers_are_one_line_errors(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "d.npz"
+    simulate_dataset(C1(), trajectories=1, duration=0.05, rate=200.0).save(data)
+    evaluate = ["evaluate", "--model", str(run), "--data", str(data)]
+    control = ["control", "--model", str(run), "--system", "c1"]
+    collect = ["collect", *control[1:], "--out", str(tmp_path / "c.npz")]
+    simulate = ["simulate", "--system", "c1", "--out", str(tmp_path / "s.npz")]
+    cases = [
+        ([*evaluate, "--horizons", "inf"], "--horizons: must be a finite"),
+        ([*evaluate, "--horizons", "1e308"], "beyond the data"),
+        ([*control, "--u-limit", "inf"], "--u-limit: must be a finite"),
+        ([*control, "--u-limit", "1e308"], "--u-limit: must be at most 3.4"),
+        (
+            [*simulate, "--trajectories", "1", "--duration", "0.05", "--process-noise", "1e300"],
+            "non-finite",
+        ),
+        ([*collect, "--targets", "1e200", "--runs", "1", "--duration", "0.05"], "no equilibrium"),
+        ([*evaluate, "--threads", "100000"], "threads must be at most"),
+        ([*control, "--starts", "1000000000"], "machine's memory"),
+        ([*control, "--starts", "1", "--duration", "1e9"], "machine's memory"),
+        ([*collect, "--targets", "0", "--runs", "1000000000"], "machine's memory"),
+        ([*collect, "--targets", "0", "--duration", "1e9"], "machine's memory"),
+        ([*simulate, "--trajectories", "1000000000"], "machine's memory"),
+    ]
+    for argv, message in cases:
+        assert _exit_code(argv) == 2, argv
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if ": error:" in ln]
+        assert len(lines) == 1 and message in lines[0], (argv, lines)
+    assert not any(p.name in ("c.npz", "s.npz") for p in tmp_path.iterdir())
+
+
+def test_negative_numbers_are_values_of_every_numeric_list_option() -> None:
+    from flinn.cli import _build_parser
+
+    parser = _build_parser()
+    args = parser.parse_args(
+        [
+            "control",
+            "--model",
+            "R",
+            "--system",
+            "c1",
+            "--poles",
+            "-1e9",
+            "-4.",
+            "--x-eq",
+            "-1E-3",
+            "-2",
+        ]
+    )
+    assert args.poles == [-1e9, -4.0] and args.x_eq == [-1e-3, -2.0]
+    args = parser.parse_args(
+        ["collect", "--model", "R", "--system", "c1", "--out", "o.npz", "--targets", "-1e3", "-.5"]
+    )
+    assert args.targets == [-1e3, -0.5]
+    args = parser.parse_args(
+        ["export", "--model", "R", "--format", "c", "--out", "c.c", "--lqr", "1e2", "-1e0"]
+    )
+    assert args.lqr == [100.0, -1.0]
+
+
+def test_train_refuses_one_file_given_twice(
+    logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "twice"
+    other_spelling = f"{logs.parent}/./{logs.name}"
+    assert main(["train", "--data", str(logs), "--data", other_spelling, "--out", str(out)]) == 2
+    err = capsys.readouterr()
+    assert "twice" in err.err and "run folder" not in err.out and not out.exists()
+
+
+def test_init_refuses_a_run_whose_training_data_changed(
+    run: Path, logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    copy = tmp_path / "run"
+    copy.mkdir()
+    for f in run.iterdir():
+        if f.is_file():
+            (copy / f.name).write_bytes(f.read_bytes())
+    moved = tmp_path / "logs.csv"
+    data = Dataset.load(logs)
+    Dataset(data.x + 1e-3, data.u, data.dt, state_names=data.state_names).to_csv(moved)
+    (copy / "source.json").write_text(json.dumps({"data": str(moved)}))
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    argv = ["train", "--init", str(copy), "--config", str(config), "--out", str(tmp_path / "fine")]
+    assert main(argv) == 2
+    assert "changed since" in capsys.readouterr().err and not (tmp_path / "fine").exists()
+
+
+def test_train_reads_a_gzipped_csv_and_refuses_other_gz_first(
+    logs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    gz = tmp_path / "logs.csv.gz"
+    Dataset.load(logs).save(gz)
+    run = tmp_path / "gz-run"
+    assert main(["train", "--data", str(gz), "--config", str(config), "--out", str(run)]) == 0
+    assert (run / "best.safetensors").is_file()
+    bad = tmp_path / "logs.npz.gz"
+    bad.write_bytes(b"")
+    out = tmp_path / "never"
+    capsys.readouterr()
+    assert main(["train", "--data", str(bad), "--config", str(config), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert ".csv.gz" in captured.err and "run folder" not in captured.out and not out.exists()

@@ -199,3 +199,74 @@ def test_refused_arguments_leave_no_report_folder(tmp_path: Path) -> None:
         out = tmp_path / "report"
         assert main(["reproduce", "c1", "--out", str(out), *extra]) == 2
         assert not out.exists()
+
+
+def test_a_users_folder_is_refused_before_any_work(tmp_path: Path) -> None:
+    from flinn.errors import FlinnError
+
+    mine = tmp_path / "figures-of-mine"
+    (mine / "figures").mkdir(parents=True)
+    (mine / "figures" / "long_horizon.png").write_bytes(b"my figure")
+    with pytest.raises(FlinnError, match="not empty and not a flinn report"):
+        reproduce("c1", TINY, mine, log=lambda _: None)
+    assert (mine / "figures" / "long_horizon.png").read_bytes() == b"my figure"
+    assert sorted(p.name for p in mine.iterdir()) == ["figures"]
+
+
+def test_an_earlier_report_with_its_runs_is_refused(report: Path) -> None:
+    from flinn.errors import FlinnError
+
+    before = (report / "metrics.json").read_bytes()
+    with pytest.raises(FlinnError, match="holds an earlier report with its training runs"):
+        reproduce("c1", TINY, report, log=lambda _: None)
+    assert (report / "metrics.json").read_bytes() == before
+
+
+def test_two_reproductions_never_share_a_folder(tmp_path: Path) -> None:
+    from flinn.errors import RunLockedError
+
+    folder = tmp_path / "shared"
+    folder.mkdir()
+    said: list[str] = []
+    # Another process's lock: a child holds it (a flock is per open file, not per process).
+    import multiprocessing as mp
+
+    ready, done = mp.Event(), mp.Event()
+    child = mp.get_context("fork").Process(target=_hold, args=(folder, ready, done))
+    child.start()
+    try:
+        assert ready.wait(30)
+        with pytest.raises(RunLockedError, match="in use by another flinn reproduce"):
+            reproduce("c1", TINY, folder, log=said.append)
+    finally:
+        done.set()
+        child.join(30)
+    assert said == []  # nothing was started
+
+
+def _hold(folder: Path, ready, done) -> None:  # noqa: ANN001
+    from flinn.training.lock import hold_run_lock
+
+    with hold_run_lock(folder):
+        ready.set()
+        done.wait(60)
+
+
+def test_a_reused_run_without_its_data_is_refused_before_any_work(tmp_path: Path) -> None:
+    from flinn.errors import FlinnError
+    from flinn.generation import simulate_dataset
+    from flinn.systems import C1
+    from flinn.training import TrainConfig, train
+
+    tiny = TrainConfig(epochs=1, steps_per_epoch=1, batch_size=4, window=4, curriculum=())
+    data = simulate_dataset(C1(), trajectories=3, duration=0.05, rate=1000.0, seed=0)
+    run = tmp_path / "run"
+    train(data, tiny, run, device="cpu", progress=False, log=lambda _: None)
+    said: list[str] = []
+    out = tmp_path / "report"
+    with pytest.raises(FlinnError, match="L4, two-stage, control, peers studies need .* data.npz"):
+        reproduce("c1", TINY, out, model_run=run, log=said.append)
+    assert said == [] and not out.exists()
+    # Only the studies asked for are named.
+    with pytest.raises(FlinnError, match="the control study needs"):
+        reproduce("c1", TINY, out, model_run=run, studies=("noise", "control"), log=said.append)
