@@ -432,7 +432,7 @@ def test_raw_pickle_file_is_refused(tmp_path):
 
 @pytest.mark.parametrize("name", ["data.json", "data", "data.npy"])
 def test_unknown_suffix(tmp_path, name):
-    with pytest.raises(DataError, match="unknown dataset file type.*use .npz or .csv"):
+    with pytest.raises(DataError, match="unknown dataset file type.*use .npz, .csv or .csv.gz"):
         dense().save(tmp_path / name)
     with pytest.raises(DataError, match="unknown dataset file type"):
         Dataset.load(tmp_path / name)

@@ -91,3 +91,15 @@ def test_cli_reports_a_bad_device_in_one_line(tmp_path, capsys, device):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err == f"flinn: error: unknown device {device!r}; use auto, cpu, cuda or cuda:N\n"
+
+
+def test_a_thread_count_beyond_the_machine_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    from flinn.runtime import max_threads
+
+    before = torch.get_num_threads()
+    with pytest.raises(ConfigError, match=f"threads must be at most {max_threads()}"):
+        set_threads(100_000)
+    monkeypatch.setenv("FLINN_THREADS", str(max_threads() + 1))
+    with pytest.raises(ConfigError, match="FLINN_THREADS must be at most"):
+        set_threads(None)
+    assert torch.get_num_threads() == before  # nothing was set

@@ -301,7 +301,10 @@ def test_init_fine_tunes_on_the_runs_own_data_plus_more(
 def test_several_data_files_train_together(files: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "both"
     data = str(files["data"])
-    assert main(["train", "--data", data, "--data", data, "--config", str(files["config"]),
+    second = tmp_path / "second.npz"  # another file (one file given twice is refused)
+    d = Dataset.load(data)
+    Dataset(d.x[:, ::-1].copy(), d.u[:, ::-1].copy(), d.dt, d.system).save(second)
+    assert main(["train", "--data", data, "--data", str(second), "--config", str(files["config"]),
                  "--out", str(out)]) == 0  # fmt: skip
     assert Dataset.load(out / "data.npz").num_trajectories == 8
     assert json.loads((out / "source.json").read_text())["data"] == "data.npz"
