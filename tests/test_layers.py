@@ -15,9 +15,10 @@ LAYERS = [
     {"atomic", "runtime", "brunovsky", "output_paths", "memory_budget"},
     {"systems", "signals", "dataset_files"},
     {"simulate", "data"},
-    {"simulate_multi"},  # above simulate: it runs simulate.rk4_step, the one RK4
+    {"dither"},  # above simulate: it checks periods with simulate.sampling_periods
+    {"plants"},  # wraps the simulators (and gymnasium) for the closed-loop runners
     {"generation"},
-    {"models", "analytic", "analytic_multi"},
+    {"models", "analytic"},
     {"losses"},
     {"training", "feedback"},
     {"evaluation", "export"},

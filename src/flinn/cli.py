@@ -109,6 +109,18 @@ def _add_results(p: argparse.ArgumentParser) -> None:
     _add_force(p)
 
 
+def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
+    """``--system NAME`` or ``--plant SPEC``, one of them required (collect, control)."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--system", help=system_help)
+    where.add_argument(
+        "--plant",
+        metavar="SPEC",
+        help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
+        "(a class or factory of a plant), or system:NAME",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="flinn",
@@ -169,7 +181,11 @@ def _build_parser() -> argparse.ArgumentParser:
         action="append",
         help="training data, .npz or .csv (repeat to train on several files together)",
     )
-    p.add_argument("--config", help="TOML configuration (see a run folder's config.toml)")
+    p.add_argument(
+        "--config",
+        help="TOML configuration laid over the system's recipe: its keys replace the "
+        "recipe's (see a run folder's config.toml)",
+    )
     p.add_argument("--out", help="run folder (default: a new dated folder under runs/)")
     p.add_argument("--resume", metavar="RUN", help="continue an interrupted run")
     p.add_argument(
@@ -184,6 +200,13 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=_positive_float, help="wall-clock budget")
     p.add_argument("--seed", type=_seed, help="override the config's seed")
     p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
+    p.add_argument(
+        "--outputs",
+        nargs="+",
+        metavar="STATE",
+        help="the state a controller integrates for each input, by name or index "
+        "(default: a built-in system's, else inferred from the data)",
+    )
     _add_device(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_train)
@@ -215,7 +238,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--train-data",
         metavar="FILE",
-        help="training data for the peers (default: the model run's own data.npz)",
+        help="training data for the peers (default: the data the run trained on, as its "
+        "source.json names them)",
     )
     _add_results(p)
     _add_common(p)
@@ -252,7 +276,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "by every process of the study (default: OUT/study.journal)",
     )
     p.add_argument("--out", help="search folder (default: runs/tune-<study>)")
-    p.add_argument("--config", help="base TOML configuration (default: the system's recipe)")
+    p.add_argument("--config", help="base TOML configuration, laid over the system's recipe")
     p.add_argument(
         "--max-minutes-per-trial", type=_positive_float, help="wall-clock budget of each trial"
     )
@@ -264,7 +288,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the true system to run the loops on")
+    _add_plant(p, "the true system to run the loops on")
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
@@ -304,7 +328,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "collect", help="log the model's own controller with dither on a plant (for --init)"
     )
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
-    p.add_argument("--system", required=True, help="the plant (a built-in system) to run")
+    _add_plant(p, "the plant (a built-in system) to run")
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
@@ -380,6 +404,19 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
+    p.add_argument(
+        "--dither-rms",
+        type=_positive_float,
+        nargs="+",
+        metavar="RMS",
+        help="also write OUT's name + .dither.csv: the dither of identification for control "
+        "(rms in input units, one or one per input) to add to u on a plant flinn cannot run",
+    )
+    p.add_argument(
+        "--dither-duration", type=_positive_float, default=2.0, help="seconds per run (2)"
+    )
+    p.add_argument("--dither-runs", type=_positive_int, default=10, help="runs of dither (10)")
+    p.add_argument("--dither-seed", type=_seed, default=0, help="seed of the dither (0)")
     _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
@@ -526,6 +563,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 ("--max-minutes", args.max_minutes),
                 ("--seed", args.seed),
                 ("--strategy", args.strategy),
+                ("--outputs", args.outputs),
             )
             if value is not None
         ]
@@ -547,6 +585,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         strategy=args.strategy,
         learning_rate=args.learning_rate,
+        outputs=tuple(args.outputs) if args.outputs else None,
     )
     result = start_run(
         config,
@@ -561,12 +600,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN202
-    """``--config`` (or the system's recipe) with the options the user gave on top."""
-    from .training import load_config
-    from .training.recipes import default_config
+    """The system's recipe, ``--config`` laid over it, the options the user gave on top."""
+    from .training.recipes import choose_config
 
-    config = load_config(args.config) if args.config else default_config(args.system)
-    return config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    chosen = choose_config(args.system, args.config)
+    print(chosen.describe())
+    return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def _report_training(result) -> int:  # noqa: ANN001
@@ -761,15 +800,21 @@ def _baselines(text: str | None) -> tuple[bool, list[str]]:
 
 
 def _peer_training_data(path: str | None, model: str):  # noqa: ANN202
-    """The peers' training data: ``--train-data``, else the run folder's own data.npz."""
+    """The peers' training data: ``--train-data``, else the data the run folder trained on
+    (its ``source.json``: its own data.npz, or the user's file)."""
     from .data import Dataset
+    from .training.run_folder import RunFolder
 
     if path:
         return Dataset.load(path)
-    own = Path(model) / "data.npz"
-    if Path(model).is_dir() and own.is_file():
+    own = RunFolder(Path(model)).training_data() if Path(model).is_dir() else None
+    if own is not None:
+        print(f"the peers train on {own}, the run's training data", file=sys.stderr)
         return Dataset.load(own)
-    raise FlinnError(f"the peers need training data: give --train-data ({model} has no data.npz)")
+    raise FlinnError(
+        f"the peers need training data: give --train-data ({model} does not name a data file "
+        "that exists)"
+    )
 
 
 def _write_json(path: Path, payload: dict) -> None:
@@ -837,10 +882,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .training import load_run
 
     _check_out(args, args.out, "--out", {"the model": args.model})
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    _require_matching_system(model, system)
+    system = _load_plant(args, model)
     data = identification_data(
         model,
         system,
@@ -875,10 +919,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
             f"{sc}.{ext}" for sc in ("origin", "equilibrium", "tracking") for ext in ("png", "pdf")
         ]
         check_output_folder(args.plots, "--plots", figures, force=args.force)
-    system = _load_system(args.system)
     model = load_run(args.model).model
     model.eval()
-    inputs = _require_matching_system(model, system)
+    system = _load_plant(args, model)
+    inputs = int(getattr(model, "m", 1))
     lqr = None
     if args.lqr is not None:
         n = system.n
@@ -904,6 +948,8 @@ def _cmd_control(args: argparse.Namespace) -> int:
     )
     bench = run_control_benchmark(model, system, config, progress=print)
     result = bench.to_dict()
+    for note in result.get("notes", []):
+        print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
         for key in ("learned", "analytic_exact", "analytic_wrong"):
@@ -931,6 +977,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     _check_out(args, args.out, "--out", {"the model": args.model})
     model = load_run(args.model).model.eval()
+    dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
         print(f"wrote {path}: phi, phi_inverse, alpha, beta, A, B of {args.model}")
@@ -945,6 +992,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         options["lqr"] = _export_lqr(model, args.lqr)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
+    if dither is not None:
+        _write_dither(args, dither, ctrl.dt, int(model.m))
     if model.m > 1:
         lo, hi = (", ".join(f"{v:.4g}" for v in np.ravel(b)) for b in ctrl.u_bounds)
         print(
@@ -959,6 +1008,39 @@ def _cmd_export(args: argparse.Namespace) -> int:
         f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
     )
     return 0
+
+
+def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
+    """Where ``flinn export --dither-rms`` writes the schedule (refused before any work if
+    it exists, with ``--what model``, or with another count of rms values than 1 or m)."""
+    if args.dither_rms is None:
+        return None
+    if args.what != "controller":
+        raise FlinnError("--dither-rms goes with a controller, not --what model")
+    if len(args.dither_rms) not in (1, m):
+        counts = "1 value" if m == 1 else f"1 or {m} values"
+        raise FlinnError(f"--dither-rms: give {counts}, got {len(args.dither_rms)}")
+    from .simulate import sampling_periods
+
+    try:
+        sampling_periods(args.dither_duration, dt)
+    except FlinnError as exc:
+        raise FlinnError(f"--dither-duration: {exc}") from None
+    path = Path(args.out).with_suffix(".dither.csv")
+    _check_out(args, str(path), "the dither schedule", {"the model": args.model})
+    return path
+
+
+def _write_dither(args: argparse.Namespace, path: Path, dt: float, m: int) -> None:
+    from .dither import write_dither_csv
+
+    rms = args.dither_rms[0] if len(args.dither_rms) == 1 else args.dither_rms
+    write_dither_csv(path, dt, args.dither_duration, rms, m, args.dither_seed, args.dither_runs)
+    print(
+        f"wrote {path}: {args.dither_runs} runs of {args.dither_duration:g} s of dither; at "
+        "sample k apply u = clip(controller u + d, its bounds), log trajectory,t,<states>,u "
+        f"to a CSV and fine-tune with: flinn train --init {args.model} --data LOG.csv"
+    )
 
 
 def _stable_poles(poles: list[float]) -> list[float]:
@@ -995,6 +1077,20 @@ def _export_lqr(model, weights: list[float]) -> tuple:  # noqa: ANN001
             f"got {len(weights)}"
         )
     return np.diag(weights[:-1]), weights[-1]
+
+
+def _load_plant(args: argparse.Namespace, model):  # noqa: ANN001, ANN202
+    """The built-in ``--system`` or the ``--plant SPEC`` to run ``model`` on, refusing one
+    with another number of inputs or states (one line)."""
+    from .plants import plant_from_spec, require_dimensions
+
+    if args.plant is None:
+        system = _load_system(args.system)
+        _require_matching_system(model, system)
+        return system
+    plant = plant_from_spec(args.plant, dt=float(model.dt), seed=getattr(args, "seed", 0) or 0)
+    require_dimensions(plant, int(model.n), int(getattr(model, "m", 1)))
+    return plant
 
 
 def _require_matching_system(model, system) -> int:  # noqa: ANN001

@@ -15,6 +15,7 @@ __all__ = [
     "DataError",
     "FlinnError",
     "OutputPathError",
+    "PlantError",
     "RunFolderError",
     "RunLockedError",
     "SimulationDiverged",
@@ -60,6 +61,11 @@ class SimulationDiverged(FlinnError, FloatingPointError):
 
 class ControlError(FlinnError, ValueError):
     """A controller cannot be designed or run as asked (poles, gain shape, sampling period)."""
+
+
+class PlantError(FlinnError, ValueError):
+    """A plant cannot be built or run as asked: a bad ``--plant`` spec, a file that does not
+    load, an environment without a state map, a sampling period that is not the model's."""
 
 
 class TrainingDiverged(FlinnError):

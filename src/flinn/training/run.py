@@ -24,9 +24,10 @@ from ..errors import ArgumentError, ConfigError, DataError, RunFolderError
 from ..systems import ControlAffineSystem, get_system
 from . import distributed
 from .checkpoint import load_checkpoint
-from .config import TrainConfig
+from .config import TrainConfig, load_config, save_config
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
+from .outputs import choose_outputs
 from .problem import check_training_data, dataset_fingerprint
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
@@ -106,8 +107,11 @@ def _start_run(
     initial = None if initial_checkpoint is None else initial_checkpoint.model
     name = chosen.name if chosen is not None else "data"
     folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
+    restarting = folder.stopped_before_first_epoch()
     folder.check_new(allow_inputs=False)  # before minutes of simulation
     say(f"run folder: {folder.root}")
+    if restarting:
+        say(f"note: {folder.root} holds a run stopped before its first epoch: starting it again")
     if initial_checkpoint is not None:
         dataset, source = _fine_tuning_data(
             Path(init), files, chosen, config, progress, say, initial_checkpoint.info
@@ -139,6 +143,20 @@ def _start_run(
             chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
         )
     check_training_data(dataset, config, zero_input)
+    recorded = (initial.config if initial is not None else config.model).outputs
+    outputs = choose_outputs(
+        dataset,
+        config.outputs,
+        recorded,
+        infer=initial is None,
+        system=chosen.name if chosen is not None else None,
+    )
+    if outputs is not None:
+        source["outputs"] = outputs.to_json(dataset.state_names)
+        if outputs.how.startswith("system") and not dataset.system:
+            # Logs that do not name the system given with them (a CSV): training reads
+            # only the data, so it gets the system's outputs as the config's.
+            config = config.replace(outputs=outputs.outputs)
     created, held = not folder.root.exists(), False
     try:
         with folder.hold(new=True, allow_inputs=False):
@@ -150,8 +168,13 @@ def _start_run(
                 folder.write(folder.init, lambda path: shutil.copyfile(chosen_init, path))
             if zero_input is not None:
                 folder.write(folder.zero_input, zero_input.save)
+            # The configuration goes with the source, so that a run killed before its first
+            # epoch can still be started again by --resume.
+            folder.write(folder.config, lambda path: save_config(config, path))
             folder.write_json(folder.source, source)
             say(dataset.summary())
+            if outputs is not None:
+                say(outputs.describe(dataset.state_names))
             ready((str(folder.root), config))
             return train(
                 dataset,
@@ -165,7 +188,7 @@ def _start_run(
                 init=initial,
             )
     except BaseException:
-        if created and held and not folder.config.exists():
+        if created and held and not folder.metrics.exists():
             _discard(folder)  # refused before training began (a bad device, say): leave nothing
         raise
 
@@ -181,14 +204,34 @@ def resume_run(
     """Continue the interrupted run in folder ``run`` on the data its ``source.json`` names
     (or ``data``, if that file moved); the result is as if it had never stopped."""
     folder = RunFolder(Path(run))
-    if not folder.last.is_file():
+    # Killed before its first epoch: nothing to continue, so the run starts again (every
+    # rank decides from the files as they are before rank 0 writes anything).
+    config = _restart_config(folder)
+    if config is None and not folder.last.is_file():
         raise RunFolderError(f"cannot resume: {run} holds no last.safetensors checkpoint")
     with distributed.session(device) as group:
         if group is not None and not group.is_main:
             group.follow()  # rank 0 holds the folder and has read its inputs
-            return _train_recorded(folder, data, None, device)
+            return _train_recorded(folder, data, config, device)
         with distributed.leading(group) as ready, folder.hold(new=False):
-            return _train_recorded(folder, data, None, device, progress, log, ready)
+            if config is not None:
+                (log or _stderr)(
+                    f"note: {run} was stopped before its first epoch: starting it again"
+                )
+            return _train_recorded(folder, data, config, device, progress, log, ready)
+
+
+def _restart_config(folder: RunFolder) -> TrainConfig | None:
+    """The configuration to start ``folder``'s run again with, when it was stopped before
+    its first epoch (None: it has a checkpoint to resume, or is not a run)."""
+    if folder.last.is_file() or not folder.stopped_before_first_epoch():
+        return None
+    if not folder.config.is_file():
+        raise RunFolderError(
+            f"cannot resume: {folder.root} was stopped before its first epoch and saved no "
+            "config.toml: run the command that started it again"
+        )
+    return load_config(folder.config)
 
 
 def _train_recorded(
@@ -273,7 +316,7 @@ def _fine_tuning_data(
     where they are; else the paper's set of ``system`` when no files are given), then
     ``files``. Always saved in the new run folder (its ``source.json`` says what went in)."""
     parts, sources = [], []
-    earlier = _run_training_data(init) if init.is_dir() else None
+    earlier = RunFolder(init).training_data() if init.is_dir() else None
     if earlier is not None:
         own = Dataset.load(earlier)
         recorded = init_info.get("data_fingerprint")
@@ -312,22 +355,10 @@ def _fine_tuning_data(
     return dataset, source
 
 
-def _run_training_data(run: Path) -> Path | None:
-    """The data file a run folder trained on, or None where it does not say or it moved."""
-    folder = RunFolder(run)
-    if not folder.source.is_file():
-        return None
-    recorded = folder.read_source().get("data")
-    if not recorded:
-        return None
-    path = Path(recorded)
-    path = path if path.is_absolute() else folder.root / path
-    return path if path.is_file() else None
-
-
 def _discard(folder: RunFolder) -> None:
     """Remove a run folder this run created, holding only what this run wrote into it."""
     for path in (
+        folder.config,
         folder.source,
         folder.data,
         folder.zero_input,
