@@ -916,7 +916,7 @@ def _main() -> int:
                     "--trajectories",
                     "50",
                     "--out",
-                    str(r / "big.npz"),
+                    str(r / "fsize.npz"),  # a name no other case uses
                 ],
             ),
         ]
