@@ -8,6 +8,7 @@ fine-tunes the model on them together with its own data (docs/closed_loop_notes.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import ControlError
-from ..feedback import poles_from_continuous
+from ..feedback import LinearizingController
 from ..memory_budget import require_fits, trajectory_bytes
 from ..models import FLNet
 from ..plants import as_plant
@@ -78,19 +79,19 @@ def identification_data(
         "ask for fewer --runs or a shorter --duration",
     )
     chosen = list(poles) if poles is not None else default_poles(plant.system or plant)
-    discrete = poles_from_continuous(chosen, model.dt)
     low, high = start_box(plant, model)
-    outputs = _outputs(model, plant, discrete)
+    outputs = _outputs(model, plant)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
         values = [float(target)] + [0.0] * (len(outputs) - 1)
         x_eq = plant_equilibrium(plant, values, outputs)
-        if plant.m > 1:
-            controller = model.controller(poles=discrete, x_eq=x_eq, outputs=outputs)
-        else:
-            controller = model.controller(poles=discrete, x_eq=x_eq)
+        # One input: the model's own output (recorded in training, else x1).
+        chosen_outputs = {"outputs": outputs} if plant.m > 1 else {}
+        controller = LinearizingController(
+            model, poles_per_second=chosen, x_eq=x_eq, **chosen_outputs
+        )
         offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, plant.n))
         x0 = np.clip(x_eq + offsets, low, high)
         part = dithered_closed_loop_data(
@@ -115,7 +116,7 @@ def identification_data(
     return Dataset(xs, us, model.dt, name, plant.state_names, metadata={"generator": generator})
 
 
-def _outputs(model: FLNet, plant: Any, discrete: Any) -> tuple[int, ...]:
+def _outputs(model: FLNet, plant: Any) -> tuple[int, ...]:
     """The integrated outputs: a built-in system's ``output_states``, else the model's
     controller's own (its recorded outputs or the first state of each chain); ``(0,)`` for
     one input."""
@@ -124,7 +125,9 @@ def _outputs(model: FLNet, plant: Any, discrete: Any) -> tuple[int, ...]:
     known = plant.system
     if known is not None and is_multi_input(known):
         return tuple(known.output_states)
-    return tuple(model.controller(poles=discrete).outputs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # only the outputs are read: x_eq does not matter
+        return tuple(LinearizingController(model).outputs)
 
 
 def _shares(total: int, count: int) -> list[int]:
