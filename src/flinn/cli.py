@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
+import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -32,18 +34,47 @@ def _seed(text: str) -> int:
     return value
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite positive number, got {text}")
     return value
 
 
 def _nonnegative_float(text: str) -> float:
     value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be zero or positive, got {text}")
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be zero or a finite positive number, got {text}")
     return value
+
+
+def _input_limit(text: str) -> float:
+    """``--u-limit``: positive, and within float32 (the model's inputs are float32)."""
+    value = _positive_float(text)
+    if value > _FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(f"must be at most {_FLOAT32_MAX:.4g}, got {text}")
+    return value
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that takes ``-1e9`` and ``-inf`` as values (its own rule knows only ``-1``
+    and ``-1.5``), so every numeric list option accepts negative numbers."""
+
+    def __init__(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-inf(inity)?$", re.IGNORECASE
+        )
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -52,6 +83,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         type=_positive_int,
         default=None,
         help="torch threads (default: $FLINN_THREADS or 1)",
+    )
+
+
+def _add_force(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force", action="store_true", help="replace an output file that already exists"
     )
 
 
@@ -69,6 +106,7 @@ def _add_results(p: argparse.ArgumentParser) -> None:
         help="default: 0.1 0.5 1 2 (those within the data)",
     )
     p.add_argument("--json", help="write the results as JSON to this file")
+    _add_force(p)
 
 
 def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
@@ -84,7 +122,7 @@ def _add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="flinn",
         description="Learn feedback linearizations of unknown control-affine systems from data.",
     )
@@ -116,6 +154,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="variance of Gaussian process noise per sample",
     )
     p.add_argument("--out", required=True, help="output file, .npz or .csv")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_simulate)
 
@@ -176,6 +215,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
     p.add_argument("--data", required=True, help="data to predict, .npz or .csv")
     p.add_argument("--out", required=True, help="predicted trajectories, .npz or .csv")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_predict)
 
@@ -252,7 +292,7 @@ def _build_parser() -> argparse.ArgumentParser:
     design = p.add_mutually_exclusive_group()
     design.add_argument(
         "--poles",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="S",
         help="n continuous-time poles, 1/s (default: per system); the learned controller "
@@ -260,18 +300,20 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     design.add_argument(
         "--lqr",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="W",
         help="LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
     )
-    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="non-zero equilibrium")
+    p.add_argument(
+        "--x-eq", type=_finite_float, nargs="+", metavar="X", help="non-zero equilibrium"
+    )
     p.add_argument("--duration", type=_positive_float, default=5.0, help="seconds (default 5)")
     p.add_argument("--starts", type=_positive_int, default=20, help="initial states (20)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the initial states")
     p.add_argument(
         "--u-limit",
-        type=_positive_float,
+        type=_input_limit,
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
@@ -293,6 +335,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_control)
 
@@ -304,7 +347,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
         "--targets",
-        type=float,
+        type=float,  # NaN and inf are refused by identification_data, in its words
         nargs="+",
         required=True,
         metavar="X1",
@@ -316,7 +359,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--dither-rms", type=_positive_float, default=1.0, help="dither rms, input units (1)"
     )
     p.add_argument(
-        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+        "--poles", type=_finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     p.add_argument("--seed", type=_seed, default=0, help="seed of the starts and the dither")
     p.add_argument(
@@ -325,6 +368,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default=0.25,
         help="loops start within this fraction of the box around each target (0.25)",
     )
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_collect)
 
@@ -350,16 +394,16 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     design = p.add_mutually_exclusive_group()
     design.add_argument(
-        "--poles", type=float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+        "--poles", type=_finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
     )
     design.add_argument(
         "--lqr",
-        type=float,
+        type=_finite_float,
         nargs="+",
         metavar="W",
         help="n diagonal entries of Q, then R (m >= 2 inputs: one R, or one per input)",
     )
-    p.add_argument("--x-eq", type=float, nargs="+", metavar="X", help="equilibrium to hold")
+    p.add_argument("--x-eq", type=_finite_float, nargs="+", metavar="X", help="equilibrium to hold")
     p.add_argument(
         "--outputs",
         type=int,
@@ -371,7 +415,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--u-limit",
-        type=_positive_float,
+        type=_input_limit,
         default=None,
         help="symmetric input limit (default: the model's training input range)",
     )
@@ -388,6 +432,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--dither-runs", type=_positive_int, default=10, help="runs of dither (10)")
     p.add_argument("--dither-seed", type=_seed, default=0, help="seed of the dither (0)")
+    _add_force(p)
     _add_common(p)
     p.set_defaults(handler=_cmd_export)
     return parser
@@ -428,9 +473,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     system = _load_system(args.system)
     out = Path(args.out)
-    if out.suffix not in (".npz", ".csv"):
-        raise FlinnError(f"--out must end in .npz or .csv, got {out.name!r}")
-    _require_file_path(args.out)
+    if not out.name.lower().endswith((".npz", ".csv", ".csv.gz")):
+        raise FlinnError(f"--out must end in .npz, .csv or .csv.gz, got {out.name!r}")
+    _check_out(args, args.out)
     start = time.perf_counter()
     dataset = simulate_dataset(
         system,
@@ -481,6 +526,7 @@ def _cmd_baseline(args: argparse.Namespace) -> int:
     from .evaluation import format_error_table
     from .evaluation.evaluate import horizons_within
 
+    _check_out(args, args.json, "--json", {"--data": args.data})
     dataset = Dataset.load(args.data)
     system = _load_system(args.system, dataset.system)
     horizons = horizons_within(dataset, args.horizons)
@@ -597,8 +643,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .feedback import TrustRegion
     from .training import load_run
 
-    _require_file_path(args.out)
-    _refuse_overwriting_inputs(args.out, {"--data": args.data, "the model": args.model})
+    _check_out(args, args.out, "--out", {"--data": args.data, "the model": args.model})
     ckpt = load_run(args.model)
     dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     preds = predict_dataset(ckpt.model, dataset)
@@ -630,22 +675,17 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
-def _require_file_path(out: str) -> None:
-    """FlinnError if ``--out`` names a folder: these commands write one file."""
-    if Path(out).is_dir():
-        raise FlinnError(f"--out {out} is a folder: give the name of the file to write")
+def _check_out(
+    args: argparse.Namespace,
+    path: str | None,
+    option: str = "--out",
+    inputs: dict[str, str | None] | None = None,
+) -> None:
+    """The one rule for a file a command writes (:mod:`flinn.output_paths`), before any work."""
+    from .output_paths import check_output_file
 
-
-def _refuse_overwriting_inputs(out: str, inputs: dict[str, str]) -> None:
-    """FlinnError if ``out`` is one of the command's input files, or a file that is already
-    in an input run folder."""
-    target = Path(out).resolve()
-    for what, path in inputs.items():
-        source = Path(path).resolve()
-        inside = source.is_dir() and source == target.parent and target.exists()
-        same = target.exists() and source.exists() and target.samefile(source)
-        if target == source or inside or same:
-            raise FlinnError(f"--out {out} would overwrite {what} ({path}): choose another file")
+    if path is not None:
+        check_output_file(path, option, inputs=inputs, force=getattr(args, "force", False))
 
 
 def _logs_for_model(dataset, info: dict):  # noqa: ANN001, ANN202
@@ -694,6 +734,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .training import load_run
 
     analytic, peers = _baselines(args.baselines)
+    inputs = {"--data": args.data, "the model": args.model, "--train-data": args.train_data}
+    _check_out(args, args.json, "--json", inputs)
     ckpt = load_run(args.model)
     dataset = _logs_for_model(Dataset.load(args.data), ckpt.info)
     system = None
@@ -854,6 +896,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from .evaluation.identification import identification_data
     from .training import load_run
 
+    _check_out(args, args.out, "--out", {"the model": args.model})
     model = load_run(args.model).model
     model.eval()
     system = _load_plant(args, model)
@@ -883,6 +926,14 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from .evaluation.plots import save_figure
     from .training import load_run
 
+    _check_out(args, args.json, "--json", {"the model": args.model})
+    if args.plots:
+        from .output_paths import check_output_folder
+
+        figures = [
+            f"{sc}.{ext}" for sc in ("origin", "equilibrium", "tracking") for ext in ("png", "pdf")
+        ]
+        check_output_folder(args.plots, "--plots", figures, force=args.force)
     model = load_run(args.model).model
     model.eval()
     system = _load_plant(args, model)
@@ -965,7 +1016,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from .export import export_controller, export_model_parts
     from .training import load_run
 
-    _require_file_path(args.out)
+    _check_out(args, args.out, "--out", {"the model": args.model})
     model = load_run(args.model).model.eval()
     dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
@@ -1018,8 +1069,7 @@ def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:
     except FlinnError as exc:
         raise FlinnError(f"--dither-duration: {exc}") from None
     path = Path(args.out).with_suffix(".dither.csv")
-    if path.exists():
-        raise FlinnError(f"{path} exists: flinn does not overwrite it; remove it or pick --out")
+    _check_out(args, str(path), "the dither schedule", {"the model": args.model})
     return path
 
 

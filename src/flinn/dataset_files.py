@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import gzip
+import io
 import json
 import math
 import os
@@ -18,6 +20,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import DataError
+from .memory_budget import require_fits
 
 __all__ = [
     "CSV_DT_RTOL",
@@ -45,6 +48,8 @@ _INPUT_COLUMN = re.compile(r"u[0-9]+")
 MAX_ARRAY_BYTES = 8 * 2**30
 #: The largest magnitude a state or input may have: float32's largest finite value.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: The arrays of an .npz that flinn reads; any other member is never read.
+NPZ_KEYS = frozenset({"x", "u", "dt", "lengths", "metadata"})
 _NPY_MAGIC = b"\x93NUMPY"
 _CHUNK_BYTES = 2**24
 _MAX_NPY_HEADER = 10_000  # numpy's own default limit; real headers are about 100 bytes
@@ -72,19 +77,47 @@ class FileContents:
 
 
 def dataset_suffix(path: PathLike) -> str:
-    """``".npz"`` or ``".csv"`` (lower case), from ``path``'s name; DataError for any other."""
+    """``".npz"`` or ``".csv"`` (lower case; a gzipped ``.csv.gz`` is ``".csv"``), from
+    ``path``'s name; DataError for any other."""
+    if _is_gzip(path):
+        inner = Path(path).with_suffix("").suffix.lower()
+        if inner != ".csv":
+            raise DataError(
+                f"{path}: flinn reads gzipped CSV files (.csv.gz), not {inner or '(none)'!r}.gz; "
+                "use .npz, .csv or .csv.gz"
+            )
+        return ".csv"
     suffix = Path(path).suffix.lower()
     if suffix not in (".npz", ".csv"):
         raise DataError(
-            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz or .csv"
+            f"{path}: unknown dataset file type {suffix or '(none)'!r}; use .npz, .csv or .csv.gz"
         )
     return suffix
+
+
+def _is_gzip(path: PathLike) -> bool:
+    """Whether ``path`` names a gzipped file (``.gz``)."""
+    return Path(path).suffix.lower() == ".gz"
+
+
+def _open_text(path: PathLike, mode: str, encoding: str) -> IO[str]:
+    """A text file for the csv module: plain, or through gzip for a ``.gz`` name."""
+    if _is_gzip(path):
+        return gzip.open(path, mode + "t", newline="", encoding=encoding)
+    return open(path, mode, newline="", encoding=encoding)
 
 
 def _write_file(path: Path, mode: str, write: Callable[[IO[Any]], None]) -> None:
     # A file object, not a name: np.savez would append ".npz" to the temporary name.
     with open(path, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
         write(f)
+
+
+def _write_gzip_text(path: Path, write: Callable[[IO[Any]], None]) -> None:
+    # mtime=0: the same data give the same bytes.
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
+        with io.TextIOWrapper(gz, encoding="utf-8", newline="") as f:
+            write(f)
 
 
 # ----- .npz ---------------------------------------------------------------------------------
@@ -123,12 +156,12 @@ def write_npz(
 
 def read_npz(path: PathLike) -> FileContents:
     """Read a file written by :func:`write_npz`, or a plain .npz with x, u, dt."""
-    arrays = _npz_members(path)
+    arrays, names = _npz_members(path)
     missing = [key for key in ("x", "u", "dt") if key not in arrays]
     if missing:
         raise DataError(
             f"{path}: not a flinn dataset: missing array(s) {', '.join(missing)} "
-            f"(found: {', '.join(sorted(arrays)) or 'none'}; need x, u, dt)"
+            f"(found: {', '.join(sorted(names)) or 'none'}; need x, u, dt)"
         )
     header = _parse_header(path, arrays.get("metadata"))
     x, u, dt = arrays["x"], arrays["u"], arrays["dt"]
@@ -151,12 +184,15 @@ def read_npz(path: PathLike) -> FileContents:
     )
 
 
-def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
-    """Every array of an .npz; DataError for anything unreadable, pickled or oversized.
+def _npz_members(path: PathLike) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The arrays flinn uses (:data:`NPZ_KEYS`) of an .npz, and the names of all its
+    members; DataError for anything unreadable, pickled or oversized. Other members are
+    listed but never read.
 
     The archive is read with :mod:`zipfile` and each member's .npy header is checked before
     any of its data is read, so a file that lies about its shapes cannot make flinn allocate
-    memory it does not hold, and nothing is ever unpickled.
+    memory it does not hold, and nothing is ever unpickled. Together the arrays read may
+    take at most half this machine's memory.
     """
     try:
         with open(path, "rb") as f:
@@ -164,13 +200,14 @@ def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
                 raise DataError(f"{path}: holds a single .npy array, not an .npz dataset")
             f.seek(0)
             with zipfile.ZipFile(f) as archive:
+                chosen = _used_members(path, archive)
+                total = sum(_declared_bytes(path, archive, info, key) for key, info in chosen)
+                require_fits(total, f"{path}: its arrays", "use a smaller dataset", error=DataError)
                 members: dict[str, np.ndarray] = {}
-                for info in archive.infolist():
-                    key = info.filename.removesuffix(".npy")
-                    if key in members:
-                        raise DataError(f"{path}: array {key!r} appears twice in the archive")
+                for key, info in chosen:
                     members[key] = _read_member(path, archive, info, key)
-                return members
+                names = [i.filename.removesuffix(".npy") for i in archive.infolist()]
+                return members, names
     except DataError:
         raise
     except OSError as error:
@@ -184,6 +221,45 @@ def _npz_members(path: PathLike) -> dict[str, np.ndarray]:
         RuntimeError,
     ) as error:
         raise DataError(f"{path}: not a readable .npz archive ({_one_line(error)})") from None
+
+
+def _used_members(path: PathLike, archive: zipfile.ZipFile) -> list[tuple[str, zipfile.ZipInfo]]:
+    """``(key, member)`` of the arrays flinn reads; the rest of the archive is skipped."""
+    chosen: dict[str, zipfile.ZipInfo] = {}
+    for info in archive.infolist():
+        key = info.filename.removesuffix(".npy")
+        if key not in NPZ_KEYS:
+            continue
+        if key in chosen:
+            raise DataError(f"{path}: array {key!r} appears twice in the archive")
+        chosen[key] = info
+    return list(chosen.items())
+
+
+def _declared_bytes(
+    path: PathLike, archive: zipfile.ZipFile, info: zipfile.ZipInfo, key: str
+) -> int:
+    """The bytes reading a member would take: what its .npy header declares, at most what
+    the member holds (a header that claims more is refused when the member is read). Only
+    its header is read."""
+    where = f"{path}: array {key!r}"
+    try:
+        with archive.open(info) as fp:
+            shape, _, dtype = _read_npy_header(fp, where)
+    except DataError:
+        raise
+    except (
+        ValueError,
+        OSError,
+        EOFError,
+        OverflowError,
+        zipfile.BadZipFile,
+        zlib.error,
+        NotImplementedError,
+        RuntimeError,
+    ) as error:
+        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+    return max(0, min(math.prod(shape) * dtype.itemsize, info.file_size))
 
 
 def _unreadable_file(path: PathLike, error: OSError) -> DataError:
@@ -372,7 +448,10 @@ def write_csv(
             block = np.column_stack([times, x, u]).tolist()
             writer.writerows([i, *map(repr, row)] for row in block)
 
-    atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
+    if _is_gzip(path):
+        atomic_write(path, lambda tmp: _write_gzip_text(tmp, write_rows))
+    else:
+        atomic_write(path, lambda tmp: _write_file(tmp, "w", write_rows))
 
 
 def input_columns(m: int) -> tuple[str, ...]:
@@ -398,10 +477,12 @@ def read_csv(path: PathLike) -> FileContents:
         raise DataError(f"{path}: not a UTF-8 text file") from None
     except csv.Error as error:
         raise DataError(f"{path}: not a readable CSV file ({error})") from None
+    except (EOFError, zlib.error) as error:  # a truncated or damaged .gz
+        raise DataError(f"{path}: not a readable gzip file ({_one_line(error)})") from None
 
 
 def _parse_csv(path: Path) -> FileContents:
-    with open(path, newline="", encoding="utf-8-sig") as f:
+    with _open_text(path, "r", "utf-8-sig") as f:
         rows = [(line, row) for line, row in enumerate(csv.reader(f), start=1) if row]
     if not rows:
         raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
@@ -487,7 +568,7 @@ def _parse_rows(
             )
         labels.append(row[label_col].strip())
         try:
-            values[r] = [float(row[col]) for col in numeric]
+            values[r] = [_plain_float(row[col]) for col in numeric]
         except ValueError:
             col = next(col for col in numeric if not _is_float(row[col]))
             raise DataError(
@@ -544,9 +625,17 @@ def _quote(text: str) -> str:
     return quoted if len(quoted) <= _MAX_QUOTE else f"{quoted[: _MAX_QUOTE - 4]}...{quoted[-1]}"
 
 
+def _plain_float(text: str) -> float:
+    """``float(text)`` for a plain ASCII decimal (``-1.5e-3``, also ``nan`` and ``inf``),
+    ValueError for anything else Python would also read: ``1_000``, non-ASCII digits."""
+    if not text.isascii() or "_" in text:
+        raise ValueError(text)
+    return float(text)
+
+
 def _is_float(text: str) -> bool:
     try:
-        float(text)
+        _plain_float(text)
     except ValueError:
         return False
     return True

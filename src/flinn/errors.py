@@ -14,9 +14,11 @@ __all__ = [
     "ControlError",
     "DataError",
     "FlinnError",
+    "OutputPathError",
     "PlantError",
     "RunFolderError",
     "RunLockedError",
+    "SimulationDiverged",
     "TrainingDiverged",
 ]
 
@@ -45,8 +47,16 @@ class RunFolderError(FlinnError):
     """A run folder cannot be used: not a flinn run, would overwrite a user's files..."""
 
 
+class OutputPathError(FlinnError):
+    """A command's output file or folder would overwrite an input, a run or a user's file."""
+
+
 class RunLockedError(RunFolderError):
     """Another live process holds the run folder's lock."""
+
+
+class SimulationDiverged(FlinnError, FloatingPointError):
+    """A simulated trajectory became NaN or inf (an input, a noise or a start too large)."""
 
 
 class ControlError(FlinnError, ValueError):

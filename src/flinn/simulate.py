@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import ArgumentError
+from .errors import ArgumentError, SimulationDiverged
 from .signals import InputSignal, MultiSine, MultiSineConfig, signal_from_metadata
 from .systems.base import ControlAffineSystem
 
@@ -344,7 +344,7 @@ def check_finite(system: Any, x: Tensor, dt: float) -> None:
     first = torch.where(bad.any(dim=1), bad.to(torch.int8).argmax(dim=1), bad.shape[1])
     traj = int(first.argmin())
     k = int(first[traj])
-    raise FloatingPointError(
+    raise SimulationDiverged(
         f"system {_system_label(system)!r}: trajectory {traj} became non-finite (NaN/inf) at "
         f"t = {k * dt:.6g} s (sample {k}); {int(bad.any(dim=1).sum())} of {x.shape[0]} "
         "trajectories blew up"
@@ -426,22 +426,32 @@ def _integrate(
         from tqdm import tqdm
 
         bar = tqdm(total=steps, desc=f"simulating {_system_label(system)}", file=sys.stderr)
-    with torch.inference_mode():
-        if twin is not None:
-            chunk = max(1, _GRID_ELEMENTS // (n_traj * (2 * substeps + 1)))
-            x = x0
-            for first in range(0, steps, chunk):
-                last = min(steps, first + chunk)
-                grid = inputs.grid(first, last, dt, substeps, hold)[..., 0]
-                us[:, first:last, 0] = grid[:, :, 0]
-                x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
-                if bar is not None:
-                    bar.update(last - first)
-        else:
-            _periods_torch(system, x0, inputs, dt, steps, substeps, hold, xs, us, after_period, bar)
-        us[:, steps] = inputs.at(steps, steps * dt)
-    if bar is not None:
-        bar.close()
+    try:
+        with torch.inference_mode():
+            if twin is not None:
+                chunk = max(1, _GRID_ELEMENTS // (n_traj * (2 * substeps + 1)))
+                x = x0
+                for first in range(0, steps, chunk):
+                    last = min(steps, first + chunk)
+                    grid = inputs.grid(first, last, dt, substeps, hold)[..., 0]
+                    us[:, first:last, 0] = grid[:, :, 0]
+                    try:
+                        x = _periods_scalar(twin, x, grid, first, dt / substeps, xs, after_period)
+                    except (ValueError, OverflowError):  # python's math on an inf or NaN state
+                        raise SimulationDiverged(
+                            f"system {_system_label(system)!r}: a trajectory became non-finite "
+                            f"(NaN/inf) between t = {first * dt:.6g} s and {last * dt:.6g} s"
+                        ) from None
+                    if bar is not None:
+                        bar.update(last - first)
+            else:
+                _periods_torch(
+                    system, x0, inputs, dt, steps, substeps, hold, xs, us, after_period, bar
+                )
+            us[:, steps] = inputs.at(steps, steps * dt)
+    finally:
+        if bar is not None:  # before any error, so that it starts a line of its own
+            bar.close()
     check_finite(system, xs, dt)
     return xs, us
 

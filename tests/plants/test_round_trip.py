@@ -120,6 +120,6 @@ def test_export_refuses_to_overwrite_a_dither_file_before_writing_anything(
     export = ["export", "--model", str(run), "--format", "numpy", "--poles", "-3", "-4"]
     assert main([*export, "--dither-rms", "0.3", "--out", str(tmp_path / "c.npz")]) == 2
     err = capsys.readouterr().err
-    assert "c.dither.csv exists: flinn does not overwrite it" in err and err.count("\n") == 1
+    assert "c.dither.csv already exists" in err and err.count("\n") == 1
     assert not (tmp_path / "c.npz").exists()
     assert (tmp_path / "c.dither.csv").read_text() == "mine\n"

@@ -41,6 +41,7 @@ import numpy as np
 
 from ..errors import ControlError
 from ..feedback import AnalyticController, LinearizingController, TrustRegion, input_bounds
+from ..memory_budget import require_fits, trajectory_bytes
 from ..plants import as_plant
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
@@ -353,6 +354,10 @@ def _initial_states(system: ControlAffineSystem, count: int, seed: int) -> np.nd
     return mid + rng.uniform(-0.5, 0.5, size=(count, system.n)) * half
 
 
+#: Closed loops run per start: three scenarios, up to three controllers each.
+_LOOPS_PER_START = 9
+
+
 def run_control_benchmark(
     model: Any,
     system: Any,
@@ -382,6 +387,12 @@ def run_control_benchmark(
     cfg = config or BenchmarkConfig()
     dt = _hold_period(model, system, cfg)
     plant = as_plant(system, dt, cfg.substeps)
+    loops = cfg.starts * _LOOPS_PER_START
+    require_fits(  # before any work, on every plant
+        trajectory_bytes(loops, cfg.duration, dt, 2 * int(plant.n) + 3 * int(plant.m) + 2),
+        f"{cfg.starts} starts of {cfg.duration:g} s at dt = {dt:g} s ({loops} closed loops)",
+        "ask for fewer --starts or a shorter --duration",
+    )
     if plant.system is None:
         return _black_box_benchmark(model, plant, cfg, progress)
     system = plant.system

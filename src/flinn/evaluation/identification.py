@@ -17,6 +17,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import ControlError
 from ..feedback import LinearizingController
+from ..memory_budget import require_fits, trajectory_bytes
 from ..models import FLNet
 from ..plants import as_plant
 from ..systems.registry import is_multi_input
@@ -72,6 +73,11 @@ def identification_data(
     if runs < len(targets):
         raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
     plant = as_plant(system, model.dt)
+    require_fits(
+        trajectory_bytes(runs, duration, model.dt, 2 * int(plant.n) + 2 * int(plant.m) + 1),
+        f"{runs} runs of {duration:g} s at dt = {model.dt:g} s",
+        "ask for fewer --runs or a shorter --duration",
+    )
     chosen = list(poles) if poles is not None else default_poles(plant.system or plant)
     low, high = start_box(plant, model)
     outputs = _outputs(model, plant)
