@@ -25,8 +25,9 @@ class ControllableFLNet(FLNet):
 
     Example:
         >>> model = ControllableFLNet(2, 0.01)
-        >>> model.controller(poles_per_second=[-3.0, -4.0]).poles.round(4).tolist()[:2]
-        [0.9704, 0.9608]
+        >>> ctrl = model.controller(poles_per_second=[-3.0, -4.0])
+        >>> sorted(ctrl.poles.round(4).tolist())  # exp(s dt): the integrator's, then the two
+        [0.8869, 0.9608, 0.9704]
     """
 
     def controller(self, K: Any = None, **options: Any) -> LinearizingController:  # noqa: N803
