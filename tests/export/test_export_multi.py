@@ -248,9 +248,10 @@ def test_cli_exports_a_multi_input_controller(tmp_path: Path, capsys) -> None:  
     runner.reset(3)
     assert runner(_states(model, 3, seed=1)).shape == (3, M)
     lqr = ["--lqr", "1", "1", "1", "0.1", "0.2"]  # one R per input
-    assert cli.main([*argv, "--out", str(out), *lqr, "--u-limit", "2"]) == 0
+    again = [*argv, "--out", str(out), "--force"]  # the same file, replaced on purpose
+    assert cli.main([*again, *lqr, "--u-limit", "2"]) == 0
     assert NumpyController.load(out).outputs == [0, 2]  # the chains' first states
-    assert cli.main([*argv, "--out", str(out), *poles, "--outputs", "0"]) == 2
+    assert cli.main([*again, *poles, "--outputs", "0"]) == 2
     assert "outputs" in capsys.readouterr().err
     parts = tmp_path / "parts.npz"
     assert cli.main([*argv, "--what", "model", "--out", str(parts)]) == 0

@@ -204,7 +204,13 @@ def test_checkpoint_is_written_byte_for_byte_as_before(variant: str, tmp_path: P
     path = save_checkpoint(tmp_path / "model.safetensors", model, info={"golden": variant})
     header, data = checkpoint_contents(path)
     expected_header, expected_data = checkpoint_contents(FIXTURES / f"{variant}.safetensors")
-    assert header == expected_header  # flinn's own header string included, character for character
+    # Since the tensor checksums (issue 25), the metadata also holds a SHA-256 per tensor; the
+    # rest of the header, flinn's own header string included, is as before character for
+    # character.
+    checksums = json.loads(header["__metadata__"].pop("sha256"))
+    assert set(checksums) == set(header) - {"__metadata__"}
+    assert "sha256" not in expected_header["__metadata__"]
+    assert header == expected_header
     assert len(data) == len(expected_data)
     fresh = load_checkpoint(path).model.state_dict()
     for key, value in (
