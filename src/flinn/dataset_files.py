@@ -11,7 +11,8 @@ import os
 import re
 import zipfile
 import zlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -236,6 +237,31 @@ def _used_members(path: PathLike, archive: zipfile.ZipFile) -> list[tuple[str, z
     return list(chosen.items())
 
 
+#: What numpy and zipfile raise on a damaged member (besides flinn's own DataError).
+_MEMBER_READ_ERRORS = (
+    ValueError,
+    OSError,
+    EOFError,
+    OverflowError,
+    zipfile.BadZipFile,
+    zlib.error,
+    NotImplementedError,
+    RuntimeError,
+)
+
+
+@contextmanager
+def _member_read_errors(where: str) -> Iterator[None]:
+    """Turn what reading a damaged archive member raises into one DataError naming ``where``
+    (a DataError raised inside passes through as it is)."""
+    try:
+        yield
+    except DataError:
+        raise
+    except _MEMBER_READ_ERRORS as error:
+        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+
+
 def _declared_bytes(
     path: PathLike, archive: zipfile.ZipFile, info: zipfile.ZipInfo, key: str
 ) -> int:
@@ -243,22 +269,8 @@ def _declared_bytes(
     the member holds (a header that claims more is refused when the member is read). Only
     its header is read."""
     where = f"{path}: array {key!r}"
-    try:
-        with archive.open(info) as fp:
-            shape, _, dtype = _read_npy_header(fp, where)
-    except DataError:
-        raise
-    except (
-        ValueError,
-        OSError,
-        EOFError,
-        OverflowError,
-        zipfile.BadZipFile,
-        zlib.error,
-        NotImplementedError,
-        RuntimeError,
-    ) as error:
-        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+    with _member_read_errors(where), archive.open(info) as fp:
+        shape, _, dtype = _read_npy_header(fp, where)
     return max(0, min(math.prod(shape) * dtype.itemsize, info.file_size))
 
 
@@ -281,53 +293,39 @@ def _read_member(
     where = f"{path}: array {key!r}"
     if not info.filename.endswith(".npy"):
         raise DataError(f"{where} is unreadable (not a .npy member)")
-    try:
-        with archive.open(info) as fp:
-            shape, fortran_order, dtype = _read_npy_header(fp, where)
-            offset = fp.tell()
-            if dtype.hasobject:
-                raise DataError(
-                    f"{where} holds pickled Python objects, which flinn refuses to load "
-                    "(unpickling can run code)"
-                )
-            if dtype.itemsize == 0 or any(d < 0 for d in shape):
-                raise DataError(f"{where} has an invalid header (dtype {dtype}, shape {shape})")
-            nbytes = math.prod(shape) * dtype.itemsize
-            held = info.file_size - offset
-            if nbytes > held:
-                raise DataError(
-                    f"{where}: its header claims shape {shape} of {dtype} ({nbytes} bytes) "
-                    f"but the member holds {max(held, 0)} bytes"
-                )
-            if nbytes > MAX_ARRAY_BYTES:
-                raise DataError(
-                    f"{where} is {nbytes} bytes, above flinn's limit of {MAX_ARRAY_BYTES} "
-                    "bytes per array"
-                )
-            data = _read_exactly(fp, nbytes)
-            if len(data) < nbytes:
-                raise DataError(
-                    f"{where} is truncated: its header claims {nbytes} bytes of data, "
-                    f"the member holds {len(data)}"
-                )
-            fp.read(1)  # reaching the end makes zipfile check the member's CRC
-            array = np.frombuffer(data, dtype=dtype)
-            if fortran_order:
-                return array.reshape(shape[::-1]).transpose()
-            return array.reshape(shape)
-    except DataError:
-        raise
-    except (
-        ValueError,
-        OSError,
-        EOFError,
-        OverflowError,
-        zipfile.BadZipFile,
-        zlib.error,
-        NotImplementedError,
-        RuntimeError,
-    ) as error:
-        raise DataError(f"{where} is unreadable ({_one_line(error)})") from None
+    with _member_read_errors(where), archive.open(info) as fp:
+        shape, fortran_order, dtype = _read_npy_header(fp, where)
+        offset = fp.tell()
+        if dtype.hasobject:
+            raise DataError(
+                f"{where} holds pickled Python objects, which flinn refuses to load "
+                "(unpickling can run code)"
+            )
+        if dtype.itemsize == 0 or any(d < 0 for d in shape):
+            raise DataError(f"{where} has an invalid header (dtype {dtype}, shape {shape})")
+        nbytes = math.prod(shape) * dtype.itemsize
+        held = info.file_size - offset
+        if nbytes > held:
+            raise DataError(
+                f"{where}: its header claims shape {shape} of {dtype} ({nbytes} bytes) "
+                f"but the member holds {max(held, 0)} bytes"
+            )
+        if nbytes > MAX_ARRAY_BYTES:
+            raise DataError(
+                f"{where} is {nbytes} bytes, above flinn's limit of {MAX_ARRAY_BYTES} "
+                "bytes per array"
+            )
+        data = _read_exactly(fp, nbytes)
+        if len(data) < nbytes:
+            raise DataError(
+                f"{where} is truncated: its header claims {nbytes} bytes of data, "
+                f"the member holds {len(data)}"
+            )
+        fp.read(1)  # reaching the end makes zipfile check the member's CRC
+        array = np.frombuffer(data, dtype=dtype)
+        if fortran_order:
+            return array.reshape(shape[::-1]).transpose()
+        return array.reshape(shape)
 
 
 def _read_npy_header(fp: IO[bytes], where: str) -> tuple[tuple[int, ...], bool, np.dtype]:
