@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 import torch
@@ -26,7 +26,7 @@ from torch import Tensor
 from ..analytic import AnalyticLinearization, check_decoupling, vector_relative_degree
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
-from .servo import ServoController
+from .servo import ServoController, ServoDesign
 from .trust_region import TrustRegion
 
 __all__ = ["AnalyticController", "BlockLinearization", "MultiAnalyticController"]
@@ -136,21 +136,12 @@ class AnalyticController(ServoController):
         dt: float,
         K: Any = None,  # noqa: N803
         *,
-        poles: Sequence[complex] | np.ndarray | None = None,
-        poles_per_second: Sequence[complex] | np.ndarray | None = None,
-        lqr: tuple[Any, Any] | None = None,
-        x_eq: Any = None,
-        u_limit: Any = None,
-        integral: bool = False,
-        integral_pole: complex | None = None,
-        integral_weight: float = 1.0,
-        outputs: Sequence[int] | None = None,
-        output: int | None = None,
-        feedforward: bool = True,
         domain: TrustRegion | None = None,
+        **design: Unpack[ServoDesign],
     ) -> None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ControlError(f"dt must be a positive sampling period in seconds, got {dt!r}")
+        outputs, output = design.pop("outputs", None), design.pop("output", None)
         if output is not None:
             if outputs is not None:
                 raise ControlError("give outputs or output, not both")
@@ -158,21 +149,14 @@ class AnalyticController(ServoController):
         self.linearization = BlockLinearization(model, outputs)
         self.system = model
         n, m = model.n, model.m
+        design.setdefault("integral", False)  # the textbook law unless asked
         super().__init__(
             block_brunovsky_zoh(self.linearization.relative_degree, float(dt)),
             float(dt),
             domain if domain is not None else TrustRegion.unbounded(n, m),
             K,
-            poles=poles,
-            poles_per_second=poles_per_second,
-            lqr=lqr,
-            x_eq=x_eq,
-            u_limit=u_limit,
-            integral=integral,
-            integral_pole=integral_pole,
-            integral_weight=integral_weight,
             outputs=self.linearization.outputs,
-            feedforward=feedforward,
+            **design,
         )
 
     def _phi(self, x: Tensor) -> Tensor:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 import torch
@@ -11,7 +11,7 @@ from torch import Tensor
 
 from .design import _pair
 from .learned_maps import LearnedMaps
-from .servo import ServoController, chain_outputs
+from .servo import ServoController, ServoDesign, chain_outputs
 
 __all__ = ["LinearizingController", "MultiLinearizingController"]
 
@@ -79,39 +79,13 @@ class LinearizingController(LearnedMaps, ServoController):
         model: Any,
         K: np.ndarray | Tensor | Sequence[Any] | None = None,  # noqa: N803
         *,
-        poles: Sequence[complex] | np.ndarray | None = None,
-        poles_per_second: Sequence[complex] | np.ndarray | None = None,
-        lqr: tuple[Any, Any] | None = None,
-        x_eq: np.ndarray | Tensor | Sequence[float] | None = None,
-        u_limit: Any = None,
-        integral: bool | None = None,
-        integral_pole: complex | None = None,
-        integral_weight: float = 1.0,
-        outputs: Sequence[int] | None = None,
-        output: int | None = None,
-        feedforward: bool = True,
         dt: float | None = None,
+        **design: Unpack[ServoDesign],
     ) -> None:
         region = self._bind_model(model, dt)
-        if outputs is None and output is None:
-            outputs = _default_outputs(model)
-        super().__init__(
-            _pair(model),
-            float(model.dt),
-            region,
-            K,
-            poles=poles,
-            poles_per_second=poles_per_second,
-            lqr=lqr,
-            x_eq=x_eq,
-            u_limit=u_limit,
-            integral=integral,
-            integral_pole=integral_pole,
-            integral_weight=integral_weight,
-            outputs=outputs,
-            output=output,
-            feedforward=feedforward,
-        )
+        if design.get("outputs") is None and design.get("output") is None:
+            design["outputs"] = _default_outputs(model)
+        super().__init__(_pair(model), float(model.dt), region, K, **design)
         self._warn_outside(region)
 
     def v(self, x: Tensor | np.ndarray) -> Tensor:

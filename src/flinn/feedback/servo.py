@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import torch
@@ -48,7 +48,25 @@ from ..errors import ControlError
 from .design import _as_numpy, _input_weight, augment_integral, discrete_poles, lqr_gain, place_gain
 from .trust_region import DomainFlags, TrustRegion, input_bounds
 
-__all__ = ["MultiServoController", "ServoController", "chain_outputs"]
+__all__ = ["MultiServoController", "ServoController", "ServoDesign", "chain_outputs"]
+
+
+class ServoDesign(TypedDict, total=False):
+    """The design keywords every servo controller takes and passes on to
+    :class:`ServoController` (their meaning and defaults are there): a subclass's
+    ``**design: Unpack[ServoDesign]``."""
+
+    poles: Sequence[complex] | np.ndarray | None
+    poles_per_second: Sequence[complex] | np.ndarray | None
+    lqr: tuple[Any, Any] | None
+    x_eq: Any
+    u_limit: Any
+    integral: bool | None
+    integral_pole: complex | None
+    integral_weight: float
+    outputs: Sequence[int] | None
+    output: int | None
+    feedforward: bool
 
 
 def chain_outputs(indices: Sequence[int]) -> tuple[int, ...]:
