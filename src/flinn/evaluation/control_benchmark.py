@@ -349,9 +349,92 @@ def _ratios(learned: LoopMetrics, exact: LoopMetrics) -> dict[str, float | None]
 
 def _initial_states(system: ControlAffineSystem, count: int, seed: int) -> np.ndarray:
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
+    return _box_starts(low, high, count, seed)
+
+
+def _box_starts(low: np.ndarray, high: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """``count`` seeded starts ``(count, n)`` uniform on the middle half of the box
+    ``[low, high]``."""
     mid, half = (low + high) / 2, (high - low) / 2
     rng = np.random.default_rng(seed)
-    return mid + rng.uniform(-0.5, 0.5, size=(count, system.n)) * half
+    return mid + rng.uniform(-0.5, 0.5, size=(count, len(low))) * half
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """What every benchmark fixes before its loops and reports with its results.
+
+    ``poles_s``: the continuous poles placed (None under ``cfg.lqr``); ``width``: the box
+    widths ``(n,)``; ``x0``: the starts ``(starts, n)``; ``lo``, ``hi``: the saturation
+    ``(m,)``, as ``u_bounds`` (floats for one input).
+    """
+
+    cfg: BenchmarkConfig
+    poles_s: list[complex] | None
+    width: np.ndarray
+    x0: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    u_bounds: tuple[Any, Any]
+
+    @property
+    def design(self) -> dict[str, Any]:
+        """The controllers' design keywords: the poles, or the LQR weights."""
+        if self.poles_s is not None:
+            return {"poles_per_second": self.poles_s}
+        return {"lqr": self.cfg.lqr}
+
+    def result(
+        self,
+        system: str,
+        dt: float,
+        scenarios: list[ScenarioResult],
+        designs: dict[str, dict[str, Any]],
+        notes: list[str] | None = None,
+    ) -> ControlBenchmark:
+        """The :class:`ControlBenchmark` of these settings and the loops run on them."""
+        return ControlBenchmark(
+            system=system,
+            dt=dt,
+            poles_continuous=self.poles_s,
+            lqr=self.cfg.lqr,
+            u_bounds=self.u_bounds,
+            width=self.width,
+            radius=self.cfg.radius,
+            x0=self.x0,
+            scenarios=scenarios,
+            designs=designs,
+            notes=notes or [],
+        )
+
+
+def _design_poles(cfg: BenchmarkConfig, system: Any) -> list[complex] | None:
+    """The continuous poles to place (1/s): ``cfg.poles``, else the system's defaults; None
+    under ``cfg.lqr``."""
+    if cfg.poles is not None and cfg.lqr is not None:
+        raise ControlError("give poles or lqr, not both")
+    if cfg.lqr is not None:
+        return None
+    poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(system)
+    if len(poles_s) != system.n:
+        raise ControlError(f"poles: give {system.n} continuous poles, got {len(poles_s)}")
+    return poles_s
+
+
+def _setup(
+    cfg: BenchmarkConfig,
+    poles_s: list[complex] | None,
+    box: tuple[np.ndarray, np.ndarray],
+    region: TrustRegion,
+    m: int,
+) -> _Setup:
+    """The starts on ``box`` (``(low, high)``, ``(n,)`` each) and the saturation in
+    ``region``."""
+    low, high = box
+    lo, hi = input_bounds(cfg.u_limit, region, m)
+    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
+    x0 = _box_starts(low, high, cfg.starts, cfg.seed)
+    return _Setup(cfg, poles_s, high - low, x0, lo, hi, u_bounds)
 
 
 #: Closed loops run per start: three scenarios, up to three controllers each.
@@ -399,22 +482,14 @@ def run_control_benchmark(
     multi = is_multi_input(system)
     n = system.n
     name = getattr(system, "name", "") or type(system).__name__
-    if cfg.poles is not None and cfg.lqr is not None:
-        raise ControlError("give poles or lqr, not both")
-    poles_s = None
-    if cfg.lqr is None:
-        poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(system)
-        if len(poles_s) != n:
-            raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
+    poles_s = _design_poles(cfg, system)
     if wrong_model is None and hasattr(system, "uncertain"):
         wrong_model = system.uncertain()
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
-    width = high - low
-    x0 = _initial_states(system, cfg.starts, cfg.seed)
     m = int(getattr(system, "m", 1))
     region = TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(n, m)
-    lo, hi = input_bounds(cfg.u_limit, region, m)
-    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
+    setup = _setup(cfg, poles_s, (low, high), region, m)
+    width, x0, lo, hi = setup.width, setup.x0, setup.lo, setup.hi
     outputs = tuple(system.output_states) if multi else (0,)
     output = outputs[0]
     if cfg.x_eq is not None:
@@ -429,8 +504,8 @@ def run_control_benchmark(
 
     def controllers(x_eq: np.ndarray) -> dict[str, Any]:
         """The learned and analytic controllers, one design, integrating ``outputs``."""
-        design = {"poles_per_second": poles_s} if poles_s is not None else {"lqr": cfg.lqr}
-        shared = {"x_eq": x_eq, "u_limit": np.stack([lo, hi]), "outputs": outputs, **design}
+        shared = {"x_eq": x_eq, "u_limit": np.stack([lo, hi]), "outputs": outputs}
+        shared.update(setup.design)
         out: dict[str, Any] = {}
         if model is not None:
             out["learned"] = LinearizingController(model, **{**shared, **cfg.learned_options})
@@ -479,18 +554,7 @@ def run_control_benchmark(
             runs[key] = res
             metrics[key] = loop_metrics(res, x_ref, width, cfg.radius, tracking=True, output=output)
         scenarios.append(ScenarioResult("tracking", x_eq_nz, runs, metrics, reference=x_ref))
-    return ControlBenchmark(
-        system=name,
-        dt=dt,
-        poles_continuous=poles_s,
-        lqr=cfg.lqr,
-        u_bounds=u_bounds,
-        width=width,
-        radius=cfg.radius,
-        x0=x0,
-        scenarios=scenarios,
-        designs=designs,
-    )
+    return setup.result(name, dt, scenarios, designs)
 
 
 def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
@@ -533,24 +597,11 @@ def _black_box_benchmark(
     """
     if model is None:
         raise ControlError(f"plant {plant.name!r} has no known model: give a learned model")
-    if cfg.lqr is not None and cfg.poles is not None:
-        raise ControlError("give poles or lqr, not both")
+    poles_s = _design_poles(cfg, plant)
     n, m = plant.n, plant.m
-    low, high = start_box(plant, model)
-    width = high - low
-    mid, half = (low + high) / 2, (high - low) / 2
-    x0 = mid + np.random.default_rng(cfg.seed).uniform(-0.5, 0.5, size=(cfg.starts, n)) * half
-    region = TrustRegion.of_model(model)
-    lo, hi = input_bounds(cfg.u_limit, region, m)
-    u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
-    poles_s = None
-    spec: dict[str, Any] = {"lqr": cfg.lqr}
-    if cfg.lqr is None:
-        poles_s = list(cfg.poles) if cfg.poles is not None else default_poles(plant)
-        if len(poles_s) != n:
-            raise ControlError(f"poles: give {n} continuous poles, got {len(poles_s)}")
-        spec = {"poles_per_second": poles_s}
-    limit = np.stack([lo, hi])
+    setup = _setup(cfg, poles_s, start_box(plant, model), TrustRegion.of_model(model), m)
+    width, x0 = setup.width, setup.x0
+    limit = np.stack([setup.lo, setup.hi])
     plan = [("origin", np.zeros(n))]
     notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
     if cfg.x_eq is not None:
@@ -566,7 +617,7 @@ def _black_box_benchmark(
     output = 0
     for label, target in plan:
         ctrl = LinearizingController(
-            model, x_eq=target, u_limit=limit, **{**spec, **cfg.learned_options}
+            model, x_eq=target, u_limit=limit, **{**setup.design, **cfg.learned_options}
         )
         if m > 1:
             output = int(ctrl.outputs[0])
@@ -576,16 +627,4 @@ def _black_box_benchmark(
         res = simulate_closed_loop(plant, ctrl, x0, cfg.duration, on_blowup="mark")
         metric = loop_metrics(res, target, width, cfg.radius, output=output)
         scenarios.append(ScenarioResult(label, target, {"learned": res}, {"learned": metric}))
-    return ControlBenchmark(
-        system=plant.name,
-        dt=float(model.dt),
-        poles_continuous=poles_s,
-        lqr=cfg.lqr,
-        u_bounds=u_bounds,
-        width=width,
-        radius=cfg.radius,
-        x0=x0,
-        scenarios=scenarios,
-        designs=designs,
-        notes=notes,
-    )
+    return setup.result(plant.name, float(model.dt), scenarios, designs, notes)
