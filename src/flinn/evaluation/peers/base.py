@@ -24,11 +24,13 @@ from ...errors import ArgumentError, DataError, FlinnError
 from ...systems import ControlAffineSystem
 
 __all__ = [
+    "GUARD_FACTOR",
     "MissingExtra",
     "Peer",
     "PeerPrediction",
     "Selection",
     "UnsupportedData",
+    "guard_bound",
     "validation_score",
 ]
 
@@ -91,6 +93,17 @@ def validation_score(
     ]
     fraction = float(np.mean(blown)) if len(blown) else 0.0
     return fraction, float(np.mean(errors)) if errors else math.inf
+
+
+#: A trajectory is blown up once |x_i| exceeds this many times the training data's max |x_i|.
+GUARD_FACTOR = 100.0
+
+
+def guard_bound(train: Dataset, factor: float = GUARD_FACTOR) -> np.ndarray:
+    """Per-state guard bound (n,): ``factor * max |x_i|`` over the training samples."""
+    x = np.concatenate([t.x for t in train])
+    peak = np.abs(x).max(axis=0)
+    return factor * np.where(peak > 0, peak, 1.0)
 
 
 class Peer(abc.ABC):
@@ -185,6 +198,11 @@ class Peer(abc.ABC):
         self.hyperparameters = dict(chosen)
         self.selection = Selection(chosen=dict(chosen), scores=scores, seconds=searched)
         return self
+
+    def _fitted_on(self, train: Dataset) -> None:
+        """Mark a fit on ``train`` done; its rollouts are guarded by :func:`guard_bound`."""
+        self._bound = guard_bound(train)
+        self._fitted = True
 
     def _require_fit(self) -> None:
         if not self._fitted:

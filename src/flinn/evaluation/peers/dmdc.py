@@ -12,7 +12,7 @@ from torch import Tensor
 from ...data import Dataset
 from ...systems import ControlAffineSystem
 from .base import Peer, PeerPrediction
-from .rollout import guard_bound, rollout_map
+from .rollout import rollout_map
 
 __all__ = ["DMDc", "one_step_pairs"]
 
@@ -61,8 +61,7 @@ class DMDc(Peer):
         n, m = train.n, train.m
         self.A, self.c = coef[:n].T.copy(), coef[n + m].copy()
         self.B = coef[n].copy() if m == 1 else coef[n : n + m].T.copy()
-        self._bound = guard_bound(train)
-        self._fitted = True
+        self._fitted_on(train)
 
     def predict(
         self, dataset: Dataset, system: ControlAffineSystem | None = None

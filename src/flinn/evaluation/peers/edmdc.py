@@ -29,7 +29,7 @@ from ...systems import ControlAffineSystem
 from .base import Peer, PeerPrediction
 from .dictionaries import Dictionary, polynomial_dictionary, rbf_dictionary
 from .dmdc import one_step_pairs
-from .rollout import guard_bound, rollout_map
+from .rollout import rollout_map
 
 __all__ = ["EDMDc", "LiftedEDMDc", "edmdc_operator"]
 
@@ -111,8 +111,7 @@ class EDMDc(Peer):
             psi_next = dictionary.lift(torch.from_numpy(x_next)).numpy()
         self.K, self.L = edmdc_operator(psi, u, psi_next, ridge)
         self.dictionary: Dictionary = dictionary
-        self._bound = guard_bound(train)
-        self._fitted = True
+        self._fitted_on(train)
 
     def predict(
         self, dataset: Dataset, system: ControlAffineSystem | None = None

@@ -18,19 +18,9 @@ from torch import Tensor
 
 from ...data import Dataset
 from ...simulate import rk4_step
-from .base import PeerPrediction
+from .base import GUARD_FACTOR, PeerPrediction, guard_bound
 
-__all__ = ["guard_bound", "rollout_map", "rollout_ode"]
-
-#: A trajectory is blown up once |x_i| exceeds this many times the training data's max |x_i|.
-GUARD_FACTOR = 100.0
-
-
-def guard_bound(train: Dataset, factor: float = GUARD_FACTOR) -> np.ndarray:
-    """Per-state guard bound (n,): ``factor * max |x_i|`` over the training samples."""
-    x = np.concatenate([t.x for t in train])
-    peak = np.abs(x).max(axis=0)
-    return factor * np.where(peak > 0, peak, 1.0)
+__all__ = ["GUARD_FACTOR", "guard_bound", "rollout_map", "rollout_ode"]
 
 
 def _padded(dataset: Dataset) -> tuple[Tensor, Tensor, np.ndarray]:

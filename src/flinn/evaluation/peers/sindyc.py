@@ -40,7 +40,7 @@ from ...data import Dataset
 from ...errors import ArgumentError, DataError
 from ...systems import ControlAffineSystem, FunctionSystem
 from .base import MissingExtra, Peer, PeerPrediction
-from .rollout import guard_bound, rollout_map, rollout_ode
+from .rollout import rollout_map, rollout_ode
 from .stlsq import compressed_stlsq
 
 __all__ = ["AffineFeatures", "DiscreteSINDYc", "SINDYc", "require_pysindy"]
@@ -228,10 +228,9 @@ class SINDYc(Peer):
         self.features = features
         self.coefficients = np.asarray(model.coefficients(), dtype=np.float64)
         self._coef_t = torch.from_numpy(self.coefficients.T.copy())
-        self._bound = guard_bound(train)
         self._dt = dt
         self._inputs = train.m
-        self._fitted = True
+        self._fitted_on(train)
 
     @property
     def equations(self) -> list[str]:
