@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from safetensors import SafetensorError
 
@@ -64,6 +64,22 @@ def _finite(value: Any) -> Any:
     return value
 
 
+class _RunFile:
+    """A file of a run folder: ``folder.<attribute>`` is the path ``folder.root / name``."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, folder: None, owner: type | None = None) -> _RunFile: ...
+
+    @overload
+    def __get__(self, folder: RunFolder, owner: type | None = None) -> Path: ...
+
+    def __get__(self, folder: RunFolder | None, owner: type | None = None) -> Path | _RunFile:
+        return self if folder is None else folder.root / self.name
+
+
 @dataclass(frozen=True)
 class RunFolder:
     """Paths inside a run folder, and its safe use.
@@ -77,41 +93,15 @@ class RunFolder:
 
     root: Path
 
-    @property
-    def config(self) -> Path:
-        return self.root / "config.toml"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.jsonl"
-
-    @property
-    def best(self) -> Path:
-        return self.root / "best.safetensors"
-
-    @property
-    def last(self) -> Path:
-        return self.root / "last.safetensors"
-
-    @property
-    def summary(self) -> Path:
-        return self.root / "summary.json"
-
-    @property
-    def data(self) -> Path:
-        return self.root / "data.npz"
-
-    @property
-    def source(self) -> Path:
-        return self.root / "source.json"
-
-    @property
-    def zero_input(self) -> Path:
-        return self.root / "zero_input.npz"
-
-    @property
-    def init(self) -> Path:
-        return self.root / "init.safetensors"
+    config = _RunFile("config.toml")
+    metrics = _RunFile("metrics.jsonl")
+    best = _RunFile("best.safetensors")
+    last = _RunFile("last.safetensors")
+    summary = _RunFile("summary.json")
+    data = _RunFile("data.npz")
+    source = _RunFile("source.json")
+    zero_input = _RunFile("zero_input.npz")
+    init = _RunFile("init.safetensors")
 
     # -- starting a run ------------------------------------------------------------------------
 
@@ -269,21 +259,25 @@ class RunFolder:
 
     def read_summary(self) -> dict[str, Any]:
         """summary.json, checked: its known numbers are numbers (or null)."""
-        summary = self.read_json(self.summary)
-        for key in ("initial_validation_error", "best_validation_error", "seconds"):
-            value = summary.get(key)
-            if value is not None and not _is_number(value):
-                raise RunFolderError(f"{self.summary}: {key} must be a number or null")
-        return summary
+        keys = ("initial_validation_error", "best_validation_error", "seconds")
+        return self._read_checked(self.summary, keys, _is_number, "a number or null")
 
     def read_source(self) -> dict[str, str]:
         """source.json, checked: ``data``, ``system`` and ``init`` are strings when present."""
-        source = self.read_json(self.source)
-        for key in ("data", "system", "init"):
-            value = source.get(key)
-            if value is not None and not (isinstance(value, str) and 0 < len(value) < 4096):
-                raise RunFolderError(f"{self.source}: {key} must be a file name or system name")
-        return source
+        keys = ("data", "system", "init")
+        return self._read_checked(self.source, keys, _is_name, "a file name or system name")
+
+    def _read_checked(
+        self, path: Path, keys: tuple[str, ...], valid: Callable[[Any], bool], expected: str
+    ) -> dict[str, Any]:
+        """The JSON object in ``path``; each of ``keys`` that it holds and is not null must be
+        ``valid`` (else a RunFolderError: ``<path>: <key> must be <expected>``)."""
+        payload = self.read_json(path)
+        for key in keys:
+            value = payload.get(key)
+            if value is not None and not valid(value):
+                raise RunFolderError(f"{path}: {key} must be {expected}")
+        return payload
 
     def training_data(self) -> Path | None:
         """The data file the run trained on, as ``source.json`` names it (relative to the
@@ -365,6 +359,11 @@ class RunFolder:
         with self.writing(self.metrics), open(self.metrics, "a", encoding="utf-8") as fh:
             fh.write(line)
             fh.flush()
+
+
+def _is_name(value: Any) -> bool:
+    """A file or system name as source.json records it: a string of 1 to 4095 characters."""
+    return isinstance(value, str) and 0 < len(value) < 4096
 
 
 def _is_number(value: Any) -> bool:
