@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any
+from typing import Any, ClassVar
 
 from ...errors import ConfigError
 from ..config import TrainConfig
@@ -26,33 +26,39 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class Float:
-    """A float in ``[low, high]``, uniform or (``log``) log-uniform."""
+class _Range:
+    """A number in ``[low, high]``, uniform or (``log``) log-uniform; ``kind`` names it in
+    :meth:`to_dict`."""
 
+    kind: ClassVar[str]
     low: float
     high: float
     log: bool = False
 
-    def suggest(self, trial: Any, name: str) -> float:
-        return trial.suggest_float(name, self.low, self.high, log=self.log)
-
     def to_dict(self) -> dict[str, Any]:
-        return {"type": "float", "low": self.low, "high": self.high, "log": self.log}
+        return {"type": self.kind, "low": self.low, "high": self.high, "log": self.log}
 
 
 @dataclass(frozen=True)
-class Int:
+class Float(_Range):
+    """A float in ``[low, high]``, uniform or (``log``) log-uniform."""
+
+    kind: ClassVar[str] = "float"
+
+    def suggest(self, trial: Any, name: str) -> float:
+        return trial.suggest_float(name, self.low, self.high, log=self.log)
+
+
+@dataclass(frozen=True)
+class Int(_Range):
     """An integer in ``[low, high]`` (both included)."""
 
+    kind: ClassVar[str] = "int"
     low: int
     high: int
-    log: bool = False
 
     def suggest(self, trial: Any, name: str) -> int:
         return trial.suggest_int(name, self.low, self.high, log=self.log)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"type": "int", "low": self.low, "high": self.high, "log": self.log}
 
 
 @dataclass(frozen=True)
