@@ -21,6 +21,7 @@ from pathlib import Path
 from ..data import Dataset
 from ..dataset_files import dataset_suffix
 from ..errors import ArgumentError, ConfigError, DataError, RunFolderError
+from ..models import FLNet
 from ..systems import ControlAffineSystem, get_system
 from . import distributed
 from .checkpoint import load_checkpoint
@@ -176,16 +177,8 @@ def _start_run(
             if outputs is not None:
                 say(outputs.describe(dataset.state_names))
             ready((str(folder.root), config))
-            return train(
-                dataset,
-                config,
-                folder.root,
-                zero_input=zero_input,
-                default_state_weights=_paper_weights(chosen),
-                device=device,
-                progress=progress,
-                log=log,
-                init=initial,
+            return _train_in(
+                folder, dataset, config, chosen, zero_input, initial, device, progress, log
             )
     except BaseException:
         if created and held and not folder.metrics.exists():
@@ -259,17 +252,33 @@ def _train_recorded(
     initial = load_checkpoint(folder.init).model if source.get("init") else None
     if ready is not None:
         ready(None)
+    return _train_in(folder, dataset, config, system, zero, initial, device, progress, log)
+
+
+def _train_in(
+    folder: RunFolder,
+    dataset: Dataset,
+    config: TrainConfig | None,
+    system: ControlAffineSystem | None,
+    zero_input: Dataset | None,
+    init: FLNet | None,
+    device: str,
+    progress: bool,
+    log: Say | None,
+) -> TrainingResult:
+    """:func:`train` in ``folder`` with the state weights of ``system``'s paper (when it is a
+    built-in system); ``config`` None resumes the run the folder holds."""
     return train(
         dataset,
         config,
         folder.root,
         resume=config is None,
-        zero_input=zero,
+        zero_input=zero_input,
         default_state_weights=_paper_weights(system),
         device=device,
         progress=progress,
         log=log,
-        init=initial,
+        init=init,
     )
 
 
