@@ -37,14 +37,20 @@ def _padded(dataset: Dataset) -> tuple[Tensor, Tensor, np.ndarray]:
     return torch.from_numpy(x0), torch.from_numpy(u), lengths
 
 
-def _rollout(
+def rollout_map(
     dataset: Dataset,
-    advance: Callable[[Tensor, Tensor], Tensor],
+    step: Callable[[Tensor, Tensor], Tensor],
     bound: np.ndarray,
     start: Callable[[Tensor], Tensor] | None = None,
     read: Callable[[Tensor], Tensor] | None = None,
 ) -> PeerPrediction:
-    """Iterate ``y[k+1] = advance(y[k], u[k])`` from ``start(x0)``; states are ``read(y)``."""
+    """Roll out a discrete-time model ``y[k+1] = step(y[k], u[k])`` on every trajectory.
+
+    ``y`` is the model's own state (batch, p), ``u`` (batch,) the logged input at sample k
+    ((batch, m) for m inputs).
+    ``start`` maps first states (batch, n) to ``y`` (default: identity) and ``read`` maps ``y``
+    back to states (default: identity), for models that run in a lifted space.
+    """
     x0, u, lengths = _padded(dataset)
     count, steps = u.shape[:2]
     limit = torch.from_numpy(np.asarray(bound, dtype=np.float64))
@@ -55,7 +61,7 @@ def _rollout(
     blown = torch.zeros(count, dtype=torch.bool)
     with torch.no_grad():
         for k in range(steps - 1):
-            y_new = advance(y, u[:, k])
+            y_new = step(y, u[:, k])
             x_new = read(y_new) if read is not None else y_new
             bad = ~(torch.isfinite(x_new).all(dim=1) & (x_new.abs() <= limit).all(dim=1))
             fresh = bad & ~blown
@@ -72,23 +78,6 @@ def _rollout(
         p[first_bad[i] :] = np.nan
         preds.append(p)
     return PeerPrediction(x_hat=preds, blown_up=first_bad < lengths)
-
-
-def rollout_map(
-    dataset: Dataset,
-    step: Callable[[Tensor, Tensor], Tensor],
-    bound: np.ndarray,
-    start: Callable[[Tensor], Tensor] | None = None,
-    read: Callable[[Tensor], Tensor] | None = None,
-) -> PeerPrediction:
-    """Roll out a discrete-time model ``y[k+1] = step(y[k], u[k])`` on every trajectory.
-
-    ``y`` is the model's own state (batch, p), ``u`` (batch,) the logged input at sample k
-    ((batch, m) for m inputs).
-    ``start`` maps first states (batch, n) to ``y`` (default: identity) and ``read`` maps ``y``
-    back to states (default: identity), for models that run in a lifted space.
-    """
-    return _rollout(dataset, step, bound, start, read)
 
 
 def rollout_ode(
@@ -109,4 +98,4 @@ def rollout_ode(
             x = rk4_step(lambda _t, xx: rhs(xx, u_k), s * h, x, h)
         return x
 
-    return _rollout(dataset, advance, bound)
+    return rollout_map(dataset, advance, bound)
