@@ -28,9 +28,8 @@ def _run_folder(root: Path) -> Path:
 
 def test_run_file_names_are_every_file_a_run_folder_names() -> None:
     folder = RunFolder(Path("R"))
-    paths = [
-        getattr(folder, a) for a in dir(RunFolder) if isinstance(getattr(RunFolder, a), property)
-    ]
+    # Every path attribute a folder has (its files), whether a property or a file descriptor.
+    paths = [getattr(folder, a) for a in dir(RunFolder) if not a.startswith("_") and a != "root"]
     names = {p.name for p in paths if isinstance(p, Path)} | {LOCK_NAME}
     assert names == set(RUN_FILE_NAMES)
 
