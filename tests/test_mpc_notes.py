@@ -1,0 +1,70 @@
+"""docs/mpc_notes.md quotes its C1 comparison from the committed result files: every quoted
+cost, ratio, settled count and violation is that file's value at the quoted precision."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+NOTES = (DOCS / "mpc_notes.md").read_text(encoding="utf-8")
+LABELS = {
+    "learned MPC": "mpc",
+    "saturated linear law": "linear",
+    "nonlinear MPC (true model)": "nmpc",
+    "nonlinear MPC": "nmpc",
+}
+
+
+def _table_after(link: str) -> list[list[str]]:
+    """The rows of the first table after the link to ``link``."""
+    start = NOTES.index(f"(results/mpc/{link})")
+    rows = []
+    for line in NOTES[start:].splitlines()[1:]:
+        if line.startswith("|"):
+            rows.append([cell.strip() for cell in line.strip("|").split("|")])
+        elif rows:
+            break
+    return rows[2:]  # header and rule
+
+
+def _close(quoted: str, value: float) -> bool:
+    """``quoted`` is ``value`` written to the digits it shows."""
+    quoted = quoted.strip()
+    digits = len(quoted.split(".")[1]) if "." in quoted else 0
+    return abs(float(quoted) - value) <= 0.5 * 10.0**-digits + 1e-12
+
+
+@pytest.mark.parametrize("name", ["c1_control_recipe.json", "c1_paper_loss.json"])
+def test_quoted_costs_and_settling_are_the_files(name: str) -> None:
+    result = json.loads((DOCS / "results" / "mpc" / name).read_text(encoding="utf-8"))
+    rows = _table_after(name)
+    assert {LABELS[row[0]] for row in rows} == {"mpc", "linear", "nmpc"}
+    for row in rows:
+        entry = result[LABELS[row[0]]]
+        assert _close(row[1], entry["cost_mean"]), row
+        if "cost_ratio_to_nmpc" in entry:
+            ratios = [float(r) for r in row[2].split("/")]
+            stored = entry["cost_ratio_to_nmpc"]
+            assert all(
+                _close(q, stored[k])
+                for q, k in zip(row[2].split("/"), ("total", "median", "max"), strict=True)
+            ), (row, stored)
+            assert len(ratios) == 3
+        assert row[3] == f"{entry['settled']}/20", row
+        assert entry["u_violation_max"] == 0.0
+
+
+def test_the_state_limit_paragraph_is_the_file() -> None:
+    result = json.loads(
+        (DOCS / "results" / "mpc" / "c1_control_recipe_x2_limit_5.json").read_text("utf-8")
+    )
+    quoted = re.search(r"leaves it by (\d+\.\d+) \((\d+\.\d+) % of the limit's width\)", NOTES)
+    assert quoted is not None
+    linear = result["linear"]["x_violation_max"]["1"]
+    assert _close(quoted.group(1), linear)
+    assert _close(quoted.group(2), 100 * linear / 10.0)  # |x2| <= 5: a width of 10
+    assert result["mpc"]["x_violation_max"]["1"] == result["nmpc"]["x_violation_max"]["1"] == 0
