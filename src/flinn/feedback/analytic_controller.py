@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, Unpack
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +28,9 @@ from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from .servo import ServoController, ServoDesign
 from .trust_region import TrustRegion
+
+if TYPE_CHECKING:  # typing.Unpack is Python 3.11+; annotations are strings here
+    from typing_extensions import Unpack
 
 __all__ = ["AnalyticController", "BlockLinearization", "MultiAnalyticController"]
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Unpack
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -12,6 +12,9 @@ from torch import Tensor
 from .design import _pair
 from .learned_maps import LearnedMaps
 from .servo import ServoController, ServoDesign, chain_outputs
+
+if TYPE_CHECKING:  # typing.Unpack is Python 3.11+; annotations are strings here
+    from typing_extensions import Unpack
 
 __all__ = ["LinearizingController", "MultiLinearizingController"]
 
