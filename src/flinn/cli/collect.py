@@ -1,0 +1,86 @@
+"""``flinn collect``: log the model's own controller with dither on a plant (for ``--init``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .design import stable_poles
+from .options import (
+    add_force,
+    add_plant,
+    add_threads,
+    finite_float,
+    positive_float,
+    positive_int,
+    seed,
+)
+from .output import check_out
+from .system_choice import load_plant
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``collect`` to the subcommands."""
+    p = sub.add_parser(
+        "collect", help="log the model's own controller with dither on a plant (for --init)"
+    )
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_plant(p, "the plant (a built-in system) to run")
+    p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
+    p.add_argument(
+        "--targets",
+        type=float,  # NaN and inf are refused by identification_data, in its words
+        nargs="+",
+        required=True,
+        metavar="X1",
+        help="values of the first output (x1; an arm: q1) to regulate to, in turn (others at 0)",
+    )
+    p.add_argument("--runs", type=positive_int, default=40, help="loops in all (40)")
+    p.add_argument("--duration", type=positive_float, default=2.0, help="seconds per loop (2)")
+    p.add_argument(
+        "--dither-rms", type=positive_float, default=1.0, help="dither rms, input units (1)"
+    )
+    p.add_argument(
+        "--poles", type=finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+    )
+    p.add_argument("--seed", type=seed, default=0, help="seed of the starts and the dither")
+    p.add_argument(
+        "--start-fraction",
+        type=positive_float,
+        default=0.25,
+        help="loops start within this fraction of the box around each target (0.25)",
+    )
+    add_force(p)
+    add_threads(p)
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the closed loops with dither and write their logs to ``--out``."""
+    from ..evaluation.identification import identification_data
+    from ..training import load_run
+
+    check_out(args, args.out, "--out", {"the model": args.model})
+    model = load_run(args.model).model
+    model.eval()
+    system = load_plant(args, model)
+    data = identification_data(
+        model,
+        system,
+        args.targets,
+        runs=args.runs,
+        duration=args.duration,
+        dither_rms=args.dither_rms,
+        poles=None if args.poles is None else stable_poles(args.poles),
+        seed=args.seed,
+        start_fraction=args.start_fraction,
+    )
+    if Path(args.out).suffix == ".csv":
+        data.to_csv(args.out)
+    else:
+        data.save(args.out)
+    print(f"wrote {args.out}: {data.num_trajectories} closed-loop runs")
+    print(f"fine-tune with: flinn train --init {args.model} --data {args.out}")
+    return 0

@@ -1,0 +1,188 @@
+"""``flinn control``: closed-loop benchmark of the learned controller against the analytic
+ones, or with ``--mpc`` the constrained-control comparison."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FlinnError
+from .design import lqr_weights, poles_line, stable_poles
+from .options import (
+    add_force,
+    add_plant,
+    add_threads,
+    finite_float,
+    input_limit,
+    positive_float,
+    positive_int,
+    seed,
+)
+from .output import check_out, write_json
+from .system_choice import load_plant
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``control`` to the subcommands."""
+    p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_plant(p, "the true system to run the loops on")
+    design = p.add_mutually_exclusive_group()
+    design.add_argument(
+        "--poles",
+        type=finite_float,
+        nargs="+",
+        metavar="S",
+        help="n continuous-time poles, 1/s (default: per system); the learned controller "
+        "adds its integrator pole",
+    )
+    design.add_argument(
+        "--lqr",
+        type=finite_float,
+        nargs="+",
+        metavar="W",
+        help="LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
+    )
+    p.add_argument("--x-eq", type=finite_float, nargs="+", metavar="X", help="non-zero equilibrium")
+    p.add_argument("--duration", type=positive_float, default=5.0, help="seconds (default 5)")
+    p.add_argument("--starts", type=positive_int, default=20, help="initial states (20)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the initial states")
+    p.add_argument(
+        "--u-limit",
+        type=input_limit,
+        default=None,
+        help="symmetric input limit (default: the model's training input range)",
+    )
+    p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
+    _add_mpc_options(p)
+    p.add_argument("--json", help="write the results as JSON to this file")
+    p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
+    add_force(p)
+    add_threads(p)
+    p.set_defaults(handler=run)
+
+
+def _add_mpc_options(p: argparse.ArgumentParser) -> None:
+    """``--mpc HORIZON`` and its ``--x-limit`` state limits."""
+    p.add_argument(
+        "--mpc",
+        type=positive_float,
+        metavar="HORIZON",
+        help="instead: constrained MPC with this horizon (s, 20 moves) against the true "
+        "model's nonlinear MPC and the saturated linear law (needs --lqr and --u-limit)",
+    )
+    p.add_argument(
+        "--x-limit",
+        nargs="+",
+        action="append",
+        metavar="ARG",
+        help="with --mpc: a state limit, STATE L (|x| <= L) or STATE LO HI, e.g. "
+        "--x-limit x2 3 (repeat per state)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the scenarios' loops, print one line per controller (and write the figures and
+    ``--json``)."""
+    from ..evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+    from ..evaluation.control_plots import plot_benchmark
+    from ..evaluation.plots import save_figure
+    from ..training import load_run
+
+    check_out(args, args.json, "--json", {"the model": args.model})
+    if args.plots:
+        from ..output_paths import check_output_folder
+
+        figures = [
+            f"{sc}.{ext}" for sc in ("origin", "equilibrium", "tracking") for ext in ("png", "pdf")
+        ]
+        check_output_folder(args.plots, "--plots", figures, force=args.force)
+    model = load_run(args.model).model
+    model.eval()
+    system = load_plant(args, model)
+    inputs = int(getattr(model, "m", 1))
+    lqr = None if args.lqr is None else lqr_weights(args.lqr, system.n, inputs)
+    if args.mpc is not None or args.x_limit:
+        return _control_mpc(args, model, system, lqr)
+    config = BenchmarkConfig(
+        poles=None if args.poles is None else stable_poles(args.poles),
+        lqr=lqr,
+        x_eq=args.x_eq,
+        duration=args.duration,
+        starts=args.starts,
+        seed=args.seed,
+        u_limit=args.u_limit,
+        tracking=not args.no_tracking,
+    )
+    bench = run_control_benchmark(model, system, config, progress=print)
+    result = bench.to_dict()
+    _print_benchmark(result)
+    if args.plots:
+        for sc in bench.scenarios:
+            paths = save_figure(
+                plot_benchmark(bench, sc.name, system.state_names), Path(args.plots) / sc.name
+            )
+            print(f"wrote {' and '.join(str(p) for p in paths)}")
+    if args.json:
+        write_json(Path(args.json), result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _print_benchmark(result: dict) -> None:
+    """The benchmark's notes, then per scenario its target and one line per controller."""
+    for note in result.get("notes", []):
+        print(f"note: {note}")
+    for name, entry in result["scenarios"].items():
+        print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
+        for key in ("learned", "analytic_exact", "analytic_wrong"):
+            if key in entry:
+                print(f"  {key:15s} {_control_line(entry[key])}")
+        design = result["designs"].get(f"{name}/learned", {})
+        if "poles_on_plant" in design:
+            print(f"  learned loop's poles: {poles_line(design)}")
+
+
+def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: object) -> int:
+    """``flinn control --mpc``: the constrained-control comparison (evaluation.mpc_comparison)."""
+    from ..evaluation import mpc_comparison as mc
+
+    if args.mpc is None or lqr is None or args.u_limit is None:
+        raise FlinnError("--mpc HORIZON needs --lqr (the weights) and --u-limit (--x-limit too)")
+    config = mc.ComparisonConfig(
+        Q=lqr[0],
+        R=float(np.asarray(lqr[1]).reshape(-1)[0]),
+        u_limit=args.u_limit,
+        horizon_s=args.mpc,
+        x_limits=mc.parse_x_limits(args.x_limit, system),
+        x_eq=args.x_eq,
+        duration=args.duration,
+        starts=args.starts,
+        seed=args.seed,
+    )
+    comparison = mc.compare_mpc(model, system, config, progress=print)
+    print("\n".join(mc.comparison_lines(comparison)))
+    if args.json:
+        write_json(Path(args.json), comparison.to_dict())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _control_line(m: dict) -> str:
+    """One controller's metrics of one scenario, for the terminal."""
+
+    def num(v: float | None, fmt: str) -> str:
+        return "never" if v is None else format(v, fmt)
+
+    line = (
+        f"settled {m['settled_fraction']:.0%}, settling median "
+        f"{num(m['settling_time_median_s'], '.3g')} s / max {num(m['settling_time_max_s'], '.3g')}"
+        f" s, offset {num(m['offset_max'], '.2g')} box, peak |u| {num(m['peak_u_max'], '.3g')}"
+    )
+    if "rms_tracking_median" in m:
+        line += f", RMS tracking {num(m['rms_tracking_median'], '.3g')}"
+    return line

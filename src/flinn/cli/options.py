@@ -1,0 +1,140 @@
+"""Argument types and the options several commands share (``--threads``, ``--force``, ...)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+
+import numpy as np
+
+__all__ = [
+    "FlinnArgumentParser",
+    "add_device",
+    "add_force",
+    "add_plant",
+    "add_results",
+    "add_threads",
+    "finite_float",
+    "input_limit",
+    "nonnegative_float",
+    "positive_float",
+    "positive_int",
+    "seed",
+]
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def positive_int(text: str) -> int:
+    """An integer of at least 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def seed(text: str) -> int:
+    """A seed: an integer from 0 to 2**63 - 1."""
+    value = int(text)
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to 2**63 - 1, got {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """A number, neither NaN nor infinite."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number above 0."""
+    value = float(text)
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite positive number, got {text}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number of at least 0."""
+    value = float(text)
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be zero or a finite positive number, got {text}")
+    return value
+
+
+def input_limit(text: str) -> float:
+    """``--u-limit``: positive, and within float32 (the model's inputs are float32)."""
+    value = positive_float(text)
+    if value > _FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(f"must be at most {_FLOAT32_MAX:.4g}, got {text}")
+    return value
+
+
+# argparse names the type in "invalid <name> value: 'x'" (for text that is no number at all):
+# keep the names these messages have always shown.
+for _type in (positive_int, seed, finite_float, positive_float, nonnegative_float, input_limit):
+    _type.__name__ = f"_{_type.__name__}"
+del _type
+
+
+class FlinnArgumentParser(argparse.ArgumentParser):
+    """argparse that takes ``-1e9`` and ``-inf`` as values (its own rule knows only ``-1``
+    and ``-1.5``), so every numeric list option accepts negative numbers."""
+
+    def __init__(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-inf(inity)?$", re.IGNORECASE
+        )
+
+
+def add_threads(p: argparse.ArgumentParser) -> None:
+    """``--threads N``: torch's thread count (every command has it)."""
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=None,
+        help="torch threads (default: $FLINN_THREADS or 1)",
+    )
+
+
+def add_force(p: argparse.ArgumentParser) -> None:
+    """``--force``: replace an output file that exists."""
+    p.add_argument(
+        "--force", action="store_true", help="replace an output file that already exists"
+    )
+
+
+def add_device(p: argparse.ArgumentParser) -> None:
+    """``--device``: auto, cpu or cuda[:N]."""
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda[:N]")
+
+
+def add_results(p: argparse.ArgumentParser) -> None:
+    """``--horizons``, ``--json`` and ``--force`` of the commands that report errors."""
+    p.add_argument(
+        "--horizons",
+        type=positive_float,
+        nargs="+",
+        default=None,
+        metavar="SECONDS",
+        help="default: 0.1 0.5 1 2 (those within the data)",
+    )
+    p.add_argument("--json", help="write the results as JSON to this file")
+    add_force(p)
+
+
+def add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
+    """``--system NAME`` or ``--plant SPEC``, one of them required (collect, control)."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--system", help=system_help)
+    where.add_argument(
+        "--plant",
+        metavar="SPEC",
+        help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
+        "(a class or factory of a plant), or system:NAME",
+    )

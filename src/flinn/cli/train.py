@@ -1,0 +1,138 @@
+"""``flinn train``: learn a feedback linearization (a new run, ``--resume`` or ``--init``)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import FlinnError
+from .options import add_device, add_threads, positive_float, positive_int, seed
+
+__all__ = ["add_parser", "run", "training_config"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``train`` to the subcommands."""
+    p = sub.add_parser("train", help="learn a feedback linearization")
+    p.add_argument(
+        "--system",
+        help="without --data: simulate this system's paper training set; with --data: the "
+        "system the logs came from (its recipe, L1 weights and two-stage zero-input data)",
+    )
+    p.add_argument(
+        "--data",
+        action="append",
+        help="training data, .npz or .csv (repeat to train on several files together)",
+    )
+    p.add_argument(
+        "--config",
+        help="TOML configuration laid over the system's recipe: its keys replace the "
+        "recipe's (see a run folder's config.toml)",
+    )
+    p.add_argument("--out", help="run folder (default: a new dated folder under runs/)")
+    p.add_argument("--resume", metavar="RUN", help="continue an interrupted run")
+    p.add_argument(
+        "--init",
+        metavar="RUN",
+        help="fine-tune this trained run (or checkpoint) on its own data plus --data",
+    )
+    p.add_argument("--epochs", type=positive_int, help="override the config's epochs")
+    p.add_argument(
+        "--learning-rate", type=positive_float, help="override the config's learning rate"
+    )
+    p.add_argument("--max-minutes", type=positive_float, help="wall-clock budget")
+    p.add_argument("--seed", type=seed, help="override the config's seed")
+    p.add_argument("--strategy", choices=["joint", "two-stage"], help="override the strategy")
+    p.add_argument(
+        "--outputs",
+        nargs="+",
+        metavar="STATE",
+        help="the state a controller integrates for each input, by name or index "
+        "(default: a built-in system's, else inferred from the data)",
+    )
+    add_device(p)
+    add_threads(p)
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train (or resume, or fine-tune); the exit code 130 if the run was interrupted."""
+    from ..training.run import start_run
+
+    if args.resume:
+        return _resume(args)
+    if not args.system and not args.data and not args.init:
+        raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
+    config = training_config(
+        args,
+        epochs=args.epochs,
+        max_minutes=args.max_minutes,
+        seed=args.seed,
+        strategy=args.strategy,
+        learning_rate=args.learning_rate,
+        outputs=tuple(args.outputs) if args.outputs else None,
+    )
+    result = start_run(
+        config,
+        args.out,
+        data=args.data,
+        system=args.system,
+        device=args.device,
+        log=print,
+        init=args.init,
+    )
+    return _report_training(result)
+
+
+def _resume(args: argparse.Namespace) -> int:
+    """``--resume RUN``: continue it as it was, refusing options it would ignore."""
+    from ..training.run import resume_run
+
+    if args.init or (args.data and len(args.data) > 1):
+        raise FlinnError("--resume continues a run as it was: give at most one --data, no --init")
+    given = [
+        flag
+        for flag, value in (
+            ("--system", args.system),
+            ("--config", args.config),
+            ("--out", args.out),
+            ("--epochs", args.epochs),
+            ("--learning-rate", args.learning_rate),
+            ("--max-minutes", args.max_minutes),
+            ("--seed", args.seed),
+            ("--strategy", args.strategy),
+            ("--outputs", args.outputs),
+        )
+        if value is not None
+    ]
+    if given:
+        raise FlinnError(
+            f"--resume continues {args.resume} with its own config.toml, so "
+            f"{', '.join(given)} would be ignored: leave {'it' if len(given) == 1 else 'them'} "
+            "out (to train on with other settings, use --init)"
+        )
+    data = args.data[0] if args.data else None
+    result = resume_run(args.resume, data=data, device=args.device, log=print)
+    return _report_training(result)
+
+
+def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
+    """The system's recipe, ``--config`` laid over it, the options the user gave on top."""
+    from ..training.recipes import choose_config
+
+    chosen = choose_config(args.system, args.config)
+    print(chosen.describe())
+    return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def _report_training(result) -> int:  # noqa: ANN001
+    from ..training.distributed import is_follower
+
+    if is_follower():  # under torchrun, rank 0 reports for every rank
+        return 130 if result.stopped == "interrupted" else 0
+    print(
+        f"training stopped ({result.stopped}) after {len(result.history)} epochs, "
+        f"{result.seconds:.0f} s; best validation error {result.best_validation_error:.4g} "
+        f"(mean |x_hat - x| / std_x) at epoch {result.best_epoch}"
+    )
+    print(f"results in {result.run_dir}")
+    return 130 if result.stopped == "interrupted" else 0
