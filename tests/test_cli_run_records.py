@@ -90,3 +90,18 @@ def test_a_single_input_output_is_recorded_and_integrated(
         model.controller(poles=np.exp(np.array([-3.0, -4.0, -5.0]) * model.dt), output=0).output
         == 0
     )
+
+
+def test_a_loop_that_never_settles_prints_never_without_a_unit() -> None:
+    from flinn.cli.control import _control_line
+
+    metrics = {
+        "settled_fraction": 0.5,
+        "settling_time_median_s": 1.25,
+        "settling_time_max_s": None,
+        "offset_max": 0.002,
+        "peak_u_max": 3.0,
+    }
+    assert _control_line(metrics) == (
+        "settled 50%, settling median 1.25 s / max never, offset 0.002 box, peak |u| 3"
+    )

@@ -178,10 +178,13 @@ def _control_line(m: dict) -> str:
     def num(v: float | None, fmt: str) -> str:
         return "never" if v is None else format(v, fmt)
 
+    def seconds(v: float | None) -> str:  # "never", not "never s"
+        return "never" if v is None else f"{v:.3g} s"
+
     line = (
         f"settled {m['settled_fraction']:.0%}, settling median "
-        f"{num(m['settling_time_median_s'], '.3g')} s / max {num(m['settling_time_max_s'], '.3g')}"
-        f" s, offset {num(m['offset_max'], '.2g')} box, peak |u| {num(m['peak_u_max'], '.3g')}"
+        f"{seconds(m['settling_time_median_s'])} / max {seconds(m['settling_time_max_s'])}"
+        f", offset {num(m['offset_max'], '.2g')} box, peak |u| {num(m['peak_u_max'], '.3g')}"
     )
     if "rms_tracking_median" in m:
         line += f", RMS tracking {num(m['rms_tracking_median'], '.3g')}"
