@@ -64,6 +64,7 @@ __all__ = [
     "ControlBenchmark",
     "LoopMetrics",
     "ScenarioResult",
+    "benchmark_starts",
     "loop_metrics",
     "run_control_benchmark",
 ]
@@ -347,7 +348,9 @@ def _ratios(learned: LoopMetrics, exact: LoopMetrics) -> dict[str, float | None]
     return out
 
 
-def _initial_states(system: ControlAffineSystem, count: int, seed: int) -> np.ndarray:
+def benchmark_starts(system: ControlAffineSystem, count: int, seed: int) -> np.ndarray:
+    """The benchmark's ``count`` seeded starts ``(count, n)`` on the middle half of
+    ``system``'s initial box (the MPC comparison starts its loops there too)."""
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     return _box_starts(low, high, count, seed)
 

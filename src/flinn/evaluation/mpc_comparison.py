@@ -24,7 +24,7 @@ from ..errors import ControlError
 from ..feedback import LinearizingController
 from ..feedback.mpc import MPCController
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
-from .control_benchmark import _initial_states, loop_metrics
+from .control_benchmark import benchmark_starts, loop_metrics
 from .nmpc import TrueModelNMPC, _equilibrium_input
 
 __all__ = [
@@ -217,7 +217,7 @@ def compare_mpc(
     q = np.asarray(cfg.Q, dtype=np.float64)
     x_eq = np.zeros(system.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
     u_eq = _equilibrium_input(system, x_eq)
-    x0 = _initial_states(system, cfg.starts, cfg.seed)
+    x0 = benchmark_starts(system, cfg.starts, cfg.seed)
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     width = high - low
     period = cfg.period_s

@@ -18,7 +18,14 @@ from .c_source import c_controller_source
 from .graph import INPUTS, OUTPUTS, ControllerGraph, GainGraph, controller_constants
 from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
 
-__all__ = ["FORMATS", "OnnxController", "export_controller", "export_model_parts"]
+__all__ = [
+    "FORMATS",
+    "OnnxController",
+    "export_controller",
+    "export_model_parts",
+    "numpy_payload",
+    "write_numpy",
+]
 
 FORMATS = ("onnx", "torchscript", "numpy", "c")
 #: The ONNX signature of the model's parts: inputs x (B, n), z (B, n).
@@ -106,7 +113,7 @@ def _write_torchscript(module: nn.Module, args: tuple, path: Path) -> None:
     atomic_write(path, lambda tmp: traced.save(str(tmp)))
 
 
-def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, np.ndarray]:
+def numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, np.ndarray]:
     with torch.no_grad():
         a, b = (t.detach().double().cpu().numpy() for t in model.linear.matrices())
         weights = {k: v.detach().double().cpu().numpy() for k, v in model.state_dict().items()}
@@ -133,7 +140,7 @@ def _numpy_payload(model: Any, controller: dict[str, Any] | None) -> dict[str, n
     return {**weights, "__meta__": np.array(json.dumps(meta))}
 
 
-def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
+def write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, **payload)
@@ -143,7 +150,7 @@ def _write_numpy(payload: dict[str, np.ndarray], path: Path) -> None:
 
 def _write_c(ctrl: Any, path: Path) -> None:
     """The controller as C99 source, from the numbers of its numpy export."""
-    payload = _numpy_payload(ctrl.model, controller_constants(ctrl))
+    payload = numpy_payload(ctrl.model, controller_constants(ctrl))
     meta = json.loads(str(payload.pop("__meta__")))
     real = "double" if ctrl.model.A.dtype == torch.float64 else "float"
     source = c_controller_source(NumpyModel(payload, meta), meta["controller"], real)
@@ -175,7 +182,7 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
         _write_c(ctrl, path)
         return path
     if fmt == "numpy":
-        _write_numpy(_numpy_payload(ctrl.model, controller_constants(ctrl)), path)
+        write_numpy(numpy_payload(ctrl.model, controller_constants(ctrl)), path)
         return path
     graph = ControllerGraph(ctrl).eval()
     example = _example(ctrl.n, ctrl.model.A.dtype, int(ctrl.model.m))
@@ -199,7 +206,7 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
     if fmt == "c":
         raise ArgumentError("the C format writes controllers only (--what controller)")
     if fmt == "numpy":
-        _write_numpy(_numpy_payload(model, None), path)
+        write_numpy(numpy_payload(model, None), path)
         return path
     parts = _ModelParts(model).eval()
     x = _example(model.n, model.A.dtype)[0]

@@ -34,10 +34,10 @@ VERSION_MPC = 1
 def export_mpc_numpy(ctrl: Any, path: str | Path) -> Path:
     """Write the :class:`~flinn.feedback.mpc.MPCController` ``ctrl`` as one ``.npz`` file
     (weights plus a JSON header), read by :meth:`NumpyMPCController.load`."""
-    from .formats import _numpy_payload, _write_numpy
+    from .formats import numpy_payload, write_numpy
 
     path = Path(path)
-    payload = _numpy_payload(ctrl.model, ctrl.settings.to_dict())
+    payload = numpy_payload(ctrl.model, ctrl.settings.to_dict())
     meta = json.loads(str(payload["__meta__"]))
     meta["model_version"], meta["format"], meta["version"] = (
         meta["version"],
@@ -45,7 +45,7 @@ def export_mpc_numpy(ctrl: Any, path: str | Path) -> Path:
         VERSION_MPC,
     )
     payload["__meta__"] = np.array(json.dumps(meta))
-    _write_numpy(payload, path)
+    write_numpy(payload, path)
     return path
 
 
