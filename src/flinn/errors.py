@@ -19,6 +19,7 @@ __all__ = [
     "RunFolderError",
     "RunLockedError",
     "SimulationDiverged",
+    "StudyError",
     "TrainingDiverged",
 ]
 
@@ -70,3 +71,7 @@ class PlantError(FlinnError, ValueError):
 
 class TrainingDiverged(FlinnError):
     """The loss became NaN or inf and could not be recovered, or nothing was learned."""
+
+
+class StudyError(FlinnError):
+    """A study of ``flinn reproduce`` failed; the others' results are kept in the report."""

@@ -6,6 +6,7 @@ This module only sequences the studies of :mod:`flinn.studies` and writes the re
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -15,40 +16,41 @@ from typing import Any
 import torch
 
 from ._version import __version__
+from .atomic import atomic_write_text
 from .data import Dataset
-from .errors import FlinnError, RunLockedError
+from .errors import ArgumentError, FlinnError, RunLockedError, StudyError
 from .evaluation.metrics import DEFAULT_HORIZONS
 from .evaluation.report import write_report
 from .models import FLNet
 from .output_paths import is_run_folder
-from .runtime import resolve_device
-from .studies import (
-    BUDGETS,
-    TEST_SEED,
-    Budget,
-    StudyContext,
-    closed_loop_regulation_study,
-    control_study,
-    l4_study,
-    long_horizon_study,
-    noise_study,
-    training_data_figure,
-    two_stage_study,
+from .runtime import available_cores, resolve_device
+from .studies import BUDGETS, TEST_SEED, Budget, StudyContext
+from .studies.control import control_settings
+from .studies.peers import peers_block
+from .studies.plan import (
+    CONTROL_MAIN,
+    CONTROL_TRAINED,
+    LONG_HORIZON,
+    MAIN,
+    PEERS,
+    TEST_SET,
+    TRAIN_SEED,
+    TRAINING_SET,
+    merge_peer_fits,
+    study_tasks,
 )
-from .studies.peers import peers_study
+from .studies.pool import Outcome, WorkerSpec, run_tasks
 from .systems import get_system
 from .training import RunFolder, TrainingResult, load_run
 from .training.lock import LOCK_NAME, hold_run_lock
 
-__all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "Budget", "reproduce"]
+__all__ = ["BUDGETS", "C1_STUDIES", "STUDIES", "TRAIN_SEED", "Budget", "reproduce"]
 
 #: The studies the paper runs on C1 only; other systems get the long-horizon comparison.
 C1_STUDIES = ("noise", "l4", "two-stage", "closed-loop")
 #: Every study; "control" (the closed-loop benchmark) and "peers" (DMDc, EDMDc, SINDYc on the
 #: same test trajectories), beyond the paper, run on every system.
 STUDIES = (*C1_STUDIES, "control", "peers")
-#: Seed of the paper's training set.
-TRAIN_SEED = 0
 
 
 def reproduce(
@@ -59,6 +61,7 @@ def reproduce(
     studies: tuple[str, ...] | None = None,
     device: str = "auto",
     log: Callable[[str], None] | None = None,
+    jobs: int | None = None,
 ) -> Path:
     """Run one system's reproduction; returns the report folder.
 
@@ -71,6 +74,15 @@ def reproduce(
         studies: extra studies to run (default: all of :data:`STUDIES` on C1, and
             "control" and "peers" elsewhere: the paper runs its studies on C1 only).
         device: "auto", "cpu" or "cuda".
+        log: where the progress lines go (default: stderr).
+        jobs: how many studies run at once, each in a worker process with this process's
+            torch threads (default: the CPU cores this process may use; 1: one after another
+            in this process). The report is the same in kind either way. The workers are
+            spawned: a script that calls this with ``jobs`` > 1 must do so under
+            ``if __name__ == "__main__":``.
+
+    Raises:
+        StudyError: a study failed; the others' results are in the report folder.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
     if isinstance(budget, str) and budget not in BUDGETS:
@@ -84,6 +96,10 @@ def reproduce(
     unknown = sorted(set(studies) - set(STUDIES))
     if unknown:
         raise FlinnError(f"unknown studies {unknown}: choose from {list(STUDIES)}")
+    if jobs is None:
+        jobs = available_cores()
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ArgumentError(f"jobs must be a positive integer, got {jobs!r}")
     # What can be refused at once is, before the report folder exists.
     resolve_device(device)
     _check_model_run(model_run, studies)
@@ -94,42 +110,95 @@ def reproduce(
     with _report_lock(folder):
         check_report_folder(folder)  # again, now that no other reproduce can start in it
         say(f"report folder: {folder}")
-        return _run_studies(StudyContext(system, plan, folder, say, device), model_run, studies)
+        ctx = StudyContext(system, plan, folder, say, device)
+        return _run_studies(ctx, model_run, studies, jobs)
 
 
-def _run_studies(ctx: StudyContext, model_run: str | Path | None, studies: tuple[str, ...]) -> Path:
-    """Every study of ``studies`` into ``ctx.out``, then the report; returns the folder."""
-    system, plan, folder, say = ctx.system, ctx.budget, ctx.out, ctx.say
+def _run_studies(
+    ctx: StudyContext, model_run: str | Path | None, studies: tuple[str, ...], jobs: int
+) -> Path:
+    """Every study of ``studies`` into ``ctx.out`` (``jobs`` at once), then the report;
+    returns the folder. A study that fails leaves the others' results in the report
+    (metrics.json alone where the main model's evaluation failed) and raises StudyError."""
+    folder, say = ctx.out, ctx.say
     started = time.perf_counter()
-
-    main_model, main_result, train = _main_model(ctx, model_run)
-    test = ctx.simulate(plan.test_trajectories, seed=TEST_SEED, progress=True)
     horizons = [h for h in DEFAULT_HORIZONS if h <= ctx.paper.duration + 1e-9]
-    metrics: dict[str, Any] = _header(ctx, main_model, train, test, horizons)
-    metrics["training"] = _training_json(main_result, main_model, model_run)
-    if train is not None:
-        training_data_figure(ctx, train)
-    metrics.update(long_horizon_study(ctx, main_model, test, horizons))
-    if "noise" in studies:
-        metrics["noise"] = noise_study(ctx, horizons)
-    if "l4" in studies:
-        metrics["l4"] = l4_study(ctx, _needs(train, "L4"), test, horizons)
-    if "two-stage" in studies:
-        metrics["two_stage"] = two_stage_study(ctx, _needs(train, "two-stage"), test, horizons)
-    if "closed-loop" in studies:
-        metrics["closed_loop"] = closed_loop_regulation_study(ctx, main_model)
-    if "control" in studies:
-        metrics["control"] = control_study(ctx, main_model, _needs(train, "control"))
-    if "peers" in studies:
-        metrics["peers"] = peers_study(ctx, _needs(train, "peers"), test, horizons)
+    spec = WorkerSpec(ctx.system.name, ctx.budget, folder, ctx.device, torch.get_num_threads())
+    tasks = study_tasks(studies, reuse=model_run is not None)
+    shared = {"horizons": horizons, "model_run": model_run}
+    outcomes = run_tasks(tasks, spec, shared, jobs, say)
+    metrics = _metrics(ctx, outcomes, horizons, model_run)
     metrics["wall_time_s"] = time.perf_counter() - started
+    metrics["jobs"] = jobs
     metrics["figures"] = ctx.figures
-    write_report(folder, metrics)
-    say(
-        f"[{system.name}] report written to {folder / 'report.md'} "
-        f"({metrics['wall_time_s'] / 60:.1f} min)"
-    )
+    failed = {name: o.error for name, o in outcomes.items() if o.error is not None}
+    if all(key in metrics for key in _REPORT_NEEDS):
+        write_report(folder, metrics)
+        written = folder / "report.md"
+    else:  # the report has nothing to stand on: keep the studies' numbers
+        written = folder / "metrics.json"
+        atomic_write_text(written, json.dumps(metrics, indent=2) + "\n")
+    done = f"({metrics['wall_time_s'] / 60:.1f} min, {metrics['wall_time_s']:.0f} s"
+    say(f"[{ctx.system.name}] report written to {written} {done}, {jobs} job(s))")
+    if failed:
+        first, why = next(iter(failed.items()))
+        raise StudyError(
+            f"{len(failed)} of {len(outcomes)} reproduction steps failed ({', '.join(failed)}); "
+            f"first: {first}: {why}; the others' results are in {written}"
+        )
     return folder
+
+
+#: The metrics.json blocks that the report cannot render without.
+_REPORT_NEEDS = ("training", "long_horizon", "data")
+
+
+def _metrics(
+    ctx: StudyContext, outcomes: dict[str, Outcome], horizons: list[float], model_run: Any
+) -> dict[str, Any]:
+    """metrics.json (less its wall time and figures) from the tasks' outcomes, in the report's
+    order: the blocks of every study whose tasks all succeeded; their figures into ctx."""
+    values = {name: o.value for name, o in outcomes.items() if o.error is None}
+    for name in values:
+        ctx.curves.update(outcomes[name].curves)
+
+    def succeeded(*names: str) -> bool:
+        """Whether every task named succeeded; if so their figures join the report's."""
+        if not all(name in values for name in names):
+            return False
+        for name in names:
+            ctx.figures.update(outcomes[name].figures)
+        return True
+
+    main, train, test = values.get(MAIN), values.get(TRAINING_SET), values.get(TEST_SET)
+    metrics = _header(ctx, main.model if main else None, train, test, horizons)
+    if main is not None:
+        metrics["training"] = _training_json(main.result, main.model, model_run)
+    succeeded(TRAINING_SET)
+    if succeeded(LONG_HORIZON):
+        metrics.update(values[LONG_HORIZON])
+    for key, name in _STUDY_BLOCKS.items():
+        if succeeded(name):
+            metrics[key] = values[name]
+    if succeeded(CONTROL_MAIN, CONTROL_TRAINED):
+        metrics["control"] = {
+            **control_settings(ctx),
+            "paper_loss": values[CONTROL_MAIN],
+            "control": values[CONTROL_TRAINED],
+        }
+    peers = [name for name in outcomes if name.startswith(f"{PEERS}: ")]
+    if peers and succeeded(*peers):
+        metrics["peers"] = peers_block(ctx, merge_peer_fits([values[name] for name in peers]))
+    return metrics
+
+
+#: The metrics.json block of each study that is one task (by its name).
+_STUDY_BLOCKS = {
+    "noise": "noise",
+    "l4": "l4",
+    "two_stage": "two-stage",
+    "closed_loop": "closed-loop",
+}
 
 
 #: What a report folder holds: :func:`~flinn.evaluation.report.write_report`'s files, the
@@ -198,36 +267,6 @@ def _check_model_run(model_run: str | Path | None, studies: tuple[str, ...]) -> 
         )
 
 
-def _needs(train: Dataset | None, study: str) -> Dataset:
-    if train is None:
-        raise FlinnError(f"the {study} study needs the main run's training data (data.npz)")
-    return train
-
-
-def _main_model(
-    ctx: StudyContext, model_run: str | Path | None
-) -> tuple[FLNet, TrainingResult | None, Dataset | None]:
-    """The main model (trained on the paper's set, or a reused run), its result and data."""
-    if model_run is not None:
-        source = RunFolder(Path(model_run))
-        model = load_run(source.root).model
-        train = Dataset.load(source.data) if source.data.is_file() else None
-        ctx.say(f"[{ctx.system.name}] reusing the trained model in {source.root}")
-        return model, None, train
-    train = ctx.simulate(ctx.paper.trajectories, seed=TRAIN_SEED, progress=True)
-    result = ctx.train(
-        "main",
-        train,
-        ctx.config(
-            ctx.budget.main_minutes[ctx.system.name],
-            (ctx.budget.main_epochs or {}).get(ctx.system.name),
-        ),
-    )
-    # Kept with the run, so that `--model` can reuse it with its data.
-    train.save(RunFolder(result.run_dir).data)
-    return result.model, result, train
-
-
 def _data_json(data: Dataset, ctx: StudyContext, seed: int) -> dict[str, Any]:
     return {
         "trajectories": data.num_trajectories,
@@ -239,22 +278,29 @@ def _data_json(data: Dataset, ctx: StudyContext, seed: int) -> dict[str, Any]:
 
 
 def _header(
-    ctx: StudyContext, model: FLNet, train: Dataset | None, test: Dataset, horizons: list[float]
+    ctx: StudyContext,
+    model: FLNet | None,
+    train: Dataset | None,
+    test: Dataset | None,
+    horizons: list[float],
 ) -> dict[str, Any]:
-    return {
+    device = next(model.parameters()).device if model is not None else resolve_device(ctx.device)
+    header = {
         "system": ctx.system.name,
         "budget": ctx.budget.name,
         "budget_description": ctx.budget.description,
         "flinn_version": __version__,
         "threads": torch.get_num_threads(),
-        "device": str(next(model.parameters()).device),
+        "device": str(device),
         "state_names": ctx.state_names,
         "horizons": horizons,
-        "data": {
+    }
+    if test is not None:  # the report's data block (absent where the test set failed)
+        header["data"] = {
             "train": None if train is None else _data_json(train, ctx, TRAIN_SEED),
             "test": _data_json(test, ctx, TEST_SEED),
-        },
-    }
+        }
+    return header
 
 
 _LOSSES = ("total", "l1", "l2", "l3", "l4")

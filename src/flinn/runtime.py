@@ -9,7 +9,7 @@ import torch
 
 from .errors import ConfigError
 
-__all__ = ["max_threads", "resolve_device", "set_threads"]
+__all__ = ["available_cores", "max_threads", "resolve_device", "set_threads"]
 
 _DEVICE_FORMS = "auto, cpu, cuda or cuda:N"
 
@@ -18,6 +18,13 @@ _DEVICE_FORMS = "auto, cpu, cuda or cuda:N"
 #: fails to start).
 _THREADS_PER_CORE = 8
 _MIN_THREADS_LIMIT = 64
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the platform has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
 
 
 def max_threads() -> int:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import FlinnError
-from .options import add_device, add_threads
+from .options import add_device, add_threads, positive_int
 from .system_choice import load_system
 
 __all__ = ["add_parser", "run"]
@@ -30,6 +30,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="report folder (default: reports/<system>-<budget>-<date>)")
     p.add_argument("--model", help="reuse this trained run folder instead of training")
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=None,
+        help="studies run at once, each in its own process (default: the number of CPU "
+        "cores; 1: one after another in this process)",
+    )
     add_device(p)
     add_threads(p)
     p.set_defaults(handler=run)
@@ -47,7 +54,13 @@ def run(args: argparse.Namespace) -> int:
     for name in names:
         out = Path(args.out) / name if args.out and len(names) > 1 else args.out
         folder = reproduce(
-            name, args.budget, out, model_run=args.model, device=args.device, log=print
+            name,
+            args.budget,
+            out,
+            model_run=args.model,
+            device=args.device,
+            log=print,
+            jobs=args.jobs,
         )
         print(f"open {folder / 'report.html'} (or report.md) to read the results")
     return 0

@@ -148,7 +148,9 @@ class StudyContext:
     ``paper`` holds the data sizes in force: the system's paper set-up unless the budget
     overrides them. ``figures`` maps a figure key to its PNG, relative to ``out``; ``curves``
     maps a method ("learned", "analytic") to its error curve on the test trajectories, set by
-    the long-horizon study for the studies that plot other methods beside them.
+    the long-horizon study for the studies that plot other methods beside them. ``progress``:
+    trainings and simulations show progress bars (off in worker processes, whose bars would
+    interleave).
     """
 
     def __init__(
@@ -158,6 +160,7 @@ class StudyContext:
         out: Path,
         say: Callable[[str], None],
         device: str,
+        progress: bool = True,
     ) -> None:
         self.system, self.budget, self.out, self.say, self.device = (
             system,
@@ -166,6 +169,7 @@ class StudyContext:
             say,
             device,
         )
+        self.progress = progress
         self.figures: dict[str, str] = {}
         self.curves: dict[str, ErrorCurve] = {}
         self.paper = dataclasses.replace(
@@ -224,6 +228,7 @@ class StudyContext:
             default_state_weights=self.paper.state_weights,
             device=self.device,
             init=init,
+            progress=self.progress,
         )
 
     def reference(self, train: Dataset) -> TrainingResult:

@@ -24,7 +24,10 @@ __all__ = [
     "ROUND_START_FRACTION",
     "control_a5",
     "control_model",
+    "control_model_benchmark",
+    "control_settings",
     "control_study",
+    "paper_loss_benchmark",
 ]
 
 #: The one-step weight of the model trained for control, per system name, measured on the
@@ -48,21 +51,38 @@ ROUND_START_FRACTION = 0.5
 def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[str, Any]:
     """The ``control`` block of metrics.json: ``run_control_benchmark`` on the main model
     (the paper's loss) and on the model of :func:`control_model`."""
-    budget, system = ctx.budget, ctx.system
-    config = BenchmarkConfig(starts=budget.control_starts, duration=budget.control_duration)
-    out: dict[str, Any] = {
-        "starts": config.starts,
-        "duration_s": config.duration,
-        # The states the learned controllers integrate (one per input).
-        "outputs": _output_names(ctx),
+    return {
+        **control_settings(ctx),
+        "paper_loss": paper_loss_benchmark(ctx, main_model),
+        "control": control_model_benchmark(ctx, train),
     }
-    ctx.say(f"[{system.name}] closed-loop benchmark of the main model")
-    out["paper_loss"] = _benchmark(ctx, main_model, config, "control_paper_loss")
+
+
+def control_settings(ctx: StudyContext) -> dict[str, Any]:
+    """The ``control`` block's settings: starts, seconds per run, the integrated states."""
+    config = _benchmark_config(ctx)
+    # The outputs: the states the learned controllers integrate (one per input).
+    return {"starts": config.starts, "duration_s": config.duration, "outputs": _output_names(ctx)}
+
+
+def paper_loss_benchmark(ctx: StudyContext, main_model: FLNet) -> dict[str, Any]:
+    """The ``control`` block's ``paper_loss`` entry: the benchmark of the main model."""
+    ctx.say(f"[{ctx.system.name}] closed-loop benchmark of the main model")
+    return _benchmark(ctx, main_model, _benchmark_config(ctx), "control_paper_loss")
+
+
+def control_model_benchmark(ctx: StudyContext, train: Dataset) -> dict[str, Any]:
+    """The ``control`` block's ``control`` entry: :func:`control_model` trained on ``train``,
+    its benchmark, and the record of its training."""
     model, training = control_model(ctx, train)
-    ctx.say(f"[{system.name}] closed-loop benchmark of the control model")
-    out["control"] = _benchmark(ctx, model, config, "control_trained")
-    out["control"]["training"] = training
+    ctx.say(f"[{ctx.system.name}] closed-loop benchmark of the control model")
+    out = _benchmark(ctx, model, _benchmark_config(ctx), "control_trained")
+    out["training"] = training
     return out
+
+
+def _benchmark_config(ctx: StudyContext) -> BenchmarkConfig:
+    return BenchmarkConfig(starts=ctx.budget.control_starts, duration=ctx.budget.control_duration)
 
 
 def control_model(ctx: StudyContext, train: Dataset, seed: int = 0) -> tuple[FLNet, dict[str, Any]]:

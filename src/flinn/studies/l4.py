@@ -8,6 +8,7 @@ from typing import Any
 from ..data import Dataset
 from ..evaluation.evaluate import evaluate_model
 from ..evaluation.plots import plot_error_curves
+from ..training import TrainingResult
 from .context import StudyContext, compare
 
 __all__ = ["L4_WEIGHT", "l4_study"]
@@ -17,11 +18,17 @@ L4_WEIGHT = 0.1
 
 
 def l4_study(
-    ctx: StudyContext, train: Dataset, test: Dataset, horizons: list[float]
+    ctx: StudyContext,
+    train: Dataset,
+    test: Dataset,
+    horizons: list[float],
+    reference: TrainingResult | None = None,
 ) -> dict[str, Any]:
     """Train with ``a4 = L4_WEIGHT`` and without (same seed, data and budget, so only a4
-    differs); compare on ``test``. Returns the ``l4`` block of metrics.json."""
-    without = ctx.reference(train)
+    differs); compare on ``test``. ``reference``: the training without L4 when it is done
+    already (default: :meth:`StudyContext.reference`). Returns the ``l4`` block of
+    metrics.json."""
+    without = reference or ctx.reference(train)
     base = ctx.study_config()
     with_l4 = ctx.train(
         "l4-with", train, base.replace(loss=dataclasses.replace(base.loss, a4=L4_WEIGHT))

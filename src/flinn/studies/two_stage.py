@@ -6,6 +6,7 @@ from typing import Any
 
 from ..data import Dataset
 from ..evaluation.evaluate import evaluate_model
+from ..training import TrainingResult
 from ..training.zero_input import simulate_zero_input
 from .context import StudyContext, compare
 
@@ -16,12 +17,17 @@ ZERO_INPUT_SEED = 7919
 
 
 def two_stage_study(
-    ctx: StudyContext, train: Dataset, test: Dataset, horizons: list[float]
+    ctx: StudyContext,
+    train: Dataset,
+    test: Dataset,
+    horizons: list[float],
+    reference: TrainingResult | None = None,
 ) -> dict[str, Any]:
-    """Two-stage and joint training at the study budget, compared on ``test``. Returns the
-    ``two_stage`` block of metrics.json."""
+    """Two-stage and joint training at the study budget, compared on ``test``. ``reference``:
+    the joint training when it is done already (default: :meth:`StudyContext.reference`).
+    Returns the ``two_stage`` block of metrics.json."""
     zero = simulate_zero_input(ctx.system, like=train, seed=ZERO_INPUT_SEED)
-    joint = ctx.reference(train)
+    joint = reference or ctx.reference(train)
     staged = ctx.train("two-stage", train, ctx.study_config(strategy="two-stage"), zero)
     return {
         **compare(
