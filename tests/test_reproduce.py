@@ -1,8 +1,9 @@
-"""flinn reproduce end to end on a tiny budget: every study returns well-formed results and
-the report shows exactly the numbers of metrics.json."""
+"""flinn reproduce end to end on a tiny budget: every study returns well-formed results, the
+report shows exactly the numbers of metrics.json, and worker processes give the report of one."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import warnings
@@ -11,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flinn.errors import StudyError
 from flinn.evaluation.peers import peer_names
 from flinn.evaluation.report import fmt
 from flinn.reproduce import Budget, reproduce
@@ -30,16 +32,34 @@ TINY = Budget(
     control_starts=2,
     control_duration=0.3,
 )
+#: TINY with one epoch for every training (the minutes only a guard): a seeded reproduction,
+#: the same numbers whichever process runs a study.
+ONE_EPOCH = dataclasses.replace(
+    TINY,
+    main_minutes={"c1": 5.0},
+    study_minutes=5.0,
+    control_minutes=5.0,
+    round_minutes=5.0,
+    main_epochs={"c1": 1},
+    study_epochs=1,
+    control_epochs=1,
+    round_epochs=1,
+)
 
 
-@pytest.fixture(scope="module")
-def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("report")
+def _reproduce(budget: Budget, out: Path, jobs: int, **options: object) -> Path:
     with warnings.catch_warnings():
         # Four 0.3 s trajectories cover a small box: the controller rightly warns that the
         # origin lies outside it, and that such a short training may learn nothing.
         warnings.filterwarnings("ignore", message=r"x_eq = .* outside", category=UserWarning)
-        return reproduce("c1", TINY, out, log=lambda _: None)
+        warnings.filterwarnings("ignore", message=r"the validation error never fell")
+        return reproduce("c1", budget, out, jobs=jobs, **options)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The studies in two worker processes."""
+    return _reproduce(ONE_EPOCH, tmp_path_factory.mktemp("report"), 2, log=lambda _: None)
 
 
 def _numbers(obj: object) -> list[float]:
@@ -190,6 +210,83 @@ def test_a_multi_input_system_reproduces_its_long_horizon_and_control_studies(
     assert "dither at x1 = 0, 1, -1, 2, -2" in text
     for key, png in m["figures"].items():
         assert (out / png).stat().st_size > 10_000, key
+
+
+def _timeless(obj: object, folder: Path) -> object:
+    """metrics.json less what differs from run to run: seconds, the jobs and the folder."""
+    if isinstance(obj, dict):
+        return {
+            k: _timeless(v, folder)
+            for k, v in obj.items()
+            if "seconds" not in k and k not in {"wall_time_s", "jobs"}
+        }
+    if isinstance(obj, list):
+        return [_timeless(v, folder) for v in obj]
+    return obj.replace(str(folder), "<out>") if isinstance(obj, str) else obj
+
+
+def test_worker_processes_give_the_report_of_one_process(report: Path, tmp_path: Path) -> None:
+    said: list[str] = []
+    alone = _reproduce(ONE_EPOCH, tmp_path / "one", 1, log=said.append)
+    both, one = (json.loads((f / "metrics.json").read_text()) for f in (report, alone))
+    assert (both["jobs"], one["jobs"]) == (2, 1)
+    assert _timeless(both, report) == _timeless(one, alone)  # every number, seeded
+    assert list(both["figures"]) == list(one["figures"])  # the figures, in the same order
+    for folder in (report, alone):
+        assert sorted(p.name for p in (folder / "runs").iterdir()) == [
+            "control",
+            "control-round1",
+            "joint",
+            "l4-with",
+            "main",
+            "noise-measurement",
+            "noise-process",
+            "two-stage",
+        ]
+    lines = [
+        [
+            line
+            for line in (f / "report.md").read_text().splitlines()
+            if line.startswith(("#", "!["))
+        ]
+        for f in (report, alone)
+    ]
+    assert lines[0] == lines[1] and len(lines[0]) > 10
+    # One line as each study starts and as it ends, with its seconds; then the total.
+    started = [line for line in said if line.endswith(": started")]
+    ended = [line for line in said if re.search(r": done in \d+\.\d s$", line)]
+    assert len(started) == len(ended) >= 12 and "[c1] noise: started" in started
+    assert re.search(r"report written to .* \(\d+\.\d min, \d+ s, 1 job\(s\)\)$", said[-1])
+
+
+def test_a_study_that_fails_in_a_worker_is_one_line_and_keeps_the_others(tmp_path: Path) -> None:
+    broken = dataclasses.replace(ONE_EPOCH, study_epochs=0)  # the noise study's trainings fail
+    said: list[str] = []
+    out = tmp_path / "report"
+    with pytest.raises(StudyError) as info:
+        _reproduce(broken, out, 2, log=said.append, studies=("noise", "closed-loop"))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith("1 of 6 reproduction steps failed (noise); first: noise: ")
+    assert "config epochs must be a positive integer, got 0" in message
+    assert any(line.startswith("[c1] noise: FAILED after ") for line in said)
+    # The other studies' results are in the report.
+    m = json.loads((out / "metrics.json").read_text())
+    assert "noise" not in m and {"long_horizon", "closed_loop"} <= set(m)
+    assert set(m["figures"]) == {"training_data", "long_horizon", "single_step", "closed_loop"}
+    text = (out / "report.md").read_text()
+    assert "Noise study" not in text and f"![closed_loop]({m['figures']['closed_loop']})" in text
+
+
+def test_jobs_must_be_a_positive_integer(tmp_path: Path) -> None:
+    from flinn.cli import main
+    from flinn.errors import ArgumentError
+
+    with pytest.raises(ArgumentError, match="jobs must be a positive integer"):
+        reproduce("c1", TINY, tmp_path / "report", jobs=0, log=lambda _: None)
+    with pytest.raises(SystemExit):
+        main(["reproduce", "c1", "--jobs", "0", "--out", str(tmp_path / "report")])
+    assert not (tmp_path / "report").exists()
 
 
 def test_refused_arguments_leave_no_report_folder(tmp_path: Path) -> None:

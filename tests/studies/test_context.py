@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from flinn.studies.context import BUDGETS, GUARD_FACTOR, Budget, StudyContext
+from flinn.studies.context import BUDGETS, GUARD_FACTOR, QUICK_MAIN_EPOCHS, Budget, StudyContext
 from flinn.systems import get_system
 from flinn.training.recipes import default_config
 
@@ -32,10 +32,13 @@ def test_built_in_budgets_give_every_training_a_number_of_epochs(name: str) -> N
 
 @pytest.mark.parametrize("name", sorted(BUDGETS))
 def test_the_paper_systems_main_models_are_their_default_runs(name: str) -> None:
+    """Paper: the default runs; quick: the first QUICK_MAIN_EPOCHS epochs of their recipes."""
     budget = BUDGETS[name]
     root = Path(__file__).resolve().parents[2] / "docs" / "results" / "defaults"
     for system in ("c1", "c2", "c3"):
-        assert budget.main_epochs[system] == default_config(system).epochs
+        epochs = default_config(system).epochs
+        assert budget.main_epochs[system] == (QUICK_MAIN_EPOCHS if name == "quick" else epochs)
+        assert budget.main_epochs[system] <= epochs
         # The guard leaves GUARD_FACTOR times the slowest measured default run.
         runs = json.loads((root / f"{system}-runs.json").read_text())
         wall = max(row[runs["header"].index("wall s")] for row in runs["rows"])

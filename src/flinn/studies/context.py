@@ -18,7 +18,7 @@ from ..systems import ControlAffineSystem
 from ..training import TrainConfig, TrainingResult, train
 from ..training.recipes import default_config
 
-__all__ = ["BUDGETS", "TEST_SEED", "Budget", "StudyContext", "compare"]
+__all__ = ["BUDGETS", "QUICK_MAIN_EPOCHS", "TEST_SEED", "Budget", "StudyContext", "compare"]
 
 #: Seed of the fresh test trajectories (the training data uses seed 0).
 TEST_SEED = 1000
@@ -78,34 +78,41 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
     return {name: default_config(name).epochs for name in systems}
 
 
-# Epochs. C1-C3's main models, in both budgets: their recipes' own epochs, the default run
-# `flinn train --system NAME` (3.5-4.6 min each here, docs/results/defaults), with a 15-minute
-# guard. The two-input systems (no tuned recipe, TrainConfig()): what the former wall-clock
-# budgets reached on the 2-core reference machine, one torch thread (docs/results/arm-paper
-# and mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
-# The C1 studies and the control study, with the C1 recipe: quick about 1 min per training
-# (20 epochs, the curriculum's 15 and 5 at the full window), paper the recipe's 52; the
-# control study's identification round half of that. Their guards leave room for the arm,
-# whose TrainConfig() epochs take about 14 s (52 epochs: about 12 min).
+# Epochs. C1-C3's main models: paper, their recipes' own epochs, the default run `flinn train
+# --system NAME` (3.5-4.6 min each here, docs/results/defaults), with a 15-minute guard;
+# quick, QUICK_MAIN_EPOCHS epochs of the same recipe (on C1, the curriculum's 15
+# and 5 at the full window: about 45 s of one core).
+# The two-input systems (no tuned recipe, TrainConfig()): what the former wall-clock budgets
+# reached on the 2-core reference machine, one torch thread (docs/results/arm-paper and
+# mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
+# The C1 studies and the control study, with the C1 recipe: paper the recipe's 52 epochs, the
+# control study's identification round half of that. Quick is a smoke test that fits
+# `make reproduce` in 5 minutes on 2 cores (its studies side by side, benchmarks/RESULTS.md
+# section 12): 10 epochs per study (the curriculum's windows 10 and 25, about 20 s of one
+# core each), 5 for the round, 20 test trajectories, 10 logged runs and 3 benchmark starts.
+# The guards leave room for the arm, whose TrainConfig() epochs take about 14 s (52 epochs:
+# about 12 min).
+QUICK_MAIN_EPOCHS = 20
 BUDGETS = {
     "quick": Budget(
         "quick",
         {"c1": 15.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 9.0, "mixed-chains": 6.0},
         3.0,
-        "QUICK budget: the default run for the main model, a few epochs for each study - a "
-        "first look; the studies improve with --budget paper",
-        round_runs=20,
-        control_starts=4,
+        "QUICK budget: a smoke test - 20 epochs for the main model, 10 for each study, 20 "
+        "test trajectories; the numbers come with --budget paper",
+        test_trajectories=20,
+        round_runs=10,
+        control_starts=3,
         control_minutes=9.0,
         round_minutes=5.0,
         main_epochs={
-            **_recipe_epochs("c1", "c2", "c3"),
+            **{name: QUICK_MAIN_EPOCHS for name in ("c1", "c2", "c3")},
             "two-link-arm": 12,
             "mixed-chains": 12,
         },
-        study_epochs=20,
-        control_epochs=20,
-        round_epochs=10,
+        study_epochs=10,
+        control_epochs=10,
+        round_epochs=5,
     ),
     "paper": Budget(
         "paper",

@@ -179,7 +179,9 @@ def _skip(task: Task, outcomes: dict[str, Outcome], spec: WorkerSpec, say: Say) 
     return True
 
 
-def _inputs(task: Task, shared: Mapping[str, Any], outcomes: Mapping[str, Outcome]) -> dict[str, Any]:
+def _inputs(
+    task: Task, shared: Mapping[str, Any], outcomes: Mapping[str, Outcome]
+) -> dict[str, Any]:
     return {**shared, **{name: outcomes[name].value for name in task.needs}}
 
 
