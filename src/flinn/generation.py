@@ -135,31 +135,17 @@ def simulate_dataset(
     trajectories: int | None = None,
     duration: float | None = None,
     rate: float | None = None,
-    seed: int = 0,
-    excitation: MultiSineConfig | None = None,
-    zero_input: bool = False,
-    substeps: int = 10,
-    measurement_noise_var: float = 0.0,
-    process_noise_var: float = 0.0,
-    progress: bool = False,
+    **options: Any,
 ) -> Dataset:
-    """The dataset of :func:`simulate_experiment` (same arguments): what a user would log."""
+    """The dataset of :func:`simulate_experiment`: what a user would log.
+
+    ``options`` are :func:`simulate_experiment`'s other arguments by keyword (``seed``,
+    ``excitation``, ``zero_input``, ``substeps``, the noise variances, ``progress``, ``hold``).
+    """
     if None not in (trajectories, duration, rate) or getattr(system, "paper", None) is not None:
         # Before any work, with the paper's sizes for those not given.
         _check_memory(system, *_sizes(system, trajectories, duration, rate))
-    return simulate_experiment(
-        system,
-        trajectories,
-        duration,
-        rate,
-        seed,
-        excitation,
-        zero_input,
-        substeps,
-        measurement_noise_var,
-        process_noise_var,
-        progress,
-    ).dataset
+    return simulate_experiment(system, trajectories, duration, rate, **options).dataset
 
 
 def _check_memory(system: Any, trajectories: int, duration: float, rate: float) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .options import add_results, add_threads
+from .options import add_results, finish_parser
 from .output import check_out, progress, write_json
 from .system_choice import load_system
 
@@ -23,8 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="use the exact model instead of the paper's uncertain one",
     )
     add_results(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run)
 
 
 def _run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN202

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from .design import stable_poles
 from .options import (
-    add_force,
+    add_model,
     add_plant,
-    add_threads,
-    finite_float,
+    add_poles,
+    finish_parser,
     positive_float,
     positive_int,
     seed,
@@ -26,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "collect", help="log the model's own controller with dither on a plant (for --init)"
     )
-    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_model(p)
     add_plant(p, "the plant (a built-in system) to run")
     p.add_argument("--out", required=True, help="closed-loop logs, .npz or .csv")
     p.add_argument(
@@ -42,9 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--dither-rms", type=positive_float, default=1.0, help="dither rms, input units (1)"
     )
-    p.add_argument(
-        "--poles", type=finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
-    )
+    add_poles(p)
     p.add_argument("--seed", type=seed, default=0, help="seed of the starts and the dither")
     p.add_argument(
         "--start-fraction",
@@ -52,9 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=0.25,
         help="loops start within this fraction of the box around each target (0.25)",
     )
-    add_force(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, force=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,11 +11,11 @@ import numpy as np
 from ..errors import FlinnError
 from .design import lqr_weights, poles_line, stable_poles
 from .options import (
-    add_force,
+    add_design,
+    add_model,
     add_plant,
-    add_threads,
-    finite_float,
-    input_limit,
+    add_u_limit,
+    finish_parser,
     positive_float,
     positive_int,
     seed,
@@ -29,41 +29,24 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``control`` to the subcommands."""
     p = sub.add_parser("control", help="closed-loop benchmark: learned vs analytic controllers")
-    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_model(p)
     add_plant(p, "the true system to run the loops on")
-    design = p.add_mutually_exclusive_group()
-    design.add_argument(
-        "--poles",
-        type=finite_float,
-        nargs="+",
-        metavar="S",
-        help="n continuous-time poles, 1/s (default: per system); the learned controller "
+    add_design(
+        p,
+        "n continuous-time poles, 1/s (default: per system); the learned controller "
         "adds its integrator pole",
+        "LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
+        "non-zero equilibrium",
     )
-    design.add_argument(
-        "--lqr",
-        type=finite_float,
-        nargs="+",
-        metavar="W",
-        help="LQR weights: n diagonal entries of Q (on x - x_eq) then R (on u - u_eq)",
-    )
-    p.add_argument("--x-eq", type=finite_float, nargs="+", metavar="X", help="non-zero equilibrium")
     p.add_argument("--duration", type=positive_float, default=5.0, help="seconds (default 5)")
     p.add_argument("--starts", type=positive_int, default=20, help="initial states (20)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the initial states")
-    p.add_argument(
-        "--u-limit",
-        type=input_limit,
-        default=None,
-        help="symmetric input limit (default: the model's training input range)",
-    )
+    add_u_limit(p)
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
     _add_mpc_options(p)
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
-    add_force(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, force=True)
 
 
 def _add_mpc_options(p: argparse.ArgumentParser) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import FlinnError
 from .model_logs import logs_for_model
-from .options import add_results, add_threads
+from .options import add_model, add_results, finish_parser
 from .output import check_out, progress, write_json
 from .system_choice import load_system
 
@@ -19,7 +19,7 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``evaluate`` to the subcommands."""
     p = sub.add_parser("evaluate", help="errors of a trained model next to the analytic one")
-    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_model(p)
     p.add_argument("--data", required=True, help="test data, .npz or .csv")
     p.add_argument("--system", help="true system for the baseline (default: the data's)")
     p.add_argument("--no-baseline", action="store_true", help="skip the analytic baseline")
@@ -41,8 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "source.json names them)",
     )
     add_results(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run)
 
 
 def run(args: argparse.Namespace) -> int:

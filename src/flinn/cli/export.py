@@ -11,10 +11,10 @@ import numpy as np
 from ..errors import FlinnError
 from .design import lqr_weights, poles_both, stable_poles
 from .options import (
-    add_force,
-    add_threads,
-    finite_float,
-    input_limit,
+    add_design,
+    add_model,
+    add_u_limit,
+    finish_parser,
     positive_float,
     positive_int,
     seed,
@@ -41,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="write a controller or the model's parts for a target",
         description=_DESCRIPTION,
     )
-    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_model(p)
     p.add_argument("--format", required=True, choices=["onnx", "torchscript", "numpy", "c"])
     p.add_argument("--out", required=True, help="file to write (.onnx, .pt, .npz, .c)")
     p.add_argument(
@@ -52,26 +52,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     _add_design_options(p)
     _add_dither_options(p)
-    add_force(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, force=True)
 
 
 def _add_design_options(p: argparse.ArgumentParser) -> None:
     """The controller's design: ``--poles`` or ``--lqr``, ``--x-eq``, ``--outputs``,
     ``--u-limit``."""
-    design = p.add_mutually_exclusive_group()
-    design.add_argument(
-        "--poles", type=finite_float, nargs="+", metavar="S", help="n continuous-time poles, 1/s"
+    add_design(
+        p,
+        "n continuous-time poles, 1/s",
+        "n diagonal entries of Q, then R (m >= 2 inputs: one R, or one per input)",
+        "equilibrium to hold",
     )
-    design.add_argument(
-        "--lqr",
-        type=finite_float,
-        nargs="+",
-        metavar="W",
-        help="n diagonal entries of Q, then R (m >= 2 inputs: one R, or one per input)",
-    )
-    p.add_argument("--x-eq", type=finite_float, nargs="+", metavar="X", help="equilibrium to hold")
     p.add_argument(
         "--outputs",
         type=int,
@@ -81,12 +73,7 @@ def _add_design_options(p: argparse.ArgumentParser) -> None:
         "the model recorded in training, e.g. a two-link arm's joint angles 0 1, else the "
         "first state of each chain; 0 for one input)",
     )
-    p.add_argument(
-        "--u-limit",
-        type=input_limit,
-        default=None,
-        help="symmetric input limit (default: the model's training input range)",
-    )
+    add_u_limit(p)
 
 
 def _add_dither_options(p: argparse.ArgumentParser) -> None:

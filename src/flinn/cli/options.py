@@ -5,16 +5,22 @@ from __future__ import annotations
 import argparse
 import math
 import re
+from collections.abc import Callable
 
 import numpy as np
 
 __all__ = [
     "FlinnArgumentParser",
+    "add_design",
     "add_device",
     "add_force",
+    "add_model",
     "add_plant",
+    "add_poles",
     "add_results",
     "add_threads",
+    "add_u_limit",
+    "finish_parser",
     "finite_float",
     "input_limit",
     "nonnegative_float",
@@ -92,13 +98,27 @@ class FlinnArgumentParser(argparse.ArgumentParser):
         )
 
 
+def finish_parser(
+    p: argparse.ArgumentParser,
+    handler: Callable[[argparse.Namespace], int],
+    *,
+    force: bool = False,
+    device: bool = False,
+) -> None:
+    """The options a command ends with, ``--force`` or ``--device`` where it takes one, then
+    ``--threads``; and ``handler``, the command's ``run``."""
+    if force:
+        add_force(p)
+    if device:
+        add_device(p)
+    add_threads(p)
+    p.set_defaults(handler=handler)
+
+
 def add_threads(p: argparse.ArgumentParser) -> None:
     """``--threads N``: torch's thread count (every command has it)."""
     p.add_argument(
-        "--threads",
-        type=positive_int,
-        default=None,
-        help="torch threads (default: $FLINN_THREADS or 1)",
+        "--threads", type=positive_int, help="torch threads (default: $FLINN_THREADS or 1)"
     )
 
 
@@ -137,4 +157,36 @@ def add_plant(p: argparse.ArgumentParser, system_help: str) -> None:
         metavar="SPEC",
         help="any plant: gymnasium:ENV_ID (e.g. gymnasium:Pendulum-v1), path/to/file.py:NAME "
         "(a class or factory of a plant), or system:NAME",
+    )
+
+
+def add_model(p: argparse.ArgumentParser) -> None:
+    """``--model RUN``: the trained model a command uses (required)."""
+    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+
+
+def add_poles(
+    p: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup,
+    text: str = "n continuous-time poles, 1/s",
+) -> None:
+    """``--poles S ...``: continuous-time poles in 1/s (checked by ``design.stable_poles``)."""
+    p.add_argument("--poles", type=finite_float, nargs="+", metavar="S", help=text)
+
+
+def add_design(p: argparse.ArgumentParser, poles_text: str, lqr_text: str, x_eq_text: str) -> None:
+    """A controller's design: ``--poles S ...`` or ``--lqr W ...`` (at most one of them), and
+    the equilibrium ``--x-eq X ...`` it holds."""
+    design = p.add_mutually_exclusive_group()
+    add_poles(design, poles_text)
+    design.add_argument("--lqr", type=finite_float, nargs="+", metavar="W", help=lqr_text)
+    p.add_argument("--x-eq", type=finite_float, nargs="+", metavar="X", help=x_eq_text)
+
+
+def add_u_limit(p: argparse.ArgumentParser) -> None:
+    """``--u-limit``: a controller's symmetric input limit."""
+    p.add_argument(
+        "--u-limit",
+        type=input_limit,
+        default=None,
+        help="symmetric input limit (default: the model's training input range)",
     )

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .model_logs import logs_for_model
-from .options import add_force, add_threads
+from .options import add_model, finish_parser
 from .output import check_out
 
 __all__ = ["add_parser", "run"]
@@ -17,12 +17,10 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``predict`` to the subcommands."""
     p = sub.add_parser("predict", help="open-loop predictions of a trained model")
-    p.add_argument("--model", required=True, help="run folder or .safetensors checkpoint")
+    add_model(p)
     p.add_argument("--data", required=True, help="data to predict, .npz or .csv")
     p.add_argument("--out", required=True, help="predicted trajectories, .npz or .csv")
-    add_force(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, force=True)
 
 
 def run(args: argparse.Namespace) -> int:

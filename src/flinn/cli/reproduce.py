@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import FlinnError
-from .options import add_device, add_threads
+from .options import finish_parser
 from .system_choice import load_system
 
 __all__ = ["add_parser", "run"]
@@ -30,9 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="report folder (default: reports/<system>-<budget>-<date>)")
     p.add_argument("--model", help="reuse this trained run folder instead of training")
-    add_device(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, device=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..errors import FlinnError
-from .options import add_force, add_threads, nonnegative_float, positive_float, positive_int, seed
+from .options import finish_parser, nonnegative_float, positive_float, positive_int, seed
 from .output import check_out
 from .system_choice import load_system
 
@@ -23,24 +23,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=positive_float, help="sampling rate in Hz (default: paper's)")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--substeps", type=positive_int, default=10, help="RK4 steps per sample")
-    p.add_argument(
-        "--measurement-noise",
-        type=nonnegative_float,
-        default=0.0,
-        metavar="VAR",
-        help="variance of Gaussian measurement noise",
-    )
-    p.add_argument(
-        "--process-noise",
-        type=nonnegative_float,
-        default=0.0,
-        metavar="VAR",
-        help="variance of Gaussian process noise per sample",
-    )
+    for kind, per in (("measurement", ""), ("process", " per sample")):
+        p.add_argument(
+            f"--{kind}-noise",
+            type=nonnegative_float,
+            default=0.0,
+            metavar="VAR",
+            help=f"variance of Gaussian {kind} noise{per}",
+        )
     p.add_argument("--out", required=True, help="output file, .npz or .csv")
-    add_force(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, force=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import FlinnError
-from .options import add_device, add_threads, positive_float, positive_int, seed
+from .options import finish_parser, positive_float, positive_int, seed
 
 __all__ = ["add_parser", "run", "training_config"]
 
@@ -49,9 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the state a controller integrates for each input, by name or index "
         "(default: a built-in system's, else inferred from the data)",
     )
-    add_device(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, device=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import FlinnError
-from .options import add_device, add_threads, positive_float, positive_int, seed
+from .options import finish_parser, positive_float, positive_int, seed
 from .train import training_config
 
 __all__ = ["add_parser", "run"]
@@ -31,9 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--epochs", type=positive_int, help="epochs per trial (override the config)")
     p.add_argument("--seed", type=seed, help="override the config's seed")
-    add_device(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, device=True)
 
 
 def run(args: argparse.Namespace) -> int:

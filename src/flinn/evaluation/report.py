@@ -311,6 +311,17 @@ def _eigen_text(eigs: Sequence[Sequence[float]]) -> str:
     )
 
 
+def _section(title: str, *paragraphs: str) -> list[_Block]:
+    """A section's heading and its opening paragraphs."""
+    return [_Block("h2", title), *(_Block("p", text) for text in paragraphs)]
+
+
+def _figure(figures: dict[str, str], key: str) -> list[_Block]:
+    """The figure ``key`` as an image block, or none where the reproduction made no such
+    figure."""
+    return [_Block("image", figures[key])] if figures.get(key) else []
+
+
 def render_blocks(metrics: dict[str, Any]) -> list[_Block]:
     """The report's content, in order, built only from ``metrics``: one section builder per
     kind of block, each skipped where ``metrics`` lacks its study."""
@@ -396,29 +407,21 @@ def _configuration_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> l
         ),
         ("wall time of the reproduction", f"{fmt(metrics['wall_time_s'])} s"),
     ]
-    b = [
-        _Block("h2", "Configuration"),
-        _Block("table", header=("item", "value"), rows=tuple(rows)),
-    ]
-    if "training_data" in figures:
-        b.append(_Block("image", figures["training_data"]))
-    return b
+    table = _Block("table", header=("item", "value"), rows=tuple(rows))
+    return [*_section("Configuration"), table, *_figure(figures, "training_data")]
 
 
 def _long_horizon_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     lh = metrics["long_horizon"]
-    b = [
-        _Block("h2", "Long-horizon error (learned vs analytic with the uncertain model)"),
-        _Block(
-            "p",
-            "Open-loop prediction from each test trajectory's initial state, v from "
-            "the measured states (Algorithm 1); the analytic feedback linearization uses "
-            "the paper's slightly wrong model, integrated together with the true system ("
-            + lh.get("analytic_integrator", "adaptive")
-            + "). Below 1 in the "
-            "last column: the learned model is better.",
-        ),
-    ]
+    b = _section(
+        "Long-horizon error (learned vs analytic with the uncertain model)",
+        "Open-loop prediction from each test trajectory's initial state, v from "
+        "the measured states (Algorithm 1); the analytic feedback linearization uses "
+        "the paper's slightly wrong model, integrated together with the true system ("
+        + lh.get("analytic_integrator", "adaptive")
+        + "). Below 1 in the "
+        "last column: the learned model is better.",
+    )
     if lh.get("analytic_unconverged_samples"):
         b.append(
             _Block(
@@ -428,25 +431,20 @@ def _long_horizon_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> li
                 "is used there): the wrong model's z left phi's range.",
             )
         )
-    if "long_horizon" in figures:
-        b.append(_Block("image", figures["long_horizon"]))
+    b += _figure(figures, "long_horizon")
     b.append(_comparison_table(metrics, lh, "learned", "analytic"))
     return b
 
 
 def _single_step_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     ss = metrics["single_step"]
-    b = [
-        _Block("h2", "Single-step error"),
-        _Block(
-            "p",
-            "One sampling period ahead, mean \\|x_hat(T) - x(T)\\| per state: from "
-            "every sample of the test trajectories, and from random states and inputs "
-            "of the whole initial box (which holds states the data never visits).",
-        ),
-    ]
-    if "single_step" in figures:
-        b.append(_Block("image", figures["single_step"]))
+    b = _section(
+        "Single-step error",
+        "One sampling period ahead, mean \\|x_hat(T) - x(T)\\| per state: from "
+        "every sample of the test trajectories, and from random states and inputs "
+        "of the whole initial box (which holds states the data never visits).",
+    )
+    b += _figure(figures, "single_step")
     rows = tuple(
         (label, str(ss[key]["samples"]), *[fmt(v) for v in ss[key]["mean_abs_error"]])
         for key, label in (
@@ -460,32 +458,27 @@ def _single_step_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> lis
 
 def _noise_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     nz = metrics["noise"]
-    b = [
-        _Block("h2", f"Noise study (variance {fmt(nz['variance'])})"),
-        _Block(
-            "p",
-            "Gaussian noise in training and test data; errors against the true "
-            "state; the analytic solution knows the exact model apart from the noise.",
-        ),
-    ]
+    b = _section(
+        f"Noise study (variance {fmt(nz['variance'])})",
+        "Gaussian noise in training and test data; errors against the true "
+        "state; the analytic solution knows the exact model apart from the noise.",
+    )
     for kind in ("measurement", "process"):
         if kind in nz:
             b.append(_Block("p", f"**{kind.capitalize()} noise**"))
-            if f"noise_{kind}" in figures:
-                b.append(_Block("image", figures[f"noise_{kind}"]))
+            b += _figure(figures, f"noise_{kind}")
             b.append(_comparison_table(metrics, nz[kind], "learned", "analytic"))
     return b
 
 
 def _l4_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     l4 = metrics["l4"]
-    b = [
-        _Block("h2", f"L4 study (a4 = {fmt(l4['a4'])})"),
-        _Block(
-            "p",
-            "Same data, seed and budget, with and without L4 = \\|\\|det A\\| - 1\\|. "
-            "The paper saw poles 0.9951 and 0.75 without, 0.9954 and 0.9881 with.",
-        ),
+    b = _section(
+        f"L4 study (a4 = {fmt(l4['a4'])})",
+        "Same data, seed and budget, with and without L4 = \\|\\|det A\\| - 1\\|. "
+        "The paper saw poles 0.9951 and 0.75 without, 0.9954 and 0.9881 with.",
+    )
+    b.append(
         _Block(
             "table",
             header=("training", "eigenvalues of A"),
@@ -493,10 +486,9 @@ def _l4_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]
                 ("without L4", _eigen_text(l4["eigenvalues_A_without"])),
                 ("with L4", _eigen_text(l4["eigenvalues_A_with"])),
             ),
-        ),
-    ]
-    if "l4" in figures:
-        b.append(_Block("image", figures["l4"]))
+        )
+    )
+    b += _figure(figures, "l4")
     b.append(_comparison_table(metrics, l4, "with", "without", ("with L4", "without L4")))
     return b
 
@@ -504,9 +496,8 @@ def _l4_blocks(metrics: dict[str, Any], figures: dict[str, str]) -> list[_Block]
 def _two_stage_blocks(metrics: dict[str, Any]) -> list[_Block]:
     ts = metrics["two_stage"]
     return [
-        _Block("h2", "Two-stage training (Remark 3) vs joint training"),
-        _Block(
-            "p",
+        *_section(
+            "Two-stage training (Remark 3) vs joint training",
             f"Stage 1 learns gamma = -alpha/beta (with phi, A, B) on "
             f"{ts['zero_input_trajectories']} zero-input trajectories; stage 2 holds "
             "gamma and learns beta on the multi-sine data. Same budget as joint.",
@@ -525,24 +516,20 @@ def _discrete_poles(cl: dict[str, Any]) -> str:
 
 def _closed_loop_blocks(cl: dict[str, Any], figures: dict[str, str]) -> list[_Block]:
     """The paper's section V regulation: settling time of each start, v = 0 and with K."""
-    b = [
-        _Block("h2", "Closed loop through the learned linearization (section V)"),
-        _Block(
-            "p",
-            "u = alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq))), the paper's law "
-            "with the least-squares equilibrium feed-forward v_eq, no integrator, saturated "
-            "to the training input range, on the true system "
-            f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
-            "learned (A, B)'s poles at s = "
-            + ", ".join(fmt(p) for p in cl["poles_continuous"])
-            + " /s"
-            + _discrete_poles(cl)
-            + "; convergence time: first time after which the state stays "
-            f"within {fmt(cl['radius'])} (max norm) of x_eq.",
-        ),
-    ]
-    if "closed_loop" in figures:
-        b.append(_Block("image", figures["closed_loop"]))
+    b = _section(
+        "Closed loop through the learned linearization (section V)",
+        "u = alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq))), the paper's law "
+        "with the least-squares equilibrium feed-forward v_eq, no integrator, saturated "
+        "to the training input range, on the true system "
+        f"(sampled at T, zero-order hold), x_eq = {cl['x_eq']}, K placing the "
+        "learned (A, B)'s poles at s = "
+        + ", ".join(fmt(p) for p in cl["poles_continuous"])
+        + " /s"
+        + _discrete_poles(cl)
+        + "; convergence time: first time after which the state stays "
+        f"within {fmt(cl['radius'])} (max norm) of x_eq.",
+    )
+    b += _figure(figures, "closed_loop")
 
     def settle(t: float | None, diverged: bool) -> str:
         return "diverged" if diverged else fmt(t)
@@ -571,23 +558,20 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
     names, horizons = metrics["state_names"], metrics["horizons"]
     models = peers["models"]
     tests = peers["test_trajectories"]
-    b = [
-        _Block("h2", "Peers on the same test trajectories"),
-        _Block(
-            "p",
-            f"Established identification methods, each fit on the main model's "
-            f"{peers['training_trajectories']} training trajectories with its hyper-parameters "
-            f"chosen on a validation split of them ({fmt(100 * peers['validation_fraction'])} "
-            "% of the trajectories, never the test set), then refit on all of them; open-loop "
-            "rollouts from each test trajectory's first state with the logged inputs held "
-            "over each sampling period (sindyc-fl: the analytic feedback linearization of the "
-            "identified SINDYc model, run like the analytic baseline). A rollout that leaves "
-            f"{fmt(peers['guard_factor'])} times the training data's largest \\|x_i\\| is "
-            "counted as blown up and left out of that peer's errors (a * marks a peer judged "
-            "on fewer trajectories than the learned model). Fit: the final fit on the whole "
-            "training data; search: the choice on the split (sindyc-fl reuses sindyc's).",
-        ),
-    ]
+    b = _section(
+        "Peers on the same test trajectories",
+        f"Established identification methods, each fit on the main model's "
+        f"{peers['training_trajectories']} training trajectories with its hyper-parameters "
+        f"chosen on a validation split of them ({fmt(100 * peers['validation_fraction'])} "
+        "% of the trajectories, never the test set), then refit on all of them; open-loop "
+        "rollouts from each test trajectory's first state with the logged inputs held "
+        "over each sampling period (sindyc-fl: the analytic feedback linearization of the "
+        "identified SINDYc model, run like the analytic baseline). A rollout that leaves "
+        f"{fmt(peers['guard_factor'])} times the training data's largest \\|x_i\\| is "
+        "counted as blown up and left out of that peer's errors (a * marks a peer judged "
+        "on fewer trajectories than the learned model). Fit: the final fit on the whole "
+        "training data; search: the choice on the split (sindyc-fl reuses sindyc's).",
+    )
     rows = []
     for name, block in models.items():
         if block["skipped"] is not None:
@@ -607,8 +591,7 @@ def _peer_blocks(metrics: dict[str, Any]) -> list[_Block]:
     header = ("peer", "blown up", "fit (s)", "search (s)", "chosen on validation")
     b.append(_Block("table", header=header, rows=tuple(rows)))
     b.append(_error_table(metrics, _peer_columns(metrics)))
-    if "peers" in metrics.get("figures", {}):
-        b.append(_Block("image", metrics["figures"]["peers"]))
+    b += _figure(metrics.get("figures", {}), "peers")
     wins = []
     for name, block in _peers_with_errors(metrics).items():
         cells = [
@@ -642,32 +625,27 @@ def _control_blocks(control: dict[str, Any], figures: dict[str, str]) -> list[_B
     """The closed-loop benchmark section: the paper-loss model, then the control model."""
     training = control["control"]["training"]
     outputs = control.get("outputs", ["x1"])  # reports before outputs were recorded: x1
-    b = [
-        _Block("h2", "Closed-loop benchmark: learned against analytic feedback linearization"),
-        _Block(
-            "p",
-            f"Servo law through each model (feed-forward, integral action on "
-            f"{', '.join(outputs)} for the learned one, saturation to the training input "
-            "range), on the true system with a "
-            "zero-order hold; starts drawn from half the training box; settled: inside 1 % "
-            "of the box width per state, and staying there; ratios are learned / exact "
-            "analytic. First the main model (the paper's loss), then a model trained for "
-            f"control: the one-step term with a5 = {fmt(training['a5'])}, then one "
-            f"identification round (its own controller with dither at {outputs[0]} = "
-            + ", ".join(fmt(t) for t in training["round_targets_x1"])
-            + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s"
-            + _round_starts(training)
-            + "), "
-            "judged on its last checkpoint.",
-        ),
-    ]
+    b = _section(
+        "Closed-loop benchmark: learned against analytic feedback linearization",
+        f"Servo law through each model (feed-forward, integral action on "
+        f"{', '.join(outputs)} for the learned one, saturation to the training input "
+        "range), on the true system with a "
+        "zero-order hold; starts drawn from half the training box; settled: inside 1 % "
+        "of the box width per state, and staying there; ratios are learned / exact "
+        "analytic. First the main model (the paper's loss), then a model trained for "
+        f"control: the one-step term with a5 = {fmt(training['a5'])}, then one "
+        f"identification round (its own controller with dither at {outputs[0]} = "
+        + ", ".join(fmt(t) for t in training["round_targets_x1"])
+        + f"; {training['round_runs']} runs of {fmt(training['round_duration_s'])} s"
+        + _round_starts(training)
+        + "), "
+        "judged on its last checkpoint.",
+    )
     for key, title in (("paper_loss", "The paper's loss"), ("control", "Trained for control")):
         header, rows = control_rows(control[key])
         b.append(_Block("p", f"**{title}**"))
         b.append(_Block("table", header=header, rows=tuple(rows)))
-        figure = figures.get("control_paper_loss" if key == "paper_loss" else "control_trained")
-        if figure:
-            b.append(_Block("image", figure))
+        b += _figure(figures, "control_paper_loss" if key == "paper_loss" else "control_trained")
     return b
 
 
