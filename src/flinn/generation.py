@@ -77,22 +77,7 @@ def simulate_experiment(
     gen = torch.Generator().manual_seed(int(init_seq.generate_state(1, np.uint64)[0]))
     x0 = system.sample_initial_states(trajectories, gen, dtype=torch.float64)
     excite_seed = int(excite_seq.generate_state(1)[0])
-    signal: InputSignal | MultiInput
-    if zero_input and system.m > 1:
-        raise ArgumentError(
-            f"zero-input data of multi-input systems ({system.name or type(system).__name__}) "
-            "are not supported yet"
-        )
-    if zero_input:
-        signal = ConstantInput(trajectories, 0.0)
-    elif system.m > 1:
-        signal = multi_sine_input(
-            trajectories, steps / rate, system.input_box, excitation, seed=excite_seed
-        )
-    else:
-        signal = MultiSine.sample(
-            trajectories, steps / rate, excitation or MultiSineConfig(), seed=excite_seed
-        )
+    signal = _excitation(system, trajectories, steps / rate, excitation, zero_input, excite_seed)
     sim = simulate(
         system,
         x0,
@@ -128,6 +113,28 @@ def simulate_experiment(
         metadata=metadata,
     )
     return Experiment(dataset=dataset, simulation=sim, signal=signal)
+
+
+def _excitation(
+    system: ControlAffineSystem,
+    trajectories: int,
+    seconds: float,
+    excitation: MultiSineConfig | None,
+    zero_input: bool,
+    seed: int,
+) -> InputSignal | MultiInput:
+    """The input of each trajectory: u = 0 (``zero_input``, one input only), the paper's
+    multi-sine (one input), or one multi-sine per input on ``system.input_box``."""
+    if zero_input and system.m > 1:
+        raise ArgumentError(
+            f"zero-input data of multi-input systems ({system.name or type(system).__name__}) "
+            "are not supported yet"
+        )
+    if zero_input:
+        return ConstantInput(trajectories, 0.0)
+    if system.m > 1:
+        return multi_sine_input(trajectories, seconds, system.input_box, excitation, seed=seed)
+    return MultiSine.sample(trajectories, seconds, excitation or MultiSineConfig(), seed=seed)
 
 
 def simulate_dataset(

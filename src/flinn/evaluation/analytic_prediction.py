@@ -65,6 +65,7 @@ class BaselinePrediction:
         return np.abs(self.x_hat - self.x_true)
 
 
+# Long: 40 lines of docstring for the public arguments, then one body of checks and one ODE.
 def baseline_predict(
     true_system: ControlAffineSystem,
     linearization: AnalyticLinearization,

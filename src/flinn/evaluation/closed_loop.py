@@ -34,6 +34,7 @@ __all__ = [
     "closed_loop_study",
     "dithered_closed_loop_data",
     "convergence_time",
+    "plant_logs",
     "plot_closed_loop",
     "simulate_closed_loop",
 ]
@@ -81,6 +82,7 @@ class ClosedLoopResult:
         return ~np.isfinite(self.x[:, -1]).all(axis=1)
 
 
+# Long: 30 lines of docstring (the public contract); the loop's closures share its arrays.
 def simulate_closed_loop(
     system: Any,
     controller: Controller,
@@ -122,23 +124,10 @@ def simulate_closed_loop(
     """
     if on_blowup not in ("raise", "mark"):
         raise FlinnError(f"on_blowup must be 'raise' or 'mark', got {on_blowup!r}")
-    own_dt = getattr(controller, "dt", None)
-    if dt is None:
-        if own_dt is None:
-            raise FlinnError("dt is required for a controller without a dt attribute")
-        dt = float(own_dt)
-    elif own_dt is not None and not math.isclose(dt, own_dt, rel_tol=1e-9):
-        raise ControlError(
-            f"simulating with dt = {dt:g} s but the controller was designed at "
-            f"dt = {own_dt:g} s: its poles do not hold at this period"
-        )
+    dt = _loop_period(controller, dt)
     steps = sampling_periods(duration, dt)
     plant = as_plant(system, dt, substeps)
-    x_start = torch.as_tensor(x0, dtype=torch.float64).detach().clone().numpy()
-    if x_start.ndim != 2 or x_start.shape[1] != plant.n or x_start.shape[0] < 1:
-        raise FlinnError(f"x0 must have shape (N, {plant.n}), got {tuple(x_start.shape)}")
-    if not np.isfinite(x_start).all():
-        raise FlinnError("x0 must be finite")
+    x_start = _initial_states(x0, plant.n)
     count, m = x_start.shape[0], plant.m
     u_shape = (count, m) if m > 1 else (count,)
     xs = np.full((count, steps + 1, plant.n), np.nan)
@@ -199,6 +188,32 @@ def simulate_closed_loop(
         out_of_domain=out_dom,
         saturated=sat,
     )
+
+
+def _loop_period(controller: Controller, dt: float | None) -> float:
+    """The loop's period, seconds: ``dt``, else the controller's; refused where the two
+    differ (the controller's poles were placed for its own period)."""
+    own_dt = getattr(controller, "dt", None)
+    if dt is None:
+        if own_dt is None:
+            raise FlinnError("dt is required for a controller without a dt attribute")
+        return float(own_dt)
+    if own_dt is not None and not math.isclose(dt, own_dt, rel_tol=1e-9):
+        raise ControlError(
+            f"simulating with dt = {dt:g} s but the controller was designed at "
+            f"dt = {own_dt:g} s: its poles do not hold at this period"
+        )
+    return dt
+
+
+def _initial_states(x0: Tensor | np.ndarray, n: int) -> np.ndarray:
+    """``x0`` as a float64 copy (N, n), refused unless finite with N >= 1."""
+    x_start = torch.as_tensor(x0, dtype=torch.float64).detach().clone().numpy()
+    if x_start.ndim != 2 or x_start.shape[1] != n or x_start.shape[0] < 1:
+        raise FlinnError(f"x0 must have shape (N, {n}), got {tuple(x_start.shape)}")
+    if not np.isfinite(x_start).all():
+        raise FlinnError("x0 must be finite")
+    return x_start
 
 
 def convergence_time(
@@ -398,44 +413,7 @@ def plot_closed_loop(
     if not calm.any():
         calm = np.ones(shown, dtype=bool)
     for j in range(n):
-        ax = axes[j]
-        ax.axhspan(
-            study.x_eq[j] - study.radius,
-            study.x_eq[j] + study.radius,
-            color="tab:green",
-            alpha=0.12,
-            lw=0,
-            label=f"convergence ball (radius {study.radius:g})" if j == 0 else None,
-        )
-        for i in range(shown):
-            first = j == 0 and i == 0
-            ax.plot(
-                t_before,
-                study.before.x[i, :, j],
-                ls="--",
-                color="0.55",
-                lw=1.0,
-                label=f"v = 0 ({_summary(study.before, study.convergence_before)})"
-                if first
-                else None,
-            )
-            ax.plot(
-                t_after,
-                study.after.x[i, :, j],
-                color=colors(i % 10),
-                lw=1.4,
-                label=f"with K ({_summary(study.after, study.convergence_after)})"
-                if first
-                else None,
-            )
-            settle = study.convergence_after[i]
-            if np.isfinite(settle) and settle > 0:
-                ax.axvline(settle, color=colors(i % 10), ls=":", lw=0.8)
-        limits = _limits(study.after.x[calm, :, j], study.before.x[calm, :, j])
-        if limits is not None:
-            ax.set_ylim(*limits)
-        ax.set_ylabel(axis_label(state_names[j], units[j]))
-        ax.grid(alpha=0.3)
+        _plot_state(axes[j], study, j, shown, calm, axis_label(state_names[j], units[j]))
     ax_u = axes[n]
     for i in range(shown):
         ax_u.plot(t_before, study.before.u[i], ls="--", color="0.55", lw=1.0)
@@ -449,18 +427,63 @@ def plot_closed_loop(
     if np.isfinite(study.convergence_after).any():
         axes[0].plot([], [], color="0.3", ls=":", lw=0.8, label="settling time with K")
     axes[0].legend(loc="upper right", fontsize=8)
-    dt = study.after.dt
-    fig.suptitle(
-        title
-        or (
-            f"closed loop to x_eq = {study.x_eq.tolist()}, ZOH at dt = {dt:g} s\n"
-            f"with K: poles z = {_format_poles(study.poles)} "
-            f"(s = {_format_poles(np.log(study.poles.astype(complex)) / dt)} 1/s); "
-            f"v = 0: eig A = {_format_poles(study.model_poles)}"
-        ),
-        fontsize=9,
-    )
+    fig.suptitle(title or _closed_loop_title(study), fontsize=9)
     return save_figure(fig, Path(path))
+
+
+def _plot_state(
+    ax: Any, study: ClosedLoopStudy, j: int, shown: int, calm: np.ndarray, label: str
+) -> None:
+    """State ``j`` of the first ``shown`` runs on ``ax``: the convergence ball, ``v = 0``
+    (grey, dashed) and with ``K`` (coloured, dotted at its settling time), the y-range from
+    the ``calm`` runs."""
+    from .plots import colormap
+
+    colors = colormap("tab10")
+    ax.axhspan(
+        study.x_eq[j] - study.radius,
+        study.x_eq[j] + study.radius,
+        color="tab:green",
+        alpha=0.12,
+        lw=0,
+        label=f"convergence ball (radius {study.radius:g})" if j == 0 else None,
+    )
+    for i in range(shown):
+        first = j == 0 and i == 0
+        ax.plot(
+            study.before.times,
+            study.before.x[i, :, j],
+            ls="--",
+            color="0.55",
+            lw=1.0,
+            label=f"v = 0 ({_summary(study.before, study.convergence_before)})" if first else None,
+        )
+        ax.plot(
+            study.after.times,
+            study.after.x[i, :, j],
+            color=colors(i % 10),
+            lw=1.4,
+            label=f"with K ({_summary(study.after, study.convergence_after)})" if first else None,
+        )
+        settle = study.convergence_after[i]
+        if np.isfinite(settle) and settle > 0:
+            ax.axvline(settle, color=colors(i % 10), ls=":", lw=0.8)
+    limits = _limits(study.after.x[calm, :, j], study.before.x[calm, :, j])
+    if limits is not None:
+        ax.set_ylim(*limits)
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+
+
+def _closed_loop_title(study: ClosedLoopStudy) -> str:
+    """The default title: x_eq, the period, the poles with K (z and s) and without."""
+    dt = study.after.dt
+    return (
+        f"closed loop to x_eq = {study.x_eq.tolist()}, ZOH at dt = {dt:g} s\n"
+        f"with K: poles z = {_format_poles(study.poles)} "
+        f"(s = {_format_poles(np.log(study.poles.astype(complex)) / dt)} 1/s); "
+        f"v = 0: eig A = {_format_poles(study.model_poles)}"
+    )
 
 
 class _Dithered:
@@ -528,8 +551,6 @@ def dithered_closed_loop_data(
         is the plant's known model's name (None for a plant without one). A plant with
         ``periodic`` angles has its runs cut where they wrap (then a ragged Dataset).
     """
-    from ..data import Dataset
-
     dt = float(controller.dt)
     plant = as_plant(system, dt, substeps)
     steps = sampling_periods(duration, dt)
@@ -558,7 +579,6 @@ def dithered_closed_loop_data(
     if plant.periodic:  # an angle that wraps: cut the runs there (ragged)
         pieces = [p for xu in zip(x, u, strict=True) for p in split_at_wraps(*xu, plant.periodic)]
         x, u = [p[0] for p in pieces], [p[1] for p in pieces]
-    known = plant.system
     generator = {
         "kind": "closed-loop with dither",
         "controller": repr(controller),
@@ -567,13 +587,17 @@ def dithered_closed_loop_data(
         "seed": int(seed),
         "substeps": int(substeps),
     }
+    return plant_logs(plant, x, u, dt, generator)
+
+
+def plant_logs(plant: Any, x: Any, u: Any, dt: float, generator: dict[str, Any]) -> Any:
+    """Runs logged on ``plant`` as a :class:`~flinn.data.Dataset` (``x``, ``u`` as the
+    Dataset takes them), with ``generator`` as its metadata: the dataset names the plant's
+    known model, and a plant without one is named in ``generator["plant"]``."""
+    from ..data import Dataset
+
+    known = plant.system
     if known is None:
-        generator["plant"] = plant.name
-    return Dataset(
-        x,
-        u,
-        dt,
-        (getattr(known, "name", None) or None) if known is not None else None,
-        plant.state_names,
-        metadata={"generator": generator},
-    )
+        generator = {**generator, "plant": plant.name}
+    name = (getattr(known, "name", None) or None) if known is not None else None
+    return Dataset(x, u, dt, name, plant.state_names, metadata={"generator": generator})

@@ -444,6 +444,8 @@ def _setup(
 _LOOPS_PER_START = 9
 
 
+# Long: the scenarios share the setup and the closure controllers(); to split by scenario
+# once the control benchmark's new rows (issue 22) have landed.
 def run_control_benchmark(
     model: Any,
     system: Any,

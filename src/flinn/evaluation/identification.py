@@ -21,7 +21,7 @@ from ..memory_budget import require_fits, trajectory_bytes
 from ..models import FLNet
 from ..plants import as_plant
 from ..systems.registry import is_multi_input
-from .closed_loop import dithered_closed_loop_data
+from .closed_loop import dithered_closed_loop_data, plant_logs
 from .control_targets import default_poles
 from .plant_targets import plant_equilibrium, start_box
 
@@ -60,18 +60,7 @@ def identification_data(
     outputs at 0; the controller integrates every output, each input gets its own dither of
     rms ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
     """
-    if not targets:
-        raise ControlError("give at least one target value of x1")
-    try:
-        finite = bool(np.isfinite(np.asarray(targets, dtype=np.float64)).all())
-    except (TypeError, ValueError):
-        finite = False
-    if not finite:
-        raise ControlError(f"targets must be finite numbers, got {list(targets)}")
-    if not (isinstance(start_fraction, (int, float)) and 0.0 < start_fraction <= 1.0):
-        raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
-    if runs < len(targets):
-        raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
+    _check_request(targets, runs, start_fraction)
     plant = as_plant(system, model.dt)
     require_fits(
         trajectory_bytes(runs, duration, model.dt, 2 * int(plant.n) + 2 * int(plant.m) + 1),
@@ -109,11 +98,24 @@ def identification_data(
         "start_fraction": float(start_fraction),
         "seed": int(seed),
     }
-    known = plant.system
-    if known is None:
-        generator["plant"] = plant.name
-    name = (getattr(known, "name", "") or None) if known is not None else None
-    return Dataset(xs, us, model.dt, name, plant.state_names, metadata={"generator": generator})
+    return plant_logs(plant, xs, us, model.dt, generator)
+
+
+def _check_request(targets: Sequence[float], runs: int, start_fraction: float) -> None:
+    """ControlError unless there are finite targets, at least one run each, and a start
+    fraction in (0, 1]."""
+    if not targets:
+        raise ControlError("give at least one target value of x1")
+    try:
+        finite = bool(np.isfinite(np.asarray(targets, dtype=np.float64)).all())
+    except (TypeError, ValueError):
+        finite = False
+    if not finite:
+        raise ControlError(f"targets must be finite numbers, got {list(targets)}")
+    if not (isinstance(start_fraction, (int, float)) and 0.0 < start_fraction <= 1.0):
+        raise ControlError(f"start_fraction must be in (0, 1], got {start_fraction!r}")
+    if runs < len(targets):
+        raise ControlError(f"runs ({runs}) must be at least the number of targets ({len(targets)})")
 
 
 def _outputs(model: FLNet, plant: Any) -> tuple[int, ...]:

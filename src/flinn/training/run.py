@@ -95,14 +95,7 @@ def _start_run(
 ) -> TrainingResult:
     """:func:`start_run`'s work; ``ready`` releases torchrun's other ranks before training."""
     say = log or _stderr
-    files = _data_files(data)
-    if not files and system is None and init is None:
-        raise ArgumentError("give data (a file of logged trajectories) or a system to simulate")
-    _refuse_repeated_files(files)
-    for f in files:  # a file flinn cannot read is refused before anything is said
-        dataset_suffix(f)
-        if not Path(f).is_file():
-            raise DataError(f"{f}: cannot read: no such file")
+    files = _readable_files(data, system is not None or init is not None)
     chosen = _system(system) if system is not None else None
     initial_checkpoint = None if init is None else load_checkpoint(checkpoint_path(init))
     initial = None if initial_checkpoint is None else initial_checkpoint.model
@@ -117,32 +110,13 @@ def _start_run(
         dataset, source = _fine_tuning_data(
             Path(init), files, chosen, config, progress, say, initial_checkpoint.info
         )
-        if chosen is None and dataset.system:
-            chosen = _known_system(dataset.system)
-    elif files:
-        dataset = _load_all(files)
-        source = {"data": str(Path(files[0]).resolve())}
-        if len(files) > 1:
-            source = {"data": folder.data.name, "sources": [str(Path(f).resolve()) for f in files]}
-        if chosen is None and dataset.system:
-            chosen = _known_system(dataset.system)
-        elif chosen is not None:
-            _check_data_system(dataset, chosen)
     else:
-        say(f"simulating the paper's training set for {chosen.name} ...")
-        from ..generation import simulate_dataset
-
-        dataset = simulate_dataset(chosen, seed=config.seed, progress=progress)
-        source = {"data": folder.data.name}  # relative: the folder can move
+        dataset, source = _new_training_data(files, chosen, folder, config.seed, progress, say)
+    if chosen is None and dataset.system:
+        chosen = _known_system(dataset.system)
     if chosen is not None:
         source["system"] = chosen.name
-    zero_input = None
-    if config.strategy == "two-stage":
-        if chosen is None:
-            raise ConfigError("two-stage training simulates zero-input data: give --system")
-        zero_input = simulate_zero_input(
-            chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
-        )
+    zero_input = _zero_input_data(config, chosen, dataset, progress)
     check_training_data(dataset, config, zero_input)
     recorded = (initial.config if initial is not None else config.model).outputs
     outputs = choose_outputs(
@@ -184,6 +158,59 @@ def _start_run(
         if created and held and not folder.metrics.exists():
             _discard(folder)  # refused before training began (a bad device, say): leave nothing
         raise
+
+
+def _readable_files(data: DataFiles | None, simulate_or_init: bool) -> list[str | Path]:
+    """The data files given, each refused (before anything is said) where flinn cannot read
+    it, or named twice; none only with a system to simulate or a run to fine-tune."""
+    files = _data_files(data)
+    if not files and not simulate_or_init:
+        raise ArgumentError("give data (a file of logged trajectories) or a system to simulate")
+    _refuse_repeated_files(files)
+    for f in files:
+        dataset_suffix(f)
+        if not Path(f).is_file():
+            raise DataError(f"{f}: cannot read: no such file")
+    return files
+
+
+def _zero_input_data(
+    config: TrainConfig, chosen: ControlAffineSystem | None, dataset: Dataset, progress: bool
+) -> Dataset | None:
+    """Two-stage training's zero-input trajectories of ``chosen``, shaped like ``dataset``
+    (none for joint training)."""
+    if config.strategy != "two-stage":
+        return None
+    if chosen is None:
+        raise ConfigError("two-stage training simulates zero-input data: give --system")
+    return simulate_zero_input(
+        chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
+    )
+
+
+def _new_training_data(
+    files: list[str | Path],
+    chosen: ControlAffineSystem | None,
+    folder: RunFolder,
+    seed: int,
+    progress: bool,
+    say: Say,
+) -> tuple[Dataset, dict]:
+    """A new run's data and its ``source.json`` entry: the files given (checked against the
+    system given with them), else the paper's training set of ``chosen``, simulated."""
+    if not files:
+        say(f"simulating the paper's training set for {chosen.name} ...")
+        from ..generation import simulate_dataset
+
+        # relative: the folder can move
+        return simulate_dataset(chosen, seed=seed, progress=progress), {"data": folder.data.name}
+    dataset = _load_all(files)
+    source: dict = {"data": str(Path(files[0]).resolve())}
+    if len(files) > 1:
+        source = {"data": folder.data.name, "sources": [str(Path(f).resolve()) for f in files]}
+    if chosen is not None:
+        _check_data_system(dataset, chosen)
+    return dataset, source
 
 
 def resume_run(

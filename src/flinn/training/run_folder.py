@@ -346,10 +346,6 @@ class RunFolder:
     def start_metrics(self) -> None:
         self._write_rows([])
 
-    def truncate_metrics(self, epochs: int) -> None:
-        """Keep the first ``epochs`` lines (the epochs the last checkpoint has seen)."""
-        self._write_rows(self.read_metrics()[:epochs])
-
     def _write_rows(self, rows: list[dict[str, Any]]) -> None:
         with self.writing(self.metrics):
             atomic_write_text(self.metrics, "".join(finite_json(r) + "\n" for r in rows))
