@@ -485,68 +485,54 @@ def _parse_csv(path: Path) -> FileContents:
     if not rows:
         raise DataError(f"{path}: file is empty (expected a header trajectory,t,<states>,u)")
     header = [cell.strip() for cell in rows[0][1]]
-    if "u" not in header and "u1" in header:
-        return _parse_multi_input_csv(path, rows, header)
-    for column in _CSV_RESERVED:
-        if header.count(column) != 1:
-            problem = "missing" if column not in header else "repeated"
-            raise DataError(
-                f"{path}: column {column!r} is {problem} in the header {_quote(','.join(header))}; "
-                "expected trajectory,t,<states>,u"
-            )
-    label_col, t_col, u_col = (header.index(c) for c in _CSV_RESERVED)
-    if u_col <= t_col + 1:
-        raise DataError(f"{path}: no state columns between 't' and 'u' in the header")
-    if t_col < label_col < u_col:
-        raise DataError(f"{path}: column 'trajectory' is among the state columns (t to u)")
-    for col, name in enumerate(header):
-        if col != label_col and not t_col <= col <= u_col:
-            place = "after 'u'" if col > u_col else "before 't'"
-            raise DataError(
-                f"{path}: column {_quote(name)} {place} is not part of the layout "
-                "trajectory,t,<states>,u; remove it"
-            )
-    numeric = list(range(t_col, u_col + 1))  # t, states..., u
-    return _parse_rows(path, rows, header, label_col, numeric, 1)
+    several = "u" not in header and "u1" in header
+    label_col, t_col, first, last = _header_columns(path, header, "u1" if several else "u")
+    numeric = list(range(t_col, last + 1))  # t, states..., inputs...
+    return _parse_rows(path, rows, header, label_col, numeric, last - first + 1)
 
 
-def _parse_multi_input_csv(path: Path, rows: list, header: list[str]) -> FileContents:
-    """The header checks of :func:`_parse_csv` for input columns ``u1..um`` (``m >= 2``)."""
-    layout = "trajectory,t,<states>,u1,...,um"
-    for column in ("trajectory", "t", "u1"):
+def _header_columns(path: Path, header: list[str], first_input: str) -> tuple[int, int, int, int]:
+    """The columns of ``trajectory``, ``t`` and the first and last inputs of a header
+    ``trajectory,t,<states>,u`` (``first_input`` ``"u"``) or ``trajectory,t,<states>,u1,...,um``
+    (``"u1"``, ``m >= 2``); a DataError names the first thing out of place."""
+    several = first_input == "u1"
+    layout = "trajectory,t,<states>,u1,...,um" if several else "trajectory,t,<states>,u"
+    reserved = ("trajectory", "t", first_input)
+    for column in reserved:
         if header.count(column) != 1:
             problem = "missing" if column not in header else "repeated"
             raise DataError(
                 f"{path}: column {column!r} is {problem} in the header {_quote(','.join(header))}; "
                 f"expected {layout}"
             )
-    label_col, t_col, first = (header.index(c) for c in ("trajectory", "t", "u1"))
+    label_col, t_col, first = (header.index(c) for c in reserved)
     last = first
-    while last + 1 < len(header) and header[last + 1] == f"u{last - first + 2}":
+    while several and last + 1 < len(header) and header[last + 1] == f"u{last - first + 2}":
         last += 1
-    m = last - first + 1
     if first <= t_col + 1:
-        raise DataError(f"{path}: no state columns between 't' and 'u1' in the header")
+        raise DataError(f"{path}: no state columns between 't' and {first_input!r} in the header")
     if t_col < label_col < first:
-        raise DataError(f"{path}: column 'trajectory' is among the state columns (t to u1)")
+        raise DataError(
+            f"{path}: column 'trajectory' is among the state columns (t to {first_input})"
+        )
     for col, name in enumerate(header):
         if col == label_col or t_col <= col <= last:
             continue
-        if col > last and _INPUT_COLUMN.fullmatch(name):
+        if several and col > last and _INPUT_COLUMN.fullmatch(name):
             raise DataError(
                 f"{path}: input column {_quote(name)} is out of order: the inputs must be "
-                f"u1..um in order and together, found u1..u{m} then {_quote(name)}"
+                f"u1..um in order and together, found u1..u{last - first + 1} then {_quote(name)}"
             )
-        place = f"after 'u{m}'" if col > last else "before 't'"
+        place = f"after {header[last]!r}" if col > last else "before 't'"
         raise DataError(
             f"{path}: column {_quote(name)} {place} is not part of the layout {layout}; remove it"
         )
-    if m == 1:
+    if several and last == first:
         raise DataError(
             f"{path}: one input column is named 'u', not 'u1' (input columns u1..um are for "
             "m >= 2 inputs)"
         )
-    return _parse_rows(path, rows, header, label_col, list(range(t_col, last + 1)), m)
+    return label_col, t_col, first, last
 
 
 def _parse_rows(

@@ -20,7 +20,7 @@ from flinn.feedback import (
     augment_integral,
     chain_outputs,
     controllability_rank,
-    input_bounds_multi,
+    input_bounds,
     lqr_gain,
     place_gain,
     poles_from_continuous,
@@ -44,7 +44,7 @@ class IdentityServo(MultiServoController):
     """The servo law with ``z = x``, ``u = v``: a linear plant's own controller."""
 
     def __init__(self, region: TrustRegion | None = None, **options) -> None:  # noqa: ANN003
-        region = region if region is not None else TrustRegion.unbounded_multi(3, 2)
+        region = region if region is not None else TrustRegion.unbounded(3, 2)
         super().__init__((A_PLANT, B_PLANT), DT, region, outputs=(0, 2), **options)
 
     def _phi(self, x: Tensor) -> Tensor:
@@ -150,18 +150,18 @@ def test_per_input_saturation_and_flags() -> None:
 
 
 def test_input_bounds_multi_forms() -> None:
-    region = TrustRegion.unbounded_multi(3, 2)
-    assert [b.tolist() for b in input_bounds_multi(None, region, 2)] == [
+    region = TrustRegion.unbounded(3, 2)
+    assert [b.tolist() for b in input_bounds(None, region, 2)] == [
         [-np.inf] * 2,
         [np.inf] * 2,
     ]
-    assert [b.tolist() for b in input_bounds_multi(2.0, region, 2)] == [[-2.0, -2.0], [2.0, 2.0]]
-    assert [b.tolist() for b in input_bounds_multi((1, 3), region, 2)] == [[-1.0, -3.0], [1.0, 3.0]]
-    lo_hi = input_bounds_multi([[-1.0, 0.0], [2.0, 5.0]], region, 2)
+    assert [b.tolist() for b in input_bounds(2.0, region, 2)] == [[-2.0, -2.0], [2.0, 2.0]]
+    assert [b.tolist() for b in input_bounds((1, 3), region, 2)] == [[-1.0, -3.0], [1.0, 3.0]]
+    lo_hi = input_bounds([[-1.0, 0.0], [2.0, 5.0]], region, 2)
     assert [b.tolist() for b in lo_hi] == [[-1.0, 0.0], [2.0, 5.0]]
     for bad in (-1.0, (1.0, 0.0), (1.0, 2.0, 3.0), [[1.0, 0.0], [0.0, 5.0]], "x"):
         with pytest.raises(ControlError, match="u_limit"):
-            input_bounds_multi(bad, region, 2)
+            input_bounds(bad, region, 2)
 
 
 def test_reset_isolates_parallel_loops() -> None:
@@ -183,9 +183,7 @@ def test_reset_isolates_parallel_loops() -> None:
     with pytest.raises(ControlError, match=r"reset\(3\)"):
         ctrl(np.zeros((3, 3)))
     with pytest.raises(ControlError, match="outputs"):
-        MultiServoController(
-            (A_PLANT, B_PLANT), DT, TrustRegion.unbounded_multi(3, 2), outputs=(0, 0)
-        )
+        MultiServoController((A_PLANT, B_PLANT), DT, TrustRegion.unbounded(3, 2), outputs=(0, 0))
 
 
 @pytest.mark.parametrize("system", [TwoLinkArm(), MixedChains()], ids=["arm", "mixed"])

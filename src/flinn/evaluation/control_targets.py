@@ -10,7 +10,7 @@ exact model's linearization).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -82,38 +82,11 @@ def equilibrium_at(
         r = system.dynamics(p[:n][None], p[n:])[0]
         return torch.cat([r, (p[output] - value)[None]])
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        return equations(torch.as_tensor(p)).detach().numpy()
-
-    def jacobian(p: np.ndarray) -> np.ndarray:
-        # Autograd, not finite differences: these step across a kink such as C3's sgn(x4).
-        return torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
-
     p = np.zeros(n + 1)
     if guess is not None:
         p[:n] = np.asarray(guess, dtype=np.float64)
     p[output] = value
-    res = residual(p)
-    for _ in range(100):
-        if np.abs(res).max() <= 1e-12 * (1 + abs(value)) or not np.isfinite(res).all():
-            break
-        try:
-            step = np.linalg.lstsq(jacobian(p), -res, rcond=None)[0]
-        except np.linalg.LinAlgError:  # a value so large that the Jacobian is not finite
-            break
-        t = 1.0
-        while t > 1e-6:  # halve the step until the residual decreases
-            cand = p + t * step
-            # A component zero to rounding is set to zero: at a kink (C3's sgn(x4)) the
-            # equilibrium sits exactly on it, and 1e-17 would switch the friction on.
-            cand[np.abs(cand) < 1e-13] = 0.0
-            r_new = residual(cand)
-            if np.linalg.norm(r_new) < np.linalg.norm(res):
-                p, res = cand, r_new
-                break
-            t *= 0.5
-        else:
-            break
+    p, res = _gauss_newton(equations, p, 1 + abs(value))
     if not np.abs(res).max() <= 1e-9 * (1 + abs(value)):
         raise FlinnError(
             f"no equilibrium of {system!r} with x[{output}] = {value} found "
@@ -144,17 +117,34 @@ def equilibrium_at_outputs(
         r = system.dynamics(p[:n][None], p[n:][None])[0]
         return torch.cat([r, p[outs] - torch.as_tensor(target)])
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        return equations(torch.as_tensor(p)).detach().numpy()
-
     p = np.zeros(n + m)
     if guess is not None:
         p[:n] = np.asarray(guess, dtype=np.float64)
     p[outs] = target
+    p, res = _gauss_newton(equations, p, scale)
+    if not np.abs(res).max() <= 1e-9 * scale:
+        raise FlinnError(
+            f"no equilibrium of {system!r} with outputs {target.tolist()} found "
+            f"(residual {np.abs(res).max():.3g})"
+        )
+    return p[:n].copy(), p[n:].copy()
+
+
+def _gauss_newton(
+    equations: Callable[[torch.Tensor], torch.Tensor], p: np.ndarray, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Damped Gauss-Newton on ``equations(p) = 0`` from ``p`` (n,), each step halved until
+    the residual decreases: the last iterate and its residual. Stops below ``1e-12 * scale``,
+    at a residual that is not finite, or after 100 steps."""
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        return equations(torch.as_tensor(q)).detach().numpy()
+
     res = residual(p)
     for _ in range(100):
         if np.abs(res).max() <= 1e-12 * scale or not np.isfinite(res).all():
             break
+        # Autograd, not finite differences: these step across a kink such as C3's sgn(x4).
         jac = torch.autograd.functional.jacobian(equations, torch.as_tensor(p)).numpy()
         try:
             step = np.linalg.lstsq(jac, -res, rcond=None)[0]
@@ -162,19 +152,18 @@ def equilibrium_at_outputs(
             break
         t = 1.0
         while t > 1e-6:
-            r_new = residual(p + t * step)
+            cand = p + t * step
+            # A component zero to rounding is set to zero: at a kink (C3's sgn(x4)) the
+            # equilibrium sits exactly on it, and 1e-17 would switch the friction on.
+            cand[np.abs(cand) < 1e-13] = 0.0
+            r_new = residual(cand)
             if np.linalg.norm(r_new) < np.linalg.norm(res):
-                p, res = p + t * step, r_new
+                p, res = cand, r_new
                 break
             t *= 0.5
         else:
             break
-    if not np.abs(res).max() <= 1e-9 * scale:
-        raise FlinnError(
-            f"no equilibrium of {system!r} with outputs {target.tolist()} found "
-            f"(residual {np.abs(res).max():.3g})"
-        )
-    return p[:n].copy(), p[n:].copy()
+    return p, res
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from .design import (
 from .model import ControllableFLNet
 from .mpc import MPCController, MPCFlags
 from .servo import MultiServoController, ServoController, chain_outputs
-from .trust_region import DomainFlags, TrustRegion, input_bounds, input_bounds_multi
+from .trust_region import DomainFlags, TrustRegion, input_bounds
 
 __all__ = [
     "AnalyticController",
@@ -42,7 +42,6 @@ __all__ = [
     "controllability_rank",
     "controller_for",
     "input_bounds",
-    "input_bounds_multi",
     "lqr_gain",
     "place_gain",
     "poles_from_continuous",

@@ -16,7 +16,7 @@ import torch
 
 from ..errors import ControlError
 
-__all__ = ["DomainFlags", "TrustRegion", "input_bounds", "input_bounds_multi"]
+__all__ = ["DomainFlags", "TrustRegion", "input_bounds"]
 
 
 @dataclass(frozen=True)
@@ -41,11 +41,6 @@ class TrustRegion:
         if m == 1:
             return cls(np.full(n, -np.inf), np.full(n, np.inf), -math.inf, math.inf)
         return cls(np.full(n, -np.inf), np.full(n, np.inf), np.full(m, -np.inf), np.full(m, np.inf))
-
-    @classmethod
-    def unbounded_multi(cls, n: int, m: int) -> TrustRegion:
-        """:meth:`unbounded` for ``m`` inputs (the older spelling)."""
-        return cls.unbounded(n, m)
 
     @classmethod
     def of_model(cls, model: Any) -> TrustRegion:
@@ -186,8 +181,3 @@ def input_bounds(
             raise ControlError(f"u_limit (lo, hi) needs lo < hi, got ({lo[0]:g}, {hi[0]:g})")
         raise ControlError(f"u_limit (lo, hi) needs lo < hi for every input, got {given.tolist()}")
     return lo, hi
-
-
-def input_bounds_multi(u_limit: Any, region: TrustRegion, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`input_bounds` for ``m`` inputs (the older spelling, kept for callers)."""
-    return input_bounds(u_limit, region, m)

@@ -534,57 +534,40 @@ class FLNet(nn.Module):
 
         Returns ``self``, so ``FLNet(n, dt).from_data_statistics(x, u)`` reads as one step.
         """
-        if x.shape[-1:] != (self._n,):
-            raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
-        if self._m > 1:
-            return self._fit_multi(x, u)
+        x_lo, x_hi, u_lo, u_hi = self._domain_of(x, u)
         self.x_norm.fit(x)
-        self.u_norm.fit(u.reshape(-1, 1))
+        self.u_norm.fit(u.reshape(-1, self._m))
         with torch.no_grad():
-            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
-            flat_u = u.detach().reshape(-1).to(self.u_min)
-            self.x_min.copy_(flat_x.amin(dim=0))
-            self.x_max.copy_(flat_x.amax(dim=0))
-            self.u_min.copy_(flat_u.amin())
-            self.u_max.copy_(flat_u.amax())
-        return self
-
-    def _fit_multi(self, x: Tensor, u: Tensor) -> FLNet:
-        if u.shape[-1:] != (self._m,):
-            raise DataError(f"u must have shape (..., {self._m}), got {tuple(u.shape)}")
-        self.x_norm.fit(x)
-        self.u_norm.fit(u)
-        with torch.no_grad():
-            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
-            flat_u = u.detach().reshape(-1, self._m).to(self.u_min)
-            self.x_min.copy_(flat_x.amin(dim=0))
-            self.x_max.copy_(flat_x.amax(dim=0))
-            self.u_min.copy_(flat_u.amin(dim=0))
-            self.u_max.copy_(flat_u.amax(dim=0))
+            self.x_min.copy_(x_lo)
+            self.x_max.copy_(x_hi)
+            self.u_min.copy_(u_lo)
+            self.u_max.copy_(u_hi)
         return self
 
     def widen_domain(self, x: Tensor, u: Tensor) -> FLNet:
         """Grow the training domain to also cover states ``(..., n)`` and inputs ``(...)``
         (``(..., m)``), keeping the normalisers (fine-tuning on added data). Returns ``self``."""
+        x_lo, x_hi, u_lo, u_hi = self._domain_of(x, u)
+        with torch.no_grad():
+            self.x_min.copy_(torch.minimum(self.x_min, x_lo))
+            self.x_max.copy_(torch.maximum(self.x_max, x_hi))
+            self.u_min.copy_(torch.minimum(self.u_min, u_lo))
+            self.u_max.copy_(torch.maximum(self.u_max, u_hi))
+        return self
+
+    def _domain_of(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The box ``(n,)`` of states ``x`` ``(..., n)`` and the range of inputs ``u``
+        ``(..., m)`` (one input: any shape, a range of shape ``()``), as the domain stores
+        them (detached, in its dtype)."""
         if x.shape[-1:] != (self._n,):
             raise DataError(f"x must have shape (..., {self._n}), got {tuple(x.shape)}")
         if self._m > 1 and u.shape[-1:] != (self._m,):
             raise DataError(f"u must have shape (..., {self._m}), got {tuple(u.shape)}")
-        with torch.no_grad():
-            flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
-            if self._m > 1:
-                flat_u = u.detach().reshape(-1, self._m).to(self.u_min)
-                self.x_min.copy_(torch.minimum(self.x_min, flat_x.amin(dim=0)))
-                self.x_max.copy_(torch.maximum(self.x_max, flat_x.amax(dim=0)))
-                self.u_min.copy_(torch.minimum(self.u_min, flat_u.amin(dim=0)))
-                self.u_max.copy_(torch.maximum(self.u_max, flat_u.amax(dim=0)))
-                return self
-            flat_u = u.detach().reshape(-1).to(self.u_min)
-            self.x_min.copy_(torch.minimum(self.x_min, flat_x.amin(dim=0)))
-            self.x_max.copy_(torch.maximum(self.x_max, flat_x.amax(dim=0)))
-            self.u_min.copy_(torch.minimum(self.u_min, flat_u.amin()))
-            self.u_max.copy_(torch.maximum(self.u_max, flat_u.amax()))
-        return self
+        flat_x = x.detach().reshape(-1, self._n).to(self.x_min)
+        flat_u = u.detach().reshape(-1, self._m).to(self.u_min)
+        shape = self.u_min.shape
+        u_lo, u_hi = (b.reshape(shape) for b in (flat_u.amin(dim=0), flat_u.amax(dim=0)))
+        return flat_x.amin(dim=0), flat_x.amax(dim=0), u_lo, u_hi
 
     def training_domain(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``(x_min (n,), x_max (n,), u_min (), u_max ())`` (``u_min``, ``u_max`` ``(m,)`` for

@@ -71,23 +71,23 @@ class TwoLinkArm(ControlAffineSystem):
     indices = (2, 2)
     paper = ExperimentDefaults(trajectories=200, duration=2.0, rate=200.0)
 
-    def mass_matrix(self, x: Tensor) -> Tensor:
-        """``M(q)`` (kg m^2) for states (batch, 4), shape (batch, 2, 2)."""
+    def _mass_entries(self, x: Tensor) -> tuple[Tensor, Tensor, float]:
+        """``M11``, ``M12`` (batch,) and the constant ``M22`` (kg m^2) at states (batch, 4)."""
         a, b, d = self._inertia_constants()
         c2 = torch.cos(x[:, 1])
-        m11 = a + 2.0 * b * c2
-        m12 = d + b * c2
-        m22 = torch.full_like(c2, d)
+        return a + 2.0 * b * c2, d + b * c2, d
+
+    def mass_matrix(self, x: Tensor) -> Tensor:
+        """``M(q)`` (kg m^2) for states (batch, 4), shape (batch, 2, 2)."""
+        m11, m12, d = self._mass_entries(x)
+        m22 = torch.full_like(m11, d)
         return torch.stack([torch.stack([m11, m12], -1), torch.stack([m12, m22], -1)], -2)
 
     def inverse_mass_matrix(self, x: Tensor) -> Tensor:
         """``M(q)^{-1}`` (1 / (kg m^2)) in closed form, shape (batch, 2, 2)."""
-        a, b, d = self._inertia_constants()
-        c2 = torch.cos(x[:, 1])
-        m11 = a + 2.0 * b * c2
-        m12 = d + b * c2
+        m11, m12, d = self._mass_entries(x)
         det = m11 * d - m12 * m12
-        i11 = torch.full_like(c2, d) / det
+        i11 = torch.full_like(m11, d) / det
         i12 = -m12 / det
         i22 = m11 / det
         return torch.stack([torch.stack([i11, i12], -1), torch.stack([i12, i22], -1)], -2)

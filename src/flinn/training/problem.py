@@ -27,7 +27,14 @@ from .config import TrainConfig
 from .outputs import choose_outputs
 from .windows import WindowSampler
 
-__all__ = ["Problem", "check_training_data", "dataset_fingerprint", "prepare", "validation_error"]
+__all__ = [
+    "Problem",
+    "check_training_data",
+    "dataset_fingerprint",
+    "paper_state_weights",
+    "prepare",
+    "validation_error",
+]
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,12 @@ def dataset_fingerprint(dataset: Dataset) -> str:
         h.update(np.ascontiguousarray(traj.x).tobytes())
         h.update(np.ascontiguousarray(traj.u).tobytes())
     return h.hexdigest()
+
+
+def paper_state_weights(system: object) -> tuple[float, ...] | None:
+    """The L1 state weights of a built-in system's paper setup (None for other systems)."""
+    paper = getattr(system, "paper", None)
+    return paper.state_weights if paper is not None else None
 
 
 def check_training_data(

@@ -29,7 +29,7 @@ from .config import TrainConfig, load_config, save_config
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
 from .outputs import choose_outputs
-from .problem import check_training_data, dataset_fingerprint
+from .problem import check_training_data, dataset_fingerprint, paper_state_weights
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
 from .zero_input import simulate_zero_input
@@ -301,7 +301,7 @@ def _train_in(
         folder.root,
         resume=config is None,
         zero_input=zero_input,
-        default_state_weights=_paper_weights(system),
+        default_state_weights=paper_state_weights(system),
         device=device,
         progress=progress,
         log=log,
@@ -437,11 +437,6 @@ def _known_system(name: str, strict: bool = False) -> ControlAffineSystem | None
         if strict:
             raise RunFolderError(f"source.json names an unknown system {name!r}") from None
         return None
-
-
-def _paper_weights(system: ControlAffineSystem | None) -> tuple[float, ...] | None:
-    paper = getattr(system, "paper", None)
-    return paper.state_weights if paper is not None else None
 
 
 def _stderr(message: str) -> None:

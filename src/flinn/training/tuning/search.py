@@ -33,7 +33,7 @@ from ...errors import ArgumentError, ConfigError, TrainingDiverged
 from ...systems import ControlAffineSystem, get_system
 from ..config import TrainConfig
 from ..lock import worker_slot
-from ..problem import check_training_data, dataset_fingerprint
+from ..problem import check_training_data, dataset_fingerprint, paper_state_weights
 from ..run_folder import RunFolder
 from ..trainer import train
 from .claims import BEST_CONFIG, PROVENANCE, TRIALS, check_out, claim, keep_simulated
@@ -286,7 +286,7 @@ def _objective(setup: _Setup, trial: Any, say: Say) -> float:
                 setup.dataset,
                 config,
                 run_dir,
-                default_state_weights=_paper_weights(setup.system),
+                default_state_weights=paper_state_weights(setup.system),
                 device=setup.device,
                 progress=False,
                 log=lambda message: say(f"trial {trial.number}: {message}"),
@@ -371,11 +371,6 @@ def _known_system(name: str | None) -> ControlAffineSystem | None:
         return get_system(name)
     except KeyError:
         return None
-
-
-def _paper_weights(system: ControlAffineSystem | None) -> tuple[float, ...] | None:
-    paper = getattr(system, "paper", None)
-    return paper.state_weights if paper is not None else None
 
 
 def _short(value: Any) -> str:
