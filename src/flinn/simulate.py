@@ -622,27 +622,14 @@ def rk4(
     Raises:
         FloatingPointError: a trajectory became NaN or inf (names it and the time).
     """
-    x, inputs, hold, steps = _setup(system, x0, u_fn, dt, steps, hold)
-    substeps = _check_positive_int("substeps", substeps)
-    xs, _ = _integrate(system, x, inputs, dt, steps, substeps, hold)
-    return xs
-
-
-def _setup(
-    system: ControlAffineSystem,
-    x0: Tensor | np.ndarray,
-    u_fn: InputFn | MultiInput | np.ndarray | Tensor,
-    dt: float,
-    steps: int | None,
-    hold: str | None,
-) -> tuple[Tensor, _Inputs, str, int]:
-    """The checked start of an integration: the initial states (N, n), the inputs, the hold
-    and the number of sampling periods."""
     _check_dt(dt)
     x = _initial_states(system, x0)
     inputs = _Inputs(u_fn, x.shape[0], system.m)
     hold = _hold(system, hold, inputs)
-    return x, inputs, hold, _steps(inputs, steps, hold)
+    steps = _steps(inputs, steps, hold)
+    substeps = _check_positive_int("substeps", substeps)
+    xs, _ = _integrate(system, x, inputs, dt, steps, substeps, hold)
+    return xs
 
 
 def solve_reference(
@@ -742,9 +729,13 @@ def simulate(
     Args: as in :func:`rk4`, plus the two variances, ``seed`` and ``progress`` (a tqdm bar over
     sampling periods on stderr). ``Simulation.u`` is (N, K+1) for a single-input system.
     """
+    _check_dt(dt)
     substeps = _check_positive_int("substeps", substeps)
     _check_variance("measurement_noise_var", measurement_noise_var)
-    x, inputs, hold, steps = _setup(system, x0, u_fn, dt, steps, hold)
+    x = _initial_states(system, x0)
+    inputs = _Inputs(u_fn, x.shape[0], system.m)
+    hold = _hold(system, hold, inputs)
+    steps = _steps(inputs, steps, hold)
     kick = process_noise(process_noise_var, seed)
     after_period = None if kick is None else (lambda k, x: kick(x))
     xs, us = _integrate(system, x, inputs, dt, steps, substeps, hold, after_period, progress)
