@@ -126,8 +126,17 @@ def _toeplitz(impulse: Tensor) -> Tensor:
 
 
 def _closed_form(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
-    """All steps at once: ``z0`` ``(batch, n)``, ``v`` ``(batch, steps, m)``, ``b``
-    ``(n, m)``; returns ``(batch, steps, n)``."""
+    """All ``m`` steps at once: ``z0`` ``(batch, n)``, ``v`` ``(batch, m)``, ``b`` ``(n,)``;
+    returns ``(batch, m, n)``."""
+    m = v.shape[-1]
+    powers = _powers(a, m)
+    free = torch.einsum("kij,bj->bki", powers[1:], z0)
+    toeplitz = _toeplitz(powers[:m] @ b)  # (m, m, n) from the impulse response A^i B
+    return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
+
+
+def _closed_form_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
+    """:func:`_closed_form` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
     steps, n, m = v.shape[1], *b.shape
     powers = _powers(a, steps)
     free = torch.einsum("kij,bj->bki", powers[1:], z0)
@@ -135,23 +144,21 @@ def _closed_form(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
     return free + torch.einsum("kjnq,bjq->bkn", toeplitz, v)
 
 
-def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
-    """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
+def _blocked_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
+    """:func:`_blocked` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
     batch, steps, m = v.shape
     n = b.shape[0]
     count = -(-steps // block)
-    # Zero inputs after the last step only change states after it, which are cut off below.
     v = torch.nn.functional.pad(v, (0, 0, 0, count * block - steps))
     v = v.reshape(batch, count, block, m)
-    powers = _powers(a, block)  # A^0 .. A^L
+    powers = _powers(a, block)
     toeplitz = _toeplitz((powers[:block] @ b).reshape(block, n * m)).reshape(block, block, n, m)
-    # The response of every block from a zero state at its start, all blocks at once.
     forced = torch.einsum("kjnq,bcjq->bckn", toeplitz, v)  # (batch, count, L, n)
     a_block = powers[block]
     starts = [z0]
     for c in range(count - 1):
         starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
-    start = torch.stack(starts, dim=1)  # (batch, count, n): z at each block's first step
+    start = torch.stack(starts, dim=1)
     free = torch.einsum("kij,bcj->bcki", powers[1:], start)
     return (free + forced).reshape(batch, count * block, -1)[:, :steps]
 
@@ -161,6 +168,25 @@ def kronecker_columns(indices: Sequence[int]) -> list[tuple[int, int]]:
     controllability matrix of a pair with controllability indices ``(k_1, ..., k_m)``,
     grouped by input: ``[(0, 0), (1, 0), ..., (k_1 - 1, 0), (0, 1), ...]`` (n in all)."""
     return [(j, q) for q, k in enumerate(indices) for j in range(k)]
+
+
+def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
+    """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
+    batch, m = v.shape
+    count = -(-m // block)
+    # Zero inputs after step m only change states after m, which are cut off below.
+    v = torch.nn.functional.pad(v, (0, count * block - m)).reshape(batch, count, block)
+    powers = _powers(a, block)  # A^0 .. A^L
+    toeplitz = _toeplitz(powers[:block] @ b)  # (L, L, n)
+    # The response of every block from a zero state at its start, all blocks at once.
+    forced = torch.einsum("kjn,bcj->bckn", toeplitz, v)  # (batch, count, L, n)
+    a_block = powers[block]
+    starts = [z0]
+    for c in range(count - 1):
+        starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
+    start = torch.stack(starts, dim=1)  # (batch, count, n): z at each block's first step
+    free = torch.einsum("kij,bcj->bcki", powers[1:], start)
+    return (free + forced).reshape(batch, count * block, -1)[:, :m]
 
 
 class DiscreteLinearModel(nn.Module):
@@ -307,9 +333,20 @@ class DiscreteLinearModel(nn.Module):
         Returns:
             ``(batch, m, n)``.
         """
-        one_input = self.m == 1 and v.ndim == 2  # (batch, steps): the single-input edge
-        if one_input:
-            v = v.unsqueeze(-1)
+        if self.m > 1:
+            return self._response_multi(z0, v, block)
+        a, b = self.matrices()
+        m = v.shape[-1]
+        if block is None:
+            block = block_length(m)
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise ArgumentError(f"block must be a positive int, got {block!r}")
+        if block >= m:
+            return _closed_form(a, b[:, 0], z0, v)
+        return _blocked(a, b[:, 0], z0, v, block)
+
+    def _response_multi(self, z0: Tensor, v: Tensor, block: int | None) -> Tensor:
+        """:meth:`response` for ``m >= 2`` inputs, ``v`` ``(batch, steps, m)``."""
         if v.ndim != 3 or v.shape[-1] != self.m:
             raise ArgumentError(f"v must have shape (batch, steps, {self.m}), got {tuple(v.shape)}")
         a, b = self.matrices()
@@ -319,8 +356,8 @@ class DiscreteLinearModel(nn.Module):
         if isinstance(block, bool) or not isinstance(block, int) or block < 1:
             raise ArgumentError(f"block must be a positive int, got {block!r}")
         if block >= steps:
-            return _closed_form(a, b, z0, v)
-        return _blocked(a, b, z0, v, block)
+            return _closed_form_multi(a, b, z0, v)
+        return _blocked_multi(a, b, z0, v, block)
 
     def controllability_matrix(self) -> Tensor:
         """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n m)`` (columns ``A^k b_q`` at
