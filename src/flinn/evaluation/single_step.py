@@ -102,21 +102,31 @@ def single_step_slice(
     x0 = np.zeros((fixed_count, points, system.n))
     x0[:, :, fixed_state] = fixed[:, None]
     x0[:, :, varied_state] = varied[None, :]
-    rng = np.random.default_rng(seed)
-    u0 = _random_inputs(rng, u_max, model.m, (fixed_count, points))
-    flat_x, flat_u = x0.reshape(-1, system.n), u0.reshape(fixed_count * points, *u0.shape[2:])
-    truth = single_step_truth(system, flat_x, flat_u, model.dt, substeps)
-    pred = predict_single_step(model, flat_x, flat_u)
-    errors = np.linalg.norm(pred - truth, axis=1).reshape(fixed_count, points)
+    pred, truth, u0 = _one_period(model, system, x0.reshape(-1, system.n), u_max, seed, substeps)
     return SingleStepSlice(
         fixed_state=fixed_state,
         varied_state=varied_state,
         fixed_values=fixed,
         varied_values=varied,
-        errors=errors,
-        inputs=u0,
+        errors=np.linalg.norm(pred - truth, axis=1).reshape(fixed_count, points),
+        inputs=u0.reshape(fixed_count, points, *u0.shape[1:]),
         dt=model.dt,
     )
+
+
+def _one_period(
+    model: FLNet,
+    system: ControlAffineSystem,
+    x0: np.ndarray,
+    u_max: float | np.ndarray,
+    seed: int,
+    substeps: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted and true states (S, n) one period after ``x0`` (S, n) under inputs uniform
+    on [-u_max, u_max] (seeded), and those inputs, (S,) or (S, m)."""
+    u0 = _random_inputs(np.random.default_rng(seed), u_max, model.m, (len(x0),))
+    truth = single_step_truth(system, x0, u0, model.dt, substeps)
+    return predict_single_step(model, x0, u0), truth, u0
 
 
 def predict_single_step(
@@ -173,9 +183,6 @@ def single_step_on_box(
     true system. The box holds states the data never visits, so this is a harder test than
     :func:`single_step_on_dataset`.
     """
-    gen = torch.Generator().manual_seed(seed)
-    x0 = system.sample_initial_states(count, gen).numpy()
-    u0 = _random_inputs(np.random.default_rng(seed), u_max, model.m, (count,))
-    return SingleStepError.of(
-        predict_single_step(model, x0, u0), single_step_truth(system, x0, u0, model.dt, substeps)
-    )
+    x0 = system.sample_initial_states(count, torch.Generator().manual_seed(seed)).numpy()
+    pred, truth, _ = _one_period(model, system, x0, u_max, seed, substeps)
+    return SingleStepError.of(pred, truth)
