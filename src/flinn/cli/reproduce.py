@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import FlinnError
-from .options import add_device, add_threads, positive_int
+from .options import finish_parser, positive_int
 from .system_choice import load_system
 
 __all__ = ["add_parser", "run"]
@@ -37,9 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="studies run at once, each in its own process (default: the number of CPU "
         "cores; 1: one after another in this process)",
     )
-    add_device(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, device=True)
 
 
 def run(args: argparse.Namespace) -> int:
