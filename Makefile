@@ -16,7 +16,10 @@ $(BIN)/flinn: pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	touch $(BIN)/flinn
 
-# The main job: the paper's C1 study on the quick budget (about 12 minutes on 2 busy CPU cores).
+# The main job: the paper's C1 study on the quick budget, a smoke test whose studies run side by
+# side, one process per core (--jobs). About 10 minutes of one core in all: 5 minutes on 2 free
+# cores; on a shared machine each session gets its share, so far longer (the timings:
+# benchmarks/RESULTS.md section 12).
 reproduce: $(BIN)/flinn
 	$(BIN)/flinn reproduce c1 --budget quick
 
