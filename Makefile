@@ -17,8 +17,8 @@ $(BIN)/flinn: pyproject.toml
 	touch $(BIN)/flinn
 
 # The main job: the paper's C1 study on the quick budget, a smoke test whose studies run side by
-# side, one process per core (--jobs). About 10 minutes of one core in all: 5 minutes on 2 free
-# cores; on a shared machine each session gets its share, so far longer (the timings:
+# side, one process per core (--jobs). About 850 s of CPU: measured 60 minutes (--jobs 1 and 2
+# alike) on the shared 2-core machine, about 7 minutes expected on 2 free cores (the timings:
 # benchmarks/RESULTS.md section 12).
 reproduce: $(BIN)/flinn
 	$(BIN)/flinn reproduce c1 --budget quick
