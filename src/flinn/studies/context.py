@@ -86,9 +86,9 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
 # reached on the 2-core reference machine, one torch thread (docs/results/arm-paper and
 # mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
 # The C1 studies and the control study, with the C1 recipe: paper the recipe's 52 epochs, the
-# control study's identification round half of that. Quick is a smoke test that fits
-# `make reproduce` in 5 minutes on 2 cores (its studies side by side, benchmarks/RESULTS.md
-# section 12): 10 epochs per study (the curriculum's windows 10 and 25, about 20 s of one
+# control study's identification round half of that. Quick is a smoke test for `make
+# reproduce` (its studies side by side; about 850 s of CPU, benchmarks/RESULTS.md section 12,
+# not yet the 5 minutes on 2 cores that issue 22 asks): 10 epochs per study (the curriculum's windows 10 and 25, about 20 s of one
 # core each), 5 for the round, 20 test trajectories, 10 logged runs and 3 benchmark starts.
 # The guards leave room for the arm, whose TrainConfig() epochs take about 14 s (52 epochs:
 # about 12 min).
