@@ -89,7 +89,8 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
 # control study's identification round half of that. Quick is a smoke test for `make
 # reproduce` (its studies side by side; about 850 s of CPU, benchmarks/RESULTS.md section 12,
 # not yet the 5 minutes on 2 cores that issue 22 asks): 10 epochs per study (the
-# curriculum's windows 10 and 25, about 20 s of one core each), 5 for the round, 20 test trajectories, 10 logged runs and 3 benchmark starts.
+# curriculum's windows 10 and 25, about 20 s of one core each), 5 for the round, 20 test
+# trajectories, 10 logged runs and 3 benchmark starts.
 # The guards leave room for the arm, whose TrainConfig() epochs take about 14 s (52 epochs:
 # about 12 min).
 QUICK_MAIN_EPOCHS = 20
