@@ -112,3 +112,35 @@ def test_logs_are_cut_where_the_angle_wraps() -> None:
     for traj in data:
         assert np.abs(np.diff(traj.x[:, 0])).max() < math.pi
         assert (np.abs(traj.x[:, 0]) <= math.pi).all()
+
+
+def test_the_reacher_is_its_arm_alone_and_steps_by_mujocos_own_dynamics() -> None:
+    mujoco = pytest.importorskip("mujoco")
+    plant = plant_from_spec("gymnasium:Reacher-v5", dt=0.02)
+    assert plant.state_names == ("q1", "q2", "q1dot", "q2dot")  # the target is not state
+    low, high = plant.state_box
+    np.testing.assert_allclose([low[1], high[1]], [-3.0, 3.0], atol=1e-12)  # the elbow's stop
+    assert np.isinf(low[[0, 2, 3]]).all() and np.isinf(high[[0, 2, 3]]).all()
+    x0 = np.array([[0.5, -1.0, 0.0, 0.0], [0.0, 0.5, 1.0, -2.0]])
+    np.testing.assert_allclose(plant.reset(x0), x0, atol=1e-12)
+    loops = plant.plant.loops
+    targets = [loop.env.data.qpos[2:].copy() for loop in loops]
+    # The accelerations MuJoCo's model predicts at x0: M(q) qdd = G u + f_passive - c.
+    u = np.array([[0.1, 0.0], [-0.05, 0.08]])
+    predicted = []
+    for loop, x, ui in zip(loops, x0, u, strict=True):
+        model, data = loop.env.model, loop.env.data
+        full = np.zeros((model.nv, model.nv))
+        try:
+            mujoco.mj_fullM(model, data, full)
+        except TypeError:  # MuJoCo before 4 takes the sparse qM
+            mujoco.mj_fullM(model, full, data.qM)
+        force = model.actuator_gear[:, 0] * ui + data.qfrc_passive[:2] - data.qfrc_bias[:2]
+        predicted.append(x[2:] + np.linalg.solve(full[:2, :2], force) * 0.02)
+    x1 = plant.step(u)
+    for loop, target in zip(loops, targets, strict=True):
+        np.testing.assert_array_equal(loop.env.data.qpos[2:], target)  # the target stays
+    # One 0.02 s period: the accelerations (up to 20 rad/s^2 here) change over it with the
+    # damping (1 N m s) and the coupling, by 4e-3 rad/s at most in these two steps.
+    np.testing.assert_allclose(x1[:, 2:], predicted, atol=0.01)
+    assert x1[0, 2] > 0.3 and x1[1, 3] > -2.0 + 0.2  # each pushed joint speeds along its push

@@ -9,7 +9,9 @@ state and how to put the environment at a given state (the loops start where fli
   is ``periodic``: a swing over the top jumps by ``2 pi``, and logs are cut there.
 * MuJoCo environments (:class:`MujocoStateMap`, chosen for any env with ``data.qpos``):
   ``x = (qpos, qvel)`` of ``env.unwrapped.data``, set with ``env.unwrapped.set_state``; the
-  box of a limited joint is its ``jnt_range``, else unknown (``+-inf``).
+  box of a limited joint is its ``jnt_range``, else unknown (``+-inf``). ``Reacher-v5``
+  (and v4): the arm's two joints only, ``x = (q1, q2, q1dot, q2dot)``
+  (:data:`MUJOCO_JOINTS`); its target is not state.
 
 Another environment needs a state map of its own: write a plant file
 (``--plant file.py:NAME``) whose ``NAME()`` returns ``GymnasiumLoop(env, your_map)``.
@@ -89,42 +91,81 @@ PENDULUM = PendulumStateMap()
 
 @dataclass(frozen=True)
 class MujocoStateMap:
-    """A MuJoCo environment: ``x = (qpos, qvel)`` of ``env.data`` (``nq + nv`` states).
+    """A MuJoCo environment: ``x = (qpos, qvel)`` of ``env.data`` (``nq + nv`` states), or
+    of the coordinates ``qpos_index`` and ``qvel_index`` alone.
 
-    Names: ``q<i>`` and ``q<i>dot`` by joint coordinate. The restore goes through
-    ``env.set_state`` (which runs ``mj_forward``); an environment with actuator activations
-    (``model.na > 0``) has more state than that and is refused."""
+    Names: ``q<i>`` and ``q<i>dot`` by (chosen) coordinate. The restore goes through
+    ``env.set_state`` (which runs ``mj_forward``); coordinates left out of the state keep the
+    values they have, so they must not act on the chosen ones (Reacher's target: a marker the
+    arm never touches). An environment with actuator activations (``model.na > 0``) has more
+    state than that and is refused."""
 
     nq: int
     nv: int
+    #: the ``qpos`` and ``qvel`` addresses in the state, in order (None: all of them).
+    qpos_index: tuple[int, ...] | None = None
+    qvel_index: tuple[int, ...] | None = None
+
+    @classmethod
+    def of_joints(cls, model: Any, joints: tuple[str, ...]) -> MujocoStateMap:
+        """The map onto the hinge or slide ``joints`` (names in ``model``, a ``MjModel``)."""
+        import mujoco
+
+        qpos, qvel = [], []
+        for name in joints:
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0 or int(model.jnt_type[j]) not in (2, 3):  # mjJNT_SLIDE, mjJNT_HINGE
+                raise PlantError(f"the MuJoCo model has no hinge or slide joint {name!r}")
+            qpos.append(int(model.jnt_qposadr[j]))
+            qvel.append(int(model.jnt_dofadr[j]))
+        return cls(int(model.nq), int(model.nv), tuple(qpos), tuple(qvel))
+
+    @property
+    def _qpos(self) -> list[int]:
+        return list(range(self.nq) if self.qpos_index is None else self.qpos_index)
+
+    @property
+    def _qvel(self) -> list[int]:
+        return list(range(self.nv) if self.qvel_index is None else self.qvel_index)
 
     @property
     def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
-        return tuple(f"q{i + 1}" for i in range(self.nq)) + tuple(
-            f"q{i + 1}dot" for i in range(self.nv)
+        return tuple(f"q{i + 1}" for i in range(len(self._qpos))) + tuple(
+            f"q{i + 1}dot" for i in range(len(self._qvel))
         )
 
     def box(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
-        low, high = np.full(self.nq + self.nv, -np.inf), np.full(self.nq + self.nv, np.inf)
+        qpos = self._qpos
+        size = len(qpos) + len(self._qvel)
+        low, high = np.full(size, -np.inf), np.full(size, np.inf)
         if self.nq == self.nv:  # hinge and slide joints: one qpos per joint coordinate
             model = env.model
             for j in range(model.njnt):
-                if model.jnt_limited[j]:
-                    adr = int(model.jnt_qposadr[j])
-                    low[adr], high[adr] = model.jnt_range[j]
+                adr = int(model.jnt_qposadr[j])
+                if model.jnt_limited[j] and adr in qpos:
+                    low[qpos.index(adr)], high[qpos.index(adr)] = model.jnt_range[j]
         return low, high
 
     def observe(self, env: Any, observation: Any) -> np.ndarray:
-        return np.concatenate([env.data.qpos, env.data.qvel]).astype(np.float64)
+        data = env.data
+        return np.concatenate([data.qpos[self._qpos], data.qvel[self._qvel]]).astype(np.float64)
 
     def restore(self, env: Any, x: np.ndarray) -> Any:
         x = np.asarray(x, dtype=np.float64)
-        env.set_state(x[: self.nq], x[self.nq :])
+        qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
+        k = len(self._qpos)
+        qpos[self._qpos], qvel[self._qvel] = x[:k], x[k:]
+        env.set_state(qpos, qvel)
         return env._get_obs()
 
 
 #: State maps by environment id (MuJoCo environments are recognised without one).
 STATE_MAPS: dict[str, StateMap] = {"Pendulum-v1": PENDULUM}
+
+#: MuJoCo environments whose state is some joints only, by name without the version: the
+#: Reacher's arm (``joint0`` the shoulder, unlimited; ``joint1`` the elbow, +-3 rad), not
+#: its target, a marker on two slide joints that the arm never moves.
+MUJOCO_JOINTS: dict[str, tuple[str, ...]] = {"Reacher": ("joint0", "joint1")}
 
 
 def state_map_for(env_id: str, env: Any) -> StateMap:
@@ -138,6 +179,9 @@ def state_map_for(env_id: str, env: Any) -> StateMap:
                 f"gymnasium:{env_id} has actuator activations beyond qpos/qvel: write a plant "
                 "file with its own state map (see flinn.plants.gymnasium)"
             )
+        joints = MUJOCO_JOINTS.get(env_id.split("-v")[0])
+        if joints is not None:
+            return MujocoStateMap.of_joints(model, joints)
         return MujocoStateMap(int(model.nq), int(model.nv))
     known = ", ".join(sorted(STATE_MAPS))
     raise PlantError(
