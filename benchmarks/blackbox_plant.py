@@ -35,7 +35,9 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,32 +45,91 @@ from flinn.data import Dataset
 from flinn.plants import open_loop_data, plant_from_spec
 from flinn.signals import MultiSine, MultiSineConfig
 
-PLANT = "gymnasium:Reacher-v5"
-DT = 0.02  # Reacher-v5: timestep 0.01 s, frame skip 2
+DT = 0.02  # both plants: Reacher-v5's timestep 0.01 s x frame skip 2; the arm's 10 x 2 ms
 POLES = (-3.0, -4.0, -3.0, -4.0)  # 1/s, two per joint
-#: The excitation: three sines of 6-30 rad/s per input, amplitudes N(0.02, 0.02), clipped
-#: to +-0.15 (30 N m): fast enough that the damped arm shakes rather than spins.
-EXCITATION = MultiSineConfig(amplitude_mean=0.02, amplitude_std=0.02, freq_low=6, freq_high=30)
-U_CLIP = 0.15
-ELBOW_LIMIT = 2.7  # rad: logs are cut before the elbow reaches its stop at 3 rad
 TARGETS = ("0",)  # the identification round regulates to the origin
-DITHER_RMS = "0.02"  # input units, as the logs' own excitation
+DITHER_RMS = "0.02"  # input units, about the logs' own excitation
 
 
-def logs(count: int, duration: float, seed: int) -> Dataset:
-    """Open-loop runs from ``|q| <= 2`` rad, ``|qdot| <= 1`` rad/s under the clipped
-    multi-sine, each cut before the elbow comes within 0.3 rad of its stop (where the joint
-    limit's constraint force acts)."""
-    plant = plant_from_spec(PLANT, dt=DT, seed=seed)
+@dataclass(frozen=True)
+class Case:
+    """One black box and its user's logs.
+
+    Attributes:
+        name: the result's name (``docs/results/blackbox/<name>.json``).
+        plant: the ``--plant`` spec.
+        start: half-widths of the open-loop runs' uniform starts ``(q1, q2, q1dot, q2dot)``.
+        excitation: the multi-sine of each input, clipped to ``+-u_clip``.
+        stops: ``|q1|, |q2|`` (rad) where a log is cut, short of the joints' stops.
+        x_eq: a rest pose to regulate to besides the origin (``--x-eq``), or None.
+    """
+
+    name: str
+    plant: str
+    start: tuple[float, float, float, float]
+    excitation: MultiSineConfig
+    u_clip: float
+    stops: tuple[float, float]
+    x_eq: tuple[float, float, float, float] | None = None
+
+    def mujoco(self) -> tuple[Any, Any]:
+        """MuJoCo's own ``(MjModel, MjData)`` of the plant, for the computed-torque law."""
+        import mujoco
+
+        if self.plant.startswith("gymnasium:"):
+            import gymnasium as gym
+
+            env = gym.make(self.plant.partition(":")[2]).unwrapped
+            env.reset(seed=0)
+            return env.model, mujoco.MjData(env.model)
+        from gravity_arm import GravityArm  # this folder's plant file
+
+        arm = GravityArm()
+        return arm.model, arm.data
+
+
+#: Gymnasium's Reacher: three sines of 6-30 rad/s per input, amplitudes N(0.02, 0.02),
+#: clipped to +-0.15 (30 N m), so that the damped arm shakes rather than spins; cut 0.3 rad
+#: before the elbow's stop at 3 rad (where its constraint force acts).
+REACHER = Case(
+    "reacher",
+    "gymnasium:Reacher-v5",
+    (2.0, 2.0, 1.0, 1.0),
+    MultiSineConfig(amplitude_mean=0.02, amplitude_std=0.02, freq_low=6, freq_high=30),
+    0.15,
+    (np.inf, 2.7),
+)
+#: The gravity arm (benchmarks/gravity_arm.py): 3-15 rad/s, amplitudes N(0.05, 0.05), clipped
+#: to +-0.5; cut 0.2 rad before either stop; and the pose (0.5, 0.5) rad, held against
+#: gravity, as a second target.
+ARM = Case(
+    "gravity_arm",
+    str(Path(__file__).with_name("gravity_arm.py")) + ":GravityArm",
+    (1.2, 2.0, 1.0, 1.0),
+    MultiSineConfig(amplitude_mean=0.05, amplitude_std=0.05, freq_low=3, freq_high=15),
+    0.5,
+    (1.3, 2.3),
+    x_eq=(0.5, 0.5, 0.0, 0.0),
+)
+CASES = {case.name: case for case in (REACHER, ARM)}
+
+
+def logs(case: Case, count: int, duration: float, seed: int) -> Dataset:
+    """Open-loop runs of ``case`` from uniform starts under its clipped multi-sine, each cut
+    where a joint first passes its ``stops``."""
+    plant = plant_from_spec(case.plant, dt=DT, seed=seed)
     rng = np.random.default_rng(seed)
-    x0 = np.c_[rng.uniform(-2, 2, (count, 2)), rng.uniform(-1, 1, (count, 2))]
+    half = np.asarray(case.start)
+    x0 = np.c_[
+        rng.uniform(-half[:2], half[:2], (count, 2)), rng.uniform(-half[2:], half[2:], (count, 2))
+    ]
     times = np.arange(round(duration / DT) + 1) * DT
-    signal = MultiSine.sample(2 * count, duration, EXCITATION, seed).sample_at(times).numpy()
-    u = np.clip(signal.reshape(2, count, -1).transpose(1, 2, 0), -U_CLIP, U_CLIP)
+    signal = MultiSine.sample(2 * count, duration, case.excitation, seed).sample_at(times).numpy()
+    u = np.clip(signal.reshape(2, count, -1).transpose(1, 2, 0), -case.u_clip, case.u_clip)
     data = open_loop_data(plant, x0, u)
     xs, us = [], []
     for traj in data:
-        far = np.flatnonzero(np.abs(traj.x[:, 1]) > ELBOW_LIMIT)
+        far = np.flatnonzero((np.abs(traj.x[:, :2]) > np.asarray(case.stops)).any(axis=1))
         end = int(far[0]) if far.size else len(traj.x)
         if end >= 12:
             xs.append(traj.x[:end])
@@ -83,54 +144,64 @@ def flinn(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "flinn", *args, "--threads", "1"], check=True, env=env)
 
 
-def user_flow(out: Path, trajectories: int, minutes: tuple[float, float] | None) -> None:
+def user_flow(
+    case: Case, out: Path, trajectories: int, minutes: tuple[float, float] | None
+) -> None:
     """The CLI steps of the module docstring, each skipped when its output exists;
     ``minutes``: the two trainings' wall-clock budgets (``--max-minutes``), None for none."""
     if not (out / "logs.csv").exists():
-        data = logs(trajectories, 3.0, seed=0)
+        data = logs(case, trajectories, 3.0, seed=0)
         data.to_csv(out / "logs.csv")
         print(f"wrote {out}/logs.csv: {data.num_trajectories} open-loop runs")
     poles = [str(p) for p in POLES]
+    target = [] if case.x_eq is None else ["--x-eq", *(str(v) for v in case.x_eq)]
     budget = [[], []] if minutes is None else [["--max-minutes", f"{m:g}"] for m in minutes]
-    if not (out / "run0" / "model.safetensors").exists():
+    if not _trained(out / "run0"):
         flinn("train", "--data", f"{out}/logs.csv", "--out", f"{out}/run0", *budget[0])
     if not (out / "control0.json").exists():
-        flinn("control", "--model", f"{out}/run0", "--plant", PLANT, "--poles", *poles,
-              "--json", f"{out}/control0.json")  # fmt: skip
+        flinn("control", "--model", f"{out}/run0", "--plant", case.plant, "--poles", *poles,
+              *target, "--json", f"{out}/control0.json")  # fmt: skip
     if not (out / "closed.csv").exists():
-        flinn("collect", "--model", f"{out}/run0", "--plant", PLANT, "--targets", *TARGETS,
+        flinn("collect", "--model", f"{out}/run0", "--plant", case.plant, "--targets", *TARGETS,
               "--dither-rms", DITHER_RMS, "--out", f"{out}/closed.csv")  # fmt: skip
-    if not (out / "run1" / "model.safetensors").exists():
+    if not _trained(out / "run1"):
         flinn("train", "--init", f"{out}/run0", "--data", f"{out}/closed.csv",
               "--out", f"{out}/run1", *budget[1])  # fmt: skip
     if not (out / "control1.json").exists():
-        flinn("control", "--model", f"{out}/run1", "--plant", PLANT, "--poles", *poles,
-              "--json", f"{out}/control1.json")  # fmt: skip
+        flinn("control", "--model", f"{out}/run1", "--plant", case.plant, "--poles", *poles,
+              *target, "--json", f"{out}/control1.json")  # fmt: skip
+
+
+def _trained(run: Path) -> bool:
+    """``run`` is a run folder whose training has ended well (epochs, early stop or time budget)."""
+    summary = run / "summary.json"
+    if not summary.exists():
+        return False
+    return json.loads(summary.read_text()).get("stopped") in ("epochs", "early-stop", "time-budget")
 
 
 class ComputedTorque:
-    """The model-based law from MuJoCo's own model of the Reacher (module docstring).
+    """The model-based law from MuJoCo's own model of the arm (module docstring).
 
     ``self(x)``: ``x`` ``(N, 4)`` = ``(q1, q2, q1dot, q2dot)`` (rad, rad/s) -> ``u`` ``(N, 2)``
-    actions, clipped to ``(lo, hi)`` ``(2,)`` each.
+    actions, clipped to ``(lo, hi)`` ``(2,)`` each; ``x_eq`` ``(4,)``: the rest pose held.
+    The arm's joints are MuJoCo's first two coordinates; any others (Reacher's target) are
+    put at 0, where they do not act on the arm.
     """
 
-    def __init__(self, poles_s: tuple[float, ...], lo: np.ndarray, hi: np.ndarray) -> None:
-        import gymnasium as gym
-        import mujoco
-
+    def __init__(
+        self, case: Case, lo: np.ndarray, hi: np.ndarray, x_eq: np.ndarray, dt: float = DT
+    ) -> None:
         from flinn.brunovsky import block_brunovsky_zoh
         from flinn.feedback import place_gain
 
-        self.dt = DT
-        self.env = gym.make("Reacher-v5").unwrapped
-        self.env.reset(seed=0)
-        self.model, self.data = self.env.model, mujoco.MjData(self.env.model)
+        self.dt = dt
+        self.model, self.data = case.mujoco()
         self.gear = self.model.actuator_gear[:, 0].copy()
-        a, b = block_brunovsky_zoh((2, 2), DT)
-        self.K = place_gain((a, b), np.exp(np.asarray(poles_s) * DT))  # (2, 4) on z
+        a, b = block_brunovsky_zoh((2, 2), dt)
+        self.K = place_gain((a, b), np.exp(np.asarray(POLES) * dt))  # (2, 4) on z
         self.lo, self.hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-        self.x_eq = np.zeros(4)
+        self.x_eq = np.asarray(x_eq, dtype=float)
 
     def __call__(self, x: object) -> np.ndarray:
         import mujoco
@@ -141,8 +212,8 @@ class ComputedTorque:
         u = np.empty((len(x), 2))
         full = np.zeros((self.model.nv, self.model.nv))
         for i, row in enumerate(x):
+            self.data.qpos[:], self.data.qvel[:] = 0.0, 0.0
             self.data.qpos[:2], self.data.qvel[:2] = row[:2], row[2:]
-            self.data.qpos[2:], self.data.qvel[2:] = 0.0, 0.0
             mujoco.mj_forward(self.model, self.data)
             _full_inertia(self.model, self.data, full)
             torque = full[:2, :2] @ v[i] + self.data.qfrc_bias[:2] - self.data.qfrc_passive[:2]
@@ -161,31 +232,37 @@ def _full_inertia(model: object, data: object, out: np.ndarray) -> None:
         mujoco.mj_fullM(model, out, data.qM)
 
 
-def measure(control_json: Path) -> dict:
-    """The learned law's results from ``flinn control`` beside the computed-torque law's,
-    from the same starts and with the same saturation."""
+def measure(case: Case, control_json: Path) -> dict:
+    """Per scenario of ``flinn control``'s ``control_json``, the learned law's results beside
+    the computed-torque law's, from the same starts and with the same saturation."""
     from flinn.evaluation.closed_loop import simulate_closed_loop
     from flinn.evaluation.control_benchmark import loop_metrics
 
     bench = json.loads(control_json.read_text())
-    learned = bench["scenarios"]["origin"]["learned"]
     lo, hi = (np.asarray(b, dtype=float) for b in bench["u_bounds"])
     x0 = np.asarray(bench["initial_states"])
     width = np.asarray(bench["box_width"])
-    plant = plant_from_spec(PLANT, dt=DT)
-    res = simulate_closed_loop(plant, ComputedTorque(POLES, lo, hi), x0, 5.0, on_blowup="mark")
-    exact = loop_metrics(res, np.zeros(4), width, bench["radius_box_fraction"]).summary()
+    plant = plant_from_spec(case.plant, dt=DT)
 
     def ratio(a: float | None, b: float | None) -> float | None:
         return None if a is None or b is None or b == 0 else a / b
 
-    return {
-        "learned": _pick(learned),
-        "computed_torque": _pick(exact),
-        "settling_median_ratio": ratio(
-            learned["settling_time_median_s"], exact["settling_time_median_s"]
-        ),
-    }
+    out = {}
+    for name, entry in bench["scenarios"].items():
+        x_eq = np.asarray(entry["x_target"])
+        law = ComputedTorque(case, lo, hi, x_eq)
+        res = simulate_closed_loop(plant, law, x0, 5.0, on_blowup="mark")
+        exact = loop_metrics(res, x_eq, width, bench["radius_box_fraction"]).summary()
+        learned = entry["learned"]
+        out[name] = {
+            "x_target": entry["x_target"],
+            "learned": _pick(learned),
+            "computed_torque": _pick(exact),
+            "settling_median_ratio": ratio(
+                learned["settling_time_median_s"], exact["settling_time_median_s"]
+            ),
+        }
+    return out
 
 
 def _pick(summary: dict) -> dict:
@@ -193,8 +270,29 @@ def _pick(summary: dict) -> dict:
     return {k: summary[k] for k in keys}
 
 
+def table(result: dict) -> str:
+    """The markdown table of ``result`` that docs/blackbox.md quotes."""
+    lines = [
+        "| round | target | law | settled | median settling (s) | max (s) | median vs "
+        "computed torque | offset max (box) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, label in (("round0", "logs"), ("round1", "+ collect")):
+        for scenario, entry in result["rounds"][key].items():
+            for law, name in (("learned", "learned"), ("computed_torque", "computed torque")):
+                m = entry[law]
+                ratio = "1" if law != "learned" else f"{entry['settling_median_ratio']:.2f}"
+                lines.append(
+                    f"| {label} | {scenario} | {name} | {m['settled_fraction']:.0%} | "
+                    f"{m['settling_time_median_s']:.2f} | {m['settling_time_max_s']:.2f} | "
+                    f"{ratio} | {m['offset_max']:.1e} |"
+                )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
+    parser.add_argument("case", choices=sorted(CASES))
     parser.add_argument("out", type=Path)
     parser.add_argument("--trajectories", type=int, default=600)
     parser.add_argument(
@@ -205,23 +303,28 @@ def main() -> None:
         help="wall-clock budgets of the two trainings (default: none, flinn's epochs)",
     )
     parser.add_argument("--json", type=Path, help="write the results here")
+    parser.add_argument("--table", action="store_true", help="print --json's table and stop")
     args = parser.parse_args()
+    if args.table:
+        print(table(json.loads(args.json.read_text())))
+        return
     args.out.mkdir(parents=True, exist_ok=True)
-    user_flow(args.out, args.trajectories, args.max_minutes)
+    case = CASES[args.case]
+    user_flow(case, args.out, args.trajectories, args.max_minutes)
     result = {
-        "plant": PLANT,
+        "plant": case.plant if case is REACHER else "benchmarks/gravity_arm.py:GravityArm",
         "poles_per_second": list(POLES),
         "starts": 20,
         "duration_s": 5.0,
         "settle_radius_box_fraction": 0.01,
         "max_minutes": args.max_minutes,
         "open_loop_trajectories": args.trajectories,
-        "rounds": {f"round{r}": measure(args.out / f"control{r}.json") for r in (0, 1)},
+        "rounds": {f"round{r}": measure(case, args.out / f"control{r}.json") for r in (0, 1)},
     }
     bench = json.loads((args.out / "control1.json").read_text())
     result["u_bounds"] = bench["u_bounds"]
     result["box_width"] = bench["box_width"]
-    print(json.dumps(result, indent=1))
+    print(table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + "\n")

@@ -1,24 +1,34 @@
-"""docs/blackbox.md quotes the Reacher-v5 benchmark from its committed result file: every
-settled fraction, settling time, ratio and offset in its table is the file's value at the
-quoted precision, and the verdict on issue 21's target follows from the file."""
+"""docs/blackbox.md quotes the black-box benchmark (benchmarks/blackbox_plant.py) from its
+committed result files: every settled fraction, settling time, ratio and offset in its
+tables is the file's value at the quoted precision, and each verdict on issue 21's target
+(>= 95 % settled, median settling <= 1.5x the model-based law's) follows from its file."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import pytest
+
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 NOTES = (DOCS / "blackbox.md").read_text(encoding="utf-8")
-RESULT = json.loads((DOCS / "results" / "blackbox" / "reacher.json").read_text(encoding="utf-8"))
 LAWS = {"learned": "learned", "computed torque": "computed_torque"}
-ROUNDS = {"open-loop logs": "round0", "+ one collect round": "round1"}
+ROUNDS = {"logs": "round0", "+ collect": "round1"}
+FILES = ["reacher.json", "gravity_arm.json"]
 
 
-def _rows() -> list[list[str]]:
-    """The rows of the first table after the link to the result file."""
-    start = NOTES.index("(results/blackbox/reacher.json)")
+def _section(name: str) -> str:
+    """The notes from the link to ``name`` to the next result file's link."""
+    start = NOTES.index(f"(results/blackbox/{name})")
+    rest = NOTES[start + 1 :]
+    end = rest.find("(results/blackbox/")
+    return rest if end < 0 else rest[:end]
+
+
+def _rows(section: str) -> list[list[str]]:
+    """The rows of the first table in ``section``."""
     rows = []
-    for line in NOTES[start:].splitlines()[1:]:
+    for line in section.splitlines()[1:]:
         if line.startswith("|"):
             rows.append([cell.strip() for cell in line.strip("|").split("|")])
         elif rows:
@@ -33,24 +43,41 @@ def _close(quoted: str, value: float) -> bool:
     return abs(float(quoted) - value) <= 0.5 * 10.0**-digits + 1e-12
 
 
-def test_the_table_is_the_file() -> None:
-    rows = _rows()
-    assert {(row[0], row[1]) for row in rows} == {(r, law) for r in ROUNDS for law in LAWS}
+def _result(name: str) -> dict:
+    return json.loads((DOCS / "results" / "blackbox" / name).read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_the_table_is_the_file(name: str) -> None:
+    result = _result(name)
+    rows = _rows(_section(name))
+    expected = {
+        (r, sc, law)
+        for r, key in ROUNDS.items()
+        for sc in result["rounds"][key]
+        for law in LAWS
+    }
+    assert {(row[0], row[1], row[2]) for row in rows} == expected
     for row in rows:
-        entry = RESULT["rounds"][ROUNDS[row[0]]]
-        metrics = entry[LAWS[row[1]]]
-        assert row[2] == f"{metrics['settled_fraction']:.0%}", row
-        assert _close(row[3], metrics["settling_time_median_s"]), row
-        assert _close(row[4], metrics["settling_time_max_s"]), row
-        if LAWS[row[1]] == "learned":
-            assert _close(row[5], entry["settling_median_ratio"]), row
+        entry = result["rounds"][ROUNDS[row[0]]][row[1]]
+        metrics = entry[LAWS[row[2]]]
+        assert row[3] == f"{metrics['settled_fraction']:.0%}", row
+        assert _close(row[4], metrics["settling_time_median_s"]), row
+        assert _close(row[5], metrics["settling_time_max_s"]), row
+        if LAWS[row[2]] == "learned":
+            assert _close(row[6], entry["settling_median_ratio"]), row
         else:
-            assert row[5] == "1", row
-        assert row[6] == f"{metrics['offset_max']:.1e}", row  # box widths, 2 digits
+            assert row[6] == "1", row
+        assert row[7] == f"{metrics['offset_max']:.1e}", row  # box widths, 2 digits
 
 
-def test_the_verdict_on_the_target_follows_from_the_file() -> None:
-    final = RESULT["rounds"]["round1"]
-    met = final["learned"]["settled_fraction"] >= 0.95 and final["settling_median_ratio"] <= 1.5
-    assert ("**meets** the target" in NOTES) == met
-    assert ("**misses** the target" in NOTES) == (not met)
+@pytest.mark.parametrize("name", FILES)
+def test_the_verdict_on_the_target_follows_from_the_file(name: str) -> None:
+    final = _result(name)["rounds"]["round1"].values()
+    met = all(
+        e["learned"]["settled_fraction"] >= 0.95 and e["settling_median_ratio"] <= 1.5
+        for e in final
+    )
+    section = _section(name)
+    assert ("**meets** the target" in section) == met
+    assert ("**misses** the target" in section) == (not met)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,26 @@ def test_the_reacher_is_its_arm_alone_and_steps_by_mujocos_own_dynamics() -> Non
     # damping (1 N m s) and the coupling, by 4e-3 rad/s at most in these two steps.
     np.testing.assert_allclose(x1[:, 2:], predicted, atol=0.01)
     assert x1[0, 2] > 0.3 and x1[1, 3] > -2.0 + 0.2  # each pushed joint speeds along its push
+
+
+def test_a_mujoco_model_in_a_plant_file_holds_a_pose_with_its_own_gravity_torque() -> None:
+    mujoco = pytest.importorskip("mujoco")
+    arm = Path(__file__).resolve().parents[2] / "benchmarks" / "gravity_arm.py"
+    plant = plant_from_spec(f"{arm}:GravityArm", dt=0.02)
+    assert plant.state_names == ("q1", "q2", "q1dot", "q2dot")
+    np.testing.assert_allclose(plant.state_box[1], [1.5, 2.5, 5.0, 5.0], atol=1e-12)
+    pose = np.array([[0.5, 0.5, 0.0, 0.0], [-0.3, 1.0, 0.0, 0.0]])
+    plant.reset(pose)
+    # The actions that cancel gravity (qfrc_bias at rest) through the gears hold the pose;
+    # half of them let it fall.
+    hold = np.array(
+        [loop.data.qfrc_bias / loop.model.actuator_gear[:, 0] for loop in plant.plant.loops]
+    )
+    for _ in range(25):  # 0.5 s
+        x = plant.step(hold)
+    np.testing.assert_allclose(x, pose, atol=1e-6)
+    plant.reset(pose)
+    for _ in range(25):
+        x = plant.step(hold / 2)
+    assert (np.abs(x[:, 0] - pose[:, 0]) > 0.05).all()
+    assert mujoco.MjModel is type(plant.plant.loops[0].model)
