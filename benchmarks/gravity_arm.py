@@ -7,9 +7,9 @@ Two 0.5 m links of 1 kg (capsules) on hinges about the same horizontal axis, han
 rad), each with damping 0.3 N m s and a motor, the shoulder's geared 40 N m and the elbow's
 10 N m per unit action, actions in +-1. MuJoCo integrates it with RK4 at 2 ms, ten steps
 per 0.02 s sampling period. Unlike gymnasium's Reacher (whose armature swamps the links,
-so that it is nearly linear), its inertia matrix changes by a factor of about 2.3 with the
-elbow and gravity needs up to 15 N m at the shoulder: a plant that needs its nonlinearity
-cancelled.
+so that it is nearly linear), its inertia matrix changes by a factor of 3 over the elbow's
+range (the shoulder's 0.67 to 0.22 kg m^2) and gravity needs up to 9.8 N m at the shoulder:
+a plant whose nonlinearity a law must cancel.
 
 State ``x = (q1, q2, q1dot, q2dot)``, rad and rad/s; input the two actions.
 """

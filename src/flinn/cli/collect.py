@@ -66,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
     model = load_run(args.model).model
     model.eval()
     system = load_plant(args, model)
+    note = _dither_note(model, args.dither_rms)
+    if note:
+        print(note)
     data = identification_data(
         model,
         system,
@@ -84,3 +87,22 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {data.num_trajectories} closed-loop runs")
     print(f"fine-tune with: flinn train --init {args.model} --data {args.out}")
     return 0
+
+
+def _dither_note(model, rms: float) -> str | None:  # noqa: ANN001
+    """A note when the dither's rms is over half the narrowest training input half-range:
+    the loops, saturated to that range, would log the clip rather than the plant's response
+    (the default rms, 1, suits the built-in systems' inputs, not a plant's of +-0.1)."""
+    import numpy as np
+
+    from ..feedback import TrustRegion
+
+    region = TrustRegion.of_model(model)
+    half = (np.asarray(region.u_max, dtype=float) - np.asarray(region.u_min, dtype=float)) / 2
+    if not np.isfinite(half).all() or rms <= 0.5 * float(half.min()):
+        return None
+    return (
+        f"note: --dither-rms {rms:g} is {rms / float(half.min()):.2g}x the model's training "
+        f"input half-range {float(half.min()):.3g}: most of the loops' inputs will be clipped; "
+        f"a dither of about {0.2 * float(half.min()):.2g} explores without saturating"
+    )
