@@ -186,11 +186,19 @@ class ComputedTorque:
     ``self(x)``: ``x`` ``(N, 4)`` = ``(q1, q2, q1dot, q2dot)`` (rad, rad/s) -> ``u`` ``(N, 2)``
     actions, clipped to ``(lo, hi)`` ``(2,)`` each; ``x_eq`` ``(4,)``: the rest pose held.
     The arm's joints are MuJoCo's first two coordinates; any others (Reacher's target) are
-    put at 0, where they do not act on the arm.
+    put at 0, where they do not act on the arm. ``frozen``: the linear law instead, with
+    ``M`` and ``c`` taken at the pose ``x_eq`` (gravity compensated there, not along the
+    way): what the nonlinearity costs a law that ignores it.
     """
 
     def __init__(
-        self, case: Case, lo: np.ndarray, hi: np.ndarray, x_eq: np.ndarray, dt: float = DT
+        self,
+        case: Case,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        x_eq: np.ndarray,
+        dt: float = DT,
+        frozen: bool = False,
     ) -> None:
         from flinn.brunovsky import block_brunovsky_zoh
         from flinn.feedback import place_gain
@@ -202,6 +210,7 @@ class ComputedTorque:
         self.K = place_gain((a, b), np.exp(np.asarray(POLES) * dt))  # (2, 4) on z
         self.lo, self.hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         self.x_eq = np.asarray(x_eq, dtype=float)
+        self.frozen = frozen
 
     def __call__(self, x: object) -> np.ndarray:
         import mujoco
@@ -212,11 +221,15 @@ class ComputedTorque:
         u = np.empty((len(x), 2))
         full = np.zeros((self.model.nv, self.model.nv))
         for i, row in enumerate(x):
+            at = self.x_eq if self.frozen else row
             self.data.qpos[:], self.data.qvel[:] = 0.0, 0.0
-            self.data.qpos[:2], self.data.qvel[:2] = row[:2], row[2:]
+            self.data.qpos[:2], self.data.qvel[:2] = at[:2], at[2:]
             mujoco.mj_forward(self.model, self.data)
             _full_inertia(self.model, self.data, full)
-            torque = full[:2, :2] @ v[i] + self.data.qfrc_bias[:2] - self.data.qfrc_passive[:2]
+            bias = self.data.qfrc_bias[:2].copy()
+            self.data.qvel[:2] = row[2:]
+            mujoco.mj_forward(self.model, self.data)  # the damping at the actual speed
+            torque = full[:2, :2] @ v[i] + bias - self.data.qfrc_passive[:2]
             u[i] = torque / self.gear
         return np.clip(u, self.lo, self.hi)
 
@@ -232,17 +245,33 @@ def _full_inertia(model: object, data: object, out: np.ndarray) -> None:
         mujoco.mj_fullM(model, out, data.qM)
 
 
-def measure(case: Case, control_json: Path) -> dict:
-    """Per scenario of ``flinn control``'s ``control_json``, the learned law's results beside
-    the computed-torque law's, from the same starts and with the same saturation."""
+def measure(case: Case, run: Path, control_json: Path) -> dict:
+    """Per scenario of ``flinn control``'s ``control_json`` (of ``run``), the learned law's
+    results beside the computed-torque and the linear laws', from the same starts and with
+    the same saturation.
+
+    The learned loops are run again here (``run_control_benchmark``, as ``flinn control``
+    runs them: the same starts, the same design), to compare trajectories: each law's
+    ``deviation`` is the largest distance, over the 5 s and the states, from the
+    computed-torque loop of the same start, in box widths (median and max over the starts).
+    Settling alone does not tell a law that cancels the nonlinearity from one that ignores
+    it; the distance from the exact design's own trajectory does."""
     from flinn.evaluation.closed_loop import simulate_closed_loop
-    from flinn.evaluation.control_benchmark import loop_metrics
+    from flinn.evaluation.control_benchmark import (
+        BenchmarkConfig,
+        loop_metrics,
+        run_control_benchmark,
+    )
+    from flinn.training import load_run
 
     bench = json.loads(control_json.read_text())
     lo, hi = (np.asarray(b, dtype=float) for b in bench["u_bounds"])
     x0 = np.asarray(bench["initial_states"])
     width = np.asarray(bench["box_width"])
     plant = plant_from_spec(case.plant, dt=DT)
+    model = load_run(run).model.eval()
+    config = BenchmarkConfig(poles=list(POLES), x_eq=case.x_eq, tracking=False)
+    again = {sc.name: sc for sc in run_control_benchmark(model, plant, config).scenarios}
 
     def ratio(a: float | None, b: float | None) -> float | None:
         return None if a is None or b is None or b == 0 else a / b
@@ -250,16 +279,37 @@ def measure(case: Case, control_json: Path) -> dict:
     out = {}
     for name, entry in bench["scenarios"].items():
         x_eq = np.asarray(entry["x_target"])
-        law = ComputedTorque(case, lo, hi, x_eq)
-        res = simulate_closed_loop(plant, law, x0, 5.0, on_blowup="mark")
-        exact = loop_metrics(res, x_eq, width, bench["radius_box_fraction"]).summary()
-        learned = entry["learned"]
+        runs, summaries = {}, {}
+        for frozen in (False, True):
+            law = ComputedTorque(case, lo, hi, x_eq, frozen=frozen)
+            runs[frozen] = simulate_closed_loop(plant, law, x0, 5.0, on_blowup="mark")
+            metrics = loop_metrics(runs[frozen], x_eq, width, bench["radius_box_fraction"])
+            summaries[frozen] = metrics.summary()
+        learned = again[name].metrics["learned"].summary()
+        for key in ("settled_fraction", "settling_time_median_s", "offset_max"):
+            if learned[key] != entry["learned"][key]:  # the CLI's loops, repeated exactly
+                raise RuntimeError(f"{name}: {key} {learned[key]} != flinn control's")
+        exact = runs[False].x
+
+        def deviation(x: np.ndarray, exact: np.ndarray = exact) -> dict:
+            far = (np.abs(x - exact) / width).max(axis=(1, 2))  # (starts,)
+            return {"median": float(np.median(far)), "max": float(np.max(far))}
+
         out[name] = {
             "x_target": entry["x_target"],
-            "learned": _pick(learned),
-            "computed_torque": _pick(exact),
+            "learned": {
+                **_pick(entry["learned"]),
+                "deviation": deviation(again[name].runs["learned"].x),
+            },
+            "computed_torque": _pick(summaries[False]),
+            "linear_at_target": {**_pick(summaries[True]), "deviation": deviation(runs[True].x)},
             "settling_median_ratio": ratio(
-                learned["settling_time_median_s"], exact["settling_time_median_s"]
+                entry["learned"]["settling_time_median_s"],
+                summaries[False]["settling_time_median_s"],
+            ),
+            "linear_settling_median_ratio": ratio(
+                summaries[True]["settling_time_median_s"],
+                summaries[False]["settling_time_median_s"],
             ),
         }
     return out
@@ -270,22 +320,44 @@ def _pick(summary: dict) -> dict:
     return {k: summary[k] for k in keys}
 
 
+LAW_NAMES = {
+    "learned": "learned",
+    "computed_torque": "computed torque",
+    "linear_at_target": "linear at target",
+}
+
+
+def _two(value: float | None) -> str:
+    """Two decimals, or "never" (a loop that never settles)."""
+    return "never" if value is None else f"{value:.2f}"
+
+
+def _distance(metrics: dict) -> str:
+    """The deviation cell: median / max over the starts, box widths; "-" for the reference."""
+    d = metrics.get("deviation")
+    return "-" if d is None else f"{d['median']:.3f} / {d['max']:.3f}"
+
+
 def table(result: dict) -> str:
     """The markdown table of ``result`` that docs/blackbox.md quotes."""
     lines = [
         "| round | target | law | settled | median settling (s) | max (s) | median vs "
-        "computed torque | offset max (box) |",
-        "|---|---|---|---|---|---|---|---|",
+        "computed torque | offset max (box) | distance from computed torque (box) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for key, label in (("round0", "logs"), ("round1", "+ collect")):
         for scenario, entry in result["rounds"][key].items():
-            for law, name in (("learned", "learned"), ("computed_torque", "computed torque")):
+            for law, name in LAW_NAMES.items():
                 m = entry[law]
-                ratio = "1" if law != "learned" else f"{entry['settling_median_ratio']:.2f}"
+                ratio = {
+                    "learned": _two(entry["settling_median_ratio"]),
+                    "computed_torque": "1",
+                    "linear_at_target": _two(entry["linear_settling_median_ratio"]),
+                }[law]
                 lines.append(
                     f"| {label} | {scenario} | {name} | {m['settled_fraction']:.0%} | "
-                    f"{m['settling_time_median_s']:.2f} | {m['settling_time_max_s']:.2f} | "
-                    f"{ratio} | {m['offset_max']:.1e} |"
+                    f"{_two(m['settling_time_median_s'])} | {_two(m['settling_time_max_s'])} | "
+                    f"{ratio} | {m['offset_max']:.1e} | {_distance(m)} |"
                 )
     return "\n".join(lines)
 
@@ -319,7 +391,10 @@ def main() -> None:
         "settle_radius_box_fraction": 0.01,
         "max_minutes": args.max_minutes,
         "open_loop_trajectories": args.trajectories,
-        "rounds": {f"round{r}": measure(case, args.out / f"control{r}.json") for r in (0, 1)},
+        "rounds": {
+            f"round{r}": measure(case, args.out / f"run{r}", args.out / f"control{r}.json")
+            for r in (0, 1)
+        },
     }
     bench = json.loads((args.out / "control1.json").read_text())
     result["u_bounds"] = bench["u_bounds"]
