@@ -332,17 +332,20 @@ def _two(value: float | None) -> str:
     return "never" if value is None else f"{value:.2f}"
 
 
-def _distance(metrics: dict) -> str:
-    """The deviation cell: median / max over the starts, box widths; "-" for the reference."""
+def _distance(metrics: dict, law: str) -> str:
+    """The deviation cell: median / max over the starts, box widths, of the linear law; "-"
+    for the reference and for the learned law, whose integrator (two more poles, at -12 /s)
+    makes its trajectories differ from the computed-torque design's by design, not by error
+    (its distance is in the result file all the same)."""
     d = metrics.get("deviation")
-    return "-" if d is None else f"{d['median']:.3f} / {d['max']:.3f}"
+    return "-" if d is None or law == "learned" else f"{d['median']:.3f} / {d['max']:.3f}"
 
 
 def table(result: dict) -> str:
     """The markdown table of ``result`` that docs/blackbox.md quotes."""
     lines = [
         "| round | target | law | settled | median settling (s) | max (s) | median vs "
-        "computed torque | offset max (box) | distance from computed torque (box) |",
+        "computed torque | offset max (box) | distance from computed torque's loops (box) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for key, label in (("round0", "logs"), ("round1", "+ collect")):
@@ -357,7 +360,7 @@ def table(result: dict) -> str:
                 lines.append(
                     f"| {label} | {scenario} | {name} | {m['settled_fraction']:.0%} | "
                     f"{_two(m['settling_time_median_s'])} | {_two(m['settling_time_max_s'])} | "
-                    f"{ratio} | {m['offset_max']:.1e} | {_distance(m)} |"
+                    f"{ratio} | {m['offset_max']:.1e} | {_distance(m, law)} |"
                 )
     return "\n".join(lines)
 
