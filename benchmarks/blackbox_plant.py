@@ -315,6 +315,26 @@ def measure(case: Case, run: Path, control_json: Path) -> dict:
     return out
 
 
+def training(out: Path) -> dict:
+    """Per training (``run0``, ``run1``): why it stopped, its epochs, its best validation
+    error, and the largest ``|v|`` the model's linearizing input took on its last epoch
+    (``max_abs_v`` of metrics.jsonl): a model whose ``v`` runs to hundreds has scaled its
+    linear part so that a controller placed on it saturates."""
+    runs = {}
+    for name in ("run0", "run1"):
+        rows = [
+            json.loads(line) for line in (out / name / "metrics.jsonl").read_text().splitlines()
+        ]
+        summary = json.loads((out / name / "summary.json").read_text())
+        runs[name] = {
+            "stopped": summary["stopped"],
+            "epochs": len(rows),
+            "best_validation_error": min(r["val_error"] for r in rows),
+            "max_abs_v_last_epoch": rows[-1].get("max_abs_v"),
+        }
+    return runs
+
+
 def _pick(summary: dict) -> dict:
     keys = ("settled_fraction", "settling_time_median_s", "settling_time_max_s", "offset_max")
     return {k: summary[k] for k in keys}
@@ -399,6 +419,7 @@ def main() -> None:
             for r in (0, 1)
         },
     }
+    result["training"] = training(args.out)
     bench = json.loads((args.out / "control1.json").read_text())
     result["u_bounds"] = bench["u_bounds"]
     result["box_width"] = bench["box_width"]

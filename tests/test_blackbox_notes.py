@@ -6,8 +6,10 @@ tables is the file's value at the quoted precision, and each verdict on issue 21
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -95,3 +97,60 @@ def test_the_verdict_on_the_target_follows_from_the_file(name: str) -> None:
     section = _section(name)
     assert ("**meets** the target" in section) == met
     assert ("**misses** the target" in section) == (not met)
+
+
+def test_the_training_paragraph_is_the_file() -> None:
+    """The arm's first model (the epochs, validation error and |v| quoted) and its fine-tune."""
+    runs = _result("gravity_arm.json")["training"]
+    section = _section("gravity_arm.json")
+    first = re.search(r"after (\d+) epochs with a validation error of\s+(\d+\.\d+)", section)
+    assert first is not None
+    assert int(first.group(1)) == runs["run0"]["epochs"]
+    assert _close(first.group(2), runs["run0"]["best_validation_error"])
+    sizes = re.findall(r"\|v\| = (\d+)|brought \|v\| to (\d+)", section)
+    quoted = [int(a or b) for a, b in sizes]
+    assert quoted == [
+        round(runs["run0"]["max_abs_v_last_epoch"]),
+        round(runs["run1"]["max_abs_v_last_epoch"]),
+    ]
+    tuned = re.search(
+        r"a fine-tuning of\s+(\d+) epochs.*?validation error to (\d+\.\d+)", section, re.S
+    )
+    assert tuned is not None
+    assert int(tuned.group(1)) == runs["run1"]["epochs"]
+    assert _close(tuned.group(2), runs["run1"]["best_validation_error"])
+
+
+@pytest.mark.parametrize(
+    ("spec", "quoted"),
+    [("gymnasium:Reacher-v5", "changes by 0.1 %"), ("gravity_arm", "changes by 3x")],
+)
+def test_the_quoted_inertia_changes_are_mujocos(spec: str, quoted: str) -> None:
+    """The shoulder's inertia ``M11`` over the elbow's range, from MuJoCo's own model."""
+    mujoco = pytest.importorskip("mujoco")
+    pytest.importorskip("gymnasium")
+    from flinn.plants import plant_from_spec
+
+    if spec == "gravity_arm":
+        spec = f"{DOCS.parent / 'benchmarks' / 'gravity_arm.py'}:GravityArm"
+    loop = plant_from_spec(spec, dt=0.02).plant.loops[0]
+    model = loop.model if hasattr(loop, "model") else loop.env.model
+    data = mujoco.MjData(model)
+    inertia = []
+    for q2 in np.linspace(*model.jnt_range[1], 61):
+        data.qpos[:] = 0.0
+        data.qpos[1] = q2
+        mujoco.mj_forward(model, data)
+        full = np.zeros((model.nv, model.nv))
+        try:
+            mujoco.mj_fullM(model, data, full)
+        except TypeError:  # MuJoCo before 4 takes the sparse qM
+            mujoco.mj_fullM(model, full, data.qM)
+        inertia.append(full[0, 0])
+    assert quoted in NOTES
+    change = max(inertia) / min(inertia)
+    if "%" in quoted:
+        assert _close("0.1", 100 * (change - 1))  # percent, to the digit quoted
+    else:
+        assert round(change) == 3
+        assert _close("0.67", max(inertia)) and _close("0.22", min(inertia))
