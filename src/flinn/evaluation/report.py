@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import atomic_write_text
+from .summary_table import summary_table
 
 __all__ = [
     "control_rows",
@@ -218,9 +219,11 @@ def peers_table(metrics: dict[str, Any]) -> str:
 #: benchmark's JSON, ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several,
 #: ``<!-- evaluation-seeds: PATH,PATH,... -->`` that of several ``flinn evaluate`` files, and
 #: ``<!-- table: PATH -->`` a stored header-and-rows table, ``<!-- peers: PATH -->`` a
-#: reproduction's peers next to its learned model (:func:`peers_table`).
+#: reproduction's peers next to its learned model (:func:`peers_table`), and
+#: ``<!-- summary: PATH -->`` a summary whose cells look their numbers up in result files
+#: (:func:`~flinn.evaluation.summary_table.summary_table`).
 _RESULTS_MARK = re.compile(
-    r"<!-- (results|control|control-seeds|evaluation-seeds|table|peers): (\S+) -->\n\n"
+    r"<!-- (results|control|control-seeds|evaluation-seeds|table|peers|summary): (\S+) -->\n\n"
     r"((?:\|.*\|\n)*)"
 )
 _SEVERAL = ("control-seeds", "evaluation-seeds")
@@ -252,6 +255,8 @@ def update_results_tables(text: str, root: str | Path) -> str:
 
     def render(match: re.Match[str]) -> str:
         kind, path = match.group(1), match.group(2)
+        if kind == "summary":
+            return f"<!-- {kind}: {path} -->\n\n{summary_table(load(path), root)}\n"
         data = [load(p) for p in path.split(",")] if kind in _SEVERAL else load(path)
         return f"<!-- {kind}: {path} -->\n\n{_RENDERERS[kind](data)}\n"
 
