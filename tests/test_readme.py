@@ -1,10 +1,14 @@
-"""The README's result tables are rendered from committed metrics.json files, never typed."""
+"""The result tables of the README and the docs pages are rendered from committed result
+files, never typed (``python docs/refresh.py`` re-renders them), and their links lead to
+committed files and headings."""
 
 from __future__ import annotations
 
 import json
 import re
 from pathlib import Path
+
+import pytest
 
 from flinn.evaluation.report import (
     control_seeds_table,
@@ -19,18 +23,59 @@ from flinn.evaluation.report import (
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+RESULTS = ROOT / "docs" / "results.md"
 NOTES = ROOT / "docs" / "closed_loop_notes.md"
+#: README.md and every docs page: each table in them is checked against its file.
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def test_readme_tables_match_their_metrics_files() -> None:
-    text = README.read_text(encoding="utf-8")
+def test_the_results_page_tables_match_their_metrics_files() -> None:
+    text = RESULTS.read_text(encoding="utf-8")
     marks = re.findall(r"<!-- results: (\S+) -->", text)
-    assert marks, "the README shows results: each table needs its <!-- results: PATH --> mark"
+    assert len(marks) >= 5, "each prediction table needs its <!-- results: PATH --> mark"
     several = re.findall(r"<!-- (?:control|evaluation)-seeds: (\S+) -->", text)
     singles = re.findall(r"<!-- (?:control|table|peers): (\S+) -->", text)
+    assert len(several) >= 5 and len(singles) >= 9
     for path in marks + singles + [p for group in several for p in group.split(",")]:
         assert (ROOT / path.partition("#")[0]).is_file(), f"{path} is not committed"
-    assert update_results_tables(text, ROOT) == text, "README tables differ from metrics.json"
+    assert update_results_tables(text, ROOT) == text, "results.md differs from its files"
+
+
+def test_the_readme_summary_is_rendered_from_the_result_files() -> None:
+    text = README.read_text(encoding="utf-8")
+    assert "<!-- summary: docs/results/summary.json -->" in text
+    assert update_results_tables(text, ROOT) == text, "the README summary differs from its files"
+    # The summary's rows quote the same numbers as the full tables of docs/results.md.
+    c1 = json.loads((ROOT / "docs/results/c1-paper/metrics.json").read_text())
+    learned = c1["long_horizon"]["learned"]["mean_abs_error"][c1["horizons"].index(1.0)]
+    assert f"| C1 | prediction at 1 s, mean \\|error\\| of x1, x2 | {fmt(learned[0])}, " in text
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_marked_table_matches_its_file(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    assert update_results_tables(text, ROOT) == text, (
+        f"{page.name}: a table differs from its file; run python docs/refresh.py"
+    )
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor of a markdown heading: lower case, punctuation dropped, spaces to -."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_links_lead_to_committed_files_and_headings(page: Path) -> None:
+    text = re.sub(r"```.*?```", "", page.read_text(encoding="utf-8"), flags=re.S)
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target):
+            continue  # a web address
+        path, _, anchor = target.partition("#")
+        where = (page.parent / path).resolve() if path else page
+        assert where.exists(), f"{page.name}: link {target} leads to no file"
+        if anchor and where.suffix == ".md":
+            headings = re.findall(r"^#+ (.+)$", where.read_text(encoding="utf-8"), flags=re.M)
+            assert anchor in {_anchor(h) for h in headings}, f"{page.name}: no heading #{anchor}"
 
 
 def test_closed_loop_notes_tables_match_their_benchmark_files() -> None:
@@ -150,8 +195,8 @@ def test_peers_table_shows_each_peer_with_errors_and_marks_partial_ones() -> Non
 
 
 def test_quoted_peer_search_times_are_their_files() -> None:
-    """The README's SINDYc search seconds for C2 and C3 are those of the committed runs."""
-    text = " ".join(README.read_text().split())
+    """The results page's SINDYc search seconds for C2 and C3 are those of the committed runs."""
+    text = " ".join(RESULTS.read_text().split())
 
     def seconds(run: str, peer: str) -> str:
         metrics = json.loads((ROOT / "docs" / "results" / run / "metrics.json").read_text())
