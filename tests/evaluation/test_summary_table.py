@@ -26,10 +26,8 @@ def spec(*cells: str) -> dict:
 
 
 def test_cells_are_looked_up_formatted_and_aggregated(root: Path) -> None:
-    table = summary_table(
-        spec("a {one#e.0.0} b", "{mean:loops#s.v}", "{min:loops#s.v}/{max:loops#s.v}", "{count:loops}"),
-        root,
-    )
+    cells = ("a {one#e.0.0} b", "{mean:loops#s.v}", "{min:loops#s.v}/{max:loops#s.v}")
+    table = summary_table(spec(*cells, "{count:loops}"), root)
     assert table.splitlines() == [
         "| c0 | c1 | c2 | c3 |",
         "|---|---|---|---|",

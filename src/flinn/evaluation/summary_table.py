@@ -67,7 +67,8 @@ def summary_table(spec: dict[str, Any], root: str | Path) -> str:
     lines = ["| " + " | ".join(spec["header"]) + " |", "|" + "---|" * len(spec["header"])]
     for row in spec["rows"]:
         if len(row) != len(spec["header"]):
-            raise SummaryError(f"summary row {row[0]!r}: {len(row)} cells for {len(spec['header'])}")
+            columns = len(spec["header"])
+            raise SummaryError(f"summary row {row[0]!r}: {len(row)} cells for {columns} columns")
         lines.append("| " + " | ".join(_PLACE.sub(value, cell) for cell in row) + " |")
     return "\n".join(lines)
 
