@@ -3,16 +3,21 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 # Where no NVIDIA driver is present, install the CPU build of torch first, so that
-# resolving flinn's "torch>=2.1" installs nothing more (no CUDA download).
-# Override with: make TORCH_SPEC='torch==X.Y' ...
-TORCH_SPEC ?= torch==2.13.0
+# resolving flinn's "torch>=2.1" installs nothing more (no CUDA download). The CPU build is
+# a local version (+cpu) that PyPI does not carry: pip takes it from a local wheel folder
+# where one is configured (find-links), else from PyTorch's CPU index.
+# Override with: make TORCH_SPEC='torch==X.Y+cpu' ...
+TORCH_SPEC ?= torch==2.13.0+cpu
+TORCH_CPU_INDEX ?= https://download.pytorch.org/whl/cpu
 
 .PHONY: reproduce test bench lint clean-venv
 
 $(BIN)/flinn: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -c "import torch" 2>/dev/null || \
-	  { command -v nvidia-smi >/dev/null 2>&1 && $(BIN)/pip install "torch>=2.1" || $(BIN)/pip install "$(TORCH_SPEC)"; }
+	  { command -v nvidia-smi >/dev/null 2>&1 && $(BIN)/pip install "torch>=2.1" || \
+	    $(BIN)/pip install "$(TORCH_SPEC)" || \
+	    $(BIN)/pip install --index-url "$(TORCH_CPU_INDEX)" "$(TORCH_SPEC)"; }
 	$(BIN)/pip install -e ".[dev]"
 	touch $(BIN)/flinn
 
