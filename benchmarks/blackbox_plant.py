@@ -1,31 +1,37 @@
-"""A black box through ``--plant``: MuJoCo's Reacher-v5 arm, from a user's open-loop logs to
-a closed loop, through flinn's CLI only, against the computed-torque law of MuJoCo's own model.
+"""A black box through ``--plant``: two MuJoCo arms, from a user's open-loop logs to a closed
+loop, through flinn's CLI only, against the computed-torque law of MuJoCo's own model.
 
-    PYTHONPATH=src python benchmarks/blackbox_plant.py OUT_FOLDER [--json RESULT.json]
+    PYTHONPATH=src python benchmarks/blackbox_plant.py CASE OUT [--max-minutes M0 M1]
+        [--json RESULT.json]
 
-It writes the user's logs (OUT_FOLDER/logs.csv: 3 s open-loop runs under a clipped
-multi-sine, ``trajectory,t,q1,q2,q1dot,q2dot,u1,u2``), then runs, printing each command:
+CASE is ``reacher`` (``gymnasium:Reacher-v5``, gymnasium's arm, read as its two joints) or
+``gravity_arm`` (``benchmarks/gravity_arm.py:GravityArm``, a MuJoCo model in a plant file:
+two links under gravity). It writes the user's logs (OUT/logs.csv: 3 s open-loop runs under
+a clipped multi-sine, ``trajectory,t,q1,q2,q1dot,q2dot,u1,u2``), then runs, printing each
+command (P the poles, two per joint; the arm adds ``--x-eq 0.5 0.5 0 0``):
 
-    flinn train --data logs.csv --out run0                          (default options)
-    flinn control --model run0 --plant gymnasium:Reacher-v5 --poles P --json control0.json
-    flinn collect --model run0 --plant gymnasium:Reacher-v5 --targets T --dither-rms D \\
-        --out closed.csv                                            (one identification round)
-    flinn train --init run0 --data closed.csv --out run1
-    flinn control --model run1 --plant gymnasium:Reacher-v5 --poles P --json control1.json
+    flinn train --data logs.csv --out run0 [--max-minutes M0]
+    flinn control --model run0 --plant SPEC --poles P --json control0.json
+    flinn collect --model run0 --plant SPEC --targets 0 --dither-rms 0.02 --out closed.csv
+    flinn train --init run0 --data closed.csv --out run1 [--max-minutes M1]
+    flinn control --model run1 --plant SPEC --poles P --json control1.json
 
 A step whose output exists is skipped, so a stopped run picks up where it was. Then it runs
-the model-based law on the same environment, from the same 20 starts ``flinn control`` drew
-(the middle half of the box), with the same poles and the same saturation (the model's
-training input range): computed torque from MuJoCo's own model,
+the model-based law on the same plant, from the same 20 starts ``flinn control`` drew (the
+middle half of the box), with the same poles and the same saturation (the model's training
+input range): computed torque from MuJoCo's own model,
 ``u = G^-1 (M(q) v + c(q, qdot) - f_passive(qdot))`` with ``M`` from ``mj_fullM``, ``c``
 ``qfrc_bias``, ``f_passive`` ``qfrc_passive`` (the joints' damping) and ``G`` the gears, and
 ``v = K (z - z_eq)`` placed on the same discrete double-integrator chains as the learned
-controller (:func:`flinn.feedback.place_gain`). It writes the settled fractions, the median
-settling times and their ratio, and the offsets of both rounds to ``--json``.
+controller (:func:`flinn.feedback.place_gain`); and the same law frozen at the target (a
+linear law). It writes the settled fractions, the median settling times and their ratios,
+the offsets, the linear law's distance from the computed-torque loops and the trainings'
+summaries of both rounds to ``--json``; ``--table`` prints that file's table
+(docs/blackbox.md).
 
 The Reacher's arm moves in the horizontal plane (no gravity) against joint damping 1 and
-armature 1 (kg m^2 about each joint): nearly a double integrator per joint, with a
-configuration-dependent inertia coupling; actions are +-1 through gears of 200 N m.
+armature 1 (kg m^2 about each joint), which swamps its links: nearly a double integrator
+per joint; actions are +-1 through gears of 200 N m.
 """
 
 from __future__ import annotations
