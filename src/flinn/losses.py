@@ -52,9 +52,12 @@ class LossWeights:
     a3: float = 1e-2
     a4: float = 0.0
     a5: float = 0.0
+    #: Weight of a prior model's correction penalty (:meth:`FLNet.prior_penalty`): keeps
+    #: the learned maps near the prior's where the data say little. Unused without a prior.
+    prior_weight: float = 1e-2
 
     def __post_init__(self) -> None:
-        for name in ("a1", "a2", "a3", "a4", "a5"):
+        for name in ("a1", "a2", "a3", "a4", "a5", "prior_weight"):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (ok and 0 <= value <= _FLOAT_MAX):
@@ -251,6 +254,9 @@ def flinn_loss(
     l3 = input_bound_loss(r.v, eps3)
     l4 = pole_magnitude_loss(model.linear)
     total = w.a1 * l1 + w.a2 * l2 + w.a3 * l3 + w.a4 * l4
+    if model.has_prior and w.prior_weight > 0:
+        # The corrections at every tenth state of the windows (the penalty is a mean).
+        total = total + w.prior_weight * model.prior_penalty(x[:, :-1:10])
     l5 = torch.zeros_like(l1)
     if w.a5 > 0:
         scale = step_scale if step_scale is not None else increment_scale(x, model.dt)

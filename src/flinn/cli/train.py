@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from ..errors import FlinnError
 from .options import add_device, add_threads, positive_float, positive_int, seed
@@ -49,6 +50,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the state a controller integrates for each input, by name or index "
         "(default: a built-in system's, else inferred from the data)",
     )
+    p.add_argument(
+        "--prior",
+        metavar="PRIOR",
+        help="start from a nominal model's feedback linearization and learn corrections: "
+        "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
+        "path/to/file.py:NAME (a FunctionSystem with f and g)",
+    )
     add_device(p)
     add_threads(p)
     p.set_defaults(handler=run)
@@ -71,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         learning_rate=args.learning_rate,
         outputs=tuple(args.outputs) if args.outputs else None,
     )
+    if args.prior is not None:
+        config = config.replace(model=dataclasses.replace(config.model, prior=args.prior))
     result = start_run(
         config,
         args.out,
@@ -101,6 +111,7 @@ def _resume(args: argparse.Namespace) -> int:
             ("--seed", args.seed),
             ("--strategy", args.strategy),
             ("--outputs", args.outputs),
+            ("--prior", args.prior),
         )
         if value is not None
     ]

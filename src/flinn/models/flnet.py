@@ -18,6 +18,7 @@ from .input_gain import InvertibleGain
 from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
+from .prior import PriorMaps, prior_gains, prior_inverse, prior_phi
 
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
     import control
@@ -43,6 +44,11 @@ INPUT_FORMS = ("alpha-beta", "gamma-beta")
 #: The fields a single-input model leaves out of its stored description (their defaults), so
 #: that its checkpoints are exactly those written before there were several inputs.
 MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None, "outputs": None}
+#: Left out of the stored description at its default too: a model without a prior is stored
+#: exactly as before priors existed.
+OPTIONAL_FIELDS = {**MULTI_INPUT_FIELDS, "prior": None}
+#: Bound on the prior model's log-correction of beta: ``beta = beta_prior exp(d)``, ``|d| < 5``.
+_LOG_GAIN_BOUND = 5.0
 
 
 def default_indices(n: int, m: int) -> tuple[int, ...]:
@@ -87,6 +93,11 @@ class ModelConfig:
             ``(0, 1)`` of an arm with states ``(q1, q2, q1', q2')``); None (default): the
             states in chain order, ``(0, k_1, k_1 + k_2, ...)``. Training sets it from a
             built-in system's ``output_states`` when the data name one.
+        prior: None (default), or how to rebuild the nominal model whose feedback
+            linearization the learned maps correct (``"nominal:c1"``, or
+            ``"file:<path>:<NAME>:sha256:<hex>"``; ``flinn.training.prior`` reads it). Such a
+            model is built with the prior's maps (``FLNet(n, dt, config, prior=maps)``).
+            One input only, ``input_form = "alpha-beta"``.
 
     A single-input configuration is stored (:meth:`to_dict`, checkpoints) without ``inputs``,
     ``indices`` and ``outputs``, exactly as before they existed.
@@ -104,6 +115,7 @@ class ModelConfig:
     inputs: int = 1
     indices: tuple[int, ...] | None = None
     outputs: tuple[int, ...] | None = None
+    prior: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -162,6 +174,16 @@ class ModelConfig:
                     f"input), got {list(out)}"
                 )
             object.__setattr__(self, "outputs", tuple(out))
+        if self.prior is not None:
+            if not isinstance(self.prior, str) or not self.prior:
+                raise ConfigError(
+                    f"ModelConfig.prior must be None or a non-empty string, got {self.prior!r}"
+                )
+            if self.inputs != 1 or self.input_form != "alpha-beta":
+                raise ConfigError(
+                    "a prior is supported for one input and input_form = 'alpha-beta' only "
+                    "(for now: not the two-stage strategy, not several inputs)"
+                )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
@@ -179,7 +201,7 @@ class ModelConfig:
         they are at their defaults (one input): a single-input model is stored as it always
         was."""
         data = dataclasses.asdict(self)
-        for name, default in MULTI_INPUT_FIELDS.items():
+        for name, default in OPTIONAL_FIELDS.items():
             if data[name] == default:
                 del data[name]
         for name in ("indices", "outputs"):
@@ -267,7 +289,12 @@ class FLNet(nn.Module):
     """
 
     def __init__(
-        self, n: int, dt: float, config: ModelConfig | Mapping[str, Any] | None = None
+        self,
+        n: int,
+        dt: float,
+        config: ModelConfig | Mapping[str, Any] | None = None,
+        *,
+        prior: PriorMaps | None = None,
     ) -> None:
         super().__init__()
         if config is None:
@@ -302,7 +329,62 @@ class FLNet(nn.Module):
         self.register_buffer("u_min", torch.tensor(-torch.inf))
         self.register_buffer("u_max", torch.tensor(torch.inf))
         self.register_load_state_dict_pre_hook(_default_domain)
+        self.prior_maps = self._check_prior(prior)
+        if self.prior_maps is not None:
+            self._init_prior()
         self.to(config.torch_dtype)
+
+    def _check_prior(self, prior: PriorMaps | None) -> PriorMaps | None:
+        """``prior``, checked against :attr:`config` ``.prior`` and the state dimension."""
+        spec = self._config.prior
+        if spec is None and prior is not None:
+            raise ArgumentError("prior maps given for a config without a prior (set its prior)")
+        if spec is None:
+            return None
+        if prior is None:
+            raise ConfigError(
+                f"this model corrects the prior {spec!r}: build it with the prior's maps "
+                "(flinn.training.prior.prior_maps; loading a checkpoint rebuilds them)"
+            )
+        if (getattr(prior, "n", None), getattr(prior, "m", None)) != (self._n, 1):
+            raise ArgumentError(
+                f"the prior has n = {getattr(prior, 'n', None)}, m = {getattr(prior, 'm', None)}"
+                f"; this model has n = {self._n}, m = 1"
+            )
+        return prior
+
+    def _init_prior(self) -> None:
+        """The prior model's extra parts; every correction starts at exactly zero.
+
+        ``z = INN(N_z(phi_prior(x)))`` with ``N_z`` scaling every prior coordinate by its
+        training std and centring only the first (the chain's ``A e_1 = e_1``, so the
+        shift commutes with it); ``a = a_prior + alpha_net``, ``b = p(b_prior exp(d))`` with
+        ``d`` the beta network's bounded output; the (A, B) start is set by
+        :meth:`from_data_statistics`, where the scales are known. The last layers of every
+        network are zero, so the INN is the identity and the corrections are zero.
+        """
+        nets = [self.alpha_net, self.beta_net, *self.inn_nets()]
+        with torch.no_grad():
+            for net in nets:
+                net.net[-1].weight.zero_()
+                net.net[-1].bias.zero_()
+            for block in self.inn.blocks:
+                if self._n == 1:
+                    block.constants.zero_()
+        self.z_norm = Normalizer(self._n)
+        self.register_buffer("v_scale", torch.ones(()))
+        self.register_buffer("prior_delta_a", torch.zeros(self._n, self._n))
+        self.register_buffer("prior_delta_b", torch.zeros(self._n))
+        self.linear.register_buffer("ratio_reference", torch.ones(()))
+
+    def inn_nets(self) -> list[MLP]:
+        """The ``(s_i, t_i)`` networks of every coupling block of phi."""
+        return [net for block in self.inn.blocks for net in block.nets]
+
+    @property
+    def has_prior(self) -> bool:
+        """Whether the learned maps correct a prior's feedback linearization."""
+        return self.prior_maps is not None
 
     def _init_multi_input(self, config: ModelConfig) -> None:
         """The modules of a model with ``m = config.inputs >= 2`` inputs."""
@@ -336,6 +418,7 @@ class FLNet(nn.Module):
         self.register_buffer("u_min", torch.full((m,), -torch.inf))
         self.register_buffer("u_max", torch.full((m,), torch.inf))
         self.register_load_state_dict_pre_hook(_default_domain)
+        self.prior_maps = None  # ModelConfig refuses a prior with several inputs
         self.to(config.torch_dtype)
 
     @property
@@ -419,6 +502,8 @@ class FLNet(nn.Module):
     def _gains(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Normalised ``(a, p(b))`` of shapes ``(...)`` for states ``(..., n)``."""
         x_tilde = self.x_norm(x)
+        if self.prior_maps is not None:
+            return self._prior_gains(x, x_tilde)
         a = self.alpha_net(x_tilde)[..., 0]
         b = _signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
         if self._config.input_form == "gamma-beta":
@@ -427,6 +512,17 @@ class FLNet(nn.Module):
             u0 = -self.u_norm.mean[0] / self.u_norm.std[0]
             a = u0 - a * b
         return a, b
+
+    def _prior_gains(self, x: Tensor, x_tilde: Tensor) -> tuple[Tensor, Tensor]:
+        """Normalised ``(a, p(b))``: the prior's ``alpha``, ``beta v_scale`` plus the
+        corrections, so that zero corrections give ``v = v_prior / v_scale``."""
+        alpha_p, beta_p = prior_gains(self.prior_maps, x)
+        mean_u, std_u = self.u_norm.mean[0], self.u_norm.std[0]
+        a = (alpha_p - mean_u) / std_u + self.alpha_net(x_tilde)[..., 0]
+        d = self.beta_net(x_tilde)[..., 0]
+        log_gain = _LOG_GAIN_BOUND * torch.tanh(d / _LOG_GAIN_BOUND)
+        b = beta_p * (self.v_scale / std_u) * torch.exp(log_gain)
+        return a, _signed_floor(b, self._config.eps1)
 
     def alpha(self, x: Tensor) -> Tensor:
         """``alpha(x)`` in input units, ``(..., n) -> (...)`` (``(..., m)`` for m inputs)."""
@@ -473,12 +569,41 @@ class FLNet(nn.Module):
     # -- the change of coordinates -----------------------------------------------------------
 
     def phi(self, x: Tensor) -> Tensor:
-        """``z = phi(x)``, ``(..., n) -> (..., n)``."""
-        return self.inn(self.x_norm(self._check_state(x)))
+        """``z = phi(x)``, ``(..., n) -> (..., n)``; with a prior ``INN(N_z(phi_prior(x)))``."""
+        x = self._check_state(x)
+        if self.prior_maps is not None:
+            return self.inn(self.z_norm(prior_phi(self.prior_maps, x)))
+        return self.inn(self.x_norm(x))
 
-    def phi_inverse(self, z: Tensor) -> Tensor:
-        """``x = phi^{-1}(z)``, ``(..., n) -> (..., n)``."""
-        return self.x_norm.inverse(self.inn.inverse(self._check_state(z, "z")))
+    def phi_inverse(self, z: Tensor, guess: Tensor | None = None) -> Tensor:
+        """``x = phi^{-1}(z)``, ``(..., n) -> (..., n)``.
+
+        With a prior, ``phi_prior^{-1}`` is its Newton iteration (certified by its
+        residual), started from ``guess`` (states broadcastable to ``z``; default the
+        training states' mean); without one, the INN's exact inverse (``guess`` unused).
+        """
+        z = self._check_state(z, "z")
+        if self.prior_maps is None:
+            return self.x_norm.inverse(self.inn.inverse(z))
+        w = self.z_norm.inverse(self.inn.inverse(z))
+        start = self.x_norm.mean if guess is None else self._cast(guess)
+        return prior_inverse(self.prior_maps, w, start)
+
+    def prior_penalty(self, x: Tensor) -> Tensor:
+        """Mean square of the corrections at states ``(..., n)``: the alpha and beta
+        networks' outputs, the INN's ``|INN(w) - w|`` and ``(A_c, B_c)``'s distance from the
+        prior's start (in parameter units). 0 for a model without a prior (a scalar)."""
+        if self.prior_maps is None:
+            return torch.zeros((), dtype=self.linear.delta_a.dtype)
+        x = self._check_state(x)
+        x_tilde = self.x_norm(x)
+        w = self.z_norm(prior_phi(self.prior_maps, x))
+        nets = self.alpha_net(x_tilde).square().mean() + self.beta_net(x_tilde).square().mean()
+        inn = (self.inn(w) - w).square().mean()
+        linear = (self.linear.delta_a - self.prior_delta_a).square().sum() + (
+            self.linear.delta_b - self.prior_delta_b
+        ).square().sum()
+        return nets + inn + linear
 
     # -- prediction (Algorithm 1) ------------------------------------------------------------
 
@@ -519,7 +644,8 @@ class FLNet(nn.Module):
         v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
         z0 = self.phi(x[:, 0])
         z_next = self.linear.response(z0, v, block)  # (batch, m, n)
-        x_hat = self.phi_inverse(z_next)
+        # With a prior, Newton starts from the window's first state, known when predicting.
+        x_hat = self.phi_inverse(z_next, x[:, :1])
         return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
 
     def predict(self, x: Tensor, u: Tensor, block: int | None = None) -> Tensor:
@@ -547,7 +673,43 @@ class FLNet(nn.Module):
             self.x_max.copy_(flat_x.amax(dim=0))
             self.u_min.copy_(flat_u.amin())
             self.u_max.copy_(flat_u.amax())
+        if self.prior_maps is not None:
+            self._fit_prior(flat_x, flat_u)
         return self
+
+    @torch.no_grad()
+    def _fit_prior(self, x: Tensor, u: Tensor, rows: int = 20000) -> None:
+        """The prior's scales from training states ``(N, n)`` and inputs ``(N,)``, and the
+        (A, B) start: the prior's chain in the scaled coordinates.
+
+        ``z = D^{-1} (phi_prior - mu)`` and ``v = v_prior / v_scale`` turn the chain
+        ``(N_c, e_n)`` into ``(D^{-1} N_c D, D^{-1} e_n v_scale)``, exactly (same ZOH).
+        ``v_scale = max |v_prior| / max |u~|`` keeps ``|v|`` within the training inputs'
+        normalised range, where the L3 barrier is flat.
+        """
+        step = max(1, x.shape[0] // rows)
+        xs, us = x[::step].double(), u[::step].double()
+        zp = prior_phi(self.prior_maps, xs)
+        alpha_p, beta_p = prior_gains(self.prior_maps, xs)
+        v_prior = (us - alpha_p) / beta_p
+        if not (torch.isfinite(zp).all() and torch.isfinite(v_prior).all()):
+            raise DataError("the prior's phi or v is not finite on the training states")
+        self.z_norm.fit(zp)
+        self.z_norm.mean[1:] = 0.0
+        u_tilde = self.u_norm(us[:, None])[:, 0]
+        scale = v_prior.abs().max() / u_tilde.abs().max().clamp(min=1e-12)
+        self.v_scale.copy_(scale.clamp(min=1e-12))
+        d = self.z_norm.std.double()
+        shift, e_n = self.linear._shift.double(), self.linear._e_n.double()
+        a_c = shift * d[None, :] / d[:, None]
+        b_c = e_n * self.v_scale.double() / d
+        rate = self.linear.rate_scale
+        self.prior_delta_a.copy_((a_c - shift) / rate)
+        self.prior_delta_b.copy_((b_c - e_n) / rate)
+        self.linear.delta_a.copy_(self.prior_delta_a)
+        self.linear.delta_b.copy_(self.prior_delta_b)
+        self.linear.ratio_reference.fill_(1.0)
+        self.linear.ratio_reference.copy_(self.linear.controllability_ratio())
 
     def _fit_multi(self, x: Tensor, u: Tensor) -> FLNet:
         if u.shape[-1:] != (self._m,):

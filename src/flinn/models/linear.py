@@ -401,7 +401,11 @@ class DiscreteLinearModel(nn.Module):
         a_c, b_c, _, phi1 = self._phi1()
         m, b = a_c @ phi1, phi1 @ b_c
         scaled = (_powers(m, self.n - 1) @ b).squeeze(-1).T
-        return torch.linalg.det(scaled).abs()
+        ratio = torch.linalg.det(scaled).abs()
+        # A model that starts from a prior's chain in scaled coordinates (FLNet with a
+        # prior) registers its start's ratio here, so that 1 is again the start.
+        reference = getattr(self, "ratio_reference", None)
+        return ratio if reference is None else ratio / reference
 
     def det_A(self) -> Tensor:  # noqa: N802
         """``det A = exp(dt * trace A_c)`` (exact for the ZOH parametrisation), a scalar."""

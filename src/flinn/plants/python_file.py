@@ -25,9 +25,32 @@ from typing import Any
 from ..errors import PlantError
 from .batch import LoopBatch
 
-__all__ = ["load_plant_file"]
+__all__ = ["load_file_object", "load_plant_file"]
 
 _PROTOCOL = ("reset", "step", "dt", "state_box", "input_range")
+
+
+def load_file_object(path: str | Path, name: str, flag: str = "--plant") -> Any:
+    """The object ``name`` of the Python file ``path``, imported as a module of its own.
+
+    ``flag`` starts every message (``--plant``, ``--prior``).
+
+    Raises:
+        PlantError: no such file, not ``.py``, an import that fails, no ``name`` in it.
+    """
+    where = Path(path)
+    label = f"{flag} {where}:{name}"
+    if where.suffix != ".py":
+        raise PlantError(f"{label}: the file must be a .py file")
+    if not where.is_file():
+        raise PlantError(f"{label}: no such file {str(where)!r}")
+    if not name.isidentifier():
+        raise PlantError(f"{label}: {name!r} is not a Python name")
+    module = _import(where, label)
+    if not hasattr(module, name):
+        public = sorted(k for k in vars(module) if not k.startswith("_"))[:12]
+        raise PlantError(f"{label}: {where.name} defines no {name!r} (it has {public})")
+    return getattr(module, name)
 
 
 def load_plant_file(path: str | Path, name: str) -> Any:
@@ -37,19 +60,8 @@ def load_plant_file(path: str | Path, name: str) -> Any:
         PlantError: no such file, not ``.py``, an import that fails, no ``name`` in it, a
             ``name`` that is not callable or returns an object without the protocol.
     """
-    where = Path(path)
-    label = f"{where}:{name}"
-    if where.suffix != ".py":
-        raise PlantError(f"--plant {label}: the file must be a .py file")
-    if not where.is_file():
-        raise PlantError(f"--plant {label}: no such file {str(where)!r}")
-    if not name.isidentifier():
-        raise PlantError(f"--plant {label}: {name!r} is not a Python name")
-    module = _import(where, label)
-    if not hasattr(module, name):
-        public = sorted(k for k in vars(module) if not k.startswith("_"))[:12]
-        raise PlantError(f"--plant {label}: {where.name} defines no {name!r} (it has {public})")
-    factory = getattr(module, name)
+    label = f"{Path(path)}:{name}"
+    factory = load_file_object(path, name)
     if not callable(factory):
         raise PlantError(
             f"--plant {label}: {name} is a {type(factory).__name__}, not a class or a factory "
@@ -71,14 +83,14 @@ def _import(where: Path, label: str) -> Any:
     module_name = f"flinn_user_plant_{abs(hash(str(where.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, where)
     if spec is None or spec.loader is None:
-        raise PlantError(f"--plant {label}: cannot import {str(where)!r}")
+        raise PlantError(f"{label}: cannot import {str(where)!r}")
     module = importlib.util.module_from_spec(spec)
     sys.modules[module_name] = module  # dataclasses and pickling look the module up there
     try:
         spec.loader.exec_module(module)
     except Exception as exc:  # the user's file: any error it raises is theirs to fix
         sys.modules.pop(module_name, None)
-        raise PlantError(f"--plant {label}: importing it raised {_one_line(exc)}") from None
+        raise PlantError(f"{label}: importing it raised {_one_line(exc)}") from None
     return module
 
 

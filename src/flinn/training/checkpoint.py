@@ -324,9 +324,17 @@ def load_checkpoint(
     info = header.get("info", {})
     if not isinstance(info, dict):
         raise CheckpointError(f"{path} has a damaged header: info is not a JSON object")
+    maps = None
+    if config.prior is not None:
+        from .prior import prior_maps
+
+        try:
+            maps = prior_maps(config.prior)
+        except FlinnError as exc:
+            raise CheckpointError(f"{path}: its prior cannot be rebuilt: {exc}") from None
     try:
         # As large as the file's tensors, at most (checked).
-        model = ControllableFLNet(n, dt, config)
+        model = ControllableFLNet(n, dt, config, prior=maps)
     except FlinnError as exc:
         raise CheckpointError(f"{path} has an impossible model description: {exc}") from None
     _check_shapes(path, model, entries)

@@ -25,6 +25,7 @@ from ..models import FLNet, ModelConfig, default_indices
 from ..runtime import resolve_device
 from .config import TrainConfig
 from .outputs import choose_outputs
+from .prior import prior_maps, with_prior
 from .windows import WindowSampler
 
 __all__ = ["Problem", "check_training_data", "dataset_fingerprint", "prepare", "validation_error"]
@@ -174,6 +175,7 @@ def prepare(
     names them (False on resume, and with ``init``, which keep their own)."""
     train_set, val_set = check_training_data(dataset, config, zero_input)
     config = with_data_inputs(dataset, config, infer=infer_outputs and init is None)
+    config = with_prior(config, dataset.system or None)
     dev = resolve_device(device)
     dtype = config.model.torch_dtype
     flat_x = torch.as_tensor(np.concatenate([t.x for t in train_set]))
@@ -184,7 +186,8 @@ def prepare(
         # Initial weights from the seed, without touching the caller's global RNG.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            model = ControllableFLNet(dataset.n, dataset.dt, config.model)
+            maps = None if config.model.prior is None else prior_maps(config.model.prior, flat_x)
+            model = ControllableFLNet(dataset.n, dataset.dt, config.model, prior=maps)
         model.from_data_statistics(flat_x, flat_u)
     model.to(dev)
     eps3 = config.eps3 or eps3_from_inputs(model, flat_u)
@@ -227,7 +230,7 @@ def _fine_tuned(init: FLNet, dataset: Dataset, config: TrainConfig) -> FLNet:
     if isinstance(init, ControllableFLNet):
         return copy.deepcopy(init).cpu()
     # A bare network (built by hand): the same weights in the model flinn hands out.
-    tuned = ControllableFLNet(init.n, init.dt, init.config)
+    tuned = ControllableFLNet(init.n, init.dt, init.config, prior=init.prior_maps)
     tuned.load_state_dict(init.state_dict())
     return tuned.to(next(init.parameters()).dtype)
 

@@ -29,6 +29,7 @@ from .config import TrainConfig, load_config, save_config
 from .loading import checkpoint_path
 from .lock import LOCK_NAME
 from .outputs import choose_outputs
+from .prior import with_prior
 from .problem import check_training_data, dataset_fingerprint
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
@@ -104,6 +105,8 @@ def _start_run(
         if not Path(f).is_file():
             raise DataError(f"{f}: cannot read: no such file")
     chosen = _system(system) if system is not None else None
+    if chosen is not None or config.model.prior not in (None, "nominal"):
+        config = with_prior(config, chosen.name if chosen is not None else None)  # early
     initial_checkpoint = None if init is None else load_checkpoint(checkpoint_path(init))
     initial = None if initial_checkpoint is None else initial_checkpoint.model
     name = chosen.name if chosen is not None else "data"
@@ -144,6 +147,7 @@ def _start_run(
             chosen, like=dataset, seed=config.seed + _ZERO_INPUT_SEED_OFFSET, progress=progress
         )
     check_training_data(dataset, config, zero_input)
+    config = with_prior(config, chosen.name if chosen is not None else dataset.system or None)
     recorded = (initial.config if initial is not None else config.model).outputs
     outputs = choose_outputs(
         dataset,
