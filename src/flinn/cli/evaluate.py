@@ -104,6 +104,8 @@ def _print_evaluation(args: argparse.Namespace, ev, dataset, system) -> None:  #
     results = {"learned": ev.learned}
     if ev.analytic is not None:
         results["analytic"] = ev.analytic.stats
+    if ev.prior is not None:
+        results["prior"] = ev.prior.stats
     results.update({name: p.stats for name, p in ev.peers.items() if p.stats is not None})
     print(
         f"{args.model} on {dataset.num_trajectories} trajectories of {args.data}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +44,9 @@ class Evaluation:
     single_step: SingleStepError
     analytic: BaselineEvaluation | None
     peers: Mapping[str, PeerEvaluation] = field(default_factory=dict)
+    #: The model's prior alone (its analytic prediction, run like the baseline), for a
+    #: model with a prior and a known system; its ``model`` is the prior's recorded name.
+    prior: BaselineEvaluation | None = None
 
     @property
     def horizons(self) -> tuple[float, ...]:
@@ -59,6 +63,8 @@ class Evaluation:
         }
         if self.analytic is not None:
             out["analytic"] = self.analytic.to_json()
+        if self.prior is not None:
+            out["prior"] = self.prior.to_json()
         if self.peers:
             # One block per peer, named like "learned" and "analytic", with the same keys.
             out["peers"] = list(self.peers)
@@ -138,6 +144,9 @@ def evaluate_model(
             horizons=horizons,
             progress=baseline_progress,
         )
+    prior = None
+    if system is not None and model.config.prior is not None:
+        prior = _prior_alone(model.config.prior, dense, system, analytic, exact_baseline, horizons)
     peer_results: dict[str, PeerEvaluation] = {}
     if peers:
         if train is None:
@@ -160,4 +169,24 @@ def evaluate_model(
         single_step=single,
         analytic=analytic,
         peers=peer_results,
+        prior=prior,
     )
+
+
+def _prior_alone(
+    spec: str,
+    dataset: Dataset,
+    system: ControlAffineSystem,
+    analytic: BaselineEvaluation | None,
+    exact_baseline: bool,
+    horizons: Sequence[float],
+) -> BaselineEvaluation:
+    """The prior's analytic prediction on ``dataset``: the uncertain-model baseline itself
+    when the prior is ``nominal:<system>`` (already computed), else run like it."""
+    from ..training.prior import prior_system
+
+    name = spec.split(":sha256:")[0]
+    if analytic is not None and not exact_baseline and spec == f"nominal:{system.name}":
+        return dataclasses.replace(analytic, model=name)
+    found = evaluate_analytic(dataset, system, model_system=prior_system(spec), horizons=horizons)
+    return dataclasses.replace(found, model=name)

@@ -157,6 +157,18 @@ def _write_c(ctrl: Any, path: Path) -> None:
     atomic_write_text(path, source)
 
 
+def refuse_prior(model: Any) -> None:
+    """One line (ArgumentError) for a model with a prior: its ``phi``, ``alpha`` and ``beta``
+    run the prior's Lie derivatives and Newton inverse, which the exports do not carry yet."""
+    spec = getattr(model.config, "prior", None)
+    if spec is not None:
+        raise ArgumentError(
+            f"this model corrects the prior {spec.split(':sha256:')[0]!r}: exporting a model "
+            "with a prior (numpy, ONNX, TorchScript, C) is not supported yet; use it from "
+            "Python (flinn.load) instead"
+        )
+
+
 def _check_format(fmt: str, path: str | Path) -> Path:
     if fmt not in FORMATS:
         raise ArgumentError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -178,6 +190,7 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
     written.
     """
     path = _check_format(fmt, path)
+    refuse_prior(ctrl.model)
     if fmt == "c":
         _write_c(ctrl, path)
         return path
@@ -203,6 +216,7 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
     (:class:`~flinn.export.numpy_runtime.NumpyModel`).
     """
     path = _check_format(fmt, path)
+    refuse_prior(model)
     if fmt == "c":
         raise ArgumentError("the C format writes controllers only (--what controller)")
     if fmt == "numpy":

@@ -34,8 +34,9 @@ VERSION_MPC = 1
 def export_mpc_numpy(ctrl: Any, path: str | Path) -> Path:
     """Write the :class:`~flinn.feedback.mpc.MPCController` ``ctrl`` as one ``.npz`` file
     (weights plus a JSON header), read by :meth:`NumpyMPCController.load`."""
-    from .formats import numpy_payload, write_numpy
+    from .formats import numpy_payload, refuse_prior, write_numpy
 
+    refuse_prior(ctrl.model)
     path = Path(path)
     payload = numpy_payload(ctrl.model, ctrl.settings.to_dict())
     meta = json.loads(str(payload["__meta__"]))
