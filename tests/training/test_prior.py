@@ -1,0 +1,128 @@
+"""``flinn train --prior``: a hostile prior file is one line (exit 2); a prior model saves,
+loads and refuses a prior file that is gone or changed; its exports refuse in one line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+import flinn
+from flinn import cli
+from flinn.errors import CheckpointError
+from flinn.generation import simulate_dataset
+from flinn.systems import C1
+
+GOOD = """
+import torch
+from flinn.systems import FunctionSystem
+
+def f(x):
+    return torch.stack([x[:, 1] - 0.25 * x[:, 0] ** 3, -0.25 * x[:, 0] * torch.sin(x[:, 1])], 1)
+
+def g(x):
+    return torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], 1)
+
+PRIOR = FunctionSystem(f, g, dim=2, name="c1-guess")
+"""
+
+TINY = """
+epochs = 1
+steps_per_epoch = 2
+batch_size = 8
+window = 10
+curriculum = [5]
+curriculum_epochs = 1
+[model]
+alpha_hidden = [8]
+beta_hidden = [8]
+coupling_hidden = [8]
+"""
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("prior") / "c1.npz"
+    simulate_dataset(C1(), trajectories=6, duration=0.2, rate=200.0, seed=0).save(path)
+    return path
+
+
+def _train(tmp_path: Path, data: Path, prior: str, out: str = "run") -> int:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    argv = ["train", "--data", str(data), "--config", str(config), "--prior", prior]
+    return cli.main([*argv, "--out", str(tmp_path / out), "--threads", "1"])
+
+
+def _one_line(capsys: pytest.CaptureFixture[str]) -> str:
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("flinn")]
+    assert len(err) == 1, err
+    return err[0]
+
+
+HOSTILE = {
+    "wrong shapes": (GOOD.replace("-0.25 * x[:, 0] * torch.sin(x[:, 1])], 1)", "], 1)"), "PRIOR"),
+    "NaN": (GOOD.replace("x[:, 1] - 0.25", "float('nan') * x[:, 1] - 0.25"), "PRIOR"),
+    "missing NAME": (GOOD, "NOPE"),
+    "not a system": (GOOD + "\nNUMBER = 3\n", "NUMBER"),
+    "fails to import": ("raise RuntimeError('boom')\n", "PRIOR"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_a_hostile_prior_file_is_one_line(
+    case: str, tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    source, name = HOSTILE[case]
+    prior = tmp_path / "prior.py"
+    prior.write_text(source)
+    assert _train(tmp_path, data, f"{prior}:{name}") == 2
+    assert "--prior" in _one_line(capsys)
+
+
+def test_a_missing_prior_file_and_nominal_without_a_system_are_one_line(
+    tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert _train(tmp_path, data, f"{tmp_path / 'none.py'}:PRIOR") == 2
+    assert "no such" in _one_line(capsys)
+    unnamed = tmp_path / "unnamed.npz"
+    dataset = flinn.Dataset.load(data)
+    flinn.Dataset(dataset.x, dataset.u, dataset.dt).save(unnamed)
+    assert _train(tmp_path, unnamed, "nominal", out="run2") == 2
+    assert "--system" in _one_line(capsys)
+
+
+def test_a_file_prior_model_round_trips_and_refuses_a_changed_file(
+    tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    prior = tmp_path / "prior.py"
+    prior.write_text(GOOD)
+    assert _train(tmp_path, data, f"{prior}:PRIOR") == 0
+    model = flinn.load(tmp_path / "run")
+    assert model.config.prior.startswith(f"file:{prior.resolve()}:PRIOR:sha256:")
+    dataset = flinn.Dataset.load(data)
+    x, u = torch.as_tensor(dataset.x[:2].copy()), torch.as_tensor(dataset.u[:2].copy())
+    with torch.no_grad():
+        first = model.predict(x, u)
+        again = flinn.load(tmp_path / "run").predict(x, u)
+    assert torch.equal(first, again)
+    assert bool(torch.isfinite(first).all())
+    code = cli.main(
+        ["export", "--model", str(tmp_path / "run"), "--format", "numpy", "--out",
+         str(tmp_path / "m.npz"), "--what", "model"]
+    )  # fmt: skip
+    assert code == 2
+    assert "not supported yet" in _one_line(capsys)
+    prior.write_text(GOOD + "\n# edited\n")
+    with pytest.raises(CheckpointError, match="changed since the model was trained"):
+        flinn.load(tmp_path / "run")
+    prior.unlink()
+    with pytest.raises(CheckpointError, match="gone"):
+        flinn.load(tmp_path / "run")
+
+
+def test_nominal_prior_of_the_data_system(tmp_path: Path, data: Path) -> None:
+    assert _train(tmp_path, data, "nominal") == 0
+    model = flinn.load(tmp_path / "run")
+    assert model.config.prior == "nominal:c1"
