@@ -589,6 +589,21 @@ class FLNet(nn.Module):
         start = self.x_norm.mean if guess is None else self._cast(guess)
         return prior_inverse(self.prior_maps, w, start)
 
+    def _map_back(self, z: Tensor, x: Tensor) -> Tensor:
+        """``phi^{-1}(z)`` for a rollout's ``z`` ``(batch, m, n)`` of windows ``x``.
+
+        With a prior, Newton starts from the measured state of the same step, where it
+        converges in one or two iterations; a point it does not settle from there is solved
+        again from the window's first state, and that is its answer. Where ``phi_prior`` is
+        a diffeomorphism (checked on the training states when training starts) its inverse
+        is unique, so a converged point does not depend on where Newton started, and no
+        prediction rests on a measured later state.
+        """
+        if self.prior_maps is None:
+            return self.phi_inverse(z)
+        w = self.z_norm.inverse(self.inn.inverse(z))
+        return prior_inverse(self.prior_maps, w, self._cast(x[:, 1:]), self._cast(x[:, :1]))
+
     def prior_penalty(self, x: Tensor) -> Tensor:
         """Mean square of the corrections at states ``(..., n)``: the alpha and beta
         networks' outputs, the INN's ``|INN(w) - w|`` and ``(A_c, B_c)``'s distance from the
@@ -644,8 +659,7 @@ class FLNet(nn.Module):
         v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
         z0 = self.phi(x[:, 0])
         z_next = self.linear.response(z0, v, block)  # (batch, m, n)
-        # With a prior, Newton starts from the window's first state, known when predicting.
-        x_hat = self.phi_inverse(z_next, x[:, :1])
+        x_hat = self._map_back(z_next, x)
         return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
 
     def predict(self, x: Tensor, u: Tensor, block: int | None = None) -> Tensor:

@@ -73,19 +73,27 @@ def prior_phi(maps: PriorMaps, x: Tensor) -> Tensor:
     return (value.to(x) + (jac.to(x) @ dx)[..., 0]).reshape(x.shape)
 
 
-def prior_inverse(maps: PriorMaps, w: Tensor, guess: Tensor) -> Tensor:
+def prior_inverse(
+    maps: PriorMaps, w: Tensor, guess: Tensor, fallback: Tensor | None = None
+) -> Tensor:
     """``x`` with ``phi_prior(x) = w`` for ``w`` ``(..., n)``, Newton from ``guess``
     (broadcast to ``w``'s shape), in ``w``'s dtype.
 
-    A point Newton does not settle keeps its last iterate (the analytic baseline's rule,
-    :func:`flinn.evaluation.analytic_prediction.baseline_predict`). Where ``w`` requires a
+    A point Newton does not settle from ``guess`` is solved again from ``fallback`` (where
+    given, broadcast like ``guess``), and keeps that last iterate (the analytic baseline's
+    rule, :func:`flinn.evaluation.analytic_prediction.baseline_predict`). Where ``w`` requires a
     gradient, ``x = x* + J(x*)^{-1} (w - stop_grad(w))``: the value is Newton's root ``x*``
     and the gradient the implicit function's (a singular ``J`` gives its pseudo-inverse).
     """
     n = maps.n
     flat = _rows(w, n)
     start = _rows(guess.expand_as(w), n)
-    x_star, _ = _in_parts(maps.phi_inverse_residual, flat, start)
+    x_star, res = _in_parts(maps.phi_inverse_residual, flat, start)
+    retry = ~(res <= maps.newton_tol)
+    if fallback is not None and bool(retry.any()):
+        rows = retry.nonzero().squeeze(1)
+        again = _rows(fallback.expand_as(w), n)[rows]
+        x_star[rows] = _in_parts(maps.phi_inverse_residual, flat[rows], again)[0]
     if not w.requires_grad:
         return x_star.reshape(w.shape).to(w)
     _, jac = _in_parts(maps.phi_and_jacobian, x_star)
