@@ -44,8 +44,12 @@ def summary(root: Path = HERE) -> dict:
             continue
         first = json.loads(mine[0].read_text())
         prior = _errors(mine, "learned").mean(axis=0)
-        analytic = _errors(mine, "analytic").mean(axis=0)
-        default = _errors(sorted(DEFAULTS.glob(f"{system}-seed?.json")), "learned").mean(axis=0)
+        defaults = sorted(DEFAULTS.glob(f"{system}-seed?.json"))
+        # The analytic baseline where the evaluation ran it, else the defaults' (the same 50
+        # test trajectories: flinn simulate --system S --trajectories 50 --seed 1000).
+        with_baseline = [p for p in mine if "analytic" in json.loads(p.read_text())]
+        analytic = _errors(with_baseline or defaults[:1], "analytic").mean(axis=0)
+        default = _errors(defaults, "learned").mean(axis=0)
         for h_i, h in enumerate(first["horizons"]):
             for s_i, name in enumerate(first["state_names"]):
                 p, a, d = prior[h_i, s_i], analytic[h_i, s_i], default[h_i, s_i]
