@@ -64,9 +64,7 @@ def test_corrections_start_at_zero(system, dt: float) -> None:  # noqa: ANN001
     a_d, b_d = (torch.as_tensor(t) for t in brunovsky_zoh(system.n, dt))
     d = model.z_norm.std
     torch.testing.assert_close(model.A, a_d * d[None, :] / d[:, None], rtol=1e-10, atol=1e-12)
-    torch.testing.assert_close(
-        model.B[:, 0], b_d[:, 0] * model.v_scale / d, rtol=1e-10, atol=1e-14
-    )
+    torch.testing.assert_close(model.B[:, 0], b_d[:, 0] * model.v_scale / d, rtol=1e-10, atol=1e-14)
     assert float(model.linear.controllability_ratio().detach()) == pytest.approx(1.0, abs=1e-12)
 
 

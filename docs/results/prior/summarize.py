@@ -53,9 +53,7 @@ def summary(root: Path = HERE) -> dict:
         for h_i, h in enumerate(first["horizons"]):
             for s_i, name in enumerate(first["state_names"]):
                 p, a, d = prior[h_i, s_i], analytic[h_i, s_i], default[h_i, s_i]
-                rows.append(
-                    [system.upper(), len(mine), float(h), name, p, a, d, p / a, p / d]
-                )
+                rows.append([system.upper(), len(mine), float(h), name, p, a, d, p / a, p / d])
     return {"header": HEADER, "rows": [[_plain(v) for v in row] for row in rows]}
 
 
