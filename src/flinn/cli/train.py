@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 
 from ..errors import FlinnError
-from .options import add_device, add_threads, positive_float, positive_int, seed
+from .options import finish_parser, positive_float, positive_int, seed
 
 __all__ = ["add_parser", "run", "training_config"]
 
@@ -57,9 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
         "path/to/file.py:NAME (a FunctionSystem with f and g)",
     )
-    add_device(p)
-    add_threads(p)
-    p.set_defaults(handler=run)
+    finish_parser(p, run, device=True)
 
 
 def run(args: argparse.Namespace) -> int:
