@@ -12,7 +12,10 @@ import flinn
 from flinn import cli
 from flinn.errors import CheckpointError
 from flinn.generation import simulate_dataset
+from flinn.models import ModelConfig
 from flinn.systems import C1
+from flinn.training import TrainConfig
+from flinn.training.config import save_config
 
 GOOD = """
 import torch
@@ -27,18 +30,15 @@ def g(x):
 PRIOR = FunctionSystem(f, g, dim=2, name="c1-guess")
 """
 
-TINY = """
-epochs = 1
-steps_per_epoch = 2
-batch_size = 8
-window = 10
-curriculum = [5]
-curriculum_epochs = 1
-[model]
-alpha_hidden = [8]
-beta_hidden = [8]
-coupling_hidden = [8]
-"""
+TINY = TrainConfig(
+    epochs=1,
+    steps_per_epoch=2,
+    batch_size=8,
+    window=10,
+    curriculum=(5,),
+    curriculum_epochs=1,
+    model=ModelConfig(alpha_hidden=(8,), beta_hidden=(8,), coupling_hidden=(8,)),
+)
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _train(tmp_path: Path, data: Path, prior: str, out: str = "run") -> int:
     config = tmp_path / "tiny.toml"
-    config.write_text(TINY)
+    save_config(TINY, config)
     argv = ["train", "--data", str(data), "--config", str(config), "--prior", prior]
     return cli.main([*argv, "--out", str(tmp_path / out), "--threads", "1"])
 
