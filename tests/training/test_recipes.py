@@ -13,7 +13,14 @@ from flinn.losses import LossWeights
 from flinn.systems import get_system
 from flinn.training import TrainConfig, save_config
 from flinn.training.problem import dataset_fingerprint
-from flinn.training.recipes import GENERIC, RECIPES, choose_config, default_config
+from flinn.training.recipes import (
+    DEFAULT_A5,
+    GENERIC,
+    RECIPES,
+    choose_config,
+    default_config,
+    paper_config,
+)
 from flinn.training.tuning import apply_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,7 +50,12 @@ def test_a_tuned_recipe_is_its_searchs_best_trial_with_that_trials_epochs(name: 
     record = _provenance(name)
     best = record["best"]
     want = apply_params(TrainConfig(), _params(best)).replace(epochs=best["epochs"])
-    assert default_config(name) == want
+    # With the paper's loss, the search's loss, the recipe is the trial (flinn reproduce
+    # trains it); the default adds only the one-step term chosen afterwards from closed-loop
+    # measurements (docs/default_model.md), and nothing else.
+    assert paper_config(name) == want
+    assert default_config(name) == want.replace(loss=LossWeights(a5=DEFAULT_A5.get(name, 0.0)))
+    assert "loss.a5" not in record["search_space"] and record["base_config"]["loss"]["a5"] == 0
     assert record["direction"] == "minimize" and record["trials"]["complete"] >= 3
     # The best score is the minimum over the complete trials the record lists.
     complete = [t for t in record["every_trial"] if t["state"] == "complete"]
@@ -54,6 +66,7 @@ def test_a_tuned_recipe_is_its_searchs_best_trial_with_that_trials_epochs(name: 
 def test_the_search_ran_on_the_paper_training_set_a_default_run_simulates(name: str) -> None:
     record = _provenance(name)
     data = simulate_dataset(get_system(name), seed=default_config(name).seed)
+    assert default_config(name).seed == paper_config(name).seed
     assert record["data"]["fingerprint"] == dataset_fingerprint(data)
 
 

@@ -16,7 +16,7 @@ from ..generation import simulate_dataset
 from ..models import FLNet
 from ..systems import ControlAffineSystem
 from ..training import TrainConfig, TrainingResult, train
-from ..training.recipes import default_config
+from ..training.recipes import default_config, paper_config
 
 __all__ = ["BUDGETS", "TEST_SEED", "Budget", "StudyContext", "compare"]
 
@@ -193,11 +193,12 @@ class StudyContext:
         self.figures[key] = str(png.relative_to(self.out))
 
     def config(self, minutes: float, epochs: int | None = None, **changes: Any) -> TrainConfig:
-        """The system's default configuration for ``epochs`` epochs with a wall-clock guard
-        of ``minutes`` (``epochs`` None: the minutes are the budget)."""
+        """The system's tuned configuration with the paper's loss
+        (:func:`~flinn.training.recipes.paper_config`) for ``epochs`` epochs with a
+        wall-clock guard of ``minutes`` (``epochs`` None: the minutes are the budget)."""
         if epochs is not None:
             changes["epochs"] = epochs
-        return default_config(self.system.name).replace(max_minutes=minutes, **changes)
+        return paper_config(self.system.name).replace(max_minutes=minutes, **changes)
 
     def study_config(self, **changes: Any) -> TrainConfig:
         """The configuration of a study's extra training (L4, two-stage, noise)."""

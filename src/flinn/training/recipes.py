@@ -6,18 +6,34 @@ validation split held out of the paper's training set) plus the epochs that tria
 ``flinn train --system NAME`` (seed 0) repeats the trial exactly on any machine. Each
 search's record (space, every trial, the best score, the data's fingerprint) is
 ``docs/recipes/<name>/provenance.json``; a test checks that the recipe is its best trial.
+
+A recipe may add the one-step loss term ``a5`` on top of its trial (:data:`DEFAULT_A5`),
+chosen afterwards from closed-loop and open-loop measurements over 3 seeds
+(docs/default_model.md): the searches scored open-loop prediction alone, with the paper's
+loss. :func:`paper_config` is the trial itself, with the paper's loss (``flinn reproduce``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ArgumentError
+from ..losses import LossWeights
 from ..systems import SYSTEMS, get_system
 from .config import TrainConfig, changed_keys, load_config
 
-__all__ = ["GENERIC", "RECIPES", "ChosenConfig", "choose_config", "default_config"]
+__all__ = [
+    "DEFAULT_A5",
+    "GENERIC",
+    "RECIPES",
+    "TUNED",
+    "ChosenConfig",
+    "choose_config",
+    "default_config",
+    "paper_config",
+]
 
 #: The settings of the C1 search's best trial (docs/recipes/c1/provenance.json).
 _C1_BEST: dict = {
@@ -37,9 +53,10 @@ _C1_BEST: dict = {
 #: of the paper's C2 set (3,500 trajectories) and 7 on C1's here, on one thread.
 GENERIC: dict = {**_C1_BEST, "epochs": 100}
 
-#: Per-system defaults. The two-input systems keep TrainConfig's own defaults (not tuned):
-#: their reproduction budgets were calibrated with them (``flinn.studies.context``).
-RECIPES: dict[str, dict] = {
+#: Per-system tuned settings, with the paper's loss. The two-input systems keep TrainConfig's
+#: own defaults (not tuned): their reproduction budgets were calibrated with them
+#: (``flinn.studies.context``).
+TUNED: dict[str, dict] = {
     # Trial 2 of 12 (5 complete, 7 pruned) of 3.5 minutes each: validation error 0.0468,
     # against 0.0494 for TrainConfig's default after 10 minutes
     # (docs/results/before-recipes/c1-paper).
@@ -73,11 +90,36 @@ RECIPES: dict[str, dict] = {
 }
 
 
+#: The one-step term ``a5`` a system's default adds to its tuned settings, where it is not the
+#: paper's 0 (docs/default_model.md, 3 seeds each, no identification round). C3: with
+#: ``a5 = 1`` every loop settles, within 1.5x of the exact law's median settling time, and the
+#: model stays below the analytic baseline at 0.5-2 s on every state; with ``a5 = 0`` the
+#: loops do not settle. Its offset (Coulomb stick-slip) stays above 2x the exact law's.
+DEFAULT_A5: dict[str, float] = {"c3": 1.0}
+
+#: Per-system defaults: :data:`TUNED` with :data:`DEFAULT_A5` laid over.
+RECIPES: dict[str, dict] = {
+    name: {**tuned, "loss": {"a5": DEFAULT_A5[name]}} if name in DEFAULT_A5 else tuned
+    for name, tuned in TUNED.items()
+}
+
+
 def default_config(system: str | None) -> TrainConfig:
     """The recipe for a registered system name, or :data:`GENERIC` (None: a user's data)."""
+    _check_name(system)
+    return TrainConfig.from_dict(RECIPES.get(_system_name(system), GENERIC))
+
+
+def paper_config(system: str | None) -> TrainConfig:
+    """:func:`default_config` with the paper's loss (``a5 = 0``): the tuned trial itself, what
+    ``flinn reproduce`` trains its main models with."""
+    config = default_config(system)
+    return config.replace(loss=dataclasses.replace(config.loss, a5=LossWeights.a5))
+
+
+def _check_name(system: object) -> None:
     if system is not None and not isinstance(system, str):
         raise ArgumentError(f"system must be a name or None, got {type(system).__name__}")
-    return TrainConfig.from_dict(RECIPES.get(_system_name(system), GENERIC))
 
 
 def _system_name(system: str | None) -> str:

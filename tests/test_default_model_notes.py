@@ -1,0 +1,86 @@
+"""docs/default_model.md quotes its measurements of the default model from the committed
+result files: every table is rendered from them, the verdicts are the targets applied to
+them, and the default the recipes ship is the one the notes choose."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+from flinn.evaluation.report import update_results_tables
+from flinn.training.recipes import default_config
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "default_model"
+NOTES = (ROOT / "docs" / "default_model.md").read_text(encoding="utf-8")
+
+
+def _summarize():  # noqa: ANN202
+    """docs/results/default_model/summarize.py as a module (the targets' one definition)."""
+    spec = importlib.util.spec_from_file_location("summarize", RESULTS / "summarize.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_notes_tables_are_their_files() -> None:
+    marks = re.findall(r"<!-- [a-z-]+: (\S+) -->", NOTES)
+    quoted = {p.partition("#")[0] for group in marks for p in group.split(",")}
+    for path in quoted:
+        assert (ROOT / path).is_file(), f"{path} is not committed"
+    # Every measured candidate is in the notes.
+    files = _summarize().record_files(RESULTS)
+    assert len(files) >= 6
+    assert {str(p.relative_to(ROOT)) for p in files} <= quoted
+    assert update_results_tables(NOTES, ROOT) == NOTES, "the notes' tables differ from the JSON"
+
+
+def test_the_summary_is_the_targets_applied_to_every_record() -> None:
+    summarize = _summarize()
+    stored = json.loads((RESULTS / "summary.json").read_text(encoding="utf-8"))
+    assert stored == json.loads(json.dumps(summarize.summary(summarize.record_files(RESULTS))))
+
+
+def test_a_record_is_one_seed_of_one_candidate_on_the_same_test_set() -> None:
+    for path in _summarize().record_files(RESULTS):
+        record = json.loads(path.read_text(encoding="utf-8"))
+        assert path.name == f"{record['system']}-a5-{record['a5']:g}-seed{record['seed']}.json"
+        assert record["open_loop"]["learned"]["trajectories"] == 50
+        assert record["open_loop"]["analytic"]["model"] == "uncertain"
+        bench = record["closed_loop"]
+        assert bench["system"] == record["system"] and len(bench["initial_states"]) == 20
+        assert {"origin", "equilibrium"} <= set(bench["scenarios"])
+
+
+def test_a_verdict_fails_where_a_target_is_missed() -> None:
+    summarize = _summarize()
+    record = json.loads(summarize.record_files(RESULTS)[0].read_text(encoding="utf-8"))
+    origin = record["closed_loop"]["scenarios"]["origin"]
+    origin["learned"]["settled_fraction"] = 0.9
+    assert not summarize.verdict(record)["closed_loop_met"]
+    record["open_loop"]["learned"]["mean_abs_error"][1][0] = 1e9  # 0.5 s, x1
+    assert not summarize.verdict(record)["open_loop_met"]
+
+
+def test_the_recipes_ship_the_default_the_notes_choose() -> None:
+    chosen = re.search(r"The default is `a5 = ([0-9.]+)`", NOTES)
+    assert chosen is not None, "the notes name the chosen default"
+    for name in ("c1", "c3"):
+        assert default_config(name).loss.a5 == float(chosen.group(1))
+
+
+def test_the_paper_loss_records_repeat_the_committed_defaults_measurements() -> None:
+    # a5 = 0 is the recipe that docs/results/defaults measured with the same commands: the
+    # same training (seeded) on the same test set gives the same open-loop errors.
+    for path in _summarize().record_files(RESULTS):
+        record = json.loads(path.read_text(encoding="utf-8"))
+        if record["a5"] != 0:
+            continue
+        old = ROOT / "docs/results/defaults" / f"{record['system']}-seed{record['seed']}.json"
+        committed = json.loads(old.read_text(encoding="utf-8"))
+        for block in ("learned", "analytic"):
+            assert record["open_loop"][block]["mean_abs_error"] == committed[block][
+                "mean_abs_error"
+            ], (path.name, block)
