@@ -54,20 +54,41 @@ def test_a_record_is_one_seed_of_one_candidate_on_the_same_test_set() -> None:
         assert {"origin", "equilibrium"} <= set(bench["scenarios"])
 
 
+def _as_good_as_exact(record: dict) -> dict:
+    """``record`` with the learned loop made the exact law's and the open-loop errors half
+    the analytic baseline's: a candidate that meets every target."""
+    for scenario in record["closed_loop"]["scenarios"].values():
+        scenario["learned"] = dict(scenario["analytic_exact"])
+        scenario["learned_vs_exact"] = {"settling_time_median": 1.0, "settling_time_max": 1.0}
+    ol = record["open_loop"]
+    ol["learned"]["mean_abs_error"] = [
+        [e / 2 for e in row] for row in ol["analytic"]["mean_abs_error"]
+    ]
+    return record
+
+
 def test_a_verdict_fails_where_a_target_is_missed() -> None:
     summarize = _summarize()
-    record = json.loads(summarize.record_files(RESULTS)[0].read_text(encoding="utf-8"))
-    origin = record["closed_loop"]["scenarios"]["origin"]
-    origin["learned"]["settled_fraction"] = 0.9
-    assert not summarize.verdict(record)["closed_loop_met"]
-    record["open_loop"]["learned"]["mean_abs_error"][1][0] = 1e9  # 0.5 s, x1
-    assert not summarize.verdict(record)["open_loop_met"]
+    for path in summarize.record_files(RESULTS)[:2]:
+        record = _as_good_as_exact(json.loads(path.read_text(encoding="utf-8")))
+        assert summarize.verdict(record)["closed_loop_met"], path.name
+        assert summarize.verdict(record)["open_loop_met"], path.name
+        for key, value, field in (
+            ("settled_fraction", 0.9, "learned"),
+            ("settling_time_median", 1.6, "learned_vs_exact"),
+            ("offset_max", 0.05, "learned"),
+        ):
+            bad = json.loads(json.dumps(record))
+            bad["closed_loop"]["scenarios"]["origin"][field][key] = value
+            assert not summarize.verdict(bad)["closed_loop_met"], (path.name, key)
+        record["open_loop"]["learned"]["mean_abs_error"][1][0] = 1e9  # 0.5 s, x1
+        assert not summarize.verdict(record)["open_loop_met"]
 
 
 def test_the_recipes_ship_the_default_the_notes_choose() -> None:
-    chosen = re.search(r"The default is `a5 = ([0-9.]+)`", NOTES)
-    assert chosen is not None, "the notes name the chosen default"
     for name in ("c1", "c3"):
+        chosen = re.search(rf"{name.upper()}'s default is `a5 = ([0-9.]+)`", NOTES)
+        assert chosen is not None, f"the notes name {name}'s default"
         assert default_config(name).loss.a5 == float(chosen.group(1))
 
 
@@ -81,6 +102,6 @@ def test_the_paper_loss_records_repeat_the_committed_defaults_measurements() -> 
         old = ROOT / "docs/results/defaults" / f"{record['system']}-seed{record['seed']}.json"
         committed = json.loads(old.read_text(encoding="utf-8"))
         for block in ("learned", "analytic"):
-            assert record["open_loop"][block]["mean_abs_error"] == committed[block][
-                "mean_abs_error"
-            ], (path.name, block)
+            assert (
+                record["open_loop"][block]["mean_abs_error"] == committed[block]["mean_abs_error"]
+            ), (path.name, block)

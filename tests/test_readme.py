@@ -94,6 +94,10 @@ def test_control_seeds_table_gives_mean_and_std() -> None:
 
     rows = control_seeds_table([bench(1.0, 0.001), bench(2.0, 0.003)]).splitlines()
     assert rows[2] == "| origin | 2 | 1 +- 0 | 1.5 +- 0.5 | 2 +- 0.5 | 0.002 +- 0.001 |  |"
+    # A scenario that only some benchmarks ran is left out, not a KeyError.
+    extra = bench(1.0, 0.001)
+    extra["scenarios"]["tracking"] = extra["scenarios"]["origin"]
+    assert control_seeds_table([extra, bench(2.0, 0.003)]).splitlines() == rows
 
 
 def test_evaluation_seeds_table_gives_mean_std_and_the_worst_seed() -> None:

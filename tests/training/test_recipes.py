@@ -86,6 +86,10 @@ def test_a_config_file_is_laid_over_the_systems_recipe(tmp_path: Path) -> None:
     assert chosen.describe() == (
         f"config: the c1 recipe with loss.a5 from {ROOT / 'docs/recipes/control.toml'}"
     )
+    # C3's default has the control recipe's a5 already: the file still loads, and says so.
+    on_c3 = choose_config("c3", ROOT / "docs/recipes/control.toml")
+    assert on_c3.config == default_config("c3") and on_c3.overridden == ()
+    assert on_c3.describe().endswith("changes none of its values")
     # A [model] table replaces only the keys it names; a file for user data lies over the
     # generic recipe.
     mine = tmp_path / "mine.toml"

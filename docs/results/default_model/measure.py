@@ -46,18 +46,46 @@ def main(name: str, a5: float, seed: int, work: Path) -> Path:
     overlay = work / f"a5-{a5:g}.toml"
     overlay.write_text(f"[loss]\na5 = {a5!r}\n", encoding="utf-8")
     start = time.perf_counter()
-    flinn("train", "--system", name, "--seed", str(seed), "--config", str(overlay),
-          "--out", str(run))
+    flinn(
+        "train", "--system", name, "--seed", str(seed), "--config", str(overlay), "--out", str(run)
+    )
     wall = time.perf_counter() - start
     test = work / f"{name}-test-seed1000.npz"
     if not test.exists():
-        flinn("simulate", "--system", name, "--trajectories", "50", "--seed", "1000",
-              "--out", str(test))
-    flinn("evaluate", "--model", str(run), "--data", str(test), "--json",
-          str(run / "open_loop.json"), "--force")
+        flinn(
+            "simulate",
+            "--system",
+            name,
+            "--trajectories",
+            "50",
+            "--seed",
+            "1000",
+            "--out",
+            str(test),
+        )
+    flinn(
+        "evaluate",
+        "--model",
+        str(run),
+        "--data",
+        str(test),
+        "--json",
+        str(run / "open_loop.json"),
+        "--force",
+    )
     x_eq = ["--x-eq", *X_EQ[name]] if name in X_EQ else []
-    flinn("control", "--model", str(run), "--system", name, *x_eq, "--no-tracking", "--json",
-          str(run / "closed_loop.json"), "--force")
+    flinn(
+        "control",
+        "--model",
+        str(run),
+        "--system",
+        name,
+        *x_eq,
+        "--no-tracking",
+        "--json",
+        str(run / "closed_loop.json"),
+        "--force",
+    )
     record = {
         "system": name,
         "a5": a5,

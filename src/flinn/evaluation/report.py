@@ -109,7 +109,8 @@ def control_table(benchmark: dict[str, Any]) -> str:
 def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
     """The learned controller over several benchmarks (one per seed) as mean +- std: per
     scenario the settled share, the settling-time ratios to the exact analytic law, the
-    worst offset (box widths) and, for tracking, the RMS ratio."""
+    worst offset (box widths) and, for tracking, the RMS ratio; the scenarios every
+    benchmark ran, in the first one's order."""
     header = (
         "scenario",
         "seeds",
@@ -127,7 +128,8 @@ def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
         a = np.asarray(values, dtype=np.float64)
         return f"{fmt(float(a.mean()))} +- {fmt(float(a.std()))}"
 
-    for name in benchmarks[0]["scenarios"]:
+    common = [n for n in benchmarks[0]["scenarios"] if all(n in b["scenarios"] for b in benchmarks)]
+    for name in common:
         scenarios = [b["scenarios"][name] for b in benchmarks]
         ratios = [s.get("learned_vs_exact", {}) for s in scenarios]
         rms = [r.get("rms_tracking_median") for r in ratios]
