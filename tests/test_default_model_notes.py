@@ -105,3 +105,53 @@ def test_the_paper_loss_records_repeat_the_committed_defaults_measurements() -> 
             assert (
                 record["open_loop"][block]["mean_abs_error"] == committed[block]["mean_abs_error"]
             ), (path.name, block)
+
+
+def _records(system: str) -> list[dict]:
+    files = _summarize().record_files(RESULTS)
+    records = [json.loads(p.read_text(encoding="utf-8")) for p in files]
+    return [r for r in records if r["system"] == system]
+
+
+def test_the_quoted_misses_are_the_records() -> None:
+    summarize = _summarize()
+    # "every a5 > 0 loses the open-loop target, on x1 at 0.5 s only"; a5 = 0 keeps it.
+    for record in _records("c1"):
+        ol = record["open_loop"]
+        above = [
+            (h, name)
+            for h in summarize.HORIZONS
+            for name, le, an in zip(
+                ol["state_names"],
+                ol["learned"]["mean_abs_error"][ol["horizons"].index(h)],
+                ol["analytic"]["mean_abs_error"][ol["horizons"].index(h)],
+                strict=True,
+            )
+            if le >= an
+        ]
+        assert above == ([(0.5, "x1")] if record["a5"] > 0 else []), record["seed"]
+        assert not summarize.verdict(record)["closed_loop_met"]
+    # C3 at a5 = 1: "the offset on seeds 0 and 1, the median settling ratio on seed 1".
+    for record in _records("c3"):
+        v = summarize.verdict(record)
+        assert v["open_loop_met"]
+        if record["a5"] == 1:
+            assert v["settled"] == 1.0
+            assert (v["offset_to_limit"] > 1) == (record["seed"] in (0, 1))
+            assert (v["settling_ratio"] > summarize.SETTLING_RATIO) == (record["seed"] == 1)
+
+
+def test_on_c3_the_one_step_term_beats_the_papers_loss_on_every_seed() -> None:
+    # "Against a5 = 0 on the same seeds it settles more loops, faster against the exact
+    # law, with smaller offsets, and it keeps the open-loop target."
+    summarize = _summarize()
+    by = {(r["a5"], r["seed"]): summarize.verdict(r) for r in _records("c3")}
+    seeds = sorted(seed for a5, seed in by if a5 == 0)
+    assert seeds and all((1.0, seed) in by for seed in seeds)
+    for seed in seeds:
+        paper, one_step = by[(0.0, seed)], by[(1.0, seed)]
+        assert one_step["settled"] >= paper["settled"], seed
+        never = float("inf")  # a median that never settled
+        assert one_step["settling_ratio"] < (paper["settling_ratio"] or never), seed
+        assert one_step["offset"] < paper["offset"], seed
+        assert one_step["open_loop_met"] and paper["open_loop_met"], seed
