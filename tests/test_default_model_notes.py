@@ -131,6 +131,12 @@ def test_the_quoted_misses_are_the_records() -> None:
         ]
         assert above == ([(0.5, "x1")] if record["a5"] > 0 else []), record["seed"]
         assert not summarize.verdict(record)["closed_loop_met"]
+        if record["a5"] > 0:  # "every loop settles on seed 0, at most a tenth on seed 2"
+            settled = summarize.verdict(record)["settled"]
+            if record["seed"] == 0:
+                assert settled == 1.0
+            if record["seed"] == 2:
+                assert settled <= 0.1
     # C3 at a5 = 1: "the offset on seeds 0 and 1, the median settling ratio on seed 1".
     for record in _records("c3"):
         v = summarize.verdict(record)
@@ -155,3 +161,13 @@ def test_on_c3_the_one_step_term_beats_the_papers_loss_on_every_seed() -> None:
         assert one_step["settling_ratio"] < (paper["settling_ratio"] or never), seed
         assert one_step["offset"] < paper["offset"], seed
         assert one_step["open_loop_met"] and paper["open_loop_met"], seed
+
+
+def test_under_the_shared_load_the_one_step_term_trained_longer() -> None:
+    # "every a5 = 1 training took longer than every a5 = 0 one of the same system"
+    for system in ("c1", "c3"):
+        seconds = {0.0: [], 1.0: []}
+        for record in _records(system):
+            seconds.setdefault(record["a5"], []).append(record["training"]["seconds"])
+        assert seconds[0.0] and seconds[1.0]
+        assert min(seconds[1.0]) > max(seconds[0.0]), system
