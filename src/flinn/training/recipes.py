@@ -92,9 +92,12 @@ TUNED: dict[str, dict] = {
 
 #: The one-step term ``a5`` a system's default adds to its tuned settings, where it is not the
 #: paper's 0 (docs/default_model.md, 3 seeds each, no identification round). C3: with
-#: ``a5 = 1`` every loop settles, within 1.5x of the exact law's median settling time, and the
-#: model stays below the analytic baseline at 0.5-2 s on every state; with ``a5 = 0`` the
-#: loops do not settle. Its offset (Coulomb stick-slip) stays above 2x the exact law's.
+#: ``a5 = 1`` every loop settles, within 1.5x of the exact law's median settling time on two
+#: seeds of three (1.55x on the third), and the model stays below the analytic baseline at
+#: 0.5-2 s on every state; with ``a5 = 0`` the median settling time is above 1.5x on every
+#: seed. Its offset (Coulomb stick-slip) is above 2x the exact law's on two seeds of three.
+#: C1 stays at 0: neither 0.1 nor 1 meets its closed-loop targets without an identification
+#: round, and both lose the open-loop one.
 DEFAULT_A5: dict[str, float] = {"c3": 1.0}
 
 #: Per-system defaults: :data:`TUNED` with :data:`DEFAULT_A5` laid over.
