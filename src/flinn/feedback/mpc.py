@@ -26,7 +26,7 @@ from .qp import QP_SOLVERS, SolverMissing, _solver_module
 from .servo import chain_outputs
 from .trust_region import DomainFlags, input_bounds
 
-__all__ = ["MPCController", "MPCFlags", "TorchMaps", "state_limits"]
+__all__ = ["MPCController", "MPCFlags", "TorchMaps", "mpc_settings", "state_limits"]
 
 
 @dataclass(frozen=True)
@@ -134,6 +134,53 @@ def _weight(value: Any, size: int, name: str, definite: bool) -> np.ndarray:
     return w
 
 
+def mpc_settings(
+    n: int,
+    dt: float,
+    horizon_s: float,
+    Q: Any,  # noqa: N803
+    R: Any,  # noqa: N803
+    u_bounds: tuple[Any, Any],
+    x_limits: Any,
+    x_eq: Any,
+    period: float | None,
+    outputs: tuple[int, ...],
+    disturbance_time: float,
+    solver: str,
+) -> MPCSettings:
+    """:class:`~flinn.feedback.mpc_core.MPCSettings` from a user's arguments, checked, for
+    ``n`` states and ``m = len(outputs)`` inputs: ``u_bounds`` ``(lo, hi)``, numbers or ``(m,)``; the rest as
+    :class:`MPCController` takes them. A mistake raises :class:`~flinn.errors.ControlError`."""
+    m = len(outputs)
+    p = 1 if period is None else _samples(period, dt, "period", "model periods")
+    moves = _samples(horizon_s, p * dt, "horizon_s", "periods")
+    lo, hi = (np.broadcast_to(np.asarray(b, dtype=np.float64), (m,)).copy() for b in u_bounds)
+    x_lo, x_hi = state_limits(x_limits, n)
+    target = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
+    if target.shape != (n,) or not np.isfinite(target).all():
+        raise ControlError(f"x_eq must be a finite state of {n} values, got {target.tolist()}")
+    if ((target < x_lo) | (target > x_hi)).any():
+        raise ControlError(f"x_eq = {target.tolist()} violates x_limits")
+    tau = disturbance_time
+    if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not tau >= 0:
+        raise ControlError(f"disturbance_time must be seconds >= 0 or inf, got {tau!r}")
+    return MPCSettings(
+        dt=float(dt),
+        period=p,
+        moves=moves,
+        Q=_weight(Q, n, "Q", definite=False),
+        R=_weight(R, m, "R", definite=True),
+        u_lo=lo,
+        u_hi=hi,
+        x_lo=x_lo,
+        x_hi=x_hi,
+        x_eq=target,
+        outputs=outputs,
+        disturbance_time=float(tau),
+        solver=solver,
+    )
+
+
 class MPCController:
     """Constrained MPC on a learned model, ``u = ctrl(x)`` every :attr:`dt`, held between calls.
 
@@ -220,36 +267,11 @@ class MPCController:
         self.last_step: MPCStep | None = None
 
     def _settings(self, horizon_s, Q, R, u_limits, x_limits, x_eq, period, outputs, tau, solver):  # type: ignore[no-untyped-def]  # noqa: E501, N803
-        n, m, dt = self.n, self.m, self.dt
-        p = 1 if period is None else _samples(period, dt, "period", "model periods")
-        moves = _samples(horizon_s, p * dt, "horizon_s", "periods")
-        lo, hi = (
-            np.asarray(b, dtype=np.float64).reshape(m)
-            for b in input_bounds(u_limits, self.region, m)
-        )
-        x_lo, x_hi = state_limits(x_limits, n)
-        target = np.zeros(n) if x_eq is None else _as_numpy(x_eq).reshape(-1)
-        if target.shape != (n,) or not np.isfinite(target).all():
-            raise ControlError(f"x_eq must be a finite state of {n} values, got {target.tolist()}")
-        if ((target < x_lo) | (target > x_hi)).any():
-            raise ControlError(f"x_eq = {target.tolist()} violates x_limits")
-        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not tau >= 0:
-            raise ControlError(f"disturbance_time must be seconds >= 0 or inf, got {tau!r}")
-        return MPCSettings(
-            dt=dt,
-            period=p,
-            moves=moves,
-            Q=_weight(Q, n, "Q", definite=False),
-            R=_weight(R, m, "R", definite=True),
-            u_lo=lo,
-            u_hi=hi,
-            x_lo=x_lo,
-            x_hi=x_hi,
-            x_eq=target,
-            outputs=self._outputs(outputs),
-            disturbance_time=float(tau),
-            solver=solver,
-        )
+        bounds = input_bounds(u_limits, self.region, self.m)
+        return mpc_settings(
+            self.n, self.dt, horizon_s, Q, R, bounds, x_limits, x_eq, period,
+            self._outputs(outputs), tau, solver,
+        )  # fmt: skip
 
     def _outputs(self, outputs: Sequence[int] | None) -> tuple[int, ...]:
         if outputs is None:

@@ -22,6 +22,11 @@ held for ``p`` samples each (the lifted pair ``A^p``, ``sum_i A^i B``), is solve
   (one Newton step per move on ``y(phi^-1(z_s)) = y_eq``). At rest the prediction error is
   the estimate, and the outputs are on their targets whatever the model error.
 
+The lifted state may be longer than ``x`` (a Koopman model: ``z = psi(x)``, ``x`` read
+back linearly): maps with a ``readout_jacobian`` (``d x / d z``, ``(B, n_x, n_z)``) give it
+directly, others through ``J^-1``; a known affine term ``c`` (``z[k+1] = A z + B v + c``)
+and a given :class:`LQRDesign` (terminal weight and fallback gains) fit such a model.
+
 A failed or infeasible QP falls back, until the next successful solve, to the saturated LQR
 law at ``dt`` (the linearizing controller with ``lqr=(Q, R)``, no integrator); a non-finite
 input is replaced by 0 clipped to the limits. This module imports only numpy, scipy and
@@ -39,17 +44,19 @@ from scipy.linalg import solve_discrete_are
 
 from .qp import QPSolution, QuadraticProgram, solve_qp
 
-__all__ = ["LinearizationMaps", "MPCCore", "MPCSettings", "MPCStep"]
+__all__ = ["LQRDesign", "LinearizationMaps", "MPCCore", "MPCSettings", "MPCStep"]
 
 
 class LinearizationMaps(Protocol):
-    """A learned linearisation in float64 numpy, batched over the first axis."""
+    """A learned linearisation in float64 numpy, batched over the first axis (``n_z = n``
+    for a learned linearisation; a lifted model, ``n_z > n``, gives ``readout_jacobian``
+    ``(B, n) -> (B, n, n_z)`` instead of an invertible ``jacobian``)."""
 
     def phi(self, x: np.ndarray) -> np.ndarray:
-        """``(B, n) -> (B, n)``."""
+        """``(B, n) -> (B, n_z)``."""
 
     def phi_inverse(self, z: np.ndarray) -> np.ndarray:
-        """``(B, n) -> (B, n)``."""
+        """``(B, n_z) -> (B, n)``."""
 
     def alpha_beta(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(B, n) -> (alpha (B, m), beta (B, m, m))``."""
@@ -148,6 +155,17 @@ class MPCStep:
     status: tuple[str, ...]
 
 
+@dataclass(frozen=True)
+class LQRDesign:
+    """The LQR parts of an MPC in lifted coordinates: ``P`` ``(n_z, n_z)`` the terminal
+    weight over one move, ``K_move`` ``(m, n_z)`` the move law of the first guess, ``K``
+    ``(m, n_z)`` the fallback's gain at ``dt`` (``v = v_eq + K (z - z_eq)``)."""
+
+    P: np.ndarray
+    K_move: np.ndarray
+    K: np.ndarray
+
+
 def _lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(P, K)`` of the discrete LQR in flinn's sign (``v = K z``)."""
     p = solve_discrete_are(a, b, q, r)
@@ -160,17 +178,28 @@ class MPCCore:
 
     Args:
         maps: the learned maps in numpy (:class:`LinearizationMaps`).
-        A, B: the learned pair at ``dt``, ``(n, n)`` and ``(n, m)``.
+        A, B: the learned pair at ``dt``, ``(n_z, n_z)`` and ``(n_z, m)``.
         settings: :class:`MPCSettings`.
+        offset: ``c`` ``(n_z,)``, the known affine term of the lifted model (default 0).
+        design: the :class:`LQRDesign` (default: the Riccati equation of the lifted pair
+            with ``Q``, ``R`` mapped through ``d x / d z`` and ``beta`` at ``x_eq``).
     """
 
     def __init__(
-        self, maps: LinearizationMaps, A: np.ndarray, B: np.ndarray, settings: MPCSettings
-    ) -> None:  # noqa: N803, E501
+        self,
+        maps: LinearizationMaps,
+        A: np.ndarray,  # noqa: N803
+        B: np.ndarray,  # noqa: N803
+        settings: MPCSettings,
+        offset: np.ndarray | None = None,
+        design: LQRDesign | None = None,
+    ) -> None:
         self.maps, self.s = maps, settings
         a, b = np.asarray(A, np.float64), np.asarray(B, np.float64).reshape(A.shape[0], -1)
         self.n, self.m = b.shape
+        self.nx = settings.Q.shape[0]
         self._a, self._b = a, b
+        self._c = np.zeros(self.n) if offset is None else np.asarray(offset, np.float64)
         p, big_n, n = settings.period, settings.moves, self.n
         powers = [np.eye(n)]
         for _ in range(p):
@@ -185,17 +214,29 @@ class MPCCore:
 
         x_eq = settings.x_eq[None]
         self.z_eq = maps.phi(x_eq)[0]
-        j_inv = np.linalg.inv(maps.jacobian(x_eq)[0])
-        _, beta = maps.alpha_beta(x_eq)
-        q_z = j_inv.T @ settings.Q @ j_inv
-        r_v = beta[0].T @ settings.R @ beta[0]
-        self._p_term, self._k_move = _lqr(self._ap, self._bp, 0.5 * (q_z + q_z.T), r_v)
-        _, self.K = _lqr(a, b, 0.5 * (q_z + q_z.T), r_v)  # the fallback's gain at dt
-        self.v_eq = np.linalg.pinv(b) @ (self.z_eq - a @ self.z_eq)
+        j_inv = self._readout(x_eq)[0]
+        if design is None:
+            _, beta = maps.alpha_beta(x_eq)
+            q_z = j_inv.T @ settings.Q @ j_inv
+            r_v = beta[0].T @ settings.R @ beta[0]
+            p_term, k_move = _lqr(self._ap, self._bp, 0.5 * (q_z + q_z.T), r_v)
+            _, k_dt = _lqr(a, b, 0.5 * (q_z + q_z.T), r_v)  # the fallback's gain at dt
+            design = LQRDesign(p_term, k_move, k_dt)
+        self._p_term, self._k_move, self.K = design.P, design.K_move, design.K
+        self.v_eq = np.linalg.pinv(b) @ (self.z_eq - a @ self.z_eq - self._c)
         self._b_proj = b @ np.linalg.pinv(b)  # onto the range of B
         self._prediction_matrices(big_n)
         self._check_target(j_inv)
         self.reset(None)
+
+    def _readout(self, x: np.ndarray) -> np.ndarray:
+        """``d x / d z`` at states ``x`` ``(B, n)``: ``(B, n, n_z)``."""
+        readout = getattr(self.maps, "readout_jacobian", None)
+        return readout(x) if readout is not None else np.linalg.inv(self.maps.jacobian(x))
+
+    def _affine(self) -> np.ndarray:
+        """The estimate plus the known term, ``d + c`` ``(B, n_z)``."""
+        return self._d + self._c
 
     # -- constant structure -----------------------------------------------------------------
 
@@ -274,7 +315,7 @@ class MPCCore:
         z = self.maps.phi(x)
         alpha, beta = self.maps.alpha_beta(x)
         if self._z_prev is not None:
-            resid = z - self._z_prev @ self._a.T - self._v_prev @ self._b.T
+            resid = z - self._z_prev @ self._a.T - self._v_prev @ self._b.T - self._c
             if self.s.disturbance == "input":
                 resid = resid @ self._b_proj.T
             self._d = self._d + self._lam * (resid - self._d)
@@ -303,8 +344,8 @@ class MPCCore:
 
     def _solve(self, x, z, alpha, beta) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:  # type: ignore[no-untyped-def]  # noqa: E501
         """Re-linearise on the shifted previous solution, solve one QP per loop."""
-        big_n, n, m = self.s.moves, self.n, self.m
-        d_p = self._d @ self._g.T
+        big_n, n, m, nx = self.s.moves, self.n, self.m, self.nx
+        d_p = self._affine() @ self._g.T
         if self._guess is None:
             self._guess = self._lqr_guess(z, d_p)
         lost = np.isnan(self._guess).any(axis=(1, 2))  # after a failed solve
@@ -313,17 +354,16 @@ class MPCCore:
         h = np.einsum("kij,bj->bki", self._phi_m, z) + np.einsum("kij,bj->bki", self._lam_m, d_p)
         z_bar = h + np.einsum("kil,bl->bki", self._gamma, self._guess.reshape(len(z), -1))
         points = np.concatenate([z_bar, self._z_s0[:, None]], axis=1)  # (B, N+1, n)
-        x_bar = self.maps.phi_inverse(points.reshape(-1, n)).reshape(len(z), big_n + 1, n)
-        jac = self.maps.jacobian(x_bar.reshape(-1, n)).reshape(len(z), big_n + 1, n, n)
-        j_inv = np.linalg.inv(jac)
+        x_bar = self.maps.phi_inverse(points.reshape(-1, n)).reshape(len(z), big_n + 1, nx)
+        j_inv = self._readout(x_bar.reshape(-1, nx)).reshape(len(z), big_n + 1, nx, n)
         ab_x = np.concatenate([x_bar[:, : big_n - 1], x_bar[:, big_n:]], axis=1)
-        a_bar, b_bar = self.maps.alpha_beta(ab_x.reshape(-1, n))
+        a_bar, b_bar = self.maps.alpha_beta(ab_x.reshape(-1, nx))
         a_bar = np.concatenate([alpha[:, None], a_bar.reshape(len(z), big_n, m)], axis=1)
         b_bar = np.concatenate([beta[:, None], b_bar.reshape(len(z), big_n, m, m)], axis=1)
         x_s, u_s, z_s = self._target(x_bar[:, -1], j_inv[:, -1], a_bar[:, -1], b_bar[:, -1])
         seconds, cpu = np.full(len(z), np.nan), np.full(len(z), np.nan)
         status = []
-        predicted = np.full((len(z), big_n, n), np.nan)
+        predicted = np.full((len(z), big_n, nx), np.nan)
         for i in range(len(z)):
             qp, mx, gx = self._program(
                 h[i],
@@ -341,7 +381,7 @@ class MPCCore:
             status.append(sol.status)
             self._accept(i, sol, alpha[i], beta[i], z_s[i])
             if sol.ok:
-                predicted[i] = (mx @ sol.x + gx).reshape(big_n, n)
+                predicted[i] = (mx @ sol.x + gx).reshape(big_n, nx)
         self.predicted_x = predicted
         return seconds, cpu, tuple(status)
 
@@ -363,8 +403,8 @@ class MPCCore:
 
     def _lqr_guess(self, z: np.ndarray, d_p: np.ndarray) -> np.ndarray:
         """First-call moves: the lifted LQR law's rollout to the target at ``x_eq``."""
-        c = np.linalg.inv(self.maps.jacobian(self.s.x_eq[None])[0])[list(self.s.outputs)]
-        rhs = np.hstack([self._d, np.tile(c @ self.z_eq, (len(z), 1))])
+        c = self._readout(self.s.x_eq[None])[0][list(self.s.outputs)]
+        rhs = np.hstack([self._affine(), np.tile(c @ self.z_eq, (len(z), 1))])
         sol = np.linalg.solve(self._target_matrix(c), rhs.T).T
         z_s, v_s = sol[:, : self.n], sol[:, self.n :]
         moves = np.zeros((len(z), self.s.moves, self.m))
@@ -377,10 +417,12 @@ class MPCCore:
     def _target(self, x_s0, j_inv_s0, a_s0, b_s0) -> tuple[np.ndarray, ...]:  # type: ignore[no-untyped-def]  # noqa: E501
         """One Newton step on the target: ``(I - A) z_s - B v_s = d``, ``y(z_s) = y_eq``."""
         out = list(self.s.outputs)
-        x_s, u_s, z_s = (np.empty_like(x_s0), np.empty_like(a_s0), np.empty_like(x_s0))
+        x_s, u_s = np.empty_like(x_s0), np.empty_like(a_s0)
+        z_s = np.empty((len(x_s0), self.n))
+        affine = self._affine()
         for i in range(len(x_s0)):
             c = j_inv_s0[i][out]
-            rhs = np.concatenate([self._d[i], c @ self._z_s0[i] + self.s.x_eq[out] - x_s0[i, out]])
+            rhs = np.concatenate([affine[i], c @ self._z_s0[i] + self.s.x_eq[out] - x_s0[i, out]])
             sol = np.linalg.lstsq(self._target_matrix(c), rhs, rcond=None)[0]
             z_s[i], v_s = sol[: self.n], sol[self.n :]
             x_s[i] = x_s0[i] + j_inv_s0[i] @ (z_s[i] - self._z_s0[i])
@@ -389,7 +431,7 @@ class MPCCore:
 
     def _program(self, h, z_bar, x_bar, j_inv, a_bar, b_bar, x_s, u_s, z_s):  # type: ignore[no-untyped-def]  # noqa: E501
         """The condensed QP of one loop, and the linearised states ``x = Mx V + gx``."""
-        s, big_n, n, m = self.s, self.s.moves, self.n, self.m
+        s, big_n, m = self.s, self.s.moves, self.m
         gamma = self._gamma  # (N, n, N m)
         # Linearised x_k, k = 1..N: J_k^-1 (z_k - zbar_k) + xbar_k; x_bar[k] is xbar_{k+1}.
         mx = np.einsum("kij,kjl->kil", j_inv, gamma)
@@ -422,7 +464,7 @@ class MPCCore:
             lower=np.concatenate(lower) if lower else np.zeros(0),
             upper=np.concatenate(upper) if upper else np.zeros(0),
         )
-        return qp, mx.reshape(big_n * n, -1), gx.reshape(-1)
+        return qp, mx.reshape(big_n * self.nx, -1), gx.reshape(-1)
 
     def _input_limits(self, a_bar, b_bar) -> tuple:  # type: ignore[no-untyped-def]
         """``lo <= alpha_k + beta_k v_k <= hi``: simple bounds on ``v`` for one input, rows of
