@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from flinn.errors import ControlError
 from flinn.evaluation.closed_loop import simulate_closed_loop
-from flinn.evaluation.nmpc import TrueModelNMPC, casadi_dynamics
-from flinn.systems import C1, C2
+from flinn.evaluation.nmpc import TrueModelNMPC, casadi_dynamics, equilibrium_input
+from flinn.systems import C1, C2, C3, TwoLinkArm
 
 pytest.importorskip("casadi")
 
@@ -45,3 +46,34 @@ def test_the_nonlinear_mpc_holds_input_and_state_limits_on_c1() -> None:
 def test_only_known_systems_have_a_casadi_model() -> None:
     with pytest.raises(ControlError, match="no CasADi model of the system 'c2'"):
         casadi_dynamics(C2())
+
+
+@pytest.mark.parametrize("system", [C3(), TwoLinkArm()], ids=["c3", "arm"])
+def test_the_casadi_models_are_the_systems(system) -> None:  # noqa: ANN001
+    import casadi as ca
+
+    f = casadi_dynamics(system)
+    xs, us = ca.SX.sym("x", system.n), ca.SX.sym("u", system.m)
+    rhs = ca.Function("f", [xs, us], [f(xs, us)])
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-2, 2, (5, system.n))
+    u = rng.uniform(-3, 3, (5, system.m))
+    xt = torch.as_tensor(x)
+    expected = system.f(xt).numpy() + (system.G(xt).numpy() @ u[..., None])[..., 0]
+    got = np.stack([np.asarray(rhs(xi, ui)).reshape(-1) for xi, ui in zip(x, u, strict=True)])
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_the_arm_nmpc_has_two_inputs_and_holds_their_limits() -> None:
+    arm = TwoLinkArm()
+    x_eq = np.array([-1.2, 0.5, 0.0, 0.0])
+    u_eq = equilibrium_input(arm, x_eq)
+    nmpc = TrueModelNMPC(
+        arm, 5e-3, 10, 5, np.eye(4), np.eye(2) * 0.1, (-12.0, 12.0),
+        np.full(4, -np.inf), np.full(4, np.inf), x_eq,
+    )  # fmt: skip
+    result = simulate_closed_loop(arm, nmpc, x_eq[None] + [[0.3, -0.3, 0.0, 0.0]], 1.0)
+    assert result.u.shape[-1] == 2 and np.abs(result.u).max() <= 12.0 + 1e-9
+    assert nmpc.failures == 0
+    assert np.abs(result.x[0, -1, :2] - x_eq[:2]).max() < 0.5 * 0.3  # the angles approach
+    assert np.allclose(u_eq, arm.bias_torques(torch.as_tensor(x_eq)[None])[0].numpy())

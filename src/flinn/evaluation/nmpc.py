@@ -21,9 +21,10 @@ import scipy.linalg
 import torch
 
 from ..errors import ControlError
-from ..systems.paper import C1
+from ..systems.multi_input import TwoLinkArm
+from ..systems.paper import C1, C3
 
-__all__ = ["TrueModelNMPC", "casadi_dynamics"]
+__all__ = ["TrueModelNMPC", "casadi_dynamics", "equilibrium_input"]
 
 
 def _c1(system: C1) -> Callable[[Any, Any], Any]:
@@ -38,7 +39,55 @@ def _c1(system: C1) -> Callable[[Any, Any], Any]:
     return f
 
 
-_MODELS: dict[type, Callable[[Any], Callable[[Any, Any], Any]]] = {C1: _c1}
+def _c3(system: C3) -> Callable[[Any, Any], Any]:
+    """C3 as printed, ``sgn`` included (CasADi's ``sign``: IPOPT sees its zero slope)."""
+
+    def f(x: Any, u: Any) -> Any:
+        import casadi as ca
+
+        d, w = x[0] - x[2], x[3]
+        tau_s = system.k1 * d + system.k2 * ca.sign(d) * d**2 + system.k3 * d**3
+        tau_f = (
+            system.f_v * w
+            + system.f_c * ca.sign(w)
+            + (system.f_s - system.f_v) * ca.exp(-((w / system.w_s) ** 2))
+        )
+        mgl = system.mass * system.gravity * system.length
+        return ca.vertcat(
+            x[1],
+            -mgl / system.inertia_link * ca.sin(x[0]) - tau_s / system.inertia_link,
+            x[3],
+            (tau_s + u[0] - tau_f) / system.inertia_motor,
+        )
+
+    return f
+
+
+def _arm(system: TwoLinkArm) -> Callable[[Any, Any], Any]:
+    """``q'' = M(q)^-1 (tau - C(q, q') q' - g(q) - F q')``, as :class:`TwoLinkArm`."""
+    a, b, d = system._inertia_constants()
+
+    def f(x: Any, u: Any) -> Any:
+        import casadi as ca
+
+        q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
+        h, g0 = b * ca.sin(q2), system.gravity
+        g12 = system.m2 * system.lc2 * g0 * ca.cos(q1 + q2)
+        g1 = (system.m1 * system.lc1 + system.m2 * system.l1) * g0 * ca.cos(q1) + g12
+        r1 = u[0] - (-h * (2 * w1 * w2 + w2 * w2) + g1 + system.b1 * w1)
+        r2 = u[1] - (h * w1 * w1 + g12 + system.b2 * w2)
+        m11, m12 = a + 2 * b * ca.cos(q2), d + b * ca.cos(q2)
+        det = m11 * d - m12 * m12
+        return ca.vertcat(w1, w2, (d * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
+
+    return f
+
+
+_MODELS: dict[type, Callable[[Any], Callable[[Any, Any], Any]]] = {
+    C1: _c1,
+    C3: _c3,
+    TwoLinkArm: _arm,
+}
 
 
 def casadi_dynamics(system: Any) -> Callable[[Any, Any], Any]:
@@ -67,9 +116,9 @@ class TrueModelNMPC:
     clipped to the limits).
 
     Args:
-        system: a built-in single-input system with a CasADi model (:func:`casadi_dynamics`).
+        system: a built-in system with a CasADi model (:func:`casadi_dynamics`), ``m`` inputs.
         dt: the sample period, s; period: samples per move; moves: ``N``.
-        Q, R: ``(n, n)`` and ``(1, 1)`` weights; u_limits: ``(lo, hi)``.
+        Q, R: ``(n, n)`` and ``(m, m)`` weights; u_limits: ``(lo, hi)``, numbers or ``(m,)``.
         x_lo, x_hi: ``(n,)`` state limits (``+-inf`` where none); x_eq: ``(n,)``.
         rk4_step: the prediction's RK4 step, s, at most (a move is split evenly); 10 ms
             keeps a move of C1 within 1e-6 of the plant simulation while a 20-move problem
@@ -92,10 +141,13 @@ class TrueModelNMPC:
     ) -> None:
         ca = _casadi()
         self.dt, self.period, self.moves, self.n = float(dt), int(period), int(moves), system.n
-        self.u_lo, self.u_hi = (float(v) for v in u_limits)
-        self.x_eq, self.u_eq = np.asarray(x_eq, np.float64), _equilibrium_input(system, x_eq)
+        self.m = int(getattr(system, "m", 1))
+        self.u_lo, self.u_hi = (
+            np.broadcast_to(np.asarray(v, np.float64), (self.m,)).copy() for v in u_limits
+        )
+        self.x_eq, self.u_eq = np.asarray(x_eq, np.float64), equilibrium_input(system, x_eq)
         f = casadi_dynamics(system)
-        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", 1)
+        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", self.m)
         rhs = ca.Function("f", [xs, us], [f(xs, us)])
         xk, steps = xs, max(1, math.ceil(self.period * dt / rk4_step - 1e-9))
         h = self.period * dt / steps
@@ -114,12 +166,12 @@ class TrueModelNMPC:
 
     def _terminal(self, ca: Any, rhs: Any, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Riccati ``P`` of the plant's ZOH linearisation at ``(x_eq, u_eq)`` over one move."""
-        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", 1)
+        xs, us = ca.SX.sym("x", self.n), ca.SX.sym("u", self.m)
         jac = ca.Function(
             "J", [xs, us], [ca.jacobian(rhs(xs, us), xs), ca.jacobian(rhs(xs, us), us)]
         )
         a_c, b_c = (np.asarray(m, dtype=np.float64) for m in jac(self.x_eq, self.u_eq))
-        aug = np.zeros((self.n + 1, self.n + 1))
+        aug = np.zeros((self.n + self.m, self.n + self.m))
         aug[: self.n, : self.n], aug[: self.n, self.n :] = a_c, b_c
         e = scipy.linalg.expm(aug * self.dt * self.period)
         return scipy.linalg.solve_discrete_are(e[: self.n, : self.n], e[: self.n, self.n :], q, r)
@@ -127,7 +179,7 @@ class TrueModelNMPC:
     def _nlp(self, ca, move, q, r, p_term, x_lo, x_hi):  # type: ignore[no-untyped-def]
         n, big_n = self.n, self.moves
         x = [ca.SX.sym(f"x{k}", n) for k in range(big_n + 1)]
-        u = [ca.SX.sym(f"u{k}", 1) for k in range(big_n)]
+        u = [ca.SX.sym(f"u{k}", self.m) for k in range(big_n)]
         x0 = ca.SX.sym("x0", n)
         cost, cons = 0, [x[0] - x0]
         for k in range(big_n):
@@ -147,8 +199,8 @@ class TrueModelNMPC:
         solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
         lo_x = np.concatenate([np.full(n, -np.inf)] + [x_lo] * big_n)
         hi_x = np.concatenate([np.full(n, np.inf)] + [x_hi] * big_n)
-        lbw = np.concatenate([lo_x, np.full(big_n, self.u_lo)])
-        ubw = np.concatenate([hi_x, np.full(big_n, self.u_hi)])
+        lbw = np.concatenate([lo_x, np.tile(self.u_lo, big_n)])
+        ubw = np.concatenate([hi_x, np.tile(self.u_hi, big_n)])
         return solver, (lbw, ubw, np.zeros((big_n + 1) * n))
 
     def reset(self, batch: int | None = None) -> None:
@@ -158,23 +210,23 @@ class TrueModelNMPC:
         self.failures = 0
 
     def __call__(self, x: Any) -> np.ndarray:
-        """The input ``(batch,)`` for states ``x`` ``(batch, n)``."""
+        """The input ``(batch,)`` (``(batch, m)`` for several) for states ``x`` ``(batch, n)``."""
         xa = np.asarray(torch.as_tensor(x).detach().cpu().to(torch.float64))
         if self._warm is None:
             self._warm = [None] * len(xa)
-            self._u = np.zeros(len(xa))
+            self._u = np.zeros((len(xa), self.m))
         if self._k % self.period == 0:
             for i in range(len(xa)):
                 self._u[i] = self._solve(i, xa[i])
         self._k += 1
-        return self._u.copy()
+        return self._u.copy() if self.m > 1 else self._u[:, 0].copy()
 
-    def _solve(self, i: int, x0: np.ndarray) -> float:
+    def _solve(self, i: int, x0: np.ndarray) -> np.ndarray:
         lbw, ubw, zeros = self._bounds
         n, big_n = self.n, self.moves
         warm = self._warm[i]
         if warm is None:
-            w0 = np.concatenate([np.tile(x0, big_n + 1), np.full(big_n, self.u_eq)])
+            w0 = np.concatenate([np.tile(x0, big_n + 1), np.tile(self.u_eq, big_n)])
             args: dict[str, Any] = {"x0": w0}
         else:
             args = warm
@@ -184,19 +236,21 @@ class TrueModelNMPC:
         if not self._solver.stats().get("success", False):
             self.failures += 1
         w = np.asarray(sol["x"]).reshape(-1)
-        xs, us = w[: (big_n + 1) * n].reshape(big_n + 1, n), w[(big_n + 1) * n :]
+        xs = w[: (big_n + 1) * n].reshape(big_n + 1, n)
+        us = w[(big_n + 1) * n :].reshape(big_n, self.m)
         shifted = np.concatenate([xs[1:], xs[-1:]]).reshape(-1)
         self._warm[i] = {
-            "x0": np.concatenate([shifted, us[1:], us[-1:]]),
+            "x0": np.concatenate([shifted, us[1:].reshape(-1), us[-1]]),
             "lam_g0": np.asarray(sol["lam_g"]).reshape(-1),
             "lam_x0": np.asarray(sol["lam_x"]).reshape(-1),
         }
-        u = float(us[0]) if np.isfinite(us[0]) else 0.0
-        return min(max(u, self.u_lo), self.u_hi)
+        u = np.where(np.isfinite(us[0]), us[0], 0.0)
+        return np.minimum(np.maximum(u, self.u_lo), self.u_hi)
 
 
-def _equilibrium_input(system: Any, x_eq: Any) -> float:
-    """The input holding ``x_eq`` still, least squares of ``f(x_eq) + g(x_eq) u = 0``."""
+def equilibrium_input(system: Any, x_eq: Any) -> np.ndarray:
+    """The input ``(m,)`` holding ``x_eq`` still: least squares of ``f(x_eq) + G(x_eq) u =
+    0``."""
     x = torch.as_tensor(np.asarray(x_eq, np.float64))[None]
-    f, g = system.f(x)[0].numpy(), system.g(x)[0].numpy().reshape(-1)
-    return float(-(g @ f) / (g @ g))
+    f, g = system.f(x)[0].numpy(), system.G(x)[0].numpy().reshape(system.n, -1)
+    return np.linalg.lstsq(g, -f, rcond=None)[0]
