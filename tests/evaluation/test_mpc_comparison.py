@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from flinn import cli
+from flinn.data import Dataset
 from flinn.errors import ControlError
 from flinn.evaluation.closed_loop import ClosedLoopResult
 from flinn.evaluation.mpc_comparison import (
@@ -17,6 +18,7 @@ from flinn.evaluation.mpc_comparison import (
     compare_mpc,
     parse_x_limits,
 )
+from flinn.evaluation.peers import make_peer
 from flinn.models import FLNet, ModelConfig
 from flinn.systems import C1
 from flinn.training.checkpoint import save_checkpoint
@@ -37,6 +39,21 @@ def c1_model() -> FLNet:
     x = 20 * torch.rand(300, 2, generator=gen, dtype=torch.float64) - 10
     u = 6 * torch.rand(300, generator=gen, dtype=torch.float64) - 3
     return model.from_data_statistics(x, u)
+
+
+def c1_edmdc() -> object:
+    """flinn's EDMDc peer (quadratic dictionary) on 20 short Euler runs of C1 at 1 ms."""
+    rng = np.random.default_rng(0)
+    system = C1()
+    xs, us = [], []
+    for _ in range(20):
+        x, u = [rng.uniform(-3, 3, 2)], rng.uniform(-3, 3, 20)
+        for uk in u[:-1]:
+            x.append(x[-1] + 1e-3 * np.array(system.scalar_dynamics(tuple(x[-1]), float(uk))))
+        xs.append(np.array(x))
+        us.append(u)
+    grid = [{"dictionary": "poly", "degree": 2, "ridge": 1e-6}]
+    return make_peer("edmdc-lifted", grid=grid).fit(Dataset(np.stack(xs), np.stack(us), 1e-3))
 
 
 def test_x_limits_by_name_or_number() -> None:
@@ -68,13 +85,15 @@ def test_the_comparison_reports_every_controller_within_the_limits() -> None:
         starts=2,
         nonlinear=False,
     )
-    comparison = compare_mpc(c1_model(), C1(), cfg)
-    assert set(comparison.reports) == {"mpc", "linear"}
+    comparison = compare_mpc(c1_model(), C1(), cfg, koopman=c1_edmdc())
+    assert set(comparison.reports) == {"mpc", "linear", "koopman"}
     for report in comparison.reports.values():
         assert report.cost.shape == (2,) and (report.cost > 0).all()
         assert (report.u_violation == 0).all() and set(report.x_violation) == {1}
+    for name in ("mpc", "koopman"):  # a solve every 2 ms over 21 samples, for 2 loops
+        assert comparison.reports[name].solve_ms.size == 2 * 11
+        assert comparison.reports[name].fallbacks == 0
     mpc = comparison.reports["mpc"]
-    assert mpc.solve_ms.size == 2 * 11  # a solve every 2 ms over 21 samples, for 2 loops
     summary = comparison.to_dict()["mpc"]
     assert summary["solve_cpu_ms_median"] <= summary["solve_ms_median"] + 1e-9
 

@@ -4,6 +4,8 @@ ones, or with ``--mpc`` the constrained-control comparison."""
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +75,13 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         type=positive_float,
         metavar="HORIZON",
         help="instead: constrained MPC with this horizon (s, 20 moves) against the true "
-        "model's nonlinear MPC and the saturated linear law (needs --lqr and --u-limit)",
+        "model's nonlinear MPC, Koopman MPC on the EDMDc peer (fit on the run's training "
+        "data) and the saturated linear law (needs --lqr and --u-limit)",
+    )
+    p.add_argument(
+        "--no-koopman",
+        action="store_true",
+        help="with --mpc: skip Koopman MPC (fitting its EDMDc peer can take minutes)",
     )
     p.add_argument(
         "--x-limit",
@@ -164,12 +172,35 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         starts=args.starts,
         seed=args.seed,
     )
-    comparison = mc.compare_mpc(model, system, config, progress=print)
+    koopman = None if args.no_koopman else _koopman_peer(args.model, model)
+    comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)
     print("\n".join(mc.comparison_lines(comparison)))
     if args.json:
-        write_json(Path(args.json), comparison.to_dict())
+        made = {"command": "flinn " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
+        if koopman is not None:
+            made["koopman_peer"] = {"name": koopman.name, **koopman.hyperparameters}
+        write_json(Path(args.json), {**made, **comparison.to_dict()})
         print(f"wrote {args.json}")
     return 0
+
+
+def _koopman_peer(run: str, model: object) -> object:
+    """The EDMDc peer of Koopman MPC, fit on the run's training data (None, with a line
+    saying why, where the run names none or it is sampled at another period)."""
+    from ..data import Dataset
+    from ..evaluation.koopman_mpc import fit_koopman
+    from ..training.run_folder import RunFolder
+
+    own = RunFolder(Path(run)).training_data() if Path(run).is_dir() else None
+    if own is None:
+        print(f"skipping koopman: {run} names no training data to fit its EDMDc peer on")
+        return None
+    data = Dataset.load(own)
+    if abs(data.dt - model.dt) > 1e-9 * model.dt:  # type: ignore[attr-defined]
+        print(f"skipping koopman: {own} is sampled at {data.dt:g} s, not the model's period")
+        return None
+    print(f"fitting the EDMDc peer of koopman on {own} ({data.num_trajectories} trajectories)")
+    return fit_koopman(data, log=print)
 
 
 def _control_line(m: dict) -> str:

@@ -30,7 +30,7 @@ from ..feedback.mpc import MPCFlags, mpc_settings
 from ..feedback.mpc_core import LQRDesign, MPCCore, MPCSettings, MPCStep
 from .peers.dictionaries import Dictionary
 
-__all__ = ["KoopmanMPC", "KoopmanMaps", "lifted_model"]
+__all__ = ["KoopmanMPC", "KoopmanMaps", "fit_koopman", "lifted_model"]
 
 
 class KoopmanMaps:
@@ -178,3 +178,16 @@ class KoopmanMPC:
             fallback=step.fallback,
         )
         return u.copy()
+
+
+def fit_koopman(train: Any, seed: int = 0, log: Any = None) -> Any:
+    """flinn's lifted EDMDc peer (``edmdc-lifted``: the lifted vector propagated linearly, as
+    the MPC predicts) fit on ``train``, its dictionary chosen on a validation split of it
+    (a fifth of the trajectories, ``seed``: as :func:`~flinn.evaluation.peers.
+    evaluate_peers` splits). ``log`` gets the search's lines."""
+    from .peers import make_peer
+
+    fit_part, validation = (
+        train.split(0.2, seed) if train.num_trajectories > 1 else (train, None)
+    )
+    return make_peer("edmdc-lifted").fit(fit_part, validation, log)

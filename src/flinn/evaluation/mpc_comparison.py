@@ -1,6 +1,7 @@
 """Constrained control compared on the true system: the learned MPC, the nonlinear MPC of the
-true model (the anchor) and today's saturated linear law, from the same seeded starts, with
-the same weights, limits, horizon and sample period.
+true model (the anchor), Koopman MPC (the same QP on a fitted EDMDc peer, :mod:`~flinn.
+evaluation.koopman_mpc`) and today's saturated linear law, from the same seeded starts,
+with the same weights, limits, horizon and sample period.
 
 For each controller, per start: the realized cost ``sum_k ((x_k - x_eq)' Q (x_k - x_eq) +
 (u_k - u_eq)' R (u_k - u_eq)) dt`` over the run (``u_eq`` the true plant's equilibrium
@@ -25,7 +26,8 @@ from ..feedback import LinearizingController
 from ..feedback.mpc import MPCController
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
 from .control_benchmark import benchmark_starts, loop_metrics
-from .nmpc import TrueModelNMPC, _equilibrium_input
+from .koopman_mpc import KoopmanMPC
+from .nmpc import TrueModelNMPC, equilibrium_input
 
 __all__ = [
     "ComparisonConfig",
@@ -39,13 +41,14 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ComparisonConfig:
-    """What the comparison runs: ``Q (n, n)``, ``R`` (one input), the symmetric input limit,
+    """What the comparison runs: ``Q (n, n)``, ``R`` (a number, or ``m`` values: one per
+    input), the symmetric input limit (every input),
     state limits ``{index: L or (lo, hi)}``, the horizon and move period (s), the target, the
     run length (s), the number of seeded starts (drawn as the control benchmark draws them).
     ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period."""
 
     Q: Any
-    R: float
+    R: Any
     u_limit: float
     horizon_s: float = 1.0
     period_s: float | None = None
@@ -107,8 +110,8 @@ class ControllerReport:
 
 @dataclass
 class MPCComparison:
-    """The reports by controller name (``mpc``, ``nmpc``, ``linear``), the starts and the
-    traces."""
+    """The reports by controller name (``mpc``, ``linear``, ``nmpc``, ``koopman``), the starts
+    and the traces."""
 
     config: ComparisonConfig
     x0: np.ndarray
@@ -165,16 +168,26 @@ class _Timed:
         return u
 
 
-def _realized_cost(result: ClosedLoopResult, q: np.ndarray, r: float, x_eq, u_eq) -> np.ndarray:  # type: ignore[no-untyped-def]  # noqa: E501
+def _realized_cost(result: ClosedLoopResult, q: np.ndarray, r: np.ndarray, x_eq, u_eq) -> np.ndarray:  # type: ignore[no-untyped-def]  # noqa: E501
+    """``(N,)`` the stage cost summed over the run, times ``dt``; ``r`` ``(m, m)`` (or a
+    number for one input)."""
+    r = np.atleast_2d(np.asarray(r, dtype=np.float64))
     dx = result.x[:, :-1] - x_eq
-    du = result.u[:, :-1] - u_eq
-    stage = np.einsum("nki,ij,nkj->nk", dx, q, dx) + r * du**2
+    du = result.u[:, :-1].reshape(dx.shape[0], dx.shape[1], -1) - u_eq
+    stage = np.einsum("nki,ij,nkj->nk", dx, q, dx) + np.einsum("nki,ij,nkj->nk", du, r, du)
     return stage.sum(axis=1) * result.dt
 
 
-def _report(result, cfg, q, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, fb, fail):  # type: ignore[no-untyped-def]  # noqa: E501
+def _input_weight(r: Any, m: int) -> np.ndarray:
+    """``R`` as ``(m, m)``: a number for every input, or ``m`` diagonal values."""
+    values = np.asarray(r, dtype=np.float64).reshape(-1)
+    return np.diag(np.broadcast_to(values, (m,)))
+
+
+def _report(result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, fb, fail):  # type: ignore[no-untyped-def]  # noqa: E501
     metrics = loop_metrics(result, x_eq, width, radius=0.01)
-    u_violation = np.nanmax(np.maximum(np.abs(result.u) - cfg.u_limit, 0.0), axis=1)
+    over = np.maximum(np.abs(result.u) - cfg.u_limit, 0.0).reshape(len(result.u), -1)
+    u_violation = np.nanmax(over, axis=1)
     x_violation, x_pct = {}, {}
     for i in np.flatnonzero(np.isfinite(x_lo) | np.isfinite(x_hi)):
         xi = result.x[:, :, i]
@@ -186,7 +199,7 @@ def _report(result, cfg, q, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, fb,
         )  # noqa: E501
         x_violation[int(i)], x_pct[int(i)] = over, 100.0 * over / span
     return ControllerReport(
-        cost=_realized_cost(result, q, cfg.R, x_eq, u_eq),
+        cost=_realized_cost(result, q, r, x_eq, u_eq),
         u_violation=u_violation,
         x_violation=x_violation,
         x_violation_pct=x_pct,
@@ -204,53 +217,51 @@ def compare_mpc(
     system: Any,
     config: ComparisonConfig,
     progress: Callable[[str], None] | None = None,
+    koopman: Any = None,
 ) -> MPCComparison:
-    """Run the learned MPC, the true model's nonlinear MPC (``config.nonlinear``) and the
-    saturated linear law (``LinearizingController(lqr=(Q, R))``, integral action as by
-    default) on the true single-input ``system``; see the module docstring."""
-    if int(getattr(model, "m", 1)) != 1:
-        raise ControlError("the MPC comparison runs single-input systems for now")
+    """Run the learned MPC, the saturated linear law (``LinearizingController(lqr=(Q,
+    R))``, integral action as by default), the true model's nonlinear MPC
+    (``config.nonlinear``) and, given a fitted EDMDc peer ``koopman`` (fit on the model's
+    training data, at ``model.dt``), Koopman MPC on the true ``system``; see the module
+    docstring."""
     if not hasattr(system, "initial_box") or not hasattr(system, "f"):
         raise ControlError("the MPC comparison runs the built-in systems (a plant has no model)")
     say = progress or (lambda _msg: None)
     cfg = config
+    m = int(getattr(model, "m", 1))
     q = np.asarray(cfg.Q, dtype=np.float64)
+    r = _input_weight(cfg.R, m)
     x_eq = np.zeros(system.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
-    u_eq = _equilibrium_input(system, x_eq)
+    u_eq = equilibrium_input(system, x_eq)
     x0 = benchmark_starts(system, cfg.starts, cfg.seed)
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     width = high - low
     period = cfg.period_s
     if period is None:
         period = max(1, round(cfg.horizon_s / 20 / model.dt)) * model.dt
+    limit = cfg.u_limit if m == 1 else np.full(m, cfg.u_limit)
     mpc = MPCController(
-        model,
-        cfg.horizon_s,
-        q,
-        cfg.R,
-        cfg.u_limit,
-        x_limits=cfg.x_limits,
-        x_eq=x_eq,
-        period=period,
+        model, cfg.horizon_s, q, r, limit, x_limits=cfg.x_limits, x_eq=x_eq, period=period
     )
+    outputs = mpc.settings.outputs
     x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi
+    lqr = (q, r if m > 1 else float(r[0, 0]))
     controllers: dict[str, Any] = {
         "mpc": mpc,
-        "linear": LinearizingController(model, lqr=(q, cfg.R), x_eq=x_eq, u_limit=cfg.u_limit),
+        "linear": LinearizingController(
+            model, lqr=lqr, x_eq=x_eq, u_limit=limit, **({"outputs": outputs} if m > 1 else {})
+        ),
     }
     if cfg.nonlinear:
         controllers["nmpc"] = TrueModelNMPC(
-            system,
-            model.dt,
-            mpc.settings.period,
-            mpc.moves,
-            q,
-            np.array([[cfg.R]]),
-            (-cfg.u_limit, cfg.u_limit),
-            x_lo,
-            x_hi,
-            x_eq,
-        )
+            system, model.dt, mpc.settings.period, mpc.moves, q, r,
+            (-cfg.u_limit, cfg.u_limit), x_lo, x_hi, x_eq,
+        )  # fmt: skip
+    if koopman is not None:
+        controllers["koopman"] = KoopmanMPC(
+            koopman, model.dt, cfg.horizon_s, q, r, (-cfg.u_limit, cfg.u_limit),
+            x_limits=cfg.x_limits, x_eq=x_eq, period=period, outputs=outputs,
+        )  # fmt: skip
     reports, results = {}, {}
     for name, ctrl in controllers.items():
         say(f"running {name} on {system.name}: {cfg.starts} starts, {cfg.duration:g} s")
@@ -258,7 +269,7 @@ def compare_mpc(
         start = time.perf_counter()
         result = simulate_closed_loop(system, timed, x0, cfg.duration, on_blowup="mark")
         say(f"  {name}: {time.perf_counter() - start:.1f} s")
-        if name == "mpc":
+        if name in ("mpc", "koopman"):
             solve, cpu, fail = timed.qp_wall, timed.qp_cpu, 0
         elif name == "nmpc":
             solve, cpu, fail = ctrl.solve_seconds, [], ctrl.failures
@@ -267,7 +278,7 @@ def compare_mpc(
             solve, cpu, fail = np.asarray(timed.call_seconds) / cfg.starts, [], 0
         results[name] = result
         reports[name] = _report(
-            result, cfg, q, x_eq, u_eq, x_lo, x_hi, width, solve, cpu, timed.fallbacks, fail
+            result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve, cpu, timed.fallbacks, fail
         )
     return MPCComparison(cfg, x0, reports, results)
 
@@ -311,7 +322,7 @@ def comparison_lines(comparison: MPCComparison) -> list[str]:
         cpu = s["solve_cpu_ms_median"]
         cpu_text = f", QP cpu {cpu:.3g}/{s['solve_cpu_ms_p99']:.3g} ms" if cpu is not None else ""
         lines.append(
-            f"  {name:6s} cost {s['cost_mean']:.4g}{shown}; max |u| over limit "
+            f"  {name:7s} cost {s['cost_mean']:.4g}{shown}; max |u| over limit "
             f"{s['u_violation_max']:.2g}{'; x over limit ' + x_viol if x_viol else ''}; "
             f"settled {s['settled']}/{len(comparison.x0)}, median {s['settling_median_s']:.3g} s,"
             f" offset {s['offset_max']:.2g} box; solve median/p99 {s['solve_ms_median']:.3g}/"
