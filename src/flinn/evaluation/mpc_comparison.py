@@ -67,7 +67,9 @@ class ControllerReport:
     Attributes:
         cost: ``(N,)`` realized cost; u_violation: ``(N,)`` largest ``|u|`` beyond the limit;
         x_violation: ``{state: (N,)}`` beyond its limit; x_violation_pct: the same in % of
-        the limit's width (a one-sided limit: of ``|limit|``); settling, offset: ``(N,)`` s and
+        the limit's width (a one-sided limit: of ``|limit|``); x_at_limit: ``{state: (N,)}``
+        True where the run came within 1 % of the width of a limit (it binds there);
+        settling, offset: ``(N,)`` s and
         box widths; solve_ms: wall time per solve, ms; solve_cpu_ms: CPU time per QP (MPC);
         fallbacks: samples a loop ran the fallback law; failures: solves not optimal.
     """
@@ -76,6 +78,7 @@ class ControllerReport:
     u_violation: np.ndarray
     x_violation: dict[int, np.ndarray]
     x_violation_pct: dict[int, np.ndarray]
+    x_at_limit: dict[int, np.ndarray]
     settling: np.ndarray
     offset: np.ndarray
     solve_ms: np.ndarray
@@ -96,6 +99,7 @@ class ControllerReport:
             "x_violation_pct_max": {
                 str(i): float(np.max(v)) for i, v in self.x_violation_pct.items()
             },
+            "x_at_limit_starts": {str(i): int(np.sum(v)) for i, v in self.x_at_limit.items()},
             "settling_median_s": float(np.median(self.settling)),
             "settled": int(np.isfinite(self.settling).sum()),
             "offset_max": float(np.max(self.offset)),
@@ -188,7 +192,7 @@ def _report(result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, 
     metrics = loop_metrics(result, x_eq, width, radius=0.01)
     over = np.maximum(np.abs(result.u) - cfg.u_limit, 0.0).reshape(len(result.u), -1)
     u_violation = np.nanmax(over, axis=1)
-    x_violation, x_pct = {}, {}
+    x_violation, x_pct, at_limit = {}, {}, {}
     for i in np.flatnonzero(np.isfinite(x_lo) | np.isfinite(x_hi)):
         xi = result.x[:, :, i]
         over = np.nanmax(np.maximum(np.maximum(xi - x_hi[i], x_lo[i] - xi), 0.0), axis=1)
@@ -198,11 +202,14 @@ def _report(result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, 
             else max(abs(x_lo[i]), abs(x_hi[i]))
         )  # noqa: E501
         x_violation[int(i)], x_pct[int(i)] = over, 100.0 * over / span
+        near = np.maximum(xi - x_hi[i], x_lo[i] - xi) >= -0.01 * span
+        at_limit[int(i)] = np.any(near, axis=1)
     return ControllerReport(
         cost=_realized_cost(result, q, r, x_eq, u_eq),
         u_violation=u_violation,
         x_violation=x_violation,
         x_violation_pct=x_pct,
+        x_at_limit=at_limit,
         settling=metrics.settling_time,
         offset=metrics.offset,
         solve_ms=np.asarray(solve_ms) * 1e3,
