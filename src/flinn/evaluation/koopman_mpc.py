@@ -30,7 +30,7 @@ from ..feedback.mpc import MPCFlags, mpc_settings
 from ..feedback.mpc_core import LQRDesign, MPCCore, MPCSettings, MPCStep
 from .peers.dictionaries import Dictionary
 
-__all__ = ["KoopmanMPC", "KoopmanMaps", "fit_koopman", "lifted_model"]
+__all__ = ["KOOPMAN_GRID", "KoopmanMPC", "KoopmanMaps", "fit_koopman", "lifted_model"]
 
 
 class KoopmanMaps:
@@ -180,14 +180,30 @@ class KoopmanMPC:
         return u.copy()
 
 
-def fit_koopman(train: Any, seed: int = 0, log: Any = None) -> Any:
+#: The dictionaries Koopman MPC's EDMDc chooses from: 6 of the peer's default 24 (each
+#: candidate's validation rollouts take about a minute on C3's 1200 trajectories on a loaded
+#: machine). The 24-candidate search on the C1 control-recipe run chose one of these (RBF,
+#: 50 centres, width 2, ridge 1e-8), so on C1 both searches give the same model.
+KOOPMAN_GRID: tuple[dict[str, Any], ...] = (
+    {"dictionary": "poly", "degree": 2, "ridge": 1e-6},
+    {"dictionary": "poly", "degree": 3, "ridge": 1e-6},
+    *(
+        {"dictionary": "rbf", "centers": c, "width": w, "seed": 0, "ridge": 1e-8}
+        for c in (50, 100)
+        for w in (1.0, 2.0)
+    ),
+)
+
+
+def fit_koopman(train: Any, seed: int = 0, log: Any = None, grid: Any = KOOPMAN_GRID) -> Any:
     """flinn's lifted EDMDc peer (``edmdc-lifted``: the lifted vector propagated linearly, as
-    the MPC predicts) fit on ``train``, its dictionary chosen on a validation split of it
-    (a fifth of the trajectories, ``seed``: as :func:`~flinn.evaluation.peers.
-    evaluate_peers` splits). ``log`` gets the search's lines."""
+    the MPC predicts) fit on ``train``, its dictionary chosen from ``grid`` (None: the
+    peer's default) on a validation split of it (a fifth of the trajectories, ``seed``: as
+    :func:`~flinn.evaluation.peers.evaluate_peers` splits). ``log`` gets the search's
+    lines."""
     from .peers import make_peer
 
     fit_part, validation = (
         train.split(0.2, seed) if train.num_trajectories > 1 else (train, None)
     )
-    return make_peer("edmdc-lifted").fit(fit_part, validation, log)
+    return make_peer("edmdc-lifted", grid=grid).fit(fit_part, validation, log)
