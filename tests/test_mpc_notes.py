@@ -1,5 +1,6 @@
-"""docs/mpc_notes.md quotes its C1 comparison from the committed result files: every quoted
-cost, ratio, settled count and violation is that file's value at the quoted precision."""
+"""docs/mpc_notes.md quotes its comparisons (C1, C3, the arm) from the committed result files:
+every quoted cost, ratio, violation, settled count, offset and solve time is that file's value
+at the quoted precision, and each file records the command that made it."""
 
 from __future__ import annotations
 
@@ -34,11 +35,13 @@ def _table_after(link: str) -> list[list[str]]:
 def _close(quoted: str, value: float) -> bool:
     """``quoted`` is ``value`` written to the digits it shows."""
     quoted = quoted.strip()
-    digits = len(quoted.split(".")[1]) if "." in quoted else 0
-    return abs(float(quoted) - value) <= 0.5 * 10.0**-digits + 1e-12
+    mantissa, _, exponent = quoted.lower().partition("e")
+    digits = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    scale = 10.0 ** int(exponent) if exponent else 1.0
+    return abs(float(quoted) - value) <= 0.5 * 10.0**-digits * scale + 1e-12
 
 
-@pytest.mark.parametrize("name", ["c1_control_recipe.json", "c1_paper_loss.json"])
+@pytest.mark.parametrize("name", ["c1_paper_loss.json"])
 def test_quoted_costs_and_settling_are_the_files(name: str) -> None:
     result = json.loads((DOCS / "results" / "mpc" / name).read_text(encoding="utf-8"))
     rows = _table_after(name)
@@ -68,3 +71,54 @@ def test_the_state_limit_paragraph_is_the_file() -> None:
     assert _close(quoted.group(1), linear)
     assert _close(quoted.group(2), 100 * linear / 10.0)  # |x2| <= 5: a width of 10
     assert result["mpc"]["x_violation_max"]["1"] == result["nmpc"]["x_violation_max"]["1"] == 0
+
+
+LABELS["Koopman MPC (EDMDc)"] = "koopman"
+#: The comparisons tabled in the full format (every controller, every figure).
+FULL = [
+    "c1_control_recipe.json",
+    "c3_control_recipe_x4_limit_2.json",
+]
+
+
+def _table_with_header(link: str) -> tuple[list[str], list[list[str]]]:
+    start = NOTES.index(f"(results/mpc/{link})")
+    rows = []
+    for line in NOTES[start:].splitlines()[1:]:
+        if line.startswith("|"):
+            rows.append([cell.strip() for cell in line.strip("|").split("|")])
+        elif rows:
+            break
+    return rows[0], rows[2:]
+
+
+@pytest.mark.parametrize("name", FULL)
+def test_full_tables_are_the_files(name: str) -> None:
+    result = json.loads((DOCS / "results" / "mpc" / name).read_text(encoding="utf-8"))
+    assert result["command"].startswith("flinn control ") and "--mpc" in result["command"]
+    header, rows = _table_with_header(name)
+    column = {title: i for i, title in enumerate(header)}
+    assert {LABELS[row[0]] for row in rows} == {k for k in LABELS.values() if k in result}
+    for row in rows:
+        entry = result[LABELS[row[0]]]
+        assert _close(row[column["cost (mean)"]], entry["cost_mean"]), row
+        ratios = row[column["vs nmpc: total / median / max"]].split("/")
+        if "cost_ratio_to_nmpc" in entry:
+            stored = entry["cost_ratio_to_nmpc"]
+            assert all(
+                _close(q, stored[k]) for q, k in zip(ratios, ("total", "median", "max"), strict=True)
+            ), (row, stored)
+        else:
+            assert ratios == ["1"]
+        assert _close(row[column["max u over limit"]], entry["u_violation_max"]), row
+        for state, value in entry["x_violation_max"].items():
+            title = f"max x{int(state) + 1} over limit (% of width)"
+            quoted, pct = re.fullmatch(r"(\S+) \((\S+) %\)", row[column[title]]).groups()
+            assert _close(quoted, value) and _close(pct, entry["x_violation_pct_max"][state]), row
+            binds = row[column[f"x{int(state) + 1} limit binds (starts)"]]
+            assert binds == f"{entry['x_at_limit_starts'][state]}/20", row
+        assert row[column["settled"]] == f"{entry['settled']}/20", row
+        assert _close(row[column["max offset (box)"]], entry["offset_max"]), row
+        solve = re.match(r"(\S+) / (\S+)", row[column["solve median / p99 (ms)"]]).groups()
+        assert _close(solve[0], entry["solve_ms_median"]), row
+        assert _close(solve[1], entry["solve_ms_p99"]), row
