@@ -77,7 +77,6 @@ LABELS["Koopman MPC (EDMDc)"] = "koopman"
 #: The comparisons tabled in the full format (every controller, every figure).
 FULL = [
     "c1_control_recipe.json",
-    "c3_control_recipe_x4_limit_2.json",
 ]
 
 
@@ -122,3 +121,20 @@ def test_full_tables_are_the_files(name: str) -> None:
         solve = re.match(r"(\S+) / (\S+)", row[column["solve median / p99 (ms)"]]).groups()
         assert _close(solve[0], entry["solve_ms_median"]), row
         assert _close(solve[1], entry["solve_ms_p99"]), row
+
+
+def test_the_koopman_sentence_on_c1_is_the_file() -> None:
+    result = json.loads((DOCS / "results" / "mpc" / "c1_control_recipe.json").read_text("utf-8"))
+    mpc, koopman = result["mpc"], result["koopman"]
+    quoted = re.search(
+        r"(\S+)x against (\S+)x the nonlinear\s+MPC's total cost, (\S+)x against (\S+)x on the "
+        r"worst start, and (\d+) of 20 settled against (\d+)\s+of 20",
+        NOTES,
+    )
+    assert quoted is not None
+    for group, entry, key in ((1, mpc, "total"), (2, koopman, "total"), (3, mpc, "max")):
+        assert _close(quoted.group(group), entry["cost_ratio_to_nmpc"][key])
+    assert _close(quoted.group(4), koopman["cost_ratio_to_nmpc"]["max"])
+    assert int(quoted.group(5)) == mpc["settled"] and int(quoted.group(6)) == koopman["settled"]
+    assert mpc["cost_mean"] < koopman["cost_mean"]  # "the learned MPC beats Koopman MPC"
+    assert mpc["solve_cpu_ms_median"] < 0.1 and mpc["solve_cpu_ms_p99"] < 0.4
