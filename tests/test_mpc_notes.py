@@ -105,7 +105,8 @@ def test_full_tables_are_the_files(name: str) -> None:
         if "cost_ratio_to_nmpc" in entry:
             stored = entry["cost_ratio_to_nmpc"]
             assert all(
-                _close(q, stored[k]) for q, k in zip(ratios, ("total", "median", "max"), strict=True)
+                _close(q, stored[k])
+                for q, k in zip(ratios, ("total", "median", "max"), strict=True)
             ), (row, stored)
         else:
             assert ratios == ["1"]

@@ -93,7 +93,6 @@ def test_the_comparison_reports_every_controller_within_the_limits() -> None:
     for name in ("mpc", "koopman"):  # a solve every 2 ms over 21 samples, for 2 loops
         assert comparison.reports[name].solve_ms.size == 2 * 11
         assert comparison.reports[name].fallbacks == 0
-    mpc = comparison.reports["mpc"]
     summary = comparison.to_dict()["mpc"]
     assert summary["x_at_limit_starts"] == {"1": 0}  # |x2| <= 20 is far from these runs
     assert summary["solve_cpu_ms_median"] <= summary["solve_ms_median"] + 1e-9

@@ -8,14 +8,13 @@ import control
 import numpy as np
 import pytest
 import torch
+from test_mpc import DT, Q, R, identity_flnet, step_plant
 
 from flinn.data import Dataset
 from flinn.evaluation.koopman_mpc import KoopmanMPC, lifted_model
 from flinn.evaluation.peers import make_peer
 from flinn.feedback.mpc import MPCController
 from flinn.models import brunovsky_zoh
-
-from test_mpc import DT, Q, R, identity_flnet, step_plant
 
 pytest.importorskip("daqp")
 torch.set_num_threads(1)

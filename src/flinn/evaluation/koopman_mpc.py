@@ -203,7 +203,5 @@ def fit_koopman(train: Any, seed: int = 0, log: Any = None, grid: Any = KOOPMAN_
     lines."""
     from .peers import make_peer
 
-    fit_part, validation = (
-        train.split(0.2, seed) if train.num_trajectories > 1 else (train, None)
-    )
+    fit_part, validation = train.split(0.2, seed) if train.num_trajectories > 1 else (train, None)
     return make_peer("edmdc-lifted", grid=grid).fit(fit_part, validation, log)

@@ -172,7 +172,9 @@ class _Timed:
         return u
 
 
-def _realized_cost(result: ClosedLoopResult, q: np.ndarray, r: np.ndarray, x_eq, u_eq) -> np.ndarray:  # type: ignore[no-untyped-def]  # noqa: E501
+def _realized_cost(
+    result: ClosedLoopResult, q: np.ndarray, r: np.ndarray, x_eq, u_eq
+) -> np.ndarray:  # type: ignore[no-untyped-def]  # noqa: E501
     """``(N,)`` the stage cost summed over the run, times ``dt``; ``r`` ``(m, m)`` (or a
     number for one input)."""
     r = np.atleast_2d(np.asarray(r, dtype=np.float64))
