@@ -20,8 +20,8 @@ LABELS = {
 }
 
 
-def _table_after(link: str) -> list[list[str]]:
-    """The rows of the first table after the link to ``link``."""
+def _table_with_header(link: str) -> tuple[list[str], list[list[str]]]:
+    """The header and the rows of the first table after the link to ``link``."""
     start = NOTES.index(f"(results/mpc/{link})")
     rows = []
     for line in NOTES[start:].splitlines()[1:]:
@@ -29,7 +29,12 @@ def _table_after(link: str) -> list[list[str]]:
             rows.append([cell.strip() for cell in line.strip("|").split("|")])
         elif rows:
             break
-    return rows[2:]  # header and rule
+    return rows[0], rows[2:]
+
+
+def _table_after(link: str) -> list[list[str]]:
+    """The rows of the first table after the link to ``link``."""
+    return _table_with_header(link)[1]
 
 
 def _close(quoted: str, value: float) -> bool:
@@ -78,17 +83,6 @@ LABELS["Koopman MPC (EDMDc)"] = "koopman"
 FULL = [
     "c1_control_recipe.json",
 ]
-
-
-def _table_with_header(link: str) -> tuple[list[str], list[list[str]]]:
-    start = NOTES.index(f"(results/mpc/{link})")
-    rows = []
-    for line in NOTES[start:].splitlines()[1:]:
-        if line.startswith("|"):
-            rows.append([cell.strip() for cell in line.strip("|").split("|")])
-        elif rows:
-            break
-    return rows[0], rows[2:]
 
 
 @pytest.mark.parametrize("name", FULL)
