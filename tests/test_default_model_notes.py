@@ -1,0 +1,173 @@
+"""docs/default_model.md quotes its measurements of the default model from the committed
+result files: every table is rendered from them, the verdicts are the targets applied to
+them, and the default the recipes ship is the one the notes choose."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+from flinn.evaluation.report import update_results_tables
+from flinn.training.recipes import default_config
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "default_model"
+NOTES = (ROOT / "docs" / "default_model.md").read_text(encoding="utf-8")
+
+
+def _summarize():  # noqa: ANN202
+    """docs/results/default_model/summarize.py as a module (the targets' one definition)."""
+    spec = importlib.util.spec_from_file_location("summarize", RESULTS / "summarize.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_notes_tables_are_their_files() -> None:
+    marks = re.findall(r"<!-- [a-z-]+: (\S+) -->", NOTES)
+    quoted = {p.partition("#")[0] for group in marks for p in group.split(",")}
+    for path in quoted:
+        assert (ROOT / path).is_file(), f"{path} is not committed"
+    # Every measured candidate is in the notes.
+    files = _summarize().record_files(RESULTS)
+    assert len(files) >= 6
+    assert {str(p.relative_to(ROOT)) for p in files} <= quoted
+    assert update_results_tables(NOTES, ROOT) == NOTES, "the notes' tables differ from the JSON"
+
+
+def test_the_summary_is_the_targets_applied_to_every_record() -> None:
+    summarize = _summarize()
+    stored = json.loads((RESULTS / "summary.json").read_text(encoding="utf-8"))
+    assert stored == json.loads(json.dumps(summarize.summary(summarize.record_files(RESULTS))))
+
+
+def test_a_record_is_one_seed_of_one_candidate_on_the_same_test_set() -> None:
+    for path in _summarize().record_files(RESULTS):
+        record = json.loads(path.read_text(encoding="utf-8"))
+        assert path.name == f"{record['system']}-a5-{record['a5']:g}-seed{record['seed']}.json"
+        assert record["open_loop"]["learned"]["trajectories"] == 50
+        assert record["open_loop"]["analytic"]["model"] == "uncertain"
+        bench = record["closed_loop"]
+        assert bench["system"] == record["system"] and len(bench["initial_states"]) == 20
+        assert {"origin", "equilibrium"} <= set(bench["scenarios"])
+
+
+def _as_good_as_exact(record: dict) -> dict:
+    """``record`` with the learned loop made the exact law's and the open-loop errors half
+    the analytic baseline's: a candidate that meets every target."""
+    for scenario in record["closed_loop"]["scenarios"].values():
+        scenario["learned"] = dict(scenario["analytic_exact"])
+        scenario["learned_vs_exact"] = {"settling_time_median": 1.0, "settling_time_max": 1.0}
+    ol = record["open_loop"]
+    ol["learned"]["mean_abs_error"] = [
+        [e / 2 for e in row] for row in ol["analytic"]["mean_abs_error"]
+    ]
+    return record
+
+
+def test_a_verdict_fails_where_a_target_is_missed() -> None:
+    summarize = _summarize()
+    for path in summarize.record_files(RESULTS)[:2]:
+        record = _as_good_as_exact(json.loads(path.read_text(encoding="utf-8")))
+        assert summarize.verdict(record)["closed_loop_met"], path.name
+        assert summarize.verdict(record)["open_loop_met"], path.name
+        for key, value, field in (
+            ("settled_fraction", 0.9, "learned"),
+            ("settling_time_median", 1.6, "learned_vs_exact"),
+            ("offset_max", 0.05, "learned"),
+        ):
+            bad = json.loads(json.dumps(record))
+            bad["closed_loop"]["scenarios"]["origin"][field][key] = value
+            assert not summarize.verdict(bad)["closed_loop_met"], (path.name, key)
+        record["open_loop"]["learned"]["mean_abs_error"][1][0] = 1e9  # 0.5 s, x1
+        assert not summarize.verdict(record)["open_loop_met"]
+
+
+def test_the_recipes_ship_the_default_the_notes_choose() -> None:
+    for name in ("c1", "c3"):
+        chosen = re.search(rf"{name.upper()}'s default is `a5 = ([0-9.]+)`", NOTES)
+        assert chosen is not None, f"the notes name {name}'s default"
+        assert default_config(name).loss.a5 == float(chosen.group(1))
+
+
+def test_the_paper_loss_records_repeat_the_committed_defaults_measurements() -> None:
+    # a5 = 0 is the recipe that docs/results/defaults measured with the same commands: the
+    # same training (seeded) on the same test set gives the same open-loop errors.
+    for path in _summarize().record_files(RESULTS):
+        record = json.loads(path.read_text(encoding="utf-8"))
+        if record["a5"] != 0:
+            continue
+        old = ROOT / "docs/results/defaults" / f"{record['system']}-seed{record['seed']}.json"
+        committed = json.loads(old.read_text(encoding="utf-8"))
+        for block in ("learned", "analytic"):
+            assert (
+                record["open_loop"][block]["mean_abs_error"] == committed[block]["mean_abs_error"]
+            ), (path.name, block)
+
+
+def _records(system: str) -> list[dict]:
+    files = _summarize().record_files(RESULTS)
+    records = [json.loads(p.read_text(encoding="utf-8")) for p in files]
+    return [r for r in records if r["system"] == system]
+
+
+def test_the_quoted_misses_are_the_records() -> None:
+    summarize = _summarize()
+    # "every a5 > 0 loses the open-loop target, on x1 at 0.5 s only"; a5 = 0 keeps it.
+    for record in _records("c1"):
+        ol = record["open_loop"]
+        above = [
+            (h, name)
+            for h in summarize.HORIZONS
+            for name, le, an in zip(
+                ol["state_names"],
+                ol["learned"]["mean_abs_error"][ol["horizons"].index(h)],
+                ol["analytic"]["mean_abs_error"][ol["horizons"].index(h)],
+                strict=True,
+            )
+            if le >= an
+        ]
+        assert above == ([(0.5, "x1")] if record["a5"] > 0 else []), record["seed"]
+        assert not summarize.verdict(record)["closed_loop_met"]
+        if record["a5"] > 0:  # "every loop settles on seed 0, at most a tenth on seed 2"
+            settled = summarize.verdict(record)["settled"]
+            if record["seed"] == 0:
+                assert settled == 1.0
+            if record["seed"] == 2:
+                assert settled <= 0.1
+    # C3 at a5 = 1: "the offset on seeds 0 and 1, the median settling ratio on seed 1".
+    for record in _records("c3"):
+        v = summarize.verdict(record)
+        assert v["open_loop_met"]
+        if record["a5"] == 1:
+            assert v["settled"] == 1.0
+            assert (v["offset_to_limit"] > 1) == (record["seed"] in (0, 1))
+            assert (v["settling_ratio"] > summarize.SETTLING_RATIO) == (record["seed"] == 1)
+
+
+def test_on_c3_the_one_step_term_beats_the_papers_loss_on_every_seed() -> None:
+    # "Against a5 = 0 on the same seeds it settles more loops, faster against the exact
+    # law, with smaller offsets, and it keeps the open-loop target."
+    summarize = _summarize()
+    by = {(r["a5"], r["seed"]): summarize.verdict(r) for r in _records("c3")}
+    seeds = sorted(seed for a5, seed in by if a5 == 0)
+    assert seeds and all((1.0, seed) in by for seed in seeds)
+    for seed in seeds:
+        paper, one_step = by[(0.0, seed)], by[(1.0, seed)]
+        assert one_step["settled"] >= paper["settled"], seed
+        never = float("inf")  # a median that never settled
+        assert one_step["settling_ratio"] < (paper["settling_ratio"] or never), seed
+        assert one_step["offset"] < paper["offset"], seed
+        assert one_step["open_loop_met"] and paper["open_loop_met"], seed
+
+
+def test_under_the_shared_load_the_one_step_term_trained_longer() -> None:
+    # "every a5 = 1 training took longer than every a5 = 0 one of the same system"
+    for system in ("c1", "c3"):
+        seconds = {0.0: [], 1.0: []}
+        for record in _records(system):
+            seconds.setdefault(record["a5"], []).append(record["training"]["seconds"])
+        assert seconds[0.0] and seconds[1.0]
+        assert min(seconds[1.0]) > max(seconds[0.0]), system
