@@ -58,6 +58,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="symmetric input limit (default: the model's training input range)",
     )
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
+    p.add_argument(
+        "--no-sindyc-fl",
+        action="store_true",
+        help="skip the sindyc-fl row (the feedback linearization of a SINDYc model fitted on "
+        "the run's training data; shown by default when pysindy and the data are there)",
+    )
     _add_mpc_options(p)
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
@@ -118,8 +124,19 @@ def run(args: argparse.Namespace) -> int:
         u_limit=args.u_limit,
         tracking=not args.no_tracking,
     )
-    bench = run_control_benchmark(model, system, config, progress=print)
+    fitted: list = []  # the peers' fit, once the benchmark has checked its settings
+    bench = run_control_benchmark(
+        model,
+        system,
+        config,
+        progress=print,
+        peer_models=None if args.no_sindyc_fl else lambda known: _peers(args, known, fitted),
+    )
     result = bench.to_dict()
+    for peers in fitted:
+        result["notes"] = [*peers.notes, *result.get("notes", [])]
+        if peers.fits:
+            result["peer_fits"] = peers.fits
     _print_benchmark(result)
     if args.plots:
         for sc in bench.scenarios:
@@ -139,12 +156,24 @@ def _print_benchmark(result: dict) -> None:
         print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
-        for key in ("learned", "analytic_exact", "analytic_wrong"):
+        for key in ("learned", "analytic_exact", "analytic_wrong", "sindyc-fl"):
             if key in entry:
                 print(f"  {key:15s} {_control_line(entry[key])}")
         design = result["designs"].get(f"{name}/learned", {})
         if "poles_on_plant" in design:
             print(f"  learned loop's poles: {poles_line(design)}")
+
+
+def _peers(args: argparse.Namespace, known: object, fitted: list) -> dict:
+    """The data-only peers (``sindyc-fl``) fitted on ``args.model``'s training data for the
+    known plant model ``known``; the fit (or the note why there is none) goes to ``fitted``."""
+    from ..evaluation.control_peers import control_peers
+
+    m = int(getattr(known, "m", 1))
+    outputs = tuple(known.output_states) if m > 1 else (0,)  # type: ignore[attr-defined]
+    peers = control_peers(args.model, int(known.n), outputs, log=print)  # type: ignore[attr-defined]
+    fitted.append(peers)
+    return peers.models
 
 
 def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: object) -> int:

@@ -7,6 +7,8 @@ weights), the same zero-order hold and the same input saturation, it runs
   (integral action and feed-forward, as designed by default);
 * ``analytic_exact``: the textbook feedback linearization of the true model;
 * ``analytic_wrong``: the same of the paper's slightly wrong model (``system.uncertain()``),
+* any ``peer_models`` (e.g. ``sindyc-fl``, the SINDYc model identified from the training data,
+  :mod:`flinn.evaluation.peers.sindyc_control`): the same textbook law of each peer's model,
 
 in three scenarios: regulation to the origin, regulation to a non-zero equilibrium, and
 tracking of a smooth reference for the output ``h = x1``. Distances are measured per state in
@@ -33,7 +35,7 @@ The targets (equilibria, references, default poles) are in
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -287,6 +289,7 @@ class ControlBenchmark:
     scenarios: list[ScenarioResult]
     designs: dict[str, dict[str, Any]]
     notes: list[str] = field(default_factory=list)
+    peers: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (medians, extremes, ratios to the exact analytic controller)."""
@@ -316,6 +319,9 @@ class ControlBenchmark:
             learned = sc.metrics.get("learned")
             if exact is not None and learned is not None:
                 entry["learned_vs_exact"] = _ratios(learned, exact)
+            for key in self.peers:
+                if exact is not None and key in sc.metrics:
+                    entry[f"{key}_vs_exact"] = _ratios(sc.metrics[key], exact)
             out["scenarios"][sc.name] = entry
         return out
 
@@ -394,6 +400,7 @@ class _Setup:
         scenarios: list[ScenarioResult],
         designs: dict[str, dict[str, Any]],
         notes: list[str] | None = None,
+        peers: Sequence[str] = (),
     ) -> ControlBenchmark:
         """The :class:`ControlBenchmark` of these settings and the loops run on them."""
         return ControlBenchmark(
@@ -408,6 +415,7 @@ class _Setup:
             scenarios=scenarios,
             designs=designs,
             notes=notes or [],
+            peers=tuple(peers),
         )
 
 
@@ -440,8 +448,8 @@ def _setup(
     return _Setup(cfg, poles_s, high - low, x0, lo, hi, u_bounds)
 
 
-#: Closed loops run per start: three scenarios, up to three controllers each.
-_LOOPS_PER_START = 9
+#: Closed loops run per start and controller: three scenarios.
+_LOOPS_PER_CONTROLLER = 3
 
 
 def run_control_benchmark(
@@ -450,6 +458,7 @@ def run_control_benchmark(
     config: BenchmarkConfig | None = None,
     wrong_model: Any = None,
     progress: Callable[[str], None] | None = None,
+    peer_models: Mapping[str, Any] | Callable[[Any], Mapping[str, Any]] | None = None,
 ) -> ControlBenchmark:
     """Run the learned and the analytic controllers side by side on the true ``system``.
 
@@ -469,11 +478,19 @@ def run_control_benchmark(
         wrong_model: the analytic baseline's model, default ``system.uncertain()`` when it
             exists (skipped otherwise).
         progress: called with a line of text before each closed-loop run.
+        peer_models: name -> a model (a :class:`~flinn.systems.ControlAffineSystem`, such as
+            :class:`~flinn.evaluation.peers.sindyc_control.IdentifiedSystem`) whose textbook
+            law runs beside the analytic ones, with the same design; a model whose
+            linearization fails (no relative degree, a singular decoupling matrix) is left
+            out with a note. Or a function of the true system that returns them, called
+            once the settings are checked (so that a bad argument costs no fit). Ignored on
+            a plant without a known model.
     """
     cfg = config or BenchmarkConfig()
     dt = _hold_period(model, system, cfg)
     plant = as_plant(system, dt, cfg.substeps)
-    loops = cfg.starts * _LOOPS_PER_START
+    extra = 0 if peer_models is None else 1 if callable(peer_models) else len(peer_models)
+    loops = cfg.starts * _LOOPS_PER_CONTROLLER * (3 + extra)
     require_fits(  # before any work, on every plant
         trajectory_bytes(loops, cfg.duration, dt, 2 * int(plant.n) + 3 * int(plant.m) + 2),
         f"{cfg.starts} starts of {cfg.duration:g} s at dt = {dt:g} s ({loops} closed loops)",
@@ -486,6 +503,7 @@ def run_control_benchmark(
     n = system.n
     name = getattr(system, "name", "") or type(system).__name__
     poles_s = _design_poles(cfg, system)
+    peers = dict(peer_models(system) if callable(peer_models) else peer_models or {})
     if wrong_model is None and hasattr(system, "uncertain"):
         wrong_model = system.uncertain()
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
@@ -515,10 +533,17 @@ def run_control_benchmark(
         out["analytic_exact"] = AnalyticController(system, dt, domain=region, **shared)
         if wrong_model is not None:
             out["analytic_wrong"] = AnalyticController(wrong_model, dt, domain=region, **shared)
+        for key, peer in list(peers.items()):
+            try:
+                out[key] = AnalyticController(peer, dt, domain=region, **shared)
+            except ControlError as exc:
+                notes.append(f"{key} left out: its model has no linearization here ({exc})")
+                peers.pop(key)
         return out
 
     scenarios: list[ScenarioResult] = []
     designs: dict[str, dict[str, Any]] = {}
+    notes: list[str] = []
     plan = [("origin", np.zeros(n)), ("equilibrium", x_eq_nz)]
     for label, target in plan:
         runs, metrics = {}, {}
@@ -557,7 +582,7 @@ def run_control_benchmark(
             runs[key] = res
             metrics[key] = loop_metrics(res, x_ref, width, cfg.radius, tracking=True, output=output)
         scenarios.append(ScenarioResult("tracking", x_eq_nz, runs, metrics, reference=x_ref))
-    return setup.result(name, dt, scenarios, designs)
+    return setup.result(name, dt, scenarios, designs, notes, tuple(peers))
 
 
 def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
