@@ -122,6 +122,9 @@ def test_cli_control(tiny_run, tmp_path, capsys) -> None:  # noqa: ANN001
     assert (tmp_path / "origin.png").stat().st_size > 1000
     printed = capsys.readouterr().out
     assert "learned" in printed
+    # The data-only peer, fitted on the run's own training data, has its rows (or a note).
+    assert printed.count("  sindyc-fl ") == 2 or "note: sindyc-fl skipped: " in printed
+    assert "sindyc-fl" in result["scenarios"]["origin"] or "peer_fits" not in result
     # Both ways: continuous (1/s) and the discrete exp(s dt) the law was placed with.
     dt = result["dt"]
     discrete = ", ".join(f"{np.exp(s * dt):.6g}" for s in (-12.0, -4.0, -3.0))

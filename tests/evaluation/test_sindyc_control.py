@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from flinn.evaluation.closed_loop import simulate_closed_loop
-from flinn.evaluation.control_benchmark import loop_metrics
+from flinn.evaluation.control_benchmark import BenchmarkConfig, loop_metrics, run_control_benchmark
+from flinn.evaluation.control_peers import control_peers
 from flinn.evaluation.control_targets import equilibrium_at
 from flinn.feedback import AnalyticController
 from flinn.generation import simulate_dataset
@@ -74,3 +75,27 @@ def test_sindyc_fl_settles_like_the_exact_law_and_a_poorer_library_does_not(fit)
     poorer = {"degree": 3, "fourier": 0, "products": False, "threshold": 0.0}
     settling, gap, offset = gaps(fit_control_model(data, poorer).system)
     assert settling > 10 * DT and gap > 0.004 and offset > 1e-3
+
+
+def test_benchmark_rows_and_the_run_folder_lookup(fit, tmp_path) -> None:  # noqa: ANN001
+    fit, data = fit
+    folder = tmp_path / "run"
+    folder.mkdir()
+    assert control_peers(folder, 2, (0,)).notes[0].startswith("sindyc-fl skipped: ")
+    data.save(folder / "data.npz")  # a run folder's own training data
+    peers = control_peers(folder, 2, (0,))
+    assert set(peers.models) == {"sindyc-fl"} and not peers.notes
+    assert peers.fits["sindyc-fl"]["input_pruned"] == [[0, 0]]
+    assert control_peers(folder, 3, (0,)).notes  # data of another plant: a note, no row
+    seen = []
+
+    def models(system: object) -> dict:
+        seen.append(system)
+        return peers.models
+
+    config = BenchmarkConfig(starts=2, duration=0.2, dt=DT, u_limit=5.0)
+    out = run_control_benchmark(None, C1(), config, peer_models=models).to_dict()
+    assert len(seen) == 1 and isinstance(seen[0], C1)
+    for entry in out["scenarios"].values():
+        assert {"analytic_exact", "analytic_wrong", "sindyc-fl", "sindyc-fl_vs_exact"} <= set(entry)
+    assert "origin/sindyc-fl" in out["designs"]
