@@ -99,3 +99,22 @@ def test_benchmark_rows_and_the_run_folder_lookup(fit, tmp_path) -> None:  # noq
     for entry in out["scenarios"].values():
         assert {"analytic_exact", "analytic_wrong", "sindyc-fl", "sindyc-fl_vs_exact"} <= set(entry)
     assert "origin/sindyc-fl" in out["designs"]
+
+
+def test_the_chain_structure_of_one_input() -> None:
+    from flinn.evaluation.peers.sindyc import SINDYc
+    from flinn.evaluation.peers.sindyc_control import CONTROL_LIBRARY, chain_structure
+    from flinn.systems import C3
+
+    data = simulate_dataset(C3(), trajectories=2, duration=0.1, seed=0)
+    sindyc = SINDYc(grid=[CONTROL_LIBRARY]).fit(data)
+    names = sindyc.model.feature_library.get_feature_names(["x1", "x2", "x3", "x4", "u"])
+    allowed = chain_structure(sindyc.features, 4, 1)
+    for i, row in enumerate(allowed):
+        # x_i' may depend on x_1 .. x_{i+1}; only x4' on u.
+        later = [f"x{k}" for k in range(i + 3, 5)] + (["u"] if i < 3 else [])
+        kept = [name for name, ok in zip(names, row, strict=True) if ok]
+        dropped = [name for name, ok in zip(names, row, strict=True) if not ok]
+        assert not any(v in name for name in kept for v in later), (i, kept)
+        assert all(any(v in name for v in later) for name in dropped), (i, dropped)
+    assert allowed[3].all() and not allowed[0, -1]

@@ -47,9 +47,12 @@ from .stlsq import compressed_stlsq
 __all__ = [
     "CONTROL_LIBRARY",
     "INPUT_SHARE",
+    "STRUCTURE_SHARE",
     "ControlFit",
     "IdentifiedSystem",
     "fit_control_model",
+    "chain_structure",
+    "column_states",
     "prune_inputs",
     "sindyc_fl_controller",
 ]
@@ -60,6 +63,10 @@ CONTROL_LIBRARY: dict[str, Any] = {"degree": 3, "fourier": 1, "products": True, 
 #: An input whose terms explain less than this share (RMS ratio) of a state's derivative is
 #: taken to have no direct effect on that state.
 INPUT_SHARE = 0.01
+
+#: With one input, the terms outside the strict-feedback chain leave a row when together they
+#: explain less than this share (RMS ratio) of it.
+STRUCTURE_SHARE = 0.05
 
 
 class IdentifiedSystem(ControlAffineSystem):
@@ -124,6 +131,8 @@ class ControlFit:
         shares: ``(n, m)``, each input's RMS share of each state's derivative before pruning.
         seconds: the whole fit (pysindy's and the pruning refit), seconds.
         trajectories: training trajectories used.
+        equations: pysindy's printed right-hand sides of the pruned model (``x0, x1, ...``
+            for the states, ``u0, ...`` for the inputs).
     """
 
     system: IdentifiedSystem
@@ -175,6 +184,7 @@ def fit_control_model(
     start = time.perf_counter()
     sindyc = SINDYc(grid=[setting]).fit(train)
     coef, pruned, shares = prune_inputs(sindyc, train, input_share)
+    sindyc.model.optimizer.coef_ = coef  # so that pysindy prints the pruned model
     x = np.concatenate([t.x for t in train])
     system = IdentifiedSystem(
         sindyc.features,
@@ -195,18 +205,55 @@ def fit_control_model(
     )
 
 
+def column_states(features: AffineFeatures, n: int, m: int) -> np.ndarray:
+    """Which states each library column depends on: ``(columns, n)`` bool, pysindy's column
+    order (the input columns ``poly_g(x) u_j`` count their ``poly_g`` states)."""
+    waves = np.zeros((2 * features.fourier * n, n), dtype=bool)
+    for k in range(features.fourier):
+        for i in range(n):
+            waves[2 * (k * n + i) : 2 * (k * n + i) + 2, i] = True
+    blocks = [features.powers_f > 0, waves]
+    if features.powers_p is not None and features.fourier:
+        poly = features.powers_p > 0
+        blocks.append((waves[:, None, :] | poly[None, :, :]).reshape(-1, n))
+    blocks.append(np.repeat(features.powers_g > 0, m, axis=0))  # i outer, input j inner
+    return np.concatenate(blocks, axis=0)
+
+
+def chain_structure(features: AffineFeatures, n: int, m: int) -> np.ndarray:
+    """``(n, columns)`` bool: the columns row ``i`` may keep.
+
+    One input: the strict-feedback chain ``x_i' = f_i(x_1, ..., x_{i+1})`` (``i < n``),
+    ``x_n' = f_n(x) + g_n(x) u``, whose output ``x_1`` has relative degree n wherever
+    ``d f_i / d x_{i+1} != 0`` (C1 and C3 have it). Several inputs: every column (only the
+    input shares prune, see :func:`prune_inputs`).
+    """
+    depends = column_states(features, n, m)
+    columns = depends.shape[0]
+    allowed = np.ones((n, columns), dtype=bool)
+    if m == 1:
+        is_input = np.arange(columns) >= features.drift_size
+        for i in range(n - 1):
+            allowed[i] = ~depends[:, i + 2 :].any(axis=1) & ~is_input
+    return allowed
+
+
 def prune_inputs(
     sindyc: SINDYc, train: Dataset, input_share: float = INPUT_SHARE
 ) -> tuple[np.ndarray, list[tuple[int, int]], np.ndarray]:
-    """``sindyc``'s coefficients with the inputs removed from rows they barely act on.
+    """``sindyc``'s coefficients projected on the structure feedback linearization needs.
 
     For state row ``i`` and input ``j``: ``share_ij = rms(G_ij(x) u_j) / rms(x_i')`` over the
     training samples (``x'`` by pysindy's finite differences). Where ``share_ij <
-    input_share`` the columns ``poly_g(x) u_j`` leave row ``i``, and the row is refitted by
-    STLSQ (the fit's own threshold and ridge) on its remaining columns.
+    input_share`` the columns ``poly_g(x) u_j`` leave row ``i``. With one input, the terms
+    outside the strict-feedback chain (:func:`chain_structure`) leave it too, where together
+    they explain less than :data:`STRUCTURE_SHARE` of the row (else the row keeps them, and
+    the controller says it finds no relative degree n). A changed row is refitted by STLSQ
+    (the fit's own threshold and ridge) on its remaining columns.
 
     Returns:
-        ``(coefficients (n, columns), pruned [(i, j), ...], shares (n, m))``.
+        ``(coefficients (n, columns), pruned [(i, j), ...] (the inputs removed from rows),
+        shares (n, m))``.
     """
     ps = require_pysindy()
     hp = sindyc.hyperparameters or {}
@@ -220,19 +267,30 @@ def prune_inputs(
     theta = sindyc.features(torch.from_numpy(x_all), u_in).numpy()  # (N, columns)
     coef = np.array(sindyc.coefficients, dtype=np.float64)
     n, m, start = coef.shape[0], train.m, sindyc.features.drift_size
-    columns = [np.arange(start + j, theta.shape[1], m) for j in range(m)]
-    shares = np.zeros((n, m))
+    inputs = [np.arange(start + j, theta.shape[1], m) for j in range(m)]
+    scale = np.sqrt(np.mean(x_dot**2, axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+
+    def share(i: int, cols: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((theta[:, cols] @ coef[i, cols]) ** 2))) / scale[i]
+
+    shares = np.array([[share(i, cols) for cols in inputs] for i in range(n)])
+    keep = chain_structure(sindyc.features, n, m)
     for i in range(n):
-        scale = float(np.sqrt(np.mean(x_dot[:, i] ** 2))) or 1.0
-        for j, cols in enumerate(columns):
-            shares[i, j] = float(np.sqrt(np.mean((theta[:, cols] @ coef[i, cols]) ** 2))) / scale
-    pruned = [(i, j) for i in range(n) for j in range(m) if shares[i, j] < input_share]
-    for i in sorted({i for i, _ in pruned}):
-        drop = np.concatenate([columns[j] for ii, j in pruned if ii == i])
-        keep = np.setdiff1d(np.arange(theta.shape[1]), drop)
-        optimizer = compressed_stlsq(ps, threshold, alpha).fit(theta[:, keep], x_dot[:, i])
+        outside = np.flatnonzero(~keep[i])
+        if outside.size and share(i, outside) >= STRUCTURE_SHARE:
+            keep[i] = True  # the data contradict the chain here: keep the row as fitted
+        for j, cols in enumerate(inputs):
+            if shares[i, j] < input_share:
+                keep[i, cols] = False
+    pruned = [(i, j) for i in range(n) for j in range(m) if not keep[i, inputs[j]].any()]
+    for i in range(n):
+        if keep[i].all():
+            continue
+        columns = np.flatnonzero(keep[i])
+        optimizer = compressed_stlsq(ps, threshold, alpha).fit(theta[:, columns], x_dot[:, i])
         coef[i] = 0.0
-        coef[i, keep] = np.asarray(optimizer.coef_, dtype=np.float64).reshape(-1)
+        coef[i, columns] = np.asarray(optimizer.coef_, dtype=np.float64).reshape(-1)
     return coef, pruned, shares
 
 
