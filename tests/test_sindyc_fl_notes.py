@@ -37,5 +37,5 @@ def test_the_quoted_fits_are_the_files() -> None:
         fit = result["peer_fits"]["sindyc-fl"]
         system = result["system"].upper()
         states = ", ".join(f"x{i + 1}'" for i, _ in fit["input_pruned"])
-        assert f"{system}: u pruned from {states}" in NOTES, (system, states)
-        assert f"{system}: {fit['trajectories']} training trajectories" in NOTES
+        quoted = f"{system}: {fit['trajectories']} training trajectories, u pruned from {states}"
+        assert quoted in NOTES, quoted
