@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,3 +113,58 @@ def test_logs_are_cut_where_the_angle_wraps() -> None:
     for traj in data:
         assert np.abs(np.diff(traj.x[:, 0])).max() < math.pi
         assert (np.abs(traj.x[:, 0]) <= math.pi).all()
+
+
+def test_the_reacher_is_its_arm_alone_and_steps_by_mujocos_own_dynamics() -> None:
+    mujoco = pytest.importorskip("mujoco")
+    plant = plant_from_spec("gymnasium:Reacher-v5", dt=0.02)
+    assert plant.state_names == ("q1", "q2", "q1dot", "q2dot")  # the target is not state
+    low, high = plant.state_box
+    np.testing.assert_allclose([low[1], high[1]], [-3.0, 3.0], atol=1e-12)  # the elbow's stop
+    assert np.isinf(low[[0, 2, 3]]).all() and np.isinf(high[[0, 2, 3]]).all()
+    x0 = np.array([[0.5, -1.0, 0.0, 0.0], [0.0, 0.5, 1.0, -2.0]])
+    np.testing.assert_allclose(plant.reset(x0), x0, atol=1e-12)
+    loops = plant.plant.loops
+    targets = [loop.env.data.qpos[2:].copy() for loop in loops]
+    # The accelerations MuJoCo's model predicts at x0: M(q) qdd = G u + f_passive - c.
+    u = np.array([[0.1, 0.0], [-0.05, 0.08]])
+    predicted = []
+    for loop, x, ui in zip(loops, x0, u, strict=True):
+        model, data = loop.env.model, loop.env.data
+        full = np.zeros((model.nv, model.nv))
+        try:
+            mujoco.mj_fullM(model, data, full)
+        except TypeError:  # MuJoCo before 4 takes the sparse qM
+            mujoco.mj_fullM(model, full, data.qM)
+        force = model.actuator_gear[:, 0] * ui + data.qfrc_passive[:2] - data.qfrc_bias[:2]
+        predicted.append(x[2:] + np.linalg.solve(full[:2, :2], force) * 0.02)
+    x1 = plant.step(u)
+    for loop, target in zip(loops, targets, strict=True):
+        np.testing.assert_array_equal(loop.env.data.qpos[2:], target)  # the target stays
+    # One 0.02 s period: the accelerations (up to 20 rad/s^2 here) change over it with the
+    # damping (1 N m s) and the coupling, by 4e-3 rad/s at most in these two steps.
+    np.testing.assert_allclose(x1[:, 2:], predicted, atol=0.01)
+    assert x1[0, 2] > 0.3 and x1[1, 3] > -2.0 + 0.2  # each pushed joint speeds along its push
+
+
+def test_a_mujoco_model_in_a_plant_file_holds_a_pose_with_its_own_gravity_torque() -> None:
+    mujoco = pytest.importorskip("mujoco")
+    arm = Path(__file__).resolve().parents[2] / "benchmarks" / "gravity_arm.py"
+    plant = plant_from_spec(f"{arm}:GravityArm", dt=0.02)
+    assert plant.state_names == ("q1", "q2", "q1dot", "q2dot")
+    np.testing.assert_allclose(plant.state_box[1], [1.5, 2.5, 5.0, 5.0], atol=1e-12)
+    pose = np.array([[0.5, 0.5, 0.0, 0.0], [-0.3, 1.0, 0.0, 0.0]])
+    plant.reset(pose)
+    # The actions that cancel gravity (qfrc_bias at rest) through the gears hold the pose;
+    # half of them let it fall.
+    hold = np.array(
+        [loop.data.qfrc_bias / loop.model.actuator_gear[:, 0] for loop in plant.plant.loops]
+    )
+    for _ in range(25):  # 0.5 s
+        x = plant.step(hold)
+    np.testing.assert_allclose(x, pose, atol=1e-6)
+    plant.reset(pose)
+    for _ in range(25):
+        x = plant.step(hold / 2)
+    assert (np.abs(x[:, 0] - pose[:, 0]) > 0.05).all()
+    assert mujoco.MjModel is type(plant.plant.loops[0].model)
