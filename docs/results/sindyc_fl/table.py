@@ -1,6 +1,6 @@
 """Print the table of docs/sindyc_fl.md from the `flinn control --json` files here.
 
-    python docs/results/sindyc_fl/table.py c1.json c3.json
+python docs/results/sindyc_fl/table.py c1.json c3.json
 """
 
 from __future__ import annotations

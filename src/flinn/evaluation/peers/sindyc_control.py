@@ -102,7 +102,9 @@ class IdentifiedSystem(ControlAffineSystem):
         self.state_names = tuple(names)  # type: ignore[misc]
         self.state_units = ("",) * len(self.state_names)  # type: ignore[misc]
         self.input_names = (  # type: ignore[misc]
-            tuple(input_names) if input_names is not None else tuple(f"u{j + 1}" for j in range(inputs))
+            tuple(input_names)
+            if input_names is not None
+            else tuple(f"u{j + 1}" for j in range(inputs))
         )
         self.input_units = ("",) * inputs  # type: ignore[misc]
         self.initial_box = (tuple(map(float, box[0])), tuple(map(float, box[1])))  # type: ignore[misc]
