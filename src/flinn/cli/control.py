@@ -4,6 +4,8 @@ ones, or with ``--mpc`` the constrained-control comparison."""
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +45,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=seed, default=0, help="seed of the initial states")
     add_u_limit(p)
     p.add_argument("--no-tracking", action="store_true", help="skip the tracking scenario")
+    p.add_argument(
+        "--no-sindyc-fl",
+        action="store_true",
+        help="skip the sindyc-fl row (the feedback linearization of a SINDYc model fitted on "
+        "the run's training data; shown by default when pysindy and the data are there)",
+    )
     _add_mpc_options(p)
     p.add_argument("--json", help="write the results as JSON to this file")
     p.add_argument("--plots", help="folder for the learned-vs-analytic trace figures")
@@ -56,7 +64,13 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         type=positive_float,
         metavar="HORIZON",
         help="instead: constrained MPC with this horizon (s, 20 moves) against the true "
-        "model's nonlinear MPC and the saturated linear law (needs --lqr and --u-limit)",
+        "model's nonlinear MPC, Koopman MPC on the EDMDc peer (fit on the run's training "
+        "data) and the saturated linear law (needs --lqr and --u-limit)",
+    )
+    p.add_argument(
+        "--no-koopman",
+        action="store_true",
+        help="with --mpc: skip Koopman MPC (fitting its EDMDc peer can take minutes)",
     )
     p.add_argument(
         "--x-limit",
@@ -101,8 +115,19 @@ def run(args: argparse.Namespace) -> int:
         u_limit=args.u_limit,
         tracking=not args.no_tracking,
     )
-    bench = run_control_benchmark(model, system, config, progress=print)
+    fitted: list = []  # the peers' fit, once the benchmark has checked its settings
+    bench = run_control_benchmark(
+        model,
+        system,
+        config,
+        progress=print,
+        peer_models=None if args.no_sindyc_fl else lambda known: _peers(args, known, fitted),
+    )
     result = bench.to_dict()
+    for peers in fitted:
+        result["notes"] = [*peers.notes, *result.get("notes", [])]
+        if peers.fits:
+            result["peer_fits"] = peers.fits
     _print_benchmark(result)
     if args.plots:
         for sc in bench.scenarios:
@@ -122,12 +147,24 @@ def _print_benchmark(result: dict) -> None:
         print(f"note: {note}")
     for name, entry in result["scenarios"].items():
         print(f"{name}: target {np.round(entry['x_target'], 4).tolist()}")
-        for key in ("learned", "analytic_exact", "analytic_wrong"):
+        for key in ("learned", "analytic_exact", "analytic_wrong", "sindyc-fl"):
             if key in entry:
                 print(f"  {key:15s} {_control_line(entry[key])}")
         design = result["designs"].get(f"{name}/learned", {})
         if "poles_on_plant" in design:
             print(f"  learned loop's poles: {poles_line(design)}")
+
+
+def _peers(args: argparse.Namespace, known: object, fitted: list) -> dict:
+    """The data-only peers (``sindyc-fl``) fitted on ``args.model``'s training data for the
+    known plant model ``known``; the fit (or the note why there is none) goes to ``fitted``."""
+    from ..evaluation.control_peers import control_peers
+
+    m = int(getattr(known, "m", 1))
+    outputs = tuple(known.output_states) if m > 1 else (0,)  # type: ignore[attr-defined]
+    peers = control_peers(args.model, int(known.n), outputs, log=print)  # type: ignore[attr-defined]
+    fitted.append(peers)
+    return peers.models
 
 
 def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: object) -> int:
@@ -147,12 +184,35 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         starts=args.starts,
         seed=args.seed,
     )
-    comparison = mc.compare_mpc(model, system, config, progress=print)
+    koopman = None if args.no_koopman else _koopman_peer(args.model, model)
+    comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)
     print("\n".join(mc.comparison_lines(comparison)))
     if args.json:
-        write_json(Path(args.json), comparison.to_dict())
+        made = {"command": "flinn " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
+        if koopman is not None:
+            made["koopman_peer"] = {"name": koopman.name, **koopman.hyperparameters}
+        write_json(Path(args.json), {**made, **comparison.to_dict()})
         print(f"wrote {args.json}")
     return 0
+
+
+def _koopman_peer(run: str, model: object) -> object:
+    """The EDMDc peer of Koopman MPC, fit on the run's training data (None, with a line
+    saying why, where the run names none or it is sampled at another period)."""
+    from ..data import Dataset
+    from ..evaluation.koopman_mpc import fit_koopman
+    from ..training.run_folder import RunFolder
+
+    own = RunFolder(Path(run)).training_data() if Path(run).is_dir() else None
+    if own is None:
+        print(f"skipping koopman: {run} names no training data to fit its EDMDc peer on")
+        return None
+    data = Dataset.load(own)
+    if abs(data.dt - model.dt) > 1e-9 * model.dt:  # type: ignore[attr-defined]
+        print(f"skipping koopman: {own} is sampled at {data.dt:g} s, not the model's period")
+        return None
+    print(f"fitting the EDMDc peer of koopman on {own} ({data.num_trajectories} trajectories)")
+    return fit_koopman(data, log=print)
 
 
 def _control_line(m: dict) -> str:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import atomic_write_text
+from .summary_table import summary_table
 
 __all__ = [
     "control_rows",
@@ -109,7 +110,8 @@ def control_table(benchmark: dict[str, Any]) -> str:
 def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
     """The learned controller over several benchmarks (one per seed) as mean +- std: per
     scenario the settled share, the settling-time ratios to the exact analytic law, the
-    worst offset (box widths) and, for tracking, the RMS ratio."""
+    worst offset (box widths) and, for tracking, the RMS ratio; the scenarios every
+    benchmark ran, in the first one's order."""
     header = (
         "scenario",
         "seeds",
@@ -127,7 +129,8 @@ def control_seeds_table(benchmarks: list[dict[str, Any]]) -> str:
         a = np.asarray(values, dtype=np.float64)
         return f"{fmt(float(a.mean()))} +- {fmt(float(a.std()))}"
 
-    for name in benchmarks[0]["scenarios"]:
+    common = [n for n in benchmarks[0]["scenarios"] if all(n in b["scenarios"] for b in benchmarks)]
+    for name in common:
         scenarios = [b["scenarios"][name] for b in benchmarks]
         ratios = [s.get("learned_vs_exact", {}) for s in scenarios]
         rms = [r.get("rms_tracking_median") for r in ratios]
@@ -218,9 +221,11 @@ def peers_table(metrics: dict[str, Any]) -> str:
 #: benchmark's JSON, ``<!-- control-seeds: PATH,PATH,... -->`` the mean +- std of several,
 #: ``<!-- evaluation-seeds: PATH,PATH,... -->`` that of several ``flinn evaluate`` files, and
 #: ``<!-- table: PATH -->`` a stored header-and-rows table, ``<!-- peers: PATH -->`` a
-#: reproduction's peers next to its learned model (:func:`peers_table`).
+#: reproduction's peers next to its learned model (:func:`peers_table`), and
+#: ``<!-- summary: PATH -->`` a summary whose cells look their numbers up in result files
+#: (:func:`~flinn.evaluation.summary_table.summary_table`).
 _RESULTS_MARK = re.compile(
-    r"<!-- (results|control|control-seeds|evaluation-seeds|table|peers): (\S+) -->\n\n"
+    r"<!-- (results|control|control-seeds|evaluation-seeds|table|peers|summary): (\S+) -->\n\n"
     r"((?:\|.*\|\n)*)"
 )
 _SEVERAL = ("control-seeds", "evaluation-seeds")
@@ -252,6 +257,8 @@ def update_results_tables(text: str, root: str | Path) -> str:
 
     def render(match: re.Match[str]) -> str:
         kind, path = match.group(1), match.group(2)
+        if kind == "summary":
+            return f"<!-- {kind}: {path} -->\n\n{summary_table(load(path), root)}\n"
         data = [load(p) for p in path.split(",")] if kind in _SEVERAL else load(path)
         return f"<!-- {kind}: {path} -->\n\n{_RENDERERS[kind](data)}\n"
 
