@@ -22,8 +22,8 @@ $(BIN)/flinn: pyproject.toml
 	touch $(BIN)/flinn
 
 # The main job: the paper's C1 study on the quick budget, a smoke test whose studies run side by
-# side, one process per core (--jobs). About 850 s of CPU: measured 60 minutes (--jobs 1 and 2
-# alike) on the shared 2-core machine, about 7 minutes expected on 2 free cores (the timings:
+# side, one process per core (--jobs). About 830-890 s of CPU: 641 s wall with 2 jobs with one
+# core partly busy (load 1.3-3), 60 minutes on the shared machine at load 17-20 (the timings:
 # benchmarks/RESULTS.md section 12).
 reproduce: $(BIN)/flinn
 	$(BIN)/flinn reproduce c1 --budget quick
