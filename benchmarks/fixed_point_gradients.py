@@ -34,6 +34,8 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "fixed_point" /
 GROUPS = {"phi": "inn.", "alpha": "alpha_net.", "beta": "beta_net.", "A/B": "linear."}
 TERMS = ("l1", "l2", "l3", "l4", "l5")
 BATCHES = 32
+#: The exact start's L1 (mean over the batches) per window, filled by :func:`_term_grads`.
+L1_AT_START: dict[int, float] = {}
 
 
 def _grad(model: FLNet, value: Tensor) -> Tensor:
@@ -72,6 +74,7 @@ def _term_grads(model: FLNet, problem: Problem, window: int) -> dict[str, list[T
     rng = np.random.default_rng(1)
     out: dict[str, list[Tensor]] = {t: [] for t in TERMS}
     out["total"] = []
+    values = []
     # a5 = 1 only to get L5's graph; its weight below is the recipe's.
     probe = dataclasses.replace(w, a5=1.0)
     for _ in range(BATCHES):
@@ -79,10 +82,12 @@ def _term_grads(model: FLNet, problem: Problem, window: int) -> dict[str, list[T
         terms = flinn_loss(model, x, u, eps3=problem.eps3, weights=probe,
                            state_weights=problem.weights, eps2=config.eps2,
                            step_scale=problem.step_scale, step_weights=problem.step_weights)
+        values.append(float(terms.l1))
         grads = {t: weights[t] * _grad(model, getattr(terms, t)) for t in TERMS}
         for t in TERMS:
             out[t].append(grads[t])
         out["total"].append(sum(grads.values()))
+    L1_AT_START[window] = float(np.mean(values))
     return out
 
 
@@ -120,11 +125,15 @@ def _zoh_residual(model: FLNet, problem: Problem) -> list[list[object]]:
             for i in range(len(res))]
 
 
-def _one_epoch(model: FLNet, problem: Problem, lr: float, window: int) -> float:
-    """Validation error after 50 Adam steps (the recipe's epoch, clip 10) at ``lr``."""
+def _one_epoch(
+    model: FLNet, problem: Problem, lr: float, window: int, group: str | None = None
+) -> float:
+    """Validation error after 50 Adam steps (the recipe's epoch, clip 10) at ``lr``, on every
+    parameter or only on one of :data:`GROUPS` (the others held)."""
     model = copy.deepcopy(model)
     config = problem.config
-    params = list(model.parameters())
+    params = [p for name, p in model.named_parameters()
+              if group is None or name.startswith(GROUPS[group])]
     opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(3)
     for _ in range(config.steps_per_epoch):
@@ -155,17 +164,21 @@ def main() -> None:
                             "mean per-batch norm", "mean per-batch cosine"]
                            + [f"norm on {g}" for g in GROUPS],
         "gradients": _gradient_rows(model, problem, g_val),
+        "l1_at_start": {str(k): v for k, v in L1_AT_START.items()},
         "zoh_header": ["component", "rms residual", "rms increment", "ratio"],
         "zoh_residual": _zoh_residual(model, problem),
         "beta_floor": {"eps1": model.config.eps1, "min |p(b)| on validation states": float(b.abs().min())},
-        "one_epoch_header": ["learning rate", "window", "validation error after one epoch"],
+        "one_epoch_header": ["learning rate", "window", "trained", "validation error after one epoch"],
         "one_epoch": [],
     }
     lr0 = problem.config.learning_rate
     for lr in (lr0, lr0 / 10, lr0 / 100):
         for window in (10, 50):
-            report["one_epoch"].append([lr, window, _one_epoch(model, problem, lr, window)])
+            report["one_epoch"].append([lr, window, "all", _one_epoch(model, problem, lr, window)])
             print(report["one_epoch"][-1], flush=True)
+    for group in GROUPS:
+        report["one_epoch"].append([lr0, 10, group, _one_epoch(model, problem, lr0, 10, group)])
+        print(report["one_epoch"][-1], flush=True)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(report, indent=1) + "\n")
     for row in report["gradients"]:

@@ -6,7 +6,8 @@ The start is the true C2 as a prior (benchmarks/c2_true_prior.py) with every cor
 zero, so the untrained model is the exact linearization in Algorithm 1; ``prior_weight = 0``
 so nothing but the recipe's loss holds it there. ``KEY=VALUE`` lays one change over the
 recipe (``learning_rate=1e-4``, ``loss.a3=0``, ``model.rate_scale=10``; values are Python
-literals). Writes ``docs/results/fixed_point/runs/NAME.json``: the change, the validation error
+literals); ``data=held-v`` trains on benchmarks/fixed_point_data.py's data instead of the
+default C2 data (seed 0). Writes ``docs/results/fixed_point/runs/NAME.json``: the change, the validation error
 before training and after every epoch, the best and the last, and their drift relative to the
 start. A diagnosis: the start uses the true f (benchmarks/RESULTS.md section 9, issue 24).
 """
@@ -64,16 +65,24 @@ def parse(args: list[str]) -> dict[str, object]:
 def main(name: str, *args: str) -> None:
     torch.set_num_threads(1)
     changes = parse(list(args))
+    data = changes.pop("data", "default")
     config = exact_start_config(changes)
+    if data == "held-v":
+        from fixed_point_data import held_v_dataset
+
+        dataset = held_v_dataset()
+    else:
+        dataset = simulate_dataset(get_system("c2"), seed=0)
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        result = train(simulate_dataset(get_system("c2"), seed=0), config, tmp, progress=False)
+    with tempfile.TemporaryDirectory(prefix="fixed-point-") as tmp:
+        result = train(dataset, config, tmp, progress=False)
         rows = [json.loads(line) for line in (Path(tmp) / "metrics.jsonl").read_text().splitlines()]
     seconds = time.perf_counter() - start
     initial = result.initial_validation_error
     vals = [row["val_error"] for row in rows]
     record = {
         "name": name,
+        "data": data,
         "changes": {k: repr(v) for k, v in changes.items()},
         "epochs_run": len(rows),
         "epochs_planned": config.epochs,
