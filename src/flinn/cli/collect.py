@@ -17,6 +17,7 @@ from .options import (
 )
 from .output import check_out
 from .system_choice import load_plant
+from .train_control import say_which_model
 
 __all__ = ["add_parser", "run"]
 
@@ -61,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     check_out(args, args.out, "--out", {"the model": args.model})
     model = load_run(args.model).model
     model.eval()
+    say_which_model(model, args.model)
     system = load_plant(args, model)
     note = _dither_note(model, args.dither_rms)
     if note:

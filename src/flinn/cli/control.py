@@ -24,6 +24,7 @@ from .options import (
 )
 from .output import check_out, write_json
 from .system_choice import load_plant
+from .train_control import say_which_model
 
 __all__ = ["add_parser", "run"]
 
@@ -100,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         check_output_folder(args.plots, "--plots", figures, force=args.force)
     model = load_run(args.model).model
     model.eval()
+    which = say_which_model(model, args.model)
     system = load_plant(args, model)
     inputs = int(getattr(model, "m", 1))
     lqr = None if args.lqr is None else lqr_weights(args.lqr, system.n, inputs)
@@ -124,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         peer_models=None if args.no_sindyc_fl else lambda known: _peers(args, known, fitted),
     )
     result = bench.to_dict()
+    result["learned_model"] = which  # the run's control model, or its predictor
     for peers in fitted:
         result["notes"] = [*peers.notes, *result.get("notes", [])]
         if peers.fits:

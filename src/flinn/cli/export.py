@@ -20,6 +20,7 @@ from .options import (
     seed,
 )
 from .output import check_out
+from .train_control import say_which_model
 
 __all__ = ["add_parser", "run"]
 
@@ -113,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         options["poles_per_second"] = stable_poles(args.poles)
     else:
         options["lqr"] = lqr_weights(args.lqr, model.n, model.m)
+    say_which_model(model, args.model)
     ctrl = model.controller(**options)
     path = export_controller(ctrl, args.format, args.out)
     if dither is not None:

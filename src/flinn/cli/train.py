@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 
 from ..errors import FlinnError
 from .options import finish_parser, positive_float, positive_int, seed
+from .train_control import add_arguments as add_control_arguments
+from .train_control import control_plant, train_control_stage
 
 __all__ = ["add_parser", "run", "training_config"]
 
@@ -57,6 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
         "path/to/file.py:NAME (a FunctionSystem with f and g)",
     )
+    add_control_arguments(p)
     finish_parser(p, run, device=True)
 
 
@@ -79,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.prior is not None:
         config = config.replace(model=dataclasses.replace(config.model, prior=args.prior))
+    plant = control_plant(args)
+    if args.plant is not None:
+        _check_plant(args.plant)
     result = start_run(
         config,
         args.out,
@@ -87,8 +94,21 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         log=print,
         init=args.init,
+        control_plant=plant,
     )
-    return _report_training(result)
+    return _report_training(result, args)
+
+
+def _check_plant(spec: str) -> None:
+    """Refuse, before any training, a ``--plant`` spec that cannot make a plant."""
+    from ..plants import plant_from_spec
+    from ..systems import get_system
+
+    kind, _, name = spec.strip().partition(":")
+    if kind == "system":
+        get_system(name)  # a built-in is sampled at the model's dt, known after training
+    else:
+        plant_from_spec(spec)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -121,7 +141,7 @@ def _resume(args: argparse.Namespace) -> int:
         )
     data = args.data[0] if args.data else None
     result = resume_run(args.resume, data=data, device=args.device, log=print)
-    return _report_training(result)
+    return _report_training(result, args)
 
 
 def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
@@ -133,7 +153,8 @@ def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN
     return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
-def _report_training(result) -> int:  # noqa: ANN001
+def _report_training(result, args: argparse.Namespace) -> int:  # noqa: ANN001
+    """Print the outcome, then train the control model (:mod:`.train_control`)."""
     from ..training.distributed import is_follower
 
     if is_follower():  # under torchrun, rank 0 reports for every rank
@@ -144,4 +165,6 @@ def _report_training(result) -> int:  # noqa: ANN001
         f"(mean |x_hat - x| / std_x) at epoch {result.best_epoch}"
     )
     print(f"results in {result.run_dir}")
-    return 130 if result.stopped == "interrupted" else 0
+    if result.stopped == "interrupted":
+        return 130
+    return train_control_stage(args, Path(result.run_dir))

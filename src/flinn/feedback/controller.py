@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from .design import _pair
-from .learned_maps import LearnedMaps
+from .learned_maps import LearnedMaps, controlling_model
 from .servo import ServoController, ServoDesign, chain_outputs
 
 if TYPE_CHECKING:  # typing.Unpack is Python 3.11+; annotations are strings here
@@ -44,7 +44,8 @@ class LinearizingController(LearnedMaps, ServoController):
     and whether ``u`` was clipped.
 
     Args:
-        model: a learned :class:`~flinn.models.FLNet`.
+        model: a learned :class:`~flinn.models.FLNet`; a loaded run's model that carries
+            its control checkpoint (``model.control_model``) gives the law of that one.
         K: gain ``(m, n)`` acting as ``v = K (z - z_eq)`` (``(m, n + m)``: ``[K, K_i]``).
         poles: discrete poles (``n``, or ``n + m`` with the integrators').
         poles_per_second: the same as continuous poles, 1/s (converted to ``exp(s dt)``).
@@ -85,6 +86,7 @@ class LinearizingController(LearnedMaps, ServoController):
         dt: float | None = None,
         **design: Unpack[ServoDesign],
     ) -> None:
+        model = controlling_model(model)
         region = self._bind_model(model, dt)
         if design.get("outputs") is None and design.get("output") is None:
             design["outputs"] = _default_outputs(model)

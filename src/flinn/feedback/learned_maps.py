@@ -19,7 +19,14 @@ from ..errors import ControlError
 from .design import _as_numpy
 from .trust_region import TrustRegion
 
-__all__ = ["LearnedMaps"]
+__all__ = ["LearnedMaps", "controlling_model"]
+
+
+def controlling_model(model: Any) -> Any:
+    """The model a controller of ``model`` runs on: the run's control checkpoint that a
+    loaded model carries (``model.control_model``, see :mod:`flinn.evaluation.control_model`),
+    else ``model`` itself."""
+    return getattr(model, "control_model", None) or model
 
 
 class LearnedMaps:

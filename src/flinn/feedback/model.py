@@ -4,7 +4,8 @@ The network (:class:`flinn.models.FLNet`) knows nothing of controllers: the mode
 imports this one. The control layer wraps it, as python-control's ``feedback()`` wraps two
 systems, and this subclass adds the methods that need both: :meth:`controller` and
 :meth:`mpc`. It holds no
-state of its own (same parameters, buffers and checkpoints), and every model flinn builds or
+state of its own (same parameters, buffers and checkpoints; a model loaded from a run folder
+that holds a control checkpoint refers to that model too), and every model flinn builds or
 loads (``flinn.fit``, ``flinn.load``, training, ``load_run``) is one, so
 ``model.controller(...)`` works whatever was imported first.
 """
@@ -30,6 +31,24 @@ class ControllableFLNet(FLNet):
         [0.8869, 0.9608, 0.9704]
     """
 
+    @property
+    def control_model(self) -> ControllableFLNet:
+        """The model :meth:`controller` and :meth:`mpc` run on: the run's control checkpoint
+        where this model was loaded from a run folder that has one (``flinn train`` trains
+        it after the predictor, see :mod:`flinn.evaluation.control_model`), else ``self``."""
+        return self.__dict__.get("_control_model") or self
+
+    def use_control_model(self, model: ControllableFLNet | None) -> None:
+        """Make ``model`` (same ``n``, ``m`` and ``dt``) the one the controllers run on
+        (None: this model itself). It is not a submodule: not in ``state_dict``, not moved
+        by ``to()``."""
+        if model is not None and (model.n, model.m, model.dt) != (self.n, self.m, self.dt):
+            raise ValueError(
+                f"a control model must have n, m and dt of this one ({self.n}, {self.m}, "
+                f"{self.dt:g}), got ({model.n}, {model.m}, {model.dt:g})"
+            )
+        self.__dict__["_control_model"] = model  # a plain attribute: no submodule
+
     def controller(self, K: Any = None, **options: Any) -> LinearizingController:  # noqa: N803
         """The paper's ``u = alpha(x) + beta(x) K (phi(x) - phi(x_eq))`` through this model,
         made offset-free (:class:`~flinn.feedback.LinearizingController`).
@@ -39,7 +58,7 @@ class ControllableFLNet(FLNet):
         ``lqr=(Q, R)``; none gives ``v = 0``, ``u = alpha(x)``. ``x_eq`` defaults to the origin.
         A sampled-data controller at :attr:`dt` (zero-order hold); ``u = ctrl(x)`` is
         ``(batch,)`` for one input and ``(batch, m)`` for ``m >= 2``. ``options``: those of
-        :class:`~flinn.feedback.LinearizingController`.
+        :class:`~flinn.feedback.LinearizingController`. It runs on :attr:`control_model`.
         """
         return LinearizingController(self, K, **options)
 

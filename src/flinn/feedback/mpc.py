@@ -20,7 +20,7 @@ from torch import Tensor
 
 from ..errors import ControlError
 from .design import _as_numpy, _pair
-from .learned_maps import LearnedMaps
+from .learned_maps import LearnedMaps, controlling_model
 from .mpc_core import MPCCore, MPCSettings, MPCStep
 from .qp import QP_SOLVERS, SolverMissing, _solver_module
 from .servo import chain_outputs
@@ -247,6 +247,7 @@ class MPCController:
             _solver_module(solver)
         except SolverMissing as exc:
             raise ControlError(str(exc)) from None
+        model = controlling_model(model)
         self.maps = TorchMaps(model, dt)
         self.model, self.region = model, self.maps.region
         self.n, self.m, self.dt = int(model.n), self.maps.m, float(model.dt)

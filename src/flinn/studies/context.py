@@ -234,11 +234,18 @@ class StudyContext:
             config,
             self.out / "runs" / name,
             zero_input=zero_input,
-            default_state_weights=self.paper.state_weights,
-            device=self.device,
             init=init,
-            progress=self.progress,
+            **self.train_options(),
         )
+
+    def train_options(self) -> dict[str, Any]:
+        """The options every training of the report gets: the paper's state weights, the
+        device, the progress bar."""
+        return {
+            "default_state_weights": self.paper.state_weights,
+            "device": self.device,
+            "progress": self.progress,
+        }
 
     def reference(self, train: Dataset) -> TrainingResult:
         """Joint training without L4 at the study budget: the L4 and two-stage reference."""

@@ -9,8 +9,15 @@ from ..data import Dataset
 from ..errors import ControlError
 from ..evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
 from ..evaluation.control_plots import plot_benchmark
-from ..evaluation.control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
-from ..evaluation.identification import identification_data
+from ..evaluation.control_model import (
+    CONTROL_A5,
+    DEFAULT_CONTROL_A5,
+    ROUND_LEARNING_RATE,
+    ROUND_START_FRACTION,
+    control_a5,
+    identification_round,
+    round_targets,
+)
 from ..evaluation.plots import save_figure
 from ..losses import LossWeights
 from ..models import FLNet
@@ -29,23 +36,6 @@ __all__ = [
     "control_study",
     "paper_loss_benchmark",
 ]
-
-#: The one-step weight of the model trained for control, per system name, measured on the
-#: tuned recipes (docs/closed_loop_notes.md, section 11): on C1, a5 = 1 took the origin's
-#: settling ratio to the exact model from 1.47-1.79 (a5 = 0.01, 2 seeds) to 1.27-1.31 (3
-#: seeds), as docs/recipes/control.toml sets it.
-CONTROL_A5: dict[str, float] = {"c1": 1.0, "c3": 1.0}
-#: Every other system's: the two-input systems' control studies were measured with it
-#: (section 10), and C2's target is out of reach for any controller (section 5).
-DEFAULT_CONTROL_A5 = 0.01
-#: Adam's rate when the identification round fine-tunes the control model.
-ROUND_LEARNING_RATE = 5e-4
-#: Seed of the round's starts and dither (anything other than the benchmark's starts).
-ROUND_SEED = 1
-#: The round's loops start within half the box around each target: the domain the benchmark
-#: starts from. On C1 (3 seeds) this took the origin's worst offset from 1.7-2.6e-3 (a
-#: quarter box) to 0.6-2.1e-3 box widths (docs/closed_loop_notes.md, section 11).
-ROUND_START_FRACTION = 0.5
 
 
 def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[str, Any]:
@@ -99,8 +89,8 @@ def control_model(ctx: StudyContext, train: Dataset, seed: int = 0) -> tuple[FLN
         train,
         ctx.config(budget.control_minutes, budget.control_epochs, loss=loss, seed=seed),
     )
-    value = _first_output_value(system.name)
-    targets = [0.0, value / 2, -value / 2, value, -value]
+    low, high = first.model.training_domain()[:2]
+    targets = round_targets(system.name, float(high[0] - low[0]))
     ctx.say(
         f"[{system.name}] identification round: closed-loop logs at {_output_names(ctx)[0]} = "
         f"{targets}"
@@ -117,32 +107,23 @@ def control_model(ctx: StudyContext, train: Dataset, seed: int = 0) -> tuple[FLN
         "round_learning_rate": ROUND_LEARNING_RATE,
         "round_start_fraction": ROUND_START_FRACTION,
     }
+    ctx.say(f"[{system.name}] training 'control-round1' ({budget.round_epochs} epochs at most)")
     try:
-        logs = identification_data(
+        tuned, logs = identification_round(
             first.model,
+            train,
             system,
+            ctx.config(budget.round_minutes, budget.round_epochs, loss=loss, seed=seed),
+            ctx.out / "runs" / "control-round1",
             targets,
             runs=budget.round_runs,
             duration=budget.round_duration,
-            seed=ROUND_SEED,
-            start_fraction=ROUND_START_FRACTION,
+            train_options=ctx.train_options(),
         )
     except ControlError as exc:  # every loop of the first model blew up: report it as is
         ctx.say(f"[{system.name}] identification round skipped: {exc}")
         training["round_runs"], training["round_skipped"] = 0, str(exc)
         return first.model, training
-    tuned = ctx.train(
-        "control-round1",
-        train.concatenate(logs),
-        ctx.config(
-            budget.round_minutes,
-            budget.round_epochs,
-            loss=loss,
-            learning_rate=ROUND_LEARNING_RATE,
-            seed=seed,
-        ),
-        init=first.model,
-    )
     training["round_runs"] = logs.num_trajectories
     # The round does not lower the open-loop validation error, so "best" would be the model
     # before it: the loop is judged on the last checkpoint.
@@ -153,18 +134,6 @@ def _output_names(ctx: StudyContext) -> list[str]:
     """The states the learned controllers integrate (one per input)."""
     outputs = getattr(ctx.system, "output_states", ()) or (0,)
     return [ctx.state_names[i] for i in outputs]
-
-
-def control_a5(name: str) -> float:
-    """The one-step weight ``a5`` of the control study's model for system ``name``."""
-    return CONTROL_A5.get(name, DEFAULT_CONTROL_A5)
-
-
-def _first_output_value(name: str) -> float:
-    """The benchmark's non-zero equilibrium value of the first output (x1 for one input)."""
-    if name in EQUILIBRIUM_OUTPUTS:
-        return float(EQUILIBRIUM_OUTPUTS[name][0])
-    return float(EQUILIBRIUM_OUTPUT.get(name, 0.0))
 
 
 def _benchmark(

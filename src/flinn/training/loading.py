@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import CheckpointError
+from ..errors import CheckpointError, RunFolderError
 from .checkpoint import Checkpoint, load_checkpoint
-from .run_folder import RunFolder
+from .run_folder import CONTROL_FOLDER, CONTROL_RECORD, RunFolder
 
-__all__ = ["checkpoint_path", "load_run"]
+__all__ = ["checkpoint_path", "control_checkpoint", "load_run"]
 
 
 def checkpoint_path(path: str | Path, which: str = "best") -> Path:
@@ -26,5 +26,33 @@ def checkpoint_path(path: str | Path, which: str = "best") -> Path:
 
 
 def load_run(path: str | Path, device: str = "cpu", which: str = "best") -> Checkpoint:
-    """The checkpoint (model + metadata) of a run folder (``which``: best/last) or file."""
-    return load_checkpoint(checkpoint_path(path, which), device=device)
+    """The checkpoint (model + metadata) of a run folder (``which``: best/last) or file.
+
+    A run folder that holds a control checkpoint (``control/control.json``, written by
+    ``flinn train`` after the predictor) gives the predictor, carrying the control model as
+    ``model.control_model``: its controllers run on that one."""
+    checkpoint = load_checkpoint(checkpoint_path(path, which), device=device)
+    control = control_checkpoint(path)
+    if control is not None:
+        model = load_checkpoint(control, device=device).model
+        model.eval()
+        checkpoint.model.use_control_model(model)
+    return checkpoint
+
+
+def control_checkpoint(path: str | Path) -> Path | None:
+    """The control checkpoint that the run folder ``path`` names, or None (no record, or
+    ``path`` is a checkpoint file). A record that names a file outside ``control/`` or one
+    that is missing is refused (CheckpointError)."""
+    folder = Path(path) / CONTROL_FOLDER
+    record = folder / CONTROL_RECORD
+    if not Path(path).is_dir() or not record.is_file():
+        return None
+    try:
+        name = RunFolder(folder).read_json(record)["checkpoint"]
+    except (RunFolderError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{record}: not a control record ({exc})") from None
+    chosen = (folder / str(name)).resolve()
+    if folder.resolve() not in chosen.parents or not chosen.is_file():
+        raise CheckpointError(f"{record} names {name!r}: not a checkpoint inside {folder}")
+    return chosen

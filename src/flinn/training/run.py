@@ -55,6 +55,7 @@ def start_run(
     progress: bool = True,
     log: Say | None = None,
     init: str | Path | None = None,
+    control_plant: str | None = None,
 ) -> TrainingResult:
     """Train a new run into the folder ``out`` (default: a new dated folder under runs/).
 
@@ -74,13 +75,18 @@ def start_run(
             they are) plus ``data``, from the initial model's weights, normalisers and
             architecture; the combined data and a copy of the checkpoint are saved in the
             run folder, so it resumes without them.
+        control_plant: the ``--plant`` spec that ``flinn train`` trains the run's control
+            model on after this training (recorded in ``source.json``, so a resumed run
+            trains it too; :mod:`flinn.cli.train_control`).
     """
     with distributed.session(device) as group:
         if group is not None and not group.is_main:
             root, config = group.follow()  # once rank 0 has written the run's inputs
             return _train_recorded(RunFolder(Path(root)), None, config, device)
         with distributed.leading(group) as ready:
-            return _start_run(config, out, data, system, device, progress, log, init, ready)
+            return _start_run(
+                config, out, data, system, device, progress, log, init, ready, control_plant
+            )
 
 
 def _start_run(
@@ -93,6 +99,7 @@ def _start_run(
     log: Say | None,
     init: str | Path | None,
     ready: Callable[[tuple[str, TrainConfig]], None],
+    control_plant: str | None = None,
 ) -> TrainingResult:
     """:func:`start_run`'s work; ``ready`` releases torchrun's other ranks before training."""
     say = log or _stderr
@@ -119,6 +126,8 @@ def _start_run(
         chosen = _known_system(dataset.system)
     if chosen is not None:
         source["system"] = chosen.name
+    if control_plant is not None:
+        source["control_plant"] = control_plant
     zero_input = _zero_input_data(config, chosen, dataset, progress)
     check_training_data(dataset, config, zero_input)
     config = with_prior(config, chosen.name if chosen is not None else dataset.system or None)

@@ -23,7 +23,12 @@ from ..atomic import atomic_write_text, remove_orphan_temporaries, temporary_fil
 from ..errors import RunFolderError
 from .lock import LOCK_NAME, assert_unlocked, hold_run_lock
 
-__all__ = ["RunFolder", "finite_json", "new_run_path"]
+__all__ = ["CONTROL_FOLDER", "CONTROL_RECORD", "RunFolder", "finite_json", "new_run_path"]
+
+#: The run's control model (:mod:`flinn.evaluation.control_model`): this sub-folder, and
+#: inside it the record that names its checkpoint (written last: no record, no control model).
+CONTROL_FOLDER = "control"
+CONTROL_RECORD = "control.json"
 
 #: Largest summary.json / source.json flinn reads back (they are a few hundred bytes).
 MAX_JSON_BYTES = 1 << 20
@@ -263,8 +268,9 @@ class RunFolder:
         return self._read_checked(self.summary, keys, _is_number, "a number or null")
 
     def read_source(self) -> dict[str, str]:
-        """source.json, checked: ``data``, ``system`` and ``init`` are strings when present."""
-        keys = ("data", "system", "init")
+        """source.json, checked: ``data``, ``system``, ``init`` and ``control_plant`` are
+        strings when present."""
+        keys = ("data", "system", "init", "control_plant")
         return self._read_checked(self.source, keys, _is_name, "a file name or system name")
 
     def _read_checked(

@@ -1,0 +1,224 @@
+"""A run's control checkpoint: the model its controllers use, trained after the predictor.
+
+The paper's loss gives the best open-loop predictor, but its controller does not settle C1
+(docs/default_model.md): the one-step term ``a5`` and one identification round on the plant
+make the loop work, at the cost of the open loop at 0.5 s. So ``flinn train`` keeps both:
+the run folder's checkpoints are the predictor, and ``control/`` holds a model fine-tuned
+from it for control (:func:`train_control_model`), which
+:meth:`~flinn.feedback.ControllableFLNet.controller` uses without being asked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..data import Dataset
+from ..models import FLNet
+from ..training import TrainConfig, TrainingResult, load_run, train
+from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD
+from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
+from .identification import identification_data
+
+__all__ = [
+    "CONTROL_A5",
+    "DEFAULT_CONTROL_A5",
+    "ROUND_LEARNING_RATE",
+    "ROUND_SEED",
+    "ROUND_START_FRACTION",
+    "ControlStage",
+    "control_a5",
+    "identification_round",
+    "round_targets",
+    "train_control_model",
+]
+
+#: The one-step weight of the model trained for control, per system name, measured on the
+#: tuned recipes (docs/closed_loop_notes.md, section 11): on C1, a5 = 1 took the origin's
+#: settling ratio to the exact model from 1.47-1.79 (a5 = 0.01, 2 seeds) to 1.27-1.31 (3
+#: seeds), as docs/recipes/control.toml sets it.
+CONTROL_A5: dict[str, float] = {"c1": 1.0, "c3": 1.0}
+#: Every other system's: the two-input systems' control studies were measured with it
+#: (section 10), and C2's target is out of reach for any controller (section 5).
+DEFAULT_CONTROL_A5 = 0.01
+#: Adam's rate when the identification round fine-tunes the control model.
+ROUND_LEARNING_RATE = 5e-4
+#: Seed of the round's starts and dither (anything other than the benchmark's starts).
+ROUND_SEED = 1
+#: The round's loops start within half the box around each target: the domain the benchmark
+#: starts from. On C1 (3 seeds) this took the origin's worst offset from 1.7-2.6e-3 (a
+#: quarter box) to 0.6-2.1e-3 box widths (docs/closed_loop_notes.md, section 11).
+ROUND_START_FRACTION = 0.5
+
+Say = Callable[[str], None]
+
+
+def control_a5(name: str | None) -> float:
+    """The one-step weight ``a5`` of the control model for system ``name`` (None: a plant
+    flinn does not know)."""
+    return CONTROL_A5.get(name or "", DEFAULT_CONTROL_A5)
+
+
+def round_targets(name: str | None, box_width: float) -> list[float]:
+    """The first output's values the round regulates to: 0, +-v/2 and +-v, with ``v`` the
+    benchmark's non-zero equilibrium of a built-in system, else a tenth of the output's
+    training-box width ``box_width``."""
+    if name in EQUILIBRIUM_OUTPUTS:
+        value = float(EQUILIBRIUM_OUTPUTS[name][0])
+    elif name in EQUILIBRIUM_OUTPUT:
+        value = float(EQUILIBRIUM_OUTPUT[name])
+    else:
+        value = 0.1 * float(box_width)
+    return [0.0, value / 2, -value / 2, value, -value]
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlStage:
+    """How the control model is trained from the predictor.
+
+    Attributes:
+        a5: the one-step weight (the predictor's own ``a5`` already: no fine-tune first).
+        finetune_epochs: epochs of the fine-tune with ``a5`` before the round.
+        round_epochs: epochs of the round's fine-tune on the data plus the round's logs.
+        runs, duration: closed loops logged in the round, and seconds each.
+        targets: values of the first output the round regulates to (None: ``round_targets``).
+    """
+
+    a5: float
+    finetune_epochs: int
+    round_epochs: int
+    runs: int = 40
+    duration: float = 2.0
+    targets: Sequence[float] | None = None
+
+    @classmethod
+    def for_config(cls, config: TrainConfig, system: str | None) -> ControlStage:
+        """The default stage after a predictor trained with ``config``: the system's
+        :func:`control_a5`, and half the predictor's epochs for each fine-tune."""
+        half = max(1, round(config.epochs / 2))
+        return cls(a5=control_a5(system), finetune_epochs=half, round_epochs=half)
+
+
+def identification_round(
+    model: FLNet,
+    data: Dataset,
+    plant: Any,
+    config: TrainConfig,
+    run_dir: Path,
+    targets: Sequence[float],
+    *,
+    runs: int = 40,
+    duration: float = 2.0,
+    train_options: dict[str, Any] | None = None,
+) -> tuple[TrainingResult, Dataset]:
+    """One identification-for-control round: ``model``'s own controller with dither on
+    ``plant`` (:func:`~flinn.evaluation.identification.identification_data`, loops from half
+    the box around each of ``targets``), then ``config`` fine-tuned from ``model`` at
+    :data:`ROUND_LEARNING_RATE` on ``data`` plus those logs, into ``run_dir``. Returns the
+    training and the logs. Raises :class:`~flinn.errors.ControlError` if every loop blew up."""
+    logs = identification_data(
+        model,
+        plant,
+        targets,
+        runs=runs,
+        duration=duration,
+        seed=ROUND_SEED,
+        start_fraction=ROUND_START_FRACTION,
+    )
+    tuned = train(
+        data.concatenate(logs),
+        config.replace(learning_rate=ROUND_LEARNING_RATE),
+        run_dir,
+        init=model,
+        **(train_options or {}),
+    )
+    return tuned, logs
+
+
+def train_control_model(
+    root: str | Path,
+    predictor: FLNet,
+    data: Dataset,
+    plant: Any,
+    config: TrainConfig,
+    stage: ControlStage,
+    *,
+    system: str | None = None,
+    log: Say = print,
+    train_options: dict[str, Any] | None = None,
+) -> FLNet:
+    """Train the control checkpoint of the run folder ``root`` into ``root/control/``.
+
+    From ``predictor`` (trained on ``data`` with ``config``): a fine-tune with the one-step
+    weight ``stage.a5`` (skipped where ``config`` has it already), then one
+    :func:`identification_round` on ``plant`` (a built-in system or any
+    :class:`~flinn.plants.Plant` at the model's dt). ``control/control.json`` names the
+    checkpoint (the round's last: the round does not lower the open-loop validation error,
+    so its best would be the model before it) and how it was made; it is written last, so a
+    stage that stopped leaves no control model. Returns the control model.
+    """
+    folder = Path(root) / CONTROL_FOLDER
+    if folder.exists():  # an earlier stage that did not finish: start it again
+        shutil.rmtree(folder)
+    options = dict(train_options or {})
+    loss = dataclasses.replace(config.loss, a5=stage.a5)
+    model, record = predictor, {"a5": stage.a5, "finetune_epochs": 0}
+    if config.loss.a5 != stage.a5:
+        log(f"control model: fine-tuning with a5 = {stage.a5:g} for {stage.finetune_epochs} epochs")
+        first = train(
+            data,
+            config.replace(loss=loss, epochs=stage.finetune_epochs),
+            folder / "finetune",
+            init=predictor,
+            **options,
+        )
+        _check_finished(first)
+        model, record["finetune_epochs"] = first.model, stage.finetune_epochs
+    targets = list(stage.targets) if stage.targets is not None else _targets(model, system)
+    log(
+        f"control model: identification round on the plant, {stage.runs} loops of "
+        f"{stage.duration:g} s at the first output = {[round(t, 4) for t in targets]}"
+    )
+    tuned, logs = identification_round(
+        model,
+        data,
+        plant,
+        config.replace(loss=loss, epochs=stage.round_epochs),
+        folder / "round1",
+        targets,
+        runs=stage.runs,
+        duration=stage.duration,
+        train_options=options,
+    )
+    _check_finished(tuned)
+    logs.save(folder / "round1-logs.npz")
+    record.update(
+        checkpoint="round1/last.safetensors",
+        round_epochs=stage.round_epochs,
+        round_runs=logs.num_trajectories,
+        round_duration_s=stage.duration,
+        round_targets=targets,
+        round_learning_rate=ROUND_LEARNING_RATE,
+        round_start_fraction=ROUND_START_FRACTION,
+        round_seed=ROUND_SEED,
+    )
+    (folder / CONTROL_RECORD).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    return load_run(folder / "round1", which="last").model
+
+
+def _targets(model: FLNet, system: str | None) -> list[float]:
+    """:func:`round_targets` for ``model``'s first output."""
+    outputs = model.config.outputs
+    first = int(outputs[0]) if outputs else 0
+    low, high = model.training_domain()[:2]
+    return round_targets(system, float(high[first] - low[first]))
+
+
+def _check_finished(result: TrainingResult) -> None:
+    """Stop the stage where its training was interrupted (no control model is written)."""
+    if result.stopped == "interrupted":
+        raise KeyboardInterrupt
