@@ -150,7 +150,8 @@ def mpc_settings(
 ) -> MPCSettings:
     """:class:`~flinn.feedback.mpc_core.MPCSettings` from a user's arguments, checked, for
     ``n`` states and ``m = len(outputs)`` inputs: ``u_bounds`` ``(lo, hi)``, numbers or
-    ``(m,)``; the rest as :class:`MPCController` takes them. A mistake raises :class:`~flinn.errors.ControlError`."""
+    ``(m,)``; the rest as :class:`MPCController` takes them. A mistake raises
+    :class:`~flinn.errors.ControlError`."""
     m = len(outputs)
     p = 1 if period is None else _samples(period, dt, "period", "model periods")
     moves = _samples(horizon_s, p * dt, "horizon_s", "periods")

@@ -8,7 +8,6 @@ from typing import Any
 from ..data import Dataset
 from ..errors import ControlError
 from ..evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
-from ..evaluation.control_plots import plot_benchmark
 from ..evaluation.control_model import (
     CONTROL_A5,
     DEFAULT_CONTROL_A5,
@@ -18,6 +17,7 @@ from ..evaluation.control_model import (
     identification_round,
     round_targets,
 )
+from ..evaluation.control_plots import plot_benchmark
 from ..evaluation.plots import save_figure
 from ..losses import LossWeights
 from ..models import FLNet
