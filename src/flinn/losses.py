@@ -3,6 +3,8 @@ weighted sum."""
 
 from __future__ import annotations
 
+import functools
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -249,27 +251,23 @@ def flinn_loss(
         raise ArgumentError(f"eps3 must be > 0, got {eps3}")
     w = weights if weights is not None else LossWeights()
     r = rollout if rollout is not None else model.rollout(x, u)
-    l1 = trajectory_loss(r.x_hat, x[:, 1:], state_weights)
-    l2 = controllability_loss(model.linear, eps2)
-    l3 = input_bound_loss(r.v, eps3)
-    l4 = pole_magnitude_loss(model.linear)
-    total = w.a1 * l1 + w.a2 * l2 + w.a3 * l3 + w.a4 * l4
+    terms = {
+        "l1": trajectory_loss(r.x_hat, x[:, 1:], state_weights),
+        "l2": controllability_loss(model.linear, eps2),
+        "l3": input_bound_loss(r.v, eps3),
+        "l4": pole_magnitude_loss(model.linear),
+    }
+    # a1 L1 + a2 L2 + a3 L3 + a4 L4, added in that order: term "li" has the weight "ai".
+    total = functools.reduce(operator.add, (getattr(w, "a" + k[1:]) * t for k, t in terms.items()))
     if model.has_prior and w.prior_weight > 0:
         # The corrections at every tenth state of the windows (the penalty is a mean).
         total = total + w.prior_weight * model.prior_penalty(x[:, :-1:10])
-    l5 = torch.zeros_like(l1)
+    terms["l5"] = torch.zeros_like(terms["l1"])
     if w.a5 > 0:
         scale = step_scale if step_scale is not None else increment_scale(x, model.dt)
-        l5 = one_step_loss(model, x, r.v, scale, step_weights)
-        total = total + w.a5 * l5
-    return LossTerms(
-        total=total,
-        l1=l1,
-        l2=l2,
-        l3=l3,
-        l4=l4,
-        l5=l5,
-        # Reported, not trained: a second small matrix_exp is cheaper than two code paths.
-        controllability=_detached_ratio(model.linear),
-        max_abs_v=r.v.detach().abs().max(),
-    )
+        terms["l5"] = one_step_loss(model, x, r.v, scale, step_weights)
+        total = total + w.a5 * terms["l5"]
+    # controllability is reported, not trained: a second small matrix_exp is cheaper than
+    # two code paths.
+    ratio, max_v = _detached_ratio(model.linear), r.v.detach().abs().max()
+    return LossTerms(total, **terms, controllability=ratio, max_abs_v=max_v)

@@ -154,52 +154,60 @@ def loop_metrics(
     x = result.x
     ref = np.broadcast_to(np.asarray(x_ref, dtype=np.float64), x.shape[1:])
     dist = (np.abs(x - ref[None]) / width).max(axis=2)  # (N, K+1), NaN after a blow-up
-    outside = ~(dist <= radius)
-    samples = outside.shape[1]
-    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
-    last_out = np.where(outside.any(axis=1), last_out, -1)
-    settled = last_out < samples - 1
-    times = result.times
-    settling = np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
+    samples = dist.shape[1]
     tail = max(1, samples // 10)
     with np.errstate(invalid="ignore"):
         offset = np.nanmean(dist[:, -tail:], axis=1) if np.isfinite(dist).any() else dist[:, -1]
-    diverged = result.diverged
-    offset = np.where(diverged, np.inf, offset)
-    ise = np.where(diverged, np.inf, np.nansum(dist[:, :-1] ** 2, axis=1) * result.dt)
     j = output
     out_err = (x[:, :-1, j] - ref[None, :-1, j]) / width[j]
-    ise_output = np.where(diverged, np.inf, np.nansum(out_err**2, axis=1) * result.dt)
+    figures = {
+        "offset": offset,
+        "ise": np.nansum(dist[:, :-1] ** 2, axis=1) * result.dt,
+        "ise_output": np.nansum(out_err**2, axis=1) * result.dt,
+    }
+    if tracking:
+        e = x[:, :, j] - ref[None, :, j]
+        figures["rms_tracking"] = np.sqrt(np.mean(e**2, axis=1))
+        figures["rms_tracking_late"] = np.sqrt(np.mean(e[:, samples // 2 :] ** 2, axis=1))
+    # A loop that blew up scores inf on every error figure.
+    diverged = result.diverged
+    figures = {k: np.where(diverged, np.inf, v) for k, v in figures.items()}
     per_input = None
     if result.u.ndim == 3:  # m >= 2 inputs
         per_input = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
         peak_u = per_input.max(axis=1)
     else:
         peak_u = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
-    od = result.out_of_domain if result.out_of_domain is not None else np.zeros(x.shape[:2], bool)
-    sat = result.saturated if result.saturated is not None else np.zeros(x.shape[:2], bool)
-    if sat.ndim == 3:
-        sat = sat.any(axis=2)
-    rms = late = None
-    if tracking:
-        e = x[:, :, j] - ref[None, :, j]
-        rms = np.sqrt(np.mean(e**2, axis=1))
-        late = np.sqrt(np.mean(e[:, samples // 2 :] ** 2, axis=1))
-        rms = np.where(diverged, np.inf, rms)
-        late = np.where(diverged, np.inf, late)
     return LoopMetrics(
-        settling_time=settling,
-        offset=offset,
-        ise=ise,
-        ise_output=ise_output,
+        settling_time=_settling_time(dist, radius, result.times),
         peak_u=peak_u,
         diverged=diverged,
-        out_of_domain=od.mean(axis=1),
-        saturated=sat.mean(axis=1),
-        rms_tracking=rms,
-        rms_tracking_late=late,
+        out_of_domain=_sample_fraction(result.out_of_domain, dist.shape),
+        saturated=_sample_fraction(result.saturated, dist.shape),
         peak_u_per_input=per_input,
+        **figures,
     )
+
+
+def _settling_time(dist: np.ndarray, radius: float, times: np.ndarray) -> np.ndarray:
+    """``(N,)``: the first time after which each loop's distance ``dist`` ``(N, K+1)`` stays
+    within ``radius``, s (inf: never)."""
+    outside = ~(dist <= radius)
+    samples = outside.shape[1]
+    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
+    last_out = np.where(outside.any(axis=1), last_out, -1)
+    settled = last_out < samples - 1
+    return np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
+
+
+def _sample_fraction(flags: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+    """``(N,)``: the fraction of samples flagged in ``flags`` ``(N, K+1)`` or ``(N, K+1, m)``
+    (any input), 0 where there are no flags."""
+    if flags is None:
+        flags = np.zeros(shape, bool)
+    if flags.ndim == 3:
+        flags = flags.any(axis=2)
+    return flags.mean(axis=1)
 
 
 class _Tracking:

@@ -112,30 +112,11 @@ def evaluate_model(
     (``sindyc-fl``, run like the analytic baseline); default ``system``. ``peer_log`` gets
     the peers' progress lines (their hyper-parameter searches can take minutes)."""
     horizons = horizons_within(dataset, horizons)
-    # Long-horizon statistics on the common length (the shortest trajectory).
-    steps = int(dataset.lengths.min())
-    preds = predict_dataset(model, dataset)
-    x_hat = np.stack([p[:steps] for p in preds])
-    x = np.stack([t.x[:steps] for t in dataset])
-    learned = error_at_horizons(x_hat, x, dataset.dt, horizons)
-    curve = error_curve(x_hat, x, dataset.dt)
-    single = single_step_on_dataset(model, dataset)
-    analytic = None
-    dense = dataset
-    if system is not None or peers:
-        dense = (
-            dataset
-            if dataset.is_dense
-            else Dataset(
-                x,
-                np.stack([t.u[:steps] for t in dataset]),
-                dataset.dt,
-                dataset.system,
-                dataset.state_names,
-                # The excitation in the metadata lets the baseline rebuild the exact input.
-                metadata=dataset.metadata,
-            )
-        )
+    ev = _learned_evaluation(model, dataset, system, horizons)
+    if system is None and not peers:
+        return ev
+    dense = _dense(dataset)
+    analytic = prior = None
     if system is not None:
         analytic = evaluate_analytic(
             dense,
@@ -144,7 +125,6 @@ def evaluate_model(
             horizons=horizons,
             progress=baseline_progress,
         )
-    prior = None
     if system is not None and model.config.prior is not None:
         prior = _prior_alone(model.config.prior, dense, system, analytic, exact_baseline, horizons)
     peer_results: dict[str, PeerEvaluation] = {}
@@ -161,15 +141,42 @@ def evaluate_model(
             options=peer_options,
             log=peer_log,
         )
+    return dataclasses.replace(ev, analytic=analytic, peers=peer_results, prior=prior)
+
+
+def _learned_evaluation(
+    model: FLNet, dataset: Dataset, system: ControlAffineSystem | None, horizons: list[float]
+) -> Evaluation:
+    """The learned model's errors alone: long-horizon statistics on the common length (the
+    shortest trajectory) and the single-step errors; no baseline, no peers."""
+    steps = int(dataset.lengths.min())
+    preds = predict_dataset(model, dataset)
+    x_hat = np.stack([p[:steps] for p in preds])
+    x = np.stack([t.x[:steps] for t in dataset])
     return Evaluation(
         system=system.name if system is not None else dataset.system,
         state_names=dataset.state_names,
-        learned=learned,
-        learned_curve=curve,
-        single_step=single,
-        analytic=analytic,
-        peers=peer_results,
-        prior=prior,
+        learned=error_at_horizons(x_hat, x, dataset.dt, horizons),
+        learned_curve=error_curve(x_hat, x, dataset.dt),
+        single_step=single_step_on_dataset(model, dataset),
+        analytic=None,
+    )
+
+
+def _dense(dataset: Dataset) -> Dataset:
+    """``dataset`` as one dense block cut to its shortest trajectory (itself when it is
+    dense already), for the baseline and the peers."""
+    if dataset.is_dense:
+        return dataset
+    steps = int(dataset.lengths.min())
+    return Dataset(
+        np.stack([t.x[:steps] for t in dataset]),
+        np.stack([t.u[:steps] for t in dataset]),
+        dataset.dt,
+        dataset.system,
+        dataset.state_names,
+        # The excitation in the metadata lets the baseline rebuild the exact input.
+        metadata=dataset.metadata,
     )
 
 
