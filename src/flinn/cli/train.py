@@ -10,6 +10,9 @@ from .options import finish_parser, positive_float, positive_int, seed
 
 __all__ = ["add_parser", "run", "training_config"]
 
+#: The options that override a field of the same name in the training config.
+_CONFIG_OVERRIDES = ("epochs", "learning_rate", "max_minutes", "seed", "strategy")
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``train`` to the subcommands."""
@@ -68,15 +71,9 @@ def run(args: argparse.Namespace) -> int:
         return _resume(args)
     if not args.system and not args.data and not args.init:
         raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
-    config = training_config(
-        args,
-        epochs=args.epochs,
-        max_minutes=args.max_minutes,
-        seed=args.seed,
-        strategy=args.strategy,
-        learning_rate=args.learning_rate,
-        outputs=tuple(args.outputs) if args.outputs else None,
-    )
+    overrides = {name: getattr(args, name) for name in _CONFIG_OVERRIDES}
+    outputs = tuple(args.outputs) if args.outputs else None
+    config = training_config(args, **overrides, outputs=outputs)
     if args.prior is not None:
         config = config.replace(model=dataclasses.replace(config.model, prior=args.prior))
     result = start_run(
@@ -97,22 +94,8 @@ def _resume(args: argparse.Namespace) -> int:
 
     if args.init or (args.data and len(args.data) > 1):
         raise FlinnError("--resume continues a run as it was: give at most one --data, no --init")
-    given = [
-        flag
-        for flag, value in (
-            ("--system", args.system),
-            ("--config", args.config),
-            ("--out", args.out),
-            ("--epochs", args.epochs),
-            ("--learning-rate", args.learning_rate),
-            ("--max-minutes", args.max_minutes),
-            ("--seed", args.seed),
-            ("--strategy", args.strategy),
-            ("--outputs", args.outputs),
-            ("--prior", args.prior),
-        )
-        if value is not None
-    ]
+    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior")
+    given = [_flag(name) for name in ignored if getattr(args, name) is not None]
     if given:
         raise FlinnError(
             f"--resume continues {args.resume} with its own config.toml, so "
@@ -122,6 +105,11 @@ def _resume(args: argparse.Namespace) -> int:
     data = args.data[0] if args.data else None
     result = resume_run(args.resume, data=data, device=args.device, log=print)
     return _report_training(result)
+
+
+def _flag(dest: str) -> str:
+    """The option whose value argparse stores as ``dest``: ``max_minutes`` -> ``--max-minutes``."""
+    return "--" + dest.replace("_", "-")
 
 
 def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
