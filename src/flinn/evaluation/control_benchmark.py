@@ -15,8 +15,8 @@ tracking of a smooth reference for the output ``h = x1``. Distances are measured
 units of the training box width (``system.initial_box``): "settled" means inside a ball of
 ``radius`` (default 1 %) of the box width around the target and staying there.
 
-A system with ``m >= 2`` inputs (:class:`~flinn.systems.multi_input.MultiInputSystem`) runs
-the same scenarios with the same controllers, integrating and linearizing on the system's
+A system with ``m >= 2`` inputs (any :class:`~flinn.systems.ControlAffineSystem`) runs the same
+scenarios with the same controllers, integrating and linearizing on the system's
 ``output_states`` (one per input), saturating each input to its own training range. Its
 non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the tracked output is
 the first one, ``x[output_states[0]]``, while the others hold their equilibrium values, and
@@ -477,8 +477,8 @@ def run_control_benchmark(
             None to run the analytic controllers alone (at ``config.dt``; ``u_limit=None``
             then means no saturation).
         system: the true system (``initial_box`` gives the starts and the box width): a
-            single-input one or a :class:`~flinn.systems.multi_input.MultiInputSystem` with
-            ``m >= 2`` inputs (see the module docstring); or any
+            :class:`~flinn.systems.ControlAffineSystem` of one input or ``m >= 2`` inputs
+            (see the module docstring); or any
             :class:`~flinn.plants.Plant` at the model's period. A plant without a known
             model (a gymnasium environment, a user's plant) has no analytic law to compare
             with: the learned controller runs alone, regulating to the origin and to
