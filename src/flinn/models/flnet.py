@@ -306,30 +306,38 @@ class FLNet(nn.Module):
         if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= _FLOAT_MAX):
             raise ArgumentError(f"dt must be a positive sampling period in seconds, got {dt!r}")
         self._n, self._dt, self._config = int(n), float(dt), config
-        if config.inputs > 1:
-            self._init_multi_input(config)
-            return
-        self._m = 1
+        m = self._m = config.inputs
+        if m > 1:
+            self._indices = self._input_indices(config)
         self.x_norm = Normalizer(n)
-        self.u_norm = Normalizer(1)
-        self.alpha_net = MLP(n, 1, config.alpha_hidden)
-        self.beta_net = MLP(n, 1, config.beta_hidden)
+        self.u_norm = Normalizer(m)
+        self.alpha_net = MLP(n, m, config.alpha_hidden)
+        self.beta_net = MLP(n, m * m, config.beta_hidden)
+        if m > 1:
+            self.gain = InvertibleGain(m, config.eps1)
         with torch.no_grad():
             # Start beta near +std_u: v then starts near the normalised input instead of
             # ~10x it (default-initialised outputs are ~0.1), and far from the eps1 floor.
-            self.beta_net.net[-1].bias.fill_(1.0)
+            # With m inputs D starts near 1, L and U near the identity: beta near diag(std_u).
+            bias = self.beta_net.net[-1].bias
+            bias[:m].fill_(1.0)
+            bias[m:].zero_()
         self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
         rate_scale = config.rate_scale if config.rate_scale is not None else 1.0 / dt
-        self.linear = DiscreteLinearModel(n, dt, rate_scale)
+        indices = self._indices if m > 1 else None  # None: the single-input chain's own path
+        self.linear = DiscreteLinearModel(n, dt, rate_scale, indices=indices)
         # The training domain (a controller's trust region): the box of the training states
         # and the range of the training inputs, set by from_data_statistics. +-inf until then,
-        # and for checkpoints saved before these buffers existed (see _default_domain).
+        # and for checkpoints saved before these buffers existed (see _default_domain). The
+        # input range of one input is a scalar, as it always was.
+        u_shape = () if m == 1 else (m,)
         self.register_buffer("x_min", torch.full((n,), -torch.inf))
         self.register_buffer("x_max", torch.full((n,), torch.inf))
-        self.register_buffer("u_min", torch.tensor(-torch.inf))
-        self.register_buffer("u_max", torch.tensor(torch.inf))
+        self.register_buffer("u_min", torch.full(u_shape, -torch.inf))
+        self.register_buffer("u_max", torch.full(u_shape, torch.inf))
         self.register_load_state_dict_pre_hook(_default_domain)
-        self.prior_maps = self._check_prior(prior)
+        # ModelConfig refuses a prior with several inputs.
+        self.prior_maps = self._check_prior(prior) if m == 1 else None
         if self.prior_maps is not None:
             self._init_prior()
         self.to(config.torch_dtype)
@@ -386,9 +394,10 @@ class FLNet(nn.Module):
         """Whether the learned maps correct a prior's feedback linearization."""
         return self.prior_maps is not None
 
-    def _init_multi_input(self, config: ModelConfig) -> None:
-        """The modules of a model with ``m = config.inputs >= 2`` inputs."""
-        n, m, dt = self._n, config.inputs, self._dt
+    def _input_indices(self, config: ModelConfig) -> tuple[int, ...]:
+        """The controllability indices of a model with ``m = config.inputs >= 2`` inputs,
+        its inputs and outputs checked against the ``n`` states."""
+        n, m = self._n, config.inputs
         if m > n:
             raise ArgumentError(f"a model of {n} states cannot have {m} inputs (at most n)")
         indices = config.indices if config.indices is not None else default_indices(n, m)
@@ -398,28 +407,7 @@ class FLNet(nn.Module):
             )
         if config.outputs is not None and max(config.outputs) >= n:
             raise ArgumentError(f"output state indices {config.outputs} must be below n = {n}")
-        self._m, self._indices = m, tuple(indices)
-        self.x_norm = Normalizer(n)
-        self.u_norm = Normalizer(m)
-        self.alpha_net = MLP(n, m, config.alpha_hidden)
-        self.beta_net = MLP(n, m * m, config.beta_hidden)
-        self.gain = InvertibleGain(m, config.eps1)
-        with torch.no_grad():
-            # As for one input: D starts near 1, L and U near the identity, so beta starts
-            # near diag(std_u) and v near u~.
-            bias = self.beta_net.net[-1].bias
-            bias[:m].fill_(1.0)
-            bias[m:].zero_()
-        self.inn = InvertibleMap(n, config.blocks, config.coupling_hidden, config.s_bound)
-        rate_scale = config.rate_scale if config.rate_scale is not None else 1.0 / dt
-        self.linear = DiscreteLinearModel(n, dt, rate_scale, indices=self._indices)
-        self.register_buffer("x_min", torch.full((n,), -torch.inf))
-        self.register_buffer("x_max", torch.full((n,), torch.inf))
-        self.register_buffer("u_min", torch.full((m,), -torch.inf))
-        self.register_buffer("u_max", torch.full((m,), torch.inf))
-        self.register_load_state_dict_pre_hook(_default_domain)
-        self.prior_maps = None  # ModelConfig refuses a prior with several inputs
-        self.to(config.torch_dtype)
+        return tuple(indices)
 
     @property
     def n(self) -> int:
