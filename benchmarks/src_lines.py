@@ -43,6 +43,8 @@ FEATURE_MODULES: dict[str, str] = {
     "src/flinn/evaluation/plant_targets.py": "21: control on a plant",
     "src/flinn/evaluation/control_peers.py": "21: sindyc-fl in flinn control",
     "src/flinn/evaluation/peers/sindyc_control.py": "21: sindyc-fl in flinn control",
+    "src/flinn/evaluation/control_model.py": "21: the run's control model",
+    "src/flinn/cli/train_control.py": "21: flinn train's control-model stage",
     "src/flinn/training/outputs.py": "21: inferred outputs",
     "src/flinn/feedback/mpc.py": "23: constrained MPC",
     "src/flinn/feedback/mpc_core.py": "23: constrained MPC",

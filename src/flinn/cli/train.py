@@ -114,7 +114,7 @@ def _resume(args: argparse.Namespace) -> int:
 
     if args.init or (args.data and len(args.data) > 1):
         raise FlinnError("--resume continues a run as it was: give at most one --data, no --init")
-    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior")
+    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior", "plant")
     given = [_flag(name) for name in ignored if getattr(args, name) is not None]
     if given:
         raise FlinnError(
