@@ -110,7 +110,9 @@ def test_system_must_fit_the_data(
     assert main([*argv, "--system", "c2", "--out", str(tmp_path / "b")]) == 2  # n = 3
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     out = tmp_path / "c"
-    assert main([*argv, "--system", "c1", "--out", str(out)]) == 0  # the logs' own system
+    assert (
+        main([*argv, "--system", "c1", "--out", str(out), "--no-control-model"]) == 0
+    )  # the logs' own system
     assert json.loads((out / "source.json").read_text())["system"] == "c1"
 
 

@@ -40,7 +40,16 @@ def test_train_lays_the_config_over_the_recipe_and_shows_l1(
     c1_csv: Path, tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     run = tmp_path / "run"
-    argv = ["train", "--data", str(c1_csv), "--system", "c1", "--config", str(tiny)]
+    argv = [
+        "train",
+        "--data",
+        str(c1_csv),
+        "--system",
+        "c1",
+        "--config",
+        str(tiny),
+        "--no-control-model",
+    ]
     assert main([*argv, "--out", str(run)]) == 0
     printed = capsys.readouterr()
     assert "config: the c1 recipe with epochs, " in printed.out and str(tiny) in printed.out
