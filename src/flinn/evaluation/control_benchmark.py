@@ -15,8 +15,8 @@ tracking of a smooth reference for the output ``h = x1``. Distances are measured
 units of the training box width (``system.initial_box``): "settled" means inside a ball of
 ``radius`` (default 1 %) of the box width around the target and staying there.
 
-A system with ``m >= 2`` inputs (:class:`~flinn.systems.multi_input.MultiInputSystem`) runs
-the same scenarios with the same controllers, integrating and linearizing on the system's
+A system with ``m >= 2`` inputs (any :class:`~flinn.systems.ControlAffineSystem`) runs the same
+scenarios with the same controllers, integrating and linearizing on the system's
 ``output_states`` (one per input), saturating each input to its own training range. Its
 non-zero equilibrium fixes every output (:data:`EQUILIBRIUM_OUTPUTS`), the tracked output is
 the first one, ``x[output_states[0]]``, while the others hold their equilibrium values, and
@@ -154,52 +154,60 @@ def loop_metrics(
     x = result.x
     ref = np.broadcast_to(np.asarray(x_ref, dtype=np.float64), x.shape[1:])
     dist = (np.abs(x - ref[None]) / width).max(axis=2)  # (N, K+1), NaN after a blow-up
-    outside = ~(dist <= radius)
-    samples = outside.shape[1]
-    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
-    last_out = np.where(outside.any(axis=1), last_out, -1)
-    settled = last_out < samples - 1
-    times = result.times
-    settling = np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
+    samples = dist.shape[1]
     tail = max(1, samples // 10)
     with np.errstate(invalid="ignore"):
         offset = np.nanmean(dist[:, -tail:], axis=1) if np.isfinite(dist).any() else dist[:, -1]
-    diverged = result.diverged
-    offset = np.where(diverged, np.inf, offset)
-    ise = np.where(diverged, np.inf, np.nansum(dist[:, :-1] ** 2, axis=1) * result.dt)
     j = output
     out_err = (x[:, :-1, j] - ref[None, :-1, j]) / width[j]
-    ise_output = np.where(diverged, np.inf, np.nansum(out_err**2, axis=1) * result.dt)
+    figures = {
+        "offset": offset,
+        "ise": np.nansum(dist[:, :-1] ** 2, axis=1) * result.dt,
+        "ise_output": np.nansum(out_err**2, axis=1) * result.dt,
+    }
+    if tracking:
+        e = x[:, :, j] - ref[None, :, j]
+        figures["rms_tracking"] = np.sqrt(np.mean(e**2, axis=1))
+        figures["rms_tracking_late"] = np.sqrt(np.mean(e[:, samples // 2 :] ** 2, axis=1))
+    # A loop that blew up scores inf on every error figure.
+    diverged = result.diverged
+    figures = {k: np.where(diverged, np.inf, v) for k, v in figures.items()}
     per_input = None
     if result.u.ndim == 3:  # m >= 2 inputs
         per_input = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
         peak_u = per_input.max(axis=1)
     else:
         peak_u = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
-    od = result.out_of_domain if result.out_of_domain is not None else np.zeros(x.shape[:2], bool)
-    sat = result.saturated if result.saturated is not None else np.zeros(x.shape[:2], bool)
-    if sat.ndim == 3:
-        sat = sat.any(axis=2)
-    rms = late = None
-    if tracking:
-        e = x[:, :, j] - ref[None, :, j]
-        rms = np.sqrt(np.mean(e**2, axis=1))
-        late = np.sqrt(np.mean(e[:, samples // 2 :] ** 2, axis=1))
-        rms = np.where(diverged, np.inf, rms)
-        late = np.where(diverged, np.inf, late)
     return LoopMetrics(
-        settling_time=settling,
-        offset=offset,
-        ise=ise,
-        ise_output=ise_output,
+        settling_time=_settling_time(dist, radius, result.times),
         peak_u=peak_u,
         diverged=diverged,
-        out_of_domain=od.mean(axis=1),
-        saturated=sat.mean(axis=1),
-        rms_tracking=rms,
-        rms_tracking_late=late,
+        out_of_domain=_sample_fraction(result.out_of_domain, dist.shape),
+        saturated=_sample_fraction(result.saturated, dist.shape),
         peak_u_per_input=per_input,
+        **figures,
     )
+
+
+def _settling_time(dist: np.ndarray, radius: float, times: np.ndarray) -> np.ndarray:
+    """``(N,)``: the first time after which each loop's distance ``dist`` ``(N, K+1)`` stays
+    within ``radius``, s (inf: never)."""
+    outside = ~(dist <= radius)
+    samples = outside.shape[1]
+    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
+    last_out = np.where(outside.any(axis=1), last_out, -1)
+    settled = last_out < samples - 1
+    return np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
+
+
+def _sample_fraction(flags: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+    """``(N,)``: the fraction of samples flagged in ``flags`` ``(N, K+1)`` or ``(N, K+1, m)``
+    (any input), 0 where there are no flags."""
+    if flags is None:
+        flags = np.zeros(shape, bool)
+    if flags.ndim == 3:
+        flags = flags.any(axis=2)
+    return flags.mean(axis=1)
 
 
 class _Tracking:
@@ -469,8 +477,8 @@ def run_control_benchmark(
             None to run the analytic controllers alone (at ``config.dt``; ``u_limit=None``
             then means no saturation).
         system: the true system (``initial_box`` gives the starts and the box width): a
-            single-input one or a :class:`~flinn.systems.multi_input.MultiInputSystem` with
-            ``m >= 2`` inputs (see the module docstring); or any
+            :class:`~flinn.systems.ControlAffineSystem` of one input or ``m >= 2`` inputs
+            (see the module docstring); or any
             :class:`~flinn.plants.Plant` at the model's period. A plant without a known
             model (a gymnasium environment, a user's plant) has no analytic law to compare
             with: the learned controller runs alone, regulating to the origin and to
