@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from fixed_point_run import exact_start_config
 from torch import Tensor
 
-from fixed_point_run import exact_start_config
 from flinn.generation import simulate_dataset
-from flinn.losses import LossWeights, flinn_loss
+from flinn.losses import flinn_loss
 from flinn.models import FLNet
 from flinn.systems import get_system
 from flinn.training.problem import Problem, prepare, validation_error
@@ -42,8 +42,12 @@ def _grad(model: FLNet, value: Tensor) -> Tensor:
     """d value / d every parameter, flattened (zeros where no gradient reaches)."""
     params = list(model.parameters())
     grads = torch.autograd.grad(value, params, allow_unused=True, retain_graph=True)
-    return torch.cat([(g if g is not None else torch.zeros_like(p)).flatten()
-                      for g, p in zip(grads, params, strict=True)]).double()
+    return torch.cat(
+        [
+            (g if g is not None else torch.zeros_like(p)).flatten()
+            for g, p in zip(grads, params, strict=True)
+        ]
+    ).double()
 
 
 def _masks(model: FLNet) -> dict[str, Tensor]:
@@ -79,9 +83,17 @@ def _term_grads(model: FLNet, problem: Problem, window: int) -> dict[str, list[T
     probe = dataclasses.replace(w, a5=1.0)
     for _ in range(BATCHES):
         x, u = problem.sampler.sample(config.batch_size, window, rng)
-        terms = flinn_loss(model, x, u, eps3=problem.eps3, weights=probe,
-                           state_weights=problem.weights, eps2=config.eps2,
-                           step_scale=problem.step_scale, step_weights=problem.step_weights)
+        terms = flinn_loss(
+            model,
+            x,
+            u,
+            eps3=problem.eps3,
+            weights=probe,
+            state_weights=problem.weights,
+            eps2=config.eps2,
+            step_scale=problem.step_scale,
+            step_weights=problem.step_weights,
+        )
         values.append(float(terms.l1))
         grads = {t: weights[t] * _grad(model, getattr(terms, t)) for t in TERMS}
         for t in TERMS:
@@ -98,16 +110,20 @@ def _cos(a: Tensor, b: Tensor) -> float:
 
 def _gradient_rows(model: FLNet, problem: Problem, g_val: Tensor) -> list[list[object]]:
     masks = _masks(model)
-    rows = [["validation metric", "-", float(g_val.norm()), 1.0, "-", "-"]
-            + [float(g_val[m].norm()) for m in masks.values()]]
+    rows = [
+        ["validation metric", "-", float(g_val.norm()), 1.0, "-", "-"]
+        + [float(g_val[m].norm()) for m in masks.values()]
+    ]
     for window in (10, 50):
         per_batch = _term_grads(model, problem, window)
         for term, gs in per_batch.items():
             mean = torch.stack(gs).mean(0)
             batch_norm = float(torch.stack([g.norm() for g in gs]).mean())
             batch_cos = float(np.mean([_cos(g, g_val) for g in gs]))
-            rows.append([term, window, float(mean.norm()), _cos(mean, g_val), batch_norm,
-                         batch_cos] + [float(mean[m].norm()) for m in masks.values()])
+            rows.append(
+                [term, window, float(mean.norm()), _cos(mean, g_val), batch_norm, batch_cos]
+                + [float(mean[m].norm()) for m in masks.values()]
+            )
     return rows
 
 
@@ -121,8 +137,9 @@ def _zoh_residual(model: FLNet, problem: Problem) -> list[list[object]]:
     pred = model.linear.step(z0, v)
     res = (z1 - pred).square().mean(0).sqrt()
     inc = (z1 - z0).square().mean(0).sqrt()
-    return [[f"z{i + 1}", float(res[i]), float(inc[i]), float(res[i] / inc[i])]
-            for i in range(len(res))]
+    return [
+        [f"z{i + 1}", float(res[i]), float(inc[i]), float(res[i] / inc[i])] for i in range(len(res))
+    ]
 
 
 def _one_epoch(
@@ -132,14 +149,22 @@ def _one_epoch(
     parameter or only on one of :data:`GROUPS` (the others held)."""
     model = copy.deepcopy(model)
     config = problem.config
-    params = [p for name, p in model.named_parameters()
-              if group is None or name.startswith(GROUPS[group])]
+    params = [
+        p for name, p in model.named_parameters() if group is None or name.startswith(GROUPS[group])
+    ]
     opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(3)
     for _ in range(config.steps_per_epoch):
         x, u = problem.sampler.sample(config.batch_size, window, rng)
-        terms = flinn_loss(model, x, u, eps3=problem.eps3, weights=config.loss,
-                           state_weights=problem.weights, eps2=config.eps2)
+        terms = flinn_loss(
+            model,
+            x,
+            u,
+            eps3=problem.eps3,
+            weights=config.loss,
+            state_weights=problem.weights,
+            eps2=config.eps2,
+        )
         opt.zero_grad()
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
@@ -149,8 +174,9 @@ def _one_epoch(
 
 def main() -> None:
     torch.set_num_threads(1)
-    problem, model = prepare(simulate_dataset(get_system("c2"), seed=0),
-                             exact_start_config({}), device="cpu")
+    problem, model = prepare(
+        simulate_dataset(get_system("c2"), seed=0), exact_start_config({}), device="cpu"
+    )
     val0 = validation_error(model, problem.x_val, problem.u_val)
     g_val = _validation_grad(model, problem)
     with torch.no_grad():
@@ -160,15 +186,29 @@ def main() -> None:
         "initial_validation_error": val0,
         "eps3": problem.eps3,
         "groups": list(GROUPS),
-        "gradient_header": ["term", "window", "norm of the mean gradient", "cosine with validation",
-                            "mean per-batch norm", "mean per-batch cosine"]
-                           + [f"norm on {g}" for g in GROUPS],
+        "gradient_header": [
+            "term",
+            "window",
+            "norm of the mean gradient",
+            "cosine with validation",
+            "mean per-batch norm",
+            "mean per-batch cosine",
+        ]
+        + [f"norm on {g}" for g in GROUPS],
         "gradients": _gradient_rows(model, problem, g_val),
         "l1_at_start": {str(k): v for k, v in L1_AT_START.items()},
         "zoh_header": ["component", "rms residual", "rms increment", "ratio"],
         "zoh_residual": _zoh_residual(model, problem),
-        "beta_floor": {"eps1": model.config.eps1, "min |p(b)| on validation states": float(b.abs().min())},
-        "one_epoch_header": ["learning rate", "window", "trained", "validation error after one epoch"],
+        "beta_floor": {
+            "eps1": model.config.eps1,
+            "min |p(b)| on validation states": float(b.abs().min()),
+        },
+        "one_epoch_header": [
+            "learning rate",
+            "window",
+            "trained",
+            "validation error after one epoch",
+        ],
         "one_epoch": [],
     }
     lr0 = problem.config.learning_rate

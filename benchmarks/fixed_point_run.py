@@ -7,9 +7,10 @@ zero, so the untrained model is the exact linearization in Algorithm 1; ``prior_
 so nothing but the recipe's loss holds it there. ``KEY=VALUE`` lays one change over the
 recipe (``learning_rate=1e-4``, ``loss.a3=0``, ``model.rate_scale=10``; values are Python
 literals); ``data=held-v`` trains on benchmarks/fixed_point_data.py's data instead of the
-default C2 data (seed 0). Writes ``docs/results/fixed_point/runs/NAME.json``: the change, the validation error
-before training and after every epoch, the best and the last, and their drift relative to the
-start. A diagnosis: the start uses the true f (benchmarks/RESULTS.md section 9, issue 24).
+default C2 data (seed 0). Writes ``docs/results/fixed_point/trainings/NAME.json``: the change,
+the validation error before training and after every epoch, the best and the last, and their
+drift relative to the start. A diagnosis: the start uses the true f (benchmarks/RESULTS.md
+section 9, issue 24).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from flinn.training.config import TrainConfig
 from flinn.training.recipes import default_config
 
 PRIOR = str(Path(__file__).with_name("c2_true_prior.py")) + ":TRUE"
-OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "fixed_point" / "runs"
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "fixed_point" / "trainings"
 
 
 def exact_start_config(changes: dict[str, object]) -> TrainConfig:

@@ -2,10 +2,10 @@
 
     PYTHONPATH=src:benchmarks python benchmarks/fixed_point_table.py && python docs/refresh.py
 
-Reads ``docs/results/fixed_point/runs/*.json`` (benchmarks/fixed_point_run.py) and
+Reads ``docs/results/fixed_point/trainings/*.json`` (benchmarks/fixed_point_run.py) and
 ``docs/results/fixed_point/gradients.json`` (benchmarks/fixed_point_gradients.py); writes
-``variants.json``, ``l1.json``, ``gradient-table.json``, ``zoh.json`` and ``one-epoch.json`` beside them,
-each ``{"header": [...], "rows": [...]}``.
+``variants.json``, ``l1.json``, ``gradient-table.json``, ``zoh.json`` and ``one-epoch.json``
+beside them, each ``{"header": [...], "rows": [...]}``.
 """
 
 from __future__ import annotations
@@ -19,8 +19,15 @@ from fixed_point_run import exact_start_config
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "fixed_point"
 VARIANT_HEADER = [
-    "run", "change", "epochs (run / planned)", "stopped", "initial validation error",
-    "best validation error", "last validation error", "best drift", "last drift",
+    "run",
+    "change",
+    "epochs (run / planned)",
+    "stopped",
+    "initial validation error",
+    "best validation error",
+    "last validation error",
+    "best drift",
+    "last drift",
     "largest drift",
 ]
 
@@ -29,18 +36,26 @@ def variants() -> dict:
     """One row per run, sorted by name; drifts are ``error / initial - 1`` (largest: of the
     worst epoch)."""
     rows = []
-    for path in sorted((RESULTS / "runs").glob("*.json")):
+    for path in sorted((RESULTS / "trainings").glob("*.json")):
         r = json.loads(path.read_text())
         changes = dict(r["changes"])
         if r.get("data", "default") != "default":
             changes = {"data": r["data"], **changes}
         change = ", ".join(f"{k} = {v}" for k, v in changes.items()) or "none"
-        rows.append([
-            r["name"], change, f"{r['epochs_run']} / {r['epochs_planned']}", r["stopped"],
-            r["initial_validation_error"], r["best_validation_error"],
-            r["last_validation_error"], r["best_drift"], r["last_drift"],
-            r["max_validation_error"] / r["initial_validation_error"] - 1.0,
-        ])
+        rows.append(
+            [
+                r["name"],
+                change,
+                f"{r['epochs_run']} / {r['epochs_planned']}",
+                r["stopped"],
+                r["initial_validation_error"],
+                r["best_validation_error"],
+                r["last_validation_error"],
+                r["best_drift"],
+                r["last_drift"],
+                r["max_validation_error"] / r["initial_validation_error"] - 1.0,
+            ]
+        )
     return {"header": VARIANT_HEADER, "rows": rows}
 
 
@@ -50,7 +65,7 @@ def l1_table() -> dict:
     runs only."""
     start = json.loads((RESULTS / "gradients.json").read_text())["l1_at_start"]
     rows = [["exact start (no training)", start["10"], start["50"]]]
-    for path in sorted((RESULTS / "runs").glob("*.json")):
+    for path in sorted((RESULTS / "trainings").glob("*.json")):
         r = json.loads(path.read_text())
         if r.get("data", "default") != "default":
             continue  # the exact start's L1 above is on the default data
