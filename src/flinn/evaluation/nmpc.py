@@ -24,7 +24,28 @@ from ..errors import ControlError
 from ..systems.multi_input import TwoLinkArm
 from ..systems.paper import C1, C3
 
-__all__ = ["TrueModelNMPC", "casadi_dynamics", "equilibrium_input"]
+__all__ = ["IPOPT_OPTIONS", "TrueModelNMPC", "casadi_dynamics", "equilibrium_input"]
+
+#: IPOPT's options for every solve. Each solve starts from the previous solution shifted by
+#: one move, primal and dual, kept close to it (bound pushes of 1e-6 instead of 1e-2..1e-3)
+#: with a small initial barrier (1e-4, not 0.1): on C3 that halves the median iterations per
+#: solve. ``max_iter``: C3's friction ``f_c sgn(x4)`` jumps at x4 = 0, where its loops come to
+#: rest, and there IPOPT cycles between two iterates without converging (a fifth of a 5 s
+#: run's solves; at IPOPT's default of 3000 iterations such a solve took 20 s). Stopping at
+#: 200 changed the realized cost of the loops by under 1e-4 against 600 (docs/mpc_notes.md).
+IPOPT_OPTIONS: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-8,
+    "max_iter": 200,
+    "mu_init": 1e-4,
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-6,
+    "warm_start_bound_frac": 1e-6,
+    "warm_start_slack_bound_push": 1e-6,
+    "warm_start_slack_bound_frac": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
 
 
 def _c1(system: C1) -> Callable[[Any, Any], Any]:
@@ -111,9 +132,9 @@ def _casadi() -> Any:
 
 class TrueModelNMPC:
     """The true system's nonlinear MPC as a controller: ``reset(batch)``, ``u = ctrl(x)`` every
-    :attr:`dt` (held between moves), :attr:`solve_seconds` (IPOPT's wall time per solve) and
-    :attr:`failures` (solves IPOPT did not finish as optimal; their input is still applied,
-    clipped to the limits).
+    :attr:`dt` (held between moves), :attr:`solve_seconds` (IPOPT's wall time per solve),
+    :attr:`iterations` (IPOPT's per solve) and :attr:`failures` (solves IPOPT did not finish
+    as optimal; their input is still applied, clipped to the limits).
 
     Args:
         system: a built-in system with a CasADi model (:func:`casadi_dynamics`), ``m`` inputs.
@@ -123,6 +144,7 @@ class TrueModelNMPC:
         rk4_step: the prediction's RK4 step, s, at most (a move is split evenly); 10 ms
             keeps a move of C1 within 1e-6 of the plant simulation while a 20-move problem
             solves in tens of milliseconds (one RK4 step per 1 ms sample took ~1 s).
+        ipopt_options: IPOPT options over :data:`IPOPT_OPTIONS` (names without ``ipopt.``).
     """
 
     def __init__(
@@ -138,8 +160,11 @@ class TrueModelNMPC:
         x_hi: np.ndarray,
         x_eq: np.ndarray,
         rk4_step: float = 0.01,
+        ipopt_options: dict[str, Any] | None = None,
     ) -> None:
         ca = _casadi()
+        options = {**IPOPT_OPTIONS, **(ipopt_options or {})}
+        self._options = {f"ipopt.{k}": v for k, v in options.items()}
         self.dt, self.period, self.moves, self.n = float(dt), int(period), int(moves), system.n
         self.m = int(getattr(system, "m", 1))
         self.u_lo, self.u_hi = (
@@ -189,13 +214,7 @@ class TrueModelNMPC:
         dx = x[big_n] - self.x_eq
         cost += ca.mtimes([dx.T, p_term, dx])
         nlp = {"x": ca.vertcat(*x, *u), "p": x0, "f": cost, "g": ca.vertcat(*cons)}
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": 0,
-            "ipopt.sb": "yes",
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.tol": 1e-8,
-        }
+        opts = {"print_time": 0, **self._options}
         solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
         lo_x = np.concatenate([np.full(n, -np.inf)] + [x_lo] * big_n)
         hi_x = np.concatenate([np.full(n, np.inf)] + [x_hi] * big_n)
@@ -207,6 +226,7 @@ class TrueModelNMPC:
         """Forget every loop (warm starts, held inputs, the clock)."""
         self._k, self._warm, self._u = 0, None, None
         self.solve_seconds: list[float] = []
+        self.iterations: list[int] = []
         self.failures = 0
 
     def __call__(self, x: Any) -> np.ndarray:
@@ -221,6 +241,12 @@ class TrueModelNMPC:
         self._k += 1
         return self._u.copy() if self.m > 1 else self._u[:, 0].copy()
 
+    def _shift(self, w: np.ndarray) -> np.ndarray:
+        """A vector laid out as the decision variables (``x_0..x_N``, then ``u_0..u_N-1``)
+        shifted by one move, the last state and input repeated."""
+        split = (self.moves + 1) * self.n
+        return np.concatenate([_shift_blocks(w[:split], self.n), _shift_blocks(w[split:], self.m)])
+
     def _solve(self, i: int, x0: np.ndarray) -> np.ndarray:
         lbw, ubw, zeros = self._bounds
         n, big_n = self.n, self.moves
@@ -233,19 +259,25 @@ class TrueModelNMPC:
         start = time.perf_counter()
         sol = self._solver(p=x0, lbx=lbw, ubx=ubw, lbg=zeros, ubg=zeros, **args)
         self.solve_seconds.append(time.perf_counter() - start)
-        if not self._solver.stats().get("success", False):
+        stats = self._solver.stats()
+        self.iterations.append(int(stats.get("iter_count", 0)))
+        if not stats.get("success", False):
             self.failures += 1
         w = np.asarray(sol["x"]).reshape(-1)
-        xs = w[: (big_n + 1) * n].reshape(big_n + 1, n)
         us = w[(big_n + 1) * n :].reshape(big_n, self.m)
-        shifted = np.concatenate([xs[1:], xs[-1:]]).reshape(-1)
         self._warm[i] = {
-            "x0": np.concatenate([shifted, us[1:].reshape(-1), us[-1]]),
-            "lam_g0": np.asarray(sol["lam_g"]).reshape(-1),
-            "lam_x0": np.asarray(sol["lam_x"]).reshape(-1),
+            "x0": self._shift(w),
+            "lam_x0": self._shift(np.asarray(sol["lam_x"]).reshape(-1)),
+            "lam_g0": _shift_blocks(np.asarray(sol["lam_g"]).reshape(-1), n),
         }
         u = np.where(np.isfinite(us[0]), us[0], 0.0)
         return np.minimum(np.maximum(u, self.u_lo), self.u_hi)
+
+
+def _shift_blocks(v: np.ndarray, size: int) -> np.ndarray:
+    """``v`` of blocks of ``size`` moved one block earlier, the last block repeated."""
+    blocks = v.reshape(-1, size)
+    return np.concatenate([blocks[1:], blocks[-1:]]).reshape(-1)
 
 
 def equilibrium_input(system: Any, x_eq: Any) -> np.ndarray:
