@@ -77,3 +77,20 @@ def test_the_arm_nmpc_has_two_inputs_and_holds_their_limits() -> None:
     assert nmpc.failures == 0
     assert np.abs(result.x[0, -1, :2] - x_eq[:2]).max() < 0.5 * 0.3  # the angles approach
     assert np.allclose(u_eq, arm.bias_torques(torch.as_tensor(x_eq)[None])[0].numpy())
+
+
+def test_a_warm_started_solve_is_the_cold_solve_in_fewer_iterations() -> None:
+    def nmpc() -> TrueModelNMPC:
+        return TrueModelNMPC(
+            C1(), 1e-3, 25, 8, np.diag([10.0, 1.0]), np.array([[0.1]]), (-2.0, 2.0),
+            np.array([-np.inf, -0.8]), np.array([np.inf, 0.8]), np.zeros(2),
+        )  # fmt: skip
+
+    warm = nmpc()
+    result = simulate_closed_loop(C1(), warm, np.array([[3.0, 0.0]]), 0.075)  # 3 solves
+    cold = nmpc()
+    cold.reset(1)
+    u_cold = cold(result.x[:, 50])  # the third solve's state, from scratch
+    assert np.allclose(result.u[0, 50], u_cold, atol=1e-6)
+    assert warm.iterations[2] < cold.iterations[0]
+    assert warm.failures == cold.failures == 0
