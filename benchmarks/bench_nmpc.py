@@ -6,16 +6,21 @@ R = 0.1, |u| <= 5, |x4| <= 2, RK4 steps of at most 10 ms in the prediction. Runs
 ``--starts`` of the comparison's seeded starts for ``--seconds`` and prints, per solve, IPOPT's
 iterations, its wall time and where it went (CasADi's per-function timers), and writes the
 applied inputs and the realized cost to ``--out`` (a .npz) so that two versions can be
-compared on the same starts.
+compared on the same starts (``--json``: the figures and the inputs, for docs/mpc_notes.md).
+``--first-plans L ...``: instead, each start's first (cold) solve with ``|x4| <= L``, its
+IPOPT status and its planned peak ``|x4|`` (does the limit hold from there?).
 
-    PYTHONPATH=src python benchmarks/bench_nmpc.py --starts 3 --seconds 1 --out new.npz
+    PYTHONPATH=src python benchmarks/bench_nmpc.py --starts 2 --seconds 2 --json after.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import time
 
+import casadi
 import numpy as np
 import torch
 
@@ -61,60 +66,95 @@ def _option(item: str) -> tuple[str, object]:
     return name, value
 
 
+def _timed_nlpsol(name: str, plugin: str, nlp: dict, opts: dict) -> object:
+    """casadi.nlpsol with CasADi's per-function timers on."""
+    return _NLPSOL(name, plugin, nlp, {**opts, "record_time": True})
+
+
+_NLPSOL = casadi.nlpsol
+casadi.nlpsol = _timed_nlpsol
+Q, R, DT, PERIOD, MOVES = np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.1]]), 0.005, 10, 20
+
+
+def _nmpc(limit: float, given: dict) -> TrueModelNMPC:
+    x_lo, x_hi = np.array([-np.inf] * 3 + [-limit]), np.array([np.inf] * 3 + [limit])
+    extra = {"ipopt_options": given} if given else {}
+    return TrueModelNMPC(C3(), DT, PERIOD, MOVES, Q, R, (-5.0, 5.0), x_lo, x_hi, np.zeros(4), **extra)
+
+
+def closed_loop(args: argparse.Namespace, given: dict) -> dict:
+    """Every start's loop in turn; the figures per solve over all of them."""
+    nmpc = _nmpc(2.0, given)
+    nmpc._solver = _Recorded(nmpc._solver, args.verbose)
+    us, costs = [], []
+    for x in benchmark_starts(C3(), 20, 0)[: args.starts]:
+        nmpc.reset(1)
+        result = simulate_closed_loop(C3(), nmpc, x[None], args.seconds)
+        dx, du = result.x[0, :-1], result.u[0, :-1] - nmpc.u_eq[0]
+        costs.append(float((np.einsum("ki,ij,kj->k", dx, Q, dx) + 0.1 * du**2).sum() * DT))
+        us.append(result.u[0].tolist())
+    stats = nmpc._solver.stats_seen
+    iters = np.array([s["iter_count"] for s in stats])
+    wall = np.array([s["t_wall_total"] for s in stats]) * 1e3
+    total = wall.sum() / 1e3
+    statuses = [s["return_status"] for s in stats]
+    return {
+        "solves": len(stats),
+        "statuses": {k: statuses.count(k) for k in sorted(set(statuses))},
+        "iterations": {"median": float(np.median(iters)), "mean": float(iters.mean()),
+                       "max": int(iters.max())},
+        "solve_ms": {"median": float(np.median(wall)), "mean": float(wall.mean()),
+                     "p99": float(np.percentile(wall, 99)), "max": float(wall.max())},
+        "total_s": float(total),
+        "ms_per_iteration": float(wall.sum() / max(iters.sum(), 1)),
+        "share_of_time": {name: float(sum(s.get(f"t_wall_{name}", 0.0) for s in stats) / total)
+                          for name in TIMERS},
+        "realized_cost": costs,
+        "u": us,
+    }  # fmt: skip
+
+
+def first_plans(limits: list[float], given: dict) -> dict:
+    """Per limit: each start's first solve's status and planned peak ``|x4|``."""
+    out = {}
+    for limit in limits:
+        nmpc = _nmpc(limit, given)
+        statuses, peaks = [], []
+        for x in benchmark_starts(C3(), 20, 0):
+            nmpc.reset(1)
+            nmpc(x[None])
+            statuses.append(nmpc._solver.stats()["return_status"])
+            plan = np.asarray(nmpc._warm[0]["x0"][: (MOVES + 1) * 4]).reshape(MOVES + 1, 4)
+            peaks.append(float(np.abs(plan[:, 3]).max()))
+        out[str(limit)] = {"statuses": statuses, "planned_peak_x4": peaks}
+        infeasible = sum(s == "Infeasible_Problem_Detected" for s in statuses)
+        print(f"|x4| <= {limit:g}: {infeasible}/20 first plans infeasible; planned peak "
+              f"|x4| {np.round(peaks, 2).tolist()}", flush=True)  # fmt: skip
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--starts", type=int, default=3)
     p.add_argument("--seconds", type=float, default=1.0)
-    p.add_argument("--out", default=None)
+    p.add_argument("--json", default=None)
     p.add_argument("--verbose", action="store_true", help="a line per solve")
     p.add_argument("--opt", action="append", default=[], help="an IPOPT option, NAME=VALUE")
+    p.add_argument("--label", default="", help="which code ran (written to --json)")
+    p.add_argument("--first-plans", type=float, nargs="+", default=None, metavar="L")
     args = p.parse_args()
-    system = C3()
-    q, r = np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.1]])
-    x_lo, x_hi = np.array([-np.inf] * 3 + [-2.0]), np.array([np.inf] * 3 + [2.0])
-    start = time.perf_counter()
+    torch.set_num_threads(1)
     given = dict(_option(item) for item in args.opt)
-    extra = {"ipopt_options": given} if given else {}
-    nmpc = TrueModelNMPC(
-        system, 0.005, 10, 20, q, r, (-5.0, 5.0), x_lo, x_hi, np.zeros(4), **extra
-    )
-    print(f"build: {time.perf_counter() - start:.2f} s")
-    nmpc._solver = _Recorded(nmpc._solver, args.verbose)
-    x0 = benchmark_starts(system, 20, 0)[: args.starts]
-    # One loop at a time: the NMPC solves its loops one after another anyway.
-    us, costs = [], []
-    for x in x0:
-        nmpc.reset(1)
-        result = simulate_closed_loop(system, nmpc, x[None], args.seconds)
-        dx, du = result.x[0, :-1], result.u[0, :-1] - nmpc.u_eq[0]
-        costs.append(float((np.einsum("ki,ij,kj->k", dx, q, dx) + 0.1 * du**2).sum() * 0.005))
-        us.append(result.u[0])
-    stats = nmpc._solver.stats_seen
-    iters = np.array([s["iter_count"] for s in stats])
-    wall = np.array(nmpc.solve_seconds) * 1e3
-    statuses = sorted({s["return_status"] for s in stats})
-    print(f"solves {len(stats)}; statuses {statuses}")
-    print(f"iterations median {np.median(iters):.0f}, mean {iters.mean():.1f}, max {iters.max()}")
-    print(
-        f"wall ms per solve median {np.median(wall):.1f}, mean {wall.mean():.1f}, "
-        f"p99 {np.percentile(wall, 99):.1f}, max {wall.max():.0f}; total {wall.sum() / 1e3:.1f} s"
-    )
-    for status in statuses:
-        count = sum(s["return_status"] == status for s in stats)
-        print(f"  {status}: {count} solves")
-    print(f"wall ms per iteration {wall.sum() / max(iters.sum(), 1):.2f}")
-    total = sum(s.get("t_wall_total", 0.0) for s in stats)
-    for name in TIMERS if total > 0 else ():
-        spent = sum(s.get(f"t_wall_{name}", 0.0) for s in stats)
-        calls = sum(s.get(f"n_call_{name}", 0) for s in stats)
-        print(f"  {name:11s} {100 * spent / total:5.1f} % ({calls} calls)")
-    per_start = len(stats) // len(x0)
-    for k in range(len(x0)):
-        chunk = iters[k * per_start : (k + 1) * per_start]
-        print(f"  start {k}: iterations per solve {chunk.tolist()}")
-    print(f"realized cost per start {np.round(costs, 4).tolist()}")
-    if args.out:
-        np.savez(args.out, u=np.array(us), cost=np.array(costs), iters=iters, wall=wall)
+    if args.first_plans:
+        out = first_plans(args.first_plans, given)
+    else:
+        out = closed_loop(args, given)
+        print(json.dumps({k: v for k, v in out.items() if k != "u"}, indent=1))
+    if args.json:
+        made = {"command": "python " + " ".join(sys.argv), "label": args.label}
+        made["ipopt_options"] = given
+        with open(args.json, "w", encoding="utf-8") as handle:
+            json.dump({**made, **out}, handle, indent=1)
 
 
 if __name__ == "__main__":
