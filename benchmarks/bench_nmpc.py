@@ -79,7 +79,9 @@ Q, R, DT, PERIOD, MOVES = np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.1]]), 0.
 def _nmpc(limit: float, given: dict) -> TrueModelNMPC:
     x_lo, x_hi = np.array([-np.inf] * 3 + [-limit]), np.array([np.inf] * 3 + [limit])
     extra = {"ipopt_options": given} if given else {}
-    return TrueModelNMPC(C3(), DT, PERIOD, MOVES, Q, R, (-5.0, 5.0), x_lo, x_hi, np.zeros(4), **extra)
+    return TrueModelNMPC(
+        C3(), DT, PERIOD, MOVES, Q, R, (-5.0, 5.0), x_lo, x_hi, np.zeros(4), **extra
+    )
 
 
 def closed_loop(args: argparse.Namespace, given: dict) -> dict:

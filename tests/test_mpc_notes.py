@@ -82,6 +82,7 @@ LABELS["Koopman MPC (EDMDc)"] = "koopman"
 #: The comparisons tabled in the full format (every controller, every figure).
 FULL = [
     "c1_control_recipe.json",
+    "c3_control_recipe_x4_limit_2.json",
 ]
 
 
@@ -133,3 +134,30 @@ def test_the_koopman_sentence_on_c1_is_the_file() -> None:
     assert int(quoted.group(5)) == mpc["settled"] and int(quoted.group(6)) == koopman["settled"]
     assert mpc["cost_mean"] < koopman["cost_mean"]  # "the learned MPC beats Koopman MPC"
     assert mpc["solve_cpu_ms_median"] < 0.1 and mpc["solve_cpu_ms_p99"] < 0.4
+
+
+def test_the_nmpc_speed_up_table_and_the_first_plans_are_the_files() -> None:
+    files = DOCS / "results" / "mpc"
+    rows = _table_with_header("nmpc_c3_after.json")[1]
+    for row in rows:
+        run = json.loads((files / f"nmpc_c3_{row[0]}.json").read_text("utf-8"))
+        it, ms = run["iterations"], run["solve_ms"]
+        for quoted, value in zip(
+            row[1].split(" / "), (it["median"], it["mean"], it["max"]), strict=True
+        ):
+            assert _close(quoted, value), row
+        for quoted, key in zip(row[2].split(" / "), ("median", "mean", "p99", "max"), strict=True):
+            assert _close(quoted, ms[key]), row
+        assert _close(row[3], run["total_s"]) and run["solves"] == 82
+        assert all(
+            _close(q, v) for q, v in zip(row[4].split(", "), run["realized_cost"], strict=True)
+        )
+    plans = json.loads((files / "nmpc_c3_first_plans.json").read_text("utf-8"))
+    quoted = re.search(
+        r"infeasible on (\d+) of 20 starts at \|x4\| <= 2, (\d+) at 4, (\d+) at 8", NOTES
+    )
+    assert quoted is not None
+    for group, limit in zip(quoted.groups(), ("2.0", "4.0", "8.0"), strict=True):
+        count = plans[limit]["statuses"].count("Infeasible_Problem_Detected")
+        assert int(group) == count
+    assert _close("9.36", max(plans["inf"]["planned_peak_x4"]))

@@ -6,7 +6,7 @@ moves of ``u`` held ``p`` samples each, the plant integrated by RK4 (multiple sh
 stage cost ``(x - x_eq)' Q (x - x_eq) + (u - u_eq)' R (u - u_eq)`` per move, a terminal ``P``
 from the Riccati equation of the plant's zero-order-hold linearisation at ``x_eq`` (lifted to
 the move), hard input and state limits. Each solve is warm-started from the previous one,
-shifted. Needs ``pip install casadi``.
+shifted, primal and dual (:data:`IPOPT_OPTIONS`). Needs ``pip install casadi``.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ from ..systems.paper import C1, C3
 __all__ = ["IPOPT_OPTIONS", "TrueModelNMPC", "casadi_dynamics", "equilibrium_input"]
 
 #: IPOPT's options for every solve. Each solve starts from the previous solution shifted by
-#: one move, primal and dual, kept close to it (bound pushes of 1e-6 instead of 1e-2..1e-3)
-#: with a small initial barrier (1e-4, not 0.1): on C3 that halves the median iterations per
-#: solve. ``max_iter``: C3's friction ``f_c sgn(x4)`` jumps at x4 = 0, where its loops come to
-#: rest, and there IPOPT cycles between two iterates without converging (a fifth of a 5 s
-#: run's solves; at IPOPT's default of 3000 iterations such a solve took 20 s). Stopping at
-#: 200 changed the realized cost of the loops by under 1e-4 against 600 (docs/mpc_notes.md).
+#: one move, primal and dual, and IPOPT keeps that start (warm-start pushes 1e-6, not 1e-3;
+#: initial barrier 1e-4, not 0.1): on C3 that halves the median iterations per solve.
+#: ``max_iter``: C3's friction ``f_c sgn(x4)`` jumps at x4 = 0, where its loops come to rest,
+#: and there IPOPT cycles between two iterates without converging (a fifth of the solves of a
+#: 5 s run); at IPOPT's default of 3000 iterations one such solve took up to 24 s. The input
+#: applied is the last iterate's either way (docs/mpc_notes.md, the C3 section).
 IPOPT_OPTIONS: dict[str, Any] = {
     "print_level": 0,
     "sb": "yes",
