@@ -21,7 +21,7 @@ from flinn.training.config import load_config
 
 torch.set_num_threads(1)
 
-#: A stage small enough for the suite: 1-epoch fine-tunes, 5 loops of 0.1 s.
+#: A stage small enough for the suite: 1-epoch fine-tunes, two rounds of 5 loops of 0.1 s.
 TINY = ControlStage(a5=1.0, finetune_epochs=1, round_epochs=1, runs=5, duration=0.1)
 
 
@@ -53,6 +53,7 @@ def test_default_stage_halves_the_predictors_epochs() -> None:
     stage = ControlStage.for_config(TrainConfig(epochs=52), "c1")
     assert (stage.a5, stage.finetune_epochs, stage.round_epochs) == (1.0, 26, 26)
     assert ControlStage.for_config(TrainConfig(epochs=1), None).finetune_epochs == 1
+    assert ControlStage.for_config(TrainConfig(epochs=107), "c3").round_epochs == 26
     assert ControlStage.for_config(TrainConfig(epochs=5), None).a5 == 0.01
 
 
@@ -68,7 +69,8 @@ def test_control_model_is_recorded_and_drives_the_controllers(
     data = flinn.Dataset.load(files["data"])
     train_control_model(run, predictor, data, C1(), config, TINY, system="c1", log=lambda s: None)
     record = json.loads((run / "control" / "control.json").read_text())
-    assert record["checkpoint"] == "round1/last.safetensors" and record["round_runs"] == 5
+    assert record["checkpoint"] == "round2/last.safetensors" and record["round_runs"] == [5, 5]
+    assert record["round_seeds"] == [1, 2] and TINY.rounds == 2
     assert record["finetune_epochs"] == 1 and record["a5"] == 1.0
     model = flinn.load(run)
     control = model.control_model
@@ -149,3 +151,16 @@ def test_cli_without_a_plant_or_with_no_control_model_trains_one_model(
     assert "control_plant" not in json.loads((skipped / "source.json").read_text())
     assert _train(files, tmp_path / "bad", "--plant", "nowhere.py:X") == 2
     assert not (tmp_path / "bad").exists()  # refused before training
+
+
+def test_resume_with_a_plant_adds_a_control_model_to_a_finished_run(
+    files: dict[str, Path], tmp_path: Path, tiny_stage: None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    assert _train(files, run) == 0  # logs alone: the predictor only
+    assert main(["train", "--resume", str(run), "--plant", "system:c1"]) == 0
+    assert json.loads((run / "source.json").read_text())["control_plant"] == "system:c1"
+    assert flinn.load(run).control_model is not flinn.load(run)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--plant", "system:c1"]) == 0  # kept, said so
+    assert "has a control model already" in capsys.readouterr().out

@@ -2,8 +2,8 @@
 
 For one system, one weight ``a5`` of the one-step loss term and one seed, as a user would:
 
-1. ``flinn train --system NAME --seed SEED --config a5.toml`` (the system's recipe with
-   ``[loss] a5 = A5`` laid over it; no identification round);
+1. ``flinn train --system NAME --seed SEED --config a5.toml --no-control-model`` (the
+   system's recipe with ``[loss] a5 = A5`` laid over it; no identification round);
 2. ``flinn simulate --system NAME --trajectories 50 --seed 1000`` (the fresh test set of
    docs/results/defaults) and ``flinn evaluate`` on it (open loop, against the analytic
    baseline from the paper's uncertain model);
@@ -16,7 +16,11 @@ It writes ``<out>/NAME-a5-A5-seedSEED.json``: ``{"system", "a5", "seed", "traini
 "open_loop" (flinn evaluate --json), "closed_loop" (flinn control --json)}``.
 
 Run: ``python docs/results/default_model/measure.py c1 1.0 0 runs/default-model`` (system,
-a5, seed, work folder), one torch thread.
+a5, seed, work folder), one torch thread. ``a5`` = ``default`` measures ``flinn train``'s own
+default instead: no ``--config``, so the run holds the predictor and its control model
+(``control/``: a fine-tune with the one-step term and one identification round), and
+``flinn control`` runs on the control model, ``flinn evaluate`` on the predictor. It writes
+``NAME-default-seedSEED.json``.
 """
 
 from __future__ import annotations
@@ -38,17 +42,19 @@ def flinn(*args: str) -> None:
     subprocess.run(cmd, check=True)
 
 
-def main(name: str, a5: float, seed: int, work: Path) -> Path:
-    """Train, evaluate and benchmark one candidate; return the JSON's path."""
-    tag = f"{name}-a5-{a5:g}-seed{seed}"
+def main(name: str, a5: float | None, seed: int, work: Path) -> Path:
+    """Train, evaluate and benchmark one candidate (``a5`` None: ``flinn train``'s default,
+    predictor and control model); return the JSON's path."""
+    tag = f"{name}-default-seed{seed}" if a5 is None else f"{name}-a5-{a5:g}-seed{seed}"
     run = work / tag
     work.mkdir(parents=True, exist_ok=True)
-    overlay = work / f"a5-{a5:g}.toml"
-    overlay.write_text(f"[loss]\na5 = {a5!r}\n", encoding="utf-8")
+    config: list[str] = []
+    if a5 is not None:
+        overlay = work / f"a5-{a5:g}.toml"
+        overlay.write_text(f"[loss]\na5 = {a5!r}\n", encoding="utf-8")
+        config = ["--config", str(overlay), "--no-control-model"]  # the model alone
     start = time.perf_counter()
-    flinn(
-        "train", "--system", name, "--seed", str(seed), "--config", str(overlay), "--out", str(run)
-    )
+    flinn("train", "--system", name, "--seed", str(seed), *config, "--out", str(run))
     wall = time.perf_counter() - start
     test = work / f"{name}-test-seed1000.npz"
     if not test.exists():
@@ -88,7 +94,7 @@ def main(name: str, a5: float, seed: int, work: Path) -> Path:
     )
     record = {
         "system": name,
-        "a5": a5,
+        "a5": "default" if a5 is None else a5,
         "seed": seed,
         "training": {"wall_s": round(wall, 1), **_training(run)},
         "open_loop": json.loads((run / "open_loop.json").read_text(encoding="utf-8")),
@@ -101,14 +107,20 @@ def main(name: str, a5: float, seed: int, work: Path) -> Path:
 
 
 def _training(run: Path) -> dict:
-    """What the run folder says about its training (epochs, best epoch and error)."""
+    """What the run folder says about its training (epochs, best epoch and error), and its
+    control model's record where it has one."""
     metrics = run / "summary.json"
     if not metrics.exists():
         return {}
     data = json.loads(metrics.read_text(encoding="utf-8"))
     keep = ("epochs_run", "stopped", "seconds", "best_epoch", "best_validation_error")
-    return {k: data[k] for k in keep if k in data}
+    out = {k: data[k] for k in keep if k in data}
+    control = run / "control" / "control.json"
+    if control.exists():
+        out["control_model"] = json.loads(control.read_text(encoding="utf-8"))
+    return out
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4]))
+    chosen = None if sys.argv[2] == "default" else float(sys.argv[2])
+    main(sys.argv[1], chosen, int(sys.argv[3]), Path(sys.argv[4]))

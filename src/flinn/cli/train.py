@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import FlinnError
 from .options import finish_parser, positive_float, positive_int, seed
 from .train_control import add_arguments as add_control_arguments
-from .train_control import control_plant, train_control_stage
+from .train_control import control_plant, record_control_plant, train_control_stage
 
 __all__ = ["add_parser", "run", "training_config"]
 
@@ -114,7 +114,7 @@ def _resume(args: argparse.Namespace) -> int:
 
     if args.init or (args.data and len(args.data) > 1):
         raise FlinnError("--resume continues a run as it was: give at most one --data, no --init")
-    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior", "plant")
+    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior")
     given = [_flag(name) for name in ignored if getattr(args, name) is not None]
     if given:
         raise FlinnError(
@@ -122,8 +122,12 @@ def _resume(args: argparse.Namespace) -> int:
             f"{', '.join(given)} would be ignored: leave {'it' if len(given) == 1 else 'them'} "
             "out (to train on with other settings, use --init)"
         )
+    if args.plant is not None:
+        _check_plant(args.plant)
     data = args.data[0] if args.data else None
     result = resume_run(args.resume, data=data, device=args.device, log=print)
+    if args.plant is not None and result.stopped != "interrupted":
+        record_control_plant(Path(result.run_dir), args.plant)
     return _report_training(result, args)
 
 

@@ -15,7 +15,13 @@ from typing import Any
 
 from ..errors import FlinnError
 
-__all__ = ["add_arguments", "control_plant", "say_which_model", "train_control_stage"]
+__all__ = [
+    "add_arguments",
+    "control_plant",
+    "record_control_plant",
+    "say_which_model",
+    "train_control_stage",
+]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,8 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--plant",
         metavar="SPEC",
-        help="the plant to run the control model's identification round on (default: the "
-        "built-in --system): gymnasium:ENV_ID, path/to/file.py:NAME or system:NAME",
+        help="the plant to run the control model's identification rounds on (default: the "
+        "built-in --system): gymnasium:ENV_ID, path/to/file.py:NAME or system:NAME; with "
+        "--resume, a run that has no control model gets one",
     )
     p.add_argument(
         "--no-control-model",
@@ -42,6 +49,20 @@ def control_plant(args: argparse.Namespace) -> str | None:
     if args.plant is not None:
         return str(args.plant)
     return f"system:{args.system}" if args.system else None
+
+
+def record_control_plant(run_dir: Path, spec: str) -> None:
+    """Record ``spec`` as the plant of ``run_dir``'s control model (``--resume --plant``),
+    unless the run has a control model already."""
+    from ..training import RunFolder
+    from ..training.loading import control_checkpoint
+
+    if control_checkpoint(run_dir) is not None:
+        print(f"{run_dir} has a control model already: delete {run_dir / 'control'} for another")
+        return
+    folder = RunFolder(run_dir)
+    with folder.hold(new=False):
+        folder.write_json(folder.source, {**folder.read_source(), "control_plant": spec})
 
 
 def train_control_stage(args: argparse.Namespace, run_dir: Path) -> int:

@@ -11,28 +11,37 @@ from it for control (:func:`train_control_model`), which
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..data import Dataset
+from ..feedback import LinearizingController
 from ..models import FLNet
+from ..plants import as_plant
 from ..training import TrainConfig, TrainingResult, load_run, train
-from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD
-from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
+from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD, RunFolder
+from .closed_loop import simulate_closed_loop
+from .control_benchmark import loop_metrics
+from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS, default_poles
 from .identification import identification_data
+from .plant_targets import plant_equilibrium, start_box
 
 __all__ = [
     "CONTROL_A5",
     "DEFAULT_CONTROL_A5",
+    "ROUNDS",
+    "ROUND_EPOCHS",
     "ROUND_LEARNING_RATE",
     "ROUND_SEED",
     "ROUND_START_FRACTION",
     "ControlStage",
     "control_a5",
     "identification_round",
+    "loop_score",
     "round_targets",
     "train_control_model",
 ]
@@ -53,6 +62,15 @@ ROUND_SEED = 1
 #: starts from. On C1 (3 seeds) this took the origin's worst offset from 1.7-2.6e-3 (a
 #: quarter box) to 0.6-2.1e-3 box widths (docs/closed_loop_notes.md, section 11).
 ROUND_START_FRACTION = 0.5
+#: The most epochs of each of the stage's fine-tunes: the control study's round at the
+#: paper budget (half the C1 recipe's 52).
+ROUND_EPOCHS = 26
+#: Seed of :func:`loop_score`'s starts (apart from the rounds' and the benchmark's 0).
+SELECTION_SEED = 1000
+#: Identification rounds of the control model: on C1 (seeds 0-2, docs/default_model.md) one
+#: round left seed 1's origin loops at 2.1x the exact law's settling time and seed 2's
+#: unsettled; a second round from the first one's model took seed 1 to 1.16x.
+ROUNDS = 2
 
 Say = Callable[[str], None]
 
@@ -84,13 +102,15 @@ class ControlStage:
         a5: the one-step weight (the predictor's own ``a5`` already: no fine-tune first).
         finetune_epochs: epochs of the fine-tune with ``a5`` before the round.
         round_epochs: epochs of the round's fine-tune on the data plus the round's logs.
-        runs, duration: closed loops logged in the round, and seconds each.
+        rounds: identification rounds, each from the last one's model.
+        runs, duration: closed loops logged in each round, and seconds each.
         targets: values of the first output the round regulates to (None: ``round_targets``).
     """
 
     a5: float
     finetune_epochs: int
     round_epochs: int
+    rounds: int = ROUNDS
     runs: int = 40
     duration: float = 2.0
     targets: Sequence[float] | None = None
@@ -98,8 +118,9 @@ class ControlStage:
     @classmethod
     def for_config(cls, config: TrainConfig, system: str | None) -> ControlStage:
         """The default stage after a predictor trained with ``config``: the system's
-        :func:`control_a5`, and half the predictor's epochs for each fine-tune."""
-        half = max(1, round(config.epochs / 2))
+        :func:`control_a5`, and half the predictor's epochs for each fine-tune, at most
+        :data:`ROUND_EPOCHS`."""
+        half = min(ROUND_EPOCHS, max(1, round(config.epochs / 2)))
         return cls(a5=control_a5(system), finetune_epochs=half, round_epochs=half)
 
 
@@ -113,20 +134,22 @@ def identification_round(
     *,
     runs: int = 40,
     duration: float = 2.0,
+    seed: int = ROUND_SEED,
     train_options: dict[str, Any] | None = None,
 ) -> tuple[TrainingResult, Dataset]:
     """One identification-for-control round: ``model``'s own controller with dither on
     ``plant`` (:func:`~flinn.evaluation.identification.identification_data`, loops from half
     the box around each of ``targets``), then ``config`` fine-tuned from ``model`` at
     :data:`ROUND_LEARNING_RATE` on ``data`` plus those logs, into ``run_dir``. Returns the
-    training and the logs. Raises :class:`~flinn.errors.ControlError` if every loop blew up."""
+    training and the logs (``seed``: their starts and dither). Raises
+    :class:`~flinn.errors.ControlError` if every loop blew up."""
     logs = identification_data(
         model,
         plant,
         targets,
         runs=runs,
         duration=duration,
-        seed=ROUND_SEED,
+        seed=seed,
         start_fraction=ROUND_START_FRACTION,
     )
     tuned = train(
@@ -154,12 +177,14 @@ def train_control_model(
     """Train the control checkpoint of the run folder ``root`` into ``root/control/``.
 
     From ``predictor`` (trained on ``data`` with ``config``): a fine-tune with the one-step
-    weight ``stage.a5`` (skipped where ``config`` has it already), then one
-    :func:`identification_round` on ``plant`` (a built-in system or any
-    :class:`~flinn.plants.Plant` at the model's dt). ``control/control.json`` names the
-    checkpoint (the round's last: the round does not lower the open-loop validation error,
-    so its best would be the model before it) and how it was made; it is written last, so a
-    stage that stopped leaves no control model. Returns the control model.
+    weight ``stage.a5`` (skipped where ``config`` has it already), then ``stage.rounds``
+    :func:`identification_round` s on ``plant`` (a built-in system or any
+    :class:`~flinn.plants.Plant` at the model's dt), each from the last one's last
+    checkpoint, on ``data`` plus its own logs (seeds ``ROUND_SEED``, ``ROUND_SEED + 1``,
+    ...). ``control/control.json`` names the checkpoint (the last round's last: a round
+    does not lower the open-loop validation error, so its best would be the model before
+    it) and how it was made; it is written last, so a stage that stopped leaves no control
+    model. Returns the control model.
     """
     folder = Path(root) / CONTROL_FOLDER
     if folder.exists():  # an earlier stage that did not finish: start it again
@@ -179,35 +204,42 @@ def train_control_model(
         _check_finished(first)
         model, record["finetune_epochs"] = first.model, stage.finetune_epochs
     targets = list(stage.targets) if stage.targets is not None else _targets(model, system)
-    log(
-        f"control model: identification round on the plant, {stage.runs} loops of "
-        f"{stage.duration:g} s at the first output = {[round(t, 4) for t in targets]}"
-    )
-    tuned, logs = identification_round(
-        model,
-        data,
-        plant,
-        config.replace(loss=loss, epochs=stage.round_epochs),
-        folder / "round1",
-        targets,
-        runs=stage.runs,
-        duration=stage.duration,
-        train_options=options,
-    )
-    _check_finished(tuned)
-    logs.save(folder / "round1-logs.npz")
+    runs = []
+    for k in range(1, stage.rounds + 1):
+        log(
+            f"control model: identification round {k} of {stage.rounds} on the plant, "
+            f"{stage.runs} loops of {stage.duration:g} s at the first output = "
+            f"{[round(t, 4) for t in targets]}"
+        )
+        tuned, logs = identification_round(
+            model,
+            data,
+            plant,
+            config.replace(loss=loss, epochs=stage.round_epochs),
+            folder / f"round{k}",
+            targets,
+            runs=stage.runs,
+            duration=stage.duration,
+            seed=ROUND_SEED + k - 1,
+            train_options=options,
+        )
+        _check_finished(tuned)
+        RunFolder(folder).write(folder / f"round{k}-logs.npz", logs.save)
+        runs.append(logs.num_trajectories)
+        model = load_run(folder / f"round{k}", which="last").model
     record.update(
-        checkpoint="round1/last.safetensors",
+        checkpoint=f"round{stage.rounds}/last.safetensors",
+        rounds=stage.rounds,
         round_epochs=stage.round_epochs,
-        round_runs=logs.num_trajectories,
+        round_runs=runs,
         round_duration_s=stage.duration,
         round_targets=targets,
         round_learning_rate=ROUND_LEARNING_RATE,
         round_start_fraction=ROUND_START_FRACTION,
-        round_seed=ROUND_SEED,
+        round_seeds=[ROUND_SEED + k for k in range(stage.rounds)],
     )
-    (folder / CONTROL_RECORD).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    return load_run(folder / "round1", which="last").model
+    RunFolder(folder).write_json(folder / CONTROL_RECORD, record)
+    return model
 
 
 def _targets(model: FLNet, system: str | None) -> list[float]:
@@ -222,3 +254,38 @@ def _check_finished(result: TrainingResult) -> None:
     """Stop the stage where its training was interrupted (no control model is written)."""
     if result.stopped == "interrupted":
         raise KeyboardInterrupt
+
+
+def loop_score(
+    model: FLNet,
+    plant: Any,
+    targets: Sequence[float],
+    *,
+    starts: int = 10,
+    duration: float = 5.0,
+    seed: int = SELECTION_SEED,
+) -> float:
+    """How well ``model``'s own controller (no dither) regulates ``plant``: the median
+    settling time (s, into 1 % of the box width) over ``starts`` loops from half the box,
+    shared among the first output's ``targets`` (a loop that never settles counts twice
+    ``duration``). Lower is better. The starts are seeded apart from the round's and the
+    benchmark's, so choosing on it does not see either."""
+    plant = as_plant(plant, model.dt)
+    low, high = start_box(plant, model)
+    width = np.where(np.isfinite(high - low), high - low, 1.0)
+    outputs = list(LinearizingController(model).outputs)
+    rng = np.random.default_rng(seed)
+    times: list[np.ndarray] = []
+    for target, count in zip(targets, np.array_split(np.arange(starts), len(targets)), strict=True):
+        if not len(count):
+            continue
+        x_eq = plant_equilibrium(plant, [float(target)] + [0.0] * (len(outputs) - 1), outputs)
+        ctrl = LinearizingController(
+            model, poles_per_second=default_poles(plant.system or plant), x_eq=x_eq,
+            **({"outputs": outputs} if plant.m > 1 else {}),
+        )  # fmt: skip
+        x0 = np.clip(x_eq + rng.uniform(0.5 * low, 0.5 * high, (len(count), plant.n)), low, high)
+        result = simulate_closed_loop(plant, ctrl, x0, duration, on_blowup="mark")
+        settling = loop_metrics(result, x_eq, width, 0.01).settling_time
+        times.append(np.where(np.isfinite(settling), settling, 2.0 * duration))
+    return float(np.median(np.concatenate(times)))
