@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 
 from ..errors import FlinnError
 from .options import finish_parser, positive_float, positive_int, seed
+from .train_control import add_arguments as add_control_arguments
+from .train_control import control_plant, record_control_plant, train_control_stage
 
 __all__ = ["add_parser", "run", "training_config"]
+
+#: The options that override a field of the same name in the training config.
+_CONFIG_OVERRIDES = ("epochs", "learning_rate", "max_minutes", "seed", "strategy")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -57,6 +63,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
         "path/to/file.py:NAME (a FunctionSystem with f and g)",
     )
+    add_control_arguments(p)
     finish_parser(p, run, device=True)
 
 
@@ -68,17 +75,14 @@ def run(args: argparse.Namespace) -> int:
         return _resume(args)
     if not args.system and not args.data and not args.init:
         raise FlinnError("give --data (your logs) or --system (simulate the paper's data)")
-    config = training_config(
-        args,
-        epochs=args.epochs,
-        max_minutes=args.max_minutes,
-        seed=args.seed,
-        strategy=args.strategy,
-        learning_rate=args.learning_rate,
-        outputs=tuple(args.outputs) if args.outputs else None,
-    )
+    overrides = {name: getattr(args, name) for name in _CONFIG_OVERRIDES}
+    outputs = tuple(args.outputs) if args.outputs else None
+    config = training_config(args, **overrides, outputs=outputs)
     if args.prior is not None:
         config = config.replace(model=dataclasses.replace(config.model, prior=args.prior))
+    plant = control_plant(args)
+    if args.plant is not None:
+        _check_plant(args.plant)
     result = start_run(
         config,
         args.out,
@@ -87,8 +91,21 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         log=print,
         init=args.init,
+        control_plant=plant,
     )
-    return _report_training(result)
+    return _report_training(result, args)
+
+
+def _check_plant(spec: str) -> None:
+    """Refuse, before any training, a ``--plant`` spec that cannot make a plant."""
+    from ..plants import plant_from_spec
+    from ..systems import get_system
+
+    kind, _, name = spec.strip().partition(":")
+    if kind == "system":
+        get_system(name)  # a built-in is sampled at the model's dt, known after training
+    else:
+        plant_from_spec(spec)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -97,31 +114,26 @@ def _resume(args: argparse.Namespace) -> int:
 
     if args.init or (args.data and len(args.data) > 1):
         raise FlinnError("--resume continues a run as it was: give at most one --data, no --init")
-    given = [
-        flag
-        for flag, value in (
-            ("--system", args.system),
-            ("--config", args.config),
-            ("--out", args.out),
-            ("--epochs", args.epochs),
-            ("--learning-rate", args.learning_rate),
-            ("--max-minutes", args.max_minutes),
-            ("--seed", args.seed),
-            ("--strategy", args.strategy),
-            ("--outputs", args.outputs),
-            ("--prior", args.prior),
-        )
-        if value is not None
-    ]
+    ignored = ("system", "config", "out", *_CONFIG_OVERRIDES, "outputs", "prior")
+    given = [_flag(name) for name in ignored if getattr(args, name) is not None]
     if given:
         raise FlinnError(
             f"--resume continues {args.resume} with its own config.toml, so "
             f"{', '.join(given)} would be ignored: leave {'it' if len(given) == 1 else 'them'} "
             "out (to train on with other settings, use --init)"
         )
+    if args.plant is not None:
+        _check_plant(args.plant)
     data = args.data[0] if args.data else None
     result = resume_run(args.resume, data=data, device=args.device, log=print)
-    return _report_training(result)
+    if args.plant is not None and result.stopped != "interrupted":
+        record_control_plant(Path(result.run_dir), args.plant)
+    return _report_training(result, args)
+
+
+def _flag(dest: str) -> str:
+    """The option whose value argparse stores as ``dest``: ``max_minutes`` -> ``--max-minutes``."""
+    return "--" + dest.replace("_", "-")
 
 
 def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
@@ -133,7 +145,8 @@ def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN
     return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
-def _report_training(result) -> int:  # noqa: ANN001
+def _report_training(result, args: argparse.Namespace) -> int:  # noqa: ANN001
+    """Print the outcome, then train the control model (:mod:`.train_control`)."""
     from ..training.distributed import is_follower
 
     if is_follower():  # under torchrun, rank 0 reports for every rank
@@ -144,4 +157,6 @@ def _report_training(result) -> int:  # noqa: ANN001
         f"(mean |x_hat - x| / std_x) at epoch {result.best_epoch}"
     )
     print(f"results in {result.run_dir}")
-    return 130 if result.stopped == "interrupted" else 0
+    if result.stopped == "interrupted":
+        return 130
+    return train_control_stage(args, Path(result.run_dir))

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from ..errors import ControlError
 from .design import _as_numpy, _pair
-from .learned_maps import LearnedMaps
+from .learned_maps import LearnedMaps, controlling_model
 from .mpc_core import MPCCore, MPCSettings, MPCStep
 from .qp import QP_SOLVERS, SolverMissing, _solver_module
 from .servo import chain_outputs
@@ -150,7 +150,8 @@ def mpc_settings(
 ) -> MPCSettings:
     """:class:`~flinn.feedback.mpc_core.MPCSettings` from a user's arguments, checked, for
     ``n`` states and ``m = len(outputs)`` inputs: ``u_bounds`` ``(lo, hi)``, numbers or
-    ``(m,)``; the rest as :class:`MPCController` takes them. A mistake raises :class:`~flinn.errors.ControlError`."""
+    ``(m,)``; the rest as :class:`MPCController` takes them. A mistake raises
+    :class:`~flinn.errors.ControlError`."""
     m = len(outputs)
     p = 1 if period is None else _samples(period, dt, "period", "model periods")
     moves = _samples(horizon_s, p * dt, "horizon_s", "periods")
@@ -247,6 +248,7 @@ class MPCController:
             _solver_module(solver)
         except SolverMissing as exc:
             raise ControlError(str(exc)) from None
+        model = controlling_model(model)
         self.maps = TorchMaps(model, dt)
         self.model, self.region = model, self.maps.region
         self.n, self.m, self.dt = int(model.n), self.maps.m, float(model.dt)
