@@ -83,6 +83,7 @@ LABELS["Koopman MPC (EDMDc)"] = "koopman"
 FULL = [
     "c1_control_recipe.json",
     "c3_control_recipe_x4_limit_2.json",
+    "c3_control_recipe_x4_limit_10.json",
 ]
 
 
