@@ -6,12 +6,13 @@ starts with ``# my_plant.py``) is written as it stands, and each ``flinn`` comma
 ``bash`` blocks is run as it stands in one folder, on logs of that plant, with only these
 substitutions (tiny budgets; nothing else of a command changes):
 
-* ``train`` gets ``--epochs 1``;
+* ``train`` gets ``--epochs 1`` (``train --resume`` keeps its run's: it takes no budget);
 * ``control`` gets ``--starts 2 --duration 0.5``; ``collect`` ``--runs 2 --duration 0.5``;
 * ``export --dither-rms`` gets ``--dither-runs 2 --dither-duration 0.5``;
 * SINDYc's hyper-parameter search tries its first candidate only (``evaluate --baselines``);
-* ``rig_log.csv``, the log of a rig that a test does not have, is the identification round's
-  ``round1.csv``, which has the same columns.
+* ``rig_log.csv``, the log of a rig that a test does not have, is the control model's first
+  identification round on the plant (``runs/mine/control/round1-logs.npz``, as CSV), which
+  has the same columns.
 
 Each ``python`` block of a page runs in order in one namespace (a page's blocks build on
 each other), in a copy of the tutorial's folder, with ``flinn.TrainConfig(...)`` trained for
@@ -87,7 +88,7 @@ def plant_source(section: str) -> str:
 
 def tiny(argv: list[str]) -> list[str]:
     """``argv`` with the tiny-budget flags of its command."""
-    extra = list(TINY_FLAGS.get(argv[0], []))
+    extra = [] if "--resume" in argv else list(TINY_FLAGS.get(argv[0], []))
     if argv[0] == "export" and "--dither-rms" in argv:
         extra += DITHER_FLAGS
     return argv + extra
@@ -124,7 +125,7 @@ def tutorial(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Tutorial]:
         patch.chdir(folder)
         for argv in tutorial_commands(section):
             if "rig_log.csv" in argv:
-                shutil.copy("round1.csv", "rig_log.csv")
+                flinn.Dataset.load("runs/mine/control/round1-logs.npz").to_csv("rig_log.csv")
             printed = io.StringIO()
             with contextlib.redirect_stdout(printed):
                 code = main(tiny(argv))
@@ -134,10 +135,12 @@ def tutorial(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Tutorial]:
 
 def test_the_tutorial_shows_every_step_of_the_path() -> None:
     steps = [argv[0] for argv in tutorial_commands(tutorial_section())]
-    for step in ("train", "evaluate", "control", "collect", "export"):
+    for step in ("train", "evaluate", "control", "export"):
         assert step in steps, f"the tutorial has no flinn {step}"
-    inits = [argv for argv in tutorial_commands(tutorial_section()) if "--init" in argv]
-    assert len(inits) == 2, "the round on the plant and the round on hardware"
+    commands = tutorial_commands(tutorial_section())
+    rounds = [argv for argv in commands if argv[0] == "train" and "--plant" in argv]
+    inits = [argv for argv in commands if "--init" in argv]
+    assert len(rounds) == 1 and len(inits) == 1, "the rounds on the plant, the one on hardware"
 
 
 def test_every_tutorial_command_runs(tutorial: Tutorial) -> None:
@@ -152,11 +155,10 @@ def test_the_tutorial_writes_what_it_says(tutorial: Tutorial) -> None:
     for path in (
         "runs/mine/best.safetensors",
         "runs/mine/source.json",
-        "round1.csv",
-        "runs/mine-r1/last.safetensors",
+        "runs/mine/control/control.json",
         "controller.c",
         "controller.dither.csv",
-        "runs/mine-r2/last.safetensors",
+        "runs/mine-r1/last.safetensors",
     ):
         assert (folder / path).is_file(), f"the tutorial did not write {path}"
     evaluated = next(out for argv, _, out in tutorial.runs if argv[0] == "evaluate")

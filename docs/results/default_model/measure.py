@@ -20,12 +20,15 @@ a5, seed, work folder), one torch thread. ``a5`` = ``default`` measures ``flinn 
 default instead: no ``--config``, so the run holds the predictor and its control model
 (``control/``: a fine-tune with the one-step term and one identification round), and
 ``flinn control`` runs on the control model, ``flinn evaluate`` on the predictor. It writes
-``NAME-default-seedSEED.json``.
+``NAME-default-seedSEED.json``. A fifth argument, a run folder of ``a5 = 0`` (the same
+command, so the same predictor), saves its training: the script copies it and adds the
+control model with ``flinn train --resume COPY --plant system:NAME``.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -42,9 +45,13 @@ def flinn(*args: str) -> None:
     subprocess.run(cmd, check=True)
 
 
-def main(name: str, a5: float | None, seed: int, work: Path) -> Path:
+def main(
+    name: str, a5: float | None, seed: int, work: Path, predictor: Path | None = None
+) -> Path:
     """Train, evaluate and benchmark one candidate (``a5`` None: ``flinn train``'s default,
-    predictor and control model); return the JSON's path."""
+    predictor and control model; ``predictor``: a copy of this run folder, trained by the
+    same command, gets its control model by ``flinn train --resume COPY --plant``); return
+    the JSON's path."""
     tag = f"{name}-default-seed{seed}" if a5 is None else f"{name}-a5-{a5:g}-seed{seed}"
     run = work / tag
     work.mkdir(parents=True, exist_ok=True)
@@ -54,7 +61,11 @@ def main(name: str, a5: float | None, seed: int, work: Path) -> Path:
         overlay.write_text(f"[loss]\na5 = {a5!r}\n", encoding="utf-8")
         config = ["--config", str(overlay), "--no-control-model"]  # the model alone
     start = time.perf_counter()
-    flinn("train", "--system", name, "--seed", str(seed), *config, "--out", str(run))
+    if predictor is None:
+        flinn("train", "--system", name, "--seed", str(seed), *config, "--out", str(run))
+    else:  # the same predictor, trained before: its control model only
+        shutil.copytree(predictor, run, ignore=shutil.ignore_patterns("control", "*_loop.json"))
+        flinn("train", "--resume", str(run), "--plant", f"system:{name}")
     wall = time.perf_counter() - start
     test = work / f"{name}-test-seed1000.npz"
     if not test.exists():
@@ -123,4 +134,5 @@ def _training(run: Path) -> dict:
 
 if __name__ == "__main__":
     chosen = None if sys.argv[2] == "default" else float(sys.argv[2])
-    main(sys.argv[1], chosen, int(sys.argv[3]), Path(sys.argv[4]))
+    given = Path(sys.argv[5]) if len(sys.argv) > 5 else None
+    main(sys.argv[1], chosen, int(sys.argv[3]), Path(sys.argv[4]), given)
