@@ -21,8 +21,8 @@ from flinn.training.config import load_config
 
 torch.set_num_threads(1)
 
-#: A stage small enough for the suite: 1-epoch fine-tunes, two rounds of 5 loops of 0.1 s.
-TINY = ControlStage(a5=1.0, finetune_epochs=1, round_epochs=1, runs=5, duration=0.1)
+#: A stage small enough for the suite: 1-epoch trainings, two rounds of 5 loops of 0.1 s.
+TINY = ControlStage(a5=1.0, first_epochs=1, round_epochs=1, runs=5, duration=0.1)
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +51,8 @@ def test_round_targets_are_the_benchmark_equilibrium_and_halves() -> None:
 
 def test_default_stage_halves_the_predictors_epochs() -> None:
     stage = ControlStage.for_config(TrainConfig(epochs=52), "c1")
-    assert (stage.a5, stage.finetune_epochs, stage.round_epochs) == (1.0, 26, 26)
-    assert ControlStage.for_config(TrainConfig(epochs=1), None).finetune_epochs == 1
+    assert (stage.a5, stage.first_epochs, stage.round_epochs) == (1.0, 52, 26)
+    assert ControlStage.for_config(TrainConfig(epochs=1), None).round_epochs == 1
     assert ControlStage.for_config(TrainConfig(epochs=107), "c3").round_epochs == 26
     assert ControlStage.for_config(TrainConfig(epochs=5), None).a5 == 0.01
 
@@ -71,7 +71,7 @@ def test_control_model_is_recorded_and_drives_the_controllers(
     record = json.loads((run / "control" / "control.json").read_text())
     assert record["checkpoint"] == "round2/last.safetensors" and record["round_runs"] == [5, 5]
     assert record["round_seeds"] == [1, 2] and TINY.rounds == 2
-    assert record["finetune_epochs"] == 1 and record["a5"] == 1.0
+    assert record["first_epochs"] == 1 and record["a5"] == 1.0
     model = flinn.load(run)
     control = model.control_model
     assert control is not model and control.config.outputs == model.config.outputs

@@ -11,6 +11,10 @@ model's feedback linearization; offset (the largest over the loops) <= 0.2 % of 
 (C1) or <= 2x the exact law's own (C3); and, open loop on the 50 fresh test trajectories,
 the learned mean |error| below the analytic baseline's at 0.5, 1 and 2 s on every state.
 
+The same table for ``flinn train``'s default since the control model (``measure.py NAME
+default ...``: the predictor judged open loop, its control model closed loop), over the
+records in ``control_model/`` (``NAME-seedSEED.json``), goes to ``control_model/summary.json``.
+
 Run: ``python docs/results/default_model/summarize.py``.
 """
 
@@ -21,6 +25,8 @@ import re
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+#: The records of the default with its control model.
+CONTROL_MODEL = HERE / "control_model"
 #: The regulation scenarios the closed-loop targets name.
 SCENARIOS = ("origin", "equilibrium")
 #: The open-loop horizons (s) where the model must beat the analytic baseline.
@@ -39,6 +45,7 @@ HEADER = (
     "open loop",
 )
 _NAME = re.compile(r"^(c\d)-a5-([0-9.e-]+)-seed(\d+)\.json$")
+_CONTROL_NAME = re.compile(r"^(c\d)-seed(\d+)\.json$")
 
 
 def record_files(folder: Path = HERE) -> list[Path]:
@@ -49,6 +56,16 @@ def record_files(folder: Path = HERE) -> list[Path]:
         return name, float(a5), int(seed)
 
     return sorted((p for p in folder.glob("*.json") if _NAME.match(p.name)), key=key)
+
+
+def control_model_files(folder: Path = CONTROL_MODEL) -> list[Path]:
+    """The records of the default with its control model, ordered by system and seed."""
+
+    def key(path: Path) -> tuple[str, int]:
+        name, seed = _CONTROL_NAME.match(path.name).groups()  # type: ignore[union-attr]
+        return name, int(seed)
+
+    return sorted((p for p in folder.glob("*.json") if _CONTROL_NAME.match(p.name)), key=key)
 
 
 def verdict(record: dict) -> dict:
@@ -117,6 +134,9 @@ def summary(files: list[Path]) -> dict:
 
 
 if __name__ == "__main__":
-    out = HERE / "summary.json"
-    out.write_text(json.dumps(summary(record_files()), indent=1) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    for out, files in (
+        (HERE / "summary.json", record_files()),
+        (CONTROL_MODEL / "summary.json", control_model_files()),
+    ):
+        out.write_text(json.dumps(summary(files), indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {out}")

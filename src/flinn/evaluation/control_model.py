@@ -3,8 +3,8 @@
 The paper's loss gives the best open-loop predictor, but its controller does not settle C1
 (docs/default_model.md): the one-step term ``a5`` and one identification round on the plant
 make the loop work, at the cost of the open loop at 0.5 s. So ``flinn train`` keeps both:
-the run folder's checkpoints are the predictor, and ``control/`` holds a model fine-tuned
-from it for control (:func:`train_control_model`), which
+the run folder's checkpoints are the predictor, and ``control/`` holds a model trained for
+control (:func:`train_control_model`: the one-step term, then identification rounds), which
 :meth:`~flinn.feedback.ControllableFLNet.controller` uses without being asked.
 """
 
@@ -99,8 +99,10 @@ class ControlStage:
     """How the control model is trained from the predictor.
 
     Attributes:
-        a5: the one-step weight (the predictor's own ``a5`` already: no fine-tune first).
-        finetune_epochs: epochs of the fine-tune with ``a5`` before the round.
+        a5: the one-step weight (the predictor's own ``a5`` already: the rounds start from
+            the predictor).
+        first_epochs: epochs of the first model, trained from new weights with ``a5`` (the
+            predictor's recipe and seed otherwise) where the predictor's ``a5`` differs.
         round_epochs: epochs of the round's fine-tune on the data plus the round's logs.
         rounds: identification rounds, each from the last one's model.
         runs, duration: closed loops logged in each round, and seconds each.
@@ -108,7 +110,7 @@ class ControlStage:
     """
 
     a5: float
-    finetune_epochs: int
+    first_epochs: int
     round_epochs: int
     rounds: int = ROUNDS
     runs: int = 40
@@ -118,10 +120,10 @@ class ControlStage:
     @classmethod
     def for_config(cls, config: TrainConfig, system: str | None) -> ControlStage:
         """The default stage after a predictor trained with ``config``: the system's
-        :func:`control_a5`, and half the predictor's epochs for each fine-tune, at most
-        :data:`ROUND_EPOCHS`."""
+        :func:`control_a5`, a first model of the predictor's epochs, and rounds of half of
+        them, at most :data:`ROUND_EPOCHS`."""
         half = min(ROUND_EPOCHS, max(1, round(config.epochs / 2)))
-        return cls(a5=control_a5(system), finetune_epochs=half, round_epochs=half)
+        return cls(a5=control_a5(system), first_epochs=config.epochs, round_epochs=half)
 
 
 def identification_round(
@@ -176,8 +178,10 @@ def train_control_model(
 ) -> FLNet:
     """Train the control checkpoint of the run folder ``root`` into ``root/control/``.
 
-    From ``predictor`` (trained on ``data`` with ``config``): a fine-tune with the one-step
-    weight ``stage.a5`` (skipped where ``config`` has it already), then ``stage.rounds``
+    From ``predictor`` (trained on ``data`` with ``config``), or where ``config``'s one-step
+    weight is not ``stage.a5``, from a first model trained on ``data`` with ``config`` and
+    that weight (on C1 seed 2 a fine-tune of the predictor with it did not settle a single
+    loop even after two rounds: docs/default_model.md), then ``stage.rounds``
     :func:`identification_round` s on ``plant`` (a built-in system or any
     :class:`~flinn.plants.Plant` at the model's dt), each from the last one's last
     checkpoint, on ``data`` plus its own logs (seeds ``ROUND_SEED``, ``ROUND_SEED + 1``,
@@ -191,18 +195,17 @@ def train_control_model(
         shutil.rmtree(folder)
     options = dict(train_options or {})
     loss = dataclasses.replace(config.loss, a5=stage.a5)
-    model, record = predictor, {"a5": stage.a5, "finetune_epochs": 0}
+    model, record = predictor, {"a5": stage.a5, "first_epochs": 0}
     if config.loss.a5 != stage.a5:
-        log(f"control model: fine-tuning with a5 = {stage.a5:g} for {stage.finetune_epochs} epochs")
+        log(f"control model: training with a5 = {stage.a5:g} for {stage.first_epochs} epochs")
         first = train(
             data,
-            config.replace(loss=loss, epochs=stage.finetune_epochs),
-            folder / "finetune",
-            init=predictor,
+            config.replace(loss=loss, epochs=stage.first_epochs),
+            folder / "first",
             **options,
         )
         _check_finished(first)
-        model, record["finetune_epochs"] = first.model, stage.finetune_epochs
+        model, record["first_epochs"] = first.model, stage.first_epochs
     targets = list(stage.targets) if stage.targets is not None else _targets(model, system)
     runs = []
     for k in range(1, stage.rounds + 1):
