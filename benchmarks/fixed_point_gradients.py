@@ -25,7 +25,7 @@ from fixed_point_run import exact_start_config
 from torch import Tensor
 
 from flinn.generation import simulate_dataset
-from flinn.losses import flinn_loss
+from flinn.losses import LossTerms, LossWeights, flinn_loss
 from flinn.models import FLNet
 from flinn.systems import get_system
 from flinn.training.problem import Problem, prepare, validation_error
@@ -71,6 +71,21 @@ def _validation_grad(model: FLNet, problem: Problem, chunk: int = 100) -> Tensor
     return total
 
 
+def _loss(model: FLNet, problem: Problem, x: Tensor, u: Tensor, weights: LossWeights) -> LossTerms:
+    """The trainer's loss of one batch with ``weights`` (its eps, state weights and scales)."""
+    return flinn_loss(
+        model,
+        x,
+        u,
+        eps3=problem.eps3,
+        weights=weights,
+        state_weights=problem.weights,
+        eps2=problem.config.eps2,
+        step_scale=problem.step_scale,
+        step_weights=problem.step_weights,
+    )
+
+
 def _term_grads(model: FLNet, problem: Problem, window: int) -> dict[str, list[Tensor]]:
     """Per batch, the gradient of each weighted term a_i L_i (the recipe's weights)."""
     config, w = problem.config, problem.config.loss
@@ -83,17 +98,7 @@ def _term_grads(model: FLNet, problem: Problem, window: int) -> dict[str, list[T
     probe = dataclasses.replace(w, a5=1.0)
     for _ in range(BATCHES):
         x, u = problem.sampler.sample(config.batch_size, window, rng)
-        terms = flinn_loss(
-            model,
-            x,
-            u,
-            eps3=problem.eps3,
-            weights=probe,
-            state_weights=problem.weights,
-            eps2=config.eps2,
-            step_scale=problem.step_scale,
-            step_weights=problem.step_weights,
-        )
+        terms = _loss(model, problem, x, u, probe)
         values.append(float(terms.l1))
         grads = {t: weights[t] * _grad(model, getattr(terms, t)) for t in TERMS}
         for t in TERMS:
@@ -156,15 +161,7 @@ def _one_epoch(
     rng = np.random.default_rng(3)
     for _ in range(config.steps_per_epoch):
         x, u = problem.sampler.sample(config.batch_size, window, rng)
-        terms = flinn_loss(
-            model,
-            x,
-            u,
-            eps3=problem.eps3,
-            weights=config.loss,
-            state_weights=problem.weights,
-            eps2=config.eps2,
-        )
+        terms = _loss(model, problem, x, u, config.loss)
         opt.zero_grad()
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
