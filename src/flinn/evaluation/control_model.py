@@ -16,19 +16,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..data import Dataset
-from ..feedback import LinearizingController
 from ..models import FLNet
-from ..plants import as_plant
 from ..training import TrainConfig, TrainingResult, load_run, train
 from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD, RunFolder
-from .closed_loop import simulate_closed_loop
-from .control_benchmark import loop_metrics
-from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS, default_poles
+from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
 from .identification import identification_data
-from .plant_targets import plant_equilibrium, start_box
 
 __all__ = [
     "CONTROL_A5",
@@ -41,7 +34,6 @@ __all__ = [
     "ControlStage",
     "control_a5",
     "identification_round",
-    "loop_score",
     "round_targets",
     "train_control_model",
 ]
@@ -65,11 +57,10 @@ ROUND_START_FRACTION = 0.5
 #: The most epochs of each of the stage's fine-tunes: the control study's round at the
 #: paper budget (half the C1 recipe's 52).
 ROUND_EPOCHS = 26
-#: Seed of :func:`loop_score`'s starts (apart from the rounds' and the benchmark's 0).
-SELECTION_SEED = 1000
 #: Identification rounds of the control model: on C1 (seeds 0-2, docs/default_model.md) one
 #: round left seed 1's origin loops at 2.1x the exact law's settling time and seed 2's
-#: unsettled; a second round from the first one's model took seed 1 to 1.16x.
+#: unsettled; a second round from the first one's model took seed 1 to 1.16x (the dropped
+#: fine-tune variant, control_model/finetune_variant/).
 ROUNDS = 2
 
 Say = Callable[[str], None]
@@ -257,38 +248,3 @@ def _check_finished(result: TrainingResult) -> None:
     """Stop the stage where its training was interrupted (no control model is written)."""
     if result.stopped == "interrupted":
         raise KeyboardInterrupt
-
-
-def loop_score(
-    model: FLNet,
-    plant: Any,
-    targets: Sequence[float],
-    *,
-    starts: int = 10,
-    duration: float = 5.0,
-    seed: int = SELECTION_SEED,
-) -> float:
-    """How well ``model``'s own controller (no dither) regulates ``plant``: the median
-    settling time (s, into 1 % of the box width) over ``starts`` loops from half the box,
-    shared among the first output's ``targets`` (a loop that never settles counts twice
-    ``duration``). Lower is better. The starts are seeded apart from the round's and the
-    benchmark's, so choosing on it does not see either."""
-    plant = as_plant(plant, model.dt)
-    low, high = start_box(plant, model)
-    width = np.where(np.isfinite(high - low), high - low, 1.0)
-    outputs = list(LinearizingController(model).outputs)
-    rng = np.random.default_rng(seed)
-    times: list[np.ndarray] = []
-    for target, count in zip(targets, np.array_split(np.arange(starts), len(targets)), strict=True):
-        if not len(count):
-            continue
-        x_eq = plant_equilibrium(plant, [float(target)] + [0.0] * (len(outputs) - 1), outputs)
-        ctrl = LinearizingController(
-            model, poles_per_second=default_poles(plant.system or plant), x_eq=x_eq,
-            **({"outputs": outputs} if plant.m > 1 else {}),
-        )  # fmt: skip
-        x0 = np.clip(x_eq + rng.uniform(0.5 * low, 0.5 * high, (len(count), plant.n)), low, high)
-        result = simulate_closed_loop(plant, ctrl, x0, duration, on_blowup="mark")
-        settling = loop_metrics(result, x_eq, width, 0.01).settling_time
-        times.append(np.where(np.isfinite(settling), settling, 2.0 * duration))
-    return float(np.median(np.concatenate(times)))
