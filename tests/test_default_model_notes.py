@@ -9,6 +9,8 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 from flinn.evaluation.report import update_results_tables
 from flinn.training.recipes import default_config
 
@@ -171,3 +173,48 @@ def test_under_the_shared_load_the_one_step_term_trained_longer() -> None:
             seconds.setdefault(record["a5"], []).append(record["training"]["seconds"])
         assert seconds[0.0] and seconds[1.0]
         assert min(seconds[1.0]) > max(seconds[0.0]), system
+
+
+def _variant(name: str) -> dict:
+    path = RESULTS / "control_model" / "finetune_variant" / f"{name}.json"
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def test_the_control_model_summary_is_the_targets_applied_to_its_records() -> None:
+    summarize = _summarize()
+    files = summarize.control_model_files()
+    assert {p.name for p in files} >= {"c1-seed0.json", "c1-seed1.json", "c1-seed2.json"}
+    stored = json.loads((RESULTS / "control_model" / "summary.json").read_text(encoding="utf-8"))
+    assert stored == json.loads(json.dumps(summarize.summary(files)))
+    for path in files:
+        record = json.loads(path.read_text(encoding="utf-8"))
+        assert path.name == f"{record['system']}-seed{record['seed']}.json"
+        assert record["a5"] == "default" and record["training"]["control_model"]["rounds"] == 2
+        # The predictor is the a5 = 0 (C1) / a5 = 1 (C3) record's run: the same open loop.
+        a5 = default_config(record["system"]).loss.a5
+        same = RESULTS / f"{record['system']}-a5-{a5:g}-seed{record['seed']}.json"
+        assert record["open_loop"] == json.loads(same.read_text(encoding="utf-8"))["open_loop"]
+        assert record["closed_loop"]["learned_model"] == "control"
+
+
+def test_the_dropped_variants_numbers_are_its_records() -> None:
+    def origin(name: str) -> tuple[float, float | None, float]:
+        scenario = _variant(name)["closed_loop"]["scenarios"]["origin"]
+        ratio = scenario["learned_vs_exact"].get("settling_time_median")
+        return scenario["learned"]["settled_fraction"], ratio, scenario["learned"]["offset_max"]
+
+    assert origin("c1-seed0-round1")[1:] == (
+        pytest.approx(1.21, abs=5e-3),
+        pytest.approx(5.0e-4, abs=5e-6),
+    )
+    assert origin("c1-seed1-round1")[1:] == (
+        pytest.approx(2.09, abs=5e-3),
+        pytest.approx(3.9e-2, abs=5e-4),
+    )
+    assert origin("c1-seed1-round2")[1:] == (
+        pytest.approx(1.16, abs=5e-3),
+        pytest.approx(2.6e-4, abs=5e-6),
+    )
+    for name, offset in (("c1-seed2-round1", 0.71), ("c1-seed2-round2", 0.48)):
+        settled, ratio, worst = origin(name)
+        assert settled == 0 and ratio is None and worst == pytest.approx(offset, abs=5e-3)
