@@ -1,7 +1,7 @@
 """``flinn train``'s second stage: the run's control model, where a plant is at hand.
 
-After the predictor, ``flinn train`` fine-tunes a control model from it and runs one
-identification round on the plant (:func:`flinn.evaluation.control_model.train_control_model`):
+After the predictor, ``flinn train`` trains a control model with the one-step term and two
+identification rounds on the plant (:func:`flinn.evaluation.control_model.train_control_model`):
 the built-in ``--system``, or ``--plant SPEC``. The run's ``source.json`` records the plant as
 ``control_plant``, so ``--resume`` finishes the stage too. Logs alone (``--data`` without
 either) give no plant to run, so there the controllers use the predictor.
@@ -37,8 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--no-control-model",
         action="store_true",
         help="train the predictor only (default, with --system or --plant: also a control "
-        "model, fine-tuned from it with one identification round on the plant, that the "
-        "run's controllers use)",
+        "model, trained with the one-step term and two identification rounds on the plant, "
+        "that the run's controllers use)",
     )
 
 
