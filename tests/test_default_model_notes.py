@@ -218,3 +218,22 @@ def test_the_dropped_variants_numbers_are_its_records() -> None:
     for name, offset in (("c1-seed2-round1", 0.71), ("c1-seed2-round2", 0.48)):
         settled, ratio, worst = origin(name)
         assert settled == 0 and ratio is None and worst == pytest.approx(offset, abs=5e-3)
+
+
+def test_the_control_models_quoted_verdicts_are_its_records() -> None:
+    summarize = _summarize()
+    verdicts = {
+        p.name: summarize.verdict(json.loads(p.read_text(encoding="utf-8")))
+        for p in summarize.control_model_files()
+    }
+    for seed in (0, 1, 2):  # "C1 meets every target of the issue on every seed"
+        v = verdicts[f"c1-seed{seed}.json"]
+        assert v["closed_loop_met"] and v["open_loop_met"] and v["settling_ratio"] <= 1.365
+        assert v["offset"] <= 7.4e-4 + 5e-6
+        c3 = verdicts[f"c3-seed{seed}.json"]  # every loop settles; the offset on seed 2 only
+        assert c3["settled"] == 1.0 and c3["settling_ratio"] <= 1.295
+        assert (c3["offset_to_limit"] <= 1) == (seed == 2)
+    assert round(verdicts["c3-seed0.json"]["offset_to_limit"], 1) == 2.2
+    assert round(verdicts["c3-seed1.json"]["offset_to_limit"], 1) == 1.8
+    single = summarize.verdict(json.loads((RESULTS / "c3-a5-1-seed1.json").read_text()))
+    assert round(single["settling_ratio"], 2) == 1.55 and round(single["offset_to_limit"], 1) == 2.5
