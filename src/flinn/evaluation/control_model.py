@@ -34,6 +34,7 @@ __all__ = [
     "ControlStage",
     "control_a5",
     "identification_round",
+    "model_round_targets",
     "round_targets",
     "train_control_model",
 ]
@@ -197,7 +198,7 @@ def train_control_model(
         )
         _check_finished(first)
         model, record["first_epochs"] = first.model, stage.first_epochs
-    targets = list(stage.targets) if stage.targets is not None else _targets(model, system)
+    targets = model_round_targets(model, system) if stage.targets is None else list(stage.targets)
     runs = []
     for k in range(1, stage.rounds + 1):
         log(
@@ -236,8 +237,8 @@ def train_control_model(
     return model
 
 
-def _targets(model: FLNet, system: str | None) -> list[float]:
-    """:func:`round_targets` for ``model``'s first output."""
+def model_round_targets(model: FLNet, system: str | None) -> list[float]:
+    """:func:`round_targets` for ``model``'s first output (its width in the training box)."""
     outputs = model.config.outputs
     first = int(outputs[0]) if outputs else 0
     low, high = model.training_domain()[:2]

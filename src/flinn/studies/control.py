@@ -15,7 +15,7 @@ from ..evaluation.control_model import (
     ROUND_START_FRACTION,
     control_a5,
     identification_round,
-    round_targets,
+    model_round_targets,
 )
 from ..evaluation.control_plots import plot_benchmark
 from ..evaluation.plots import save_figure
@@ -89,8 +89,7 @@ def control_model(ctx: StudyContext, train: Dataset, seed: int = 0) -> tuple[FLN
         train,
         ctx.config(budget.control_minutes, budget.control_epochs, loss=loss, seed=seed),
     )
-    low, high = first.model.training_domain()[:2]
-    targets = round_targets(system.name, float(high[0] - low[0]))
+    targets = model_round_targets(first.model, system.name)
     ctx.say(
         f"[{system.name}] identification round: closed-loop logs at {_output_names(ctx)[0]} = "
         f"{targets}"
