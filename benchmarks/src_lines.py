@@ -45,6 +45,7 @@ FEATURE_MODULES: dict[str, str] = {
     "src/flinn/evaluation/peers/sindyc_control.py": "21: sindyc-fl in flinn control",
     "src/flinn/evaluation/control_model.py": "21: the run's control model",
     "src/flinn/cli/train_control.py": "21: flinn train's control-model stage",
+    "src/flinn/training/initial_model.py": "21: --init fine-tunes the control model",
     "src/flinn/training/outputs.py": "21: inferred outputs",
     "src/flinn/feedback/mpc.py": "23: constrained MPC",
     "src/flinn/feedback/mpc_core.py": "23: constrained MPC",

@@ -40,7 +40,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--init",
         metavar="RUN",
-        help="fine-tune this trained run (or checkpoint) on its own data plus --data",
+        help="fine-tune this trained run (or checkpoint) on its own data plus --data, with "
+        "its own config: a run with a control model fine-tunes that one (the model its "
+        "controllers use) as one more identification round",
     )
     p.add_argument("--epochs", type=positive_int, help="override the config's epochs")
     p.add_argument(
@@ -137,10 +139,13 @@ def _flag(dest: str) -> str:
 
 
 def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
-    """The system's recipe, ``--config`` laid over it, the options the user gave on top."""
+    """The system's recipe (with ``--init``: the initial model's own configuration),
+    ``--config`` laid over it, the options the user gave on top."""
+    from ..training.initial_model import initial_model
     from ..training.recipes import choose_config
 
-    chosen = choose_config(args.system, args.config)
+    base = initial_model(args.init).config if getattr(args, "init", None) else None
+    chosen = choose_config(args.system, args.config, base)
     print(chosen.describe())
     return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
 

@@ -137,7 +137,8 @@ class ChosenConfig:
 
     Attributes:
         config: the configuration.
-        recipe: ``"c1"`` (a system's recipe) or ``"generic"`` (:data:`GENERIC`).
+        recipe: ``"c1"`` (a system's recipe), ``"generic"`` (:data:`GENERIC`), or "the
+            initial model's own (PATH)": the configuration file a fine-tune starts from.
         path: the ``--config`` file laid over the recipe, or None.
         overridden: the keys of the recipe that the file changed (``loss.a5``).
     """
@@ -149,7 +150,9 @@ class ChosenConfig:
 
     def describe(self) -> str:
         """One line for the log: which recipe, and what the file changed in it."""
-        recipe = f"the {self.recipe} recipe"
+        recipe = (
+            f"the {self.recipe} recipe" if self.recipe in (*RECIPES, "generic") else self.recipe
+        )
         if self.path is None:
             return f"config: {recipe}"
         if not self.overridden:
@@ -158,13 +161,18 @@ class ChosenConfig:
         return f"config: {recipe} with {keys} from {self.path}"
 
 
-def choose_config(system: str | None, path: str | Path | None = None) -> ChosenConfig:
-    """The recipe of ``system`` (:func:`default_config`) with the TOML file ``path`` laid
-    over it: the file's keys replace the recipe's, the rest stay the recipe's (a ``[loss]``
-    or ``[model]`` table replaces only the keys it names)."""
-    recipe = default_config(system)
-    name = _system_name(system)
-    name = name if name in RECIPES else "generic"
+def choose_config(
+    system: str | None, path: str | Path | None = None, base: str | Path | None = None
+) -> ChosenConfig:
+    """The recipe of ``system`` (:func:`default_config`), or the configuration file ``base``
+    (a fine-tuned model's own), with the TOML file ``path`` laid over it: the file's keys
+    replace the recipe's, the rest stay the recipe's (a ``[loss]`` or ``[model]`` table
+    replaces only the keys it names)."""
+    if base is not None:
+        recipe, name = load_config(base), f"the initial model's own ({base})"
+    else:
+        recipe, name = default_config(system), _system_name(system)
+        name = name if name in RECIPES else "generic"
     if path is None:
         return ChosenConfig(recipe, name)
     config = load_config(path, base=recipe)

@@ -26,7 +26,7 @@ from ..systems import ControlAffineSystem, get_system
 from . import distributed
 from .checkpoint import load_checkpoint
 from .config import TrainConfig, load_config, save_config
-from .loading import checkpoint_path
+from .initial_model import InitialModel, initial_model
 from .lock import LOCK_NAME
 from .outputs import choose_outputs
 from .prior import with_prior
@@ -107,7 +107,8 @@ def _start_run(
     chosen = _system(system) if system is not None else None
     if chosen is not None or config.model.prior not in (None, "nominal"):
         config = with_prior(config, chosen.name if chosen is not None else None)  # early
-    initial_checkpoint = None if init is None else load_checkpoint(checkpoint_path(init))
+    start = None if init is None else initial_model(init)
+    initial_checkpoint = None if start is None else load_checkpoint(start.checkpoint)
     initial = None if initial_checkpoint is None else initial_checkpoint.model
     name = chosen.name if chosen is not None else "data"
     folder = RunFolder(Path(out) if out is not None else new_run_path("runs", f"train-{name}"))
@@ -116,9 +117,10 @@ def _start_run(
     say(f"run folder: {folder.root}")
     if restarting:
         say(f"note: {folder.root} holds a run stopped before its first epoch: starting it again")
-    if initial_checkpoint is not None:
+    if start is not None and initial_checkpoint is not None:
+        say(start.describe(init))
         dataset, source = _fine_tuning_data(
-            Path(init), files, chosen, config, progress, say, initial_checkpoint.info
+            Path(init), start, files, chosen, config, progress, say, initial_checkpoint.info
         )
     else:
         dataset, source = _new_training_data(files, chosen, folder, config.seed, progress, say)
@@ -151,9 +153,8 @@ def _start_run(
             held = True
             if source["data"] == folder.data.name:
                 folder.write(folder.data, dataset.save)
-            if initial is not None:
-                chosen_init = checkpoint_path(init)
-                folder.write(folder.init, lambda path: shutil.copyfile(chosen_init, path))
+            if start is not None:
+                folder.write(folder.init, lambda path: shutil.copyfile(start.checkpoint, path))
             if zero_input is not None:
                 folder.write(folder.zero_input, zero_input.save)
             # The configuration goes with the source, so that a run killed before its first
@@ -354,6 +355,7 @@ def _refuse_repeated_files(files: Sequence[str | Path]) -> None:
 
 def _fine_tuning_data(
     init: Path,
+    start: InitialModel,
     files: list[str | Path],
     system: ControlAffineSystem | None,
     config: TrainConfig,
@@ -361,21 +363,13 @@ def _fine_tuning_data(
     say: Say,
     init_info: dict,
 ) -> tuple[Dataset, dict]:
-    """A fine-tuning run's data: the initial run's own training data (when its folder says
-    where they are; else the paper's set of ``system`` when no files are given), then
+    """A fine-tuning run's data: what the initial model ``start`` was trained on (when its
+    folder says; else the paper's set of ``system`` when no files are given), then
     ``files``. Always saved in the new run folder (its ``source.json`` says what went in)."""
     parts, sources = [], []
-    earlier = RunFolder(init).training_data() if init.is_dir() else None
-    if earlier is not None:
-        own = Dataset.load(earlier)
-        recorded = init_info.get("data_fingerprint")
-        if recorded is not None and recorded != dataset_fingerprint(own):
-            raise DataError(
-                f"{earlier}, the data {init} was trained on, changed since: restore it, or "
-                f"fine-tune {checkpoint_path(init)} (the file) on --data alone"
-            )
-        parts.append(own)
-        sources.append(str(earlier.resolve()))
+    if start.data:
+        parts.append(_own_data(init, start, init_info))
+        sources.extend(str(f.resolve()) for f in start.data)
     elif files:
         say(f"note: {init} does not say where its training data are: training on --data only")
     else:
@@ -399,9 +393,23 @@ def _fine_tuning_data(
         "data": "data.npz",
         "sources": sources,
         "init": "init.safetensors",
-        "init_from": str(checkpoint_path(init).resolve()),
+        "init_from": str(start.checkpoint.resolve()),
+        "init_model": start.role,
     }
     return dataset, source
+
+
+def _own_data(init: Path, start: InitialModel, init_info: dict) -> Dataset:
+    """The data ``start`` was trained on, refused (DataError) where they changed since."""
+    own = _load_all(start.data)
+    recorded = init_info.get("data_fingerprint")
+    if recorded is not None and recorded != dataset_fingerprint(own):
+        names = " + ".join(str(f) for f in start.data)
+        raise DataError(
+            f"{names}, the data {init} was trained on, changed since: restore it, or "
+            f"fine-tune {start.checkpoint} (the file) on --data alone"
+        )
+    return own
 
 
 def _discard(folder: RunFolder) -> None:
