@@ -86,16 +86,19 @@ def state_batch(x: Tensor | np.ndarray | Sequence, n: int, name: str) -> Tensor:
     return x
 
 
-def _first_state(x: Tensor) -> Tensor:
-    return x[:, 0]
+def state_output(index: int) -> Output:
+    """The output ``h(x) = x[:, index]``; it carries ``state_index``, so that the Lie chain
+    writes its gradient (a unit row) rather than differentiating it."""
 
-
-def _state_output(index: int) -> Output:
     def h(x: Tensor) -> Tensor:
         return x[:, index]
 
     h.__name__ = f"x[:, {index}]"
+    h.state_index = index  # type: ignore[attr-defined]
     return h
+
+
+_first_state = state_output(0)
 
 
 def default_outputs(system: ControlAffineSystem) -> tuple[Output, ...]:
@@ -104,7 +107,7 @@ def default_outputs(system: ControlAffineSystem) -> tuple[Output, ...]:
         raise ArgumentError(
             f"{type(system).__name__} names no output_states: give the outputs explicitly"
         )
-    return tuple(_state_output(i) for i in system.output_states)
+    return tuple(state_output(i) for i in system.output_states)
 
 
 def _outputs(
@@ -153,9 +156,13 @@ def _lie_chain(
                 f"an output h must map states (batch, n) to (batch,), got {tuple(values[0].shape)}"
             )
         grads: list[Tensor] = []
+        index = getattr(output, "state_index", None)
         for k in range(max(order, gradients)):
-            # The graph of gradient k is only needed if L_f^{k+1} h is differentiated later.
-            grad = _row_gradient(values[k], x, create_graph=k + 1 < max(order, gradients))
+            if k == 0 and index is not None:  # h = x_index: the unit row autograd would give
+                grad = torch.zeros_like(x).index_fill_(1, torch.tensor([index]), 1.0)
+            else:
+                # The graph of gradient k is only needed if L_f^{k+1} h is differentiated later.
+                grad = _row_gradient(values[k], x, create_graph=k + 1 < max(order, gradients))
             if k < gradients:
                 grads.append(grad)
             if k < order:
@@ -561,13 +568,21 @@ class AnalyticLinearization:
 
         The same numbers as :func:`decoupling` (one nested-autograd pass per output).
         """
+        _, drift, matrix = self.phi_drift_and_matrix(x)
+        return drift, matrix
+
+    def phi_drift_and_matrix(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`phi` and :meth:`drift_and_matrix` from one pass of Lie derivatives:
+        ``(z (batch, n), b (batch, m), A (batch, m, m))``."""
         x = state_batch(x, self.n, "x")
         gx = self.model.G(x)
         drift, rows = [], []
-        for _, grads, fx in self._chains(x, True):
+        chains = self._chains(x, True)
+        for _, grads, fx in chains:
             drift.append((grads[-1] * fx).sum(dim=1))
             rows.append(_gains(grads[-1], gx))
-        return torch.stack(drift, dim=1), torch.stack(rows, dim=1)
+        z = torch.stack([v for values, _, _ in chains for v in values], dim=1)
+        return z, torch.stack(drift, dim=1), torch.stack(rows, dim=1)
 
     def drift_and_gain(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """One input: ``a = L_f^n h`` and ``b = L_g L_f^{n-1} h`` at ``x`` (batch, n), each

@@ -130,6 +130,12 @@ def _run_studies(
     metrics = _metrics(ctx, outcomes, horizons, model_run)
     metrics["wall_time_s"] = time.perf_counter() - started
     metrics["jobs"] = jobs
+    # Each step's wall and CPU seconds (the CPU of its process: a worker runs one at a time).
+    metrics["steps"] = {
+        name: {"seconds": o.seconds, "cpu_seconds": o.cpu_seconds}
+        for name, o in outcomes.items()
+        if o.error is None
+    }
     metrics["figures"] = ctx.figures
     failed = {name: o.error for name, o in outcomes.items() if o.error is not None}
     if all(key in metrics for key in _REPORT_NEEDS):
@@ -183,7 +189,7 @@ def _metrics(
     if succeeded(CONTROL_MAIN, CONTROL_TRAINED):
         metrics["control"] = {
             **control_settings(ctx),
-            "paper_loss": values[CONTROL_MAIN],
+            "paper_loss": values[CONTROL_MAIN].to_dict(),
             "control": values[CONTROL_TRAINED],
         }
     peers = [name for name in outcomes if name.startswith(f"{PEERS}: ")]

@@ -51,3 +51,18 @@ def test_a_budget_without_epochs_trains_by_the_clock() -> None:
     config = ctx.study_config()
     assert config.max_minutes == 0.02
     assert config.epochs == default_config("c1").epochs
+
+
+def test_the_quick_peer_grids_are_parts_of_the_default_grids() -> None:
+    """Quick searches fewer settings of each peer's own grid; paper searches them all."""
+    from flinn.data import Dataset
+    from flinn.evaluation.peers import make_peer
+
+    assert BUDGETS["paper"].peer_grids is None
+    grids = BUDGETS["quick"].peer_grids
+    assert grids is not None and set(grids) == {"sindyc", "sindyc-discrete", "edmdc", "edmdc-lifted"}
+    unused = Dataset.__new__(Dataset)  # the default grids do not look at the data
+    for name, grid in grids.items():
+        default = make_peer(name).candidates(unused)
+        assert 0 < len(grid) < len(default)
+        assert all(dict(setting) in default for setting in grid), name

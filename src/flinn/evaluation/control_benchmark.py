@@ -284,7 +284,9 @@ class ScenarioResult:
 @dataclass(frozen=True)
 class ControlBenchmark:
     """The benchmark's results (see :func:`run_control_benchmark`); ``u_bounds`` is
-    ``(lo, hi)``, floats for one input, ``(m,)`` arrays for ``m >= 2``."""
+    ``(lo, hi)``, floats for one input, ``(m,)`` arrays for ``m >= 2``. ``settings``: what
+    the analytic controllers' loops depend on (:func:`_analytic_settings`; empty where they
+    may not be reused)."""
 
     system: str
     dt: float
@@ -298,6 +300,7 @@ class ControlBenchmark:
     designs: dict[str, dict[str, Any]]
     notes: list[str] = field(default_factory=list)
     peers: tuple[str, ...] = ()
+    settings: tuple[Any, ...] = field(default=(), compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (medians, extremes, ratios to the exact analytic controller)."""
@@ -409,6 +412,7 @@ class _Setup:
         designs: dict[str, dict[str, Any]],
         notes: list[str] | None = None,
         peers: Sequence[str] = (),
+        settings: tuple[Any, ...] = (),
     ) -> ControlBenchmark:
         """The :class:`ControlBenchmark` of these settings and the loops run on them."""
         return ControlBenchmark(
@@ -424,6 +428,7 @@ class _Setup:
             designs=designs,
             notes=notes or [],
             peers=tuple(peers),
+            settings=settings,
         )
 
 
@@ -469,6 +474,7 @@ def run_control_benchmark(
     wrong_model: Any = None,
     progress: Callable[[str], None] | None = None,
     peer_models: Mapping[str, Any] | Callable[[Any], Mapping[str, Any]] | None = None,
+    reuse: ControlBenchmark | None = None,
 ) -> ControlBenchmark:
     """Run the learned and the analytic controllers side by side on the true ``system``.
 
@@ -495,6 +501,10 @@ def run_control_benchmark(
             out with a note. Or a function of the true system that returns them, called
             once the settings are checked (so that a bad argument costs no fit). Ignored on
             a plant without a known model.
+        reuse: an earlier benchmark (of another learned model, say) whose analytic loops
+            (``analytic_exact``, ``analytic_wrong``) are taken as they are where they would
+            be run again unchanged: the same system, starts, duration, hold period,
+            saturation, trust region and design (its ``settings``); else they run here.
     """
     cfg = config or BenchmarkConfig()
     dt = _hold_period(model, system, cfg)
@@ -514,6 +524,7 @@ def run_control_benchmark(
     name = getattr(system, "name", "") or type(system).__name__
     poles_s = _design_poles(cfg, system)
     peers = dict(peer_models(system) if callable(peer_models) else peer_models or {})
+    default_wrong = wrong_model is None
     if wrong_model is None and hasattr(system, "uncertain"):
         wrong_model = system.uncertain()
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
@@ -554,10 +565,17 @@ def run_control_benchmark(
     scenarios: list[ScenarioResult] = []
     designs: dict[str, dict[str, Any]] = {}
     notes: list[str] = []
+    # A wrong model of the caller's is not known to be the same as another call's.
+    settings = _analytic_settings(system, dt, cfg, setup, region, x_eq_nz) if default_wrong else ()
+    reused = _reusable_loops(reuse, settings)
     plan = [("origin", np.zeros(n)), ("equilibrium", x_eq_nz)]
     for label, target in plan:
         runs, metrics = {}, {}
         for key, ctrl in controllers(target).items():
+            if (label, key) in reused:
+                runs[key], metrics[key] = reused[label, key]
+                designs[f"{label}/{key}"] = dict(reuse.designs[f"{label}/{key}"])  # type: ignore[union-attr]
+                continue
             if progress:
                 progress(f"{name} {label}: {key}")
             designs[f"{label}/{key}"] = ctrl.describe()
@@ -579,6 +597,9 @@ def run_control_benchmark(
             x_ref = reference_states(system, ref, times)
         runs, metrics = {}, {}
         for key, ctrl in controllers(x_eq_nz).items():
+            if ("tracking", key) in reused:
+                runs[key], metrics[key] = reused["tracking", key]
+                continue
             if progress:
                 progress(f"{name} tracking: {key}")
             res = simulate_closed_loop(
@@ -592,7 +613,64 @@ def run_control_benchmark(
             runs[key] = res
             metrics[key] = loop_metrics(res, x_ref, width, cfg.radius, tracking=True, output=output)
         scenarios.append(ScenarioResult("tracking", x_eq_nz, runs, metrics, reference=x_ref))
-    return setup.result(name, dt, scenarios, designs, notes, tuple(peers))
+    return setup.result(name, dt, scenarios, designs, notes, tuple(peers), settings)
+
+
+#: The controllers whose loops a benchmark may take from another (:func:`_reusable_loops`).
+_REUSABLE = ("analytic_exact", "analytic_wrong")
+
+
+def _analytic_settings(
+    system: Any,
+    dt: float,
+    cfg: BenchmarkConfig,
+    setup: _Setup,
+    region: TrustRegion,
+    x_eq: np.ndarray,
+) -> tuple[Any, ...]:
+    """Everything the analytic controllers' loops depend on, as comparable values: the
+    system, the hold period, the run's settings, the starts, the saturation, the trust
+    region (its flags) and the design."""
+
+    def raw(value: Any) -> bytes:
+        return np.asarray(value, dtype=np.float64).tobytes()
+
+    poles = setup.poles_s
+    design = None if poles is None else raw(np.asarray(poles, dtype=complex).view(np.float64))
+    lqr = None if cfg.lqr is None else (raw(cfg.lqr[0]), raw(cfg.lqr[1]))
+    return (
+        repr(system),
+        float(dt),
+        float(cfg.duration),
+        int(cfg.substeps),
+        float(cfg.radius),
+        bool(cfg.tracking),
+        raw(setup.x0),
+        raw(setup.lo),
+        raw(setup.hi),
+        raw(region.x_min),
+        raw(region.x_max),
+        raw(region.u_min),
+        raw(region.u_max),
+        raw(x_eq),
+        design,
+        lqr,
+    )
+
+
+def _reusable_loops(
+    reuse: ControlBenchmark | None, settings: tuple[Any, ...]
+) -> dict[tuple[str, str], tuple[ClosedLoopResult, LoopMetrics]]:
+    """``(scenario, controller) -> (loop, metrics)`` of ``reuse``'s analytic controllers,
+    where its settings are ``settings`` (nothing otherwise)."""
+    if reuse is None or not settings or reuse.settings != settings:
+        return {}
+    return {
+        (sc.name, key): (sc.runs[key], sc.metrics[key])
+        for sc in reuse.scenarios
+        for key in _REUSABLE
+        if key in sc.runs
+    }
 
 
 def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:

@@ -23,7 +23,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic import AnalyticLinearization, check_decoupling, vector_relative_degree
+from ..analytic import (
+    AnalyticLinearization,
+    check_decoupling,
+    state_output,
+    vector_relative_degree,
+)
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from .servo import ServoController, ServoDesign
@@ -36,13 +41,6 @@ __all__ = ["AnalyticController", "BlockLinearization", "MultiAnalyticController"
 
 # States drawn from the initial box to check the relative degree and the decoupling matrix.
 _CHECK_SAMPLES = 64
-
-
-def _state_output(index: int) -> Any:
-    def h(x: Tensor) -> Tensor:
-        return x[:, index]
-
-    return h
 
 
 class BlockLinearization:
@@ -67,7 +65,7 @@ class BlockLinearization:
             raise ControlError(
                 f"outputs: give {system.m} state indices (one per input), got {self.outputs!r}"
             )
-        self._h = tuple(_state_output(i) for i in self.outputs)
+        self._h = tuple(state_output(i) for i in self.outputs)
         gen = torch.Generator().manual_seed(0)
         samples = system.sample_initial_states(_CHECK_SAMPLES, gen)
         try:
@@ -101,6 +99,13 @@ class BlockLinearization:
         drift, matrix = self._maps.drift_and_matrix(x)
         beta = torch.linalg.inv(matrix.detach())
         return -(beta @ drift.detach()[..., None])[..., 0], beta
+
+    def phi_alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`phi` and :meth:`alpha_beta` at once, from one pass of Lie derivatives:
+        ``(z (batch, n), alpha (batch, m), beta (batch, m, m))``, the same numbers."""
+        z, drift, matrix = self._maps.phi_drift_and_matrix(x)
+        beta = torch.linalg.inv(matrix.detach())
+        return z.detach(), -(beta @ drift.detach()[..., None])[..., 0], beta
 
     def phi_inverse(self, z: Tensor, guess: Tensor) -> Tensor:
         """``x`` ``(batch, n)`` with ``phi(x) = z`` by damped Newton from ``guess``
@@ -167,6 +172,9 @@ class AnalyticController(ServoController):
 
     def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
         return self.linearization.alpha_beta(x)
+
+    def _phi_alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        return self.linearization.phi_alpha_beta(x)
 
     def _jacobian(self, x: np.ndarray) -> np.ndarray:
         _, jac = self.linearization.phi_and_jacobian(torch.as_tensor(x, dtype=torch.float64)[None])

@@ -69,8 +69,7 @@ class LearnedMaps:
         """``(alpha (batch, m), beta (batch, m, m))``; a single-input model's ``(batch,)``
         maps are the case ``m = 1``."""
         with torch.no_grad():
-            xm = self._cast(x)
-            alpha, beta = self.model.alpha(xm), self.model.beta(xm)
+            alpha, beta = self.model.alpha_beta(self._cast(x))
         alpha, beta = (t.to(device="cpu", dtype=torch.float64) for t in (alpha, beta))
         if alpha.ndim == 1:
             alpha, beta = alpha[:, None], beta[:, None, None]

@@ -186,6 +186,7 @@ class ServoController:
         self._b_pinv = np.linalg.pinv(b)  # (m, n)
         self._v_eq = self._feedforward(self.z_eq, self.z_eq)
         self._q: Tensor | None = None
+        self._last_ref: tuple[bytes, Tensor] | None = None
         self.last_flags: DomainFlags | None = None
 
     # -- what a subclass supplies -----------------------------------------------------------
@@ -197,6 +198,11 @@ class ServoController:
     def _alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """``(alpha (batch, m), beta (batch, m, m))``, float64."""
         raise NotImplementedError
+
+    def _phi_alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(z, alpha, beta)`` at the same states, as :meth:`_phi` and :meth:`_alpha_beta`
+        give them; a subclass whose two share their work computes them at once."""
+        return (self._phi(x), *self._alpha_beta(x))
 
     def _jacobian(self, x: np.ndarray) -> np.ndarray:
         """``d phi / d x`` at one state ``(n,)``, float64 ``(n, n)``."""
@@ -394,6 +400,7 @@ class ServoController:
         if batch is not None and not (isinstance(batch, int) and batch >= 1):
             raise ControlError(f"batch must be a positive int, got {batch!r}")
         self._q = None if batch is None else torch.zeros(batch, self.m, dtype=torch.float64)
+        self._last_ref = None
         self.last_flags = None
 
     @property
@@ -442,10 +449,18 @@ class ServoController:
             )
         return self._states(t, "x_ref")
 
+    def _reference_phi(self, ref: Tensor) -> Tensor:
+        """``phi(ref)``, kept for the next call: a tracking loop asks at each sample for the
+        reference of the last one's next sample."""
+        key = ref.numpy().tobytes()
+        if self._last_ref is None or self._last_ref[0] != key:
+            self._last_ref = (key, self._phi(ref))
+        return self._last_ref[1]
+
     def _law(self, x: Tensor, x_ref: Any, x_ref_next: Any) -> tuple[Tensor, Tensor, Tensor]:
         """``(u before saturation (batch, m), beta (batch, m, m), output errors (batch, m))``."""
         batch, outs = x.shape[0], list(self.outputs)
-        z = self._phi(x)
+        z, alpha, beta = self._phi_alpha_beta(x)
         if x_ref is None and x_ref_next is None:
             z_ref = torch.as_tensor(self.z_eq)[None]
             v_ff = torch.as_tensor(self._v_eq)[None]
@@ -453,8 +468,8 @@ class ServoController:
         else:
             ref = self._reference(self.x_eq if x_ref is None else x_ref, batch)
             ref_next = ref if x_ref_next is None else self._reference(x_ref_next, batch)
-            z_ref = self._phi(ref)
-            z_next = z_ref if x_ref_next is None else self._phi(ref_next)
+            z_ref = self._reference_phi(ref)
+            z_next = z_ref if x_ref_next is None else self._reference_phi(ref_next)
             v_ff = torch.as_tensor(self._feedforward(z_ref.numpy(), z_next.numpy()))
             err = x[:, outs] - ref[:, outs]
         if self._q is None or not self.integral:
@@ -466,7 +481,6 @@ class ServoController:
                 f"{batch} rows: call reset({batch}) first"
             )
         v = v_ff + (z - z_ref) @ torch.as_tensor(self.K).T + self._q @ torch.as_tensor(self.K_i).T
-        alpha, beta = self._alpha_beta(x)
         return alpha + (beta @ v[..., None])[..., 0], beta, err
 
     def __call__(self, x: Any, x_ref: Any = None, x_ref_next: Any = None) -> Any:

@@ -531,6 +531,16 @@ class FLNet(nn.Module):
             return self.u_norm.std[:, None] * self.gain(self._gains_multi(x)[1])
         return self._gains(x)[1] * self.u_norm.std[0]
 
+    def alpha_beta(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(alpha(x), beta(x))`` as :meth:`alpha` and :meth:`beta` give them, from one
+        evaluation of the gain networks."""
+        x = self._check_state(x)
+        if self._m > 1:
+            a, raw = self._gains_multi(x)
+            return self.u_norm.inverse(a), self.u_norm.std[:, None] * self.gain(raw)
+        a, b = self._gains(x)
+        return self.u_norm.inverse(a[..., None])[..., 0], b * self.u_norm.std[0]
+
     def input_to_v(self, x: Tensor, u: Tensor) -> Tensor:
         """``v = (u - alpha(x)) / beta(x)`` for ``x`` ``(..., n)`` and ``u`` ``(...)``.
 

@@ -76,18 +76,18 @@ def _period(system: Any, x: Tensor, u: Tensor, dt: float, substeps: int) -> Tens
     """One held-input period of a single-input system, states ``(M, n)``, ``u`` ``(M,)``;
     a row that blew up is NaN."""
 
-    def held(t: float) -> Tensor:
-        return u
-
+    # The input as a held table (N, 2): the same floats at every RK4 stage as a constant
+    # u_fn, without evaluating it at each stage's time.
+    table = u[:, None].expand(-1, 2)
     try:
-        return rk4(system, x, held, dt, 1, substeps)[:, 1]
+        return rk4(system, x, table, dt, 1, substeps, hold="zoh")[:, 1]
     except FloatingPointError:
         pass
     # Rare path: redo the period one trajectory at a time to know which blew up.
     out = torch.full_like(x, math.nan)
     for i in range(len(x)):
         try:
-            out[i] = rk4(system, x[i : i + 1], lambda t, i=i: u[i : i + 1], dt, 1, substeps)[0, 1]
+            out[i] = rk4(system, x[i : i + 1], table[i : i + 1], dt, 1, substeps, hold="zoh")[0, 1]
         except FloatingPointError:
             pass
     return out

@@ -7,7 +7,11 @@ from typing import Any
 
 from ..data import Dataset
 from ..errors import ControlError
-from ..evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+from ..evaluation.control_benchmark import (
+    BenchmarkConfig,
+    ControlBenchmark,
+    run_control_benchmark,
+)
 from ..evaluation.control_model import (
     CONTROL_A5,
     DEFAULT_CONTROL_A5,
@@ -34,17 +38,19 @@ __all__ = [
     "control_model_benchmark",
     "control_settings",
     "control_study",
-    "paper_loss_benchmark",
+    "main_model_benchmark",
 ]
 
 
 def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[str, Any]:
     """The ``control`` block of metrics.json: ``run_control_benchmark`` on the main model
-    (the paper's loss) and on the model of :func:`control_model`."""
+    (the paper's loss) and on the model of :func:`control_model` (the analytic loops run
+    once, for both)."""
+    main = main_model_benchmark(ctx, main_model)
     return {
         **control_settings(ctx),
-        "paper_loss": paper_loss_benchmark(ctx, main_model),
-        "control": control_model_benchmark(ctx, train),
+        "paper_loss": main.to_dict(),
+        "control": control_model_benchmark(ctx, control_model(ctx, train), reuse=main),
     }
 
 
@@ -55,18 +61,25 @@ def control_settings(ctx: StudyContext) -> dict[str, Any]:
     return {"starts": config.starts, "duration_s": config.duration, "outputs": _output_names(ctx)}
 
 
-def paper_loss_benchmark(ctx: StudyContext, main_model: FLNet) -> dict[str, Any]:
-    """The ``control`` block's ``paper_loss`` entry: the benchmark of the main model."""
+def main_model_benchmark(ctx: StudyContext, main_model: FLNet) -> ControlBenchmark:
+    """The benchmark of the main model (its ``to_dict()`` is the ``paper_loss`` entry), and
+    its figure."""
     ctx.say(f"[{ctx.system.name}] closed-loop benchmark of the main model")
-    return _benchmark(ctx, main_model, _benchmark_config(ctx), "control_paper_loss")
+    return _benchmark(ctx, main_model, "control_paper_loss")
 
 
-def control_model_benchmark(ctx: StudyContext, train: Dataset) -> dict[str, Any]:
-    """The ``control`` block's ``control`` entry: :func:`control_model` trained on ``train``,
-    its benchmark, and the record of its training."""
-    model, training = control_model(ctx, train)
+def control_model_benchmark(
+    ctx: StudyContext,
+    trained: tuple[FLNet, dict[str, Any]],
+    reuse: ControlBenchmark | None = None,
+) -> dict[str, Any]:
+    """The ``control`` block's ``control`` entry: the benchmark of the model of
+    :func:`control_model` (``trained``: its model and record), with the record of its
+    training. ``reuse``: the main model's benchmark, whose analytic loops are taken where
+    they are the same (the same trust region and saturation: see ``run_control_benchmark``)."""
+    model, training = trained
     ctx.say(f"[{ctx.system.name}] closed-loop benchmark of the control model")
-    out = _benchmark(ctx, model, _benchmark_config(ctx), "control_trained")
+    out = _benchmark(ctx, model, "control_trained", reuse).to_dict()
     out["training"] = training
     return out
 
@@ -136,10 +149,10 @@ def _output_names(ctx: StudyContext) -> list[str]:
 
 
 def _benchmark(
-    ctx: StudyContext, model: FLNet, config: BenchmarkConfig, key: str
-) -> dict[str, Any]:
+    ctx: StudyContext, model: FLNet, key: str, reuse: ControlBenchmark | None = None
+) -> ControlBenchmark:
     model.eval()
-    bench = run_control_benchmark(model, ctx.system, config)
+    bench = run_control_benchmark(model, ctx.system, _benchmark_config(ctx), reuse=reuse)
     fig = plot_benchmark(bench, "origin", ctx.state_names)
     ctx.figure(key, save_figure(fig, ctx.figure_path(key)))
-    return bench.to_dict()
+    return bench

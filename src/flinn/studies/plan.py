@@ -14,12 +14,13 @@ from typing import Any
 
 from ..data import Dataset
 from ..errors import FlinnError
+from ..evaluation.control_benchmark import ControlBenchmark
 from ..evaluation.peers import peer_names
 from ..models import FLNet
 from ..training import RunFolder, TrainingResult, load_run
 from .closed_loop import closed_loop_regulation_study
 from .context import TEST_SEED, StudyContext
-from .control import control_model_benchmark, paper_loss_benchmark
+from .control import control_model, control_model_benchmark, main_model_benchmark
 from .l4 import l4_study
 from .long_horizon import long_horizon_study, training_data_figure
 from .noise import noise_study
@@ -27,7 +28,14 @@ from .peers import PeerFits, fit_peers
 from .pool import Task
 from .two_stage import two_stage_study
 
-__all__ = ["TRAIN_SEED", "MainModel", "merge_peer_fits", "peer_groups", "study_tasks"]
+__all__ = [
+    "CONTROL_TRAINING",
+    "TRAIN_SEED",
+    "MainModel",
+    "merge_peer_fits",
+    "peer_groups",
+    "study_tasks",
+]
 
 #: Seed of the paper's training set.
 TRAIN_SEED = 0
@@ -35,6 +43,8 @@ TRAIN_SEED = 0
 TRAINING_SET, TEST_SET, MAIN = "training set", "test set", "main model"
 LONG_HORIZON, REFERENCE = "long horizon", "joint reference"
 CONTROL_MAIN, CONTROL_TRAINED = "control: main model", "control: control model"
+#: The control model's training; "control: control model" is its benchmark.
+CONTROL_TRAINING = "control: control model training"
 #: The peers' tasks are named "peers: <the peers of the task>".
 PEERS = "peers"
 
@@ -69,7 +79,8 @@ def study_tasks(studies: tuple[str, ...], reuse: bool) -> list[Task]:
         tasks.append(Task("closed-loop", _closed_loop, (MAIN,), 1))
     if "control" in studies:
         tasks.append(Task(CONTROL_MAIN, _control_main, (MAIN,), 1))
-        tasks.append(Task(CONTROL_TRAINED, _control_trained, (TRAINING_SET,), 2))
+        tasks.append(Task(CONTROL_TRAINING, _control_training, (TRAINING_SET,), 2))
+        tasks.append(Task(CONTROL_TRAINED, _control_trained, (CONTROL_TRAINING, CONTROL_MAIN), 1))
     if "peers" in studies:
         tasks += [
             Task(f"{PEERS}: {', '.join(group)}", partial(_peers, names=group), both, 2)
@@ -167,14 +178,22 @@ def _closed_loop(ctx: StudyContext, inputs: dict[str, Any]) -> dict[str, Any]:
     return closed_loop_regulation_study(ctx, inputs[MAIN].model)
 
 
-def _control_main(ctx: StudyContext, inputs: dict[str, Any]) -> dict[str, Any]:
-    return paper_loss_benchmark(ctx, inputs[MAIN].model)
+def _control_main(ctx: StudyContext, inputs: dict[str, Any]) -> ControlBenchmark:
+    """The main model's benchmark (its ``to_dict()`` is the ``paper_loss`` entry); the
+    control model's benchmark takes its analytic loops."""
+    return main_model_benchmark(ctx, inputs[MAIN].model)
+
+
+def _control_training(ctx: StudyContext, inputs: dict[str, Any]) -> tuple[FLNet, dict[str, Any]]:
+    return control_model(ctx, _needs(inputs[TRAINING_SET], "control"))
 
 
 def _control_trained(ctx: StudyContext, inputs: dict[str, Any]) -> dict[str, Any]:
-    return control_model_benchmark(ctx, _needs(inputs[TRAINING_SET], "control"))
+    return control_model_benchmark(ctx, inputs[CONTROL_TRAINING], inputs[CONTROL_MAIN])
 
 
 def _peers(ctx: StudyContext, inputs: dict[str, Any], names: list[str]) -> PeerFits:
     train = _needs(inputs[TRAINING_SET], "peers")
-    return fit_peers(ctx, train, inputs[TEST_SET], inputs["horizons"], names)
+    grids = ctx.budget.peer_grids or {}
+    options = {name: {"grid": list(grids[name])} for name in names if name in grids}
+    return fit_peers(ctx, train, inputs[TEST_SET], inputs["horizons"], names, options)

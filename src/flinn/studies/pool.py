@@ -60,6 +60,8 @@ class Outcome:
         value: the task's return value (None where it failed).
         error: None, or why it failed (one line).
         seconds: its wall time (0 where it did not run).
+        cpu_seconds: the CPU time of its process while it ran (user + system, its worker's
+            or, in this process, this one's).
         figures: the figures it recorded (``StudyContext.figures``).
         curves: the error curves it recorded (``StudyContext.curves``).
     """
@@ -69,6 +71,7 @@ class Outcome:
     seconds: float = 0.0
     figures: dict[str, str] = field(default_factory=dict)
     curves: dict[str, ErrorCurve] = field(default_factory=dict)
+    cpu_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -198,12 +201,19 @@ def _say_ended(spec: WorkerSpec, task: Task, outcome: Outcome, say: Say) -> None
 
 def _run(task: Task, ctx: StudyContext, inputs: dict[str, Any]) -> Outcome:
     """Run one task in this process; its error, if any, as one line."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         value = task.run(ctx, inputs)
     except Exception as exc:  # a study's failure must not lose the others' results
         return Outcome(error=_one_line(exc), seconds=time.perf_counter() - start)
-    return Outcome(value, None, time.perf_counter() - start, dict(ctx.figures), dict(ctx.curves))
+    return Outcome(
+        value,
+        None,
+        time.perf_counter() - start,
+        dict(ctx.figures),
+        dict(ctx.curves),
+        time.process_time() - cpu,
+    )
 
 
 def _one_line(exc: BaseException) -> str:
