@@ -111,6 +111,30 @@ def test_benchmark_json_and_plot(tiny_run) -> None:  # noqa: ANN001
     assert len(fig.axes) == 3
 
 
+def test_a_benchmark_takes_the_analytic_loops_of_another_with_the_same_settings(
+    tiny_run,  # noqa: ANN001
+) -> None:
+    model, _ = tiny_run
+    config = BenchmarkConfig(starts=2, duration=0.1, x_eq=(1.0, 0.26))
+    first = run_control_benchmark(model, C1(), config)
+    said: list[str] = []
+    again = run_control_benchmark(model, C1(), config, progress=said.append, reuse=first)
+    assert again.to_dict() == first.to_dict()  # every number, the designs with them
+    assert said == [f"c1 {label}: learned" for label in ("origin", "equilibrium", "tracking")]
+    for old, new in zip(first.scenarios, again.scenarios, strict=True):
+        assert new.runs["analytic_exact"] is old.runs["analytic_exact"]
+        assert new.runs["learned"] is not old.runs["learned"]
+    # Another saturation (or start, trust region, design...): the analytic loops run again.
+    clipped = BenchmarkConfig(starts=2, duration=0.1, x_eq=(1.0, 0.26), u_limit=1.0)
+    said.clear()
+    other = run_control_benchmark(model, C1(), clipped, progress=said.append, reuse=first)
+    assert len(said) == 9 and other.settings != first.settings
+    # A wrong model of the caller's is never taken for the default one.
+    said.clear()
+    run_control_benchmark(model, C1(), config, C1().uncertain(), said.append, reuse=first)
+    assert len(said) == 9
+
+
 def test_cli_control(tiny_run, tmp_path, capsys) -> None:  # noqa: ANN001
     _, folder = tiny_run
     out = tmp_path / "control.json"

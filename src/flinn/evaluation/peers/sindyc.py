@@ -30,6 +30,7 @@ import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
@@ -79,21 +80,38 @@ class AffineFeatures:
         products = waves * len(self.powers_p) if self.powers_p is not None else 0
         return len(self.powers_f) + waves + products
 
-    def drift(self, x: Tensor) -> Tensor:
-        """``[poly_f(x), fourier(x), products]`` for states (batch, n)."""
-        cols = [_monomials(x, self.powers_f)]
+    @cached_property
+    def _picks(self) -> tuple[int, Tensor, Tensor, Tensor | None]:
+        """The largest power, and per polynomial part (f, g, p) the columns of the power
+        table (:func:`_power_table`) that its monomials multiply: computed once, not at
+        every evaluation of a rollout."""
+        parts = [self.powers_f, self.powers_g] + ([] if self.powers_p is None else [self.powers_p])
+        top = max(int(p.max(initial=0)) for p in parts)
+        picks = [_table_columns(p) for p in parts]
+        return top, picks[0], picks[1], picks[2] if self.powers_p is not None else None
+
+    def _table(self, x: Tensor) -> Tensor:
+        return _power_table(x, self._picks[0])
+
+    def drift(self, x: Tensor, table: Tensor | None = None) -> Tensor:
+        """``[poly_f(x), fourier(x), products]`` for states (batch, n); ``table``: the power
+        table of ``x`` where the caller has it."""
+        table = self._table(x) if table is None else table
+        _, pick_f, _, pick_p = self._picks
+        cols = [_monomials(table, pick_f, self.powers_f.shape)]
         for k in range(1, self.fourier + 1):
             sin, cos = torch.sin(k * x), torch.cos(k * x)
             cols.append(torch.stack([sin, cos], dim=2).reshape(x.shape[0], -1))
-        if self.powers_p is not None and self.fourier:
+        if self.powers_p is not None and pick_p is not None and self.fourier:
             waves = torch.cat(cols[1:], dim=1)
-            poly = _monomials(x, self.powers_p)
+            poly = _monomials(table, pick_p, self.powers_p.shape)
             cols.append((waves.unsqueeze(2) * poly.unsqueeze(1)).reshape(x.shape[0], -1))
         return torch.cat(cols, dim=1)
 
-    def gain(self, x: Tensor) -> Tensor:
+    def gain(self, x: Tensor, table: Tensor | None = None) -> Tensor:
         """``poly_g(x)`` for states (batch, n); the input columns are these times u."""
-        return _monomials(x, self.powers_g)
+        table = self._table(x) if table is None else table
+        return _monomials(table, self._picks[2], self.powers_g.shape)
 
     def __call__(self, x: Tensor, u: Tensor) -> Tensor:
         """``Theta(x, u)`` for states (batch, n) and inputs (batch,) or (batch, m).
@@ -101,26 +119,35 @@ class AffineFeatures:
         With m inputs the input columns are ``poly_g(x)_i u_j``, i outer and j inner
         (pysindy's tensor-product order).
         """
-        gain = self.gain(x)
+        table = self._table(x)
+        gain = self.gain(x, table)
         if u.ndim == 1:
-            return torch.cat([self.drift(x), gain * u[:, None]], dim=1)
+            return torch.cat([self.drift(x, table), gain * u[:, None]], dim=1)
         products = (gain.unsqueeze(2) * u.unsqueeze(1)).reshape(x.shape[0], -1)
-        return torch.cat([self.drift(x), products], dim=1)
+        return torch.cat([self.drift(x, table), products], dim=1)
 
 
-def _monomials(x: Tensor, powers: np.ndarray) -> Tensor:
-    """``prod_i x_i ** powers[j, i]`` for states (batch, n) and powers (m, n): (batch, m).
-
-    From a table of ``x ** k`` built by products (k up to the largest power): ``pow`` with a
-    tensor of integer exponents took 70% of a rollout.
-    """
+def _power_table(x: Tensor, top: int) -> Tensor:
+    """``[x ** 0, x ** 1, ..., x ** top]`` side by side, (batch, (top + 1) n), by products:
+    ``pow`` with a tensor of integer exponents took 70% of a rollout. Column ``k n + i`` is
+    ``x_i ** k`` whatever ``top`` is, so every polynomial part reads one table."""
     table = [torch.ones_like(x)]
-    for _ in range(int(powers.max(initial=0))):
+    for _ in range(top):
         table.append(table[-1] * x)
-    n = x.shape[1]
-    flat = torch.from_numpy((powers * n + np.arange(n)).reshape(-1))  # into (k, i) rows
-    picked = torch.cat(table, dim=1).index_select(1, flat)
-    return picked.reshape(x.shape[0], *powers.shape).prod(dim=-1)
+    return torch.cat(table, dim=1)
+
+
+def _table_columns(powers: np.ndarray) -> Tensor:
+    """The columns of :func:`_power_table` for powers (m, n): (m n,), row by row."""
+    n = powers.shape[1]
+    return torch.from_numpy((powers * n + np.arange(n)).reshape(-1))
+
+
+def _monomials(table: Tensor, columns: Tensor, shape: tuple[int, ...]) -> Tensor:
+    """``prod_i x_i ** powers[j, i]``, (batch, m), from the power table of x and the columns
+    (:func:`_table_columns`) of powers of shape (m, n)."""
+    picked = table.index_select(1, columns)
+    return picked.reshape(table.shape[0], *shape).prod(dim=-1)
 
 
 def _library(
