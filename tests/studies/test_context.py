@@ -60,7 +60,8 @@ def test_the_quick_peer_grids_are_parts_of_the_default_grids() -> None:
 
     assert BUDGETS["paper"].peer_grids is None
     grids = BUDGETS["quick"].peer_grids
-    assert grids is not None and set(grids) == {"sindyc", "sindyc-discrete", "edmdc", "edmdc-lifted"}
+    assert grids is not None
+    assert set(grids) == {"sindyc", "sindyc-discrete", "edmdc", "edmdc-lifted"}
     unused = Dataset.__new__(Dataset)  # the default grids do not look at the data
     for name, grid in grids.items():
         default = make_peer(name).candidates(unused)
