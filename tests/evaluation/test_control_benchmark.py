@@ -11,7 +11,12 @@ import torch
 
 from flinn.cli import main
 from flinn.evaluation.closed_loop import ClosedLoopResult, simulate_closed_loop
-from flinn.evaluation.control_benchmark import BenchmarkConfig, loop_metrics, run_control_benchmark
+from flinn.evaluation.control_benchmark import (
+    BenchmarkConfig,
+    _flagged,
+    loop_metrics,
+    run_control_benchmark,
+)
 from flinn.evaluation.control_plots import plot_benchmark
 from flinn.evaluation.control_targets import SineReference, equilibrium_at, reference_states
 from flinn.feedback import poles_from_continuous
@@ -124,7 +129,12 @@ def test_a_benchmark_takes_the_analytic_loops_of_another_with_the_same_settings(
     for old, new in zip(first.scenarios, again.scenarios, strict=True):
         assert new.runs["analytic_exact"] is old.runs["analytic_exact"]
         assert new.runs["learned"] is not old.runs["learned"]
-    # Another saturation (or start, trust region, design...): the analytic loops run again.
+    # Under another trust region only the flags change: set again from the states and the
+    # clipped inputs (the saturation is the region's input range), they are the loop's own.
+    for sc in first.scenarios:
+        run = sc.runs["analytic_exact"]
+        np.testing.assert_array_equal(_flagged(run, first.region).out_of_domain, run.out_of_domain)
+    # Another saturation (or start, design...): the analytic loops run again.
     clipped = BenchmarkConfig(starts=2, duration=0.1, x_eq=(1.0, 0.26), u_limit=1.0)
     said.clear()
     other = run_control_benchmark(model, C1(), clipped, progress=said.append, reuse=first)

@@ -34,6 +34,7 @@ The targets (equilibria, references, default poles) are in
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -286,7 +287,7 @@ class ControlBenchmark:
     """The benchmark's results (see :func:`run_control_benchmark`); ``u_bounds`` is
     ``(lo, hi)``, floats for one input, ``(m,)`` arrays for ``m >= 2``. ``settings``: what
     the analytic controllers' loops depend on (:func:`_analytic_settings`; empty where they
-    may not be reused)."""
+    may not be reused); ``region``: the trust region their flags are against."""
 
     system: str
     dt: float
@@ -301,6 +302,7 @@ class ControlBenchmark:
     notes: list[str] = field(default_factory=list)
     peers: tuple[str, ...] = ()
     settings: tuple[Any, ...] = field(default=(), compare=False, repr=False)
+    region: TrustRegion | None = field(default=None, compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (medians, extremes, ratios to the exact analytic controller)."""
@@ -413,6 +415,7 @@ class _Setup:
         notes: list[str] | None = None,
         peers: Sequence[str] = (),
         settings: tuple[Any, ...] = (),
+        region: TrustRegion | None = None,
     ) -> ControlBenchmark:
         """The :class:`ControlBenchmark` of these settings and the loops run on them."""
         return ControlBenchmark(
@@ -429,6 +432,7 @@ class _Setup:
             notes=notes or [],
             peers=tuple(peers),
             settings=settings,
+            region=region,
         )
 
 
@@ -502,9 +506,12 @@ def run_control_benchmark(
             once the settings are checked (so that a bad argument costs no fit). Ignored on
             a plant without a known model.
         reuse: an earlier benchmark (of another learned model, say) whose analytic loops
-            (``analytic_exact``, ``analytic_wrong``) are taken as they are where they would
-            be run again unchanged: the same system, starts, duration, hold period,
-            saturation, trust region and design (its ``settings``); else they run here.
+            (``analytic_exact``, ``analytic_wrong``) are taken where they would run again
+            unchanged: the same system, starts, duration, hold period, saturation and design
+            (its ``settings``); else they run here. Their trust-region flags are this
+            benchmark's: under another trust region they are set again from the states and
+            the saturation (where that is the region's input range, ``u_limit=None``; with
+            another ``u_limit`` the region must be the same).
     """
     cfg = config or BenchmarkConfig()
     dt = _hold_period(model, system, cfg)
@@ -566,14 +573,15 @@ def run_control_benchmark(
     designs: dict[str, dict[str, Any]] = {}
     notes: list[str] = []
     # A wrong model of the caller's is not known to be the same as another call's.
-    settings = _analytic_settings(system, dt, cfg, setup, region, x_eq_nz) if default_wrong else ()
-    reused = _reusable_loops(reuse, settings)
+    settings = _analytic_settings(system, dt, cfg, setup, x_eq_nz) if default_wrong else ()
+    reused = _reusable_loops(reuse, settings, region, cfg.u_limit is None)
     plan = [("origin", np.zeros(n)), ("equilibrium", x_eq_nz)]
     for label, target in plan:
         runs, metrics = {}, {}
         for key, ctrl in controllers(target).items():
             if (label, key) in reused:
-                runs[key], metrics[key] = reused[label, key]
+                runs[key] = reused[label, key]
+                metrics[key] = loop_metrics(runs[key], target, width, cfg.radius, output=output)
                 designs[f"{label}/{key}"] = dict(reuse.designs[f"{label}/{key}"])  # type: ignore[union-attr]
                 continue
             if progress:
@@ -598,7 +606,10 @@ def run_control_benchmark(
         runs, metrics = {}, {}
         for key, ctrl in controllers(x_eq_nz).items():
             if ("tracking", key) in reused:
-                runs[key], metrics[key] = reused["tracking", key]
+                runs[key] = reused["tracking", key]
+                metrics[key] = loop_metrics(
+                    runs[key], x_ref, width, cfg.radius, tracking=True, output=output
+                )
                 continue
             if progress:
                 progress(f"{name} tracking: {key}")
@@ -613,7 +624,7 @@ def run_control_benchmark(
             runs[key] = res
             metrics[key] = loop_metrics(res, x_ref, width, cfg.radius, tracking=True, output=output)
         scenarios.append(ScenarioResult("tracking", x_eq_nz, runs, metrics, reference=x_ref))
-    return setup.result(name, dt, scenarios, designs, notes, tuple(peers), settings)
+    return setup.result(name, dt, scenarios, designs, notes, tuple(peers), settings, region)
 
 
 #: The controllers whose loops a benchmark may take from another (:func:`_reusable_loops`).
@@ -621,16 +632,11 @@ _REUSABLE = ("analytic_exact", "analytic_wrong")
 
 
 def _analytic_settings(
-    system: Any,
-    dt: float,
-    cfg: BenchmarkConfig,
-    setup: _Setup,
-    region: TrustRegion,
-    x_eq: np.ndarray,
+    system: Any, dt: float, cfg: BenchmarkConfig, setup: _Setup, x_eq: np.ndarray
 ) -> tuple[Any, ...]:
     """Everything the analytic controllers' loops depend on, as comparable values: the
-    system, the hold period, the run's settings, the starts, the saturation, the trust
-    region (its flags) and the design."""
+    system, the hold period, the run's settings, the starts, the saturation and the design
+    (not the trust region: only their flags depend on it, see :func:`_reusable_loops`)."""
 
     def raw(value: Any) -> bytes:
         return np.asarray(value, dtype=np.float64).tobytes()
@@ -648,10 +654,6 @@ def _analytic_settings(
         raw(setup.x0),
         raw(setup.lo),
         raw(setup.hi),
-        raw(region.x_min),
-        raw(region.x_max),
-        raw(region.u_min),
-        raw(region.u_max),
         raw(x_eq),
         design,
         lqr,
@@ -659,18 +661,48 @@ def _analytic_settings(
 
 
 def _reusable_loops(
-    reuse: ControlBenchmark | None, settings: tuple[Any, ...]
-) -> dict[tuple[str, str], tuple[ClosedLoopResult, LoopMetrics]]:
-    """``(scenario, controller) -> (loop, metrics)`` of ``reuse``'s analytic controllers,
-    where its settings are ``settings`` (nothing otherwise)."""
-    if reuse is None or not settings or reuse.settings != settings:
+    reuse: ControlBenchmark | None,
+    settings: tuple[Any, ...],
+    region: TrustRegion,
+    saturated_at_region: bool,
+) -> dict[tuple[str, str], ClosedLoopResult]:
+    """``(scenario, controller) -> loop`` of ``reuse``'s analytic controllers, where its
+    settings are ``settings`` (nothing otherwise), flagged against ``region``.
+
+    The flags are the only part of a loop that depends on the trust region. Under another
+    one they are set again: a state outside the box, or an input the law asked for outside
+    the training range, which with the saturation at that range (``saturated_at_region``)
+    is an input the saturation clipped. With another saturation the region must be the same.
+    """
+    if reuse is None or not settings or reuse.settings != settings or reuse.region is None:
+        return {}
+    same = _same_region(reuse.region, region)
+    if not same and not saturated_at_region:
         return {}
     return {
-        (sc.name, key): (sc.runs[key], sc.metrics[key])
+        (sc.name, key): sc.runs[key] if same else _flagged(sc.runs[key], region)
         for sc in reuse.scenarios
         for key in _REUSABLE
         if key in sc.runs
     }
+
+
+def _same_region(a: TrustRegion, b: TrustRegion) -> bool:
+    return all(
+        np.array_equal(np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64))
+        for p, q in ((a.x_min, b.x_min), (a.x_max, b.x_max), (a.u_min, b.u_min), (a.u_max, b.u_max))
+    )
+
+
+def _flagged(run: ClosedLoopResult, region: TrustRegion) -> ClosedLoopResult:
+    """``run`` with its trust-region flags against ``region``, its saturation being that
+    region's input range (so an input outside the range is an input clipped)."""
+    if run.out_of_domain is None or run.saturated is None:
+        return run
+    with np.errstate(invalid="ignore"):  # NaN states after a blow-up: never flagged
+        x_out = region.outside(run.x.reshape(-1, run.x.shape[-1])).reshape(run.x.shape)
+    clipped = run.saturated if run.saturated.ndim == 2 else run.saturated.any(axis=-1)
+    return dataclasses.replace(run, out_of_domain=x_out.any(axis=-1) | clipped)
 
 
 def _poles_on_plant(system: Any, ctrl: Any, x_eq: np.ndarray) -> Any:
