@@ -99,10 +99,10 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
 # mixed-paper: 104 epochs in 25 min and 91 in 15; quick: those rates times 3 and 2 min).
 # The C1 studies and the control study, with the C1 recipe: paper the recipe's 52 epochs, the
 # control study's identification round half of that. Quick is a smoke test for `make
-# reproduce` (its studies side by side; about 850 s of CPU, benchmarks/RESULTS.md section 12,
-# not yet the 5 minutes on 2 cores that issue 22 asks): 10 epochs per study (the
-# curriculum's windows 10 and 25, about 20 s of one core each), 5 for the round, 20 test
-# trajectories, 10 logged runs and 3 benchmark starts.
+# reproduce` (its studies side by side in the 5 minutes on 2 cores that issue 22 asks; its
+# CPU in docs/studies.md, "How long quick takes"): 10 epochs per study (the curriculum's
+# windows 10 and 25, about 20 s of one core each), 5 for the round, 20 test trajectories, 10
+# logged runs, 3 benchmark starts, and the peers' smaller grids (QUICK_PEER_GRIDS).
 # The guards leave room for the arm, whose TrainConfig() epochs take about 14 s (52 epochs:
 # about 12 min).
 QUICK_MAIN_EPOCHS = 20
