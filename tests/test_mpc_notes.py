@@ -84,6 +84,7 @@ FULL = [
     "c1_control_recipe.json",
     "c3_control_recipe_x4_limit_2.json",
     "c3_control_recipe_x4_limit_10.json",
+    "c3_control_recipe_x4_limit_10_hold_v.json",
 ]
 
 
@@ -162,3 +163,88 @@ def test_the_nmpc_speed_up_table_and_the_first_plans_are_the_files() -> None:
         count = plans[limit]["statuses"].count("Infeasible_Problem_Detected")
         assert int(group) == count
     assert _close("9.36", max(plans["inf"]["planned_peak_x4"]))
+
+
+def _section(title: str) -> str:
+    """The text of the ``###`` section whose heading starts with ``title``."""
+    start = NOTES.index(f"### {title}")
+    return NOTES[start : NOTES.index("\n### ", start + 4)]
+
+
+def test_the_hold_probe_tables_and_sentences_are_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    probe = json.loads((files / "c3_hold_probe.json").read_text("utf-8"))
+    assert probe["command"].startswith("python benchmarks/mpc_hold_probe.py")
+    first = probe["first_solve"]
+    rows = _table_after("c3_hold_probe.json")
+    keys = ["qp_linearised", "model_rollout", "plant_v_held", "plant_u_held"]
+    assert len(rows) == len(keys)
+    for row, key in zip(rows, keys, strict=True):
+        assert all(_close(q, v) for q, v in zip(row[1:], first[key], strict=True)), row
+    assert first["first_input"] == -5.0
+    text = _section("Why the learned MPC left")
+    assert f"Only one start (number {first['start']} of" in text
+    assert probe["closed_loop"]["u"]["starts_over_limit"] == [first["start"]]
+    # The second table: per hold, the first-move errors, violation, fallbacks, inside a move.
+    table = text[text.index("| hold |") :].split("\n\n")[0].splitlines()[2:]
+    for line in table:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        loop = probe["closed_loop"][cells[0].split()[0]]
+        errors = loop["first_move_x4_error"]
+        for q, k in zip(cells[1].split(" / "), ("median", "p99", "max"), strict=True):
+            assert _close(q, errors[k]), cells
+        assert _close(cells[2], loop["x4_over_limit_max"]), cells
+        assert int(cells[3]) == loop["fallback_samples"], cells
+        assert _close(cells[4], loop["inside_move_over_ends_max"]), cells
+    costs = re.search(r"costs\s+a little more, (\S+) against (\S+) \(mean", text)
+    assert costs is not None
+    assert _close(costs.group(1), probe["c1_cost_mean"]["v"])
+    assert _close(costs.group(2), probe["c1_cost_mean"]["u"])
+    assert probe["c1_cost_mean"]["v"] > probe["c1_cost_mean"]["u"]  # why the default stays u
+
+
+def test_the_hold_v_targets_are_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    held = json.loads((files / "c3_control_recipe_x4_limit_10_hold_v.json").read_text("utf-8"))
+    before = json.loads((files / "c3_control_recipe_x4_limit_10.json").read_text("utf-8"))
+    probe = json.loads((files / "c3_hold_probe.json").read_text("utf-8"))
+    assert "--mpc-hold v" in held["command"]
+    text = _section("Why the learned MPC left")
+    mpc, ratio = held["mpc"], held["mpc"]["cost_ratio_to_nmpc"]
+    quoted = re.search(
+        r"met in total \((\S+)x\) and on the median start\s+\((\S+)x\), not on the worst "
+        r"\((\S+)x, against (\S+)x holding u\)",
+        text,
+    )
+    assert quoted is not None
+    for group, value in zip(
+        quoted.groups(),
+        (ratio["total"], ratio["median"], ratio["max"], before["mpc"]["cost_ratio_to_nmpc"]["max"]),
+        strict=True,
+    ):
+        assert _close(group, value)
+    assert ratio["total"] <= 1.05 and mpc["u_violation_max"] == 0.0
+    assert mpc["x_violation_pct_max"]["3"] <= 1.0 and mpc["fallbacks"] == 0
+    assert before["mpc"]["x_violation_pct_max"]["3"] > 1.0  # what holding v fixed
+    assert _close(
+        re.search(r"at\s+most (\S+) rad/s", text).group(1), probe["closed_loop"]["v"]["x4_abs_max"]
+    )
+    assert _close("0.8700", before["mpc"]["x_violation_max"]["3"])
+    assert _close("0.8700", probe["closed_loop"]["u"]["x4_over_limit_max"])  # the same model
+    beats = re.search(r"beats Koopman MPC on cost: met, (\S+) against (\S+);", text)
+    assert _close(beats.group(1), mpc["cost_mean"]) and _close(
+        beats.group(2), held["koopman"]["cost_mean"]
+    )
+    settled = re.search(r"\((\d+) of 20, against (\d+) holding u and (\d+) for the", text)
+    assert [int(g) for g in settled.groups()] == [
+        mpc["settled"],
+        before["mpc"]["settled"],
+        held["nmpc"]["settled"],
+    ]
+    assert _close(
+        re.search(r"\((\S+) rad/s p99\s+here\)", text).group(1),
+        probe["closed_loop"]["v"]["first_move_x4_error"]["p99"],
+    )
+    for name in ("koopman", "linear", "nmpc"):  # "the first file's in cost and violations"
+        assert held[name]["cost_mean"] == before[name]["cost_mean"]
+        assert held[name]["x_violation_max"] == before[name]["x_violation_max"]

@@ -114,3 +114,22 @@ def test_control_mpc_refuses_in_one_line(
     assert cli.main([*full, "--x-limit", "x7", "1"]) == 2
     err = capsys.readouterr().err
     assert "unknown state 'x7'" in err and err.count("\n") == 1
+
+
+def test_mpc_hold_reaches_the_learned_mpc(
+    checkpoint: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from flinn.evaluation import mpc_comparison
+
+    seen = {}
+
+    def stop(model: object, system: object, config: ComparisonConfig, **kwargs: object) -> None:
+        seen["hold"] = config.mpc_hold
+        raise ControlError("stopped here")
+
+    monkeypatch.setattr(mpc_comparison, "compare_mpc", stop)
+    base = ["control", "--model", str(checkpoint), "--system", "c1", "--no-koopman", "--mpc"]
+    full = [*base, "1", "--lqr", "10", "1", "0.1", "--u-limit", "2"]
+    for extra, hold in (([], "u"), (["--mpc-hold", "v"], "v")):
+        assert cli.main([*full, *extra]) == 2
+        assert seen["hold"] == hold and "stopped here" in capsys.readouterr().err

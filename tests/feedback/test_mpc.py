@@ -219,3 +219,27 @@ def test_a_missing_solver_is_one_line_naming_the_extra(monkeypatch: pytest.Monke
 def test_model_mpc_is_the_controller() -> None:
     mpc = identity_flnet().mpc(1.0, Q, R, 0.5, x_limits={1: 2.0}, period=0.2)
     assert isinstance(mpc, MPCController) and mpc.moves == 5 and mpc.u_bounds == (-0.5, 0.5)
+
+
+def test_hold_v_keeps_the_move_and_hold_u_the_input_between_solves() -> None:
+    """With a state-dependent ``alpha``, ``hold="v"`` applies ``alpha(x) + beta(x) v`` with
+    the solve's ``v`` at every sample of the move (what the prediction assumes); ``"u"``
+    holds the input of the solve's sample."""
+    model = identity_flnet()
+    with torch.no_grad():
+        model.alpha_net.net[-1].weight.fill_(0.3)  # alpha depends on x; beta stays 1
+    for hold in ("u", "v"):
+        mpc = MPCController(model, 1.2, Q, R, u_limits=10.0, period=0.3, hold=hold)
+        x, inputs, moves = np.array([[2.0, 0.0]]), [], []
+        for _ in range(6):
+            u = mpc(x)
+            with torch.no_grad():
+                alpha = float(model.alpha(torch.as_tensor(x)).reshape(-1)[0])
+            inputs.append(float(u[0]))
+            moves.append(float(u[0]) - alpha)  # beta = 1: v = u - alpha(x)
+            x = step_plant(x, u)
+        held = inputs if hold == "u" else moves
+        assert held[0] == pytest.approx(held[1], abs=1e-12) == pytest.approx(held[2], abs=1e-12)
+        assert held[3] == pytest.approx(held[5], abs=1e-12)
+        other = moves if hold == "u" else inputs
+        assert abs(other[0] - other[2]) > 1e-3  # alpha(x) moved: the other one did not hold

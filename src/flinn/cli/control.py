@@ -81,6 +81,15 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         help="with --mpc: a state limit, STATE L (|x| <= L) or STATE LO HI, e.g. "
         "--x-limit x2 3 (repeat per state)",
     )
+    p.add_argument(
+        "--mpc-hold",
+        choices=("u", "v"),
+        default="u",
+        help="with --mpc: what the learned MPC holds between its solves: u (the input, "
+        "default) or v (the move its prediction holds, u = sat(alpha(x) + beta(x) v) every "
+        "sample; on C3 with |x4| <= 10 it keeps the speed limit that holding u overshoots, "
+        "docs/mpc_notes.md)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -186,6 +195,7 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         duration=args.duration,
         starts=args.starts,
         seed=args.seed,
+        mpc_hold=args.mpc_hold,
     )
     koopman = None if args.no_koopman else _koopman_peer(args.model, model)
     comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)

@@ -45,7 +45,10 @@ class ComparisonConfig:
     input), the symmetric input limit (every input),
     state limits ``{index: L or (lo, hi)}``, the horizon and move period (s), the target, the
     run length (s), the number of seeded starts (drawn as the control benchmark draws them).
-    ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period."""
+    ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period.
+    ``mpc_hold``: what the learned MPC holds between its solves, as
+    :class:`~flinn.feedback.mpc.MPCController`'s ``hold`` (``"u"``, the default, or ``"v"``:
+    the move its prediction holds)."""
 
     Q: Any
     R: Any
@@ -58,6 +61,7 @@ class ComparisonConfig:
     starts: int = 20
     seed: int = 0
     nonlinear: bool = True
+    mpc_hold: str = "u"
 
 
 @dataclass
@@ -250,8 +254,9 @@ def compare_mpc(
         period = max(1, round(cfg.horizon_s / 20 / model.dt)) * model.dt
     limit = cfg.u_limit if m == 1 else np.full(m, cfg.u_limit)
     mpc = MPCController(
-        model, cfg.horizon_s, q, r, limit, x_limits=cfg.x_limits, x_eq=x_eq, period=period
-    )
+        model, cfg.horizon_s, q, r, limit, x_limits=cfg.x_limits, x_eq=x_eq, period=period,
+        hold=cfg.mpc_hold,
+    )  # fmt: skip
     outputs = mpc.settings.outputs
     x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi
     lqr = (q, r if m > 1 else float(r[0, 0]))
