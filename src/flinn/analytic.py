@@ -48,6 +48,7 @@ __all__ = [
     "input_gains",
     "lie_derivatives",
     "state_batch",
+    "state_output",
     "vector_relative_degree",
 ]
 
@@ -90,7 +91,9 @@ def _first_state(x: Tensor) -> Tensor:
     return x[:, 0]
 
 
-def _state_output(index: int) -> Output:
+def state_output(index: int) -> Output:
+    """The output ``h(x) = x[:, index]``: states (batch, n) -> (batch,)."""
+
     def h(x: Tensor) -> Tensor:
         return x[:, index]
 
@@ -104,7 +107,7 @@ def default_outputs(system: ControlAffineSystem) -> tuple[Output, ...]:
         raise ArgumentError(
             f"{type(system).__name__} names no output_states: give the outputs explicitly"
         )
-    return tuple(_state_output(i) for i in system.output_states)
+    return tuple(state_output(i) for i in system.output_states)
 
 
 def _outputs(

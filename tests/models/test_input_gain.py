@@ -11,7 +11,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flinn.errors import ArgumentError, DataError
-from flinn.models.flnet import _signed_floor
 from flinn.models.input_gain import GainFactors, InvertibleGain, signed_floor
 
 torch.set_num_threads(1)
@@ -28,8 +27,7 @@ def test_one_input_is_the_papers_floor_bit_for_bit() -> None:
     gain = InvertibleGain(1, eps1=eps1)
     beta = gain(a[:, None])
     assert beta.shape == (len(a), 1, 1)
-    assert torch.equal(beta[:, 0, 0], _signed_floor(a, eps1))
-    assert torch.equal(signed_floor(a, eps1), _signed_floor(a, eps1))
+    assert torch.equal(beta[:, 0, 0], signed_floor(a, eps1))
     assert torch.equal(
         beta[:, 0, 0],
         torch.tensor(
@@ -37,9 +35,9 @@ def test_one_input_is_the_papers_floor_bit_for_bit() -> None:
         ),
     )
     w = torch.linspace(-3, 3, len(a), dtype=F64)[:, None]
-    assert torch.equal(gain.solve(a[:, None], w)[:, 0], w[:, 0] / _signed_floor(a, eps1))
+    assert torch.equal(gain.solve(a[:, None], w)[:, 0], w[:, 0] / signed_floor(a, eps1))
     a32 = a.float()
-    assert torch.equal(gain(a32[:, None])[:, 0, 0], _signed_floor(a32, eps1))
+    assert torch.equal(gain(a32[:, None])[:, 0, 0], signed_floor(a32, eps1))
 
 
 def test_layout_by_hand() -> None:

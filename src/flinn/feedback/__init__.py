@@ -8,8 +8,6 @@ model never imports it. :class:`ControllableFLNet` is the learned model with
 the older ``m >= 2`` names of the same classes.
 """
 
-from typing import Any
-
 from .analytic_controller import AnalyticController, BlockLinearization, MultiAnalyticController
 from .controller import LinearizingController, MultiLinearizingController
 from .design import (
@@ -40,15 +38,8 @@ __all__ = [
     "augment_integral",
     "chain_outputs",
     "controllability_rank",
-    "controller_for",
     "input_bounds",
     "lqr_gain",
     "place_gain",
     "poles_from_continuous",
 ]
-
-
-def controller_for(model: Any, K: Any = None, **options: Any) -> LinearizingController:  # noqa: N803
-    """The linearizing controller of a learned model (any :class:`~flinn.models.FLNet`, also
-    one built by hand as the bare network): ``LinearizingController(model, K, **options)``."""
-    return LinearizingController(model, K, **options)

@@ -23,7 +23,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..analytic import AnalyticLinearization, check_decoupling, vector_relative_degree
+from ..analytic import (
+    AnalyticLinearization,
+    check_decoupling,
+    state_output,
+    vector_relative_degree,
+)
 from ..brunovsky import block_brunovsky_zoh
 from ..errors import ControlError, FlinnError
 from .servo import ServoController, ServoDesign
@@ -36,13 +41,6 @@ __all__ = ["AnalyticController", "BlockLinearization", "MultiAnalyticController"
 
 # States drawn from the initial box to check the relative degree and the decoupling matrix.
 _CHECK_SAMPLES = 64
-
-
-def _state_output(index: int) -> Any:
-    def h(x: Tensor) -> Tensor:
-        return x[:, index]
-
-    return h
 
 
 class BlockLinearization:
@@ -67,7 +65,7 @@ class BlockLinearization:
             raise ControlError(
                 f"outputs: give {system.m} state indices (one per input), got {self.outputs!r}"
             )
-        self._h = tuple(_state_output(i) for i in self.outputs)
+        self._h = tuple(state_output(i) for i in self.outputs)
         gen = torch.Generator().manual_seed(0)
         samples = system.sample_initial_states(_CHECK_SAMPLES, gen)
         try:

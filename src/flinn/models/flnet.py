@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from ..errors import ArgumentError, ConfigError, DataError
 from .coupling import InvertibleMap
-from .input_gain import InvertibleGain
+from .input_gain import InvertibleGain, signed_floor
 from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
@@ -241,12 +241,6 @@ def _as_tensor(a: Any, name: str) -> Tensor:
         raise DataError(
             f"{name} must be a torch tensor or a numpy array, got {type(a).__name__}"
         ) from None
-
-
-def _signed_floor(a: Tensor, eps: float) -> Tensor:
-    """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``."""
-    floor = torch.full_like(a, eps)
-    return torch.where(a.abs() >= eps, a, torch.where(a >= 0, floor, -floor))
 
 
 class FLNet(nn.Module):
@@ -493,7 +487,7 @@ class FLNet(nn.Module):
         if self.prior_maps is not None:
             return self._prior_gains(x, x_tilde)
         a = self.alpha_net(x_tilde)[..., 0]
-        b = _signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
+        b = signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
         if self._config.input_form == "gamma-beta":
             # The network gives gamma: v = u / beta + gamma = (u~ - a) / p(b) with
             # a = -mean_u / std_u - gamma p(b), so u = 0 gives v = gamma whatever beta is.
@@ -510,7 +504,7 @@ class FLNet(nn.Module):
         d = self.beta_net(x_tilde)[..., 0]
         log_gain = _LOG_GAIN_BOUND * torch.tanh(d / _LOG_GAIN_BOUND)
         b = beta_p * (self.v_scale / std_u) * torch.exp(log_gain)
-        return a, _signed_floor(b, self._config.eps1)
+        return a, signed_floor(b, self._config.eps1)
 
     def alpha(self, x: Tensor) -> Tensor:
         """``alpha(x)`` in input units, ``(..., n) -> (...)`` (``(..., m)`` for m inputs)."""

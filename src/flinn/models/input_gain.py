@@ -26,10 +26,8 @@ __all__ = ["GainFactors", "InvertibleGain", "signed_floor"]
 
 
 def signed_floor(a: Tensor, eps: float) -> Tensor:
-    """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``.
-
-    The same operations as the single-input model's floor on beta, elementwise, any shape.
-    """
+    """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``,
+    elementwise, any shape: the floor on beta of one input and on the diagonal of ``m``."""
     floor = torch.full_like(a, eps)
     return torch.where(a.abs() >= eps, a, torch.where(a >= 0, floor, -floor))
 

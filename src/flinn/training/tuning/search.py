@@ -39,7 +39,7 @@ from ..trainer import train
 from .claims import BEST_CONFIG, PROVENANCE, TRIALS, check_out, claim, keep_simulated
 from .provenance import PRUNER_STARTUP_TRIALS, Record, write_outputs
 from .space import SEARCH_SPACE, Parameter, check_space, suggest_config
-from .storage import open_study, quiet, require_optuna, storage_label
+from .storage import first_line, open_study, quiet, require_optuna, storage_label
 
 __all__ = ["TuneResult", "default_study_name", "tune"]
 
@@ -297,7 +297,7 @@ def _objective(setup: _Setup, trial: Any, say: Say) -> float:
             folder.write_summary({**summary, "stopped": "pruned", "error": str(exc)})
             raise
         except TrainingDiverged as exc:
-            trial.set_user_attr("error", _first_line(exc))
+            trial.set_user_attr("error", first_line(exc))
             raise
     if result.stopped == "interrupted":
         raise KeyboardInterrupt  # Optuna records the trial as failed and stops the study
@@ -375,8 +375,3 @@ def _known_system(name: str | None) -> ControlAffineSystem | None:
 
 def _short(value: Any) -> str:
     return f"{value:.3g}" if isinstance(value, float) else str(value)
-
-
-def _first_line(exc: BaseException) -> str:
-    lines = str(exc).strip().splitlines()
-    return lines[0] if lines else type(exc).__name__

@@ -117,7 +117,7 @@ def open_study(
     except FlinnError:
         raise
     except Exception as exc:  # a bad URL, a missing database driver, a refused connection
-        raise ArgumentError(f"cannot open the study storage {where}: {_first_line(exc)}") from None
+        raise ArgumentError(f"cannot open the study storage {where}: {first_line(exc)}") from None
 
 
 def _storage(optuna: ModuleType, storage: str | None, out: Path, say: Say) -> Any:
@@ -179,6 +179,7 @@ def _retry(optuna: ModuleType) -> Any:
     return retry(max_retry=MAX_RETRIES)
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
+    """The first line of ``exc``'s message (its type's name when it has none)."""
     lines = str(exc).strip().splitlines()
     return lines[0] if lines else type(exc).__name__
