@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..brunovsky import block_brunovsky, brunovsky, brunovsky_zoh
+from ..brunovsky import block_brunovsky, brunovsky_zoh
 from ..errors import ArgumentError
 
 if TYPE_CHECKING:  # python-control imports matplotlib: load it only when used
@@ -125,40 +125,43 @@ def _toeplitz(impulse: Tensor) -> Tensor:
     return torch.where((lag >= 0)[..., None], impulse[lag.clamp(min=0)], 0.0)
 
 
+def _forced(powers: Tensor, b: Tensor, steps: int) -> Tensor:
+    """The lower-triangular Toeplitz tensor of the impulse response ``A^i B`` over ``steps``
+    steps, ``(steps, steps m, n)``: entry ``[k, j m + q]`` is ``A^(k-j) b_q`` for ``j <= k``.
+
+    The inputs' axis is folded into the steps' one, so that for one input this is the
+    ``(steps, steps, n)`` tensor and the products below are those of one chain, bit for bit.
+    """
+    n, m = b.shape
+    impulse = (powers[:steps] @ b).transpose(1, 2).reshape(steps, m * n)
+    return _toeplitz(impulse).reshape(steps, steps * m, n)
+
+
 def _closed_form(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
-    """All ``m`` steps at once: ``z0`` ``(batch, n)``, ``v`` ``(batch, m)``, ``b`` ``(n,)``;
-    returns ``(batch, m, n)``."""
-    m = v.shape[-1]
-    powers = _powers(a, m)
-    free = torch.einsum("kij,bj->bki", powers[1:], z0)
-    toeplitz = _toeplitz(powers[:m] @ b)  # (m, m, n) from the impulse response A^i B
-    return free + torch.einsum("kjn,bj->bkn", toeplitz, v)
-
-
-def _closed_form_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor) -> Tensor:
-    """:func:`_closed_form` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
-    steps, n, m = v.shape[1], *b.shape
+    """All ``steps`` at once: ``z0`` ``(batch, n)``, ``v`` ``(batch, steps, m)``, ``b``
+    ``(n, m)``; returns ``(batch, steps, n)``."""
+    batch, steps, m = v.shape
     powers = _powers(a, steps)
     free = torch.einsum("kij,bj->bki", powers[1:], z0)
-    toeplitz = _toeplitz((powers[:steps] @ b).reshape(steps, n * m)).reshape(steps, steps, n, m)
-    return free + torch.einsum("kjnq,bjq->bkn", toeplitz, v)
+    toeplitz = _forced(powers, b, steps)
+    return free + torch.einsum("kjn,bj->bkn", toeplitz, v.reshape(batch, steps * m))
 
 
-def _blocked_multi(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
-    """:func:`_blocked` for ``m`` inputs: ``v`` ``(batch, steps, m)``, ``b`` ``(n, m)``."""
+def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
+    """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
     batch, steps, m = v.shape
-    n = b.shape[0]
     count = -(-steps // block)
+    # Zero inputs after the last step only change states after it, which are cut off below.
     v = torch.nn.functional.pad(v, (0, 0, 0, count * block - steps))
-    v = v.reshape(batch, count, block, m)
-    powers = _powers(a, block)
-    toeplitz = _toeplitz((powers[:block] @ b).reshape(block, n * m)).reshape(block, block, n, m)
-    forced = torch.einsum("kjnq,bcjq->bckn", toeplitz, v)  # (batch, count, L, n)
+    v = v.reshape(batch, count, block * m)
+    powers = _powers(a, block)  # A^0 .. A^L
+    # The response of every block from a zero state at its start, all blocks at once.
+    forced = torch.einsum("kjn,bcj->bckn", _forced(powers, b, block), v)  # (batch, count, L, n)
     a_block = powers[block]
     starts = [z0]
     for c in range(count - 1):
         starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
-    start = torch.stack(starts, dim=1)
+    start = torch.stack(starts, dim=1)  # (batch, count, n): z at each block's first step
     free = torch.einsum("kij,bcj->bcki", powers[1:], start)
     return (free + forced).reshape(batch, count * block, -1)[:, :steps]
 
@@ -168,25 +171,6 @@ def kronecker_columns(indices: Sequence[int]) -> list[tuple[int, int]]:
     controllability matrix of a pair with controllability indices ``(k_1, ..., k_m)``,
     grouped by input: ``[(0, 0), (1, 0), ..., (k_1 - 1, 0), (0, 1), ...]`` (n in all)."""
     return [(j, q) for q, k in enumerate(indices) for j in range(k)]
-
-
-def _blocked(a: Tensor, b: Tensor, z0: Tensor, v: Tensor, block: int) -> Tensor:
-    """:func:`_closed_form` in blocks of ``block`` steps, the state carried across blocks."""
-    batch, m = v.shape
-    count = -(-m // block)
-    # Zero inputs after step m only change states after m, which are cut off below.
-    v = torch.nn.functional.pad(v, (0, count * block - m)).reshape(batch, count, block)
-    powers = _powers(a, block)  # A^0 .. A^L
-    toeplitz = _toeplitz(powers[:block] @ b)  # (L, L, n)
-    # The response of every block from a zero state at its start, all blocks at once.
-    forced = torch.einsum("kjn,bcj->bckn", toeplitz, v)  # (batch, count, L, n)
-    a_block = powers[block]
-    starts = [z0]
-    for c in range(count - 1):
-        starts.append(starts[-1] @ a_block.T + forced[:, c, -1])
-    start = torch.stack(starts, dim=1)  # (batch, count, n): z at each block's first step
-    free = torch.einsum("kij,bcj->bcki", powers[1:], start)
-    return (free + forced).reshape(batch, count * block, -1)[:, :m]
 
 
 class DiscreteLinearModel(nn.Module):
@@ -253,21 +237,16 @@ class DiscreteLinearModel(nn.Module):
             block_brunovsky(indices, n)  # ArgumentError unless positive and summing to n
         self.indices: tuple[int, ...] = (n,) if indices is None else indices
         self.m = len(self.indices)
-        if self.m == 1:
-            shift, e_n = (torch.from_numpy(m).to(torch.get_default_dtype()) for m in brunovsky(n))
-            self.register_buffer("_shift", shift, persistent=False)
-            self.register_buffer("_e_n", e_n[:, 0], persistent=False)
-            self.delta_a = nn.Parameter(torch.zeros(n, n))
-            self.delta_b = nn.Parameter(torch.zeros(n))
-            return
         shift, e_n = (
             torch.from_numpy(m).to(torch.get_default_dtype())
             for m in block_brunovsky(self.indices, n)
         )
         self.register_buffer("_shift", shift, persistent=False)
-        self.register_buffer("_e_n", e_n, persistent=False)  # (n, m): e at each chain's end
+        # e at each chain's end, (n, m); one input keeps its (n,) vector, as delta_b (n,)
+        # keeps the checkpoints of one input as they always were.
+        self.register_buffer("_e_n", e_n[:, 0] if self.m == 1 else e_n, persistent=False)
         self.delta_a = nn.Parameter(torch.zeros(n, n))
-        self.delta_b = nn.Parameter(torch.zeros(n, self.m))
+        self.delta_b = nn.Parameter(torch.zeros(n) if self.m == 1 else torch.zeros(n, self.m))
 
     def continuous(self) -> tuple[Tensor, Tensor]:
         """Continuous-time ``(A_c, B_c)`` of shapes ``(n, n)`` and ``(n, m)``."""
@@ -333,20 +312,8 @@ class DiscreteLinearModel(nn.Module):
         Returns:
             ``(batch, m, n)``.
         """
-        if self.m > 1:
-            return self._response_multi(z0, v, block)
-        a, b = self.matrices()
-        m = v.shape[-1]
-        if block is None:
-            block = block_length(m)
-        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
-            raise ArgumentError(f"block must be a positive int, got {block!r}")
-        if block >= m:
-            return _closed_form(a, b[:, 0], z0, v)
-        return _blocked(a, b[:, 0], z0, v, block)
-
-    def _response_multi(self, z0: Tensor, v: Tensor, block: int | None) -> Tensor:
-        """:meth:`response` for ``m >= 2`` inputs, ``v`` ``(batch, steps, m)``."""
+        if self.m == 1 and v.ndim == 2:
+            v = v[..., None]  # one input: (batch, steps) is (batch, steps, 1) inside
         if v.ndim != 3 or v.shape[-1] != self.m:
             raise ArgumentError(f"v must have shape (batch, steps, {self.m}), got {tuple(v.shape)}")
         a, b = self.matrices()
@@ -356,15 +323,13 @@ class DiscreteLinearModel(nn.Module):
         if isinstance(block, bool) or not isinstance(block, int) or block < 1:
             raise ArgumentError(f"block must be a positive int, got {block!r}")
         if block >= steps:
-            return _closed_form_multi(a, b, z0, v)
-        return _blocked_multi(a, b, z0, v, block)
+            return _closed_form(a, b, z0, v)
+        return _blocked(a, b, z0, v, block)
 
     def controllability_matrix(self) -> Tensor:
         """``Gamma = [B, AB, ..., A^(n-1) B]``, shape ``(n, n m)`` (columns ``A^k b_q`` at
         ``k m + q``)."""
         a, b = self.matrices()
-        if self.m == 1:
-            return (_powers(a, self.n - 1) @ b).squeeze(-1).T
         return (_powers(a, self.n - 1) @ b).permute(1, 0, 2).reshape(self.n, self.n * self.m)
 
     def controllability_ratio(self) -> Tensor:
@@ -392,16 +357,13 @@ class DiscreteLinearModel(nn.Module):
         The full ``[B, ..., A^(n-1) B]`` (``n x n m``) is not used: its extra columns carry
         higher powers of ``dt``, and any volume of it would mix those scales.
         """
-        if self.m > 1:
-            a_c, b_c, _, phi1 = self._phi1()
-            m, b = a_c @ phi1, phi1 @ b_c  # (n, n), (n, m)
-            powers = _powers(m, max(self.indices) - 1)  # M^0 .. M^(k_max - 1)
-            columns = [powers[j] @ b[:, q] for j, q in kronecker_columns(self.indices)]
-            return torch.linalg.det(torch.stack(columns, dim=1)).abs()
         a_c, b_c, _, phi1 = self._phi1()
-        m, b = a_c @ phi1, phi1 @ b_c
-        scaled = (_powers(m, self.n - 1) @ b).squeeze(-1).T
-        ratio = torch.linalg.det(scaled).abs()
+        m, b = a_c @ phi1, phi1 @ b_c  # (n, n), (n, m)
+        powers = _powers(m, max(self.indices) - 1)  # M^0 .. M^(k_max - 1)
+        columns = [powers[j] @ b[:, q] for j, q in kronecker_columns(self.indices)]
+        # det rounds by memory layout: each case keeps the one its numbers always had.
+        square = torch.stack(columns).T if self.m == 1 else torch.stack(columns, dim=1)
+        ratio = torch.linalg.det(square).abs()
         # A model that starts from a prior's chain in scaled coordinates (FLNet with a
         # prior) registers its start's ratio here, so that 1 is again the start.
         reference = getattr(self, "ratio_reference", None)
