@@ -627,18 +627,12 @@ class FLNet(nn.Module):
             )
         if self._m > 1:
             u = self._check_inputs(x, u, "u")
-            x = self._cast(x)
-            v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m, inputs)
-            z0 = self.phi(x[:, 0])
-            z_next = self.linear.response(z0, v, block)
-            x_hat = self.phi_inverse(z_next)
-            return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
-        if u.shape != x.shape[:2]:
+        elif u.shape != x.shape[:2]:
             raise DataError(
                 f"u must have shape {tuple(x.shape[:2])} to match x, got {tuple(u.shape)}"
             )
         x, u = self._cast(x), self._cast(u)
-        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
+        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m), (batch, m, inputs) for several
         z0 = self.phi(x[:, 0])
         z_next = self.linear.response(z0, v, block)  # (batch, m, n)
         x_hat = self._map_back(z_next, x)
