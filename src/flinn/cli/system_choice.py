@@ -40,9 +40,7 @@ def load_plant(args: argparse.Namespace, model):  # noqa: ANN001, ANN201
 def require_matching_system(model, system) -> int:  # noqa: ANN001
     """The number of inputs, refusing a model and a system that differ in it or in the
     number of states (one line)."""
-    from ..systems import is_multi_input
-
-    inputs = system.m if is_multi_input(system) else 1
+    inputs = int(getattr(system, "m", 1))
     label = getattr(system, "name", "") or type(system).__name__
     if int(getattr(model, "m", 1)) != inputs:
         raise FlinnError(f"the model has {getattr(model, 'm', 1)} inputs but {label} has {inputs}")

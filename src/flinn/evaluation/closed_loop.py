@@ -508,10 +508,8 @@ class _Dithered:
         u = torch.as_tensor(self.controller(x), dtype=torch.float64)
         d = torch.as_tensor(self.dither[:, min(self.k, self.dither.shape[1] - 1)])
         self.k += 1
-        if u.ndim == 2:  # m >= 2 inputs, bounds per input
-            lo, hi = (torch.as_tensor(np.asarray(b, dtype=np.float64)) for b in self.bounds)
-            return torch.minimum(torch.maximum(u + d, lo), hi)
-        return (u + d).clamp(*self.bounds)
+        lo, hi = (torch.as_tensor(np.asarray(b, dtype=np.float64)) for b in self.bounds)
+        return torch.minimum(torch.maximum(u + d, lo), hi)
 
 
 def dithered_closed_loop_data(

@@ -2,7 +2,6 @@
 
 from .closed_loop import closed_loop_regulation_study
 from .context import BUDGETS, TEST_SEED, Budget, StudyContext, compare
-from .control import control_study
 from .l4 import l4_study
 from .long_horizon import long_horizon_study, training_data_figure
 from .noise import noise_study
@@ -15,7 +14,6 @@ __all__ = [
     "StudyContext",
     "closed_loop_regulation_study",
     "compare",
-    "control_study",
     "l4_study",
     "long_horizon_study",
     "noise_study",

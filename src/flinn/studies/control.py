@@ -33,23 +33,13 @@ __all__ = [
     "control_model",
     "control_model_benchmark",
     "control_settings",
-    "control_study",
     "paper_loss_benchmark",
 ]
 
 
-def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[str, Any]:
-    """The ``control`` block of metrics.json: ``run_control_benchmark`` on the main model
-    (the paper's loss) and on the model of :func:`control_model`."""
-    return {
-        **control_settings(ctx),
-        "paper_loss": paper_loss_benchmark(ctx, main_model),
-        "control": control_model_benchmark(ctx, train),
-    }
-
-
 def control_settings(ctx: StudyContext) -> dict[str, Any]:
-    """The ``control`` block's settings: starts, seconds per run, the integrated states."""
+    """The ``control`` block's settings: starts, seconds per run, the integrated states (its
+    ``paper_loss`` and ``control`` entries are the two benchmarks below)."""
     config = _benchmark_config(ctx)
     # The outputs: the states the learned controllers integrate (one per input).
     return {"starts": config.starts, "duration_s": config.duration, "outputs": _output_names(ctx)}
