@@ -22,10 +22,11 @@ import torch
 from torch import Tensor
 
 from flinn.analytic import AnalyticLinearization
-from flinn.evaluation.analytic_prediction import _integrate, _map_back, baseline_predict
+from flinn.evaluation.analytic_prediction import _map_back, baseline_predict
 from flinn.evaluation.baseline import dataset_input
 from flinn.generation import simulate_dataset
 from flinn.runtime import set_threads
+from flinn.simulate import rk4_step
 from flinn.systems import C3
 
 
@@ -38,8 +39,14 @@ def legacy_predict(system, lin, x0: Tensor, u_fn, times: np.ndarray, substeps: i
         u = u_fn(t)
         return torch.cat([system.dynamics(x, u), z[:, 1:], lin.input_to_v(x, u)[:, None]], dim=1)
 
-    y0 = torch.cat([x0, lin.phi(x0)], dim=1)
-    ys = _integrate(rhs, y0, times, "rk4", 0.0, 0.0, substeps, None)
+    y = torch.cat([x0, lin.phi(x0)], dim=1)
+    out = [y]
+    for k in range(times.size - 1):
+        t0, h = float(times[k]), float(times[k + 1] - times[k]) / substeps
+        for s in range(substeps):
+            y = rk4_step(rhs, t0 + s * h, y, h)
+        out.append(y)
+    ys = torch.stack(out, dim=1)
     x_hat, unconverged, _ = _map_back(lin, ys[:, :, n:], x0, block=1)
     return ys[:, :, :n].numpy(), ys[:, :, n:].numpy(), x_hat.numpy(), unconverged
 

@@ -208,8 +208,9 @@ def test_baseline_rejects_bad_arguments() -> None:
 
 
 def _joint_rk4(system, lin, x0, u, times, substeps, restart, offsets):
-    """The joint [x | z] RK4 the split one replaces: one ODE, v computed inside every stage."""
-    from flinn.evaluation.analytic_prediction import _integrate
+    """The joint [x | z] RK4 the split one replaces: one ODE, v computed inside every stage,
+    x reset to ``restart`` at every sample."""
+    from flinn.simulate import rk4_step
 
     n = system.n
     interval = {"k": 0}
@@ -220,10 +221,17 @@ def _joint_rk4(system, lin, x0, u, times, substeps, restart, offsets):
         v = lin.input_to_v(x + offsets[:, interval["k"]], ut)
         return torch.cat([system.dynamics(x, ut), z[:, 1:], v[:, None]], dim=1)
 
-    y0 = torch.cat([torch.from_numpy(restart[:, 0]), lin.phi(x0 + offsets[:, 0])], dim=1)
-    return _integrate(
-        rhs, y0, times, "rk4", 0, 0, substeps, restart, True, lambda k: interval.update(k=k)
-    )
+    y = torch.cat([torch.from_numpy(restart[:, 0]), lin.phi(x0 + offsets[:, 0])], dim=1)
+    out = [y]
+    for k in range(times.size - 1):
+        interval["k"] = k
+        y = y.clone()
+        y[:, :n] = torch.from_numpy(restart[:, k])
+        t0, h = float(times[k]), float(times[k + 1] - times[k]) / substeps
+        for s in range(substeps):
+            y = rk4_step(rhs, t0 + s * h, y, h)
+        out.append(y)
+    return torch.stack(out, dim=1)
 
 
 def test_split_rk4_is_the_joint_rk4() -> None:

@@ -164,9 +164,7 @@ def baseline_predict(
             interval["k"] = k
 
         per_sample = held or restart is not None or offsets is not None
-        ys = _integrate(
-            rhs, y0, times, method, rtol, atol, substeps, restart, per_sample, on_interval
-        )
+        ys = _adaptive(rhs, y0, times, rtol, atol, restart, per_sample, on_interval)
         xs, z = ys[:, :, :n], ys[:, :, n:]
     x_true = xs if restart is None else torch.from_numpy(restart)
     x_hat, unconverged, worst = _map_back(linearization, z, x0 + offsets_t[:, 0], newton_block)
@@ -300,19 +298,18 @@ def _map_back(
     return x_hat, unconverged, worst
 
 
-def _integrate(
+def _adaptive(
     rhs: Callable[[float, Tensor], Tensor],
     y0: Tensor,
     times: np.ndarray,
-    method: str,
     rtol: float,
     atol: float,
-    substeps: int,
     restart: np.ndarray | None,
     per_sample: bool = False,
     on_interval: Callable[[int], None] | None = None,
 ) -> Tensor:
-    """States (N, K, 2n) of ``y' = rhs(t, y)`` at ``times``; x reset to ``restart`` if given.
+    """States (N, K, 2n) of ``y' = rhs(t, y)`` at ``times`` by DOP853; x reset to ``restart``
+    if given.
 
     ``per_sample``: integrate one sample interval at a time (the right-hand side changes at
     samples), calling ``on_interval(k)`` before interval k.
@@ -324,46 +321,32 @@ def _integrate(
     out[:, 0] = y0
     if times.size == 1:
         return out
-    if method == "adaptive":
 
-        def fun(t: float, y: np.ndarray) -> np.ndarray:
-            return rhs(t, torch.from_numpy(y).reshape(count, width)).reshape(-1).numpy()
+    def fun(t: float, y: np.ndarray) -> np.ndarray:
+        return rhs(t, torch.from_numpy(y).reshape(count, width)).reshape(-1).numpy()
 
-        # One solve over the whole horizon unless the state is reset at every sample.
-        spans = [(k, k + 1) for k in range(times.size - 1)] if per_sample else [(0, times.size - 1)]
-        for first, last in spans:
-            if on_interval is not None:
-                on_interval(first)
-            start = out[:, first].clone()
-            if restart is not None:
-                start[:, :n] = torch.from_numpy(restart[:, first])
-            sol = solve_ivp(
-                fun,
-                (times[first], times[last]),
-                start.reshape(-1).numpy(),
-                method="DOP853",
-                t_eval=times[first : last + 1],
-                rtol=rtol,
-                atol=atol,
-            )
-            if sol.status != 0:
-                raise FlinnError(
-                    f"adaptive integration failed at t = {sol.t[-1]:.6g}: {sol.message}"
-                )
-            steps = last - first
-            values = torch.from_numpy(sol.y[:, 1:].copy()).reshape(count, width, steps)
-            out[:, first + 1 : last + 1] = values.permute(0, 2, 1)
-        return out
-    y = y0.clone()
-    for k in range(times.size - 1):
+    # One solve over the whole horizon unless the state is reset at every sample.
+    spans = [(k, k + 1) for k in range(times.size - 1)] if per_sample else [(0, times.size - 1)]
+    for first, last in spans:
         if on_interval is not None:
-            on_interval(k)
+            on_interval(first)
+        start = out[:, first].clone()
         if restart is not None:
-            y[:, :n] = torch.from_numpy(restart[:, k])
-        t0, h = float(times[k]), float(times[k + 1] - times[k]) / substeps
-        for s in range(substeps):
-            y = rk4_step(rhs, t0 + s * h, y, h)
-        out[:, k + 1] = y
+            start[:, :n] = torch.from_numpy(restart[:, first])
+        sol = solve_ivp(
+            fun,
+            (times[first], times[last]),
+            start.reshape(-1).numpy(),
+            method="DOP853",
+            t_eval=times[first : last + 1],
+            rtol=rtol,
+            atol=atol,
+        )
+        if sol.status != 0:
+            raise FlinnError(f"adaptive integration failed at t = {sol.t[-1]:.6g}: {sol.message}")
+        steps = last - first
+        values = torch.from_numpy(sol.y[:, 1:].copy()).reshape(count, width, steps)
+        out[:, first + 1 : last + 1] = values.permute(0, 2, 1)
     return out
 
 
