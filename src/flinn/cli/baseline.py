@@ -26,31 +26,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     finish_parser(p, run)
 
 
-def _run_baseline(dataset, system, exact: bool, horizons):  # noqa: ANN001, ANN202
-    """Analytic baseline on ``dataset`` with a progress bar; returns a BaselineEvaluation."""
-    from ..evaluation.baseline import evaluate_analytic
-
-    with progress(dataset.num_trajectories, "analytic baseline") as done:
-        return evaluate_analytic(
-            dataset,
-            system,
-            model_system=system if exact else None,
-            horizons=horizons,
-            progress=done,
-        )
-
-
 def run(args: argparse.Namespace) -> int:
     """Print the analytic baseline's error table on ``--data`` (and write ``--json``)."""
     from ..data import Dataset
     from ..evaluation import format_error_table
+    from ..evaluation.baseline import evaluate_analytic
     from ..evaluation.evaluate import horizons_within
 
     check_out(args, args.json, "--json", {"--data": args.data})
     dataset = Dataset.load(args.data)
     system = load_system(args.system, dataset.system)
     horizons = horizons_within(dataset, args.horizons)
-    evaluation = _run_baseline(dataset, system, args.exact, horizons)
+    with progress(dataset.num_trajectories, "analytic baseline") as done:
+        evaluation = evaluate_analytic(
+            dataset,
+            system,
+            model_system=system if args.exact else None,
+            horizons=horizons,
+            progress=done,
+        )
     label = "exact model" if args.exact else "paper's uncertain model"
     print(
         f"analytic baseline on {dataset.num_trajectories} trajectories of {args.data} "
