@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..models.input_gain import signed_floor
 from .numpy_runtime import FLOAT32_OVERFLOW, chain_constants, safe_input
 
 __all__ = ["ControllerGraph", "GainGraph", "controller_constants", "faulty_rows"]
@@ -151,9 +152,7 @@ class GainGraph(nn.Module):
         x_tilde = model.x_norm(x)
         a = model.alpha_net(x_tilde)
         raw = model.beta_net(x_tilde)
-        d = raw[:, :m]
-        floor = torch.full_like(d, self.eps1)
-        d = torch.where(d.abs() >= self.eps1, d, torch.where(d >= 0, floor, -floor))
+        d = signed_floor(raw[:, :m], self.eps1)
         if k == 0:  # one input: L = U = 1
             gain = d.unsqueeze(-1)
         else:
