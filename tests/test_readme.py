@@ -59,6 +59,16 @@ def test_every_marked_table_matches_its_file(page: Path) -> None:
     )
 
 
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_table_ends_before_the_text_after_it(page: Path) -> None:
+    """Markdown reads a line of text right after a table as one more row of it (a comment
+    ends the table)."""
+    lines = page.read_text(encoding="utf-8").splitlines()
+    for number, (row, after) in enumerate(zip(lines, lines[1:], strict=False), start=2):
+        if row.startswith("|") and after and not after.startswith(("|", "<!--")):
+            raise AssertionError(f"{page.name}:{number}: give the table a blank line after it")
+
+
 def _anchor(heading: str) -> str:
     """GitHub's anchor of a markdown heading: lower case, punctuation dropped, spaces to -."""
     return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
