@@ -107,3 +107,13 @@ def test_changed_round_logs_are_refused(run: Path, tmp_path: Path) -> None:
         main(["train", "--init", str(copy), "--data", str(more), "--out", str(tmp_path / "x")]) == 2
     )
     assert not (tmp_path / "x").exists()
+
+
+def test_the_python_api_says_when_it_fine_tunes_with_another_a5(run: Path, tmp_path: Path) -> None:
+    from flinn.training.run import start_run
+
+    said: list[str] = []
+    config = TrainConfig(epochs=1, steps_per_epoch=2, batch_size=16, window=20, curriculum=())
+    more = run.parent / "more.npz"
+    start_run(config, tmp_path / "api", data=more, init=run, progress=False, log=said.append)
+    assert any("was trained with a5 = 1; this run uses a5 = 0" in line for line in said), said

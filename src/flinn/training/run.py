@@ -119,6 +119,7 @@ def _start_run(
         say(f"note: {folder.root} holds a run stopped before its first epoch: starting it again")
     if start is not None and initial_checkpoint is not None:
         say(start.describe(init))
+        _note_other_a5(start, config, say)
         dataset, source = _fine_tuning_data(
             Path(init), start, files, chosen, config, progress, say, initial_checkpoint.info
         )
@@ -397,6 +398,16 @@ def _fine_tuning_data(
         "init_model": start.role,
     }
     return dataset, source
+
+
+def _note_other_a5(start: InitialModel, config: TrainConfig, say: Say) -> None:
+    """Say so where ``config`` fine-tunes ``start`` with another one-step weight than its own."""
+    own = None if start.config is None else load_config(start.config).loss.a5
+    if own is not None and own != config.loss.a5:
+        say(
+            f"note: {start.checkpoint} was trained with a5 = {own:g}; this run uses "
+            f"a5 = {config.loss.a5:g}"
+        )
 
 
 def _own_data(init: Path, start: InitialModel, init_info: dict) -> Dataset:
