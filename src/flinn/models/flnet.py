@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from ..errors import ArgumentError, ConfigError, DataError
 from .coupling import InvertibleMap
-from .input_gain import InvertibleGain
+from .input_gain import InvertibleGain, signed_floor
 from .linear import DiscreteLinearModel
 from .mlp import MLP
 from .normalization import Normalizer
@@ -241,12 +241,6 @@ def _as_tensor(a: Any, name: str) -> Tensor:
         raise DataError(
             f"{name} must be a torch tensor or a numpy array, got {type(a).__name__}"
         ) from None
-
-
-def _signed_floor(a: Tensor, eps: float) -> Tensor:
-    """The paper's ``p(a) = sgn(a) max(|a|, eps)`` with ``sgn(0) = +1``, so ``|p| >= eps``."""
-    floor = torch.full_like(a, eps)
-    return torch.where(a.abs() >= eps, a, torch.where(a >= 0, floor, -floor))
 
 
 class FLNet(nn.Module):
@@ -493,7 +487,7 @@ class FLNet(nn.Module):
         if self.prior_maps is not None:
             return self._prior_gains(x, x_tilde)
         a = self.alpha_net(x_tilde)[..., 0]
-        b = _signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
+        b = signed_floor(self.beta_net(x_tilde)[..., 0], self._config.eps1)
         if self._config.input_form == "gamma-beta":
             # The network gives gamma: v = u / beta + gamma = (u~ - a) / p(b) with
             # a = -mean_u / std_u - gamma p(b), so u = 0 gives v = gamma whatever beta is.
@@ -510,7 +504,7 @@ class FLNet(nn.Module):
         d = self.beta_net(x_tilde)[..., 0]
         log_gain = _LOG_GAIN_BOUND * torch.tanh(d / _LOG_GAIN_BOUND)
         b = beta_p * (self.v_scale / std_u) * torch.exp(log_gain)
-        return a, _signed_floor(b, self._config.eps1)
+        return a, signed_floor(b, self._config.eps1)
 
     def alpha(self, x: Tensor) -> Tensor:
         """``alpha(x)`` in input units, ``(..., n) -> (...)`` (``(..., m)`` for m inputs)."""
@@ -633,18 +627,12 @@ class FLNet(nn.Module):
             )
         if self._m > 1:
             u = self._check_inputs(x, u, "u")
-            x = self._cast(x)
-            v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m, inputs)
-            z0 = self.phi(x[:, 0])
-            z_next = self.linear.response(z0, v, block)
-            x_hat = self.phi_inverse(z_next)
-            return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
-        if u.shape != x.shape[:2]:
+        elif u.shape != x.shape[:2]:
             raise DataError(
                 f"u must have shape {tuple(x.shape[:2])} to match x, got {tuple(u.shape)}"
             )
         x, u = self._cast(x), self._cast(u)
-        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m)
+        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m), (batch, m, inputs) for several
         z0 = self.phi(x[:, 0])
         z_next = self.linear.response(z0, v, block)  # (batch, m, n)
         x_hat = self._map_back(z_next, x)
