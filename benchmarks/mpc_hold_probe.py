@@ -16,7 +16,13 @@ the prediction assumes). Writes ``--json``:
   ends (the limit is imposed at the move ends only);
 * ``c1``: the learned MPC's mean realized cost on C1 (|u| <= 2, no state limit) both ways.
 
+``--arm RUN`` instead: the learned MPC alone on the arm's comparison (``flinn control
+--system arm --mpc 1.0 --lqr 10 10 1 1 0.1 0.1 --u-limit 12 --x-eq -1.2 0.5 0 0 --x-limit
+dq1 L``, ``L`` from ``--arm-limit``) both ways: its summary (cost, violations, settled) per
+hold.
+
     PYTHONPATH=src python benchmarks/mpc_hold_probe.py --c3 RUN --c1 RUN --json out.json
+    PYTHONPATH=src python benchmarks/mpc_hold_probe.py --arm RUN --json arm.json
 """
 
 from __future__ import annotations
@@ -156,12 +162,45 @@ def c1_costs(run: str) -> dict[str, float]:
     return out
 
 
+def arm_summaries(run: str, limit: float) -> dict[str, Any]:
+    """The learned MPC's summary on the arm's comparison with ``|dq1| <= limit`` (no other
+    controller) per hold."""
+    model = load_run(run).model.eval()
+    out = {}
+    for hold in ("u", "v"):
+        cfg = mc.ComparisonConfig(
+            Q=np.diag([10.0, 10.0, 1.0, 1.0]),
+            R=R,
+            u_limit=12.0,
+            x_limits={2: limit},
+            x_eq=(-1.2, 0.5, 0.0, 0.0),
+            nonlinear=False,
+            mpc_hold=hold,
+        )
+        out[hold] = mc.compare_mpc(model, get_system("arm"), cfg).to_dict()["mpc"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--c3", required=True, help="the C3 run folder (control recipe)")
-    parser.add_argument("--c1", required=True, help="the C1 run folder (control recipe)")
+    parser.add_argument("--c3", help="the C3 run folder (control recipe)")
+    parser.add_argument("--c1", help="the C1 run folder (control recipe)")
+    parser.add_argument("--arm", help="instead: the arm's run folder")
+    parser.add_argument("--arm-limit", type=float, default=1.5, help="the arm's |dq1| limit")
     parser.add_argument("--json", required=True)
     args = parser.parse_args()
+    if args.arm:
+        out = {
+            "command": f"python benchmarks/mpc_hold_probe.py --arm {args.arm} "
+            f"--arm-limit {args.arm_limit:g} --json {args.json}",
+            "arm_mpc": arm_summaries(args.arm, args.arm_limit),
+        }
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(out, f, indent=2)
+        print(json.dumps(out, indent=2))
+        return
+    if not (args.c3 and args.c1):
+        parser.error("give --c3 and --c1 (or --arm)")
     model = load_run(args.c3).model.eval()
     system = get_system("c3")
     x0 = benchmark_starts(system, 20, 0)

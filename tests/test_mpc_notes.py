@@ -85,6 +85,8 @@ FULL = [
     "c3_control_recipe_x4_limit_2.json",
     "c3_control_recipe_x4_limit_10.json",
     "c3_control_recipe_x4_limit_10_hold_v.json",
+    "arm_control_recipe_dq1_limit_1p5.json",
+    "arm_control_recipe_dq1_limit_2p5.json",
 ]
 
 
@@ -248,3 +250,77 @@ def test_the_hold_v_targets_are_the_file() -> None:
     for name in ("koopman", "linear", "nmpc"):  # "the first file's in cost and violations"
         assert held[name]["cost_mean"] == before[name]["cost_mean"]
         assert held[name]["x_violation_max"] == before[name]["x_violation_max"]
+
+
+def _arm_section() -> str:
+    start = NOTES.index("## The two-link arm with a joint-speed limit")
+    return NOTES[start : NOTES.index("\n## ", start + 4)]
+
+
+def test_the_arm_sentences_are_the_files() -> None:
+    files = DOCS / "results" / "mpc"
+    a15, a25, plans, held = (
+        json.loads((files / f"{name}.json").read_text("utf-8"))
+        for name in (
+            "arm_control_recipe_dq1_limit_1p5",
+            "arm_control_recipe_dq1_limit_2p5",
+            "nmpc_arm_first_plans",
+            "arm_hold_probe",
+        )
+    )
+    text = " ".join(_arm_section().split())  # one line: sentences wrap anywhere
+    assert "--system arm" in a15["command"] and "--x-limit dq1 1.5" in a15["command"]
+    assert "--x-limit dq1 2.5" in a25["command"]
+
+    def infeasible(limit: str) -> int:
+        return plans[limit]["statuses"].count("Infeasible_Problem_Detected")
+
+    quoted = re.search(
+        r"too \((\S+) rad/s over, (\d+) of its 2000 solves not optimal\), though its first "
+        r"plans hold it from all but (\d+) of the 20 starts",
+        text,
+    )
+    nmpc15 = a15["nmpc"]
+    assert _close(quoted.group(1), nmpc15["x_violation_max"]["2"])
+    assert int(quoted.group(2)) == nmpc15["failures"] and int(quoted.group(3)) == infeasible("1.5")
+    assert f"fallback law on {a15['mpc']['fallbacks']} of the 20 000 samples" in text
+    peaks = plans["inf"]["planned_peak_dq1"]
+    quoted = re.search(r"first plans peak at (\S+) rad/s, so \|dq1\| <= 2.5 binds on (\d+)", text)
+    assert _close(quoted.group(1), max(peaks)) and int(quoted.group(2)) == sum(
+        p > 2.5 for p in peaks
+    )
+    assert infeasible("2.0") == 0 and infeasible("inf") == 0
+    mpc, ratio = a25["mpc"], a25["mpc"]["cost_ratio_to_nmpc"]
+    quoted = re.search(r"missed, (\S+)x in total \((\S+)x on the median start\)", text)
+    assert _close(quoted.group(1), ratio["total"]) and _close(quoted.group(2), ratio["median"])
+    assert ratio["total"] > 1.05 and a25["nmpc"]["failures"] == 0
+    assert 2 * a25["nmpc"]["cost_mean"] < mpc["cost_mean"]  # "costs less than half"
+    quoted = re.search(r"width: missed, (\S+) %, and the loops ran the fallback law", text)
+    assert _close(quoted.group(1), mpc["x_violation_pct_max"]["2"])
+    assert f"on {mpc['fallbacks']} of the 20 000 samples; the nonlinear MPC" in text
+    assert f"within {a25['nmpc']['x_violation_pct_max']['2']:.2f} % of the limit's" in text
+    quoted = re.search(
+        r"missed, (\S+) against (\S+) \(at \|dq1\| <= 1.5 met, (\S+) against (\S+)\); both "
+        r"beat the saturated linear law's (\S+), which settles the most loops \((\d+) of 20\)",
+        text,
+    )
+    for group, value in zip(
+        quoted.groups()[:5],
+        (mpc, a25["koopman"], a15["mpc"], a15["koopman"], a25["linear"]),
+        strict=True,
+    ):
+        assert _close(group, value["cost_mean"])
+    assert (
+        int(quoted.group(6))
+        == a25["linear"]["settled"]
+        == max(a25[k]["settled"] for k in ("mpc", "koopman", "linear", "nmpc"))
+    )
+    quoted = re.search(r"20 moves\): met, (\S+) / (\S+) ms wall \(QP CPU (\S+) / (\S+)\)", text)
+    keys = ("solve_ms_median", "solve_ms_p99", "solve_cpu_ms_median", "solve_cpu_ms_p99")
+    assert all(_close(q, mpc[k]) for q, k in zip(quoted.groups(), keys, strict=True))
+    quoted = re.search(r"cost (\S+) against (\S+), (\S+) % against (\S+) % over the limit", text)
+    v, u = held["arm_mpc"]["v"], held["arm_mpc"]["u"]
+    assert _close(quoted.group(1), v["cost_mean"]) and _close(quoted.group(2), u["cost_mean"])
+    assert _close(quoted.group(3), v["x_violation_pct_max"]["2"])
+    assert _close(quoted.group(4), u["x_violation_pct_max"]["2"])
+    assert u["cost_mean"] == mpc["cost_mean"]  # the probe's hold u is the table's learned MPC
