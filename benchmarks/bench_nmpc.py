@@ -116,23 +116,32 @@ def closed_loop(args: argparse.Namespace, given: dict) -> dict:
     }  # fmt: skip
 
 
+def first_plan_record(nmpc: TrueModelNMPC, starts: np.ndarray, state: int, name: str,
+                      limit: float) -> dict:  # fmt: skip
+    """Each start's first (cold) solve of ``nmpc`` (its limit ``|x[state]| <= limit``):
+    IPOPT's statuses and the planned peaks ``|x[state]|`` (lists of ``len(starts)``, keys
+    ``statuses`` and ``planned_peak_NAME``), with a line printed."""
+    statuses, peaks = [], []
+    n = starts.shape[1]
+    for x in starts:
+        nmpc.reset(1)
+        nmpc(x[None])
+        statuses.append(nmpc._solver.stats()["return_status"])
+        plan = np.asarray(nmpc._warm[0]["x0"][: (nmpc.moves + 1) * n]).reshape(-1, n)
+        peaks.append(float(np.abs(plan[:, state]).max()))
+    infeasible = sum(s == "Infeasible_Problem_Detected" for s in statuses)
+    print(f"|{name}| <= {limit:g}: {infeasible}/{len(starts)} first plans infeasible; planned "
+          f"peak |{name}| {np.round(peaks, 2).tolist()}", flush=True)  # fmt: skip
+    return {"statuses": statuses, f"planned_peak_{name}": peaks}
+
+
 def first_plans(limits: list[float], given: dict) -> dict:
     """Per limit: each start's first solve's status and planned peak ``|x4|``."""
-    out = {}
-    for limit in limits:
-        nmpc = _nmpc(limit, given)
-        statuses, peaks = [], []
-        for x in benchmark_starts(C3(), 20, 0):
-            nmpc.reset(1)
-            nmpc(x[None])
-            statuses.append(nmpc._solver.stats()["return_status"])
-            plan = np.asarray(nmpc._warm[0]["x0"][: (MOVES + 1) * 4]).reshape(MOVES + 1, 4)
-            peaks.append(float(np.abs(plan[:, 3]).max()))
-        out[str(limit)] = {"statuses": statuses, "planned_peak_x4": peaks}
-        infeasible = sum(s == "Infeasible_Problem_Detected" for s in statuses)
-        print(f"|x4| <= {limit:g}: {infeasible}/20 first plans infeasible; planned peak "
-              f"|x4| {np.round(peaks, 2).tolist()}", flush=True)  # fmt: skip
-    return out
+    starts = benchmark_starts(C3(), 20, 0)
+    return {
+        str(limit): first_plan_record(_nmpc(limit, given), starts, 3, "x4", limit)
+        for limit in limits
+    }
 
 
 def main() -> None:

@@ -18,13 +18,14 @@ import sys
 
 import numpy as np
 import torch
+from bench_nmpc import first_plan_record  # benchmarks/ is on the path of its scripts
 
 from flinn.evaluation.control_benchmark import benchmark_starts
 from flinn.evaluation.nmpc import TrueModelNMPC
 from flinn.systems import get_system
 
 X_EQ = np.array([-1.2, 0.5, 0.0, 0.0])
-MOVES, N = 20, 4
+MOVES, N = 20, 4  # moves per horizon, states
 
 
 def first_plans(limits: list[float]) -> dict:
@@ -38,17 +39,7 @@ def first_plans(limits: list[float]) -> dict:
             system, 0.005, 10, MOVES, np.diag([10.0, 10.0, 1.0, 1.0]), np.diag([0.1, 0.1]),
             (-12.0, 12.0), x_lo, x_hi, X_EQ,
         )  # fmt: skip
-        statuses, peaks = [], []
-        for x in benchmark_starts(system, 20, 0):
-            nmpc.reset(1)
-            nmpc(x[None])
-            statuses.append(nmpc._solver.stats()["return_status"])
-            plan = np.asarray(nmpc._warm[0]["x0"][: (MOVES + 1) * N]).reshape(MOVES + 1, N)
-            peaks.append(float(np.abs(plan[:, 2]).max()))
-        out[str(limit)] = {"statuses": statuses, "planned_peak_dq1": peaks}
-        bad = sum(s == "Infeasible_Problem_Detected" for s in statuses)
-        print(f"|dq1| <= {limit:g}: {bad}/20 first plans infeasible; planned peak |dq1| "
-              f"{np.round(peaks, 2).tolist()}", flush=True)  # fmt: skip
+        out[str(limit)] = first_plan_record(nmpc, benchmark_starts(system, 20, 0), 2, "dq1", limit)
     return out
 
 
