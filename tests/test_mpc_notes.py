@@ -178,6 +178,16 @@ def test_the_hold_probe_tables_and_sentences_are_the_file() -> None:
     probe = json.loads((files / "c3_hold_probe.json").read_text("utf-8"))
     assert probe["command"].startswith("python benchmarks/mpc_hold_probe.py")
     first = probe["first_solve"]
+    plan, v_held, u_held = first["qp_linearised"], first["plant_v_held"], first["plant_u_held"]
+    quoted = re.search(
+        r"takes x4 (\S+) rad/s past the plan at the first move end and (\S+)\s+rad/s past "
+        r"it at the second, (\S+) past the limit",
+        _section("Why the learned MPC left"),
+    )
+    assert _close(quoted.group(1), plan[0] - u_held[0])  # x4 < 0 here: past means below
+    assert _close(quoted.group(2), plan[1] - u_held[1])
+    assert _close(quoted.group(3), -u_held[1] - 10.0)
+    assert plan[1] > -10.0 and u_held[1] < -10.0 < v_held[1] + 0.5
     rows = _table_after("c3_hold_probe.json")
     keys = ["qp_linearised", "model_rollout", "plant_v_held", "plant_u_held"]
     assert len(rows) == len(keys)
@@ -231,6 +241,8 @@ def test_the_hold_v_targets_are_the_file() -> None:
     assert _close(
         re.search(r"at\s+most (\S+) rad/s", text).group(1), probe["closed_loop"]["v"]["x4_abs_max"]
     )
+    margin = 10.0 - probe["closed_loop"]["v"]["x4_abs_max"]
+    assert f"largest |x4| was {margin:.2f} rad/s inside the limit" in " ".join(text.split())
     assert _close("0.8700", before["mpc"]["x_violation_max"]["3"])
     assert _close("0.8700", probe["closed_loop"]["u"]["x4_over_limit_max"])  # the same model
     beats = re.search(r"beats Koopman MPC on cost: met, (\S+) against (\S+);", text)
@@ -244,7 +256,7 @@ def test_the_hold_v_targets_are_the_file() -> None:
         held["nmpc"]["settled"],
     ]
     assert _close(
-        re.search(r"\((\S+) rad/s p99\s+here\)", text).group(1),
+        re.search(r"hold v, (\S+) rad/s p99\s+here\)", text).group(1),
         probe["closed_loop"]["v"]["first_move_x4_error"]["p99"],
     )
     for name in ("koopman", "linear", "nmpc"):  # "the first file's in cost and violations"
