@@ -237,3 +237,30 @@ def test_the_control_models_quoted_verdicts_are_its_records() -> None:
     assert round(verdicts["c3-seed1.json"]["offset_to_limit"], 1) == 1.8
     single = summarize.verdict(json.loads((RESULTS / "c3-a5-1-seed1.json").read_text()))
     assert round(single["settling_ratio"], 2) == 1.55 and round(single["offset_to_limit"], 1) == 2.5
+
+
+def test_the_init_rounds_quoted_numbers_are_its_records() -> None:
+    """docs/default_model.md, "One more round by files": the ratios and offsets quoted."""
+    folder = RESULTS / "control_model" / "init_round"
+
+    def figures(name: str) -> tuple[float, float, float]:
+        scenarios = json.loads((folder / name).read_text(encoding="utf-8"))["scenarios"]
+        origin, eq = scenarios["origin"], scenarios["equilibrium"]
+        for scenario in (origin, eq):
+            assert scenario["learned"]["settled_fraction"] == 1.0
+            assert scenario["learned"]["offset_max"] <= 2e-3  # the C1 target
+        ratio = origin["learned_vs_exact"]["settling_time_median"]
+        return (
+            ratio,
+            eq["learned_vs_exact"]["settling_time_median"],
+            origin["learned"]["offset_max"],
+        )
+
+    before, after = figures("before.json"), figures("after.json")
+    assert [round(r, 2) for r in before[:2]] == [1.35, 1.14]
+    assert [round(r, 2) for r in after[:2]] == [1.38, 1.18]
+    assert max(after[:2]) <= 1.5  # every C1 target kept
+    assert (round(before[2], 5), round(after[2], 5)) == (7.4e-4, 4.0e-4)
+    assert "1.38x the exact law's (1.35x before it), x_eq's 1.18x (1.14x)" in " ".join(
+        NOTES.split()
+    )

@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import json
 import re
 import shlex
 import shutil
@@ -166,6 +167,9 @@ def test_the_tutorial_writes_what_it_says(tutorial: Tutorial) -> None:
         assert peer in evaluated
     controls = [out for argv, _, out in tutorial.runs if argv[0] == "control"]
     assert len(controls) == 2 and all("learned" in out and "settled" in out for out in controls)
+    assert "runs on the control model of runs/mine-r1" in controls[1]  # its last checkpoint
+    fine_tuned = json.loads((folder / "runs/mine-r1/source.json").read_text())
+    assert fine_tuned["init_model"] == "control"
     source = (folder / "controller.c").read_text()
     assert "flinn_controller(" in source
 

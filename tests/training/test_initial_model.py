@@ -69,9 +69,16 @@ def test_init_fine_tunes_the_control_model_as_one_more_round(
     trained = flinn.Dataset.load(fine / "data.npz").num_trajectories
     logs = flinn.Dataset.load(run / "control" / "round2-logs.npz").num_trajectories
     assert trained == 12 + logs + 4
-    again = initial_model(fine)  # a fine-tune of a control model is one too
+    again = initial_model(fine)  # a fine-tune of a control model is one too: its last
     assert (again.role, again.config) == ("control", fine / "config.toml")
+    assert again.checkpoint == (fine / "last.safetensors").resolve()
     assert [p.name for p in again.data] == ["data.npz"]
+    model = flinn.load(fine)  # the predictor slot is its best, the controllers its last
+    last = load_run(fine, which="last").model
+    assert model.control_model is not model
+    assert torch.equal(model.control_model.A, last.A)
+    assert main(["control", "--model", str(fine), "--system", "c1", "--starts", "2"]) == 0
+    assert "runs on the control model of" in capsys.readouterr().out
 
 
 def test_init_on_a_plain_run_fine_tunes_its_best_with_its_own_config(

@@ -134,8 +134,12 @@ def _train(args: argparse.Namespace, run_dir: Path, spec: str) -> None:
 
 def say_which_model(model: Any, run: str) -> str:
     """Print, and return, which of the run's models its controllers run on: "control" (the
-    control checkpoint, see :func:`train_control_stage`) or "predictor"."""
+    control checkpoint, see :func:`train_control_stage` and ``flinn train --init``) or
+    "predictor"."""
     if model.control_model is model:
         return "predictor"
-    print(f"the controller runs on the control model of {run} (control/control.json)")
+    from ..training.loading import control_checkpoint
+
+    where = control_checkpoint(run) if Path(run).is_dir() else None
+    print(f"the controller runs on the control model of {run} ({where})")
     return "control"

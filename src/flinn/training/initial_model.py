@@ -13,13 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .loading import checkpoint_path, control_checkpoint
+from .loading import CONTROL_ROLE, checkpoint_path, control_checkpoint
 from .run_folder import CONTROL_FOLDER, RunFolder
 
 __all__ = ["InitialModel", "initial_model"]
-
-#: The ``init_model`` that ``source.json`` records for a fine-tune of a control model.
-CONTROL_ROLE = "control"
 
 
 @dataclass(frozen=True)
@@ -64,12 +61,14 @@ def initial_model(path: str | Path) -> InitialModel:
     folder = RunFolder(path)
     own = folder.training_data()
     control = control_checkpoint(path)
-    if control is not None:
-        logs = control.parent.with_name(f"{control.parent.name}-logs.npz")  # its round's
-        data = () if own is None else (own, logs) if logs.is_file() else (own,)
-        config = control.parent / folder.config.name
-        return InitialModel(control, data, config if config.is_file() else None, CONTROL_ROLE)
-    source = folder.read_source() if folder.source.is_file() else {}
-    role = CONTROL_ROLE if source.get("init_model") == CONTROL_ROLE else "predictor"
-    config = folder.config if folder.config.is_file() else None
-    return InitialModel(checkpoint_path(path), () if own is None else (own,), config, role)
+    if control is None:
+        config = folder.config if folder.config.is_file() else None
+        return InitialModel(
+            checkpoint_path(path), () if own is None else (own,), config, "predictor"
+        )
+    data: tuple[Path, ...] = () if own is None else (own,)
+    if control.parent.parent == (path / CONTROL_FOLDER).resolve():  # a round of control/
+        logs = control.parent.with_name(f"{control.parent.name}-logs.npz")
+        data = data + (logs,) if data and logs.is_file() else data
+    config = control.parent / folder.config.name
+    return InitialModel(control, data, config if config.is_file() else None, CONTROL_ROLE)
