@@ -264,3 +264,14 @@ def test_the_init_rounds_quoted_numbers_are_its_records() -> None:
     assert "1.38x the exact law's (1.35x before it), x_eq's 1.18x (1.14x)" in " ".join(
         NOTES.split()
     )
+
+
+def test_the_end_to_end_run_is_the_copied_runs_record() -> None:
+    """docs/default_model.md: a fresh `flinn train --system c1 --seed 0` gave the same record."""
+    fresh = json.loads((RESULTS / "control_model/fresh/c1-seed0.json").read_text("utf-8"))
+    copied = json.loads((RESULTS / "control_model/c1-seed0.json").read_text("utf-8"))
+    assert fresh["open_loop"] == copied["open_loop"]
+    assert fresh["closed_loop"]["scenarios"] == copied["closed_loop"]["scenarios"]
+    assert fresh["training"]["control_model"] == copied["training"]["control_model"]
+    assert round(fresh["training"]["wall_s"], -1) == 2420
+    assert "2,420 s of wall time" in " ".join(NOTES.split())
