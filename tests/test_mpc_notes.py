@@ -336,3 +336,18 @@ def test_the_arm_sentences_are_the_files() -> None:
     assert _close(quoted.group(3), v["x_violation_pct_max"]["2"])
     assert _close(quoted.group(4), u["x_violation_pct_max"]["2"])
     assert u["cost_mean"] == mpc["cost_mean"]  # the probe's hold u is the table's learned MPC
+
+
+def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
+    """README "Constrained control": within 5 % of NMPC on C1 and C3, below Koopman MPC."""
+    root = Path(__file__).resolve().parents[1]
+    readme = " ".join((root / "README.md").read_text(encoding="utf-8").split())
+    assert "costs within 5 % of the true model's nonlinear MPC on C1" in readme
+    files = json.loads((root / "docs/results/summary.json").read_text(encoding="utf-8"))["files"]
+    for key in ("c1-mpc", "c3-mpc"):
+        record = json.loads((root / files[key]).read_text(encoding="utf-8"))
+        learned = record["mpc"]["cost_ratio_to_nmpc"]["total"]
+        assert learned <= 1.05 and learned < record["koopman"]["cost_ratio_to_nmpc"]["total"]
+        assert record["mpc"]["u_violation_max"] == 0.0
+    c3 = json.loads((root / files["c3-mpc"]).read_text(encoding="utf-8"))["mpc"]
+    assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held
