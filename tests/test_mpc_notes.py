@@ -208,11 +208,18 @@ def test_the_hold_probe_tables_and_sentences_are_the_file() -> None:
         assert _close(cells[2], loop["x4_over_limit_max"]), cells
         assert int(cells[3]) == loop["fallback_samples"], cells
         assert _close(cells[4], loop["inside_move_over_ends_max"]), cells
-    costs = re.search(r"costs\s+a little more, (\S+) against (\S+) \(mean", text)
+    costs = re.search(r"costs\s+a\s+little\s+more,\s+(\S+)\s+against\s+(\S+)\s+\(mean", text)
     assert costs is not None
     assert _close(costs.group(1), probe["c1_cost_mean"]["v"])
     assert _close(costs.group(2), probe["c1_cost_mean"]["u"])
-    assert probe["c1_cost_mean"]["v"] > probe["c1_cost_mean"]["u"]  # why the default stays u
+    assert probe["c1_cost_mean"]["v"] > probe["c1_cost_mean"]["u"]  # "a little more"
+    c1 = json.loads((DOCS / "results/mpc/c1_control_recipe_hold_v.json").read_text("utf-8"))
+    assert "--mpc-hold v" in c1["command"]
+    assert round(c1["mpc"]["cost_mean"], 2) == float(costs.group(1))  # the probe's, through the CLI
+    assert (
+        round(c1["mpc"]["cost_ratio_to_nmpc"]["total"], 3) == 1.004 and c1["mpc"]["settled"] == 20
+    )
+    assert "1.004x the nonlinear MPC's against 1.003x" in " ".join(text.split())
 
 
 def test_the_hold_v_targets_are_the_file() -> None:

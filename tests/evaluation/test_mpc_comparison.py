@@ -130,6 +130,6 @@ def test_mpc_hold_reaches_the_learned_mpc(
     monkeypatch.setattr(mpc_comparison, "compare_mpc", stop)
     base = ["control", "--model", str(checkpoint), "--system", "c1", "--no-koopman", "--mpc"]
     full = [*base, "1", "--lqr", "10", "1", "0.1", "--u-limit", "2"]
-    for extra, hold in (([], "u"), (["--mpc-hold", "v"], "v")):
+    for extra, hold in (([], "v"), (["--mpc-hold", "u"], "u")):  # v the default
         assert cli.main([*full, *extra]) == 2
         assert seen["hold"] == hold and "stopped here" in capsys.readouterr().err

@@ -84,11 +84,11 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mpc-hold",
         choices=("u", "v"),
-        default="u",
-        help="with --mpc: what the learned MPC holds between its solves: u (the input, "
-        "default) or v (the move its prediction holds, u = sat(alpha(x) + beta(x) v) every "
-        "sample; on C3 with |x4| <= 10 it keeps the speed limit that holding u overshoots, "
-        "docs/mpc_notes.md)",
+        default="v",
+        help="with --mpc: what the learned MPC holds between its solves: v (default: the "
+        "move its prediction holds, u = sat(alpha(x) + beta(x) v) every sample; on C3 with "
+        "|x4| <= 10 it keeps the speed limit that holding u overshoots, docs/mpc_notes.md) "
+        "or u (the input, the default until 2026-12-21)",
     )
 
 

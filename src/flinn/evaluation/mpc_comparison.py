@@ -47,8 +47,8 @@ class ComparisonConfig:
     run length (s), the number of seeded starts (drawn as the control benchmark draws them).
     ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period.
     ``mpc_hold``: what the learned MPC holds between its solves, as
-    :class:`~flinn.feedback.mpc.MPCController`'s ``hold`` (``"u"``, the default, or ``"v"``:
-    the move its prediction holds)."""
+    :class:`~flinn.feedback.mpc.MPCController`'s ``hold`` (``"v"``, the default: the move its
+    prediction holds, or ``"u"``)."""
 
     Q: Any
     R: Any
@@ -61,7 +61,7 @@ class ComparisonConfig:
     starts: int = 20
     seed: int = 0
     nonlinear: bool = True
-    mpc_hold: str = "u"
+    mpc_hold: str = "v"
 
 
 @dataclass

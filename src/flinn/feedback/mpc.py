@@ -219,8 +219,11 @@ class MPCController:
             and 1.05x; tau = 0.5 s against 0.05 s: no change with "input", 1.05x against
             1.18x with "state".
         solver: ``"daqp"`` (default), ``"osqp"`` or ``"proxsuite"``: the extra ``flinn[mpc]``.
-        hold: what is held between solves: ``"u"`` (the input) or ``"v"`` (the move, as the
-            lifted prediction assumes: ``u = sat(alpha(x) + beta(x) v)`` every sample).
+        hold: what is held between solves: ``"v"`` (default: the move, as the lifted
+            prediction assumes, ``u = sat(alpha(x) + beta(x) v)`` every sample) or ``"u"``
+            (the input of the solve's sample; the default until 2026-12-21). On C3 with
+            |x4| <= 10 holding u left the limit by 4.35 % of its width and holding v by
+            none; on C1 the two cost the same within 0.1 % (docs/mpc_notes.md).
         dt: the period the caller samples at; refused unless it is the model's.
     """
 
@@ -238,7 +241,7 @@ class MPCController:
         outputs: Sequence[int] | None = None,
         disturbance_time: float = 0.5,
         solver: str = "daqp",
-        hold: str = "u",
+        hold: str = "v",
         disturbance: str = "input",
         dt: float | None = None,
     ) -> None:

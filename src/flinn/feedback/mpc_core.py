@@ -95,7 +95,7 @@ class MPCSettings:
     outputs: tuple[int, ...]
     disturbance_time: float
     solver: str
-    hold: str = "u"
+    hold: str = "u"  # an export written before the hold was recorded held u
     disturbance: str = "input"
 
     def to_dict(self) -> dict[str, Any]:
