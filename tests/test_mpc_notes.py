@@ -84,6 +84,9 @@ FULL = [
     "c1_control_recipe.json",
     "c3_control_recipe_x4_limit_2.json",
     "c3_control_recipe_x4_limit_10.json",
+    "c3_control_recipe_x4_limit_10_hold_v.json",
+    "arm_control_recipe_dq1_limit_1p5.json",
+    "arm_control_recipe_dq1_limit_2p5.json",
 ]
 
 
@@ -162,3 +165,196 @@ def test_the_nmpc_speed_up_table_and_the_first_plans_are_the_files() -> None:
         count = plans[limit]["statuses"].count("Infeasible_Problem_Detected")
         assert int(group) == count
     assert _close("9.36", max(plans["inf"]["planned_peak_x4"]))
+
+
+def _section(title: str) -> str:
+    """The text of the ``###`` section whose heading starts with ``title``."""
+    start = NOTES.index(f"### {title}")
+    return NOTES[start : NOTES.index("\n### ", start + 4)]
+
+
+def test_the_hold_probe_tables_and_sentences_are_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    probe = json.loads((files / "c3_hold_probe.json").read_text("utf-8"))
+    assert probe["command"].startswith("python benchmarks/mpc_hold_probe.py")
+    first = probe["first_solve"]
+    plan, v_held, u_held = first["qp_linearised"], first["plant_v_held"], first["plant_u_held"]
+    quoted = re.search(
+        r"takes x4 (\S+) rad/s past the plan at the first move end and (\S+)\s+rad/s past "
+        r"it at the second, (\S+) past the limit",
+        _section("Why the learned MPC left"),
+    )
+    assert _close(quoted.group(1), plan[0] - u_held[0])  # x4 < 0 here: past means below
+    assert _close(quoted.group(2), plan[1] - u_held[1])
+    assert _close(quoted.group(3), -u_held[1] - 10.0)
+    assert plan[1] > -10.0 and u_held[1] < -10.0 < v_held[1] + 0.5
+    rows = _table_after("c3_hold_probe.json")
+    keys = ["qp_linearised", "model_rollout", "plant_v_held", "plant_u_held"]
+    assert len(rows) == len(keys)
+    for row, key in zip(rows, keys, strict=True):
+        assert all(_close(q, v) for q, v in zip(row[1:], first[key], strict=True)), row
+    assert first["first_input"] == -5.0
+    text = _section("Why the learned MPC left")
+    assert f"Only one start (number {first['start']} of" in text
+    assert probe["closed_loop"]["u"]["starts_over_limit"] == [first["start"]]
+    # The second table: per hold, the first-move errors, violation, fallbacks, inside a move.
+    table = text[text.index("| hold |") :].split("\n\n")[0].splitlines()[2:]
+    for line in table:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        loop = probe["closed_loop"][cells[0].split()[0]]
+        errors = loop["first_move_x4_error"]
+        for q, k in zip(cells[1].split(" / "), ("median", "p99", "max"), strict=True):
+            assert _close(q, errors[k]), cells
+        assert _close(cells[2], loop["x4_over_limit_max"]), cells
+        assert int(cells[3]) == loop["fallback_samples"], cells
+        assert _close(cells[4], loop["inside_move_over_ends_max"]), cells
+    costs = re.search(r"costs\s+a\s+little\s+more,\s+(\S+)\s+against\s+(\S+)\s+\(mean", text)
+    assert costs is not None
+    assert _close(costs.group(1), probe["c1_cost_mean"]["v"])
+    assert _close(costs.group(2), probe["c1_cost_mean"]["u"])
+    assert probe["c1_cost_mean"]["v"] > probe["c1_cost_mean"]["u"]  # "a little more"
+    c1 = json.loads((DOCS / "results/mpc/c1_control_recipe_hold_v.json").read_text("utf-8"))
+    assert "--mpc-hold v" in c1["command"]
+    assert round(c1["mpc"]["cost_mean"], 2) == float(costs.group(1))  # the probe's, through the CLI
+    assert (
+        round(c1["mpc"]["cost_ratio_to_nmpc"]["total"], 3) == 1.004 and c1["mpc"]["settled"] == 20
+    )
+    assert "1.004x the nonlinear MPC's against 1.003x" in " ".join(text.split())
+
+
+def test_the_hold_v_targets_are_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    held = json.loads((files / "c3_control_recipe_x4_limit_10_hold_v.json").read_text("utf-8"))
+    before = json.loads((files / "c3_control_recipe_x4_limit_10.json").read_text("utf-8"))
+    probe = json.loads((files / "c3_hold_probe.json").read_text("utf-8"))
+    assert "--mpc-hold v" in held["command"]
+    text = _section("Why the learned MPC left")
+    mpc, ratio = held["mpc"], held["mpc"]["cost_ratio_to_nmpc"]
+    quoted = re.search(
+        r"met in total \((\S+)x\) and on the median start\s+\((\S+)x\), not on the worst "
+        r"\((\S+)x, against (\S+)x holding u\)",
+        text,
+    )
+    assert quoted is not None
+    for group, value in zip(
+        quoted.groups(),
+        (ratio["total"], ratio["median"], ratio["max"], before["mpc"]["cost_ratio_to_nmpc"]["max"]),
+        strict=True,
+    ):
+        assert _close(group, value)
+    assert ratio["total"] <= 1.05 and mpc["u_violation_max"] == 0.0
+    assert mpc["x_violation_pct_max"]["3"] <= 1.0 and mpc["fallbacks"] == 0
+    assert before["mpc"]["x_violation_pct_max"]["3"] > 1.0  # what holding v fixed
+    assert _close(
+        re.search(r"at\s+most (\S+) rad/s", text).group(1), probe["closed_loop"]["v"]["x4_abs_max"]
+    )
+    margin = 10.0 - probe["closed_loop"]["v"]["x4_abs_max"]
+    assert f"largest |x4| was {margin:.2f} rad/s inside the limit" in " ".join(text.split())
+    assert _close("0.8700", before["mpc"]["x_violation_max"]["3"])
+    assert _close("0.8700", probe["closed_loop"]["u"]["x4_over_limit_max"])  # the same model
+    beats = re.search(r"beats Koopman MPC on cost: met, (\S+) against (\S+);", text)
+    assert _close(beats.group(1), mpc["cost_mean"]) and _close(
+        beats.group(2), held["koopman"]["cost_mean"]
+    )
+    settled = re.search(r"\((\d+) of 20, against (\d+) holding u and (\d+) for the", text)
+    assert [int(g) for g in settled.groups()] == [
+        mpc["settled"],
+        before["mpc"]["settled"],
+        held["nmpc"]["settled"],
+    ]
+    assert _close(
+        re.search(r"hold v, (\S+) rad/s p99\s+here\)", text).group(1),
+        probe["closed_loop"]["v"]["first_move_x4_error"]["p99"],
+    )
+    for name in ("koopman", "linear", "nmpc"):  # "the first file's in cost and violations"
+        assert held[name]["cost_mean"] == before[name]["cost_mean"]
+        assert held[name]["x_violation_max"] == before[name]["x_violation_max"]
+
+
+def _arm_section() -> str:
+    start = NOTES.index("## The two-link arm with a joint-speed limit")
+    return NOTES[start : NOTES.index("\n## ", start + 4)]
+
+
+def test_the_arm_sentences_are_the_files() -> None:
+    files = DOCS / "results" / "mpc"
+    a15, a25, plans, held = (
+        json.loads((files / f"{name}.json").read_text("utf-8"))
+        for name in (
+            "arm_control_recipe_dq1_limit_1p5",
+            "arm_control_recipe_dq1_limit_2p5",
+            "nmpc_arm_first_plans",
+            "arm_hold_probe",
+        )
+    )
+    text = " ".join(_arm_section().split())  # one line: sentences wrap anywhere
+    assert "--system arm" in a15["command"] and "--x-limit dq1 1.5" in a15["command"]
+    assert "--x-limit dq1 2.5" in a25["command"]
+
+    def infeasible(limit: str) -> int:
+        return plans[limit]["statuses"].count("Infeasible_Problem_Detected")
+
+    quoted = re.search(
+        r"too \((\S+) rad/s over, (\d+) of its 2000 solves not optimal\), though its first "
+        r"plans hold it from all but (\d+) of the 20 starts",
+        text,
+    )
+    nmpc15 = a15["nmpc"]
+    assert _close(quoted.group(1), nmpc15["x_violation_max"]["2"])
+    assert int(quoted.group(2)) == nmpc15["failures"] and int(quoted.group(3)) == infeasible("1.5")
+    assert f"fallback law on {a15['mpc']['fallbacks']} of the 20 000 samples" in text
+    peaks = plans["inf"]["planned_peak_dq1"]
+    quoted = re.search(r"first plans peak at (\S+) rad/s, so \|dq1\| <= 2.5 binds on (\d+)", text)
+    assert _close(quoted.group(1), max(peaks)) and int(quoted.group(2)) == sum(
+        p > 2.5 for p in peaks
+    )
+    assert infeasible("2.0") == 0 and infeasible("inf") == 0
+    mpc, ratio = a25["mpc"], a25["mpc"]["cost_ratio_to_nmpc"]
+    quoted = re.search(r"missed, (\S+)x in total \((\S+)x on the median start\)", text)
+    assert _close(quoted.group(1), ratio["total"]) and _close(quoted.group(2), ratio["median"])
+    assert ratio["total"] > 1.05 and a25["nmpc"]["failures"] == 0
+    assert 2 * a25["nmpc"]["cost_mean"] < mpc["cost_mean"]  # "costs less than half"
+    quoted = re.search(r"width: missed, (\S+) %, and the loops ran the fallback law", text)
+    assert _close(quoted.group(1), mpc["x_violation_pct_max"]["2"])
+    assert f"on {mpc['fallbacks']} of the 20 000 samples; the nonlinear MPC" in text
+    assert f"within {a25['nmpc']['x_violation_pct_max']['2']:.2f} % of the limit's" in text
+    quoted = re.search(
+        r"missed, (\S+) against (\S+) \(at \|dq1\| <= 1.5 met, (\S+) against (\S+)\); both "
+        r"beat the saturated linear law's (\S+), which settles the most loops \((\d+) of 20\)",
+        text,
+    )
+    for group, value in zip(
+        quoted.groups()[:5],
+        (mpc, a25["koopman"], a15["mpc"], a15["koopman"], a25["linear"]),
+        strict=True,
+    ):
+        assert _close(group, value["cost_mean"])
+    assert (
+        int(quoted.group(6))
+        == a25["linear"]["settled"]
+        == max(a25[k]["settled"] for k in ("mpc", "koopman", "linear", "nmpc"))
+    )
+    quoted = re.search(r"20 moves\): met, (\S+) / (\S+) ms wall \(QP CPU (\S+) / (\S+)\)", text)
+    keys = ("solve_ms_median", "solve_ms_p99", "solve_cpu_ms_median", "solve_cpu_ms_p99")
+    assert all(_close(q, mpc[k]) for q, k in zip(quoted.groups(), keys, strict=True))
+    quoted = re.search(r"cost (\S+) against (\S+), (\S+) % against (\S+) % over the limit", text)
+    v, u = held["arm_mpc"]["v"], held["arm_mpc"]["u"]
+    assert _close(quoted.group(1), v["cost_mean"]) and _close(quoted.group(2), u["cost_mean"])
+    assert _close(quoted.group(3), v["x_violation_pct_max"]["2"])
+    assert _close(quoted.group(4), u["x_violation_pct_max"]["2"])
+    assert u["cost_mean"] == mpc["cost_mean"]  # the probe's hold u is the table's learned MPC
+
+
+def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
+    """README "Constrained control": within 5 % of NMPC on C1 and C3, below Koopman MPC."""
+    root = Path(__file__).resolve().parents[1]
+    readme = " ".join((root / "README.md").read_text(encoding="utf-8").split())
+    assert "costs within 5 % of the true model's nonlinear MPC on C1" in readme
+    files = json.loads((root / "docs/results/summary.json").read_text(encoding="utf-8"))["files"]
+    for key in ("c1-mpc", "c3-mpc"):
+        record = json.loads((root / files[key]).read_text(encoding="utf-8"))
+        learned = record["mpc"]["cost_ratio_to_nmpc"]["total"]
+        assert learned <= 1.05 and learned < record["koopman"]["cost_ratio_to_nmpc"]["total"]
+        assert record["mpc"]["u_violation_max"] == 0.0
+    c3 = json.loads((root / files["c3-mpc"]).read_text(encoding="utf-8"))["mpc"]
+    assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held

@@ -48,6 +48,7 @@ __all__ = [
     "input_gains",
     "lie_derivatives",
     "state_batch",
+    "state_output",
     "vector_relative_degree",
 ]
 

@@ -81,6 +81,15 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         help="with --mpc: a state limit, STATE L (|x| <= L) or STATE LO HI, e.g. "
         "--x-limit x2 3 (repeat per state)",
     )
+    p.add_argument(
+        "--mpc-hold",
+        choices=("u", "v"),
+        default="v",
+        help="with --mpc: what the learned MPC holds between its solves: v (default: the "
+        "move its prediction holds, u = sat(alpha(x) + beta(x) v) every sample; on C3 with "
+        "|x4| <= 10 it keeps the speed limit that holding u overshoots, docs/mpc_notes.md) "
+        "or u (the input, the default until 2026-12-21)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -186,6 +195,7 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         duration=args.duration,
         starts=args.starts,
         seed=args.seed,
+        mpc_hold=args.mpc_hold,
     )
     koopman = None if args.no_koopman else _koopman_peer(args.model, model)
     comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)

@@ -37,25 +37,13 @@ __all__ = [
     "control_model",
     "control_model_benchmark",
     "control_settings",
-    "control_study",
     "main_model_benchmark",
 ]
 
 
-def control_study(ctx: StudyContext, main_model: FLNet, train: Dataset) -> dict[str, Any]:
-    """The ``control`` block of metrics.json: ``run_control_benchmark`` on the main model
-    (the paper's loss) and on the model of :func:`control_model` (the analytic loops run
-    once, for both)."""
-    main = main_model_benchmark(ctx, main_model)
-    return {
-        **control_settings(ctx),
-        "paper_loss": main.to_dict(),
-        "control": control_model_benchmark(ctx, control_model(ctx, train), reuse=main),
-    }
-
-
 def control_settings(ctx: StudyContext) -> dict[str, Any]:
-    """The ``control`` block's settings: starts, seconds per run, the integrated states."""
+    """The ``control`` block's settings: starts, seconds per run, the integrated states (its
+    ``paper_loss`` and ``control`` entries are the two benchmarks below)."""
     config = _benchmark_config(ctx)
     # The outputs: the states the learned controllers integrate (one per input).
     return {"starts": config.starts, "duration_s": config.duration, "outputs": _output_names(ctx)}
@@ -76,7 +64,7 @@ def control_model_benchmark(
     """The ``control`` block's ``control`` entry: the benchmark of the model of
     :func:`control_model` (``trained``: its model and record), with the record of its
     training. ``reuse``: the main model's benchmark, whose analytic loops are taken where
-    they are the same (the same trust region and saturation: see ``run_control_benchmark``)."""
+    they would run the same (see ``run_control_benchmark``)."""
     model, training = trained
     ctx.say(f"[{ctx.system.name}] closed-loop benchmark of the control model")
     out = _benchmark(ctx, model, "control_trained", reuse).to_dict()
