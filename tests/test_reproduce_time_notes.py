@@ -10,7 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = json.loads((ROOT / "docs/results/reproduce/c1-quick-5min.json").read_text())
 PAGE = (ROOT / "docs/studies.md").read_text(encoding="utf-8")
-SECTION = PAGE[PAGE.index("### How long `quick` takes") :]
+# The section with its line breaks as spaces (a quoted phrase may wrap).
+SECTION = " ".join(PAGE[PAGE.index("### How long `quick` takes") :].split())
 
 
 def _steps(block: dict, column: int, *prefixes: str) -> float:
@@ -24,7 +25,7 @@ def test_the_totals_are_the_files() -> None:
         f"commit `{RESULT['commit']}`",
         f"**{after['cpu_s']:.0f} s of CPU**",
         f"its steps' own {_steps(after, 2, ''):.0f} s",
-        f"{before['cpu_s']:.0f} s before",
+        f"steps took {before['cpu_s']:.0f} s of CPU",
         f"**{after['wall_s']:.0f} s wall**",
         f"load average {after['load_1min_mean']:.1f}",
         f"{after['load_1min_at_start']:.2f} at its start",
@@ -32,6 +33,12 @@ def test_the_totals_are_the_files() -> None:
     ):
         assert quoted in SECTION, quoted
     assert after["cpu_s"] <= 550 and after["jobs"] == 2  # issue 22's budget of CPU
+    (earlier,) = RESULT["earlier_runs"]
+    for quoted in (
+        f"(`{earlier['commit']}`), at load average {earlier['load_1min_mean']:.1f}",
+        f"took {earlier['cpu_s']:.0f} s of CPU and {earlier['wall_s']:.0f} s wall",
+    ):
+        assert quoted in SECTION, quoted
 
 
 def test_the_quoted_steps_are_the_files() -> None:
