@@ -56,3 +56,17 @@ def test_the_table_has_every_step_of_the_run() -> None:
     names = [row[0] for row in RESULT["table"]["rows"]]
     assert names == [row[0] for row in RESULT["after"]["steps"]]
     assert "<!-- table: docs/results/reproduce/c1-quick-5min.json#table -->" in SECTION
+
+
+def test_the_check_on_main_is_its_file() -> None:
+    check = json.loads((ROOT / "docs/results/reproduce/c1-quick-check.json").read_text())
+    after = check["after"]
+    quoted = (
+        f"(`{check['commit']}`, [results/reproduce/c1-quick-check.json]",
+        f"(load {after['load_1min_at_start']:.2f} at its start, "
+        f"{after['load_1min_mean']:.1f} over the run",
+        f"took {after['wall_s']:.0f} s wall and {after['cpu_s']:.0f} s of CPU",
+    )
+    for phrase in quoted:
+        assert phrase in SECTION, phrase
+    assert after["wall_s"] <= 300 and after["jobs"] == 2  # issue 22: at most 5 minutes
