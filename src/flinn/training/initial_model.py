@@ -4,8 +4,10 @@ A run folder that holds a control model (``control/control.json``) gives that on
 controller is the one the new logs came from, and the one the fine-tuned run must drive.
 The fine-tune then goes on as one more identification round: on the run's data plus the
 last round's logs (the data the checkpoint's fingerprint names), with the round's own
-configuration (its one-step weight, epochs and learning rate). Any other run folder gives
-its best checkpoint and its own configuration; a checkpoint file gives itself alone.
+configuration (its one-step weight, epochs and learning rate). So does a run that
+fine-tuned a control model, with its last checkpoint and its own configuration
+(:func:`~flinn.training.loading.control_checkpoint`). Any other run folder gives its best
+checkpoint and its own configuration; a checkpoint file gives itself alone.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ class InitialModel:
 
 def initial_model(path: str | Path) -> InitialModel:
     """The model that ``--init path`` fine-tunes: a run folder's control model where it has
-    one, else its best checkpoint; a checkpoint file itself. Raises CheckpointError where a
+    one (or, in a fine-tune of one, its last checkpoint), else its best checkpoint; a
+    checkpoint file itself. Raises CheckpointError where a
     run folder holds no checkpoint or a hostile control record."""
     path = Path(path)
     if not path.is_dir():
