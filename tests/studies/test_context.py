@@ -63,7 +63,9 @@ def test_the_quick_peer_grids_are_parts_of_the_default_grids() -> None:
     assert grids is not None
     assert set(grids) == {"sindyc", "sindyc-discrete", "edmdc", "edmdc-lifted"}
     unused = Dataset.__new__(Dataset)  # the default grids do not look at the data
-    for name, grid in grids.items():
+    sizes = {"sindyc": 8, "sindyc-discrete": 8, "edmdc": 10, "edmdc-lifted": 10}
+    for name, keep in grids.items():
         default = make_peer(name).candidates(unused)
-        assert 0 < len(grid) < len(default)
+        grid = [setting for setting in default if keep(setting)]
+        assert 0 < len(grid) < len(default) and len(grid) == sizes[name], name
         assert all(dict(setting) in default for setting in grid), name

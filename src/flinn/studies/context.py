@@ -56,9 +56,9 @@ class Budget:
             seconds per run.
         main_epochs, study_epochs, control_epochs, round_epochs: the epochs of the same
             trainings (None: train until the minutes are spent).
-        peer_grids: a smaller hyper-parameter grid for some peers, by name (its settings
-            are those of the peer's default grid; a peer not named searches its default
-            grid, as every peer does where this is None).
+        peer_grids: for some peers, by name, which settings of the peer's default grid
+            to search (a test of one setting); a peer not named searches its whole default
+            grid, as every peer does where this is None.
     """
 
     name: str
@@ -78,7 +78,7 @@ class Budget:
     study_epochs: int | None = None
     control_epochs: int | None = None
     round_epochs: int | None = None
-    peer_grids: Mapping[str, tuple[Mapping[str, Any], ...]] | None = None
+    peer_grids: Mapping[str, Callable[[Mapping[str, Any]], bool]] | None = None
 
 
 #: The built-in budgets' guards are this many times the wall clock their epochs took.
@@ -108,42 +108,33 @@ def _recipe_epochs(*systems: str) -> dict[str, int]:
 QUICK_MAIN_EPOCHS = 20
 
 
-def _sindyc_grid(degrees: tuple[int, ...]) -> tuple[dict[str, Any], ...]:
-    """SINDYc settings of the default grid: these degrees, the plain polynomial and the
-    Fourier library with its products, thresholds 0 and 0.01."""
-    return tuple(
-        {"degree": d, "fourier": f, "products": p, "threshold": t}
-        for d in degrees
-        for f, p in ((0, False), (1, True))
-        for t in (0.0, 0.01)
-    )
+def _quick_sindyc(setting: Mapping[str, Any]) -> bool:
+    """SINDYc's quick settings: degrees 2 and 3, the plain polynomial and the Fourier library
+    with its products, thresholds 0 and 0.01 (8 of its 27)."""
+    library = (setting["fourier"], setting["products"])
+    return setting["degree"] <= 3 and library != (1, False) and setting["threshold"] <= 0.01
 
 
-def _edmdc_grid() -> tuple[dict[str, Any], ...]:
-    """EDMDc settings of the default grid: every polynomial one, the RBF dictionaries of 25
-    and 50 centres of widths 1 and 2 at the small ridge."""
-    poly = tuple(
-        {"dictionary": "poly", "degree": d, "ridge": r} for r in (0.0, 1e-6) for d in (2, 3, 4)
-    )
-    rbf = tuple(
-        {"dictionary": "rbf", "centers": m, "width": w, "seed": 0, "ridge": 1e-8}
-        for m in (25, 50)
-        for w in (1.0, 2.0)
-    )
-    return poly + rbf
+def _quick_edmdc(setting: Mapping[str, Any]) -> bool:
+    """EDMDc's quick settings: every polynomial one, the RBF dictionaries of 25 and 50
+    centres of widths 1 and 2 at the small ridge (10 of its 24)."""
+    if setting["dictionary"] == "poly":
+        return True
+    return setting["centers"] <= 50 and setting["width"] >= 1.0 and setting["ridge"] == 1e-8
 
 
-# The peers' quick grids (issue 22: `make reproduce` in 5 minutes on 2 cores). Their
-# default grids (27 SINDYc settings, 24 EDMDc ones) took about 40 % of the quick run's CPU,
-# most of it in the settings that cost most and won nothing on C1: SINDYc's degree-4
-# libraries (60 % of its search; sindyc-discrete's (4, 1, True, 0.01) scored 0.0004966 on
-# validation, as (3, 1, True, 0.01) did), EDMDc's 100-centre RBFs and the large ridge (it
-# lost to the small one at every setting). The paper budget searches the default grids.
-QUICK_PEER_GRIDS = {
-    "sindyc": _sindyc_grid((2, 3)),
-    "sindyc-discrete": _sindyc_grid((2, 3)),
-    "edmdc": _edmdc_grid(),
-    "edmdc-lifted": _edmdc_grid(),
+# The peers' quick grids (issue 22: `make reproduce` in 5 minutes on 2 cores): the settings
+# of each peer's own grid (its ``candidates``) that these keep. The default grids (27 SINDYc
+# settings, 24 EDMDc ones) took about 40 % of the quick run's CPU, most of it in the
+# settings that cost most and won nothing on C1: SINDYc's degree-4 libraries (60 % of its
+# search; sindyc-discrete's (4, 1, True, 0.01) scored 0.0004966 on validation, as
+# (3, 1, True, 0.01) did), EDMDc's 100-centre RBFs and the large ridge (it lost to the small
+# one at every setting). The paper budget searches the default grids.
+QUICK_PEER_GRIDS: dict[str, Callable[[Mapping[str, Any]], bool]] = {
+    "sindyc": _quick_sindyc,
+    "sindyc-discrete": _quick_sindyc,
+    "edmdc": _quick_edmdc,
+    "edmdc-lifted": _quick_edmdc,
 }
 BUDGETS = {
     "quick": Budget(

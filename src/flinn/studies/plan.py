@@ -15,7 +15,7 @@ from typing import Any
 from ..data import Dataset
 from ..errors import FlinnError
 from ..evaluation.control_benchmark import ControlBenchmark
-from ..evaluation.peers import peer_names
+from ..evaluation.peers import make_peer, peer_names
 from ..models import FLNet
 from ..training import RunFolder, TrainingResult, load_run
 from .closed_loop import closed_loop_regulation_study
@@ -194,6 +194,10 @@ def _control_trained(ctx: StudyContext, inputs: dict[str, Any]) -> dict[str, Any
 
 def _peers(ctx: StudyContext, inputs: dict[str, Any], names: list[str]) -> PeerFits:
     train = _needs(inputs[TRAINING_SET], "peers")
-    grids = ctx.budget.peer_grids or {}
-    options = {name: {"grid": list(grids[name])} for name in names if name in grids}
+    keep = ctx.budget.peer_grids or {}
+    options = {
+        name: {"grid": [s for s in make_peer(name).candidates(train) if keep[name](s)]}
+        for name in names
+        if name in keep
+    }
     return fit_peers(ctx, train, inputs[TEST_SET], inputs["horizons"], names, options)
