@@ -370,3 +370,70 @@ def test_constant_input_does_not_excite_the_system(c1_data: Dataset, tmp_path: P
     # Two-stage training's stage-1 data has u = 0 on purpose.
     zero = simulate_dataset(C1(), trajectories=8, duration=0.2, rate=200.0, seed=3, zero_input=True)
     train(c1_data, _tiny(strategy="two-stage", epochs=2), zero_input=zero, progress=False)
+
+
+def _rising_validation(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """Make every validation after the first worse than the one before: 1, 2, 3, ..."""
+    seen: list[float] = []
+
+    def rising(*args, **kwargs) -> float:  # noqa: ANN002, ANN003
+        seen.append(float(len(seen) + 1))
+        return seen[-1]
+
+    monkeypatch.setattr(trainer_module, "_validate", rising)
+    return seen
+
+
+def test_a_run_from_a_given_model_keeps_it_until_an_epoch_beats_it(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
+    weights = {k: v.clone() for k, v in start.state_dict().items()}
+    _rising_validation(monkeypatch)
+    notes: list[str] = []
+    result = train(c1_data, _tiny(epochs=3), tmp_path / "tuned", init=start,
+                   progress=False, log=notes.append)  # fmt: skip
+    assert result.best_epoch == -1 and len(result.history) == 3
+    assert result.best_validation_error == result.initial_validation_error == 1.0
+    assert any("the best checkpoint is the start" in n for n in notes)
+    summary = json.loads((tmp_path / "tuned" / "summary.json").read_text())
+    assert summary["best_epoch"] == -1 and summary["best_validation_error"] == 1.0
+    saved = load_checkpoint(tmp_path / "tuned" / "best.safetensors").model.state_dict()
+    for key, value in weights.items():
+        assert torch.equal(saved[key], value), key
+        assert torch.equal(result.model.state_dict()[key], value), key
+    last = load_checkpoint(tmp_path / "tuned" / "last.safetensors").model.state_dict()
+    assert any(not torch.equal(last[k], v) for k, v in weights.items())
+
+
+def test_a_run_from_new_weights_takes_its_first_epoch_as_best(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _rising_validation(monkeypatch)
+    result = train(c1_data, _tiny(epochs=3), tmp_path / "run", progress=False)
+    assert result.best_epoch == 0 and result.best_validation_error == 2.0
+
+
+def test_a_kept_start_survives_an_interruption(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
+    weights = {k: v.clone() for k, v in start.state_dict().items()}
+    _rising_validation(monkeypatch)
+    original = trainer_module._train_epoch
+    calls = {"n": 0}
+
+    def interrupting(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "_train_epoch", interrupting)
+    part = train(c1_data, _tiny(epochs=3), tmp_path / "tuned", init=start, progress=False)
+    assert part.stopped == "interrupted" and len(part.history) == 1
+    monkeypatch.setattr(trainer_module, "_train_epoch", original)
+    resumed = train(c1_data, None, tmp_path / "tuned", resume=True, init=start, progress=False)
+    assert resumed.best_epoch == -1 and len(resumed.history) == 3
+    for key, value in weights.items():
+        assert torch.equal(resumed.model.state_dict()[key], value), key

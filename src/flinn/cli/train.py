@@ -156,10 +156,11 @@ def _report_training(result, args: argparse.Namespace) -> int:  # noqa: ANN001
 
     if is_follower():  # under torchrun, rank 0 reports for every rank
         return 130 if result.stopped == "interrupted" else 0
+    where = "the start" if result.best_epoch < 0 else f"epoch {result.best_epoch}"
     print(
         f"training stopped ({result.stopped}) after {len(result.history)} epochs, "
         f"{result.seconds:.0f} s; best validation error {result.best_validation_error:.4g} "
-        f"(mean |x_hat - x| / std_x) at epoch {result.best_epoch}"
+        f"(mean |x_hat - x| / std_x) at {where}"
     )
     print(f"results in {result.run_dir}")
     if result.stopped == "interrupted":

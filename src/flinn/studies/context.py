@@ -142,7 +142,7 @@ BUDGETS = {
         {"c1": 15.0, "c2": 15.0, "c3": 15.0, "two-link-arm": 9.0, "mixed-chains": 6.0},
         3.0,
         "QUICK budget: a smoke test - 20 epochs for the main model, 10 for each study, 20 "
-        "test trajectories; the numbers come with --budget paper",
+        "test trajectories, the peers' smaller grids; the numbers come with --budget paper",
         test_trajectories=20,
         round_runs=10,
         control_starts=3,

@@ -28,7 +28,8 @@ class TrainingResult:
         model: the best model (lowest validation error), in eval mode.
         run_dir: the run folder, or None when training ran without one.
         history: one dict per epoch (the rows of ``metrics.jsonl``).
-        best_epoch: 0-based epoch of the best model.
+        best_epoch: 0-based epoch of the best model; -1: the start (a run from a given
+            model that no epoch beat, or one that ran no epoch).
         best_validation_error: its validation error (mean |x_hat - x| / std_x).
         initial_validation_error: the validation error before the first step.
         stopped: why training ended: "epochs", "early-stop", "time-budget", "interrupted".
@@ -49,8 +50,16 @@ def check_learned(
     state: TrainState, initial_val: float, stopped: str, say: Callable[[str], None]
 ) -> None:
     """Fail loudly (TrainingDiverged) when the NaN guard had to undo steps and the best model
-    is no better than the untrained one; only warn when a run simply did not improve."""
-    if stopped == "interrupted" or state.best_epoch < 0 or not math.isfinite(initial_val):
+    is no better than the untrained one; only warn when a run simply did not improve. A run
+    that kept its start (best epoch -1 after some epochs) says so."""
+    if stopped == "interrupted" or not math.isfinite(initial_val):
+        return
+    if state.best_epoch < 0:
+        if state.history:
+            say(
+                f"note: no epoch validated below the starting model ({initial_val:.4g}), so "
+                "the best checkpoint is the start"
+            )
         return
     if state.best_val < initial_val:
         return

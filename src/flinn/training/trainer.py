@@ -85,6 +85,9 @@ def train(
         init: start from this trained model instead of new weights (fine-tuning on added
             data): its architecture, normalisers and weights are kept, and its training
             domain grows to cover ``dataset``. Give the same ``init`` again to resume.
+            A run that starts from a given solution (``init``, or a ``config.model.prior``)
+            keeps it: the start is the best model until an epoch validates below it, so
+            training never returns a model worse than the one it was given.
         on_epoch: called as ``on_epoch(epoch, validation_error)`` after each epoch is
             saved (0-based epoch; under torchrun on every rank). An exception it raises
             stops training there and propagates (a hyper-parameter search prunes so).
@@ -97,7 +100,9 @@ def train(
     epoch, so ``resume`` continues from there.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    run = functools.partial(_run, on_epoch=on_epoch)  # every path below passes it on
+    keeps_start = init is not None or (config is not None and config.model.prior is not None)
+    # Every path below passes these on.
+    run = functools.partial(_run, on_epoch=on_epoch, keep_start=keeps_start)
     with session(device) as group, _noting_interrupts(group):
         if group is not None:
             device = str(group.device)
@@ -140,8 +145,10 @@ def _run(
     say: Say,
     group: Group | None = None,
     on_epoch: Callable[[int, float], None] | None = None,
+    keep_start: bool = False,
 ) -> TrainingResult:
     """Start or resume, train, finish; a failure leaves a summary that says what happened.
+    ``keep_start``: the start is the best model until an epoch beats it (see :func:`train`).
 
     Under torchrun every rank runs this with the same ``folder``, which rank 0 alone writes.
     """
@@ -153,7 +160,7 @@ def _run(
         if resume:
             state, initial_val = _resume(problem, model, folder, say, group)
         else:
-            state, initial_val = _start(problem, model, folder, group)
+            state, initial_val = _start(problem, model, folder, group, keep_start)
         if group is not None:
             group.agree("model and training state", _state_digest(state))
         state, stopped = _train(state, problem, folder, progress, say, group, on_epoch)
@@ -168,17 +175,30 @@ def _run(
 
 
 def _start(
-    problem: Problem, model: FLNet, folder: RunFolder | None, group: Group | None = None
+    problem: Problem,
+    model: FLNet,
+    folder: RunFolder | None,
+    group: Group | None = None,
+    keep_start: bool = False,
 ) -> tuple[TrainState, float]:
-    """A new run: the initial state and validation error; the folder's first files."""
+    """A new run: the initial state and validation error; the folder's first files.
+    ``keep_start``: the start is the best model so far (best epoch -1), saved as the first
+    ``best.safetensors``, so an epoch must validate below it to replace it."""
     state = initial_state(model, problem.config)
     initial_val = _validate(model, problem, group)
+    keep = keep_start and math.isfinite(initial_val)
+    if keep:
+        state = state.replace(best_val=initial_val)
     if folder is not None:
 
         def first_files() -> None:
             folder.write(folder.config, lambda path: save_config(problem.config, path))
             folder.start_metrics()
             folder.write_summary({"stopped": "running", "initial_validation_error": initial_val})
+            if keep:
+                info = {**_checkpoint_info(problem, state), "kind": "best"}
+                with folder.writing(folder.best):
+                    save_checkpoint(folder.best, model, info)
 
         _on_main(group, first_files)
     return state, initial_val
@@ -422,20 +442,24 @@ def _save_epoch(
     it. The last checkpoint goes before the best: resuming takes the best weights from the
     last one when the best checkpoint is older than the best epoch it records.
     """
-    info = {
-        "state_names": list(problem.dataset.state_names),
-        "system": problem.dataset.system,
-        "eps3": problem.eps3,
-        "data_fingerprint": problem.fingerprint,
-        **state.info(),
-        "row": row,
-    }
+    info = {**_checkpoint_info(problem, state), "row": row}
     folder.append_metrics(row)
     with folder.writing(folder.last):
         save_checkpoint(folder.last, state.model, {**info, "kind": "last"}, state.optimizer)
     if improved:
         with folder.writing(folder.best):
             save_checkpoint(folder.best, state.model, {**info, "kind": "best"})
+
+
+def _checkpoint_info(problem: Problem, state: TrainState) -> dict[str, Any]:
+    """What a checkpoint records besides the weights: the data, and the training state."""
+    return {
+        "state_names": list(problem.dataset.state_names),
+        "system": problem.dataset.system,
+        "eps3": problem.eps3,
+        "data_fingerprint": problem.fingerprint,
+        **state.info(),
+    }
 
 
 def _stop_reason(state: TrainState, config: TrainConfig) -> str | None:
