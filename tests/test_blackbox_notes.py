@@ -21,7 +21,7 @@ LAWS = {
 }
 RATIOS = {"learned": "settling_median_ratio", "linear_at_target": "linear_settling_median_ratio"}
 ROUNDS = {"logs": "round0", "+ collect": "round1"}
-FILES = ["reacher.json", "gravity_arm.json", "gravity_arm_tiny.json"]
+FILES = ["reacher.json", "gravity_arm.json", "gravity_arm_default.json", "gravity_arm_tiny.json"]
 
 
 def _section(name: str) -> str:
@@ -119,6 +119,27 @@ def test_the_training_paragraph_is_the_file() -> None:
     assert tuned is not None
     assert int(tuned.group(1)) == runs["run1"]["epochs"]
     assert _close(tuned.group(2), runs["run1"]["best_validation_error"])
+
+
+def test_the_default_paragraph_is_the_file() -> None:
+    """The defaults' run: no budget, the recipe's epochs, and the quoted errors and |v|."""
+    result = _result("gravity_arm_default.json")
+    runs, section = result["training"], _section("gravity_arm_default.json")
+    assert result["max_minutes"] is None
+    assert runs["run0"]["epochs"] == runs["run1"]["epochs"] == 100
+    assert all(run["stopped"] == "epochs" for run in runs.values())
+    quoted = re.search(r"validated at (\d\.\d+) after its 100 epochs", section)
+    assert _close(quoted.group(1), runs["run0"]["best_validation_error"])
+    budgeted = _result("gravity_arm.json")["training"]["run0"]["best_validation_error"]
+    assert round(budgeted / runs["run0"]["best_validation_error"]) == 8  # "8x below"
+    quoted = re.search(r"\|v\| at most (\d+) on its last epoch", section)
+    assert int(quoted.group(1)) == round(runs["run0"]["max_abs_v_last_epoch"] + 0.5)
+    quoted = re.search(r"fine-tuning took it to\s+(\d\.\d+)", section)
+    assert _close(quoted.group(1), runs["run1"]["best_validation_error"])
+    for scenario in ("origin", "equilibrium"):  # "already from the logs alone"
+        first = result["rounds"]["round0"][scenario]
+        assert first["learned"]["settled_fraction"] == 1.0
+        assert first["settling_median_ratio"] <= 1.0
 
 
 @pytest.mark.parametrize(
