@@ -59,3 +59,72 @@ def test_the_polish_sentences_are_its_table() -> None:
     shares = [f"{r[6] / r[3]:.2f}x" for r in rows]
     assert f"were {shares[0]}, {shares[1]} and {shares[2]} of each" in text
     assert all(r[4] < r[1] for r in rows) and min(polished) > 1  # better, yet not the target
+
+
+def _ratio(evaluation: dict, horizon: float, state: int) -> float:
+    """Learned / analytic mean |error| of ``state`` at ``horizon`` (s)."""
+    k = evaluation["horizons"].index(horizon)
+    learned = evaluation["learned"]["mean_abs_error"][k][state]
+    return learned / evaluation["analytic"]["mean_abs_error"][k][state]
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def test_the_sindyc_start_sentences_are_its_files() -> None:
+    """Section 5: the thresholds, the validation means, the times and the test ratios."""
+    rows = json.loads((RESULTS / "sindyc_start.json").read_text())["rows"]
+    recipe = json.loads((RESULTS / "polish.json").read_text())["rows"]
+    exact = json.loads((RESULTS / "variants.json").read_text())["rows"][0][4]
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    assert [r[0] for r in rows] == [r[0] for r in recipe] == [0, 1, 2]
+    assert all(r[1] == 0.01 and r[3] == "refused" and r[4] == r[5] for r in rows)
+    start, trained = _mean([r[4] for r in rows]), _mean([r[6] for r in rows])
+    assert f"validate at {trained:.4f} on average (the starts at {start:.4f})" in text
+    assert f"{trained / exact:.2f}x the exact start's" in text and f"(2 x {exact:.5f})" in text
+    mean_recipe = _mean([r[1] for r in recipe])
+    assert f"the recipe's mean is {mean_recipe:.4f}" in text
+    assert f"{100 * (1 - trained / mean_recipe):.0f} % below it" in text
+    fits, seconds = [r[2] for r in rows], [r[3] for r in recipe]
+    assert f"fits took {min(fits):.0f}-{max(fits):.0f} s" in text
+    assert f"the recipe's {min(seconds):.0f}-{max(seconds):.0f} s" in text
+    shares = [f"{(r[2] + r[9]) / q[3]:.2f}x" for r, q in zip(rows, recipe, strict=True)]
+    assert f"took {shares[0]}, {shares[1]} and {shares[2]} the recipe's seconds" in text
+    assert f"error falls {100 * (1 - trained / start):.0f} %" in text
+    recipe_x1 = [x for q in recipe for x in q[7:10]]
+    assert f"the recipe is {min(recipe_x1):.1f}-{max(recipe_x1):.1f}x above it" in text
+    folder = RESULTS / "sindyc_start"
+    evals = {
+        name: [json.loads((folder / f"eval-{name}-{s}.json").read_text()) for s in (0, 1, 2)]
+        for name in ("start", "sindyc")
+    }
+    for runs in evals.values():  # "x1 below the analytic baseline at 0.5, 1 and 2 s: met"
+        assert all(_ratio(e, h, 0) < 1 for e in runs for h in (0.5, 1.0, 2.0))
+        assert all(_ratio(e, 0.1, 2) > 1 for e in runs)  # x3 at 0.1 s stays above
+    quoted = [
+        _mean([_ratio(e, h, state) for e in evals[name]])
+        for h, state in ((0.5, 2), (0.1, 0))
+        for name in ("start", "sindyc")
+    ]
+    assert f"({quoted[0]:.3f}x to {quoted[1]:.3f}x the baseline)" in text
+    assert f"({quoted[2]:.4f}x to {quoted[3]:.4f}x at 0.1 s)" in text
+
+
+def test_the_sindyc_start_priors_hold_the_quoted_terms() -> None:
+    """Section 5: each chosen fit is five terms, within 0.3 % of C2's coefficients."""
+    import importlib.util
+
+    c2 = {(0, 2): 0.25, (0, 20): 1.0, (1, 3): 0.25, (2, 75): -1.0, (2, 80): 1.0}
+    for seed in (0, 1, 2):
+        path = RESULTS / "sindyc_start" / f"prior-{seed}.py"
+        spec = importlib.util.spec_from_file_location(f"prior_{seed}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        coefficients = module.COEFFICIENTS
+        kept = {(int(i), int(j)) for i, j in zip(*coefficients.nonzero(), strict=True)}
+        assert kept == set(c2), seed
+        for (i, j), value in c2.items():
+            assert abs(coefficients[i, j] / value - 1) <= 0.003, (seed, i, j)
+        system = module.MODEL()
+        assert system.n == 3 and system.m == 1
