@@ -128,3 +128,41 @@ def test_the_sindyc_start_priors_hold_the_quoted_terms() -> None:
             assert abs(coefficients[i, j] / value - 1) <= 0.003, (seed, i, j)
         system = module.MODEL()
         assert system.n == 3 and system.m == 1
+
+
+def test_the_c1_sindyc_start_sentences_are_its_files() -> None:
+    """Section 5, C1: the starts' validation, the ratios to the baseline and to the recipe."""
+    rows = json.loads((RESULTS / "sindyc_start_c1.json").read_text())["rows"]
+    defaults = ROOT / "docs" / "results" / "defaults"
+    recipe = json.loads((defaults / "c1-runs.json").read_text())["rows"]
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    seconds = [r[3] for r in recipe]
+    assert f"took {min(seconds):.0f}-{max(seconds):.0f} s of training" in text
+    chosen = [r[3 + (0, 0.01, 0.05).index(r[1])] for r in rows]
+    assert f"validate at {min(chosen):.1f} to {max(chosen):.1f}, 20x and more" in text
+    assert all(c >= 20 * q[6] for c, q in zip(chosen, recipe, strict=True))
+    recipe_val = [q[6] for q in recipe]
+    assert f"recipe's {min(recipe_val):.3f}-{max(recipe_val):.3f} for the same seeds" in text
+    epochs = [r[8] for r in rows]
+    assert f"after {min(epochs)}-{max(epochs)} epochs" in text
+    shares = [f"{r[6] / q[6]:.2f}x" for r, q in zip(rows, recipe, strict=True)]
+    assert f"{rows[0][6]:.3f}, is {float(shares[0][:-1]):.1f}x the recipe's" in text
+    assert f"(seed 1: {shares[1]}, seed 2: {shares[2]})" in text
+    folder = RESULTS / "sindyc_start_c1"
+    start = [json.loads((folder / f"eval-start-{s}.json").read_text()) for s in (0, 1, 2)]
+    trained = [json.loads((folder / f"eval-sindyc-{s}.json").read_text()) for s in (0, 1, 2)]
+    base = [json.loads((defaults / f"c1-seed{s}.json").read_text()) for s in (0, 1, 2)]
+    horizons = (0.1, 0.5, 1.0, 2.0)
+    first = [_ratio(e, h, i) for e in start for h in horizons for i in (0, 1)]
+    assert f"{min(first):.1f}-{max(first):.1f}x the analytic baseline on the test set" in text
+    x1 = [_ratio(e, 0.1, 0) for e in trained]
+    assert f"x1 at 0.1 s is {min(x1):.2f}-{max(x1):.2f}x the analytic baseline" in text
+    old = [_ratio(e, 0.1, 0) for e in base]
+    assert f"recipe, docs/results.md: {min(old):.2f}-{max(old):.2f}x)" in text
+    assert all(_ratio(e, h, i) < 1 for e in trained for h in horizons for i in (0, 1))
+    for h in (0.1, 0.5, 1.0):  # "x1's error is lower at 0.1, 0.5 and 1 s on every seed"
+        assert all(_ratio(t, h, 0) < _ratio(b, h, 0) for t, b in zip(trained, base, strict=True))
+    mixed = [_ratio(t, 2.0, 0) < _ratio(b, 2.0, 0) for t, b in zip(trained, base, strict=True)]
+    assert any(mixed) and not all(mixed)  # "at 2 s ... mixed"
+    mixed = [_ratio(t, 0.1, 1) < _ratio(b, 0.1, 1) for t, b in zip(trained, base, strict=True)]
+    assert any(mixed) and not all(mixed)  # "and on x2"
