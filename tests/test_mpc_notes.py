@@ -87,6 +87,8 @@ FULL = [
     "c3_control_recipe_x4_limit_10_hold_v.json",
     "arm_control_recipe_dq1_limit_1p5.json",
     "arm_control_recipe_dq1_limit_2p5.json",
+    "arm_default_dq1_limit_2p5.json",
+    "arm_default_dq1_limit_1p5.json",
 ]
 
 
@@ -358,3 +360,38 @@ def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
         assert record["mpc"]["u_violation_max"] == 0.0
     c3 = json.loads((root / files["c3-mpc"]).read_text(encoding="utf-8"))["mpc"]
     assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held
+
+
+def test_the_default_arm_sentences_are_the_files() -> None:
+    """The arm on the model trained with flinn's defaults: its training, its closed loop
+    with the default poles, and the verdicts quoted at |dq1| <= 2.5."""
+    files = DOCS / "results" / "mpc"
+    run = files / "arm_default_run"
+    summary = json.loads((run / "summary.json").read_text("utf-8"))
+    record = json.loads((run / "control.json").read_text("utf-8"))
+    control = json.loads((files / "arm_default_control.json").read_text("utf-8"))
+    a25 = json.loads((files / "arm_default_dq1_limit_2p5.json").read_text("utf-8"))
+    weak = json.loads((files / "arm_control_recipe_dq1_limit_2p5.json").read_text("utf-8"))
+    text = " ".join(NOTES.split())
+    assert "epochs = 100" in (run / "config.toml").read_text("utf-8")
+    assert summary["epochs_run"] == 100 and record["first_epochs"] == 100
+    assert record["a5"] == 0.01 and record["rounds"] == 2 and record["round_epochs"] == 26
+    quoted = re.search(r"validates at (\S+) after ([\d,]+) s", text)
+    assert _close(quoted.group(1), summary["best_validation_error"])
+    assert int(quoted.group(2).replace(",", "")) == round(summary["seconds"])
+    assert control["poles_continuous"] == [[-2.0, 0.0], [-2.5, 0.0]] * 2
+    scenarios = control["scenarios"]
+    settled = [scenarios[s]["learned"]["settled_fraction"] for s in ("origin", "equilibrium")]
+    assert f"settles {settled[0]:.0%} of the loops at the origin and {settled[1]:.0%}" in text
+    ratios = [
+        scenarios[s]["learned_vs_exact"]["settling_time_median"] for s in ("origin", "equilibrium")
+    ]
+    assert f"at {ratios[0]:.2f}x and {ratios[1]:.2f}x the exact law's" in text
+    assert all(scenarios[s]["analytic_wrong"]["settled_fraction"] == 0 for s in scenarios)
+    mpc = a25["mpc"]
+    assert f"limit by {mpc['x_violation_pct_max']['2']:.2f} % of its width" in text
+    assert f"(the weaker model: {weak['mpc']['x_violation_pct_max']['2']:.2f} %" in text
+    assert mpc["fallbacks"] == 0 and "never falls back (0 of the 20 000 samples)" in text
+    assert f"costs {mpc['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC" in text
+    assert mpc["cost_mean"] > a25["koopman"]["cost_mean"] > a25["linear"]["cost_mean"]
+    assert f"settles {mpc['settled']} of 20 loops in the 5 s" in text
