@@ -89,6 +89,7 @@ FULL = [
     "arm_control_recipe_dq1_limit_2p5.json",
     "arm_default_dq1_limit_2p5.json",
     "arm_default_dq1_limit_1p5.json",
+    "arm_default_dq1_limit_2p5_hold_u.json",
 ]
 
 
@@ -395,3 +396,27 @@ def test_the_default_arm_sentences_are_the_files() -> None:
     assert f"costs {mpc['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC" in text
     assert mpc["cost_mean"] > a25["koopman"]["cost_mean"] > a25["linear"]["cost_mean"]
     assert f"settles {mpc['settled']} of 20 loops in the 5 s" in text
+
+
+def test_the_arm_hold_sentences_are_the_files() -> None:
+    files = DOCS / "results" / "mpc"
+    held_v, held_u = (
+        json.loads((files / f"arm_default_dq1_limit_2p5{tail}.json").read_text("utf-8"))
+        for tail in ("", "_hold_u")
+    )
+    assert "--mpc-hold u" in held_u["command"] and "--mpc-hold" not in held_v["command"]
+    text = " ".join(NOTES.split())
+    u, v = held_u["mpc"], held_v["mpc"]
+    assert (
+        f"costs {u['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC (holding `v`: "
+        f"{v['cost_ratio_to_nmpc']['total']:.3f}x)" in text
+    )
+    assert u["cost_mean"] < held_u["koopman"]["cost_mean"]
+    assert u["cost_mean"] < held_u["linear"]["cost_mean"]
+    assert f"settles {u['settled']} of 20;" in text
+    assert f"limit by {u['x_violation_pct_max']['2']:.2f} % of its width" in text
+    assert f"kept it to {v['x_violation_pct_max']['2']:.2f} %" in text
+    for name in ("koopman", "linear", "nmpc"):  # the other rows are the same runs
+        assert held_u[name]["cost_mean"] == held_v[name]["cost_mean"]
+    c3 = json.loads((files / "c3_control_recipe_x4_limit_10.json").read_text("utf-8"))
+    assert f"left |x4| <= 10 by {c3['mpc']['x_violation_pct_max']['3']:.2f} %" in text
