@@ -66,22 +66,28 @@ def test_run_folder_contents(c1_data: Dataset, tmp_path: Path) -> None:
     assert torch.equal(best.predict(x, u), result.model.predict(x, u))
 
 
+def _interrupt_epoch(monkeypatch: pytest.MonkeyPatch, call: int):  # noqa: ANN202
+    """Make the ``call``-th epoch raise KeyboardInterrupt (Ctrl-C); returns the original."""
+    original = trainer_module._train_epoch
+    calls = {"n": 0}
+
+    def interrupting(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        calls["n"] += 1
+        if calls["n"] == call:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "_train_epoch", interrupting)
+    return original
+
+
 def test_interrupted_and_resumed_run_matches_the_uninterrupted_one(
     c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     config = _tiny(epochs=5)
     full = train(c1_data, config, tmp_path / "full", progress=False)
 
-    original = trainer_module._train_epoch
-    calls = {"n": 0}
-
-    def interrupting(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(trainer_module, "_train_epoch", interrupting)
+    original = _interrupt_epoch(monkeypatch, 4)
     part = train(c1_data, config, tmp_path / "part", progress=False)
     assert part.stopped == "interrupted" and len(part.history) == 3
     monkeypatch.setattr(trainer_module, "_train_epoch", original)
@@ -420,16 +426,7 @@ def test_a_kept_start_survives_an_interruption(
     start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
     weights = {k: v.clone() for k, v in start.state_dict().items()}
     _rising_validation(monkeypatch)
-    original = trainer_module._train_epoch
-    calls = {"n": 0}
-
-    def interrupting(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(trainer_module, "_train_epoch", interrupting)
+    original = _interrupt_epoch(monkeypatch, 2)
     part = train(c1_data, _tiny(epochs=3), tmp_path / "tuned", init=start, progress=False)
     assert part.stopped == "interrupted" and len(part.history) == 1
     monkeypatch.setattr(trainer_module, "_train_epoch", original)
