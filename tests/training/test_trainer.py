@@ -390,12 +390,19 @@ def _rising_validation(monkeypatch: pytest.MonkeyPatch) -> list[float]:
     return seen
 
 
+def _given_start(data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # noqa: ANN202
+    """A trained model to start from and a copy of its weights; from then on every
+    validation is worse than the last (:func:`_rising_validation`)."""
+    start = train(data, _tiny(epochs=2), tmp_path / "start", progress=False).model
+    weights = {k: v.clone() for k, v in start.state_dict().items()}
+    _rising_validation(monkeypatch)
+    return start, weights
+
+
 def test_a_run_from_a_given_model_keeps_it_until_an_epoch_beats_it(
     c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
-    weights = {k: v.clone() for k, v in start.state_dict().items()}
-    _rising_validation(monkeypatch)
+    start, weights = _given_start(c1_data, tmp_path, monkeypatch)
     notes: list[str] = []
     result = train(c1_data, _tiny(epochs=3), tmp_path / "tuned", init=start,
                    progress=False, log=notes.append)  # fmt: skip
@@ -423,9 +430,7 @@ def test_a_run_from_new_weights_takes_its_first_epoch_as_best(
 def test_a_kept_start_survives_an_interruption(
     c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
-    weights = {k: v.clone() for k, v in start.state_dict().items()}
-    _rising_validation(monkeypatch)
+    start, weights = _given_start(c1_data, tmp_path, monkeypatch)
     original = _interrupt_epoch(monkeypatch, 2)
     part = train(c1_data, _tiny(epochs=3), tmp_path / "tuned", init=start, progress=False)
     assert part.stopped == "interrupted" and len(part.history) == 1
