@@ -439,3 +439,16 @@ def test_a_kept_start_survives_an_interruption(
     assert resumed.best_epoch == -1 and len(resumed.history) == 3
     for key, value in weights.items():
         assert torch.equal(resumed.model.state_dict()[key], value), key
+
+
+def test_a_run_from_a_given_model_stopped_before_its_first_epoch_starts_again(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    start = train(c1_data, _tiny(epochs=2), tmp_path / "start", progress=False).model
+    original = _interrupt_epoch(monkeypatch, 1)
+    part = train(c1_data, _tiny(epochs=2), tmp_path / "tuned", init=start, progress=False)
+    assert part.stopped == "interrupted" and not part.history
+    assert (tmp_path / "tuned" / "best.safetensors").is_file()  # the kept start
+    monkeypatch.setattr(trainer_module, "_train_epoch", original)
+    again = train(c1_data, _tiny(epochs=2), tmp_path / "tuned", init=start, progress=False)
+    assert again.stopped == "epochs" and len(again.history) == 2

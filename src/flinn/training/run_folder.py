@@ -37,8 +37,10 @@ MAX_JSON_BYTES = 1 << 20
 _RUN_INPUTS = frozenset(
     {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors"}
 )
-#: What a run writes when it starts, before its first epoch is saved.
-_FIRST_FILES = frozenset({"config.toml", "metrics.jsonl", "summary.json"})
+#: What a run writes when it starts, before its first epoch is saved: a run from a given
+#: model also saves that start as its best checkpoint (``best.safetensors`` with no epoch in
+#: the log is always that one: an epoch logs its row before it saves a checkpoint).
+_FIRST_FILES = frozenset({"config.toml", "metrics.jsonl", "summary.json", "best.safetensors"})
 #: The outcomes of a run stopped from outside (killed: still "running"; Ctrl-C).
 _STOPPED_FROM_OUTSIDE = (None, "running", "interrupted")
 
