@@ -323,9 +323,9 @@ def measure(case: Case, run: Path, control_json: Path) -> dict:
 
 def training(out: Path) -> dict:
     """Per training (``run0``, ``run1``): why it stopped, its epochs, its best validation
-    error, and the largest ``|v|`` the model's linearizing input took on its last epoch
-    (``max_abs_v`` of metrics.jsonl): a model whose ``v`` runs to hundreds has scaled its
-    linear part so that a controller placed on it saturates."""
+    error, its training seconds, and the largest ``|v|`` the model's linearizing input took
+    on its last epoch (``max_abs_v`` of metrics.jsonl): a model whose ``v`` runs to hundreds
+    has scaled its linear part so that a controller placed on it saturates."""
     runs = {}
     for name in ("run0", "run1"):
         rows = [
@@ -337,6 +337,7 @@ def training(out: Path) -> dict:
             "epochs": len(rows),
             "best_validation_error": min(r["val_error"] for r in rows),
             "max_abs_v_last_epoch": rows[-1].get("max_abs_v"),
+            "training_s": summary.get("seconds"),
         }
     return runs
 

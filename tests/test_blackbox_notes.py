@@ -128,6 +128,9 @@ def test_the_default_paragraph_is_the_file() -> None:
     assert result["max_minutes"] is None
     assert runs["run0"]["epochs"] == runs["run1"]["epochs"] == 100
     assert all(run["stopped"] == "epochs" for run in runs.values())
+    quoted = re.search(r"the first training took ([\d,]+) s,\s+the fine-tuning ([\d,]+) s", section)
+    for group, run in zip(quoted.groups(), ("run0", "run1"), strict=True):
+        assert int(group.replace(",", "")) == round(runs[run]["training_s"])
     quoted = re.search(r"validated at (\d\.\d+) after its 100 epochs", section)
     assert _close(quoted.group(1), runs["run0"]["best_validation_error"])
     budgeted = _result("gravity_arm.json")["training"]["run0"]["best_validation_error"]
