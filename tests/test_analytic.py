@@ -450,3 +450,22 @@ def test_mistakes() -> None:
     with pytest.raises(ArgumentError, match="no output_states"):
         vector_relative_degree(_NoOutputs(), torch.zeros(2, 1, dtype=F64))
     assert vector_relative_degree(_NoOutputs(), torch.ones(2, 1), [lambda y: y[:, 0]]) == (1,)
+
+
+def test_the_jacobian_inverse_is_nan_where_a_state_blew_up() -> None:
+    """A non-finite Jacobian (a rollout that diverged) gives NaN rows, not a LinAlgError;
+    a singular one its pseudo-inverse, a regular one its inverse."""
+    from flinn.analytic import _inverse
+
+    jac = torch.stack(
+        [
+            torch.tensor([[2.0, 0.0], [0.0, 4.0]], dtype=torch.float64),
+            torch.tensor([[1.0, 1.0], [1.0, 1.0]], dtype=torch.float64),
+            torch.tensor([[float("nan"), 0.0], [0.0, 1.0]], dtype=torch.float64),
+            torch.tensor([[float("inf"), 1.0], [1.0, 1.0]], dtype=torch.float64),
+        ]
+    )
+    inv = _inverse(jac)
+    assert torch.allclose(inv[0], torch.diag(torch.tensor([0.5, 0.25], dtype=torch.float64)))
+    assert torch.allclose(inv[1], torch.linalg.pinv(jac[1]))
+    assert bool(torch.isnan(inv[2:]).all())

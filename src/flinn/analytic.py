@@ -701,9 +701,12 @@ def _full_relative_degree(
 
 
 def _inverse(jac: Tensor) -> Tensor:
-    """Row-wise inverse of Jacobians (batch, n, n); pseudo-inverse where one is singular."""
+    """Row-wise inverse of Jacobians (batch, n, n); pseudo-inverse where one is singular,
+    NaN where one is not finite (a state that blew up: the Newton step then says so)."""
     inv, info = torch.linalg.inv_ex(jac)
     bad = (info != 0) | ~torch.isfinite(inv).flatten(1).all(dim=1)
-    if bool(bad.any()):
-        inv[bad] = torch.linalg.pinv(jac[bad])
+    finite = torch.isfinite(jac).flatten(1).all(dim=1)
+    if bool((bad & finite).any()):
+        inv[bad & finite] = torch.linalg.pinv(jac[bad & finite])
+    inv[~finite] = torch.nan
     return inv
