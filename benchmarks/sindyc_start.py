@@ -17,8 +17,8 @@ Per seed, in WORK (one torch thread; S is ``c2`` unless ``--system`` says otherw
    powers and its coefficients as literals, so the prior's recorded SHA-256 covers them;
 4. each start alone, ``WORK/start-SEED-T``: the configuration of step 6 for one epoch at a
    learning rate of 1e-30, so no weight moves (the corrections start at zero); a model
-   whose phi the prior check refuses (Newton does not invert it on the training states) is
-   skipped;
+   whose phi the prior check refuses (Newton does not invert it on the training states), or
+   whose start's rollout blows up, is skipped (and the seed stops if none is left);
 5. the threshold whose start has the lowest validation error (the trainer's split: the
    selection set) is chosen;
 6. S's recipe from the chosen prior, ``prior_weight = 0`` (nothing holds the corrections to
@@ -48,7 +48,7 @@ from pathlib import Path
 import torch
 
 from flinn.data import Dataset
-from flinn.errors import ConfigError
+from flinn.errors import ConfigError, TrainingDiverged
 from flinn.evaluation.peers.sindyc_control import CONTROL_LIBRARY, fit_control_model
 from flinn.generation import simulate_dataset
 from flinn.systems import get_system
@@ -147,11 +147,14 @@ def run_seed(
             start = train(data, _start(start_config(entry["prior"], None, system)),
                           work / f"start-{seed}-{key}", progress=False)  # fmt: skip
             entry["validation_error"] = start.initial_validation_error
-        except ConfigError as exc:
+        except (ConfigError, TrainingDiverged) as exc:  # refused, or its rollout blew up
             entry["refused"] = str(exc)
         record["starts"][key] = entry
         fit_file.write_text(json.dumps(record, indent=1) + "\n")
     usable = {k: v for k, v in record["starts"].items() if "validation_error" in v}
+    if not usable:
+        print(f"seed {seed}: no usable SINDYc start (see {fit_file})")
+        return
     chosen = min(usable, key=lambda k: usable[k]["validation_error"])
     record["chosen"] = chosen
     fit_file.write_text(json.dumps(record, indent=1) + "\n")

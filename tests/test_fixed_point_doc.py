@@ -166,3 +166,15 @@ def test_the_c1_sindyc_start_sentences_are_its_files() -> None:
     assert any(mixed) and not all(mixed)  # "at 2 s ... mixed"
     mixed = [_ratio(t, 0.1, 1) < _ratio(b, 0.1, 1) for t, b in zip(trained, base, strict=True)]
     assert any(mixed) and not all(mixed)  # "and on x2"
+
+
+def test_the_c3_sindyc_start_record_has_no_usable_start() -> None:
+    """Section 5, C3: every threshold's start diverged, as the notes say."""
+    record = json.loads((RESULTS / "sindyc_start_c3" / "fit-0.json").read_text())
+    assert set(record["starts"]) == {"0", "0.01", "0.05"} and "chosen" not in record
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    for entry in record["starts"].values():
+        assert "validation_error" not in entry
+        assert entry["refused"].startswith("training diverged: the validation error is not finite")
+        assert "at epoch 0" in entry["refused"]
+    assert '("training diverged: the validation error is not finite at epoch 0")' in text
