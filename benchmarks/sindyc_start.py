@@ -52,7 +52,7 @@ from flinn.errors import ConfigError, TrainingDiverged
 from flinn.evaluation.peers.sindyc_control import CONTROL_LIBRARY, fit_control_model
 from flinn.generation import simulate_dataset
 from flinn.systems import get_system
-from flinn.training import train
+from flinn.training import TrainConfig, train
 from flinn.training.recipes import default_config
 
 THRESHOLDS = (0.0, 0.01, 0.05)  # STLSQ's; 0: plain least squares (sindyc-fl's own setting)
@@ -102,7 +102,7 @@ def write_prior(train_split: Dataset, path: Path, seed: int, threshold: float) -
     return fit.seconds
 
 
-def start_config(prior: str, max_minutes: float | None, system: str = "c2"):  # noqa: ANN201
+def start_config(prior: str, max_minutes: float | None, system: str = "c2") -> TrainConfig:
     """``system``'s recipe from ``prior`` with section 3's settings (module docstring, step 6)."""
     config = default_config(system)
     model = dataclasses.replace(config.model, prior=prior, rate_scale=1.0)
@@ -173,7 +173,7 @@ def run_seed(
                   "--json", str(out))  # fmt: skip
 
 
-def _start(config):  # noqa: ANN001, ANN202
+def _start(config: TrainConfig) -> TrainConfig:
     """``config`` for one epoch at a learning rate of 1e-30: the start, evaluated."""
     return config.replace(epochs=1, learning_rate=1e-30, min_learning_rate=1e-30, max_minutes=None)
 
