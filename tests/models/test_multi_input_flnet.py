@@ -108,7 +108,7 @@ def test_model_config_validates_inputs_and_indices() -> None:
 def test_single_input_config_is_stored_as_before() -> None:
     config = ModelConfig(**SMALL)
     old = dataclasses.asdict(config)
-    del old["inputs"], old["indices"], old["outputs"], old["prior"]  # fields added later
+    del old["inputs"], old["indices"], old["outputs"], old["prior"], old["input_hold"]  # later
     assert config.to_dict() == old and list(config.to_dict()) == list(old)
     multi = ModelConfig(inputs=2, indices=(2, 1))
     assert multi.to_dict()["inputs"] == 2 and multi.to_dict()["indices"] == [2, 1]

@@ -41,12 +41,14 @@ _FLOAT_MAX = torch.finfo(torch.float64).max
 #: "gamma-beta": it gives gamma = -alpha / beta, v = u / beta + gamma (Remark 3's two-stage
 #: training, where gamma is learned on zero-input data and then held fixed).
 INPUT_FORMS = ("alpha-beta", "gamma-beta")
+#: How Algorithm 1 holds ``v`` over a sample (:attr:`ModelConfig.input_hold`).
+INPUT_HOLDS = ("zoh", "foh")
 #: The fields a single-input model leaves out of its stored description (their defaults), so
 #: that its checkpoints are exactly those written before there were several inputs.
 MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None, "outputs": None}
 #: Left out of the stored description at its default too: a model without a prior is stored
 #: exactly as before priors existed.
-OPTIONAL_FIELDS = {**MULTI_INPUT_FIELDS, "prior": None}
+OPTIONAL_FIELDS = {**MULTI_INPUT_FIELDS, "prior": None, "input_hold": "zoh"}
 #: Bound on the prior model's log-correction of beta: ``beta = beta_prior exp(d)``, ``|d| < 5``.
 _LOG_GAIN_BOUND = 5.0
 
@@ -98,6 +100,14 @@ class ModelConfig:
             ``"file:<path>:<NAME>:sha256:<hex>"``; ``flinn.training.prior`` reads it). Such a
             model is built with the prior's maps (``FLNet(n, dt, config, prior=maps)``).
             One input only, ``input_form = "alpha-beta"``.
+        input_hold: how Algorithm 1 (:meth:`FLNet.rollout`: training's L1, validation,
+            ``flinn evaluate``) holds ``v`` over each sample. ``"zoh"`` (default, the
+            paper's): ``v[k]`` from the measured ``x[k]``, held. ``"foh"``: a ramp from
+            ``v[k]`` to ``v(x[k+1], u[k])``, the same input at the step's measured end
+            state, integrated exactly through the chain (``B1 = dt phi2(A_c dt) B_c``). On
+            data that hold ``u`` (every sampled plant), the true ``v(t)`` moves with ``x``
+            over the sample; the ramp follows it to second order where the hold is first.
+            The controller, the one-step term L5 and every export are the same for both.
 
     A single-input configuration is stored (:meth:`to_dict`, checkpoints) without ``inputs``,
     ``indices`` and ``outputs``, exactly as before they existed.
@@ -116,6 +126,7 @@ class ModelConfig:
     indices: tuple[int, ...] | None = None
     outputs: tuple[int, ...] | None = None
     prior: str | None = None
+    input_hold: str = "zoh"
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -139,6 +150,10 @@ class ModelConfig:
         if not isinstance(self.input_form, str) or self.input_form not in INPUT_FORMS:
             raise ConfigError(
                 f"ModelConfig.input_form must be one of {INPUT_FORMS}, got {self.input_form!r}"
+            )
+        if not isinstance(self.input_hold, str) or self.input_hold not in INPUT_HOLDS:
+            raise ConfigError(
+                f"ModelConfig.input_hold must be one of {INPUT_HOLDS}, got {self.input_hold!r}"
             )
         if not isinstance(self.dtype, str) or self.dtype not in _DTYPES:
             raise ConfigError(
@@ -197,8 +212,8 @@ class ModelConfig:
         return cls(**dict(data))
 
     def to_dict(self) -> dict[str, Any]:
-        """``dataclasses.asdict(self)`` without ``inputs``, ``indices`` and ``outputs`` where
-        they are at their defaults (one input): a single-input model is stored as it always
+        """``dataclasses.asdict(self)`` without the :data:`OPTIONAL_FIELDS` at their defaults
+        (one input, no prior, the zero-order hold): such a model is stored as it always
         was."""
         data = dataclasses.asdict(self)
         for name, default in OPTIONAL_FIELDS.items():
@@ -614,11 +629,16 @@ class FLNet(nn.Module):
 
     # -- prediction (Algorithm 1) ------------------------------------------------------------
 
-    def rollout(self, x: Tensor, u: Tensor, block: int | None = None) -> Rollout:
+    def rollout(
+        self, x: Tensor, u: Tensor, block: int | None = None, hold: str | None = None
+    ) -> Rollout:
         """Algorithm 1 over whole windows, without a loop over time.
 
         ``z[0] = phi(x[:, 0])``; ``v[k]`` from the *measured* ``x[:, k]``, ``u[:, k]``;
         ``z[k+1] = A z[k] + B v[k]``; ``x_hat[k] = phi^{-1}(z[k])`` for ``k = 1..m``.
+        With ``hold = "foh"`` (default: :attr:`ModelConfig.input_hold`) ``v`` ramps over
+        each sample to ``v(x[:, k+1], u[:, k])``: ``z[k+1] = A z[k] + B v[k] + B1 (v_end[k]
+        - v[k])`` (:meth:`DiscreteLinearModel.response`'s ``ramp``).
         alpha/beta and ``phi^{-1}`` each run once on all ``batch * m`` points, and the
         linear recurrence is evaluated in closed form, in blocks of ``block`` steps for long
         horizons, so memory stays linear in m (:meth:`DiscreteLinearModel.response`).
@@ -629,7 +649,11 @@ class FLNet(nn.Module):
                 several inputs takes ``(batch, m + 1, inputs)`` and gives ``v`` of shape
                 ``(batch, m, inputs)``.
             block: block length of the linear recurrence; ``None`` (default) picks it from m.
+            hold: ``"zoh"`` or ``"foh"``; None (default) the model's own.
         """
+        hold = self._config.input_hold if hold is None else hold
+        if hold not in INPUT_HOLDS:
+            raise ArgumentError(f"hold must be one of {INPUT_HOLDS}, got {hold!r}")
         x, u = _as_tensor(x, "x"), _as_tensor(u, "u")
         if x.ndim != 3 or x.shape[-1] != self._n or x.shape[1] < 2:
             raise DataError(
@@ -644,13 +668,16 @@ class FLNet(nn.Module):
         x, u = self._cast(x), self._cast(u)
         v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m), (batch, m, inputs) for several
         z0 = self.phi(x[:, 0])
-        z_next = self.linear.response(z0, v, block)  # (batch, m, n)
+        ramp = None if hold == "zoh" else self.input_to_v(x[:, 1:], u[:, :-1]) - v
+        z_next = self.linear.response(z0, v, block, ramp=ramp)  # (batch, m, n)
         x_hat = self._map_back(z_next, x)
         return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
 
-    def predict(self, x: Tensor, u: Tensor, block: int | None = None) -> Tensor:
+    def predict(
+        self, x: Tensor, u: Tensor, block: int | None = None, hold: str | None = None
+    ) -> Tensor:
         """Predicted states ``(batch, m, n)`` at steps 1..m; see :meth:`rollout`."""
-        return self.rollout(x, u, block).x_hat
+        return self.rollout(x, u, block, hold).x_hat
 
     # -- set-up and export -------------------------------------------------------------------
 

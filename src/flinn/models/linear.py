@@ -267,6 +267,20 @@ class DiscreteLinearModel(nn.Module):
         e = torch.linalg.matrix_exp(torch.cat([top, torch.zeros_like(top)], dim=0))
         return a_c, b_c, e[:n, :n], e[:n, n:]
 
+    def ramp_matrix(self) -> Tensor:
+        """``B1 = dt phi2(A_c dt) B_c``, ``(n, m)``, with ``phi2(X) = sum X^k / (k+2)!``: the
+        response at the sample's end to an input that ramps from 0 to 1 over it,
+        ``int_0^dt e^(A_c (dt - s)) B_c s / dt ds`` (a first-order hold). One
+        ``matrix_exp`` of ``[[X, I, 0], [0, 0, I], [0, 0, 0]]``, whose top-right block is
+        ``phi2(X)``."""
+        a_c, b_c = self.continuous()
+        n = self.n
+        eye = torch.eye(n, dtype=a_c.dtype, device=a_c.device)
+        zero = torch.zeros_like(eye)
+        rows = [[a_c * self.dt, eye, zero], [zero, zero, eye], [zero, zero, zero]]
+        e = torch.linalg.matrix_exp(torch.cat([torch.cat(r, dim=1) for r in rows], dim=0))
+        return self.dt * (e[:n, 2 * n :] @ b_c)
+
     def matrices(self) -> tuple[Tensor, Tensor]:
         """Discrete ``(A, B)`` of shapes ``(n, n)`` and ``(n, m)``: ``A = e^X``,
         ``B = dt phi1(X) B_c`` (the exact zero-order hold), from one ``matrix_exp``."""
@@ -291,7 +305,9 @@ class DiscreteLinearModel(nn.Module):
             return z @ a.T + v[..., None] * b[:, 0]
         return z @ a.T + v @ b.T
 
-    def response(self, z0: Tensor, v: Tensor, block: int | None = None) -> Tensor:
+    def response(
+        self, z0: Tensor, v: Tensor, block: int | None = None, ramp: Tensor | None = None
+    ) -> Tensor:
         """States ``z[1..m]`` from ``z[0] = z0`` under inputs ``v[0..m-1]``, without a time loop.
 
         ``z[k] = A^k z0 + sum_{j<k} A^(k-1-j) B v[j]``. Inside a block of ``L`` steps this is
@@ -308,15 +324,26 @@ class DiscreteLinearModel(nn.Module):
                 ``(batch, m, inputs)``.
             block: the block length ``L`` (>= 1); ``None`` picks it from ``m``
                 (:func:`block_length`).
+            ramp: None (a zero-order hold of ``v``), or how much each ``v[k]`` rises over
+                its sample, ``v``'s shape: ``z[k+1] = A z[k] + B v[k] + B1 ramp[k]`` with
+                :meth:`ramp_matrix` ``B1`` (a first-order hold).
 
         Returns:
             ``(batch, m, n)``.
         """
         if self.m == 1 and v.ndim == 2:
             v = v[..., None]  # one input: (batch, steps) is (batch, steps, 1) inside
+            ramp = None if ramp is None else ramp[..., None]
         if v.ndim != 3 or v.shape[-1] != self.m:
             raise ArgumentError(f"v must have shape (batch, steps, {self.m}), got {tuple(v.shape)}")
         a, b = self.matrices()
+        if ramp is not None:
+            if ramp.shape != v.shape:
+                raise ArgumentError(
+                    f"ramp must have v's shape {tuple(v.shape)}, got {tuple(ramp.shape)}"
+                )
+            # The ramp is a second input through B1: (v, ramp) through [B, B1].
+            v, b = torch.cat([v, ramp], dim=-1), torch.cat([b, self.ramp_matrix()], dim=1)
         steps = v.shape[1]
         if block is None:
             block = block_length(steps)
