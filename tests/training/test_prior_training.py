@@ -16,6 +16,7 @@ from flinn.models import ModelConfig
 from flinn.systems import C1
 from flinn.training import TrainConfig
 from flinn.training.config import save_config
+from flinn.training.prior import with_prior
 
 GOOD = """
 import torch
@@ -126,3 +127,13 @@ def test_nominal_prior_of_the_data_system(tmp_path: Path, data: Path) -> None:
     assert _train(tmp_path, data, "nominal") == 0
     model = flinn.load(tmp_path / "run")
     assert model.config.prior == "nominal:c1"
+    assert model.config.input_hold == "foh"  # a prior run ramps v unless told otherwise
+
+
+def test_a_prior_run_ramps_v_unless_the_config_chose_a_hold() -> None:
+    def hold(model: ModelConfig) -> str | None:
+        return with_prior(TrainConfig(model=model), "c1").model.input_hold
+
+    assert hold(ModelConfig(prior="nominal")) == "foh"
+    assert hold(ModelConfig(prior="nominal", input_hold="zoh")) == "zoh"
+    assert hold(ModelConfig()) is None  # no prior: the config as it is (zoh in the model)

@@ -48,7 +48,7 @@ INPUT_HOLDS = ("zoh", "foh")
 MULTI_INPUT_FIELDS = {"inputs": 1, "indices": None, "outputs": None}
 #: Left out of the stored description at its default too: a model without a prior is stored
 #: exactly as before priors existed.
-OPTIONAL_FIELDS = {**MULTI_INPUT_FIELDS, "prior": None, "input_hold": "zoh"}
+OPTIONAL_FIELDS = {**MULTI_INPUT_FIELDS, "prior": None, "input_hold": None}
 #: Bound on the prior model's log-correction of beta: ``beta = beta_prior exp(d)``, ``|d| < 5``.
 _LOG_GAIN_BOUND = 5.0
 
@@ -101,8 +101,10 @@ class ModelConfig:
             model is built with the prior's maps (``FLNet(n, dt, config, prior=maps)``).
             One input only, ``input_form = "alpha-beta"``.
         input_hold: how Algorithm 1 (:meth:`FLNet.rollout`: training's L1, validation,
-            ``flinn evaluate``) holds ``v`` over each sample. ``"zoh"`` (default, the
-            paper's): ``v[k]`` from the measured ``x[k]``, held. ``"foh"``: a ramp from
+            ``flinn evaluate``) holds ``v`` over each sample. ``"zoh"`` (the paper's):
+            ``v[k]`` from the measured ``x[k]``, held. None (default): ``"zoh"`` here;
+            training sets ``"foh"`` for a run with a prior (``flinn.training.prior``),
+            and stores what it chose. ``"foh"``: a ramp from
             ``v[k]`` to ``v(x[k+1], u[k])``, the same input at the step's measured end
             state, integrated exactly through the chain (``B1 = dt phi2(A_c dt) B_c``). On
             data that hold ``u`` (every sampled plant), the true ``v(t)`` moves with ``x``
@@ -126,7 +128,7 @@ class ModelConfig:
     indices: tuple[int, ...] | None = None
     outputs: tuple[int, ...] | None = None
     prior: str | None = None
-    input_hold: str = "zoh"
+    input_hold: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("alpha_hidden", "beta_hidden", "coupling_hidden"):
@@ -151,9 +153,12 @@ class ModelConfig:
             raise ConfigError(
                 f"ModelConfig.input_form must be one of {INPUT_FORMS}, got {self.input_form!r}"
             )
-        if not isinstance(self.input_hold, str) or self.input_hold not in INPUT_HOLDS:
+        if self.input_hold is not None and (
+            not isinstance(self.input_hold, str) or self.input_hold not in INPUT_HOLDS
+        ):
             raise ConfigError(
-                f"ModelConfig.input_hold must be one of {INPUT_HOLDS}, got {self.input_hold!r}"
+                f"ModelConfig.input_hold must be None or one of {INPUT_HOLDS}, "
+                f"got {self.input_hold!r}"
             )
         if not isinstance(self.dtype, str) or self.dtype not in _DTYPES:
             raise ConfigError(
@@ -213,8 +218,7 @@ class ModelConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """``dataclasses.asdict(self)`` without the :data:`OPTIONAL_FIELDS` at their defaults
-        (one input, no prior, the zero-order hold): such a model is stored as it always
-        was."""
+        (one input, no prior, no hold chosen): such a model is stored as it always was."""
         data = dataclasses.asdict(self)
         for name, default in OPTIONAL_FIELDS.items():
             if data[name] == default:
@@ -651,7 +655,7 @@ class FLNet(nn.Module):
             block: block length of the linear recurrence; ``None`` (default) picks it from m.
             hold: ``"zoh"`` or ``"foh"``; None (default) the model's own.
         """
-        hold = self._config.input_hold if hold is None else hold
+        hold = (self._config.input_hold or "zoh") if hold is None else hold
         if hold not in INPUT_HOLDS:
             raise ArgumentError(f"hold must be one of {INPUT_HOLDS}, got {hold!r}")
         x, u = _as_tensor(x, "x"), _as_tensor(u, "u")

@@ -69,14 +69,21 @@ def resolve_prior(spec: str, system: str | None) -> str:
 
 
 def with_prior(config: TrainConfig, system: str | None) -> TrainConfig:
-    """``config`` with its ``model.prior`` in the recorded form (unchanged without one)."""
+    """``config`` with its ``model.prior`` in the recorded form, and ``model.input_hold``
+    ``"foh"`` unless the config chose a hold (unchanged without a prior).
+
+    Why the ramp: with it the untrained prior in Algorithm 1 is the analytic baseline
+    itself (1.02-1.05x its error on C1's test set, against 2.1-9.5x with the hold, whose
+    ``v`` misses how fast C1's ``v`` moves over a sample; docs/prior.md)."""
     spec = config.model.prior
     if spec is None:
         return config
     resolved = resolve_prior(spec, system)
-    if resolved == spec:
+    hold = config.model.input_hold or "foh"
+    if resolved == spec and hold == config.model.input_hold:
         return config
-    return config.replace(model=dataclasses.replace(config.model, prior=resolved))
+    model = dataclasses.replace(config.model, prior=resolved, input_hold=hold)
+    return config.replace(model=model)
 
 
 def prior_system(spec: str) -> ControlAffineSystem:
