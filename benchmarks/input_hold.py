@@ -1,6 +1,13 @@
 """One run's best model on the 50 fresh test trajectories, in Algorithm 1 with each hold of v.
 
     PYTHONPATH=src python benchmarks/input_hold.py RUN SYSTEM OUT.json
+    PYTHONPATH=src python benchmarks/input_hold.py untrained[:PRIOR] SYSTEM OUT.json
+
+``untrained``: the ``--prior PRIOR`` model (default ``nominal``) before its first step (the
+prior alone in Algorithm 1, zero corrections), built on ``flinn train --system SYSTEM``'s
+default data; its summary is its validation error with each hold. With the true system as
+the prior (``untrained:benchmarks/c2_true_prior.py:TRUE``, PYTHONPATH=src:benchmarks) it is
+the exact linearization.
 
 The test set is that of docs/results/defaults (``flinn simulate --system S --trajectories 50
 --seed 1000``), so the analytic baseline and the no-prior defaults there are measured on the
@@ -16,6 +23,7 @@ and its config's hold. Models trained without the ramp are scored the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -27,6 +35,8 @@ from flinn.evaluation.metrics import error_at_horizons
 from flinn.generation import simulate_experiment
 from flinn.systems import get_system
 from flinn.training import load_checkpoint
+from flinn.training.problem import prepare, validation_error
+from flinn.training.recipes import default_config
 
 HORIZONS = (0.1, 0.5, 1.0, 2.0)
 
@@ -69,12 +79,29 @@ def _free_errors(model, x: np.ndarray, u: np.ndarray, dt: float, hold: str) -> l
     ).mean_abs_error.tolist()
 
 
+def _untrained(system: str, prior: str) -> tuple:
+    """The ``prior`` model of ``system``'s recipe before training, and its validation error
+    (the trainer's metric on its validation split) with each hold."""
+    config = default_config(system)
+    data = simulate_experiment(get_system(system), seed=config.seed).dataset
+    scores = {}
+    for hold in ("zoh", "foh"):
+        model_config = dataclasses.replace(config.model, prior=prior, input_hold=hold)
+        problem, model = prepare(data, config.replace(model=model_config))
+        scores[hold] = validation_error(model, problem.x_val, problem.u_val)
+    return model, {"validation_error": scores}
+
+
 def main(run: str, system: str, out: str) -> None:
     torch.set_num_threads(1)
-    model = load_checkpoint(Path(run) / "best.safetensors").model.double()
+    if run.startswith("untrained"):
+        model, summary = _untrained(system, run.partition(":")[2] or "nominal")
+        model = model.double()
+    else:
+        model = load_checkpoint(Path(run) / "best.safetensors").model.double()
+        summary = json.loads((Path(run) / "summary.json").read_text())
     test = simulate_experiment(get_system(system), trajectories=50, seed=1000).dataset
     x, u = np.array(test.x, np.float64), np.array(test.u, np.float64)
-    summary = json.loads((Path(run) / "summary.json").read_text())
     result = {
         "run": str(run),
         "system": system,
@@ -82,7 +109,9 @@ def main(run: str, system: str, out: str) -> None:
         "prior": model.config.prior,
         "horizons": list(HORIZONS),
         "state_names": list(test.state_names),
-        "summary": {
+        "summary": summary
+        if run.startswith("untrained")
+        else {
             k: summary.get(k)
             for k in (
                 "best_validation_error",

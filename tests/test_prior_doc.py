@@ -8,6 +8,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
+
 from flinn.evaluation.report import update_results_tables
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,3 +32,87 @@ def test_the_summary_is_computed_from_the_evaluations() -> None:
     for row in stored["rows"]:  # the ratios are the quoted errors' own
         assert abs(row[7] - row[4] / row[5]) <= 1e-12 * row[7]
         assert abs(row[8] - row[4] / row[6]) <= 1e-12 * row[8]
+
+
+def _ramp_module():  # noqa: ANN202
+    spec = importlib.util.spec_from_file_location("ramp_summary", RESULTS / "ramp" / "summarize.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_ramp_tables_are_computed_from_their_files() -> None:
+    module = _ramp_module()
+    for name, make in module.TABLES.items():
+        stored = json.loads((RESULTS / "ramp" / name).read_text())
+        assert stored == json.loads(json.dumps(make())), name
+        assert f"<!-- table: docs/results/prior/ramp/{name} -->" in (
+            DOC.read_text(encoding="utf-8") + (ROOT / "docs" / "fixed_point.md").read_text()
+        ), name
+
+
+def _rows(name: str) -> list[list]:
+    return json.loads((RESULTS / "ramp" / name).read_text())["rows"]
+
+
+def test_what_the_ramp_section_says_of_the_untrained_prior() -> None:
+    rows = _rows("untrained.json")
+    assert {r[0] for r in rows} == {"C1", "C2", "C3"}
+    # "to within 5 %, at every horizon" with the ramp; "2-9.5x worse" with the hold on C1, C3
+    assert max(r[7] for r in rows) <= 1.0515  # "at most 5 % above it (1.051x at worst)"
+    held = [r[6] for r in rows if r[0] in ("C1", "C3")]
+    assert 1.2 < min(held) and 9.4 < max(held) < 9.55  # "1.2-9.5x above it"
+
+
+def _cells(name: str, system: str, column: int) -> dict[tuple[float, str], float]:
+    return {(r[2], r[3]): r[column] for r in _rows(name) if r[0] == system}
+
+
+def test_what_the_ramp_section_says_of_the_trained_priors() -> None:
+    c1_analytic, c1_default = _cells("summary.json", "C1", 7), _cells("summary.json", "C1", 8)
+    assert max(c1_analytic.values()) < 0.49 and min(c1_analytic.values()) > 0.105
+    analytic = json.loads((ROOT / "docs/results/defaults/c1-seed0.json").read_text())["analytic"]
+    for seed in range(3):  # "every seed below it everywhere"
+        mine = json.loads((RESULTS / "ramp" / f"c1-seed{seed}.json").read_text())
+        ratio = np.asarray(mine["mean_abs_error"]["foh"]) / np.asarray(analytic["mean_abs_error"])
+        assert ratio.max() < 1.0, seed
+    above = {k for k, v in c1_default.items() if v > 1}
+    assert above == {(1.0, "x2"), (2.0, "x1"), (2.0, "x2")}
+    free = {(r[3], r[4]): r[7] for r in _rows("free.json") if r[0] == "C1"}
+    assert {k for k, v in free.items() if v > 1} == {(0.1, "x2")}
+    c2 = _cells("summary.json", "C2", 7)
+    assert {k for k, v in c2.items() if v > 1} == {(0.1, "x3")}
+    assert all(
+        0.07 < v < 0.125 for (t, s), v in _cells("summary.json", "C2", 8).items() if s == "x1"
+    )
+    c3 = _cells("summary.json", "C3", 7)
+    assert {k for k, v in c3.items() if v > 1} == {(0.1, "x1"), (0.1, "x2")}
+    c3_default = _cells("summary.json", "C3", 8)
+    assert {k for k, v in c3_default.items() if v < 1} == {(0.1, "x1"), (0.1, "x2")}
+    times = {(r[0], r[1]): r[9] for r in _rows("runs.json")}
+    assert (
+        1.95
+        < min(v for k, v in times.items() if k[0] == "C1")
+        <= max(v for k, v in times.items() if k[0] == "C1")
+        < 2.45
+    )
+
+
+def test_what_fixed_point_section_6_says() -> None:
+    rows = {(r[0], r[1]): r for r in _rows("no_prior.json")}
+    hold, ramp = rows[("exact linearization", "hold")], rows[("exact linearization", "ramp")]
+    assert 25 < hold[2] / ramp[2] < 27  # "falls 26x"
+    assert max(ramp[3:7]) < 1.3e-3 and max(hold[3:7]) < 0.047
+    ordinary = rows[("recipe with the ramp", "ramp")]
+    assert 3.8 < min(ordinary[3:7]) and max(ordinary[3:7]) < 6.25
+
+
+def test_the_c3_variant_and_the_diverging_free_run() -> None:
+    analytic = json.loads((ROOT / "docs/results/defaults/c3-seed0.json").read_text())["analytic"]
+    variant = json.loads((RESULTS / "ramp" / "variant-c3-a5-0-seed0.json").read_text())
+    ratio = variant["mean_abs_error"]["foh"][0][0] / analytic["mean_abs_error"][0][0]
+    assert 20.4 < ratio < 20.6  # "x1 at 0.1 s is 20.5x the baseline"
+    seed2 = json.loads((RESULTS / "ramp" / "c3-seed2.json").read_text())
+    assert 800 < seed2["free_run_mean_abs_error"]["foh"][2][0] < 900  # "x1 846 at 1 s"
+    untrained = _cells("untrained.json", "C3", 7)
+    assert 0.7 < untrained[(0.5, "x4")] < 0.78  # "C3's x4 at 0.5 s by a quarter"
