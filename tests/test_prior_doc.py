@@ -114,5 +114,5 @@ def test_the_c3_variant_and_the_diverging_free_run() -> None:
     assert 20.4 < ratio < 20.6  # "x1 at 0.1 s is 20.5x the baseline"
     seed2 = json.loads((RESULTS / "ramp" / "c3-seed2.json").read_text())
     assert 800 < seed2["free_run_mean_abs_error"]["foh"][2][0] < 900  # "x1 846 at 1 s"
-    untrained = _cells("untrained.json", "C3", 7)
+    untrained = {(r[1], r[2]): r[7] for r in _rows("untrained.json") if r[0] == "C3"}
     assert 0.7 < untrained[(0.5, "x4")] < 0.78  # "C3's x4 at 0.5 s by a quarter"
