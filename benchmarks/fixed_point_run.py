@@ -38,7 +38,9 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "fixed_point" /
 def exact_start_config(changes: dict[str, object]) -> TrainConfig:
     """C2's recipe with the true-C2 prior, ``prior_weight = 0`` and ``changes`` laid over."""
     config = default_config("c2")
-    model = dataclasses.replace(config.model, prior=PRIOR)
+    # input_hold "zoh": the hold of every run here (a prior run now ramps v by default;
+    # model.input_hold='foh' as a change gives the ramp).
+    model = dataclasses.replace(config.model, prior=PRIOR, input_hold="zoh")
     loss = dataclasses.replace(config.loss, prior_weight=0.0)
     config = config.replace(model=model, loss=loss)
     for key, value in changes.items():

@@ -105,7 +105,8 @@ def write_prior(train_split: Dataset, path: Path, seed: int, threshold: float) -
 def start_config(prior: str, max_minutes: float | None, system: str = "c2") -> TrainConfig:
     """``system``'s recipe from ``prior`` with section 3's settings (module docstring, step 6)."""
     config = default_config(system)
-    model = dataclasses.replace(config.model, prior=prior, rate_scale=1.0)
+    # input_hold "zoh": the hold these results were made with (a prior run now ramps v).
+    model = dataclasses.replace(config.model, prior=prior, rate_scale=1.0, input_hold="zoh")
     loss = dataclasses.replace(config.loss, prior_weight=0.0)
     return config.replace(
         model=model,
