@@ -67,8 +67,8 @@ def l1_table() -> dict:
     rows = [["exact start (no training)", start["10"], start["50"]]]
     for path in sorted((RESULTS / "trainings").glob("*.json")):
         r = json.loads(path.read_text())
-        if r.get("data", "default") != "default":
-            continue  # the exact start's L1 above is on the default data
+        if r.get("data", "default") != "default" or "model.input_hold" in r["changes"]:
+            continue  # the exact start's L1 above is on the default data, with the hold
         config = exact_start_config({k: ast.literal_eval(v) for k, v in r["changes"].items()})
         best = {10: math.inf, 50: math.inf}
         for epoch, l1 in enumerate(r["l1"]):

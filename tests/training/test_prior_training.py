@@ -137,3 +137,5 @@ def test_a_prior_run_ramps_v_unless_the_config_chose_a_hold() -> None:
     assert hold(ModelConfig(prior="nominal")) == "foh"
     assert hold(ModelConfig(prior="nominal", input_hold="zoh")) == "zoh"
     assert hold(ModelConfig()) is None  # no prior: the config as it is (zoh in the model)
+    # A recorded prior (a resumed run's config) keeps its hold: none stored is the old hold.
+    assert hold(ModelConfig(prior="nominal:c1")) is None

@@ -69,17 +69,21 @@ def resolve_prior(spec: str, system: str | None) -> str:
 
 
 def with_prior(config: TrainConfig, system: str | None) -> TrainConfig:
-    """``config`` with its ``model.prior`` in the recorded form, and ``model.input_hold``
-    ``"foh"`` unless the config chose a hold (unchanged without a prior).
+    """``config`` with its ``model.prior`` in the recorded form (unchanged without one).
 
-    Why the ramp: with it the untrained prior in Algorithm 1 is the analytic baseline
-    itself (1.02-1.05x its error on C1's test set, against 2.1-9.5x with the hold, whose
-    ``v`` misses how fast C1's ``v`` moves over a sample; docs/prior.md)."""
+    A prior given as the user gives it (``nominal``, ``path.py:NAME``) also sets
+    ``model.input_hold = "foh"`` unless the config chose a hold: with the ramp the untrained
+    prior in Algorithm 1 is the analytic baseline itself (docs/prior.md). A prior already in
+    its recorded form (a resumed or fine-tuned run's config) keeps the hold it was trained
+    with, so a run from before the ramp existed (no hold stored: the zero-order one) resumes
+    as it was."""
     spec = config.model.prior
     if spec is None:
         return config
     resolved = resolve_prior(spec, system)
-    hold = config.model.input_hold or "foh"
+    hold = config.model.input_hold
+    if resolved != spec and hold is None:
+        hold = "foh"
     if resolved == spec and hold == config.model.input_hold:
         return config
     model = dataclasses.replace(config.model, prior=resolved, input_hold=hold)
