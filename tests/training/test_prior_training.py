@@ -123,11 +123,16 @@ def test_a_file_prior_model_round_trips_and_refuses_a_changed_file(
         flinn.load(tmp_path / "run")
 
 
-def test_nominal_prior_of_the_data_system(tmp_path: Path, data: Path) -> None:
+def test_nominal_prior_of_the_data_system(
+    tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert _train(tmp_path, data, "nominal") == 0
     model = flinn.load(tmp_path / "run")
     assert model.config.prior == "nominal:c1"
     assert model.config.input_hold == "foh"  # a prior run ramps v unless told otherwise
+    capsys.readouterr()
+    assert cli.main(["evaluate", "--model", str(tmp_path / "run"), "--data", str(data)]) == 0
+    assert "v ramped over each sample" in capsys.readouterr().out  # evaluate says so
 
 
 def test_a_prior_run_ramps_v_unless_the_config_chose_a_hold() -> None:

@@ -90,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
             peer_log=lambda line: print(line, file=sys.stderr, flush=True),
         )
     _print_evaluation(args, ev, dataset, system)
+    if ckpt.model.config.input_hold == "foh":
+        print(
+            "learned: Algorithm 1 with v ramped over each sample to v(x[k+1], u[k]) "
+            "(input_hold = 'foh', the default with a prior; docs/prior.md)"
+        )
     if args.json:
         write_json(Path(args.json), ev.to_json())
         print(f"wrote {args.json}")
