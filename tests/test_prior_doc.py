@@ -116,3 +116,13 @@ def test_the_c3_variant_and_the_diverging_free_run() -> None:
     assert 800 < seed2["free_run_mean_abs_error"]["foh"][2][0] < 900  # "x1 846 at 1 s"
     untrained = {(r[1], r[2]): r[7] for r in _rows("untrained.json") if r[0] == "C3"}
     assert 0.7 < untrained[(0.5, "x4")] < 0.78  # "C3's x4 at 0.5 s by a quarter"
+
+
+def test_the_exact_start_with_the_ramp_leaves_under_the_recipe_step() -> None:
+    run = json.loads((ROOT / "docs/results/fixed_point/trainings/ramp-recipe.json").read_text())
+    assert run["changes"] == {"model.input_hold": "'foh'", "max_minutes": "15"}
+    start, first = run["initial_validation_error"], run["validation_errors"][0]
+    assert 1.07 < first < 1.09 and 2900 < first / start < 3100  # "1.08 ... 3,000x the start"
+    assert run["epochs_run"] == 60 and run["stopped"] == "early-stop"
+    assert 0.285 < run["last_validation_error"] < 0.295
+    assert run["best_validation_error"] == start  # the start kept as the best model
