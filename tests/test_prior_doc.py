@@ -126,3 +126,20 @@ def test_the_exact_start_with_the_ramp_leaves_under_the_recipe_step() -> None:
     assert run["epochs_run"] == 60 and run["stopped"] == "early-stop"
     assert 0.285 < run["last_validation_error"] < 0.295
     assert run["best_validation_error"] == start  # the start kept as the best model
+
+
+def test_what_the_ramp_section_says_of_the_controller() -> None:
+    ratios, offsets, tracking = {"origin": [], "equilibrium": []}, [], []
+    for seed in range(3):
+        path = RESULTS / "ramp" / f"control-c1-seed{seed}.json"
+        scenarios = json.loads(path.read_text())["scenarios"]
+        for name, scenario in scenarios.items():
+            learned, exact = scenario["learned"], scenario["analytic_exact"]
+            assert learned["settled_fraction"] == 1.0  # "20 of 20 loops in every scenario"
+            if name == "tracking":
+                tracking.append(learned["offset_max"])
+                continue
+            ratios[name].append(learned["settling_time_median_s"] / exact["settling_time_median_s"])
+            offsets.append(learned["offset_max"])
+    assert 1.40 < max(ratios["origin"]) < 1.415 and 1.065 < max(ratios["equilibrium"]) < 1.08
+    assert 4.7e-4 < max(offsets) < 4.9e-4 and 2.9e-3 < max(tracking) < 3.05e-3
