@@ -63,7 +63,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PRIOR",
         help="start from a nominal model's feedback linearization and learn corrections: "
         "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
-        "path/to/file.py:NAME (a FunctionSystem with f and g)",
+        "path/to/file.py:NAME (a FunctionSystem with f and g); its Algorithm 1 ramps v "
+        "over each sample unless the config sets model.input_hold (docs/prior.md)",
     )
     add_control_arguments(p)
     finish_parser(p, run, device=True)
