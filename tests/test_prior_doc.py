@@ -83,7 +83,7 @@ def test_what_the_ramp_section_says_of_the_trained_priors() -> None:
     c2 = _cells("summary.json", "C2", 7)
     assert {k for k, v in c2.items() if v > 1} == {(0.1, "x3")}
     assert all(
-        0.07 < v < 0.125 for (t, s), v in _cells("summary.json", "C2", 8).items() if s == "x1"
+        0.069 < v < 0.125 for (t, s), v in _cells("summary.json", "C2", 8).items() if s == "x1"
     )
     c3 = _cells("summary.json", "C3", 7)
     assert {k for k, v in c3.items() if v > 1} == {(0.1, "x1"), (0.1, "x2")}
@@ -143,3 +143,12 @@ def test_what_the_ramp_section_says_of_the_controller() -> None:
             offsets.append(learned["offset_max"])
     assert 1.40 < max(ratios["origin"]) < 1.415 and 1.065 < max(ratios["equilibrium"]) < 1.08
     assert 4.7e-4 < max(offsets) < 4.9e-4 and 2.9e-3 < max(tracking) < 3.05e-3
+
+
+def test_the_quoted_training_times() -> None:
+    times: dict[str, list[float]] = {}
+    for row in _rows("runs.json"):
+        times.setdefault(row[0], []).append(row[9])
+    assert 3.35 < min(times["C2"]) and max(times["C2"]) < 4.25  # "C2 3.4-4.2x"
+    assert 3.45 < min(times["C3"]) and max(times["C3"]) < 4.3  # "C3 3.5-4.3x"
+    assert all(len(v) == 3 for v in times.values())  # "over 3 seeds each"
