@@ -152,3 +152,18 @@ def test_the_quoted_training_times() -> None:
     assert 3.35 < min(times["C2"]) and max(times["C2"]) < 4.25  # "C2 3.4-4.2x"
     assert 3.45 < min(times["C3"]) and max(times["C3"]) < 4.3  # "C3 3.5-4.3x"
     assert all(len(v) == 3 for v in times.values())  # "over 3 seeds each"
+
+
+def test_what_the_ramp_section_says_of_c3_in_the_loop() -> None:
+    path = RESULTS / "ramp" / "control-c3-seed0.json"
+    scenarios = json.loads(path.read_text())["scenarios"]
+    origin, eq = scenarios["origin"], scenarios["equilibrium"]
+    assert origin["learned"]["settled_fraction"] == 0.95 and eq["learned"]["settled_fraction"] == 1
+    for s, ratio in ((origin, 1.14), (eq, 1.13)):
+        got = s["learned"]["settling_time_median_s"] / s["analytic_exact"]["settling_time_median_s"]
+        assert abs(got - ratio) < 0.005
+    assert 0.040 < origin["learned"]["offset_max"] < 0.042
+    assert 2.1e-3 < eq["learned"]["offset_max"] < 2.3e-3
+    assert 5.0 < eq["learned"]["offset_max"] / eq["analytic_exact"]["offset_max"] < 5.5
+    wrong = (origin["analytic_wrong"]["settled_fraction"], eq["analytic_wrong"]["settled_fraction"])
+    assert wrong == (0.65, 0.5)
