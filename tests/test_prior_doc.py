@@ -167,3 +167,16 @@ def test_what_the_ramp_section_says_of_c3_in_the_loop() -> None:
     assert 5.0 < eq["learned"]["offset_max"] / eq["analytic_exact"]["offset_max"] < 5.5
     wrong = (origin["analytic_wrong"]["settled_fraction"], eq["analytic_wrong"]["settled_fraction"])
     assert wrong == (0.65, 0.5)
+
+
+def test_the_exact_start_with_the_ramp_and_the_slow_step() -> None:
+    run = json.loads((ROOT / "docs/results/fixed_point/trainings/ramp-slow.json").read_text())
+    start = run["initial_validation_error"]
+    drift = [v / start - 1.0 for v in run["validation_errors"]]
+    assert run["epochs_run"] == 50 and run["stopped"] == "time-budget"
+    assert 37.7 < max(drift) < 37.8  # "up to +3,774 %"
+    assert 0.05 < drift[-1] < 0.065  # "+5.8 % at the last epoch"
+    assert 5.7 < drift[10] < 5.8 and 1.17 < drift[11] < 1.19  # window 400 from epoch 10
+    late = drift[12:]
+    assert 0.035 < min(late) < 0.045 and 0.65 < max(late) < 0.67  # "between +4 % and +66 %"
+    assert run["best_validation_error"] == start
