@@ -23,10 +23,16 @@ def test_the_doc_tables_are_their_files() -> None:
     assert update_results_tables(text, ROOT) == text, "docs/prior.md differs from its files"
 
 
-def test_the_summary_is_computed_from_the_evaluations() -> None:
-    spec = importlib.util.spec_from_file_location("prior_summary", RESULTS / "summarize.py")
+def _script(name: str, path: Path):  # noqa: ANN202
+    """The results script at ``path``, imported as module ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+def test_the_summary_is_computed_from_the_evaluations() -> None:
+    module = _script("prior_summary", RESULTS / "summarize.py")
     stored = json.loads((RESULTS / "summary.json").read_text())
     assert stored == json.loads(json.dumps(module.summary()))
     for row in stored["rows"]:  # the ratios are the quoted errors' own
@@ -34,15 +40,8 @@ def test_the_summary_is_computed_from_the_evaluations() -> None:
         assert abs(row[8] - row[4] / row[6]) <= 1e-12 * row[8]
 
 
-def _ramp_module():  # noqa: ANN202
-    spec = importlib.util.spec_from_file_location("ramp_summary", RESULTS / "ramp" / "summarize.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_ramp_tables_are_computed_from_their_files() -> None:
-    module = _ramp_module()
+    module = _script("ramp_summary", RESULTS / "ramp" / "summarize.py")
     for name, make in module.TABLES.items():
         stored = json.loads((RESULTS / "ramp" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name

@@ -706,7 +706,8 @@ def _inverse(jac: Tensor) -> Tensor:
     inv, info = torch.linalg.inv_ex(jac)
     bad = (info != 0) | ~torch.isfinite(inv).flatten(1).all(dim=1)
     finite = torch.isfinite(jac).flatten(1).all(dim=1)
-    if bool((bad & finite).any()):
-        inv[bad & finite] = torch.linalg.pinv(jac[bad & finite])
+    singular = bad & finite
+    if bool(singular.any()):
+        inv[singular] = torch.linalg.pinv(jac[singular])
     inv[~finite] = torch.nan
     return inv

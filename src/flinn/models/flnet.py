@@ -567,6 +567,19 @@ class FLNet(nn.Module):
         a, b = self._gains(x)
         return (self.u_norm(self._cast(u)[..., None])[..., 0] - a) / b
 
+    def _ramp_ends(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """``v(x[:, k], u[:, k])`` and ``v(x[:, k+1], u[:, k])`` for windows ``x`` ``(batch,
+        m + 1, n)`` and ``u`` (checked and cast by :meth:`rollout`), from one evaluation of
+        the gain networks on every state of the window."""
+        un = self.u_norm(u[:, :-1] if self._m > 1 else u[:, :-1, None])
+        if self._m > 1:
+            a, raw = self._gains_multi(x)
+            ends = [self.gain.solve(raw[:, s], un - a[:, s]) for s in (slice(-1), slice(1, None))]
+        else:
+            a, b = self._gains(x)
+            ends = [(un[..., 0] - a[:, s]) / b[:, s] for s in (slice(-1), slice(1, None))]
+        return ends[0], ends[1]
+
     def v_to_input(self, x: Tensor, v: Tensor) -> Tensor:
         """``u = alpha(x) + beta(x) v`` for ``x`` ``(..., n)`` and ``v`` ``(...)``
         (``(..., m)`` for m inputs)."""
@@ -670,9 +683,13 @@ class FLNet(nn.Module):
                 f"u must have shape {tuple(x.shape[:2])} to match x, got {tuple(u.shape)}"
             )
         x, u = self._cast(x), self._cast(u)
-        v = self.input_to_v(x[:, :-1], u[:, :-1])  # (batch, m), (batch, m, inputs) for several
+        # v: (batch, m), (batch, m, inputs) for several
+        if hold == "zoh":
+            v, ramp = self.input_to_v(x[:, :-1], u[:, :-1]), None
+        else:
+            v, v_end = self._ramp_ends(x, u)
+            ramp = v_end - v
         z0 = self.phi(x[:, 0])
-        ramp = None if hold == "zoh" else self.input_to_v(x[:, 1:], u[:, :-1]) - v
         z_next = self.linear.response(z0, v, block, ramp=ramp)  # (batch, m, n)
         x_hat = self._map_back(z_next, x)
         return Rollout(x_hat=x_hat, z=torch.cat([z0[:, None], z_next], dim=1), v=v)
