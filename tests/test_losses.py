@@ -53,6 +53,43 @@ def test_trajectory_loss_weights() -> None:
         trajectory_loss(x_hat, x, (1.0, 1.0, 1.0))
 
 
+def test_balanced_l1_keeps_the_value_and_weighs_every_step_alike() -> None:
+    """The balanced L1 has the paper's value; its gradient is the sum over steps of each
+    step's own gradient scaled by mean_k E_k / (m E_k), so a step with a 100x smaller error
+    pulls as hard as one with a 100x larger."""
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(5, 4, 2, generator=gen, dtype=torch.float64)
+    grow = torch.tensor([0.01, 0.1, 1.0, 10.0], dtype=torch.float64)[None, :, None]
+    x_hat = (x + grow * torch.randn(5, 4, 2, generator=gen, dtype=torch.float64)).requires_grad_()
+    plain = trajectory_loss(x_hat, x, (4.0, 1.0))
+    balanced = trajectory_loss(x_hat, x, (4.0, 1.0), balance_horizons=True)
+    assert float(balanced.detach()) == pytest.approx(float(plain.detach()), rel=1e-12)
+    (g_plain,) = torch.autograd.grad(plain, x_hat)
+    (g_bal,) = torch.autograd.grad(balanced, x_hat)
+    per_step = (((x_hat - x) ** 2) * torch.tensor([4.0, 1.0])).sum(-1).mean(0).detach()
+    weight = per_step.mean() / per_step  # the balanced gradient over the plain, per step
+    torch.testing.assert_close(g_bal, g_plain * weight[None, :, None], rtol=1e-12, atol=0)
+
+    # The loss's change when one step's errors grow by 1 %: the same for every step when
+    # balanced, 10^6 times apart in the paper's L1 (the errors grow 1,000x over the window).
+    def pull(g: torch.Tensor) -> torch.Tensor:
+        return (g * (x_hat - x)).detach().sum(dim=(0, 2))
+
+    torch.testing.assert_close(pull(g_bal), pull(g_bal).mean().expand(4), rtol=1e-10, atol=0)
+    assert float(pull(g_plain)[-1] / pull(g_plain)[0]) > 1e5
+
+
+def test_balance_horizons_is_a_boolean_left_out_of_configs_at_its_default() -> None:
+    from flinn.training.config import TrainConfig
+
+    assert "balance_horizons" not in TrainConfig().to_dict()["loss"]
+    config = TrainConfig.from_dict({"loss": {"balance_horizons": True}})
+    assert config.loss.balance_horizons is True
+    assert TrainConfig.from_dict(config.to_dict()).loss.balance_horizons is True
+    with pytest.raises(ConfigError, match="balance_horizons"):
+        LossWeights(balance_horizons=1)  # type: ignore[arg-type]
+
+
 def test_remark_1_l2_is_flat_when_controllable() -> None:
     linear = DiscreteLinearModel(4, 5e-3)  # float32, C3-like: det Gamma_0 ~ 1e-23
     with torch.no_grad():

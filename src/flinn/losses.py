@@ -57,6 +57,9 @@ class LossWeights:
     #: Weight of a prior model's correction penalty (:meth:`FLNet.prior_penalty`): keeps
     #: the learned maps near the prior's where the data say little. Unused without a prior.
     prior_weight: float = 1e-2
+    #: L1 with every step of the window on an equal footing (:func:`trajectory_loss`);
+    #: False (default): the paper's mean, where the late steps' errors dominate.
+    balance_horizons: bool = False
 
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "a3", "a4", "a5", "prior_weight"):
@@ -64,6 +67,10 @@ class LossWeights:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (ok and 0 <= value <= _FLOAT_MAX):
                 raise ConfigError(f"LossWeights.{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.balance_horizons, bool):
+            raise ConfigError(
+                f"LossWeights.balance_horizons must be true or false, got {self.balance_horizons!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -91,14 +98,23 @@ class LossTerms:
 
 
 def trajectory_loss(
-    x_hat: Tensor, x: Tensor, state_weights: Sequence[float] | Tensor | None = None
+    x_hat: Tensor,
+    x: Tensor,
+    state_weights: Sequence[float] | Tensor | None = None,
+    balance_horizons: bool = False,
 ) -> Tensor:
     """L1: ``mean over batch and steps of sum_i w_i (x_hat_i - x_i)^2``.
+
+    With ``balance_horizons``, step ``k``'s mean error ``E_k`` counts relative to its own
+    size: ``L1 = mean_k (E_k / sg(E_k)) * sg(mean_k E_k)`` (``sg``: no gradient). The value
+    is the paper's L1; the gradient gives every step the same weight, so the first steps,
+    whose errors are orders of magnitude below the last ones', are not drowned out.
 
     Args:
         x_hat: predicted states, ``(batch, m, n)``.
         x: measured states at the same steps, ``(batch, m, n)``.
         state_weights: per-state weights ``(n,)`` (C3 uses 4 on the angles); default 1.
+        balance_horizons: as above; default False (the paper's L1).
     """
     err = (x_hat - x.to(x_hat)) ** 2
     if state_weights is not None:
@@ -108,7 +124,11 @@ def trajectory_loss(
                 f"state_weights must have {err.shape[-1]} entries, got {tuple(w.shape)}"
             )
         err = err * w
-    return err.sum(dim=-1).mean()
+    if not balance_horizons:
+        return err.sum(dim=-1).mean()
+    per_step = err.sum(dim=-1).mean(dim=0)  # (m,)
+    size = per_step.detach()
+    return (per_step / size.clamp_min(torch.finfo(size.dtype).tiny)).mean() * size.mean()
 
 
 def controllability_loss(linear: DiscreteLinearModel, eps2: float = EPS2) -> Tensor:
@@ -252,7 +272,7 @@ def flinn_loss(
     w = weights if weights is not None else LossWeights()
     r = rollout if rollout is not None else model.rollout(x, u)
     terms = {
-        "l1": trajectory_loss(r.x_hat, x[:, 1:], state_weights),
+        "l1": trajectory_loss(r.x_hat, x[:, 1:], state_weights, w.balance_horizons),
         "l2": controllability_loss(model.linear, eps2),
         "l3": input_bound_loss(r.v, eps3),
         "l4": pole_magnitude_loss(model.linear),

@@ -170,7 +170,10 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (tuples as lists), the TOML file's content (a single-input
         model's table as it always was: see :meth:`ModelConfig.to_dict`)."""
-        return _plain({**dataclasses.asdict(self), "model": self.model.to_dict()})
+        data = {**dataclasses.asdict(self), "model": self.model.to_dict()}
+        if not self.loss.balance_horizons:  # at its default: stored as it always was
+            del data["loss"]["balance_horizons"]
+        return _plain(data)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
