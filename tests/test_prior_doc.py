@@ -179,3 +179,73 @@ def test_the_exact_start_with_the_ramp_and_the_slow_step() -> None:
     late = drift[12:]
     assert 0.035 < min(late) < 0.045 and 0.65 < max(late) < 0.67  # "between +4 % and +66 %"
     assert run["best_validation_error"] == start
+
+
+def _horizons() -> dict[tuple[str, str, str, str], list]:
+    rows = json.loads((RESULTS / "horizons" / "summary.json").read_text())["rows"]
+    return {(r[0], r[1], r[2], r[3]): r for r in rows}
+
+
+def test_the_horizons_tables_are_computed_from_their_files() -> None:
+    module = _script("horizons_summary", RESULTS / "horizons" / "summarize.py")
+    text = DOC.read_text(encoding="utf-8")
+    for name, make in module.TABLES.items():
+        stored = json.loads((RESULTS / "horizons" / name).read_text())
+        assert stored == json.loads(json.dumps(make())), name
+        assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
+    assert len(_horizons()) == 25  # every variant's file is committed and tabled
+
+
+def test_what_the_horizons_section_says() -> None:
+    rows = _horizons()
+    balanced = [r for k, r in rows.items() if k[0] == "balanced L1"]
+    c3 = rows[("balanced L1", "C3", "prior", "x1")]
+    assert (round(c3[9], 1), round(c3[8], 1)) == (17.6, 6.0)  # "from 17.6x to 6.0x"
+    c3_np = rows[("balanced L1", "C3", "no prior", "x1")]
+    assert (round(c3_np[9], 1), round(c3_np[8], 1)) == (12.4, 7.4)
+    ratios = [v for r in balanced for v in r[4:8]]
+    assert 0.34 <= min(ratios) and max(ratios) < 2.5  # "0.34-2.5x"
+    free = [r[10] for r in balanced if r[1] == "C1" or r[2] == "prior" and r[1] == "C3"]
+    assert 0.105 < min(free) and max(free) < 0.72  # "0.11-0.72x"
+    free_np = [r[10] for r in balanced if r[1] == "C3" and r[2] == "no prior"]
+    assert 0.63 < min(free_np) and max(free_np) < 1.02
+    c2 = [r for r in balanced if r[1] == "C2"]
+    assert (round(c2[2][8], 1), round(c2[2][9], 1)) == (4.2, 3.4)
+    assert 0.78 < min(r[10] for r in c2) and max(r[10] for r in c2) < 2.25
+    ramp = {k[1:]: r for k, r in rows.items() if k[0] == "the ramp"}
+    assert (
+        round(ramp[("C1", "no prior", "x1")][9], 1),
+        round(ramp[("C1", "no prior", "x1")][8], 1),
+    ) == (4.5, 4.2)
+    assert (
+        round(ramp[("C3", "no prior", "x1")][9], 1),
+        round(ramp[("C3", "no prior", "x1")][8], 1),
+    ) == (12.4, 6.7)
+    others = [
+        v for k, r in ramp.items() for i, v in enumerate(r[4:8]) if not (k[2] == "x1" and i == 0)
+    ]
+    assert 0.7 <= min(others) and max(others) < 1.2  # "the other entries ... 0.7-1.2x"
+    assert [round(ramp[("C1", "no prior", s)][10], 2) for s in ("x1", "x2")] == [0.09, 0.26]
+    long = [r for k, r in rows.items() if k[0] == "50 minutes"]
+    assert (
+        0.58 <= min(v for r in long for v in r[4:8]) and max(v for r in long for v in r[4:8]) < 0.98
+    )
+    assert round(long[0][8]) == 14
+
+
+def test_the_long_c3_prior_against_the_defaults() -> None:
+    run = json.loads((RESULTS / "horizons" / "long-prior-c3-seed0.json").read_text())
+    default = json.loads((RESULTS / "ramp" / "default-c3-seed0.json").read_text())
+    s, d = run["summary"], default["summary"]
+    assert s["epochs_run"] == 106 and round(s["best_validation_error"], 3) == 0.317
+    assert round(s["best_validation_error"] / d["best_validation_error"], 1) == 5.6  # "5.6x"
+    defaults = ROOT / "docs" / "results" / "defaults"
+    mean = np.mean(
+        [
+            json.loads((defaults / f"c3-seed{k}.json").read_text())["learned"]["mean_abs_error"]
+            for k in range(3)
+        ],
+        axis=0,
+    )
+    at_2s = np.asarray(run["mean_abs_error"]["foh"])[-1] / mean[-1]
+    assert 10 < at_2s.min() and at_2s.max() < 14  # "10-14x the three default seeds' mean"
