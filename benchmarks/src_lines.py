@@ -56,6 +56,7 @@ FEATURE_MODULES: dict[str, str] = {
     "src/flinn/evaluation/mpc_comparison.py": "23: flinn control --mpc",
     "src/flinn/models/prior.py": "24: the nominal-model prior",
     "src/flinn/training/prior.py": "24: the nominal-model prior",
+    "src/flinn/export/plain_graph.py": "24: the prior's exports",
     "src/flinn/output_paths.py": "25: one rule for every output file",
     "src/flinn/memory_budget.py": "25: one size guard",
     "src/flinn/training/checkpoint_integrity.py": "25: checkpoint checksums",

@@ -1,8 +1,10 @@
 """``flinn train --prior``: a hostile prior file is one line (exit 2); a prior model saves,
-loads and refuses a prior file that is gone or changed; its exports refuse in one line."""
+loads and refuses a prior file that is gone or changed; its controller exports as ONNX, the
+formats that cannot carry the prior refuse in one line."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import pytest
@@ -114,7 +116,14 @@ def test_a_file_prior_model_round_trips_and_refuses_a_changed_file(
          str(tmp_path / "m.npz"), "--what", "model"]
     )  # fmt: skip
     assert code == 2
-    assert "not supported yet" in _one_line(capsys)
+    assert "cannot carry a prior's maps" in _one_line(capsys)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the tiny data's box may not hold the origin
+        code = cli.main(
+            ["export", "--model", str(tmp_path / "run"), "--format", "onnx", "--out",
+             str(tmp_path / "c.onnx"), "--poles", "-3", "-4", "--u-limit", "5"]
+        )  # fmt: skip
+    assert code == 0 and (tmp_path / "c.onnx").stat().st_size > 0  # its controller exports
     prior.write_text(GOOD + "\n# edited\n")
     with pytest.raises(CheckpointError, match="changed since the model was trained"):
         flinn.load(tmp_path / "run")

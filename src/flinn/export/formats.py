@@ -17,6 +17,7 @@ from ..errors import ArgumentError, FlinnError
 from .c_source import c_controller_source
 from .graph import INPUTS, OUTPUTS, ControllerGraph, GainGraph, controller_constants
 from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
+from .plain_graph import plain_module
 
 __all__ = [
     "FORMATS",
@@ -90,6 +91,8 @@ def _write_onnx(module: nn.Module, args: tuple, inputs: tuple, outputs: tuple, p
             warnings.simplefilter("ignore", DeprecationWarning)  # its own, and its internals
             # The model's shape checks are Python bools on static shapes: right to trace.
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            # A prior's graph slices x[:, a:b] with the steps ONNX's constant folder skips.
+            warnings.filterwarnings("ignore", "Constant folding - Only steps=1", UserWarning)
             torch.onnx.export(
                 module,
                 args,
@@ -157,15 +160,18 @@ def _write_c(ctrl: Any, path: Path) -> None:
     atomic_write_text(path, source)
 
 
-def refuse_prior(model: Any) -> None:
-    """One line (ArgumentError) for a model with a prior: its ``phi``, ``alpha`` and ``beta``
-    run the prior's Lie derivatives and Newton inverse, which the exports do not carry yet."""
+def refuse_prior(model: Any, what: str) -> None:
+    """One line (ArgumentError) for a model with a prior where ``what`` (a format, or the
+    model's parts) cannot carry it: the prior's ``phi``, ``alpha`` and ``beta`` are Lie
+    derivatives of the user's Python ``f`` and ``g``, which the numpy file and the C source
+    do not hold, and its ``phi^-1`` is a Newton iteration. Its controller exports as ONNX
+    or TorchScript (:mod:`flinn.export.plain_graph`)."""
     spec = getattr(model.config, "prior", None)
     if spec is not None:
         raise ArgumentError(
-            f"this model corrects the prior {spec.split(':sha256:')[0]!r}: exporting a model "
-            "with a prior (numpy, ONNX, TorchScript, C) is not supported yet; use it from "
-            "Python (flinn.load) instead"
+            f"this model corrects the prior {spec.split(':sha256:')[0]!r}: {what} cannot "
+            "carry a prior's maps; export its controller as onnx or torchscript, or use the "
+            "model from Python (flinn.load)"
         )
 
 
@@ -186,19 +192,25 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
     ``saturated`` are ``(B,)``. Flags as 0/1, all in the model's dtype. Feed ``q_next`` back
     as ``q`` at the next sample (start from zeros). numpy: weights plus constants, read by
     :class:`~flinn.export.numpy_runtime.NumpyController` (header version 1 for one input, 2
-    for more). c: a self-contained C99 file (:mod:`flinn.export.c_source`). Returns the path
+    for more). c: a self-contained C99 file (:mod:`flinn.export.c_source`). A model with a
+    prior exports as ONNX or TorchScript only (:func:`refuse_prior`). Returns the path
     written.
     """
     path = _check_format(fmt, path)
-    refuse_prior(ctrl.model)
+    if fmt in ("c", "numpy"):
+        refuse_prior(ctrl.model, f"the {fmt} format")
     if fmt == "c":
         _write_c(ctrl, path)
         return path
     if fmt == "numpy":
         write_numpy(numpy_payload(ctrl.model, controller_constants(ctrl)), path)
         return path
-    graph = ControllerGraph(ctrl).eval()
+    graph: nn.Module = ControllerGraph(ctrl).eval()
     example = _example(ctrl.n, ctrl.model.A.dtype, int(ctrl.model.m))
+    if getattr(
+        ctrl.model, "has_prior", False
+    ):  # the prior's Lie derivatives, written out as plain operations
+        graph = plain_module(graph, example)
     if fmt == "onnx":
         _write_onnx(graph, example, INPUTS, OUTPUTS, path)
     else:
@@ -216,7 +228,7 @@ def export_model_parts(model: Any, fmt: str, path: str | Path) -> Path:
     (:class:`~flinn.export.numpy_runtime.NumpyModel`).
     """
     path = _check_format(fmt, path)
-    refuse_prior(model)
+    refuse_prior(model, "the model's parts (phi^-1 is the prior's Newton iteration)")
     if fmt == "c":
         raise ArgumentError("the C format writes controllers only (--what controller)")
     if fmt == "numpy":

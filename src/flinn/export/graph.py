@@ -129,7 +129,8 @@ class GainGraph(nn.Module):
 
     The model's :class:`~flinn.models.input_gain.InvertibleGain` fills ``L`` and ``U`` by
     indexed assignment, which the ONNX exporter turns into an invalid graph; here they are
-    matrix products.
+    matrix products. A model with a prior (one input) is the model's own
+    :meth:`~flinn.models.FLNet.alpha_beta` (the prior's gains plus the corrections).
     """
 
     def __init__(self, model: Any) -> None:
@@ -139,6 +140,7 @@ class GainGraph(nn.Module):
         self.m, self.k = m, m * (m - 1) // 2
         self.eps1 = float(model.config.eps1)
         self.gamma_form = model.config.input_form == "gamma-beta"
+        self.prior = bool(getattr(model, "has_prior", False))
         perm = getattr(getattr(model, "gain", None), "permutation", None)
         self.perm = None if perm is None else [int(p) for p in perm]
         # Row-major strict lower and upper positions, the layout of InvertibleGain's raw.
@@ -167,6 +169,9 @@ class GainGraph(nn.Module):
         return a, gain
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        if self.prior:
+            alpha, beta = self.model.alpha_beta(x)
+            return alpha[:, None], beta[:, None, None]
         a, gain = self.normalised(x)
         norm = self.model.u_norm
         return norm.inverse(a), norm.std[:, None] * gain

@@ -36,7 +36,7 @@ def export_mpc_numpy(ctrl: Any, path: str | Path) -> Path:
     (weights plus a JSON header), read by :meth:`NumpyMPCController.load`."""
     from .formats import numpy_payload, refuse_prior, write_numpy
 
-    refuse_prior(ctrl.model)
+    refuse_prior(ctrl.model, "the numpy MPC format")
     path = Path(path)
     payload = numpy_payload(ctrl.model, ctrl.settings.to_dict())
     meta = json.loads(str(payload["__meta__"]))

@@ -53,7 +53,13 @@ def _rows(x: Tensor, n: int) -> Tensor:
 
 
 def _in_parts(fn, *tensors: Tensor) -> tuple[Tensor, ...]:  # noqa: ANN001
-    """``fn`` on row blocks of at most :data:`_ROWS`, its outputs concatenated."""
+    """``fn`` on row blocks of at most :data:`_ROWS`, its outputs concatenated.
+
+    One block is ``fn`` itself, with no split: a traced export then holds no split of a
+    fixed size, and runs on any batch."""
+    if tensors[0].shape[0] <= _ROWS:
+        out = fn(*tensors)
+        return out if isinstance(out, tuple) else (out,)
     outs = [fn(*parts) for parts in zip(*(t.split(_ROWS) for t in tensors), strict=True)]
     if not isinstance(outs[0], tuple):
         return (torch.cat(outs),)
