@@ -193,7 +193,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 25  # every variant's file is committed and tabled
+    assert len(_horizons()) == 33  # every variant's file is committed and tabled
 
 
 def test_what_the_horizons_section_says() -> None:
@@ -249,3 +249,22 @@ def test_the_long_c3_prior_against_the_defaults() -> None:
     )
     at_2s = np.asarray(run["mean_abs_error"]["foh"])[-1] / mean[-1]
     assert 10 < at_2s.min() and at_2s.max() < 14  # "10-14x the three default seeds' mean"
+
+
+def test_what_the_horizons_section_says_of_the_penalty_and_the_step() -> None:
+    rows = _horizons()
+    runs = {r[0]: r for r in json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]}
+    assert (round(runs["prior_weight 0"][7], 3), runs["prior_weight 0"][8]) == (0.406, 0.4085)
+    pw0 = {k[3]: r for k, r in rows.items() if k[0] == "prior_weight 0"}
+    assert round(pw0["x1"][8]) == 14
+    assert (round(pw0["x3"][4], 1), round(pw0["x4"][4], 1)) == (2.8, 2.5)
+    lr = {k[3]: r for k, r in rows.items() if k[0] == "learning rate 0.0067"}
+    assert (
+        round(runs["learning rate 0.0067"][7], 3) == 0.300 and runs["learning rate 0.0067"][3] == 24
+    )
+    late = [r[i] for r in lr.values() for i in (6, 7)]
+    assert 0.3 < min(late) and max(late) < 1.06  # "0.31-1.06x" at 1 and 2 s
+    assert round(lr["x2"][8], 1) == 9.5
+    free = json.loads((RESULTS / "horizons" / "lr-prior-c3-seed0.json").read_text())
+    x1 = [free["free_run_mean_abs_error"]["foh"][k][0] for k in (2, 3)]
+    assert [round(v / 1e27, 1) for v in x1] == [8.8, 8.8]  # "x1 8.8e+27 from 1 s on"

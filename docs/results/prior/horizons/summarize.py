@@ -12,7 +12,11 @@ the run that differs from it in that one change only, seed 0 both (:data:`VARIAN
 * ``ramp-default-<system>-seed0.json``: the no-prior recipe with ``[model] input_hold =
   "foh"`` (``ramp.toml``), against the recipe;
 * ``long-prior-c3-seed0.json``: ``--prior nominal`` on C3 with ``--max-minutes 50`` instead
-  of 15.
+  of 15;
+* ``pw0-prior-c3-seed0.json``: the same with ``[loss] prior_weight = 0``
+  (``prior-weight-0.toml``), no penalty on the corrections;
+* ``lr-prior-c3-seed0.json``: the same with the recipe's learning rate (0.0067, no
+  ``--learning-rate``) instead of 0.001.
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -38,6 +42,8 @@ VARIANTS = [
     ("the ramp", "ramp-default-c1-seed0.json", "foh", "default-c1-seed0.json", "zoh"),
     ("the ramp", "ramp-default-c3-seed0.json", "foh", "default-c3-seed0.json", "zoh"),
     ("50 minutes", "long-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
+    ("prior_weight 0", "pw0-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
+    ("learning rate 0.0067", "lr-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
 ]
 
 
