@@ -182,8 +182,14 @@ def test_the_exact_start_with_the_ramp_and_the_slow_step() -> None:
 
 
 def _horizons() -> dict[tuple[str, str, str, str], list]:
+    """The summary's rows by (change, system, model, state), without the seeds column."""
     rows = json.loads((RESULTS / "horizons" / "summary.json").read_text())["rows"]
-    return {(r[0], r[1], r[2], r[3]): r for r in rows}
+    return {(r[0], r[1], r[2], r[4]): [*r[:3], *r[4:]] for r in rows}
+
+
+def _seeds() -> dict[tuple[str, str, str], int]:
+    rows = json.loads((RESULTS / "horizons" / "summary.json").read_text())["rows"]
+    return {(r[0], r[1], r[2]): r[3] for r in rows}
 
 
 def test_the_horizons_tables_are_computed_from_their_files() -> None:
@@ -194,6 +200,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
     assert len(_horizons()) == 33  # every variant's file is committed and tabled
+    assert {k: v for k, v in _seeds().items() if v != 1} == {}
 
 
 def test_what_the_horizons_section_says() -> None:
@@ -253,7 +260,8 @@ def test_the_long_c3_prior_against_the_defaults() -> None:
 
 def test_what_the_horizons_section_says_of_the_penalty_and_the_step() -> None:
     rows = _horizons()
-    runs = {r[0]: r for r in json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]}
+    rows_of_runs = json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]
+    runs = {r[0]: [*r[:3], *r[4:]] for r in rows_of_runs}  # one seed each: the seed left out
     assert (round(runs["prior_weight 0"][7], 3), runs["prior_weight 0"][8]) == (0.406, 0.4085)
     pw0 = {k[3]: r for k, r in rows.items() if k[0] == "prior_weight 0"}
     assert round(pw0["x1"][8]) == 14

@@ -2,7 +2,8 @@
 
 Every file is one ``benchmarks/input_hold.py`` output (the 50 test trajectories of
 docs/results/defaults; its ``run`` names the training command), and each is compared with
-the run that differs from it in that one change only, seed 0 both (:data:`VARIANTS`):
+the run that differs from it in that one change only, of the same seed (:data:`VARIANTS`;
+seed 0 unless the name says otherwise):
 
 * ``balanced-prior-<system>-seed0.json``: ``--prior nominal`` with ``[loss] balance_horizons
   = true`` (``balanced.toml``), against the same run with the paper's L1
@@ -32,18 +33,19 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RAMP = HERE.parent / "ramp"
 DEFAULTS = HERE.parents[1] / "defaults"
-#: (change, file here, its hold, the run without the change, that run's hold)
+#: (change, files here ``<stem>-seed<K>.json``, their hold, the runs without the change
+#: ``<stem>-seed<K>.json`` in docs/results/prior/ramp, same seeds, their hold)
 VARIANTS = [
-    ("balanced L1", "balanced-prior-c1-seed0.json", "foh", "c1-seed0.json", "foh"),
-    ("balanced L1", "balanced-prior-c2-seed0.json", "foh", "c2-seed0.json", "foh"),
-    ("balanced L1", "balanced-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
-    ("balanced L1", "balanced-default-c1-seed0.json", "zoh", "default-c1-seed0.json", "zoh"),
-    ("balanced L1", "balanced-default-c3-seed0.json", "zoh", "default-c3-seed0.json", "zoh"),
-    ("the ramp", "ramp-default-c1-seed0.json", "foh", "default-c1-seed0.json", "zoh"),
-    ("the ramp", "ramp-default-c3-seed0.json", "foh", "default-c3-seed0.json", "zoh"),
-    ("50 minutes", "long-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
-    ("prior_weight 0", "pw0-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
-    ("learning rate 0.0067", "lr-prior-c3-seed0.json", "foh", "c3-seed0.json", "foh"),
+    ("balanced L1", "balanced-prior-c1", "foh", "c1", "foh"),
+    ("balanced L1", "balanced-prior-c2", "foh", "c2", "foh"),
+    ("balanced L1", "balanced-prior-c3", "foh", "c3", "foh"),
+    ("balanced L1", "balanced-default-c1", "zoh", "default-c1", "zoh"),
+    ("balanced L1", "balanced-default-c3", "zoh", "default-c3", "zoh"),
+    ("the ramp", "ramp-default-c1", "foh", "default-c1", "zoh"),
+    ("the ramp", "ramp-default-c3", "foh", "default-c3", "zoh"),
+    ("50 minutes", "long-prior-c3", "foh", "c3", "foh"),
+    ("prior_weight 0", "pw0-prior-c3", "foh", "c3", "foh"),
+    ("learning rate 0.0067", "lr-prior-c3", "foh", "c3", "foh"),
 ]
 
 
@@ -62,48 +64,58 @@ def _table(header: list[str], rows: list[list]) -> dict:
 
 
 def _present(root: Path):  # noqa: ANN202
-    """The variants whose file is here, loaded: (change, variant, hold, reference, hold)."""
-    for change, name, hold, ref_name, ref_hold in VARIANTS:
-        if (root / name).is_file():
-            yield change, _load(root / name), hold, _load(RAMP / ref_name), ref_hold
+    """Per variant with files here: (change, its files, hold, the references, their hold),
+    the files loaded, in seed order."""
+    for change, stem, hold, ref_stem, ref_hold in VARIANTS:
+        mine = sorted(root.glob(f"{stem}-seed*.json"))
+        if mine:
+            seeds = [p.stem.rsplit("-seed", 1)[1] for p in mine]
+            refs = [_load(RAMP / f"{ref_stem}-seed{k}.json") for k in seeds]
+            yield change, [_load(p) for p in mine], hold, refs, ref_hold
+
+
+def _mean(runs: list[dict], key: str, hold: str) -> np.ndarray:
+    return np.mean([np.asarray(r[key][hold]) for r in runs], axis=0)
 
 
 def summary(root: Path = HERE) -> dict:
-    """Per variant and state: Algorithm 1's mean |error| over the reference's at each horizon,
-    both against the analytic baseline at 0.1 s, and the free run's ratio at 2 s."""
+    """Per variant and state: Algorithm 1's mean |error| (mean over seeds) over the same
+    seeds' without the change at each horizon, both against the analytic baseline at 0.1 s,
+    and the free runs' ratio at 2 s."""
     rows = []
-    for change, mine, hold, ref, ref_hold in _present(root):
-        system = mine["system"]
+    for change, mine, hold, refs, ref_hold in _present(root):
+        system = mine[0]["system"]
         analytic = np.asarray(
             _load(DEFAULTS / f"{system}-seed0.json")["analytic"]["mean_abs_error"]
         )
-        ours, theirs = (
-            np.asarray(d["mean_abs_error"][h]) for d, h in ((mine, hold), (ref, ref_hold))
-        )
-        free = [
-            np.asarray(d["free_run_mean_abs_error"][h]) for d, h in ((mine, hold), (ref, ref_hold))
-        ]
-        model = "prior" if mine["prior"] else "no prior"
-        for s_i, name in enumerate(mine["state_names"]):
+        ours, theirs = _mean(mine, "mean_abs_error", hold), _mean(refs, "mean_abs_error", ref_hold)
+        key = "free_run_mean_abs_error"
+        free = _mean(mine, key, hold)[-1] / _mean(refs, key, ref_hold)[-1]
+        model = "prior" if mine[0]["prior"] else "no prior"
+        for s_i, name in enumerate(mine[0]["state_names"]):
             ratios = list(ours[:, s_i] / theirs[:, s_i])
-            rows.append([change, system.upper(), model, name, *ratios,
+            rows.append([change, system.upper(), model, len(mine), name, *ratios,
                          ours[0, s_i] / analytic[0, s_i], theirs[0, s_i] / analytic[0, s_i],
-                         free[0][-1, s_i] / free[1][-1, s_i]])  # fmt: skip
+                         free[s_i]])  # fmt: skip
     horizons = [f"/ without, {h:g} s" for h in _load(RAMP / "c1-seed0.json")["horizons"]]
-    header = ["change", "system", "model", "state", *horizons, "with / analytic, 0.1 s",
-              "without / analytic, 0.1 s", "free run, with / without, 2 s"]  # fmt: skip
+    header = ["change", "system", "model", "seeds", "state", *horizons,
+              "with / analytic, 0.1 s", "without / analytic, 0.1 s",
+              "free run, with / without, 2 s"]  # fmt: skip
     return _table(header, rows)
 
 
 def runs(root: Path = HERE) -> dict:
-    """Per variant: its training and the reference's, as their run folders recorded them."""
+    """Per variant and seed: its training and the reference's, as their run folders
+    recorded them."""
     rows = []
-    for change, mine, _, ref, _ in _present(root):
-        s, r = mine["summary"], ref["summary"]
-        rows.append([change, mine["system"].upper(), "prior" if mine["prior"] else "no prior",
-                     s["epochs_run"], r["epochs_run"], s["seconds"], r["seconds"],
-                     s["best_validation_error"], r["best_validation_error"]])  # fmt: skip
-    header = ["change", "system", "model", "epochs", "without: epochs", "training s",
+    for change, mine, _, refs, _ in _present(root):
+        for run, ref in zip(mine, refs, strict=True):
+            s, r = run["summary"], ref["summary"]
+            seed = int(run["run"].split("--seed ", 1)[1].split()[0])
+            rows.append([change, run["system"].upper(), "prior" if run["prior"] else "no prior",
+                         seed, s["epochs_run"], r["epochs_run"], s["seconds"], r["seconds"],
+                         s["best_validation_error"], r["best_validation_error"]])  # fmt: skip
+    header = ["change", "system", "model", "seed", "epochs", "without: epochs", "training s",
               "without: training s", "best validation error",
               "without: best validation error"]  # fmt: skip
     return _table(header, rows)
