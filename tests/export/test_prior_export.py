@@ -109,6 +109,20 @@ def test_a_prior_whose_graph_cannot_be_written_out_is_refused_in_one_line(tmp_pa
     assert not (tmp_path / "c.onnx").exists()
 
 
+def _f_branching(x: torch.Tensor) -> torch.Tensor:
+    damping = 0.5 if bool((x[:, 1] > 0).all()) else 0.25  # Python control flow on the state
+    return torch.stack([x[:, 1], -damping * x[:, 1] - torch.sin(x[:, 0])], dim=1)
+
+
+def test_a_prior_branching_on_the_state_is_refused_in_one_line(tmp_path: Path) -> None:
+    prior = FunctionSystem(_f_branching, _g, dim=2, name="branching")
+    ctrl = _controller(_prior_model(prior, 1e-3))
+    with pytest.raises(ArgumentError, match="could not be written out") as err:
+        export_controller(ctrl, "torchscript", tmp_path / "c.pt")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "c.pt").exists()
+
+
 def test_plain_module_writes_out_nested_autograd_and_in_place_fills() -> None:
     """The rewrites on their own: a module with a second derivative, an indexed fill and a
     slice, for a batch it was not traced with."""

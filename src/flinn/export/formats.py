@@ -17,7 +17,7 @@ from ..errors import ArgumentError, FlinnError
 from .c_source import c_controller_source
 from .graph import INPUTS, OUTPUTS, ControllerGraph, GainGraph, controller_constants
 from .numpy_runtime import FORMAT, VERSION, VERSION_MULTI, NumpyModel
-from .plain_graph import plain_module
+from .plain_graph import first_line, plain_module
 
 __all__ = [
     "FORMATS",
@@ -207,14 +207,21 @@ def export_controller(ctrl: Any, fmt: str, path: str | Path) -> Path:
         return path
     graph: nn.Module = ControllerGraph(ctrl).eval()
     example = _example(ctrl.n, ctrl.model.A.dtype, int(ctrl.model.m))
-    if getattr(
-        ctrl.model, "has_prior", False
-    ):  # the prior's Lie derivatives, written out as plain operations
-        graph = plain_module(graph, example)
-    if fmt == "onnx":
-        _write_onnx(graph, example, INPUTS, OUTPUTS, path)
-    else:
-        _write_torchscript(graph, example, path)
+    prior = getattr(ctrl.model, "has_prior", False)
+    if prior:
+        graph = plain_module(graph, example)  # the prior's Lie derivatives as plain operations
+    try:
+        if fmt == "onnx":
+            _write_onnx(graph, example, INPUTS, OUTPUTS, path)
+        else:
+            _write_torchscript(graph, example, path)
+    except RuntimeError as err:
+        if not prior:
+            raise
+        raise ArgumentError(
+            f"the {fmt} exporter cannot write this prior's graph ({first_line(err)}); use the "
+            "model from Python (flinn.load)"
+        ) from None
     return path
 
 

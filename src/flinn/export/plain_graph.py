@@ -14,6 +14,8 @@ to the example's batch or that the ONNX exporter has no rule for:
 * ``select_backward``/``slice_backward`` (the gradient of ``x[:, i]``, ``x[:, a:b]``) become a
   zero pad of the gradient, ``select_scatter``/``slice_scatter`` a concatenation, both along
   a state dimension of fixed size;
+* ``fill``/``full_like`` (what ``functionalize`` makes of ``g[:, i] = value``) become
+  ``zeros_like(x) + value``, whose traced value tracing keeps;
 * copies and aliases (``_to_copy``, ``lift_fresh_copy``, ``alias``) become ``to``, ``clone``
   and nothing.
 
@@ -30,7 +32,7 @@ from torch import Tensor, fx, nn
 
 from ..errors import ArgumentError
 
-__all__ = ["plain_module"]
+__all__ = ["first_line", "plain_module"]
 
 _ATEN = torch.ops.aten
 
@@ -204,13 +206,28 @@ def plain_module(module: nn.Module, args: tuple[Tensor, ...]) -> fx.GraphModule:
             raise ArgumentError("plain_module: an input's shape differs from the example's")
         return module(*inputs)
 
-    with torch.no_grad():
-        traced = make_fx(batch_free, tracing_mode="symbolic", _allow_non_fake_inputs=True)(*example)
-        functional = torch.func.functionalize(traced, remove="mutations")
-        flat = make_fx(functional, tracing_mode="symbolic", _allow_non_fake_inputs=True)(*example)
-    plain = _rewrite(flat)
+    try:
+        with torch.no_grad():
+            traced = make_fx(batch_free, tracing_mode="symbolic", _allow_non_fake_inputs=True)
+            functional = torch.func.functionalize(traced(*example), remove="mutations")
+            flat = make_fx(functional, tracing_mode="symbolic", _allow_non_fake_inputs=True)
+            plain = _rewrite(flat(*example))
+    except ArgumentError:
+        raise
+    except (RuntimeError, TypeError, ValueError, NotImplementedError) as err:
+        # e.g. Python control flow on the state's values in the prior's f or g
+        raise ArgumentError(f"{_UNWRITTEN} ({first_line(err)}); use it from Python") from None
     _check(module, plain, args, batch)
     return plain
+
+
+_UNWRITTEN = "the model's prior could not be written out as plain operations"
+
+
+def first_line(err: BaseException) -> str:
+    """``"Type: first line of the message"``, at most 200 characters (for one-line errors)."""
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"[:200]
 
 
 def _check(module: nn.Module, plain: fx.GraphModule, args: tuple[Tensor, ...], batch: int) -> None:
@@ -220,7 +237,5 @@ def _check(module: nn.Module, plain: fx.GraphModule, args: tuple[Tensor, ...], b
         want, got = module(*probe), plain(*probe)
     for w, g in zip(want, got, strict=True):
         if not torch.allclose(w, g, rtol=1e-5, atol=1e-6, equal_nan=True):
-            raise ArgumentError(
-                "the model's prior could not be written out as plain operations (the "
-                f"traced graph differs by {float((w - g).abs().max()):.3g}); use it from Python"
-            )
+            gap = float((w - g).abs().max())
+            raise ArgumentError(f"{_UNWRITTEN} (the traced graph differs by {gap:.3g})")
