@@ -276,3 +276,18 @@ def test_what_the_horizons_section_says_of_the_penalty_and_the_step() -> None:
     free = json.loads((RESULTS / "horizons" / "lr-prior-c3-seed0.json").read_text())
     x1 = [free["free_run_mean_abs_error"]["foh"][k][0] for k in (2, 3)]
     assert [round(v / 1e27, 1) for v in x1] == [8.8, 8.8]  # "x1 8.8e+27 from 1 s on"
+
+
+def test_what_the_prior_section_says_of_the_106_epoch_c3_loop() -> None:
+    path = RESULTS / "horizons" / "control-long-prior-c3-seed0.json"
+    scenarios = json.loads(path.read_text())["scenarios"]
+    got = {}
+    for name in ("origin", "equilibrium"):
+        learned, exact = scenarios[name]["learned"], scenarios[name]["analytic_exact"]
+        assert learned["settled_fraction"] == 1.0  # "every loop settles in both scenarios"
+        median = learned["settling_time_median_s"] / exact["settling_time_median_s"]
+        offset = learned["offset_max"] / exact["offset_max"]
+        got[name] = (round(median, 2), round(offset, 1), learned["offset_max"], exact["offset_max"])
+    assert got["origin"][:2] == (1.14, 7.4) and got["equilibrium"][:2] == (1.16, 1.4)
+    assert [f"{v:.1e}" for v in got["equilibrium"][2:]] == ["6.0e-04", "4.2e-04"]
+    assert [f"{v:.1e}" for v in got["origin"][2:]] == ["5.7e-03", "7.6e-04"]
