@@ -200,7 +200,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
     assert len(_horizons()) == 33  # every variant's file is committed and tabled
-    assert {k: v for k, v in _seeds().items() if v != 1} == {}
+    assert {k: v for k, v in _seeds().items() if v != 1} == {("the ramp", "C3", "no prior"): 3}
 
 
 def test_what_the_horizons_section_says() -> None:
@@ -227,7 +227,16 @@ def test_what_the_horizons_section_says() -> None:
     assert (
         round(ramp[("C3", "no prior", "x1")][9], 1),
         round(ramp[("C3", "no prior", "x1")][8], 1),
-    ) == (12.4, 6.7)
+    ) == (10.1, 7.9)  # three seeds
+    analytic = json.loads((ROOT / "docs/results/defaults/c3-seed0.json").read_text())["analytic"]
+    per_seed = []
+    for seed in (0, 2):
+        mine = json.loads((RESULTS / "horizons" / f"ramp-default-c3-seed{seed}.json").read_text())
+        ref = json.loads((RESULTS / "ramp" / f"default-c3-seed{seed}.json").read_text())
+        a = analytic["mean_abs_error"][0][0]
+        per_seed.append((round(ref["mean_abs_error"]["zoh"][0][0] / a, 1),
+                         round(mine["mean_abs_error"]["foh"][0][0] / a, 1)))  # fmt: skip
+    assert per_seed == [(12.4, 6.7), (8.2, 8.7)]
     others = [
         v for k, r in ramp.items() for i, v in enumerate(r[4:8]) if not (k[2] == "x1" and i == 0)
     ]

@@ -10,8 +10,8 @@ seed 0 unless the name says otherwise):
   (docs/results/prior/ramp/<system>-seed0.json);
 * ``balanced-default-<system>-seed0.json``: the no-prior recipe with the balanced L1, against
   the recipe (docs/results/prior/ramp/default-<system>-seed0.json);
-* ``ramp-default-<system>-seed0.json``: the no-prior recipe with ``[model] input_hold =
-  "foh"`` (``ramp.toml``), against the recipe;
+* ``ramp-default-<system>-seed<K>.json``: the no-prior recipe with ``[model] input_hold =
+  "foh"`` (``ramp.toml``), against the recipe (C1: seed 0; C3: seeds 0, 1, 2);
 * ``long-prior-c3-seed0.json``: ``--prior nominal`` on C3 with ``--max-minutes 50`` instead
   of 15;
 * ``pw0-prior-c3-seed0.json``: the same with ``[loss] prior_weight = 0``
