@@ -192,6 +192,19 @@ def _seeds() -> dict[tuple[str, str, str], int]:
     return {(r[0], r[1], r[2]): r[3] for r in rows}
 
 
+def _c3_x1_at_01s(stem: str, hold: str, seeds: tuple[int, ...]) -> list[tuple[float, float]]:
+    """Per seed: C3's x1 at 0.1 s over the analytic baseline without and with a change."""
+    analytic = json.loads((ROOT / "docs/results/defaults/c3-seed0.json").read_text())["analytic"]
+    a = analytic["mean_abs_error"][0][0]
+    out = []
+    for seed in seeds:
+        mine = json.loads((RESULTS / "horizons" / f"{stem}-seed{seed}.json").read_text())
+        ref = json.loads((RESULTS / "ramp" / f"default-c3-seed{seed}.json").read_text())
+        without, with_ = ref["mean_abs_error"]["zoh"][0][0], mine["mean_abs_error"][hold][0][0]
+        out.append((round(without / a, 1), round(with_ / a, 1)))
+    return out
+
+
 def test_the_horizons_tables_are_computed_from_their_files() -> None:
     module = _script("horizons_summary", RESULTS / "horizons" / "summarize.py")
     text = DOC.read_text(encoding="utf-8")
@@ -200,7 +213,8 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
     assert len(_horizons()) == 33  # every variant's file is committed and tabled
-    assert {k: v for k, v in _seeds().items() if v != 1} == {("the ramp", "C3", "no prior"): 3}
+    several = {k: v for k, v in _seeds().items() if v != 1}
+    assert several == {("the ramp", "C3", "no prior"): 3, ("balanced L1", "C3", "no prior"): 3}
 
 
 def test_what_the_horizons_section_says() -> None:
@@ -209,13 +223,14 @@ def test_what_the_horizons_section_says() -> None:
     c3 = rows[("balanced L1", "C3", "prior", "x1")]
     assert (round(c3[9], 1), round(c3[8], 1)) == (17.6, 6.0)  # "from 17.6x to 6.0x"
     c3_np = rows[("balanced L1", "C3", "no prior", "x1")]
-    assert (round(c3_np[9], 1), round(c3_np[8], 1)) == (12.4, 7.4)
+    assert (round(c3_np[9], 1), round(c3_np[8], 1)) == (10.1, 8.3)  # three seeds
+    assert _c3_x1_at_01s("balanced-default-c3", "zoh", (0, 2)) == [(12.4, 7.4), (8.2, 10.7)]
     ratios = [v for r in balanced for v in r[4:8]]
     assert 0.34 <= min(ratios) and max(ratios) < 2.5  # "0.34-2.5x"
     free = [r[10] for r in balanced if r[1] == "C1" or r[2] == "prior" and r[1] == "C3"]
     assert 0.105 < min(free) and max(free) < 0.72  # "0.11-0.72x"
     free_np = [r[10] for r in balanced if r[1] == "C3" and r[2] == "no prior"]
-    assert 0.63 < min(free_np) and max(free_np) < 1.02
+    assert 0.78 < min(free_np) and max(free_np) < 1.035
     c2 = [r for r in balanced if r[1] == "C2"]
     assert (round(c2[2][8], 1), round(c2[2][9], 1)) == (4.2, 3.4)
     assert 0.78 < min(r[10] for r in c2) and max(r[10] for r in c2) < 2.25
@@ -228,15 +243,7 @@ def test_what_the_horizons_section_says() -> None:
         round(ramp[("C3", "no prior", "x1")][9], 1),
         round(ramp[("C3", "no prior", "x1")][8], 1),
     ) == (10.1, 7.9)  # three seeds
-    analytic = json.loads((ROOT / "docs/results/defaults/c3-seed0.json").read_text())["analytic"]
-    per_seed = []
-    for seed in (0, 2):
-        mine = json.loads((RESULTS / "horizons" / f"ramp-default-c3-seed{seed}.json").read_text())
-        ref = json.loads((RESULTS / "ramp" / f"default-c3-seed{seed}.json").read_text())
-        a = analytic["mean_abs_error"][0][0]
-        per_seed.append((round(ref["mean_abs_error"]["zoh"][0][0] / a, 1),
-                         round(mine["mean_abs_error"]["foh"][0][0] / a, 1)))  # fmt: skip
-    assert per_seed == [(12.4, 6.7), (8.2, 8.7)]
+    assert _c3_x1_at_01s("ramp-default-c3", "foh", (0, 2)) == [(12.4, 6.7), (8.2, 8.7)]
     others = [
         v for k, r in ramp.items() for i, v in enumerate(r[4:8]) if not (k[2] == "x1" and i == 0)
     ]

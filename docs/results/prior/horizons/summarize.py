@@ -8,8 +8,9 @@ seed 0 unless the name says otherwise):
 * ``balanced-prior-<system>-seed0.json``: ``--prior nominal`` with ``[loss] balance_horizons
   = true`` (``balanced.toml``), against the same run with the paper's L1
   (docs/results/prior/ramp/<system>-seed0.json);
-* ``balanced-default-<system>-seed0.json``: the no-prior recipe with the balanced L1, against
-  the recipe (docs/results/prior/ramp/default-<system>-seed0.json);
+* ``balanced-default-<system>-seed<K>.json``: the no-prior recipe with the balanced L1,
+  against the recipe (docs/results/prior/ramp/default-<system>-seed<K>.json; C1: seed 0;
+  C3: seeds 0, 1, 2);
 * ``ramp-default-<system>-seed<K>.json``: the no-prior recipe with ``[model] input_hold =
   "foh"`` (``ramp.toml``), against the recipe (C1: seed 0; C3: seeds 0, 1, 2);
 * ``long-prior-c3-seed0.json``: ``--prior nominal`` on C3 with ``--max-minutes 50`` instead
