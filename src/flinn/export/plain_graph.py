@@ -116,7 +116,8 @@ def _rewrite_scatter(node: fx.Node) -> None:
         dim, size = _fixed(list(base.meta["val"].shape), dim, "indexing")
         node.target, node.args = _select_scatter, (base, src, dim, index % size)
         return
-    base, src, dim, start, end, step = (*node.args, None, None, None, None)[:6]
+    defaults = (None, None, 0, None, None, 1)  # slice_scatter(base, src, dim, start, end, step)
+    base, src, dim, start, end, step = (*node.args, *defaults[len(node.args) :])
     if _whole(start, end, step):
         _drop(node, src)
         return
@@ -135,8 +136,11 @@ def _to_method(name: str) -> Callable[[fx.Node], None]:
 
 
 def _to_dtype(node: fx.Node) -> None:
-    node.op, node.target = "call_method", "to"
-    node.kwargs = {"dtype": node.kwargs["dtype"]}
+    dtype = node.kwargs.get("dtype")
+    if dtype is None:  # a copy to the same device (the export runs on the CPU)
+        node.target, node.kwargs = _ATEN.clone.default, {}
+        return
+    node.op, node.target, node.kwargs = "call_method", "to", {"dtype": dtype}
 
 
 def _full_like_value(node: fx.Node) -> None:
