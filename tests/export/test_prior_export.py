@@ -100,27 +100,31 @@ def _g(x: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1)
 
 
-def test_a_prior_whose_graph_cannot_be_written_out_is_refused_in_one_line(tmp_path: Path) -> None:
-    prior = FunctionSystem(_f_strided, _g, dim=2, name="strided")
-    ctrl = _controller(_prior_model(prior, 1e-3))
-    with pytest.raises(ArgumentError, match="slices with a step") as err:
-        export_controller(ctrl, "onnx", tmp_path / "c.onnx")
-    assert "\n" not in str(err.value)
-    assert not (tmp_path / "c.onnx").exists()
-
-
 def _f_branching(x: torch.Tensor) -> torch.Tensor:
     damping = 0.5 if bool((x[:, 1] > 0).all()) else 0.25  # Python control flow on the state
     return torch.stack([x[:, 1], -damping * x[:, 1] - torch.sin(x[:, 0])], dim=1)
 
 
-def test_a_prior_branching_on_the_state_is_refused_in_one_line(tmp_path: Path) -> None:
-    prior = FunctionSystem(_f_branching, _g, dim=2, name="branching")
-    ctrl = _controller(_prior_model(prior, 1e-3))
-    with pytest.raises(ArgumentError, match="could not be written out") as err:
-        export_controller(ctrl, "torchscript", tmp_path / "c.pt")
+@pytest.mark.parametrize(
+    ("f", "fmt", "message"),
+    [
+        (_f_strided, "onnx", "slices with a step"),
+        (_f_branching, "torchscript", "could not be written out"),
+    ],
+    ids=["strided-slice", "branching"],
+)
+def test_a_prior_whose_graph_cannot_be_written_out_is_refused_in_one_line(
+    tmp_path: Path,
+    f,
+    fmt: str,
+    message: str,  # noqa: ANN001
+) -> None:
+    ctrl = _controller(_prior_model(FunctionSystem(f, _g, dim=2, name="hostile"), 1e-3))
+    out = tmp_path / f"c.{fmt}"
+    with pytest.raises(ArgumentError, match=message) as err:
+        export_controller(ctrl, fmt, out)
     assert "\n" not in str(err.value)
-    assert not (tmp_path / "c.pt").exists()
+    assert not out.exists()
 
 
 def test_plain_module_writes_out_nested_autograd_and_in_place_fills() -> None:

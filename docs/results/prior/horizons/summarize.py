@@ -26,6 +26,7 @@ Each model is scored with its own hold. Run from the repository root:
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -33,7 +34,6 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 RAMP = HERE.parent / "ramp"
-DEFAULTS = HERE.parents[1] / "defaults"
 #: (change, files here ``<stem>-seed<K>.json``, their hold, the runs without the change
 #: ``<stem>-seed<K>.json`` in docs/results/prior/ramp, same seeds, their hold)
 VARIANTS = [
@@ -50,18 +50,16 @@ VARIANTS = [
 ]
 
 
-def _load(path: Path) -> dict:
-    return json.loads(path.read_text())
+def _ramp_script():  # noqa: ANN202
+    """docs/results/prior/ramp/summarize.py, whose table helpers these tables share."""
+    spec = importlib.util.spec_from_file_location("ramp_summarize", RAMP / "summarize.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def _plain(value: object) -> object:
-    if isinstance(value, (float, np.floating)):
-        return float(f"{float(value):.4g}")
-    return value
-
-
-def _table(header: list[str], rows: list[list]) -> dict:
-    return {"header": header, "rows": [[_plain(v) for v in row] for row in rows]}
+_RAMP = _ramp_script()
+_load, _table, _analytic = _RAMP._load, _RAMP._table, _RAMP._analytic
 
 
 def _present(root: Path):  # noqa: ANN202
@@ -86,9 +84,7 @@ def summary(root: Path = HERE) -> dict:
     rows = []
     for change, mine, hold, refs, ref_hold in _present(root):
         system = mine[0]["system"]
-        analytic = np.asarray(
-            _load(DEFAULTS / f"{system}-seed0.json")["analytic"]["mean_abs_error"]
-        )
+        analytic = _analytic(system)
         ours, theirs = _mean(mine, "mean_abs_error", hold), _mean(refs, "mean_abs_error", ref_hold)
         key = "free_run_mean_abs_error"
         free = _mean(mine, key, hold)[-1] / _mean(refs, key, ref_hold)[-1]
