@@ -31,7 +31,8 @@ def random_model(seed: int = 0) -> FLNet:
     return model.from_data_statistics(x, u)
 
 
-def test_the_numpy_runtime_runs_the_torch_controllers_law(tmp_path) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("input_model", ["tangent", "frozen"])
+def test_the_numpy_runtime_runs_the_torch_controllers_law(tmp_path, input_model: str) -> None:  # noqa: ANN001
     model = random_model()
     ctrl = MPCController(
         model,
@@ -42,9 +43,11 @@ def test_the_numpy_runtime_runs_the_torch_controllers_law(tmp_path) -> None:  # 
         x_limits={1: (-0.8, 0.8)},
         x_eq=[0.2, 0.0],
         period=0.1,
+        input_model=input_model,
     )
     path = export_mpc_numpy(ctrl, tmp_path / "mpc.npz")
     runtime = NumpyMPCController.load(path)
+    assert runtime.core.s.input_model == input_model
     # The same state sequence into both (a decaying, wobbling path in the training box).
     k = np.arange(24)[:, None, None]
     xs = np.array([[0.9, -0.4], [-0.6, 0.5]])[None] * 0.92**k + 0.05 * np.sin(0.7 * k)

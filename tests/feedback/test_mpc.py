@@ -202,6 +202,7 @@ def test_period_holds_the_input_between_solves() -> None:
         ({"x_limits": {0: (1.0, -1.0)}}, "needs lo < hi"),
         ({"x_eq": [2.0, 0.0], "x_limits": {0: 1.0}}, "violates x_limits"),
         ({"solver": "cplex"}, "solver must be one of daqp, osqp, proxsuite"),
+        ({"input_model": "exact"}, "input_model must be 'frozen' or 'tangent'"),
     ],
 )
 def test_mistakes_are_refused_in_one_line(kwargs: dict, message: str) -> None:

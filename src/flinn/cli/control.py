@@ -90,6 +90,16 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         "|x4| <= 10 it keeps the speed limit that holding u overshoots, docs/mpc_notes.md) "
         "or u (the input, the default until 2026-12-21)",
     )
+    p.add_argument(
+        "--mpc-input-model",
+        choices=("tangent", "frozen"),
+        default="tangent",
+        help="with --mpc: how the QP predicts u = alpha(x) + beta(x) v along the horizon: "
+        "tangent (default: alpha and beta linearised in x on the predicted states, the "
+        "Gauss-Newton model of the cost; on the arm's exact linearization 1.02x the "
+        "nonlinear MPC's cost, docs/mpc_notes.md) or frozen (alpha and beta held at the "
+        "predicted states, the default until 2026-12-21: 1.30x there)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -196,6 +206,7 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         starts=args.starts,
         seed=args.seed,
         mpc_hold=args.mpc_hold,
+        mpc_input_model=args.mpc_input_model,
     )
     koopman = None if args.no_koopman else _koopman_peer(args.model, model)
     comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)

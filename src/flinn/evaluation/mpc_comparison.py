@@ -48,7 +48,7 @@ class ComparisonConfig:
     ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period.
     ``mpc_hold``: what the learned MPC holds between its solves, as
     :class:`~flinn.feedback.mpc.MPCController`'s ``hold`` (``"v"``, the default: the move its
-    prediction holds, or ``"u"``)."""
+    prediction holds, or ``"u"``); ``mpc_input_model`` its ``input_model``."""
 
     Q: Any
     R: Any
@@ -62,6 +62,7 @@ class ComparisonConfig:
     seed: int = 0
     nonlinear: bool = True
     mpc_hold: str = "v"
+    mpc_input_model: str = "tangent"
 
 
 @dataclass
@@ -255,7 +256,7 @@ def compare_mpc(
     limit = cfg.u_limit if m == 1 else np.full(m, cfg.u_limit)
     mpc = MPCController(
         model, cfg.horizon_s, q, r, limit, x_limits=cfg.x_limits, x_eq=x_eq, period=period,
-        hold=cfg.mpc_hold,
+        hold=cfg.mpc_hold, input_model=cfg.mpc_input_model,
     )  # fmt: skip
     outputs = mpc.settings.outputs
     x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi

@@ -224,6 +224,14 @@ class MPCController:
             (the input of the solve's sample; the default until 2026-12-21). On C3 with
             |x4| <= 10 holding u left the limit by 4.35 % of its width and holding v by
             none; on C1 the two cost the same within 0.1 % (docs/mpc_notes.md).
+        input_model: how the QP predicts ``u_k = alpha(x_k) + beta(x_k) v_k`` along the
+            horizon: ``"tangent"`` (default: ``alpha + beta v`` linearised in ``x`` on the
+            predicted states, so the QP is the Gauss-Newton model of the cost, and the
+            terminal weight and fallback gains weigh ``u - u_eq`` with it) or ``"frozen"``
+            (``alpha``, ``beta`` held at the predicted states; the default until
+            2026-12-21). On the arm's exact linearization (|dq1| <= 2.5, 20 starts) the
+            tangent MPC costs 1.02x the nonlinear MPC of the arm, the frozen one 1.30x; on
+            the learned C1 and C3 models both cost the same to 0.2 % (docs/mpc_notes.md).
         dt: the period the caller samples at; refused unless it is the model's.
     """
 
@@ -243,6 +251,7 @@ class MPCController:
         solver: str = "daqp",
         hold: str = "v",
         disturbance: str = "input",
+        input_model: str = "tangent",
         dt: float | None = None,
     ) -> None:
         if solver not in QP_SOLVERS:
@@ -260,10 +269,14 @@ class MPCController:
             raise ControlError(f"hold must be 'u' or 'v', got {hold!r}")
         if disturbance not in ("input", "state"):
             raise ControlError(f"disturbance must be 'input' or 'state', got {disturbance!r}")
+        if input_model not in ("frozen", "tangent"):
+            raise ControlError(f"input_model must be 'frozen' or 'tangent', got {input_model!r}")
         settings = self._settings(
             horizon_s, Q, R, u_limits, x_limits, x_eq, period, outputs, disturbance_time, solver
         )
-        self.settings = settings = replace(settings, hold=hold, disturbance=disturbance)
+        self.settings = settings = replace(
+            settings, hold=hold, disturbance=disturbance, input_model=input_model
+        )
         try:
             self.core = MPCCore(self.maps, a, b, settings)
         except (np.linalg.LinAlgError, ValueError) as exc:

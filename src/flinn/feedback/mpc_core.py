@@ -8,12 +8,14 @@ held for ``p`` samples each (the lifted pair ``A^p``, ``sum_i A^i B``), is solve
 
 * **cost** ``sum_k |x_k - x_s|_Q^2 + |u_k - u_s|_R^2 + |z_N - z_s|_P^2`` in the plant's
   units, with ``x_k ~ xbar_k + J(xbar_k)^-1 (z_k - zbar_k)`` and ``u_k ~ alpha(xbar_k) +
-  beta(xbar_k) v_k`` on the predicted states ``xbar_k = phi^-1(zbar_k)`` of the previous
-  solution, shifted one move (a real-time iteration: one Gauss-Newton QP per move); ``P``
-  solves the Riccati equation of the lifted pair with the same weights at ``x_eq``, so away
-  from every limit the first move is the LQR law's;
-* **input limits** ``lo <= alpha + beta v <= hi``: exact at the first move (``x_0`` is
-  measured), on ``xbar_k`` along the horizon;
+  beta(xbar_k) v_k + D_k (x_k - xbar_k)`` on the predicted states ``xbar_k =
+  phi^-1(zbar_k)`` of the previous solution, shifted one move (a real-time iteration: one
+  Gauss-Newton QP per move); ``D_k = d(alpha + beta vbar_k) / dx`` at ``xbar_k`` by central
+  differences (``input_model="tangent"``), or 0 (``"frozen"``); ``P`` solves the Riccati
+  equation of the lifted pair with the same weights at ``x_eq`` (``u - u_eq ~ beta dv +
+  D dx`` there), so away from every limit the first move is the LQR law's;
+* **input limits** ``lo <= u_k <= hi`` on the same ``u_k``: exact at the first move
+  (``x_0`` is measured), linearised on ``xbar_k`` along the horizon;
 * **state limits** on the same linearised ``x_k``, hard, at ``k = 1..N``;
 * **offset-free**: a disturbance ``d`` in ``z[k+1] = A z + B v + d`` is estimated from the
   one-step prediction error (first-order filter of time constant ``tau``; by default only
@@ -80,6 +82,7 @@ class MPCSettings:
             the range of ``B``) or ``"state"`` (all of it, ``n`` components).
         hold: between solves, hold ``"u"`` (the plant input) or ``"v"`` (the move the
             lifted prediction holds: ``u = sat(alpha(x) + beta(x) v)`` every sample).
+        input_model: ``"tangent"`` or ``"frozen"``, see the module docstring.
     """
 
     dt: float
@@ -97,6 +100,7 @@ class MPCSettings:
     solver: str
     hold: str = "u"  # an export written before the hold was recorded held u
     disturbance: str = "input"
+    input_model: str = "frozen"  # an export written before it was recorded froze alpha, beta
 
     def to_dict(self) -> dict[str, Any]:
         """Arrays as lists, infinite limits and time constants as None."""
@@ -130,6 +134,7 @@ class MPCSettings:
             solver=str(data["solver"]),
             hold=str(data.get("hold", "u")),
             disturbance=str(data.get("disturbance", "input")),
+            input_model=str(data.get("input_model", "frozen")),
             **arrays,
         )
 
@@ -166,10 +171,14 @@ class LQRDesign:
     K: np.ndarray
 
 
-def _lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, ...]:
-    """``(P, K)`` of the discrete LQR in flinn's sign (``v = K z``)."""
-    p = solve_discrete_are(a, b, q, r)
-    k = -np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+def _lqr(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray | None = None
+) -> tuple[np.ndarray, ...]:
+    """``(P, K)`` of the discrete LQR in flinn's sign (``v = K z``), with the cross weight
+    ``s`` ``(n, m)`` of a stage cost ``z'q z + 2 z's v + v'r v`` (default none)."""
+    s = np.zeros(b.shape) if s is None else s
+    p = solve_discrete_are(a, b, q, r, s=s)
+    k = -np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a + s.T)
     return 0.5 * (p + p.T), k
 
 
@@ -215,19 +224,45 @@ class MPCCore:
         x_eq = settings.x_eq[None]
         self.z_eq = maps.phi(x_eq)[0]
         j_inv = self._readout(x_eq)[0]
-        if design is None:
-            _, beta = maps.alpha_beta(x_eq)
-            q_z = j_inv.T @ settings.Q @ j_inv
-            r_v = beta[0].T @ settings.R @ beta[0]
-            p_term, k_move = _lqr(self._ap, self._bp, 0.5 * (q_z + q_z.T), r_v)
-            _, k_dt = _lqr(a, b, 0.5 * (q_z + q_z.T), r_v)  # the fallback's gain at dt
-            design = LQRDesign(p_term, k_move, k_dt)
-        self._p_term, self._k_move, self.K = design.P, design.K_move, design.K
         self.v_eq = np.linalg.pinv(b) @ (self.z_eq - a @ self.z_eq - self._c)
+        if design is None:
+            design = self._design(j_inv)
+        self._p_term, self._k_move, self.K = design.P, design.K_move, design.K
         self._b_proj = b @ np.linalg.pinv(b)  # onto the range of B
         self._prediction_matrices(big_n)
         self._check_target(j_inv)
         self.reset(None)
+
+    def _design(self, j_inv: np.ndarray) -> LQRDesign:
+        """The Riccati design of the lifted pair with ``Q``, ``R`` at ``x_eq``: ``u - u_eq ~
+        beta dv`` (frozen) or ``~ beta dv + D J^-1 dz`` (tangent: ``D = d(alpha + beta v_eq)
+        / dx``, a cross weight)."""
+        s, x_eq = self.s, self.s.x_eq[None]
+        _, beta = self.maps.alpha_beta(x_eq)
+        q_z = j_inv.T @ s.Q @ j_inv
+        r_v = beta[0].T @ s.R @ beta[0]
+        cross = None
+        if s.input_model == "tangent":
+            d_z = self._input_tangents(x_eq[:, None], self.v_eq[None, None])[0, 0] @ j_inv
+            q_z, cross = q_z + d_z.T @ s.R @ d_z, d_z.T @ s.R @ beta[0]
+        q_z = 0.5 * (q_z + q_z.T)
+        p_term, k_move = _lqr(self._ap, self._bp, q_z, r_v, cross)
+        _, k_dt = _lqr(self._a, self._b, q_z, r_v, cross)  # the fallback's gain at dt
+        return LQRDesign(p_term, k_move, k_dt)
+
+    def _input_tangents(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``d(alpha(x) + beta(x) v) / dx`` ``(B, K, m, n_x)`` at states ``x`` ``(B, K, n_x)``
+        for moves ``v`` ``(B, K, m)``, by central differences (any maps, torch or numpy)."""
+        batch, count, nx = x.shape
+        pts = x.reshape(-1, nx)
+        step = 1e-4 * (1.0 + np.abs(pts))  # (P, n_x)
+        shift = step[:, :, None] * np.eye(nx)  # (P, n_x, n_x): row j moves state j
+        both = np.concatenate([pts[:, None] + shift, pts[:, None] - shift]).reshape(-1, nx)
+        alpha, beta = self.maps.alpha_beta(both)
+        moves = np.tile(np.repeat(v.reshape(-1, self.m), nx, axis=0), (2, 1))
+        u = (alpha + (beta @ moves[..., None])[..., 0]).reshape(2, -1, nx, self.m)
+        slope = (u[0] - u[1]) / (2.0 * step[..., None])  # (P, n_x, m)
+        return slope.transpose(0, 2, 1).reshape(batch, count, self.m, nx)
 
     def _readout(self, x: np.ndarray) -> np.ndarray:
         """``d x / d z`` at states ``x`` ``(B, n)``: ``(B, n, n_z)``."""
@@ -344,6 +379,23 @@ class MPCCore:
 
     def _solve(self, x, z, alpha, beta) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:  # type: ignore[no-untyped-def]  # noqa: E501
         """Re-linearise on the shifted previous solution, solve one QP per loop."""
+        programs, z_s = self._programs(x, z, alpha, beta)
+        seconds, cpu = np.full(len(z), np.nan), np.full(len(z), np.nan)
+        status = []
+        predicted = np.full((len(z), self.s.moves, self.nx), np.nan)
+        for i, (qp, mx, gx) in enumerate(programs):
+            sol = solve_qp(qp, self.s.solver, self._guess[i].reshape(-1), self._dual[i])
+            seconds[i], cpu[i] = sol.seconds, sol.cpu_seconds
+            status.append(sol.status)
+            self._accept(i, sol, alpha[i], beta[i], z_s[i])
+            if sol.ok:
+                predicted[i] = (mx @ sol.x + gx).reshape(self.s.moves, self.nx)
+        self.predicted_x = predicted
+        return seconds, cpu, tuple(status)
+
+    def _programs(self, x, z, alpha, beta) -> tuple[list[tuple[Any, ...]], np.ndarray]:  # type: ignore[no-untyped-def]  # noqa: E501
+        """Each loop's ``(QP, Mx, gx)`` on the predicted states of its moves ``self._guess``
+        (the LQR rollout where there are none), and the targets ``z_s`` ``(B, n_z)``."""
         big_n, n, m, nx = self.s.moves, self.n, self.m, self.nx
         d_p = self._affine() @ self._g.T
         if self._guess is None:
@@ -361,29 +413,25 @@ class MPCCore:
         a_bar = np.concatenate([alpha[:, None], a_bar.reshape(len(z), big_n, m)], axis=1)
         b_bar = np.concatenate([beta[:, None], b_bar.reshape(len(z), big_n, m, m)], axis=1)
         x_s, u_s, z_s = self._target(x_bar[:, -1], j_inv[:, -1], a_bar[:, -1], b_bar[:, -1])
-        seconds, cpu = np.full(len(z), np.nan), np.full(len(z), np.nan)
-        status = []
-        predicted = np.full((len(z), big_n, nx), np.nan)
-        for i in range(len(z)):
-            qp, mx, gx = self._program(
+        d_bar = np.zeros((len(z), big_n, m, nx))  # d u_k / d x_k; x_0 is measured
+        if self.s.input_model == "tangent" and big_n > 1:
+            d_bar[:, 1:] = self._input_tangents(x_bar[:, : big_n - 1], self._guess[:, 1:])
+        programs = [
+            self._program(
                 h[i],
                 z_bar[i],
                 x_bar[i, :big_n],
                 j_inv[i, :big_n],
                 a_bar[i, :big_n],
                 b_bar[i, :big_n],
+                d_bar[i],
                 x_s[i],
                 u_s[i],
                 z_s[i],
-            )
-            sol = solve_qp(qp, self.s.solver, self._guess[i].reshape(-1), self._dual[i])
-            seconds[i], cpu[i] = sol.seconds, sol.cpu_seconds
-            status.append(sol.status)
-            self._accept(i, sol, alpha[i], beta[i], z_s[i])
-            if sol.ok:
-                predicted[i] = (mx @ sol.x + gx).reshape(big_n, nx)
-        self.predicted_x = predicted
-        return seconds, cpu, tuple(status)
+            )  # fmt: skip
+            for i in range(len(z))
+        ]
+        return programs, z_s
 
     def _accept(self, i: int, sol: QPSolution, alpha, beta, z_s) -> None:  # type: ignore[no-untyped-def]  # noqa: E501
         """Hold the first move of a good solution and shift it; else fall back."""
@@ -429,7 +477,7 @@ class MPCCore:
             u_s[i] = a_s0[i] + b_s0[i] @ v_s
         return x_s, u_s, z_s
 
-    def _program(self, h, z_bar, x_bar, j_inv, a_bar, b_bar, x_s, u_s, z_s):  # type: ignore[no-untyped-def]  # noqa: E501
+    def _program(self, h, z_bar, x_bar, j_inv, a_bar, b_bar, d_bar, x_s, u_s, z_s):  # type: ignore[no-untyped-def]  # noqa: E501
         """The condensed QP of one loop, and the linearised states ``x = Mx V + gx``."""
         s, big_n, m = self.s, self.s.moves, self.m
         gamma = self._gamma  # (N, n, N m)
@@ -442,14 +490,19 @@ class MPCCore:
         pg = self._p_term @ gamma[-1]
         hess += gamma[-1].T @ pg
         grad += pg.T @ (h[-1] - z_s)
-        rb = np.einsum("ij,kjl->kil", s.R, b_bar)  # (N, m, m)
-        blocks = np.einsum("kji,kjl->kil", b_bar, rb)
+        # Linearised u_k = Mu_k V + cu_k: beta_k v_k, plus d_bar_k (x_k - xbar_k) (tangent).
+        mu = np.zeros((big_n, m, big_n * m))
         for k in range(big_n):
-            sl = slice(k * m, (k + 1) * m)
-            hess[sl, sl] += blocks[k]
-        grad += np.einsum("kji,kj->ki", rb, a_bar - u_s).reshape(-1)
+            mu[k, :, k * m : (k + 1) * m] = b_bar[k]
+        mu[1:] += np.einsum("kij,kjl->kil", d_bar[1:], mx[:-1])
+        # x_k - xbar_k at V = 0, k = 1..N-1 (k = 0: x_0 is measured)
+        off = np.concatenate([np.zeros_like(x_bar[:1]), gx[:-1] - x_bar[:-1]])
+        cu = a_bar + np.einsum("kij,kj->ki", d_bar, off)
+        ru = np.einsum("ij,kjl->kil", s.R, mu)  # (N, m, N m)
+        hess += np.einsum("kil,kir->lr", mu, ru)
+        grad += np.einsum("kil,ki->l", ru, cu - u_s)
         hess = 0.5 * (hess + hess.T)
-        lb, ub, rows, lower, upper = self._input_limits(a_bar, b_bar)
+        lb, ub, rows, lower, upper = self._input_limits(mu, cu, d_bar.any())
         limited = np.isfinite(s.x_lo) | np.isfinite(s.x_hi)
         if limited.any():
             rows.append(mx[:, limited].reshape(-1, big_n * m))
@@ -466,19 +519,16 @@ class MPCCore:
         )
         return qp, mx.reshape(big_n * self.nx, -1), gx.reshape(-1)
 
-    def _input_limits(self, a_bar, b_bar) -> tuple:  # type: ignore[no-untyped-def]
-        """``lo <= alpha_k + beta_k v_k <= hi``: simple bounds on ``v`` for one input, rows of
-        ``blockdiag(beta_k)`` for several."""
+    def _input_limits(self, mu, cu, coupled) -> tuple:  # type: ignore[no-untyped-def]
+        """``lo <= Mu_k V + cu_k <= hi``: simple bounds on ``v`` for one input whose ``u_k``
+        depends on ``v_k`` alone (not ``coupled``), general rows otherwise."""
         s, big_n, m = self.s, self.s.moves, self.m
-        if m == 1:
-            b = b_bar[:, 0, 0]
-            lo = (s.u_lo[0] - a_bar[:, 0]) / b
-            hi = (s.u_hi[0] - a_bar[:, 0]) / b
+        if m == 1 and not coupled:
+            b = np.diagonal(mu[:, 0])
+            lo = (s.u_lo[0] - cu[:, 0]) / b
+            hi = (s.u_hi[0] - cu[:, 0]) / b
             return np.minimum(lo, hi), np.maximum(lo, hi), [], [], []
-        rows = np.zeros((big_n * m, big_n * m))
-        for k in range(big_n):
-            rows[k * m : (k + 1) * m, k * m : (k + 1) * m] = b_bar[k]
         free = np.full(big_n * m, np.inf)
-        lower = (s.u_lo - a_bar).reshape(-1)
-        upper = (s.u_hi - a_bar).reshape(-1)
-        return -free, free, [rows], [lower], [upper]
+        lower = (s.u_lo - cu).reshape(-1)
+        upper = (s.u_hi - cu).reshape(-1)
+        return -free, free, [mu.reshape(big_n * m, -1)], [lower], [upper]
