@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from types import SimpleNamespace
 from typing import Any
 
@@ -86,10 +87,9 @@ def main() -> None:
     parser.add_argument("--no-nmpc", action="store_true", help="leave the nonlinear MPC out")
     parser.add_argument("--json", required=True)
     args = parser.parse_args()
-    result: dict[str, Any] = {"command": "python benchmarks/mpc_exact_maps.py " + " ".join(
-        f"--{k} {v if not isinstance(v, list) else ' '.join(v)}"
-        for k, v in vars(args).items() if v is not None
-    )}  # fmt: skip
+    result: dict[str, Any] = {
+        "command": " ".join(["python benchmarks/mpc_exact_maps.py", *sys.argv[1:]])
+    }
     exact = ExactArm(args.dt)
     learned = None
     if args.run:

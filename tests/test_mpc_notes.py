@@ -90,6 +90,9 @@ FULL = [
     "arm_default_dq1_limit_2p5.json",
     "arm_default_dq1_limit_1p5.json",
     "arm_default_dq1_limit_2p5_hold_u.json",
+    "c1_control_recipe_tangent.json",
+    "c3_control_recipe_x4_limit_10_tangent.json",
+    "arm_default_dq1_limit_2p5_tangent.json",
 ]
 
 
@@ -361,6 +364,15 @@ def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
         assert record["mpc"]["u_violation_max"] == 0.0
     c3 = json.loads((root / files["c3-mpc"]).read_text(encoding="utf-8"))["mpc"]
     assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held
+    arm = json.loads((root / files["arm-mpc"]).read_text(encoding="utf-8"))["mpc"]
+    exact = json.loads((DOCS / "results/mpc/arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    ratio = exact["exact_hold_v_tangent"]["mpc"]["cost_mean"] / (
+        exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+    )
+    assert (
+        f"On the arm it costs {arm['cost_ratio_to_nmpc']['total']:.2f}x: there the same MPC on "
+        f"the arm's exact linearization costs {ratio:.2f}x"
+    ) in readme
 
 
 def test_the_default_arm_sentences_are_the_files() -> None:
@@ -420,3 +432,85 @@ def test_the_arm_hold_sentences_are_the_files() -> None:
         assert held_u[name]["cost_mean"] == held_v[name]["cost_mean"]
     c3 = json.loads((files / "c3_control_recipe_x4_limit_10.json").read_text("utf-8"))
     assert f"left |x4| <= 10 by {c3['mpc']['x_violation_pct_max']['3']:.2f} %" in text
+
+
+def _exact_row(name: str, entry: dict, nmpc_cost: float | None) -> str:
+    """A row of the exact-linearization table, as the notes write it."""
+    x, pct = entry["x_violation_max"]["2"], entry["x_violation_pct_max"]["2"]
+    ratio = "1" if nmpc_cost is None else f"{entry['cost_mean'] / nmpc_cost:.3f}"
+    s = entry["settling_median_s"]
+    settling = "never" if s is None or s == float("inf") else f"{s:.3g} s"
+    return (
+        f"| {name} | {entry['cost_mean']:.2f} | {ratio} | {entry['u_violation_max']:.3g} | "
+        f"{x:.3g} ({pct:.2f} %) | {entry['settled']}/20 | {settling} | "
+        f"{entry['offset_max']:.2g} | {entry['fallbacks']} |"
+    )
+
+
+def test_the_exact_linearization_table_and_sentences_are_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    result = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    assert result["command"].startswith("python benchmarks/mpc_exact_maps.py --limit 2.5")
+    frozen, tangent = result["exact_hold_v_frozen"], result["exact_hold_v_tangent"]
+    assert "nmpc" not in tangent  # the nonlinear MPC ran once, beside the frozen row
+    nmpc = frozen["nmpc"]["cost_mean"]
+    rows = [
+        _exact_row("MPC, input model frozen", frozen["mpc"], nmpc),
+        _exact_row("MPC, input model tangent", tangent["mpc"], nmpc),
+        _exact_row("saturated linear law", frozen["linear"], nmpc),
+        _exact_row("nonlinear MPC (true model)", frozen["nmpc"], None),
+    ]
+    for row in rows:
+        assert row in NOTES, row
+    text = " ".join(NOTES.split())
+    assert f"yet it cost {frozen['mpc']['cost_mean'] / nmpc:.2f}x the nonlinear MPC" in text
+    t = tangent["mpc"]
+    assert f"now costs {t['cost_mean'] / nmpc:.3f}x the nonlinear MPC of the arm" in text
+    assert f"settles as many loops ({t['settled']} of 20)" in text
+    assert t["settled"] == frozen["nmpc"]["settled"]
+    assert f"within {t['x_violation_pct_max']['2']:.2f} % of the limit's width" in text
+    assert f"the same law costs {t['cost_mean'] / nmpc:.3f}x" in text
+    assert t["cost_mean"] / nmpc <= 1.05 and t["x_violation_pct_max"]["2"] <= 1.0
+    assert t["u_violation_max"] == 0.0 and t["fallbacks"] == 0
+
+
+def test_the_tangent_changes_c1_and_c3_little_and_the_arm_much() -> None:
+    files = DOCS / "results" / "mpc"
+    text = " ".join(NOTES.split())
+    assert "the tangent changes C1 and C3 by under 0.2 %" in text
+    for frozen, tangent in (
+        ("c1_control_recipe_hold_v", "c1_control_recipe_tangent"),
+        ("c3_control_recipe_x4_limit_10_hold_v", "c3_control_recipe_x4_limit_10_tangent"),
+    ):
+        before, after = (
+            json.loads((files / f"{name}.json").read_text("utf-8"))["mpc"]["cost_mean"]
+            for name in (frozen, tangent)
+        )
+        assert abs(after / before - 1.0) < 0.002, (frozen, before, after)
+    c1, c3 = (
+        json.loads((files / f"{name}.json").read_text("utf-8"))
+        for name in ("c1_control_recipe_tangent", "c3_control_recipe_x4_limit_10_tangent")
+    )
+    ratios = [r["mpc"]["cost_ratio_to_nmpc"]["total"] for r in (c1, c3)]
+    assert f"there: {ratios[0]:.3f}x and {ratios[1]:.3f}x the nonlinear MPC in total" in text
+    for record in (c1, c3):
+        mpc = record["mpc"]
+        assert mpc["cost_ratio_to_nmpc"]["total"] <= 1.05 and mpc["u_violation_max"] == 0.0
+        assert all(v == 0.0 for v in mpc["x_violation_max"].values())
+        assert mpc["cost_mean"] < record["koopman"]["cost_mean"]
+    new, old = (
+        json.loads((files / f"arm_default_dq1_limit_2p5{tail}.json").read_text("utf-8"))
+        for tail in ("_tangent", "")
+    )
+    assert "--mpc-hold" not in new["command"] and "--mpc-input-model" not in new["command"]
+    m = new["mpc"]
+    assert (
+        f"now costs {m['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC (frozen: "
+        f"{old['mpc']['cost_ratio_to_nmpc']['total']:.3f}x)" in text
+    )
+    assert f"({m['cost_mean']:.2f} against {new['koopman']['cost_mean']:.2f})" in text
+    assert m["cost_mean"] < new["koopman"]["cost_mean"]
+    assert m["cost_mean"] > new["linear"]["cost_mean"]
+    assert f"not the saturated linear law ({new['linear']['cost_mean']:.2f})" in text
+    assert f"limit by {m['x_violation_pct_max']['2']:.2f} % of its width, never falling" in text
+    assert m["fallbacks"] == 0

@@ -527,7 +527,6 @@ def run_control_benchmark(
         return _black_box_benchmark(model, plant, cfg, progress)
     system = plant.system
     multi = is_multi_input(system)
-    n = system.n
     name = getattr(system, "name", "") or type(system).__name__
     poles_s = _design_poles(cfg, system)
     peers = dict(peer_models(system) if callable(peer_models) else peer_models or {})
@@ -536,24 +535,17 @@ def run_control_benchmark(
         wrong_model = system.uncertain()
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     m = int(getattr(system, "m", 1))
-    region = TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(n, m)
+    region = (
+        TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(system.n, m)
+    )
     setup = _setup(cfg, poles_s, (low, high), region, m)
-    width, x0, lo, hi = setup.width, setup.x0, setup.lo, setup.hi
     outputs = tuple(system.output_states) if multi else (0,)
-    output = outputs[0]
-    if cfg.x_eq is not None:
-        x_eq_nz = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
-    elif multi:
-        outs = list(outputs)
-        values = EQUILIBRIUM_OUTPUTS.get(name, low[outs] + 0.6 * width[outs])
-        x_eq_nz, _ = equilibrium_at_outputs(system, values)
-    else:
-        value = EQUILIBRIUM_OUTPUT.get(name, float(low[0] + 0.6 * width[0]))
-        x_eq_nz, _ = equilibrium_at(system, value)
+    x_eq_nz = _equilibrium_target(cfg, system, name, multi, outputs, low, setup.width)
+    notes: list[str] = []
 
     def controllers(x_eq: np.ndarray) -> dict[str, Any]:
         """The learned and analytic controllers, one design, integrating ``outputs``."""
-        shared = {"x_eq": x_eq, "u_limit": np.stack([lo, hi]), "outputs": outputs}
+        shared = {"x_eq": x_eq, "u_limit": np.stack([setup.lo, setup.hi]), "outputs": outputs}
         shared.update(setup.design)
         out: dict[str, Any] = {}
         if model is not None:
@@ -569,62 +561,103 @@ def run_control_benchmark(
                 peers.pop(key)
         return out
 
-    scenarios: list[ScenarioResult] = []
-    designs: dict[str, dict[str, Any]] = {}
-    notes: list[str] = []
     # A wrong model of the caller's is not known to be the same as another call's.
     settings = _analytic_settings(system, dt, cfg, setup, x_eq_nz) if default_wrong else ()
-    reused = _reusable_loops(reuse, settings, region, cfg.u_limit is None)
-    plan = [("origin", np.zeros(n)), ("equilibrium", x_eq_nz)]
-    for label, target in plan:
-        runs, metrics = {}, {}
-        for key, ctrl in controllers(target).items():
-            if (label, key) in reused:
-                runs[key] = reused[label, key]
-                metrics[key] = loop_metrics(runs[key], target, width, cfg.radius, output=output)
-                designs[f"{label}/{key}"] = dict(reuse.designs[f"{label}/{key}"])  # type: ignore[union-attr]
-                continue
-            if progress:
-                progress(f"{name} {label}: {key}")
-            designs[f"{label}/{key}"] = ctrl.describe()
-            if not multi:
-                designs[f"{label}/{key}"]["poles_on_plant"] = _poles_on_plant(system, ctrl, target)
-            res = simulate_closed_loop(
-                system, ctrl, x0, cfg.duration, substeps=cfg.substeps, on_blowup="mark"
-            )
-            runs[key] = res
-            metrics[key] = loop_metrics(res, target, width, cfg.radius, output=output)
-        scenarios.append(ScenarioResult(label, target, runs, metrics))
+    loops = _Loops(
+        system, cfg, setup.x0, setup.width, outputs[0], name, progress,
+        _reusable_loops(reuse, settings, region, cfg.u_limit is None), reuse,
+    )  # fmt: skip
+    for label, target in (("origin", np.zeros(system.n)), ("equilibrium", x_eq_nz)):
+        loops.scenario(label, controllers(target), target)
     if cfg.tracking:
-        steps = round(cfg.duration / dt)
-        times = np.arange(steps + 1) * dt
-        ref = SineReference(float(x_eq_nz[output]), 0.05 * float(width[output]), 1.0)
-        if multi:
-            x_ref = reference_states_multi(system, ref, times, x_eq_nz)
+        loops.tracking(controllers(x_eq_nz), x_eq_nz, dt)
+    scenarios, designs = loops.scenarios, loops.designs
+    return setup.result(name, dt, scenarios, designs, notes, tuple(peers), settings, region)
+
+
+def _equilibrium_target(
+    cfg: BenchmarkConfig,
+    system: Any,
+    name: str,
+    multi: bool,
+    outputs: tuple[int, ...],
+    low: np.ndarray,
+    width: np.ndarray,
+) -> np.ndarray:
+    """The equilibrium scenario's target ``(n,)``: ``cfg.x_eq``, else the system's
+    documented one, else the equilibrium with its outputs 60 % across the box."""
+    if cfg.x_eq is not None:
+        return np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
+    if multi:
+        outs = list(outputs)
+        values = EQUILIBRIUM_OUTPUTS.get(name, low[outs] + 0.6 * width[outs])
+        return equilibrium_at_outputs(system, values)[0]
+    value = EQUILIBRIUM_OUTPUT.get(name, float(low[0] + 0.6 * width[0]))
+    return equilibrium_at(system, value)[0]
+
+
+@dataclass
+class _Loops:
+    """The closed loops of one benchmark: every scenario's, from the same starts, each run
+    here or taken from ``reuse`` where :func:`_reusable_loops` allows it."""
+
+    system: Any
+    cfg: BenchmarkConfig
+    x0: np.ndarray
+    width: np.ndarray
+    output: int
+    name: str
+    progress: Callable[[str], None] | None
+    reused: dict[tuple[str, str], ClosedLoopResult]
+    reuse: ControlBenchmark | None
+    scenarios: list[ScenarioResult] = field(default_factory=list)
+    designs: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def _loop(self, label: str, key: str, ctrl: Any) -> ClosedLoopResult:
+        if self.progress:
+            self.progress(f"{self.name} {label}: {key}")
+        cfg = self.cfg
+        return simulate_closed_loop(
+            self.system, ctrl, self.x0, cfg.duration, substeps=cfg.substeps, on_blowup="mark"
+        )
+
+    def scenario(self, label: str, controllers: dict[str, Any], target: np.ndarray) -> None:
+        """Regulation to ``target`` ``(n,)`` by each controller; their designs recorded."""
+        runs, metrics = {}, {}
+        for key, ctrl in controllers.items():
+            if (label, key) in self.reused:
+                runs[key] = self.reused[label, key]
+                self.designs[f"{label}/{key}"] = dict(self.reuse.designs[f"{label}/{key}"])  # type: ignore[union-attr]
+            else:
+                self.designs[f"{label}/{key}"] = ctrl.describe()
+                if not is_multi_input(self.system):
+                    poles = _poles_on_plant(self.system, ctrl, target)
+                    self.designs[f"{label}/{key}"]["poles_on_plant"] = poles
+                runs[key] = self._loop(label, key, ctrl)
+            metrics[key] = loop_metrics(
+                runs[key], target, self.width, self.cfg.radius, output=self.output
+            )
+        self.scenarios.append(ScenarioResult(label, target, runs, metrics))
+
+    def tracking(self, controllers: dict[str, Any], x_eq: np.ndarray, dt: float) -> None:
+        """Tracking of a sine on the output around ``x_eq`` (5 % of the box, 1 Hz)."""
+        system, output = self.system, self.output
+        times = np.arange(round(self.cfg.duration / dt) + 1) * dt
+        ref = SineReference(float(x_eq[output]), 0.05 * float(self.width[output]), 1.0)
+        if is_multi_input(system):
+            x_ref = reference_states_multi(system, ref, times, x_eq)
         else:
             x_ref = reference_states(system, ref, times)
         runs, metrics = {}, {}
-        for key, ctrl in controllers(x_eq_nz).items():
-            if ("tracking", key) in reused:
-                runs[key] = reused["tracking", key]
-                metrics[key] = loop_metrics(
-                    runs[key], x_ref, width, cfg.radius, tracking=True, output=output
-                )
-                continue
-            if progress:
-                progress(f"{name} tracking: {key}")
-            res = simulate_closed_loop(
-                system,
-                _Tracking(ctrl, x_ref),
-                x0,
-                cfg.duration,
-                substeps=cfg.substeps,
-                on_blowup="mark",
+        for key, ctrl in controllers.items():
+            if ("tracking", key) in self.reused:
+                runs[key] = self.reused["tracking", key]
+            else:
+                runs[key] = self._loop("tracking", key, _Tracking(ctrl, x_ref))
+            metrics[key] = loop_metrics(
+                runs[key], x_ref, self.width, self.cfg.radius, tracking=True, output=output
             )
-            runs[key] = res
-            metrics[key] = loop_metrics(res, x_ref, width, cfg.radius, tracking=True, output=output)
-        scenarios.append(ScenarioResult("tracking", x_eq_nz, runs, metrics, reference=x_ref))
-    return setup.result(name, dt, scenarios, designs, notes, tuple(peers), settings, region)
+        self.scenarios.append(ScenarioResult("tracking", x_eq, runs, metrics, reference=x_ref))
 
 
 #: The controllers whose loops a benchmark may take from another (:func:`_reusable_loops`).
