@@ -366,8 +366,9 @@ def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
     assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held
     arm = json.loads((root / files["arm-mpc"]).read_text(encoding="utf-8"))["mpc"]
     exact = json.loads((DOCS / "results/mpc/arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
-    ratio = exact["exact_hold_v_tangent"]["mpc"]["cost_mean"] / (
-        exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+    ratio = (
+        exact["exact_hold_v_tangent"]["mpc"]["cost_mean"]
+        / (exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"])
     )
     assert (
         f"On the arm it costs {arm['cost_ratio_to_nmpc']['total']:.2f}x: there the same MPC on "
