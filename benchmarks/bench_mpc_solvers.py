@@ -10,6 +10,7 @@ the same size (dense, 20 variables); only the model evaluations around it differ
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -83,8 +84,10 @@ def whole_step(samples: int = 40) -> None:
         torch.rand(500, N_STATES, generator=gen, dtype=torch.float64) * 2 - 1,
         torch.rand(500, generator=gen, dtype=torch.float64) * 2 - 1,
     )
-    for numpy_maps in (False, True):
-        mpc = MPCController(model, 20 * DT, np.eye(N_STATES), 0.1, u_limits=0.5, period=DT)
+    for numpy_maps, input_model in itertools.product((False, True), ("frozen", "tangent")):
+        mpc = MPCController(
+            model, 20 * DT, np.eye(N_STATES), 0.1, u_limits=0.5, period=DT, input_model=input_model
+        )
         ctrl: object = mpc
         if numpy_maps:
             import tempfile
@@ -103,9 +106,9 @@ def whole_step(samples: int = 40) -> None:
             cpu.append(time.thread_time() - c)
             x = 0.97 * x
         w, c = np.array(wall[2:]) * 1e3, np.array(cpu[2:]) * 1e3
-        name = "numpy runtime" if numpy_maps else "torch controller"
+        name = ("numpy runtime" if numpy_maps else "torch controller") + f", {input_model}"
         print(
-            f"whole step, {name:16s} (1 loop, 20 moves, n = 4): wall median/p99 "
+            f"whole step, {name:25s} (1 loop, 20 moves, n = 4): wall median/p99 "
             f"{np.median(w):.2f}/{np.percentile(w, 99):.2f} ms, cpu "
             f"{np.median(c):.2f}/{np.percentile(c, 99):.2f} ms"
         )
