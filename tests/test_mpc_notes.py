@@ -515,3 +515,17 @@ def test_the_tangent_changes_c1_and_c3_little_and_the_arm_much() -> None:
     assert f"not the saturated linear law ({new['linear']['cost_mean']:.2f})" in text
     assert f"limit by {m['x_violation_pct_max']['2']:.2f} % of its width, never falling" in text
     assert m["fallbacks"] == 0
+
+
+def test_the_exact_linearization_hold_u_sentence_is_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    held_u = json.loads((files / "arm_exact_maps_dq1_limit_2p5_hold_u.json").read_text("utf-8"))
+    first = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    assert "--holds u" in held_u["command"] and "--no-nmpc" in held_u["command"]
+    nmpc = first["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+    t, f = (held_u[f"exact_hold_u_{kind}"]["mpc"] for kind in ("tangent", "frozen"))
+    text = " ".join(NOTES.split())
+    assert (
+        f"tangent {t['cost_mean'] / nmpc:.3f}x and {t['x_violation_pct_max']['2']:.2f} % of the "
+        f"width, frozen {f['cost_mean'] / nmpc:.3f}x and {f['x_violation_pct_max']['2']:.2f} %"
+    ) in text
