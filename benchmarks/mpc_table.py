@@ -25,7 +25,10 @@ def _seconds(value: float | None) -> str:
 def table(result: dict) -> list[str]:
     """The table's lines: header, rule, one row per controller present."""
     limited = list(result["mpc"]["x_violation_max"])
-    head = "| controller | cost (mean) | vs nmpc: total / median / max | max u over limit |"
+    anchored = "nmpc" in result  # a plant without a known model has no nonlinear MPC
+    head = "| controller | cost (mean) |"
+    head += " vs nmpc: total / median / max |" if anchored else ""
+    head += " max u over limit |"
     for i in limited:
         name = f"x{int(i) + 1}"
         head += f" max {name} over limit (% of width) | {name} limit binds (starts) |"
@@ -36,7 +39,8 @@ def table(result: dict) -> list[str]:
             continue
         s, r = result[key], result[key].get("cost_ratio_to_nmpc")
         ratio = f"{r['total']:.3f} / {r['median']:.3f} / {r['max']:.3f}" if r else "1"
-        row = f"| {label} | {s['cost_mean']:.2f} | {ratio} | {s['u_violation_max']:.2g} |"
+        row = f"| {label} | {s['cost_mean']:.2f} |" + (f" {ratio} |" if anchored else "")
+        row += f" {s['u_violation_max']:.2g} |"
         for i in limited:
             row += (
                 f" {s['x_violation_max'][i]:.3g} ({s['x_violation_pct_max'][i]:.2f} %) |"

@@ -93,6 +93,7 @@ FULL = [
     "c1_control_recipe_tangent.json",
     "c3_control_recipe_x4_limit_10_tangent.json",
     "arm_default_dq1_limit_2p5_tangent.json",
+    "reacher_q1dot_limit_3.json",
 ]
 
 
@@ -106,8 +107,14 @@ def test_full_tables_are_the_files(name: str) -> None:
     for row in rows:
         entry = result[LABELS[row[0]]]
         assert _close(row[column["cost (mean)"]], entry["cost_mean"]), row
-        ratios = row[column["vs nmpc: total / median / max"]].split("/")
-        if "cost_ratio_to_nmpc" in entry:
+        if "vs nmpc: total / median / max" not in column:  # a plant without a known model
+            assert "nmpc" not in result and "cost_ratio_to_nmpc" not in entry
+            ratios = None
+        else:
+            ratios = row[column["vs nmpc: total / median / max"]].split("/")
+        if ratios is None:
+            pass
+        elif "cost_ratio_to_nmpc" in entry:
             stored = entry["cost_ratio_to_nmpc"]
             assert all(
                 _close(q, stored[k])
@@ -529,3 +536,21 @@ def test_the_exact_linearization_hold_u_sentence_is_the_file() -> None:
         f"tangent {t['cost_mean'] / nmpc:.3f}x and {t['x_violation_pct_max']['2']:.2f} % of the "
         f"width, frozen {f['cost_mean'] / nmpc:.3f}x and {f['x_violation_pct_max']['2']:.2f} %"
     ) in text
+
+
+def test_the_plant_sentences_are_the_file() -> None:
+    result = json.loads((DOCS / "results/mpc/reacher_q1dot_limit_3.json").read_text("utf-8"))
+    assert "--plant gymnasium:Reacher-v5" in result["command"] and "nmpc" not in result
+    assert "no known model, so no nonlinear MPC" in result["notes"][0]
+    m, lin, k = result["mpc"], result["linear"], result["koopman"]
+    text = " ".join(NOTES.split())
+    assert all(r["settled"] == 20 and r["u_violation_max"] == 0 for r in (m, lin, k))
+    assert (
+        f"holds the speed limit to {m['x_violation_pct_max']['2']:.2f} % of its width where "
+        f"the saturated linear law, which ignores it, leaves it by "
+        f"{lin['x_violation_pct_max']['2']:.2f} %"
+    ) in text
+    assert f"({lin['cost_mean']:.2f} against the learned MPC's {m['cost_mean']:.2f})" in text
+    assert lin["cost_mean"] < min(m["cost_mean"], k["cost_mean"])
+    assert f"ties with the learned MPC here ({k['cost_mean']:.2f})" in text
+    assert abs(k["cost_mean"] / m["cost_mean"] - 1) < 0.01

@@ -127,7 +127,7 @@ def test_mpc_hold_reaches_the_learned_mpc(
     seen = {}
 
     def stop(model: object, system: object, config: ComparisonConfig, **kwargs: object) -> None:
-        seen["hold"] = config.mpc_hold
+        seen["hold"], seen["input_model"] = config.mpc_hold, config.mpc_input_model
         raise ControlError("stopped here")
 
     monkeypatch.setattr(mpc_comparison, "compare_mpc", stop)
@@ -136,3 +136,46 @@ def test_mpc_hold_reaches_the_learned_mpc(
     for extra, hold in (([], "v"), (["--mpc-hold", "u"], "u")):  # v the default
         assert cli.main([*full, *extra]) == 2
         assert seen["hold"] == hold and "stopped here" in capsys.readouterr().err
+    for extra, kind in (([], "tangent"), (["--mpc-input-model", "frozen"], "frozen")):
+        assert cli.main([*full, *extra]) == 2
+        assert seen["input_model"] == kind and "stopped here" in capsys.readouterr().err
+
+
+class BlackBoxC1:
+    """C1 as a plant flinn does not know: the same simulator, its model hidden."""
+
+    def __init__(self, dt: float) -> None:
+        from flinn.plants import SystemPlant
+
+        self._inner = SystemPlant(C1(), dt)
+        self.name, self.dt = "black-box-c1", dt
+        self.state_names, self.state_box = self._inner.state_names, self._inner.state_box
+        self.input_range = self._inner.input_range
+
+    def reset(self, x0: np.ndarray) -> np.ndarray:
+        return self._inner.reset(x0)
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        return self._inner.step(u)
+
+
+def test_on_a_plant_without_a_model_it_runs_the_same_loops_without_the_nonlinear_mpc() -> None:
+    cfg = ComparisonConfig(
+        Q=np.diag([10.0, 1.0]), R=0.1, u_limit=2.0, horizon_s=0.04, duration=0.02, starts=2
+    )
+    model = c1_model()
+    known = compare_mpc(model, C1(), cfg)
+    blind = compare_mpc(model, BlackBoxC1(model.dt), cfg)
+    assert set(known.reports) == {"mpc", "linear", "nmpc"}
+    assert set(blind.reports) == {"mpc", "linear"}  # no model: no nonlinear MPC anchor
+    assert np.array_equal(blind.x0, known.x0)  # the plant's box is C1's
+    for name in ("mpc", "linear"):  # the same loops on the same simulator
+        assert np.allclose(blind.results[name].x, known.results[name].x, rtol=0, atol=1e-12)
+    (note,) = blind.notes
+    assert "no known model, so no nonlinear MPC" in note
+    # The cost weighs u against the learned model's steady input, named in the note.
+    mpc = blind.reports["mpc"]
+    u_eq = float(note.rsplit("u_eq = ", 1)[1])
+    expected = _realized_cost(blind.results["mpc"], cfg.Q, 0.1, np.zeros(2), u_eq)
+    assert np.allclose(mpc.cost, expected, rtol=1e-5)
+    assert not known.notes

@@ -66,7 +66,9 @@ def _add_mpc_options(p: argparse.ArgumentParser) -> None:
         metavar="HORIZON",
         help="instead: constrained MPC with this horizon (s, 20 moves) against the true "
         "model's nonlinear MPC, Koopman MPC on the EDMDc peer (fit on the run's training "
-        "data) and the saturated linear law (needs --lqr and --u-limit)",
+        "data) and the saturated linear law (needs --lqr and --u-limit); on a --plant "
+        "without a known model there is no nonlinear MPC, and the cost weighs u against "
+        "the learned model's steady input",
     )
     p.add_argument(
         "--no-koopman",
@@ -215,6 +217,8 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
         made = {"command": "flinn " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
         if koopman is not None:
             made["koopman_peer"] = {"name": koopman.name, **koopman.hyperparameters}
+        if comparison.notes:
+            made["notes"] = list(comparison.notes)
         write_json(Path(args.json), {**made, **comparison.to_dict()})
         print(f"wrote {args.json}")
     return 0

@@ -68,6 +68,7 @@ __all__ = [
     "LoopMetrics",
     "ScenarioResult",
     "benchmark_starts",
+    "box_starts",
     "loop_metrics",
     "run_control_benchmark",
 ]
@@ -371,10 +372,10 @@ def benchmark_starts(system: ControlAffineSystem, count: int, seed: int) -> np.n
     """The benchmark's ``count`` seeded starts ``(count, n)`` on the middle half of
     ``system``'s initial box (the MPC comparison starts its loops there too)."""
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
-    return _box_starts(low, high, count, seed)
+    return box_starts(low, high, count, seed)
 
 
-def _box_starts(low: np.ndarray, high: np.ndarray, count: int, seed: int) -> np.ndarray:
+def box_starts(low: np.ndarray, high: np.ndarray, count: int, seed: int) -> np.ndarray:
     """``count`` seeded starts ``(count, n)`` uniform on the middle half of the box
     ``[low, high]``."""
     mid, half = (low + high) / 2, (high - low) / 2
@@ -461,7 +462,7 @@ def _setup(
     low, high = box
     lo, hi = input_bounds(cfg.u_limit, region, m)
     u_bounds: tuple[Any, Any] = (float(lo[0]), float(hi[0])) if m == 1 else (lo, hi)
-    x0 = _box_starts(low, high, cfg.starts, cfg.seed)
+    x0 = box_starts(low, high, cfg.starts, cfg.seed)
     return _Setup(cfg, poles_s, high - low, x0, lo, hi, u_bounds)
 
 

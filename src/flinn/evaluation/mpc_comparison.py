@@ -1,7 +1,10 @@
 """Constrained control compared on the true system: the learned MPC, the nonlinear MPC of the
 true model (the anchor), Koopman MPC (the same QP on a fitted EDMDc peer, :mod:`~flinn.
 evaluation.koopman_mpc`) and today's saturated linear law, from the same seeded starts,
-with the same weights, limits, horizon and sample period.
+with the same weights, limits, horizon and sample period. On a plant without a known model
+(:mod:`flinn.plants`) there is no nonlinear MPC: the starts come from the plant's start box
+(:func:`~flinn.evaluation.plant_targets.start_box`) and ``u_eq`` is the learned model's
+steady input at ``x_eq`` (said in :attr:`MPCComparison.notes`).
 
 For each controller, per start: the realized cost ``sum_k ((x_k - x_eq)' Q (x_k - x_eq) +
 (u_k - u_eq)' R (u_k - u_eq)) dt`` over the run (``u_eq`` the true plant's equilibrium
@@ -24,10 +27,12 @@ import numpy as np
 from ..errors import ControlError
 from ..feedback import LinearizingController
 from ..feedback.mpc import MPCController
+from ..plants import as_plant
 from .closed_loop import ClosedLoopResult, simulate_closed_loop
-from .control_benchmark import benchmark_starts, loop_metrics
+from .control_benchmark import box_starts, loop_metrics
 from .koopman_mpc import KoopmanMPC
 from .nmpc import TrueModelNMPC, equilibrium_input
+from .plant_targets import start_box
 
 __all__ = [
     "ComparisonConfig",
@@ -126,6 +131,7 @@ class MPCComparison:
     x0: np.ndarray
     reports: dict[str, ControllerReport]
     results: dict[str, ClosedLoopResult]
+    notes: list[str] = field(default_factory=list)
 
     def cost_ratio(self, name: str, anchor: str = "nmpc") -> np.ndarray:
         """Per start, ``cost[name] / cost[anchor]``."""
@@ -238,17 +244,20 @@ def compare_mpc(
     (``config.nonlinear``) and, given a fitted EDMDc peer ``koopman`` (fit on the model's
     training data, at ``model.dt``), Koopman MPC on the true ``system``; see the module
     docstring."""
-    if not hasattr(system, "initial_box") or not hasattr(system, "f"):
-        raise ControlError("the MPC comparison runs the built-in systems (a plant has no model)")
     say = progress or (lambda _msg: None)
     cfg = config
     m = int(getattr(model, "m", 1))
     q = np.asarray(cfg.Q, dtype=np.float64)
     r = _input_weight(cfg.R, m)
-    x_eq = np.zeros(system.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
-    u_eq = equilibrium_input(system, x_eq)
-    x0 = benchmark_starts(system, cfg.starts, cfg.seed)
-    low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
+    plant = as_plant(system, float(model.dt))
+    known = plant.system  # None: a black box (no nonlinear MPC, no true equilibrium input)
+    x_eq = np.zeros(plant.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
+    low, high = (
+        (np.asarray(b, dtype=np.float64) for b in known.initial_box)
+        if known is not None
+        else start_box(plant, model)
+    )
+    x0 = box_starts(low, high, cfg.starts, cfg.seed)
     width = high - low
     period = cfg.period_s
     if period is None:
@@ -260,6 +269,15 @@ def compare_mpc(
     )  # fmt: skip
     outputs = mpc.settings.outputs
     x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi
+    notes: list[str] = []
+    if known is not None:
+        u_eq = equilibrium_input(known, x_eq)
+    else:
+        u_eq = _model_equilibrium_input(mpc, x_eq)
+        notes.append(
+            f"{plant.name}: no known model, so no nonlinear MPC; the cost weighs u - u_eq with "
+            f"the learned model's steady input at x_eq, u_eq = {np.round(u_eq, 6).tolist()}"
+        )
     lqr = (q, r if m > 1 else float(r[0, 0]))
     controllers: dict[str, Any] = {
         "mpc": mpc,
@@ -267,9 +285,9 @@ def compare_mpc(
             model, lqr=lqr, x_eq=x_eq, u_limit=limit, **({"outputs": outputs} if m > 1 else {})
         ),
     }
-    if cfg.nonlinear:
+    if cfg.nonlinear and known is not None:
         controllers["nmpc"] = TrueModelNMPC(
-            system, model.dt, mpc.settings.period, mpc.moves, q, r,
+            known, model.dt, mpc.settings.period, mpc.moves, q, r,
             (-cfg.u_limit, cfg.u_limit), x_lo, x_hi, x_eq,
         )  # fmt: skip
     if koopman is not None:
@@ -282,7 +300,7 @@ def compare_mpc(
         say(f"running {name} on {system.name}: {cfg.starts} starts, {cfg.duration:g} s")
         timed = _Timed(ctrl)
         start = time.perf_counter()
-        result = simulate_closed_loop(system, timed, x0, cfg.duration, on_blowup="mark")
+        result = simulate_closed_loop(plant, timed, x0, cfg.duration, on_blowup="mark")
         say(f"  {name}: {time.perf_counter() - start:.1f} s")
         if name in ("mpc", "koopman"):
             solve, cpu, fail = timed.qp_wall, timed.qp_cpu, 0
@@ -295,7 +313,15 @@ def compare_mpc(
         reports[name] = _report(
             result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve, cpu, timed.fallbacks, fail
         )
-    return MPCComparison(cfg, x0, reports, results)
+    return MPCComparison(cfg, x0, reports, results, notes)
+
+
+def _model_equilibrium_input(mpc: MPCController, x_eq: np.ndarray) -> np.ndarray:
+    """The learned model's steady input at ``x_eq``: ``alpha + beta v_eq`` ``(m,)``, or a
+    number for one input."""
+    alpha, beta = mpc.maps.alpha_beta(x_eq[None])
+    u_eq = alpha[0] + beta[0] @ mpc.core.v_eq
+    return u_eq if mpc.m > 1 else float(u_eq[0])  # type: ignore[return-value]
 
 
 def parse_x_limits(given: list[list[str]] | None, system: Any) -> dict[int, Any] | None:
@@ -329,7 +355,7 @@ def comparison_lines(comparison: MPCComparison) -> list[str]:
     """One line per controller: cost (and its ratio to the nonlinear MPC), violations,
     settling, offset and time per solve."""
     summary = comparison.to_dict()
-    lines = []
+    lines = [f"  note: {note}" for note in comparison.notes]
     for name, s in summary.items():
         ratio = s.get("cost_ratio_to_nmpc")
         shown = f" ({ratio['total']:.3f}x nmpc, median {ratio['median']:.3f}x)" if ratio else ""
