@@ -4,6 +4,7 @@ rendering, and the summary table is what docs/results/prior/summarize.py compute
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import json
 from pathlib import Path
@@ -212,9 +213,13 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 33  # every variant's file is committed and tabled
+    assert len(_horizons()) == 35  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
-    assert several == {("the ramp", "C3", "no prior"): 3, ("balanced L1", "C3", "no prior"): 3}
+    assert several == {
+        ("the ramp", "C3", "no prior"): 3,
+        ("balanced L1", "C3", "no prior"): 3,
+        ("SINDYc's model as the prior", "C1", "prior"): 3,
+    }
 
 
 def test_what_the_horizons_section_says() -> None:
@@ -307,3 +312,65 @@ def test_what_the_prior_section_says_of_the_106_epoch_c3_loop() -> None:
     assert got["origin"][:2] == (1.14, 7.4) and got["equilibrium"][:2] == (1.16, 1.4)
     assert [f"{v:.1e}" for v in got["equilibrium"][2:]] == ["6.0e-04", "4.2e-04"]
     assert [f"{v:.1e}" for v in got["origin"][2:]] == ["5.7e-03", "7.6e-04"]
+
+
+def test_what_the_sindyc_prior_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    change = "SINDYc's model as the prior"
+    x1, x2 = (_horizons()[(change, "C1", "prior", s)] for s in ("x1", "x2"))
+    # [change, system, model, state, / without at 0.1 0.5 1 2, with / an, without / an, free]
+    assert (
+        f"x1 at 0.1 s is {x1[8]:.4g}x the analytic baseline (the no-prior recipe: {x1[9]:.3g}x;"
+        in text
+    )
+    assert f"and x2 {x2[8]:.4g}x ({x2[9]:.4g}x)" in text
+    assert x1[8] <= 2 and x2[8] < 1 and x1[9] > 2  # the target met, the recipe's missed
+    ratios = [*x1[4:8], *x2[4:8]]
+    assert f"is {min(ratios):.4g}-{max(ratios):.3g}x the no-prior recipe's" in text
+    assert max(ratios) < 1
+    assert f"free runs at 2 s {x1[10]:.4g}x (x1) and {x2[10]:.4g}x" in text
+    runs = [r for r in json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]
+            if r[0] == change]  # fmt: skip
+    assert [r[3] for r in runs] == [0, 1, 2]
+    for seed in (1, 2):
+        summary = json.loads(
+            (RESULTS / "horizons" / f"sindyc-prior-c1-seed{seed}.json").read_text()
+        )["summary"]
+        assert summary["best_epoch"] == -1  # the start
+        assert summary["best_validation_error"] == summary["initial_validation_error"]
+    best = [f"{r[8]:.4g}" for r in runs[1:]]
+    assert f"validated below the start ({best[0]} and {best[1]})" in text
+    s0 = json.loads((RESULTS / "horizons" / "sindyc-prior-c1-seed0.json").read_text())
+    untrained = json.loads((RESULTS / "horizons" / "sindyc-untrained-c1-seed0.json").read_text())
+    start = untrained["summary"]["validation_error"]["foh"]
+    assert f"Seed 0 went from {start:.3g} to {s0['summary']['best_validation_error']:.4g}" in text
+    assert abs(start - s0["summary"]["initial_validation_error"]) < 1e-9
+    a, b = untrained["mean_abs_error"]["foh"][0][0], s0["mean_abs_error"]["foh"][0][0]
+    assert f"x1 {a:.4g}, against {b:.4g} after training" in text
+    seconds = [
+        json.loads((RESULTS / "horizons" / f"sindyc-prior-c1-seed{k}.json").read_text())["summary"][
+            "seconds"
+        ]
+        for k in (0, 1, 2)
+    ]
+    without = [
+        json.loads((RESULTS / "ramp" / f"default-c1-seed{k}.json").read_text())["summary"][
+            "seconds"
+        ]
+        for k in (0, 1, 2)
+    ]
+    assert [round(v, 1) for v in seconds] == [r[6] for r in runs]
+    assert (
+        f"({min(seconds):.0f}-{max(seconds):.0f} s against {min(without):.0f}-{max(without):.0f} s)"
+        in text
+    )
+    ratio = [a / b for a, b in zip(seconds, without, strict=True)]
+    assert f"Time: {min(ratio):.1f}-{max(ratio):.1f}x the recipe's seconds" in text
+    c3 = json.loads((RESULTS / "horizons" / "sindyc" / "c3-seed0-run.json").read_text())["summary"]
+    assert f"validates at {c3['initial_validation_error']:,.0f} before the first step" in text
+    assert f"at {c3['best_validation_error']:,.0f} after {c3['epochs_run']} epochs" in text
+    for seed in (0, 1, 2):  # each run's prior file is the committed one
+        run = json.loads((RESULTS / "horizons" / f"sindyc-prior-c1-seed{seed}.json").read_text())
+        digest = run["prior"].rsplit(":sha256:", 1)[1]
+        path = RESULTS / "horizons" / "sindyc" / f"c1-seed{seed}.py"
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == digest

@@ -18,7 +18,10 @@ seed 0 unless the name says otherwise):
 * ``pw0-prior-c3-seed0.json``: the same with ``[loss] prior_weight = 0``
   (``prior-weight-0.toml``), no penalty on the corrections;
 * ``lr-prior-c3-seed0.json``: the same with the recipe's learning rate (0.0067, no
-  ``--learning-rate``) instead of 0.001.
+  ``--learning-rate``) instead of 0.001;
+* ``sindyc-prior-c1-seed<K>.json``: ``--prior sindyc/c1-seed<K>.py:MODEL``, SINDYc's model
+  of the run's own training data written out by ``benchmarks/sindyc_prior.py`` (data only,
+  no true f), against the no-prior recipe of the same seed (0, 1, 2).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -47,6 +50,7 @@ VARIANTS = [
     ("50 minutes", "long-prior-c3", "foh", "c3", "foh"),
     ("prior_weight 0", "pw0-prior-c3", "foh", "c3", "foh"),
     ("learning rate 0.0067", "lr-prior-c3", "foh", "c3", "foh"),
+    ("SINDYc's model as the prior", "sindyc-prior-c1", "foh", "default-c1", "zoh"),
 ]
 
 
