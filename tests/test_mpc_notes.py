@@ -554,3 +554,26 @@ def test_the_plant_sentences_are_the_file() -> None:
     assert lin["cost_mean"] < min(m["cost_mean"], k["cost_mean"])
     assert f"ties with the learned MPC here ({k['cost_mean']:.2f})" in text
     assert abs(k["cost_mean"] / m["cost_mean"] - 1) < 0.01
+
+
+def test_where_it_stands_is_the_tangent_files() -> None:
+    files = DOCS / "results" / "mpc"
+    c1, c3, arm = (
+        json.loads((files / f"{name}_tangent.json").read_text("utf-8"))["mpc"]
+        for name in (
+            "c1_control_recipe",
+            "c3_control_recipe_x4_limit_10",
+            "arm_default_dq1_limit_2p5",
+        )
+    )
+    exact = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    law = exact["exact_hold_v_tangent"]["mpc"]["cost_mean"]
+    law /= exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+    text = " ".join(NOTES.split())
+    assert (
+        f"costs {c1['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC on C1 and "
+        f"{c3['cost_ratio_to_nmpc']['total']:.3f}x on C3, and stays inside every limit there"
+    ) in text
+    assert c3["x_violation_max"]["3"] == 0.0 and c1["u_violation_max"] == c3["u_violation_max"] == 0
+    assert f"On the arm it costs {arm['cost_ratio_to_nmpc']['total']:.3f}x" in text
+    assert f"exact linearization costs {law:.3f}x, so what misses" in text
