@@ -67,6 +67,25 @@ def test_collect_train_init_and_control_on_a_users_plant(
     assert result["box_width"] == [2.0, 2.0]  # the plant's own state box
 
 
+def test_mpc_on_a_users_plant_without_a_model(
+    spec: str, run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("daqp")
+    report = tmp_path / "mpc.json"
+    mpc = ["control", "--model", str(run), "--plant", spec, "--mpc", "0.5", "--starts", "2"]
+    weights = ["--lqr", "10", "1", "0.1", "--u-limit", "1", "--x-limit", "omega", "0.8"]
+    assert main([*mpc, *weights, "--duration", "0.5", "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    assert "no known model, so no nonlinear MPC" in out
+    result = json.loads(report.read_text())
+    assert {"mpc", "linear", "koopman"} <= set(result) and "nmpc" not in result
+    assert "u_eq = " in result["notes"][0]
+    for name in ("mpc", "linear", "koopman"):
+        assert result[name]["u_violation_max"] == 0.0  # |u| <= 1 held by every controller
+        assert result[name]["cost_mean"] > 0
+    assert result["command"].startswith("flinn control --model")
+
+
 def test_hardware_round_trip_through_files(spec: str, run: Path, tmp_path: Path) -> None:
     ctrl_file = tmp_path / "controller.npz"
     export = ["export", "--model", str(run), "--format", "numpy", "--poles", "-3", "-4"]

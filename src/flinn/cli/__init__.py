@@ -62,6 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (0 ok, 2 a user error, 130 interrupted)."""
     parser = _build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what a result file records
     from ..runtime import set_threads
 
     try:

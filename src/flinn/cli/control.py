@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -214,7 +213,7 @@ def _control_mpc(args: argparse.Namespace, model: object, system: object, lqr: o
     comparison = mc.compare_mpc(model, system, config, progress=print, koopman=koopman)
     print("\n".join(mc.comparison_lines(comparison)))
     if args.json:
-        made = {"command": "flinn " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
+        made = {"command": "flinn " + " ".join(shlex.quote(a) for a in args.argv)}
         if koopman is not None:
             made["koopman_peer"] = {"name": koopman.name, **koopman.hyperparameters}
         if comparison.notes:
