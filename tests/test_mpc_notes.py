@@ -93,6 +93,7 @@ FULL = [
     "c1_control_recipe_tangent.json",
     "c3_control_recipe_x4_limit_10_tangent.json",
     "arm_default_dq1_limit_2p5_tangent.json",
+    "arm_default_dq1_limit_1p5_tangent.json",
     "reacher_q1dot_limit_3.json",
 ]
 
@@ -577,3 +578,19 @@ def test_where_it_stands_is_the_tangent_files() -> None:
     assert c3["x_violation_max"]["3"] == 0.0 and c1["u_violation_max"] == c3["u_violation_max"] == 0
     assert f"On the arm it costs {arm['cost_ratio_to_nmpc']['total']:.3f}x" in text
     assert f"exact linearization costs {law:.3f}x, so what misses" in text
+
+
+def test_the_tight_arm_limit_sentence_is_the_file() -> None:
+    files = DOCS / "results" / "mpc"
+    new, old = (
+        json.loads((files / f"arm_default_dq1_limit_1p5{tail}.json").read_text("utf-8"))
+        for tail in ("_tangent", "")
+    )
+    m, text = new["mpc"], " ".join(NOTES.split())
+    assert (
+        f"brings the cost to {m['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC in total "
+        f"(frozen: {old['mpc']['cost_ratio_to_nmpc']['total']:.3f}x)"
+    ) in text
+    assert f"by {m['x_violation_pct_max']['2']:.2f} % of its width and run the fallback" in text
+    assert f"law on {m['fallbacks']} samples" in text
+    assert f"leaves it by {new['nmpc']['x_violation_pct_max']['2']:.0f} %" in text
