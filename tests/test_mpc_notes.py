@@ -46,6 +46,18 @@ def _close(quoted: str, value: float) -> bool:
     return abs(float(quoted) - value) <= 0.5 * 10.0**-digits * scale + 1e-12
 
 
+def _result(stem: str) -> dict:
+    """The committed result file ``docs/results/mpc/<stem>.json``."""
+    return json.loads((DOCS / "results" / "mpc" / f"{stem}.json").read_text(encoding="utf-8"))
+
+
+def _exact_law_ratio() -> float:
+    """The tangent MPC on the arm's exact linearization over the nonlinear MPC, total cost."""
+    exact = _result("arm_exact_maps_dq1_limit_2p5")
+    tangent = exact["exact_hold_v_tangent"]["mpc"]["cost_mean"]
+    return tangent / exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+
+
 @pytest.mark.parametrize("name", ["c1_paper_loss.json"])
 def test_quoted_costs_and_settling_are_the_files(name: str) -> None:
     result = json.loads((DOCS / "results" / "mpc" / name).read_text(encoding="utf-8"))
@@ -373,11 +385,7 @@ def test_the_readmes_mpc_sentence_is_the_summary_rows_files() -> None:
     c3 = json.loads((root / files["c3-mpc"]).read_text(encoding="utf-8"))["mpc"]
     assert max(c3["x_violation_pct_max"].values()) <= 1.0  # the limit held
     arm = json.loads((root / files["arm-mpc"]).read_text(encoding="utf-8"))["mpc"]
-    exact = json.loads((DOCS / "results/mpc/arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
-    ratio = (
-        exact["exact_hold_v_tangent"]["mpc"]["cost_mean"]
-        / (exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"])
-    )
+    ratio = _exact_law_ratio()
     assert (
         f"On the arm it costs {arm['cost_ratio_to_nmpc']['total']:.2f}x: there the same MPC on "
         f"the arm's exact linearization costs {ratio:.2f}x"
@@ -457,8 +465,7 @@ def _exact_row(name: str, entry: dict, nmpc_cost: float | None) -> str:
 
 
 def test_the_exact_linearization_table_and_sentences_are_the_file() -> None:
-    files = DOCS / "results" / "mpc"
-    result = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    result = _result("arm_exact_maps_dq1_limit_2p5")
     assert result["command"].startswith("python benchmarks/mpc_exact_maps.py --limit 2.5")
     frozen, tangent = result["exact_hold_v_frozen"], result["exact_hold_v_tangent"]
     assert "nmpc" not in tangent  # the nonlinear MPC ran once, beside the frozen row
@@ -484,20 +491,16 @@ def test_the_exact_linearization_table_and_sentences_are_the_file() -> None:
 
 
 def test_the_tangent_changes_c1_and_c3_little_and_the_arm_much() -> None:
-    files = DOCS / "results" / "mpc"
     text = " ".join(NOTES.split())
     assert "the tangent changes C1 and C3 by under 0.2 %" in text
     for frozen, tangent in (
         ("c1_control_recipe_hold_v", "c1_control_recipe_tangent"),
         ("c3_control_recipe_x4_limit_10_hold_v", "c3_control_recipe_x4_limit_10_tangent"),
     ):
-        before, after = (
-            json.loads((files / f"{name}.json").read_text("utf-8"))["mpc"]["cost_mean"]
-            for name in (frozen, tangent)
-        )
+        before, after = (_result(name)["mpc"]["cost_mean"] for name in (frozen, tangent))
         assert abs(after / before - 1.0) < 0.002, (frozen, before, after)
     c1, c3 = (
-        json.loads((files / f"{name}.json").read_text("utf-8"))
+        _result(name)
         for name in ("c1_control_recipe_tangent", "c3_control_recipe_x4_limit_10_tangent")
     )
     ratios = [r["mpc"]["cost_ratio_to_nmpc"]["total"] for r in (c1, c3)]
@@ -507,10 +510,7 @@ def test_the_tangent_changes_c1_and_c3_little_and_the_arm_much() -> None:
         assert mpc["cost_ratio_to_nmpc"]["total"] <= 1.05 and mpc["u_violation_max"] == 0.0
         assert all(v == 0.0 for v in mpc["x_violation_max"].values())
         assert mpc["cost_mean"] < record["koopman"]["cost_mean"]
-    new, old = (
-        json.loads((files / f"arm_default_dq1_limit_2p5{tail}.json").read_text("utf-8"))
-        for tail in ("_tangent", "")
-    )
+    new, old = (_result(f"arm_default_dq1_limit_2p5{tail}") for tail in ("_tangent", ""))
     assert "--mpc-hold" not in new["command"] and "--mpc-input-model" not in new["command"]
     m = new["mpc"]
     assert (
@@ -526,9 +526,8 @@ def test_the_tangent_changes_c1_and_c3_little_and_the_arm_much() -> None:
 
 
 def test_the_exact_linearization_hold_u_sentence_is_the_file() -> None:
-    files = DOCS / "results" / "mpc"
-    held_u = json.loads((files / "arm_exact_maps_dq1_limit_2p5_hold_u.json").read_text("utf-8"))
-    first = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
+    held_u = _result("arm_exact_maps_dq1_limit_2p5_hold_u")
+    first = _result("arm_exact_maps_dq1_limit_2p5")
     assert "--holds u" in held_u["command"] and "--no-nmpc" in held_u["command"]
     nmpc = first["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
     t, f = (held_u[f"exact_hold_u_{kind}"]["mpc"] for kind in ("tangent", "frozen"))
@@ -540,7 +539,7 @@ def test_the_exact_linearization_hold_u_sentence_is_the_file() -> None:
 
 
 def test_the_plant_sentences_are_the_file() -> None:
-    result = json.loads((DOCS / "results/mpc/reacher_q1dot_limit_3.json").read_text("utf-8"))
+    result = _result("reacher_q1dot_limit_3")
     assert "--plant gymnasium:Reacher-v5" in result["command"] and "nmpc" not in result
     assert "no known model, so no nonlinear MPC" in result["notes"][0]
     m, lin, k = result["mpc"], result["linear"], result["koopman"]
@@ -558,18 +557,15 @@ def test_the_plant_sentences_are_the_file() -> None:
 
 
 def test_where_it_stands_is_the_tangent_files() -> None:
-    files = DOCS / "results" / "mpc"
     c1, c3, arm = (
-        json.loads((files / f"{name}_tangent.json").read_text("utf-8"))["mpc"]
+        _result(f"{name}_tangent")["mpc"]
         for name in (
             "c1_control_recipe",
             "c3_control_recipe_x4_limit_10",
             "arm_default_dq1_limit_2p5",
         )
     )
-    exact = json.loads((files / "arm_exact_maps_dq1_limit_2p5.json").read_text("utf-8"))
-    law = exact["exact_hold_v_tangent"]["mpc"]["cost_mean"]
-    law /= exact["exact_hold_v_frozen"]["nmpc"]["cost_mean"]
+    law = _exact_law_ratio()
     text = " ".join(NOTES.split())
     assert (
         f"costs {c1['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC on C1 and "
@@ -581,11 +577,7 @@ def test_where_it_stands_is_the_tangent_files() -> None:
 
 
 def test_the_tight_arm_limit_sentence_is_the_file() -> None:
-    files = DOCS / "results" / "mpc"
-    new, old = (
-        json.loads((files / f"arm_default_dq1_limit_1p5{tail}.json").read_text("utf-8"))
-        for tail in ("_tangent", "")
-    )
+    new, old = (_result(f"arm_default_dq1_limit_1p5{tail}") for tail in ("_tangent", ""))
     m, text = new["mpc"], " ".join(NOTES.split())
     assert (
         f"brings the cost to {m['cost_ratio_to_nmpc']['total']:.3f}x the nonlinear MPC in total "

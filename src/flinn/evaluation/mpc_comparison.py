@@ -297,7 +297,7 @@ def compare_mpc(
         )  # fmt: skip
     reports, results = {}, {}
     for name, ctrl in controllers.items():
-        say(f"running {name} on {system.name}: {cfg.starts} starts, {cfg.duration:g} s")
+        say(f"running {name} on {plant.name}: {cfg.starts} starts, {cfg.duration:g} s")
         timed = _Timed(ctrl)
         start = time.perf_counter()
         result = simulate_closed_loop(plant, timed, x0, cfg.duration, on_blowup="mark")
