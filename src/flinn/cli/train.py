@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import FlinnError
 from .options import finish_parser, positive_float, positive_int, seed
 from .train_control import add_arguments as add_control_arguments
 from .train_control import control_plant, record_control_plant, train_control_stage
+
+if TYPE_CHECKING:
+    from ..training.prior import PriorFit
 
 __all__ = ["add_parser", "run", "training_config"]
 
@@ -62,9 +66,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--prior",
         metavar="PRIOR",
         help="start from a nominal model's feedback linearization and learn corrections: "
-        "'nominal' (a built-in system's uncertain model, the analytic baseline's) or "
-        "path/to/file.py:NAME (a FunctionSystem with f and g); its Algorithm 1 ramps v "
-        "over each sample unless the config sets model.input_hold (docs/prior.md)",
+        "'nominal' (a built-in system's uncertain model, the analytic baseline's), "
+        "'sindyc' (SINDYc's model of the training split, saved as prior.py in the run "
+        "folder; needs flinn[peers]) or path/to/file.py:NAME (a FunctionSystem with f and "
+        "g); its Algorithm 1 ramps v over each sample unless the config sets "
+        "model.input_hold (docs/prior.md)",
     )
     add_control_arguments(p)
     finish_parser(p, run, device=True)
@@ -95,8 +101,21 @@ def run(args: argparse.Namespace) -> int:
         log=print,
         init=args.init,
         control_plant=plant,
+        prior_fit=_prior_fit(args.prior),
     )
     return _report_training(result, args)
+
+
+def _prior_fit(prior: str | None) -> PriorFit | None:
+    """SINDYc's fit for ``--prior sindyc`` (MissingExtra now, not after the data, without
+    pysindy); None for any other prior."""
+    if prior != "sindyc":
+        return None
+    from ..evaluation.peers.sindyc import require_pysindy
+    from ..evaluation.peers.sindyc_prior import sindyc_prior
+
+    require_pysindy()
+    return sindyc_prior
 
 
 def _check_plant(spec: str) -> None:

@@ -126,7 +126,7 @@ def evaluate_model(
             progress=baseline_progress,
         )
     if system is not None and model.config.prior is not None:
-        prior = _prior_alone(model.config.prior, dense, system, analytic, exact_baseline, horizons)
+        prior = _prior_alone(model, dense, system, analytic, exact_baseline, horizons)
     peer_results: dict[str, PeerEvaluation] = {}
     if peers:
         if train is None:
@@ -181,19 +181,20 @@ def _dense(dataset: Dataset) -> Dataset:
 
 
 def _prior_alone(
-    spec: str,
+    model: FLNet,
     dataset: Dataset,
     system: ControlAffineSystem,
     analytic: BaselineEvaluation | None,
     exact_baseline: bool,
     horizons: Sequence[float],
 ) -> BaselineEvaluation:
-    """The prior's analytic prediction on ``dataset``: the uncertain-model baseline itself
-    when the prior is ``nominal:<system>`` (already computed), else run like it."""
-    from ..training.prior import prior_system
-
+    """The analytic prediction on ``dataset`` of ``model``'s prior (the system its checkpoint
+    rebuilt): the uncertain-model baseline itself when the prior is ``nominal:<system>``
+    (already computed), else run like it."""
+    spec = str(model.config.prior)
     name = spec.split(":sha256:")[0]
     if analytic is not None and not exact_baseline and spec == f"nominal:{system.name}":
         return dataclasses.replace(analytic, model=name)
-    found = evaluate_analytic(dataset, system, model_system=prior_system(spec), horizons=horizons)
+    prior = model.prior_maps.model
+    found = evaluate_analytic(dataset, system, model_system=prior, horizons=horizons)
     return dataclasses.replace(found, model=name)

@@ -329,7 +329,7 @@ def load_checkpoint(
         from .prior import prior_maps
 
         try:
-            maps = prior_maps(config.prior)
+            maps = prior_maps(config.prior, near=path.parent)
         except FlinnError as exc:
             raise CheckpointError(f"{path}: its prior cannot be rebuilt: {exc}") from None
     try:

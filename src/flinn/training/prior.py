@@ -10,7 +10,13 @@ what is recorded in the model's config (and so in every checkpoint):
 * ``path/to/file.py:NAME`` -> ``file:<absolute path>:<NAME>:sha256:<hex>``: ``NAME`` is a
   :class:`~flinn.systems.base.ControlAffineSystem` (a ``FunctionSystem(f, g, dim)``), or a
   class or factory that returns one. Rebuilding the model reads the file again and refuses
-  it in one line if it is gone or its SHA-256 changed.
+  it in one line if it is gone or its SHA-256 changed;
+* ``sindyc`` -> ``file:<run folder>/prior.py:MODEL:sha256:<hex>``: a model fitted to the
+  run's training split when the run starts (:func:`fitted_prior`, with the fit the caller
+  passes: the CLI and :func:`flinn.fit` give SINDYc's, which lives in a layer above
+  training), written to the run folder as a prior file.
+
+A checkpoint whose file prior moved with its run folder finds it there by name and SHA-256.
 
 Every refusal is one line (ConfigError; the CLI exits 2).
 """
@@ -19,21 +25,38 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from ..analytic import AnalyticLinearization
+from ..data import Dataset
 from ..errors import ConfigError, FlinnError
 from ..plants.python_file import load_file_object
 from ..systems import ControlAffineSystem, get_system
 from .config import TrainConfig
 
-__all__ = ["check_prior", "prior_maps", "prior_system", "resolve_prior", "with_prior"]
+__all__ = [
+    "SINDYC",
+    "PriorFit",
+    "check_prior",
+    "fitted_prior",
+    "prior_maps",
+    "prior_system",
+    "resolve_prior",
+    "with_prior",
+]
 
 _NOMINAL = "nominal"
 _FILE = "file:"
+#: The prior fitted to the run's own data when it starts.
+SINDYC = "sindyc"
+#: A fit of a data-only prior: ``(training split, output state or None) -> (the fitted
+#: system, the text of a --prior file whose MODEL() rebuilds it)``.
+PriorFit = Callable[[Dataset, Sequence[int] | None], tuple[ControlAffineSystem, str]]
 #: Training states the prior is checked on (phi, v and Newton's inverse).
 _CHECKED = 4096
 
@@ -45,7 +68,11 @@ def resolve_prior(spec: str, system: str | None) -> str:
     forms are returned as they are, after checking they can be rebuilt.
     """
     if not isinstance(spec, str) or not spec:
-        raise ConfigError(f"--prior must be 'nominal' or path/to/file.py:NAME, got {spec!r}")
+        raise ConfigError(
+            f"--prior must be 'nominal', 'sindyc' or path/to/file.py:NAME, got {spec!r}"
+        )
+    if spec == SINDYC:
+        return spec  # fitted when the run starts (fitted_prior)
     if spec == _NOMINAL:
         if system is None:
             raise ConfigError(
@@ -57,7 +84,8 @@ def resolve_prior(spec: str, system: str | None) -> str:
         path, sep, name = spec.rpartition(":")
         if not sep or not path:
             raise ConfigError(
-                f"--prior {spec}: give 'nominal' or path/to/file.py:NAME (a FunctionSystem)"
+                f"--prior {spec}: give 'nominal', 'sindyc' or path/to/file.py:NAME "
+                "(a FunctionSystem)"
             )
         where = Path(path).resolve()
         if where.suffix != ".py" or not where.is_file():
@@ -78,7 +106,7 @@ def with_prior(config: TrainConfig, system: str | None) -> TrainConfig:
     with, so a run from before the ramp existed (no hold stored: the zero-order one) resumes
     as it was."""
     spec = config.model.prior
-    if spec is None:
+    if spec is None or spec == SINDYC:
         return config
     resolved = resolve_prior(spec, system)
     hold = config.model.input_hold
@@ -90,8 +118,54 @@ def with_prior(config: TrainConfig, system: str | None) -> TrainConfig:
     return config.replace(model=model)
 
 
-def prior_system(spec: str) -> ControlAffineSystem:
-    """The nominal model a recorded prior ``spec`` names (ConfigError if it cannot be)."""
+def fitted_prior(
+    config: TrainConfig,
+    train: Dataset,
+    path: Path,
+    fit: PriorFit | None,
+    outputs: Sequence[int] | None = None,
+) -> tuple[TrainConfig, str]:
+    """``config`` with ``--prior sindyc`` fitted: ``fit`` on ``train`` (the training split),
+    checked on its states (:func:`check_prior`), and recorded as the file prior ``path``
+    (``prior.py`` in the run folder) with the ramp unless the config chose a hold.
+
+    Returns the config and the file's text, for the caller to write to ``path`` (before the
+    model is built). ConfigError (one line) if ``fit`` is None or the fitted model is no
+    prior: the wrong input count, no relative degree n on the data, or a phi that Newton
+    does not invert.
+    """
+    if fit is None:
+        raise ConfigError(_NOT_FITTED)
+    system, text = fit(train, outputs)
+    x = torch.as_tensor(np.concatenate([t.x for t in train]))
+    try:
+        check_prior(AnalyticLinearization(_one_input(system, SINDYC)), x, SINDYC)
+    except ConfigError as exc:
+        raise ConfigError(
+            f"{exc}; the fitted model is no prior for these data: train without --prior, or "
+            "give a nominal model (path/to/file.py:NAME)"
+        ) from None
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    spec = f"{_FILE}{path.resolve()}:MODEL:sha256:{digest}"
+    model = dataclasses.replace(
+        config.model, prior=spec, input_hold=config.model.input_hold or "foh"
+    )
+    return config.replace(model=model), text
+
+
+_NOT_FITTED = (
+    "--prior sindyc is fitted to a run's training data when the run starts: use flinn "
+    "train or flinn.fit(..., run_dir=...), or give the prior.py:MODEL file such a run wrote"
+)
+
+
+def prior_system(spec: str, near: Path | None = None) -> ControlAffineSystem:
+    """The nominal model a recorded prior ``spec`` names (ConfigError if it cannot be).
+
+    ``near``: a folder to look in, by file name and SHA-256, when a file prior is no longer
+    at its recorded path (a run folder that moved with its ``prior.py``)."""
+    if spec == SINDYC:
+        raise ConfigError(_NOT_FITTED)
     if spec.startswith(_NOMINAL + ":"):
         name = spec[len(_NOMINAL) + 1 :]
         try:
@@ -108,6 +182,9 @@ def prior_system(spec: str) -> ControlAffineSystem:
     if not sep or not path or not name:
         raise ConfigError(f"prior {spec!r}: not 'file:<path>:<NAME>:sha256:<hex>'")
     where = Path(path)
+    if not where.is_file() and near is not None and (near / where.name).is_file():
+        moved = near / where.name
+        where = moved if _sha256(moved) == digest else where
     if not where.is_file():
         raise ConfigError(f"--prior {where}:{name}: the file is gone")
     if _sha256(where) != digest:
@@ -118,9 +195,12 @@ def prior_system(spec: str) -> ControlAffineSystem:
     return _made_system(load_file_object(where, name, "--prior"), f"--prior {where}:{name}")
 
 
-def prior_maps(spec: str, states: Tensor | None = None) -> AnalyticLinearization:
-    """The prior's feedback linearization, checked on ``states`` (N, n) where given."""
-    lin = AnalyticLinearization(_one_input(prior_system(spec), spec))
+def prior_maps(
+    spec: str, states: Tensor | None = None, near: Path | None = None
+) -> AnalyticLinearization:
+    """The prior's feedback linearization, checked on ``states`` (N, n) where given
+    (``near``: as for :func:`prior_system`)."""
+    lin = AnalyticLinearization(_one_input(prior_system(spec, near), spec))
     if states is not None:
         check_prior(lin, states, spec)
     return lin

@@ -29,7 +29,7 @@ from .config import TrainConfig, load_config, save_config
 from .initial_model import InitialModel, initial_model
 from .lock import LOCK_NAME
 from .outputs import choose_outputs
-from .prior import with_prior
+from .prior import SINDYC, PriorFit, fitted_prior, with_prior
 from .problem import check_training_data, dataset_fingerprint, paper_state_weights
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
@@ -56,6 +56,7 @@ def start_run(
     log: Say | None = None,
     init: str | Path | None = None,
     control_plant: str | None = None,
+    prior_fit: PriorFit | None = None,
 ) -> TrainingResult:
     """Train a new run into the folder ``out`` (default: a new dated folder under runs/).
 
@@ -78,6 +79,9 @@ def start_run(
         control_plant: the ``--plant`` spec that ``flinn train`` trains the run's control
             model on after this training (recorded in ``source.json``, so a resumed run
             trains it too; :mod:`flinn.cli.train_control`).
+        prior_fit: how ``config.model.prior = "sindyc"`` is fitted to the training split
+            (:data:`~flinn.training.prior.PriorFit`; the CLI gives SINDYc's); the fitted
+            prior is saved in the run folder as ``prior.py``.
     """
     with distributed.session(device) as group:
         if group is not None and not group.is_main:
@@ -85,7 +89,17 @@ def start_run(
             return _train_recorded(RunFolder(Path(root)), None, config, device)
         with distributed.leading(group) as ready:
             return _start_run(
-                config, out, data, system, device, progress, log, init, ready, control_plant
+                config,
+                out,
+                data,
+                system,
+                device,
+                progress,
+                log,
+                init,
+                ready,
+                control_plant,
+                prior_fit,
             )
 
 
@@ -100,9 +114,17 @@ def _start_run(
     init: str | Path | None,
     ready: Callable[[tuple[str, TrainConfig]], None],
     control_plant: str | None = None,
+    prior_fit: PriorFit | None = None,
 ) -> TrainingResult:
     """:func:`start_run`'s work; ``ready`` releases torchrun's other ranks before training."""
     say = log or _stderr
+    if config.model.prior == SINDYC and (prior_fit is None or init is not None):
+        raise ConfigError(
+            "--prior sindyc starts a new model from a fit to its training data: it cannot "
+            "fine-tune (--init keeps its model's own prior)"
+            if init is not None
+            else "--prior sindyc needs a fit of the training data (flinn train gives SINDYc's)"
+        )
     files = _readable_files(data, system is not None or init is not None)
     chosen = _system(system) if system is not None else None
     if chosen is not None or config.model.prior not in (None, "nominal"):
@@ -132,7 +154,7 @@ def _start_run(
     if control_plant is not None:
         source["control_plant"] = control_plant
     zero_input = _zero_input_data(config, chosen, dataset, progress)
-    check_training_data(dataset, config, zero_input)
+    train_split, _ = check_training_data(dataset, config, zero_input)
     config = with_prior(config, chosen.name if chosen is not None else dataset.system or None)
     recorded = (initial.config if initial is not None else config.model).outputs
     outputs = choose_outputs(
@@ -148,6 +170,12 @@ def _start_run(
             # Logs that do not name the system given with them (a CSV): training reads
             # only the data, so it gets the system's outputs as the config's.
             config = config.replace(outputs=outputs.outputs)
+    prior_text = None
+    if config.model.prior == SINDYC:
+        say(f"fitting the prior to {train_split.num_trajectories} training trajectories ...")
+        config, prior_text = fitted_prior(
+            config, train_split, folder.prior, prior_fit, outputs.outputs if outputs else None
+        )
     created, held = not folder.root.exists(), False
     try:
         with folder.hold(new=True, allow_inputs=False):
@@ -158,6 +186,9 @@ def _start_run(
                 folder.write(folder.init, lambda path: shutil.copyfile(start.checkpoint, path))
             if zero_input is not None:
                 folder.write(folder.zero_input, zero_input.save)
+            if prior_text is not None:
+                folder.write(folder.prior, lambda path: path.write_bytes(prior_text.encode()))
+                say(f"prior: the fitted model of the training split, in {folder.prior}")
             # The configuration goes with the source, so that a run killed before its first
             # epoch can still be started again by --resume.
             folder.write(folder.config, lambda path: save_config(config, path))

@@ -35,7 +35,7 @@ MAX_JSON_BYTES = 1 << 20
 
 #: What a run may find in its folder before it starts: the files flinn writes for it first.
 _RUN_INPUTS = frozenset(
-    {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors"}
+    {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors", "prior.py"}
 )
 #: What a run writes when it starts, before its first epoch is saved: a run from a given
 #: model also saves that start as its best checkpoint (``best.safetensors`` with no epoch in
@@ -95,7 +95,8 @@ class RunFolder:
     ``best.safetensors`` / ``last.safetensors``: checkpoints; ``summary.json``: the outcome;
     ``source.json``: where the data came from; ``data.npz``: the training data when flinn
     simulated or combined it; ``zero_input.npz``: stage 1's data (two-stage);
-    ``init.safetensors``: the model a fine-tuning run started from; ``.lock``: the lock.
+    ``init.safetensors``: the model a fine-tuning run started from; ``prior.py``: the
+    prior fitted to the run's data (``--prior sindyc``); ``.lock``: the lock.
     """
 
     root: Path
@@ -109,6 +110,7 @@ class RunFolder:
     source = _RunFile("source.json")
     zero_input = _RunFile("zero_input.npz")
     init = _RunFile("init.safetensors")
+    prior = _RunFile("prior.py")
 
     # -- starting a run ------------------------------------------------------------------------
 
