@@ -128,7 +128,8 @@ def test_training_without_a_fit_says_how(data: Path) -> None:
 def test_a_fit_that_is_no_prior_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Eight trajectories of 1 s at 200 Hz (six to train on): SINDYc's phi is not invertible on the data."""
+    """Eight trajectories of 1 s at 200 Hz (six to train on): the phi of SINDYc's fit is not
+    invertible on the data."""
     data = tmp_path / "coarse.npz"
     simulate_dataset(C1(), trajectories=8, duration=1.0, rate=200.0, seed=0).save(data)
     config = tmp_path / "tiny.toml"
