@@ -43,6 +43,7 @@ FEATURE_MODULES: dict[str, str] = {
     "src/flinn/evaluation/plant_targets.py": "21: control on a plant",
     "src/flinn/evaluation/control_peers.py": "21: sindyc-fl in flinn control",
     "src/flinn/evaluation/peers/sindyc_control.py": "21: sindyc-fl in flinn control",
+    "src/flinn/evaluation/peers/sindyc_prior.py": "24: the SINDYc prior (--prior sindyc)",
     "src/flinn/evaluation/control_model.py": "21: the run's control model",
     "src/flinn/cli/train_control.py": "21: flinn train's control-model stage",
     "src/flinn/training/initial_model.py": "21: --init fine-tunes the control model",
