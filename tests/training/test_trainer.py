@@ -20,6 +20,7 @@ from flinn.generation import simulate_dataset
 from flinn.models import ModelConfig
 from flinn.systems import C1
 from flinn.training import TrainConfig, load_checkpoint, train
+from flinn.training.trainer import start_note
 
 SMALL = ModelConfig(alpha_hidden=(16, 16), beta_hidden=(16, 16), coupling_hidden=(16, 16))
 
@@ -409,6 +410,7 @@ def test_a_run_from_a_given_model_keeps_it_until_an_epoch_beats_it(
     assert result.best_epoch == -1 and len(result.history) == 3
     assert result.best_validation_error == result.initial_validation_error == 1.0
     assert any("the best checkpoint is the start" in n for n in notes)
+    assert "the given start validates at 1 before training" in notes  # no warning at 1
     summary = json.loads((tmp_path / "tuned" / "summary.json").read_text())
     assert summary["best_epoch"] == -1 and summary["best_validation_error"] == 1.0
     saved = load_checkpoint(tmp_path / "tuned" / "best.safetensors").model.state_dict()
@@ -425,6 +427,12 @@ def test_a_run_from_new_weights_takes_its_first_epoch_as_best(
     _rising_validation(monkeypatch)
     result = train(c1_data, _tiny(epochs=3), tmp_path / "run", progress=False)
     assert result.best_epoch == 0 and result.best_validation_error == 2.0
+
+
+def test_a_start_worse_than_a_constant_prediction_is_called_so() -> None:
+    assert start_note(0.07).endswith("validates at 0.07 before training")
+    for bad in (44_246.2, math.inf, math.nan):
+        assert "worse than predicting a constant" in start_note(bad)
 
 
 def test_a_kept_start_survives_an_interruption(

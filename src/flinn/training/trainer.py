@@ -161,6 +161,8 @@ def _run(
             state, initial_val = _resume(problem, model, folder, say, group)
         else:
             state, initial_val = _start(problem, model, folder, group, keep_start)
+            if keep_start:
+                say(start_note(initial_val))
         if group is not None:
             group.agree("model and training state", _state_digest(state))
         state, stopped = _train(state, problem, folder, progress, say, group, on_epoch)
@@ -202,6 +204,19 @@ def _start(
 
         _on_main(group, first_files)
     return state, initial_val
+
+
+def start_note(validation: float) -> str:
+    """What a run from a given start (a prior, ``init``) says of it before training: its
+    validation error, and a warning where it is above 1. The error is a mean |error| in
+    standard deviations of the data, so predicting the data's mean scores about 1 or less."""
+    note = f"the given start validates at {validation:.4g} before training"
+    if not validation <= 1.0:
+        note += (
+            ": worse than predicting a constant, so it is no help (check the prior or the "
+            "model given, or train without it)"
+        )
+    return note
 
 
 def _resume(
