@@ -8,11 +8,12 @@ Starts from ``RUN/best.safetensors`` and minimises the run's own training loss
 (``flinn_loss`` with the run's config, weights, eps3 and final window) on one fixed batch of
 ``WINDOWS`` training windows (default 1024, drawn with the run's seed), with
 ``torch.optim.LBFGS`` (strong-Wolfe line search, history 20), ``ROUNDS`` rounds of 5
-iterations (default 20), in float64 (the model is saved back in float32). After each round it scores the trainer's validation metric on the
-run's validation split, and keeps the best model by that score (the start included), so the
-polish can only keep or lower the validation error. ``OUT`` is a copy of the run folder
-(without ``control/``) whose ``best.safetensors`` is that model, whose ``summary.json``
-records it (``best_validation_error``, ``polish``), and ``polish.json`` logs every round.
+iterations (default 20), in float64 (the model is saved back in float32). After each round
+it scores the trainer's validation metric on the run's validation split, and keeps the best
+model by that score (the start included), so the polish can only keep or lower the
+validation error. ``OUT`` is a copy of the run folder (without ``control/``) whose
+``best.safetensors`` is that model, whose ``summary.json`` records it
+(``best_validation_error``, ``polish``), and ``polish.json`` logs every round.
 """
 
 from __future__ import annotations
@@ -76,12 +77,18 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
         line_search_fn="strong_wolfe",
     )
 
+    ceiling = None
+
     def closure() -> torch.Tensor:
+        # A trial step whose loss is not finite (a barrier term past its bound) reads as a
+        # large finite loss with no gradient, so the line search steps back instead of
+        # failing (torch's strong-Wolfe search cannot bracket a NaN).
         optimizer.zero_grad(set_to_none=True)
         loss = _loss(model, problem, x, u, eps3)
         if torch.isfinite(loss):
             loss.backward()
-        return loss
+            return loss
+        return torch.as_tensor(ceiling, dtype=torch.float64)
 
     def score() -> tuple[float, float]:
         model.eval()
@@ -93,6 +100,7 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
 
     start = time.perf_counter()
     loss, val = score()
+    ceiling = 1e6 * max(abs(loss), 1.0)
     log = [{"round": 0, "loss": loss, "validation_error": val, "seconds": 0.0}]
     best_val, best_state, best_round = val, copy.deepcopy(model.state_dict()), 0
     print(f"round 0: loss {loss:.9g}, validation {val:.5g}", flush=True)

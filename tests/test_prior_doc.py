@@ -213,12 +213,13 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 35  # every variant's file is committed and tabled
+    assert len(_horizons()) == 37  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
         ("balanced L1", "C3", "no prior"): 3,
         ("SINDYc's model as the prior", "C1", "prior"): 3,
+        ("--prior sindyc", "C1", "prior"): 3,
     }
 
 
@@ -374,3 +375,61 @@ def test_what_the_sindyc_prior_section_says() -> None:
         digest = run["prior"].rsplit(":sha256:", 1)[1]
         path = RESULTS / "horizons" / "sindyc" / f"c1-seed{seed}.py"
         assert hashlib.sha256(path.read_bytes()).hexdigest() == digest
+
+
+def test_what_the_prior_sindyc_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    change = "--prior sindyc"
+    x1, x2 = (_horizons()[(change, "C1", "prior", s)] for s in ("x1", "x2"))
+    bench = _horizons()[("SINDYc's model as the prior", "C1", "prior", "x1")]
+    assert f"x1 at 0.1 s is {x1[8]:.4g}x the analytic baseline (the benchmark's fit: " in text
+    assert f"fit: {bench[8]:.4g}x) and x2 {x2[8]:.4g}x" in text
+    ratios = [*x1[4:8], *x2[4:8]]
+    assert f"is {min(ratios):.4g}-{max(ratios):.3g}x the no-prior recipe's" in text
+    assert max(ratios) < 1
+    assert f"free runs at 2 s {x1[10]:.4g}x (x1) and {x2[10]:.4g}x (x2)" in text
+    summaries = [
+        json.loads((RESULTS / "horizons" / f"sindyc-cli-c1-seed{k}.json").read_text())["summary"]
+        for k in (0, 1, 2)
+    ]
+    assert all(s["best_epoch"] == -1 for s in summaries)  # every seed kept the start
+    best = ", ".join(f"{s['best_validation_error']:.4g}" for s in summaries[:2])
+    assert f"(best validation {best} and {summaries[2]['best_validation_error']:.4g}, all" in text
+    epochs = [s["epochs_run"] for s in summaries]
+    assert f"({min(epochs)}-{max(epochs)} epochs," in text
+    without = [
+        json.loads((RESULTS / "ramp" / f"default-c1-seed{k}.json").read_text())["summary"]
+        for k in (0, 1, 2)
+    ]
+    times = [s["seconds"] / w["seconds"] for s, w in zip(summaries, without, strict=True)]
+    assert f"{min(times):.1f}-{max(times):.1f}x the recipe's seconds" in text
+    v0, w0 = summaries[0]["best_validation_error"], without[0]["best_validation_error"]
+    assert v0 > w0 and f"validates at {v0:.4g} against the no-prior recipe's {w0:.4g}" in text
+    for seed in (0, 1, 2):  # each run's prior.py is the committed one
+        run = json.loads((RESULTS / "horizons" / f"sindyc-cli-c1-seed{seed}.json").read_text())
+        path = RESULTS / "horizons" / "sindyc-cli" / f"c1-seed{seed}.py"
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == run["prior"].rsplit(":", 1)[1]
+
+
+def test_what_the_pendulum_bullet_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    where = RESULTS / "pendulum"
+    prior = json.loads((where / "run-sindyc-prior.json").read_text())
+    plain = json.loads((where / "run-no-prior.json").read_text())
+    assert f"validates at {prior['initial_validation_error']:.4g} before training" in text
+    assert (
+        f"ends at {prior['best_validation_error']:.4g} after {prior['epochs_run']} epochs, "
+        f"against {plain['best_validation_error']:.4g} after {plain['epochs_run']} epochs" in text
+    )
+    assert prior["best_validation_error"] > plain["best_validation_error"]
+    with_prior, without = (
+        np.asarray(
+            json.loads((where / f"evaluate-{k}.json").read_text())["learned"]["mean_abs_error"]
+        )
+        for k in ("sindyc-prior", "no-prior")
+    )
+    ratio = with_prior / without  # (horizons 0.1 0.5 1 2, states theta omega)
+    assert f"better at 0.1 s ({ratio[0, 0]:.4g}x theta, {ratio[0, 1]:.4g}x omega)" in text
+    assert f"worse from 0.5 s on ({ratio[1:].min():.4g}-{ratio[1:].max():.3g}x)" in text
+    assert (ratio[0] < 1).all() and (ratio[1:] > 1).all()
+    assert "-9.557 sin(1 x0)" in (where / "prior.py").read_text()

@@ -22,6 +22,9 @@ seed 0 unless the name says otherwise):
 * ``sindyc-prior-c1-seed<K>.json``: ``--prior sindyc/c1-seed<K>.py:MODEL``, SINDYc's model
   of the run's own training data written out by ``benchmarks/sindyc_prior.py`` (data only,
   no true f), against the no-prior recipe of the same seed (0, 1, 2).
+* ``sindyc-cli-c1-seed<K>.json``: ``flinn train --prior sindyc``, the same fit made inside
+  the run on its training split only (its ``prior.py``: ``sindyc-cli/c1-seed<K>.py``),
+  against the no-prior recipe of the same seed (0, 1, 2).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -51,6 +54,7 @@ VARIANTS = [
     ("prior_weight 0", "pw0-prior-c3", "foh", "c3", "foh"),
     ("learning rate 0.0067", "lr-prior-c3", "foh", "c3", "foh"),
     ("SINDYc's model as the prior", "sindyc-prior-c1", "foh", "default-c1", "zoh"),
+    ("--prior sindyc", "sindyc-cli-c1", "foh", "default-c1", "zoh"),
 ]
 
 

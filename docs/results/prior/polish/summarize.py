@@ -1,0 +1,59 @@
+"""Write the table of docs/prior.md's "An L-BFGS polish" from the files here.
+
+Each ``<system>-seed<K>.json`` is the ``polish.json`` that ``benchmarks/lbfgs_polish.py
+RUN OUT 10 4096`` wrote for the no-prior default run of that system and seed (the runs of
+docs/results/prior/ramp/default-<system>-seed<K>.json): 10 rounds of 5 L-BFGS iterations
+on 4,096 fixed training windows, the run's own loss, scored on the run's validation split
+after each round. Run from the repository root:
+``python docs/results/prior/polish/summarize.py``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+HEADER = [
+    "system",
+    "seed",
+    "validation error at the start",
+    "best after a round",
+    "after the last round",
+    "training loss change",
+    "kept",
+    "seconds",
+]
+
+
+def _plain(value: float) -> float:
+    return float(f"{value:.4g}")
+
+
+def table(root: Path = HERE) -> dict:
+    """One row per polished run: validation at the start, the best and the last round's,
+    the fixed batch's loss change over the polish, and which model the selection kept."""
+    rows = []
+    for path in sorted(root.glob("c*-seed*.json")):
+        log = json.loads(path.read_text())
+        system, seed = path.stem.split("-seed")
+        rounds = log["log"]
+        after = [r["validation_error"] for r in rounds[1:]]
+        kept = "the start" if log["best_round"] == 0 else f"round {log['best_round']}"
+        rows.append(
+            [
+                system.upper(),
+                int(seed),
+                _plain(rounds[0]["validation_error"]),
+                _plain(min(after)),
+                _plain(after[-1]),
+                float(f"{rounds[-1]['loss'] - rounds[0]['loss']:.3g}"),
+                kept,
+                round(log["seconds"]),
+            ]
+        )
+    return {"header": HEADER, "rows": rows}
+
+
+if __name__ == "__main__":
+    (HERE / "summary.json").write_text(json.dumps(table(), indent=1) + "\n")
