@@ -1,19 +1,21 @@
 """An L-BFGS polish of a trained run's best model (issue 24: "a second-order or L-BFGS
 polish"), selected on the run's own validation split.
 
-    PYTHONPATH=src python benchmarks/lbfgs_polish.py RUN OUT [ROUNDS] [WINDOWS]
+    PYTHONPATH=src python benchmarks/lbfgs_polish.py RUN OUT [ROUNDS] [WINDOWS] [LR]
     PYTHONPATH=src python benchmarks/input_hold.py OUT SYSTEM OUT.json      # the test set
 
 Starts from ``RUN/best.safetensors`` and minimises the run's own training loss
 (``flinn_loss`` with the run's config, weights, eps3 and final window) on one fixed batch of
 ``WINDOWS`` training windows (default 1024, drawn with the run's seed), with
-``torch.optim.LBFGS`` (strong-Wolfe line search, history 20), ``ROUNDS`` rounds of 5
+``torch.optim.LBFGS`` (strong-Wolfe line search, history 20, step ``LR``, default 1 as
+torch's: a smaller one shortens the first trial step), ``ROUNDS`` rounds of 5
 iterations (default 20), in float64 (the model is saved back in float32). After each round
 it scores the trainer's validation metric on the run's validation split, and keeps the best
 model by that score (the start included), so the polish can only keep or lower the
 validation error. ``OUT`` is a copy of the run folder (without ``control/``) whose
 ``best.safetensors`` is that model, whose ``summary.json`` records it
-(``best_validation_error``, ``polish``), and ``polish.json`` logs every round.
+(``best_validation_error``, ``seconds`` with the polish's added, ``polish``), and
+``polish.json`` logs every round.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ def _loss(model, problem, x: torch.Tensor, u: torch.Tensor, eps3: float) -> torc
     ).total
 
 
-def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
+def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024, lr: float = 1.0) -> dict:
     """Polish ``run``'s best model into the new run folder ``out``; the round log."""
     torch.set_num_threads(1)
     config = load_config(run / "config.toml")
@@ -71,7 +73,7 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.LBFGS(
         params,
-        lr=1.0,
+        lr=lr,
         max_iter=ITERATIONS_PER_ROUND,
         history_size=20,
         line_search_fn="strong_wolfe",
@@ -130,6 +132,7 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
         "iterations_per_round": ITERATIONS_PER_ROUND,
         "windows": windows,
         "window": window,
+        "lr": lr,
         "best_round": best_round,
         "start_validation_error": log[0]["validation_error"],
         "best_validation_error": best_val,
@@ -137,7 +140,8 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
     }
     save_checkpoint(out / "best.safetensors", model, {**checkpoint.info, "polish": record})
     summary = json.loads((run / "summary.json").read_text())
-    summary.update(best_validation_error=best_val, polish=record)
+    seconds = summary["seconds"] + record["seconds"]  # the polish is training too
+    summary.update(best_validation_error=best_val, seconds=seconds, polish=record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "polish.json").write_text(json.dumps({**record, "log": log}, indent=1) + "\n")
     return record
@@ -145,4 +149,6 @@ def polish(run: Path, out: Path, rounds: int = 20, windows: int = 1024) -> dict:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    print(json.dumps(polish(Path(args[0]), Path(args[1]), *map(int, args[2:4]))))
+    sizes = [int(a) for a in args[2:4]]
+    lr = [float(a) for a in args[4:5]]
+    print(json.dumps(polish(Path(args[0]), Path(args[1]), *sizes, *lr)))

@@ -213,13 +213,14 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 37  # every variant's file is committed and tabled
+    assert len(_horizons()) == 44  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
         ("balanced L1", "C3", "no prior"): 3,
         ("SINDYc's model as the prior", "C1", "prior"): 3,
         ("--prior sindyc", "C1", "prior"): 3,
+        ("L-BFGS polish", "C3", "no prior"): 3,
     }
 
 
@@ -433,3 +434,117 @@ def test_what_the_pendulum_bullet_says() -> None:
     assert f"worse from 0.5 s on ({ratio[1:].min():.4g}-{ratio[1:].max():.3g}x)" in text
     assert (ratio[0] < 1).all() and (ratio[1:] > 1).all()
     assert "-9.557 sin(1 x0)" in (where / "prior.py").read_text()
+
+
+def test_the_pendulum_loops_the_bullet_quotes() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    medians = {}
+    for name in ("sindyc-prior", "no-prior"):
+        found = json.loads((RESULTS / "pendulum" / f"control-{name}.json").read_text())
+        assert len(found["initial_states"]) == 20
+        loops = [found["scenarios"][k]["learned"] for k in ("origin", "equilibrium")]
+        assert all(loop["settled_fraction"] == 1.0 for loop in loops)
+        medians[name] = [f"{loop['settling_time_median_s']:.4g}" for loop in loops]
+    a, b = medians["sindyc-prior"], medians["no-prior"]
+    assert f"times of {a[0]} and {a[1]} s (the prior model) against {b[0]} and {b[1]} s" in text
+
+
+def _polish_rows() -> dict[tuple[str, int, float], list]:
+    rows = json.loads((RESULTS / "polish" / "summary.json").read_text())["rows"]
+    return {(r[0], r[1], r[2]): r for r in rows}
+
+
+def test_the_polish_table_is_computed_from_its_logs() -> None:
+    module = _script("polish_summary", RESULTS / "polish" / "summarize.py")
+    stored = json.loads((RESULTS / "polish" / "summary.json").read_text())
+    assert stored == json.loads(json.dumps(module.table()))
+    assert len(stored["rows"]) == 10
+    for path in (RESULTS / "polish").glob("c*-seed*.json"):  # the selection never lost
+        log = json.loads(path.read_text())
+        vals = [r["validation_error"] for r in log["log"]]
+        assert log["best_validation_error"] == min(vals) <= vals[0]
+
+
+def test_what_the_polish_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    rows = _polish_rows()
+    starts = [json.loads((RESULTS / "polish" / f"{s}-seed0.json").read_text())["log"][0]
+              for s in ("c1", "c2", "c3")]  # fmt: skip
+    rest = [f"{r['loss'] - 1:.5f}" for r in starts]
+    assert f"the total less 1 is {rest[0]} on C1, {rest[1]} on C2 and {rest[2]} on C3" in text
+    c1 = [rows[("C1", k, 1.0)] for k in (0, 1)]
+    assert all(r[7] == "the start" and r[4] > r[3] for r in c1)
+    assert f"falls by {-c1[0][6]:.3g} and {-c1[1][6]:.3g}" in text
+    assert (
+        f"to {c1[0][4]:.4g} and {c1[1][4]:.4g} at best (from {c1[0][3]:.4g} and {c1[1][3]:.4g})"
+        in text
+    )
+    stuck, stepped = rows[("C1", 2, 1.0)], rows[("C1", 2, 0.01)]
+    assert stuck[6] == 0 and stuck[3] == stuck[4] == stuck[5]  # no step at all
+    assert stepped[4] > stepped[3]
+    assert f"rose from {stepped[3]:.4g} to {stepped[4]:.4g}" in text
+    c2 = [rows[("C2", k, 1.0)] for k in (0, 1, 2)]
+    falls = ", ".join(f"{100 * (1 - r[4] / r[3]):.1f} %" for r in c2[:2])
+    assert f"by {falls} and {100 * (1 - c2[2][4] / c2[2][3]):.1f} %" in text
+    c3 = [rows[("C3", k, 1.0)] for k in (0, 1, 2)]
+    quoted = ", ".join(f"{r[3]:.4g} to {r[4]:.4g}" for r in c3)
+    assert f"({quoted})" in text
+    changes = [-r[6] for r in c3]
+    assert f"by {min(changes):.3g}-{max(changes):.3g}, which is" in text
+    l1 = json.loads((RESULTS / "polish" / "c3-seed0.json").read_text())["log"][0]["loss"] - 1
+    shares = [100 * -r[6] / l1 for r in c3]
+    assert f"which is {min(shares):.0f}-{max(shares):.0f} % of its L1" in text
+
+
+def test_what_the_polish_test_set_bullets_say() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    h = _horizons()
+    c2 = [h[("L-BFGS polish", "C2", "no prior", s)] for s in ("x1", "x2", "x3")]
+    a1 = [v for r in c2 for v in r[4:8]]
+    assert f"Algorithm 1 moves {min(a1):.4g}-{max(a1):.4g}x the recipe's" in text
+    assert f"x1 stays {c2[0][8]:.4g}x the analytic baseline at 0.1 s" in text
+    free = [r[10] for r in c2]
+    assert min(free) > 1 and f"is {min(free):.4g}-{max(free):.4g}x the recipe's at 2 s" in text
+    c3 = [h[("L-BFGS polish", "C3", "no prior", s)] for s in ("x1", "x2", "x3", "x4")]
+    assert f"x1 at 0.1 s is {c3[0][4]:.4g}x the recipe's: {c3[0][8]:.4g}x the analytic" in text
+    assert f"against {c3[0][9]:.4g}x (the ramp's" in text
+    ramp, balanced = (h[(c, "C3", "no prior", "x1")][8] for c in ("the ramp", "balanced L1"))
+    assert f"the ramp's {ramp:.1f}x and the balanced L1's {balanced:.1f}x above" in text
+    others = [c3[0][5], c3[0][6], c3[0][7], *(v for r in c3[1:] for v in r[4:8])]
+    assert f"Every other entry is {min(others):.4g}-{max(others):.4g}x" in text
+    free3 = [r[10] for r in c3]
+    assert f"free runs at 2 s {min(free3):.4g}-{max(free3):.4g}x" in text
+    runs = [r for r in json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]
+            if r[0] == "L-BFGS polish" and r[1] == "C3"]  # fmt: skip
+    times = [r[6] / r[7] for r in runs]
+    assert f"{min(times):.1f}-{max(times):.1f}x the recipe's seconds in all" in text
+    polish = [json.loads((RESULTS / "polish" / f"c3-seed{k}.json").read_text())["seconds"]
+              for k in (0, 1, 2)]  # fmt: skip
+    assert f"The polish took {min(polish):.0f}-{max(polish):.0f} s" in text
+
+
+def test_what_the_ensemble_section_says() -> None:
+    module = _script("ensemble_summary", RESULTS / "ensemble" / "summarize.py")
+    stored = json.loads((RESULTS / "ensemble" / "summary.json").read_text())
+    assert stored == json.loads(json.dumps(module.table()))
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    rows = {(r[0], r[1]): r for r in stored["rows"]}
+    ratios = {
+        s: [v for k, r in rows.items() if k[0] == s for v in r[2:6]] for s in ("C1", "C2", "C3")
+    }
+    assert max(max(v) for v in ratios.values()) < 1  # below the members' mean everywhere
+    assert f"most on C1 ({min(ratios['C1']):.4g}-{max(ratios['C1']):.4g}x)" in text
+    assert f"least on C2 ({min(ratios['C2']):.4g}-{max(ratios['C2']):.4g}x)" in text
+    quoted = (rows[("C1", "x1")][6], rows[("C3", "x1")][6], rows[("C2", "x1")][6])
+    said = "x1 at 0.1 s is {:.4g}x the analytic baseline on C1 (the target is 2x), {:.4g}x on C3"
+    assert said.format(*quoted[:2]) + f" and {quoted[2]:.4g}x on C2" in text
+    for system in ("c1", "c2", "c3"):  # the members are the recipe runs the tables compare with
+        found = json.loads((RESULTS / "ensemble" / f"{system}.json").read_text())
+        for k, member in enumerate(found["members"]):
+            ref = (
+                json.loads((RESULTS / "ramp" / f"default-{system}-seed{k}.json").read_text())
+                if (RESULTS / "ramp" / f"default-{system}-seed{k}.json").is_file()
+                else None
+            )
+            if ref is not None:
+                np.testing.assert_allclose(member, ref["mean_abs_error"]["zoh"], rtol=1e-9)

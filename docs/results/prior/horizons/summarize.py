@@ -25,6 +25,10 @@ seed 0 unless the name says otherwise):
 * ``sindyc-cli-c1-seed<K>.json``: ``flinn train --prior sindyc``, the same fit made inside
   the run on its training split only (its ``prior.py``: ``sindyc-cli/c1-seed<K>.py``),
   against the no-prior recipe of the same seed (0, 1, 2).
+* ``lbfgs-default-c3-seed<K>.json``: the no-prior recipe's best model polished by
+  ``benchmarks/lbfgs_polish.py`` (L-BFGS on its own training loss, selected on its
+  validation split; docs/results/prior/polish/), against the recipe (C3: seeds 0, 1, 2;
+  ``lbfgs-default-c2-seed0.json``: C2, seed 0, the one C2 seed with a scored recipe run).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -55,6 +59,8 @@ VARIANTS = [
     ("learning rate 0.0067", "lr-prior-c3", "foh", "c3", "foh"),
     ("SINDYc's model as the prior", "sindyc-prior-c1", "foh", "default-c1", "zoh"),
     ("--prior sindyc", "sindyc-cli-c1", "foh", "default-c1", "zoh"),
+    ("L-BFGS polish", "lbfgs-default-c2", "zoh", "default-c2", "zoh"),
+    ("L-BFGS polish", "lbfgs-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
 
