@@ -14,6 +14,8 @@ import torch
 from flinn import FLNet  # the network flinn hands out: with .controller
 from flinn.analytic import AnalyticLinearization
 from flinn.errors import ArgumentError
+from flinn.evaluation.peers.sindyc import AffineFeatures
+from flinn.evaluation.peers.sindyc_control import IdentifiedSystem
 from flinn.export import OnnxController, export_controller, export_model_parts
 from flinn.export.plain_graph import plain_module
 from flinn.feedback import poles_from_continuous
@@ -59,9 +61,25 @@ def _agreement(ctrl, step, batch: int) -> float:  # noqa: ANN001
     return worst
 
 
-@pytest.mark.parametrize("system", [C1(), C3()], ids=["c1", "c3"])
+def _identified() -> IdentifiedSystem:
+    """A SINDYc model as ``--prior sindyc`` writes one, by hand: x1' = x2 - 0.25 x1^3,
+    x2' = -0.1 x2 - 0.5 sin x1 + u, in the library [1, x1, x2, x1^3, sin/cos x1, sin/cos x2]."""
+    features = AffineFeatures(
+        powers_f=np.array([[0, 0], [1, 0], [0, 1], [3, 0]]),
+        powers_g=np.array([[0, 0]]),
+        fourier=1,
+    )
+    coef = np.zeros((2, 9))
+    coef[0, 2], coef[0, 3] = 1.0, -0.25
+    coef[1, 2], coef[1, 4], coef[1, 8] = -0.1, -0.5, 1.0
+    return IdentifiedSystem(features, coef, 1, ([-2.0, -2.0], [2.0, 2.0]), (0,), ("x1", "x2"))
+
+
+@pytest.mark.parametrize(
+    "system", [C1().uncertain(), C3().uncertain(), _identified()], ids=["c1", "c3", "sindyc"]
+)
 def test_onnx_controller_of_a_prior_model_matches_python(tmp_path: Path, system) -> None:  # noqa: ANN001
-    ctrl = _controller(_prior_model(system.uncertain(), 5e-3))
+    ctrl = _controller(_prior_model(system, 5e-3))
     runner = OnnxController(export_controller(ctrl, "onnx", tmp_path / "c.onnx"))
     for batch in (1, 37):  # neither is the traced batch: the graph's batch is free
         assert _agreement(ctrl, runner.step, batch) < 1e-5

@@ -82,12 +82,12 @@ class AffineFeatures:
 
     @cached_property
     def _picks(self) -> tuple[int, Tensor, Tensor, Tensor | None]:
-        """The largest power, and per polynomial part (f, g, p) the columns of the power
-        table (:func:`_power_table`) that its monomials multiply: computed once, not at
-        every evaluation of a rollout."""
+        """The largest power, and per polynomial part (f, g, p) the selection of the power
+        table's columns (:func:`_power_table`) that its monomials multiply: computed once,
+        not at every evaluation of a rollout."""
         parts = [self.powers_f, self.powers_g] + ([] if self.powers_p is None else [self.powers_p])
         top = max(int(p.max(initial=0)) for p in parts)
-        picks = [_table_columns(p) for p in parts]
+        picks = [_selection(p, top) for p in parts]
         return top, picks[0], picks[1], picks[2] if self.powers_p is not None else None
 
     def _table(self, x: Tensor) -> Tensor:
@@ -137,17 +137,28 @@ def _power_table(x: Tensor, top: int) -> Tensor:
     return torch.cat(table, dim=1)
 
 
-def _table_columns(powers: np.ndarray) -> Tensor:
-    """The columns of :func:`_power_table` for powers (m, n): (m n,), row by row."""
-    n = powers.shape[1]
-    return torch.from_numpy((powers * n + np.arange(n)).reshape(-1))
+def _selection(powers: np.ndarray, top: int) -> Tensor:
+    """The columns of :func:`_power_table` (powers up to ``top``) for powers (m, n), as a 0/1
+    matrix ((top + 1) n, m n) whose column ``j n + i`` picks ``x_i ** powers[j, i]``."""
+    m, n = powers.shape
+    picked = (powers * n + np.arange(n)).reshape(-1)
+    selection = np.zeros(((top + 1) * n, m * n))
+    selection[picked, np.arange(m * n)] = 1.0
+    return torch.from_numpy(selection)
 
 
-def _monomials(table: Tensor, columns: Tensor, shape: tuple[int, ...]) -> Tensor:
-    """``prod_i x_i ** powers[j, i]``, (batch, m), from the power table of x and the columns
-    (:func:`_table_columns`) of powers of shape (m, n)."""
-    picked = table.index_select(1, columns)
-    return picked.reshape(table.shape[0], *shape).prod(dim=-1)
+def _monomials(table: Tensor, selection: Tensor, shape: tuple[int, ...]) -> Tensor:
+    """``prod_i x_i ** powers[j, i]``, (batch, m), from the power table of x and the
+    selection (:func:`_selection`) of powers of shape (m, n).
+
+    A product with a 0/1 matrix and of factors, not an index and ``Tensor.prod``: their
+    gradients (a scatter with repeated indices, a cumprod) are what the ONNX export of a
+    ``--prior sindyc`` model's Lie derivatives cannot write."""
+    picked = (table @ selection.to(table)).reshape(table.shape[0], *shape)
+    out = picked[..., 0]
+    for i in range(1, shape[-1]):
+        out = out * picked[..., i]
+    return out
 
 
 def _library(
