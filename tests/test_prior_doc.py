@@ -548,3 +548,12 @@ def test_what_the_ensemble_section_says() -> None:
             )
             if ref is not None:
                 np.testing.assert_allclose(member, ref["mean_abs_error"]["zoh"], rtol=1e-9)
+
+
+def test_what_the_c3_prior_sindyc_bullet_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    run = json.loads((RESULTS / "horizons" / "sindyc-cli" / "c3-seed0-run.json").read_text())
+    start = run["summary"]["initial_validation_error"]
+    assert run["summary"]["stopped"] == "diverged" and start > 1
+    assert f"seed 0's data validates at {start:.0f} before training" in text
+    assert f'"the given start validates at {start:.3g} before training: worse than' in text

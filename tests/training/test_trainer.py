@@ -429,6 +429,19 @@ def test_a_run_from_new_weights_takes_its_first_epoch_as_best(
     assert result.best_epoch == 0 and result.best_validation_error == 2.0
 
 
+def test_a_kept_start_survives_a_first_epoch_that_diverges(
+    c1_data: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    start, weights = _given_start(c1_data, tmp_path, monkeypatch)
+    scores = iter([1.0])
+    monkeypatch.setattr(trainer_module, "_validate", lambda *a, **k: next(scores, math.nan))
+    with pytest.raises(TrainingDiverged, match="best.safetensors still holds the given start"):
+        train(c1_data, _tiny(epochs=2), tmp_path / "tuned", init=start, progress=False)
+    saved = load_checkpoint(tmp_path / "tuned" / "best.safetensors").model.state_dict()
+    for key, value in weights.items():
+        assert torch.equal(saved[key], value), key
+
+
 def test_a_start_worse_than_a_constant_prediction_is_called_so() -> None:
     assert start_note(0.07).endswith("validates at 0.07 before training")
     for bad in (44_246.2, math.inf, math.nan):

@@ -114,6 +114,8 @@ def what_is_kept(state: TrainState, folder: RunFolder | None) -> str:
     """The end of a divergence message: which checkpoints survive, truthfully."""
     if folder is None:
         return "no run folder was written"
+    if state.epoch == 0 and state.best_epoch == -1 and folder.best.is_file():
+        return f"no epoch was saved; best.safetensors still holds the given start ({folder.best})"
     if state.epoch == 0:
         return "no checkpoint was saved (nothing was learned)"
     return f"the last good checkpoints are kept (epoch {state.epoch - 1})"
