@@ -139,3 +139,18 @@ def test_a_fit_that_is_no_prior_is_refused(
     line = _one_line(capsys)
     assert "--prior sindyc: Newton does not invert" in line and "train without --prior" in line
     assert not (tmp_path / "run").exists()
+
+
+def test_two_inputs_are_refused_before_the_fit(tmp_path: Path) -> None:
+    """A prior has one input: --prior sindyc on two-input logs says so before fitting."""
+    from flinn.systems import TwoLinkArm
+    from flinn.training.prior import fitted_prior
+
+    logs = simulate_dataset(TwoLinkArm(), trajectories=3, duration=0.2, rate=200.0, seed=0)
+    config = TINY.replace(model=dataclasses.replace(TINY.model, prior="sindyc"))
+
+    def fit(*args: object) -> None:
+        raise AssertionError("fitted")
+
+    with pytest.raises(ConfigError, match="a prior has one input for now, the data 2"):
+        fitted_prior(config, logs, tmp_path / "prior.py", fit)  # type: ignore[arg-type]

@@ -136,6 +136,8 @@ def fitted_prior(
     """
     if fit is None:
         raise ConfigError(_NOT_FITTED)
+    if train.m != 1:
+        raise ConfigError(f"--prior sindyc: a prior has one input for now, the data {train.m}")
     system, text = fit(train, outputs)
     x = torch.as_tensor(np.concatenate([t.x for t in train]))
     try:
