@@ -34,6 +34,7 @@ RUN_FILE_NAMES = frozenset(
         "data.npz",
         "zero_input.npz",
         "init.safetensors",
+        "prior.py",
         ".lock",
     }
 )
