@@ -91,7 +91,7 @@ def test_a_changed_prior_py_is_refused_after_a_move(run: Path, tmp_path: Path) -
     (moved / "prior.py").write_text((moved / "prior.py").read_text() + "\n# edited\n")
     shutil.move(str(run / "prior.py"), str(tmp_path / "gone.py"))
     try:
-        with pytest.raises(Exception, match="the file is gone"):
+        with pytest.raises(Exception, match="the file is gone .* is another file"):
             flinn.load(moved)  # same name, another SHA-256: not the recorded prior
     finally:
         shutil.move(str(tmp_path / "gone.py"), str(run / "prior.py"))

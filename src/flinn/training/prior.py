@@ -183,12 +183,13 @@ def prior_system(spec: str, near: Path | None = None) -> ControlAffineSystem:
     path, _, name = body.rpartition(":")
     if not sep or not path or not name:
         raise ConfigError(f"prior {spec!r}: not 'file:<path>:<NAME>:sha256:<hex>'")
-    where = Path(path)
+    where, beside = Path(path), None
     if not where.is_file() and near is not None and (near / where.name).is_file():
-        moved = near / where.name
-        where = moved if _sha256(moved) == digest else where
+        beside = near / where.name
+        where = beside if _sha256(beside) == digest else where
     if not where.is_file():
-        raise ConfigError(f"--prior {where}:{name}: the file is gone")
+        other = f" ({beside} is another file: its SHA-256 differs)" if beside else ""
+        raise ConfigError(f"--prior {where}:{name}: the file is gone{other}")
     if _sha256(where) != digest:
         raise ConfigError(
             f"--prior {where}:{name}: the file changed since the model was trained "
