@@ -433,7 +433,9 @@ def test_what_the_pendulum_bullet_says() -> None:
     assert f"better at 0.1 s ({ratio[0, 0]:.4g}x theta, {ratio[0, 1]:.4g}x omega)" in text
     assert f"worse from 0.5 s on ({ratio[1:].min():.4g}-{ratio[1:].max():.3g}x)" in text
     assert (ratio[0] < 1).all() and (ratio[1:] > 1).all()
-    assert "-9.557 sin(1 x0)" in (where / "prior.py").read_text()
+    fitted = [ln for ln in (where / "prior.py").read_text().splitlines() if ln.startswith("#  ")]
+    assert "-9.557 sin(1 x0)" in fitted[1] and "-0.469 x1" in fitted[1]
+    assert "an `omega'` equation of 36 terms" in text and fitted[1].count(" + ") + 1 == 36
 
 
 def test_the_pendulum_loops_the_bullet_quotes() -> None:
@@ -556,4 +558,6 @@ def test_what_the_c3_prior_sindyc_bullet_says() -> None:
     start = run["summary"]["initial_validation_error"]
     assert run["summary"]["stopped"] == "diverged" and start > 1
     assert f"seed 0's data validates at {start:.0f} before training" in text
+    bench = json.loads((RESULTS / "horizons" / "sindyc" / "c3-seed0-run.json").read_text())
+    assert f"all the data: {bench['summary']['initial_validation_error']:,.0f})" in text
     assert f'"the given start validates at {start:.3g} before training: worse than' in text
