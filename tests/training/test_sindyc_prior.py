@@ -154,3 +154,11 @@ def test_two_inputs_are_refused_before_the_fit(tmp_path: Path) -> None:
 
     with pytest.raises(ConfigError, match="a prior has one input for now, the data 2"):
         fitted_prior(config, logs, tmp_path / "prior.py", fit)  # type: ignore[arg-type]
+
+
+def test_the_python_api_fits_and_saves_the_prior(data: Path, tmp_path: Path) -> None:
+    model = flinn.fit(Dataset.load(data), TINY, tmp_path / "run", prior="sindyc", progress=False)
+    assert model.has_prior and (tmp_path / "run" / "prior.py").is_file()
+    spec = str(load_config(tmp_path / "run" / "config.toml").model.prior)
+    assert spec.startswith(f"file:{(tmp_path / 'run' / 'prior.py').resolve()}:MODEL:sha256:")
+    assert flinn.load(tmp_path / "run").has_prior  # the saved run loads with its prior
