@@ -543,13 +543,10 @@ def test_what_the_ensemble_section_says() -> None:
     for system in ("c1", "c2", "c3"):  # the members are the recipe runs the tables compare with
         found = json.loads((RESULTS / "ensemble" / f"{system}.json").read_text())
         for k, member in enumerate(found["members"]):
-            ref = (
-                json.loads((RESULTS / "ramp" / f"default-{system}-seed{k}.json").read_text())
-                if (RESULTS / "ramp" / f"default-{system}-seed{k}.json").is_file()
-                else None
-            )
-            if ref is not None:
-                np.testing.assert_allclose(member, ref["mean_abs_error"]["zoh"], rtol=1e-9)
+            path = RESULTS / "ramp" / f"default-{system}-seed{k}.json"
+            if path.is_file():  # C2 has a scored recipe run for seed 0 only
+                ref = json.loads(path.read_text())["mean_abs_error"]["zoh"]
+                np.testing.assert_allclose(member, ref, rtol=1e-9)
 
 
 def test_what_the_c3_prior_sindyc_bullet_says() -> None:

@@ -5,8 +5,10 @@ linearization: tests/models/test_prior_model.py.)"""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -72,29 +74,32 @@ def test_the_prior_is_sindycs_fit_of_the_training_split(run: Path, data: Path) -
     )
 
 
-def test_a_moved_run_folder_still_loads(run: Path, tmp_path: Path) -> None:
+@contextlib.contextmanager
+def _moved(run: Path, tmp_path: Path) -> Iterator[Path]:
+    """A copy of ``run`` elsewhere, while the run's own ``prior.py`` (its recorded path) is
+    gone; the file is put back afterwards, for the module's other tests."""
     moved = tmp_path / "elsewhere"
     shutil.copytree(run, moved)
-    shutil.move(str(run / "prior.py"), str(tmp_path / "gone.py"))  # the recorded path is gone
+    shutil.move(str(run / "prior.py"), str(tmp_path / "gone.py"))
     try:
+        yield moved
+    finally:
+        shutil.move(str(tmp_path / "gone.py"), str(run / "prior.py"))
+
+
+def test_a_moved_run_folder_still_loads(run: Path, tmp_path: Path) -> None:
+    with _moved(run, tmp_path) as moved:
         model = flinn.load(moved)
         assert model.has_prior
         with pytest.raises(Exception, match="the file is gone"):
             flinn.load(run)
-    finally:
-        shutil.move(str(tmp_path / "gone.py"), str(run / "prior.py"))
 
 
 def test_a_changed_prior_py_is_refused_after_a_move(run: Path, tmp_path: Path) -> None:
-    moved = tmp_path / "elsewhere"
-    shutil.copytree(run, moved)
-    (moved / "prior.py").write_text((moved / "prior.py").read_text() + "\n# edited\n")
-    shutil.move(str(run / "prior.py"), str(tmp_path / "gone.py"))
-    try:
+    with _moved(run, tmp_path) as moved:
+        (moved / "prior.py").write_text((moved / "prior.py").read_text() + "\n# edited\n")
         with pytest.raises(Exception, match="the file is gone .* is another file"):
             flinn.load(moved)  # same name, another SHA-256: not the recorded prior
-    finally:
-        shutil.move(str(tmp_path / "gone.py"), str(run / "prior.py"))
 
 
 def _one_line(capsys: pytest.CaptureFixture[str]) -> str:

@@ -114,7 +114,7 @@ def what_is_kept(state: TrainState, folder: RunFolder | None) -> str:
     """The end of a divergence message: which checkpoints survive, truthfully."""
     if folder is None:
         return "no run folder was written"
-    if state.epoch == 0 and state.best_epoch == -1 and folder.best.is_file():
+    if state.epoch == 0 and folder.best.is_file():  # only a kept start is saved before epoch 0
         return f"no epoch was saved; best.safetensors still holds the given start ({folder.best})"
     if state.epoch == 0:
         return "no checkpoint was saved (nothing was learned)"
