@@ -1,6 +1,7 @@
 """Where a training step's time goes: forward + backward of L1 on a batch of windows.
 
-Run: ``python benchmarks/bench_step.py [--batch 256] [--window 100] [--profile] [--bf16]``.
+Run: ``python benchmarks/bench_step.py [--batch 256] [--window 100] [--profile] [--bf16]
+[--shooting S]``.
 Prints numbers; asserts nothing.
 
 The achieved rate is the step's FLOPs (``torch.utils.flop_counter.FlopCounterMode``) over
@@ -9,7 +10,8 @@ its median time; the reference is a matmul of the MLPs' hidden shape ``(batch * 
 both see the same share of a busy machine (a single short matmul dodges the scheduler and
 looks faster than anything long can be). ``--profile`` adds torch.profiler's top operators,
 ``--bf16`` the same step under ``torch.autocast("cpu", torch.bfloat16)`` (speed only: its
-accuracy is not measured here).
+accuracy is not measured here), ``--shooting S`` the whole loss (``flinn_loss``) with
+``[loss] shooting = S`` against the same loss with the paper's single shot.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 import flinn.models.mlp
-from flinn.losses import trajectory_loss
+from flinn.losses import LossWeights, flinn_loss, trajectory_loss
 from flinn.models import FLNet, ModelConfig
 from flinn.runtime import set_threads
 
@@ -51,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--bf16", action="store_true")
+    parser.add_argument("--shooting", type=int, default=0, help="S, steps per short shot")
     args = parser.parse_args(argv)
     threads = set_threads(args.threads)
     batch, m = args.batch, args.window
@@ -84,6 +87,15 @@ def main(argv: list[str] | None = None) -> int:
                 loss = trajectory_loss(model.predict(x, u), x[:, 1:])
             loss.backward()
 
+        def whole_loss(shooting: int, model=model, x=x, u=u) -> Callable[[], None]:
+            weights = LossWeights(shooting=shooting)
+
+            def step() -> None:
+                model.zero_grad(set_to_none=True)
+                flinn_loss(model, x, u, eps3=10.0, weights=weights).total.backward()
+
+            return step
+
         z = torch.randn(batch, m, n, generator=gen).requires_grad_()
 
         def input_to_v(model=model, x=x, u=u) -> None:
@@ -114,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         if args.bf16:
             fns["bf16"] = step_bf16
+        if args.shooting:
+            fns["one_shot"], fns["shots"] = whole_loss(0), whole_loss(args.shooting)
         t = medians(fns, args.rounds)
         rate, mm_rate = flops / t["step"] / 1e9, reps * mm_flops / t["matmul"] / 1e9
         print(
@@ -135,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  bf16 autocast step {1e3 * t['bf16']:.1f} ms "
                 f"({t['step'] / t['bf16']:.2f}x the float32 step)"
+            )
+        if args.shooting:
+            print(
+                f"  the whole loss, one shot {1e3 * t['one_shot']:.1f} ms; with shooting = "
+                f"{args.shooting} {1e3 * t['shots']:.1f} ms ({t['shots'] / t['one_shot']:.2f}x)"
             )
         if args.profile:
             from torch.profiler import ProfilerActivity, profile

@@ -16,6 +16,7 @@ from flinn.losses import (
     input_bound_loss,
     one_step_loss,
     pole_magnitude_loss,
+    shot_windows,
     trajectory_loss,
 )
 from flinn.models import DiscreteLinearModel, FLNet, ModelConfig
@@ -88,6 +89,49 @@ def test_balance_horizons_is_a_boolean_left_out_of_configs_at_its_default() -> N
     assert TrainConfig.from_dict(config.to_dict()).loss.balance_horizons is True
     with pytest.raises(ConfigError, match="balance_horizons"):
         LossWeights(balance_horizons=1)  # type: ignore[arg-type]
+
+
+def test_shot_windows_start_each_shot_at_its_measured_state() -> None:
+    x = torch.arange(2 * 8 * 3, dtype=torch.float64).reshape(2, 8, 3)  # m = 7
+    u = torch.arange(2 * 8, dtype=torch.float64).reshape(2, 8)
+    xs, us = shot_windows(x, u, 3)  # shots 0..3 and 3..6 of each window; step 7 left out
+    assert xs.shape == (4, 4, 3) and us.shape == (4, 4)
+    assert torch.equal(xs[1], x[0, 3:7]) and torch.equal(xs[2], x[1, 0:4])
+    assert torch.equal(us[3], u[1, 3:7])
+    u3 = torch.stack([u, -u], dim=-1)  # several inputs: (batch, m + 1, inputs)
+    _, us3 = shot_windows(x, u3, 3)
+    assert us3.shape == (4, 4, 2) and torch.equal(us3[3], u3[1, 3:7])
+
+
+def test_multiple_shooting_is_the_mean_of_the_long_shot_and_the_short_ones() -> None:
+    model, x, u = model_and_data()  # windows of m = 8 steps
+    single = flinn_loss(model, x, u, eps3=10.0)
+    # A shot as long as the window (or longer) is the paper's L1.
+    for length in (8, 9, 1000):
+        same = flinn_loss(model, x, u, eps3=10.0, weights=LossWeights(shooting=length))
+        assert float(same.l1.detach()) == float(single.l1.detach())
+    shots = flinn_loss(model, x, u, eps3=10.0, weights=LossWeights(shooting=4))
+    # The short shots by hand: each window's two shots, each from its own measured start.
+    by_hand = []
+    for start in (0, 4):
+        r = model.rollout(x[:, start : start + 5], u[:, start : start + 5])
+        by_hand.append(float(trajectory_loss(r.x_hat, x[:, start + 1 : start + 5]).detach()))
+    one_shot = float(single.l1.detach())
+    assert float(shots.l1.detach()) == pytest.approx((one_shot + sum(by_hand) / 2) / 2, rel=1e-12)
+    assert float(shots.l1.detach()) != pytest.approx(one_shot, rel=1e-6)
+    shots.total.backward()  # the short shots carry the graph
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+
+
+def test_shooting_is_an_integer_left_out_of_configs_at_its_default() -> None:
+    from flinn.training.config import TrainConfig
+
+    assert "shooting" not in TrainConfig().to_dict()["loss"]
+    config = TrainConfig.from_dict({"loss": {"shooting": 10}})
+    assert TrainConfig.from_dict(config.to_dict()).loss.shooting == 10
+    for bad in (-1, 2.5, True, "10"):
+        with pytest.raises(ConfigError, match="shooting"):
+            LossWeights(shooting=bad)  # type: ignore[arg-type]
 
 
 def test_remark_1_l2_is_flat_when_controllable() -> None:

@@ -7,11 +7,13 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 
 from flinn.evaluation.report import update_results_tables
+from flinn.training.recipes import TUNED
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "prior.md"
@@ -213,7 +215,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 44  # every variant's file is committed and tabled
+    assert len(_horizons()) == 50  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
@@ -221,6 +223,8 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         ("SINDYc's model as the prior", "C1", "prior"): 3,
         ("--prior sindyc", "C1", "prior"): 3,
         ("L-BFGS polish", "C3", "no prior"): 3,
+        ("multiple shooting, S = 20", "C1", "no prior"): 3,
+        ("multiple shooting, S = 20", "C3", "no prior"): 3,
     }
 
 
@@ -558,3 +562,41 @@ def test_what_the_c3_prior_sindyc_bullet_says() -> None:
     bench = json.loads((RESULTS / "horizons" / "sindyc" / "c3-seed0-run.json").read_text())
     assert f"all the data: {bench['summary']['initial_validation_error']:,.0f})" in text
     assert f'"the given start validates at {start:.3g} before training: worse than' in text
+
+
+def test_what_the_multiple_shooting_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    h, ms = _horizons(), "multiple shooting, S = 20"
+    c3 = [h[(ms, "C3", "no prior", s)] for s in ("x1", "x2", "x3", "x4")]
+    polish = h[("L-BFGS polish", "C3", "no prior", "x1")][8]
+    ensemble = json.loads((RESULTS / "ensemble" / "summary.json").read_text())["rows"]
+    ensemble_c3 = next(r[6] for r in ensemble if r[:2] == ["C3", "x1"])
+    assert (
+        f"x1 at 0.1 s is {c3[0][4]:.4g}x the recipe's error: {c3[0][8]:.4g}x the analytic "
+        f"baseline, against {c3[0][9]:.4g}x (the L-BFGS polish: {polish:.4g}x; the ensemble: "
+        f"{ensemble_c3:.4g}x; the target is 2x)"
+    ) in text
+    assert c3[0][4] < 1 and c3[0][8] > 2  # better than the recipe, and still above the target
+    others = [*c3[0][5:8], *(v for r in c3[1:] for v in r[4:8])]
+    assert f"The other entries are {min(others):.4g}-{max(others):.4g}x the recipe's" in text
+    free = [r[10] for r in c3]
+    assert f"the free runs at 2 s {min(free):.4g}-{max(free):.4g}x" in text
+    c1 = [h[(ms, "C1", "no prior", s)] for s in ("x1", "x2")]
+    assert min(v for r in c1 for v in r[4:8]) > 1  # "worse at every horizon"
+    assert f"x1 {min(c1[0][4:8]):.4g}-{max(c1[0][4:8]):.4g}x the recipe's error" in text
+    assert f"{c1[0][8]:.4g}x the analytic baseline at 0.1 s against {c1[0][9]:.4g}x" in text
+    assert f"free runs gain ({c1[0][10]:.4g}x and {c1[1][10]:.4g}x at 2 s" in text
+    runs = [r for r in json.loads((RESULTS / "horizons" / "runs.json").read_text())["rows"]
+            if r[0] == ms]  # fmt: skip
+    assert len(runs) == 6 and all(r[8] > r[9] for r in runs)  # "worse on all six runs"
+    validation = [r[8] / r[9] for r in runs]
+    assert f"({min(validation):.3g}-{max(validation):.3g}x the recipe's best)" in text
+    times = [r[6] / r[7] for r in runs]
+    assert f"The trainings took {min(times):.1f}-{max(times):.1f}x the recipe's seconds" in text
+    bench = (RESULTS / "horizons" / "shooting-step-cost.txt").read_text()
+    ratios = re.findall(r"with shooting = 20 [\d.]+ ms \(([\d.]+)x\)", bench)
+    batches = re.findall(r"batch (\d+), m 100", bench)
+    assert batches == ["256", "64"] and len(ratios) == 4  # C1-like, C3-like per batch
+    assert (TUNED["c1"]["batch_size"], TUNED["c3"]["batch_size"]) == (256, 64)
+    assert f"takes {ratios[0]}x the single shot's at C1's recipe batch (256" in text
+    assert f"and {ratios[3]}x at C3's (64)" in text

@@ -26,6 +26,7 @@ __all__ = [
     "input_bound_loss",
     "one_step_loss",
     "pole_magnitude_loss",
+    "shot_windows",
     "trajectory_loss",
 ]
 
@@ -60,6 +61,10 @@ class LossWeights:
     #: L1 with every step of the window on an equal footing (:func:`trajectory_loss`);
     #: False (default): the paper's mean, where the late steps' errors dominate.
     balance_horizons: bool = False
+    #: Multiple shooting: with ``shooting = S > 0``, L1 is the mean of the window's one
+    #: shot from its first state and of its shots of S steps, each from the measured state
+    #: at its start (:func:`shot_windows`). 0 (default): the paper's single shot.
+    shooting: int = 0
 
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "a3", "a4", "a5", "prior_weight"):
@@ -71,6 +76,9 @@ class LossWeights:
             raise ConfigError(
                 f"LossWeights.balance_horizons must be true or false, got {self.balance_horizons!r}"
             )
+        shooting = self.shooting
+        if isinstance(shooting, bool) or not isinstance(shooting, int) or shooting < 0:
+            raise ConfigError(f"LossWeights.shooting must be an integer >= 0, got {shooting!r}")
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,25 @@ def trajectory_loss(
     per_step = err.sum(dim=-1).mean(dim=0)  # (m,)
     size = per_step.detach()
     return (per_step / size.clamp_min(torch.finfo(size.dtype).tiny)).mean() * size.mean()
+
+
+def shot_windows(x: Tensor, u: Tensor, length: int) -> tuple[Tensor, Tensor]:
+    """Windows cut into shots of ``length`` steps, each starting at a measured state.
+
+    Shot ``j`` of a window covers its steps ``j length .. (j + 1) length``; steps after the
+    last whole shot are left out.
+
+    Args:
+        x: states, ``(batch, m + 1, n)``.
+        u: inputs, ``(batch, m + 1)``, or ``(batch, m + 1, inputs)``.
+        length: steps per shot, ``1 <= length <= m``.
+
+    Returns:
+        ``(batch * (m // length), length + 1, n)`` states and the inputs cut alike.
+    """
+    xs = x.unfold(1, length + 1, length).movedim(-1, 2)  # (batch, shots, length + 1, n)
+    us = u.unfold(1, length + 1, length).movedim(-1, 2)
+    return xs.reshape(-1, length + 1, x.shape[-1]), us.reshape(-1, length + 1, *u.shape[2:])
 
 
 def controllability_loss(linear: DiscreteLinearModel, eps2: float = EPS2) -> Tensor:
@@ -271,8 +298,13 @@ def flinn_loss(
         raise ArgumentError(f"eps3 must be > 0, got {eps3}")
     w = weights if weights is not None else LossWeights()
     r = rollout if rollout is not None else model.rollout(x, u)
+    l1 = trajectory_loss(r.x_hat, x[:, 1:], state_weights, w.balance_horizons)
+    if 0 < w.shooting < x.shape[1] - 1:
+        x_shots, u_shots = shot_windows(x, u, w.shooting)
+        x_hat = model.rollout(x_shots, u_shots).x_hat
+        l1 = (l1 + trajectory_loss(x_hat, x_shots[:, 1:], state_weights, w.balance_horizons)) / 2
     terms = {
-        "l1": trajectory_loss(r.x_hat, x[:, 1:], state_weights, w.balance_horizons),
+        "l1": l1,
         "l2": controllability_loss(model.linear, eps2),
         "l3": input_bound_loss(r.v, eps3),
         "l4": pole_magnitude_loss(model.linear),

@@ -171,8 +171,9 @@ class TrainConfig:
         """Plain nested dict (tuples as lists), the TOML file's content (a single-input
         model's table as it always was: see :meth:`ModelConfig.to_dict`)."""
         data = {**dataclasses.asdict(self), "model": self.model.to_dict()}
-        if not self.loss.balance_horizons:  # at its default: stored as it always was
-            del data["loss"]["balance_horizons"]
+        for key in ("balance_horizons", "shooting"):  # at their defaults: stored as always
+            if not getattr(self.loss, key):
+                del data["loss"][key]
         return _plain(data)
 
     @classmethod

@@ -29,6 +29,9 @@ seed 0 unless the name says otherwise):
   ``benchmarks/lbfgs_polish.py`` (L-BFGS on its own training loss, selected on its
   validation split; docs/results/prior/polish/), against the recipe (C3: seeds 0, 1, 2;
   ``lbfgs-default-c2-seed0.json``: C2, seed 0, the one C2 seed with a scored recipe run).
+* ``shooting-default-<system>-seed<K>.json``: the no-prior recipe with ``[loss] shooting =
+  20`` (``shooting-20.toml``: L1 the mean of the window's one shot and its shots of 20
+  steps, each from its measured start), against the recipe (C1 and C3: seeds 0, 1, 2).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -61,6 +64,8 @@ VARIANTS = [
     ("--prior sindyc", "sindyc-cli-c1", "foh", "default-c1", "zoh"),
     ("L-BFGS polish", "lbfgs-default-c2", "zoh", "default-c2", "zoh"),
     ("L-BFGS polish", "lbfgs-default-c3", "zoh", "default-c3", "zoh"),
+    ("multiple shooting, S = 20", "shooting-default-c1", "zoh", "default-c1", "zoh"),
+    ("multiple shooting, S = 20", "shooting-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
 
