@@ -123,6 +123,41 @@ def test_multiple_shooting_is_the_mean_of_the_long_shot_and_the_short_ones() -> 
     assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
 
 
+def test_one_step_loss_with_a_prior_starts_newton_at_each_steps_state(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The one-step error's Newton inverse starts a sample from its root, at the step's
+    measured state, and its value is that of Newton from the data's mean (the root is
+    unique)."""
+    import flinn.models.flnet as flnet_module
+    from flinn.analytic import AnalyticLinearization
+    from flinn.systems import C1
+
+    torch.manual_seed(0)
+    config = ModelConfig(prior="nominal:test", coupling_hidden=(8,), alpha_hidden=(8,))
+    model = FLNet(2, 1e-3, config, prior=AnalyticLinearization(C1()))
+    gen = torch.Generator().manual_seed(1)
+    x = torch.cumsum(0.01 * torch.randn(4, 33, 2, generator=gen), dim=1) + torch.tensor([1.0, 0])
+    u = torch.randn(4, 33, generator=gen)
+    model.from_data_statistics(x.reshape(-1, 2), u.reshape(-1))
+    v = model.rollout(x, u).v
+    scale = increment_scale(x, model.dt)
+    starts = []
+    inverse = flnet_module.prior_inverse
+
+    def spy(maps, w, guess, fallback=None):  # noqa: ANN001, ANN202
+        starts.append(guess)
+        return inverse(maps, w, guess, fallback)
+
+    monkeypatch.setattr(flnet_module, "prior_inverse", spy)
+    value = float(one_step_loss(model, x, v, scale).detach())
+    ks = torch.arange(0, 32, 2)  # 16 evenly strided steps of the 32
+    assert torch.equal(starts[-1], x[:, ks].to(starts[-1]))
+    from_mean = model.phi_inverse
+    monkeypatch.setattr(model, "phi_inverse", lambda z, guess=None: from_mean(z))
+    assert value == pytest.approx(float(one_step_loss(model, x, v, scale).detach()), rel=1e-5)
+
+
 def test_shooting_is_an_integer_left_out_of_configs_at_its_default() -> None:
     from flinn.training.config import TrainConfig
 

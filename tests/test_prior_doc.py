@@ -600,3 +600,29 @@ def test_what_the_multiple_shooting_section_says() -> None:
     assert (TUNED["c1"]["batch_size"], TUNED["c3"]["batch_size"]) == (256, 64)
     assert f"takes {ratios[0]}x the single shot's at C1's recipe batch (256" in text
     assert f"and {ratios[3]}x at C3's (64)" in text
+
+
+def test_what_the_step_cost_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+
+    def per_epoch(system: str, seed: int) -> float:
+        prior, plain = (json.loads((RESULTS / "ramp" / f"{stem}-seed{seed}.json").read_text())
+                        ["summary"] for stem in (system, f"default-{system}"))  # fmt: skip
+        return (prior["seconds"] / prior["epochs_run"]) / (plain["seconds"] / plain["epochs_run"])
+
+    c1, c3 = ([per_epoch(s, k) for k in (0, 1, 2)] for s in ("c1", "c3"))
+    assert f"C1 {min(c1):.2f}-{max(c1):.2f}x, C2 {per_epoch('c2', 0):.2f}x (seed 0" in text
+    assert f"C3 {min(c3):.2f}-{max(c3):.2f}x. C1 is at the limit, and C3 misses it" in text
+    assert min(c3) > 1.5 and max(c1) > 1.5 > min(c1)
+    epochs = json.loads((RESULTS / "step-cost" / "c3-epochs.json").read_text())
+    before, after = epochs["prior_before"], epochs["prior_after"]
+    assert len(before) == len(after) == 9
+    assert [e["val_error"] for e in before] == [e["val_error"] for e in after]  # same training
+    assert f"in {after[-1]['seconds']:.0f} s instead of {before[-1]['seconds']:.0f} s" in text
+    for name, column in (("before.txt", 0), ("after.txt", 1)):
+        bench = (RESULTS / "step-cost" / name).read_text()
+        found = re.findall(r"(c\d): batch .*: ([\d.]+)x", bench)
+        assert [s for s, _ in found] == ["c1", "c2", "c3"]
+        for system, ratio in found:
+            row = re.search(rf"\| {system.upper()} \| ([\d.]+)x \| ([\d.]+)x \|", text)
+            assert row is not None and row.group(column + 1) == ratio, (name, system)

@@ -238,7 +238,8 @@ def one_step_loss(
     ks = torch.arange(0, m, stride, device=x.device)
     x = x.to(v)
     x_k, x_next = x[:, ks], x[:, ks + 1]
-    x_hat = model.phi_inverse(model.linear.step(model.phi(x_k), v[:, ks]))
+    # With a prior, Newton starts from the step's own state, a sample away from the root.
+    x_hat = model.phi_inverse(model.linear.step(model.phi(x_k), v[:, ks]), guess=x_k)
     rate = (x_next - x_k) / model.dt
     err = ((x_hat - x_next) / model.dt) ** 2 / (scale.to(x_hat) + rate**2)
     if state_weights is not None:
