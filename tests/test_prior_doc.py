@@ -626,3 +626,10 @@ def test_what_the_step_cost_section_says() -> None:
         for system, ratio in found:
             row = re.search(rf"\| {system.upper()} \| ([\d.]+)x \| ([\d.]+)x \|", text)
             assert row is not None and row.group(column + 1) == ratio, (name, system)
+    stop = json.loads((RESULTS / "step-cost" / "c3-newton-stop.json").read_text())
+    stop = stop["prior_newton_stop"]
+    assert len(stop) == 9 and stop[0]["val_error"] != after[0]["val_error"]
+    first, last = ([run[k]["val_error"] for run in (stop, after)] for k in (0, -1))
+    said = "after the first epoch, {:.5g} against {:.5g}, and by epoch 9 the run was elsewhere"
+    said += " ({:.4g} against {:.4g}"
+    assert said.format(*first, *last) in text
