@@ -132,6 +132,43 @@ def test_a_file_prior_model_round_trips_and_refuses_a_changed_file(
         flinn.load(tmp_path / "run")
 
 
+def test_a_new_prior_model_trains_at_the_prior_learning_rate_unless_one_is_given(
+    tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The recipes' rates were tuned without a prior; a prior run takes PRIOR_LEARNING_RATE
+    unless --learning-rate or the --config file sets a rate."""
+    from flinn.training.config import load_config
+    from flinn.training.prior import PRIOR_LEARNING_RATE
+    from flinn.training.recipes import GENERIC
+    from flinn.training.toml_format import dumps
+
+    assert GENERIC["learning_rate"] != PRIOR_LEARNING_RATE  # the data's recipe has another
+    table = TINY.to_dict()
+    del table["learning_rate"]
+    config = tmp_path / "no-rate.toml"
+    config.write_text(dumps(table))
+    base = ["train", "--data", str(data), "--config", str(config), "--prior", "nominal"]
+    runs = {"default": [], "flag": ["--learning-rate", "0.004"]}
+    for name, extra in runs.items():
+        argv = [*base, *extra, "--out", str(tmp_path / name), "--threads", "1"]
+        assert cli.main(argv) == 0
+        runs[name] = load_config(tmp_path / name / "config.toml").learning_rate
+    assert runs == {"default": PRIOR_LEARNING_RATE, "flag": 0.004}
+    assert f"learning rate {PRIOR_LEARNING_RATE:g}, a new prior model's" in capsys.readouterr().out
+    table["learning_rate"] = 0.003  # a rate in the config file is the user's too
+    config.write_text(dumps(table))
+    assert cli.main([*base, "--out", str(tmp_path / "file"), "--threads", "1"]) == 0
+    assert load_config(tmp_path / "file" / "config.toml").learning_rate == 0.003
+    train_help = [a.help for a in _train_actions() if "--prior" in a.option_strings][0]
+    assert f"trains at learning rate {PRIOR_LEARNING_RATE:g} unless" in " ".join(train_help.split())
+
+
+def _train_actions():  # noqa: ANN202
+    parser = cli._build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sub.choices["train"]._actions
+
+
 def test_nominal_prior_of_the_data_system(
     tmp_path: Path, data: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -70,7 +70,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'sindyc' (SINDYc's model of the training split, saved as prior.py in the run "
         "folder; needs flinn[peers]) or path/to/file.py:NAME (a FunctionSystem with f and "
         "g); its Algorithm 1 ramps v over each sample unless the config sets "
-        "model.input_hold (docs/prior.md)",
+        "model.input_hold, and it trains at learning rate 0.001 unless --learning-rate or "
+        "the config sets one (docs/prior.md)",
     )
     add_control_arguments(p)
     finish_parser(p, run, device=True)
@@ -160,14 +161,22 @@ def _flag(dest: str) -> str:
 
 def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN201
     """The system's recipe (with ``--init``: the initial model's own configuration),
-    ``--config`` laid over it, the options the user gave on top."""
+    ``--config`` laid over it, the options the user gave on top; a new ``--prior`` model's
+    learning rate is :data:`~flinn.training.prior.PRIOR_LEARNING_RATE` unless one was given."""
     from ..training.initial_model import initial_model
+    from ..training.prior import PRIOR_LEARNING_RATE
     from ..training.recipes import choose_config
 
     base = initial_model(args.init).config if getattr(args, "init", None) else None
     chosen = choose_config(args.system, args.config, base)
     print(chosen.describe())
-    return chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    config = chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    chose_rate = overrides.get("learning_rate") is not None or "learning_rate" in chosen.overridden
+    if getattr(args, "prior", None) and base is None and not chose_rate:
+        rate = PRIOR_LEARNING_RATE
+        print(f"learning rate {rate:g}, a new prior model's (--learning-rate sets another)")
+        config = config.replace(learning_rate=rate)
+    return config
 
 
 def _report_training(result, args: argparse.Namespace) -> int:  # noqa: ANN001

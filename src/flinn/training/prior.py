@@ -40,6 +40,7 @@ from ..systems import ControlAffineSystem, get_system
 from .config import TrainConfig
 
 __all__ = [
+    "PRIOR_LEARNING_RATE",
     "SINDYC",
     "PriorFit",
     "check_prior",
@@ -54,6 +55,11 @@ _NOMINAL = "nominal"
 _FILE = "file:"
 #: The prior fitted to the run's own data when it starts.
 SINDYC = "sindyc"
+#: A new prior run's learning rate where the user sets none: the recipes' (0.002-0.0069)
+#: were tuned without a prior, and with one they make the validation error jump by orders
+#: of magnitude between epochs (docs/prior.md, the learning-rate study); every prior run
+#: measured there used this one.
+PRIOR_LEARNING_RATE = 1e-3
 #: A fit of a data-only prior: ``(training split, output state or None) -> (the fitted
 #: system, the text of a --prior file whose MODEL() rebuilds it)``.
 PriorFit = Callable[[Dataset, Sequence[int] | None], tuple[ControlAffineSystem, str]]
