@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import statistics
-import time
 from collections.abc import Callable
 
 import torch
+from bench_step import medians  # benchmarks/ is on the path of its scripts
 
 from flinn import simulate_dataset
 from flinn.losses import eps3_from_inputs, flinn_loss
@@ -28,19 +27,6 @@ from flinn.runtime import set_threads
 from flinn.systems import get_system
 from flinn.training.prior import prior_maps, with_prior
 from flinn.training.recipes import default_config
-
-
-def medians(fns: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
-    """Median seconds of each function, timed in interleaved rounds (after one warm-up)."""
-    for fn in fns.values():
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(rounds):
-        for key, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            times[key].append(time.perf_counter() - start)
-    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def _step(model: FLNet, x: torch.Tensor, u: torch.Tensor, config) -> Callable[[], None]:  # noqa: ANN001
