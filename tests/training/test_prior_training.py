@@ -155,10 +155,12 @@ def test_a_new_prior_model_trains_at_the_prior_learning_rate_unless_one_is_given
         runs[name] = load_config(tmp_path / name / "config.toml").learning_rate
     assert runs == {"default": PRIOR_LEARNING_RATE, "flag": 0.004}
     assert f"learning rate {PRIOR_LEARNING_RATE:g}, a new prior model's" in capsys.readouterr().out
-    table["learning_rate"] = 0.003  # a rate in the config file is the user's too
-    config.write_text(dumps(table))
-    assert cli.main([*base, "--out", str(tmp_path / "file"), "--threads", "1"]) == 0
-    assert load_config(tmp_path / "file" / "config.toml").learning_rate == 0.003
+    for rate in (0.003, GENERIC["learning_rate"]):  # a rate in the file is the user's too,
+        table["learning_rate"] = rate  # the recipe's own included
+        config.write_text(dumps(table))
+        out = tmp_path / f"file-{rate}"
+        assert cli.main([*base, "--out", str(out), "--threads", "1"]) == 0
+        assert load_config(out / "config.toml").learning_rate == rate
     train_help = [a.help for a in _train_actions() if "--prior" in a.option_strings][0]
     assert f"trains at learning rate {PRIOR_LEARNING_RATE:g} unless" in " ".join(train_help.split())
 

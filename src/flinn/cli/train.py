@@ -166,12 +166,14 @@ def training_config(args: argparse.Namespace, **overrides: object):  # noqa: ANN
     from ..training.initial_model import initial_model
     from ..training.prior import PRIOR_LEARNING_RATE
     from ..training.recipes import choose_config
+    from ..training.toml_format import load_toml
 
     base = initial_model(args.init).config if getattr(args, "init", None) else None
     chosen = choose_config(args.system, args.config, base)
     print(chosen.describe())
     config = chosen.config.replace(**{k: v for k, v in overrides.items() if v is not None})
-    chose_rate = overrides.get("learning_rate") is not None or "learning_rate" in chosen.overridden
+    in_file = args.config is not None and "learning_rate" in load_toml(args.config)
+    chose_rate = overrides.get("learning_rate") is not None or in_file
     if getattr(args, "prior", None) and base is None and not chose_rate:
         rate = PRIOR_LEARNING_RATE
         print(f"learning rate {rate:g}, a new prior model's (--learning-rate sets another)")
