@@ -96,6 +96,13 @@ class InputSignal(abc.ABC):
         return float(self.sample_at(grid).abs().max())
 
 
+def _atan(x: np.ndarray) -> np.ndarray:
+    """``arctan`` element by element through the C library (correctly rounded), not numpy's:
+    numpy's AVX-512 arctan differs in the last bit from its other paths, and so the same
+    seed would give other signals, and other training data, on another CPU."""
+    return np.frompyfunc(math.atan, 1, 1)(x).astype(np.float64)
+
+
 @dataclass(frozen=True)
 class MultiSineConfig:
     """Distribution of the paper's multi-sine excitation (section IV.A).
@@ -195,7 +202,7 @@ class MultiSine(InputSignal):
         tau, period = config.filter_tau, config.resample_period
         wt = frequencies * tau
         gain = amplitudes / np.sqrt(1.0 + wt**2)
-        shift = phases - np.arctan(wt)
+        shift = phases - _atan(wt)
         starts = np.arange(segments) * period
         # Transient coefficients: c_k = y_{k-1}(t_k) - steady_k(t_k), computed in segment order
         # (y_{k-1} at its end contains c_{k-1}).
