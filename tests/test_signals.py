@@ -202,3 +202,16 @@ def test_bad_arguments_raise_argument_error(make):
     with pytest.raises(ArgumentError) as info:
         make()
     assert isinstance(info.value, ValueError) and "\n" not in str(info.value)
+
+
+def test_the_phase_shift_arctan_is_the_c_librarys_on_every_cpu() -> None:
+    """MultiSine's filter shift uses libm's correctly rounded atan, element by element: numpy's
+    AVX-512 arctan differs in the last bit, which changed the paper's C2 and C3 data."""
+    import math
+
+    from flinn.signals import _atan
+
+    x = np.random.default_rng(0).uniform(-50, 50, (7, 3, 4))
+    got = _atan(x)
+    assert got.dtype == np.float64 and got.shape == x.shape
+    assert [float(v) for v in got.ravel()] == [math.atan(v) for v in x.ravel()]
