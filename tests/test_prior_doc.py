@@ -633,3 +633,23 @@ def test_what_the_step_cost_section_says() -> None:
     said = "after the first epoch, {:.5g} against {:.5g}, and by epoch 9 the run was elsewhere"
     said += " ({:.4g} against {:.4g}"
     assert said.format(*first, *last) in text
+
+
+def test_what_the_same_load_c3_prior_run_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    runs = json.loads((RESULTS / "step-cost" / "c3-full-runs.json").read_text())
+    prior, plain = runs["prior"], [runs["no_prior"][f"seed{k}"] for k in (0, 1, 2)]
+    assert prior["epochs_run"] == 107 and all(r["epochs_run"] == 107 for r in plain)
+    assert f"ran the recipe's 107 epochs in {prior['seconds']:.0f} s" in text
+    took = ", ".join(f"{r['seconds']:.0f}" for r in plain[:2]) + f" and {plain[2]['seconds']:.0f} s"
+    assert f"They took {took}" in text
+    ratios = [prior["seconds"] / r["seconds"] for r in plain]
+    assert f"the prior costs {min(ratios):.2f}-{max(ratios):.2f}x per epoch" in text
+    long = json.loads((RESULTS / "horizons" / "long-prior-c3-seed0.json").read_text())["summary"]
+    assert prior["best_validation_error"] == long["best_validation_error"]  # to every digit
+    assert prior["best_epoch"] == long["best_epoch"]
+    said = f"best validation error is {prior['best_validation_error']:.6g} (epoch "
+    assert said + f"{prior['best_epoch']})" in text
+    for k, run in enumerate(plain):
+        ref = json.loads((RESULTS / "ramp" / f"default-c3-seed{k}.json").read_text())["summary"]
+        assert run["best_validation_error"] == ref["best_validation_error"]
