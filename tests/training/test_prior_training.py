@@ -161,14 +161,10 @@ def test_a_new_prior_model_trains_at_the_prior_learning_rate_unless_one_is_given
         out = tmp_path / f"file-{rate}"
         assert cli.main([*base, "--out", str(out), "--threads", "1"]) == 0
         assert load_config(out / "config.toml").learning_rate == rate
-    train_help = [a.help for a in _train_actions() if "--prior" in a.option_strings][0]
-    assert f"trains at learning rate {PRIOR_LEARNING_RATE:g} unless" in " ".join(train_help.split())
+    from flinn.cli.reference import cli_reference  # what docs/cli.md shows
 
-
-def _train_actions():  # noqa: ANN202
-    parser = cli._build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    return sub.choices["train"]._actions
+    (prior_row,) = [row for row in cli_reference().splitlines() if row.startswith("| `--prior`")]
+    assert f"trains at learning rate {PRIOR_LEARNING_RATE:g} unless" in prior_row
 
 
 def test_nominal_prior_of_the_data_system(
