@@ -76,21 +76,28 @@ def test_fit_equals_pysindys_per_trajectory_fit(
     peer: type[SINDYc],
     c3_data: Dataset,
 ) -> None:
-    """The stacked, compressed fit gives pysindy's own multi-trajectory coefficients."""
+    """The stacked, compressed fit gives pysindy's own multi-trajectory coefficients.
+
+    Both fits run on one BLAS thread: this library is ill-conditioned enough that a
+    multi-threaded OpenBLAS (AVX-512, 2 threads) flips one thresholding decision of either,
+    and STLSQ's support then differs by a whole term."""
+    from threadpoolctl import threadpool_limits  # scikit-learn's, so pysindy's too
+
     hp = {"degree": 3, "fourier": 1, "products": True, "threshold": 0.01}
     fitted = peer(grid=[hp])
-    fitted._fit(c3_data, hp)
     library = _library(ps, c3_data.n, 3, 1, True, 1)
     optimizer, dt = ps.STLSQ(threshold=0.01, alpha=1e-6), c3_data.dt
     xs = [np.array(t.x) for t in c3_data]
     us = [np.array(t.u).reshape(-1, 1) for t in c3_data]
-    if peer.discrete:
-        model = ps.DiscreteSINDy(optimizer=optimizer, feature_library=library)
-        increments = [(x[1:] - x[:-1]) / dt for x in xs]
-        model.fit([x[:-1] for x in xs], t=dt, x_next=increments, u=[u[:-1] for u in us])
-    else:
-        model = ps.SINDy(optimizer=optimizer, feature_library=library)
-        model.fit(xs, t=dt, u=us)
+    with threadpool_limits(limits=1, user_api="blas"):
+        fitted._fit(c3_data, hp)
+        if peer.discrete:
+            model = ps.DiscreteSINDy(optimizer=optimizer, feature_library=library)
+            increments = [(x[1:] - x[:-1]) / dt for x in xs]
+            model.fit([x[:-1] for x in xs], t=dt, x_next=increments, u=[u[:-1] for u in us])
+        else:
+            model = ps.SINDy(optimizer=optimizer, feature_library=library)
+            model.fit(xs, t=dt, u=us)
     theirs = model.coefficients()
     assert np.array_equal(fitted.coefficients != 0, theirs != 0)
     assert np.allclose(fitted.coefficients, theirs, rtol=1e-7, atol=1e-9 * np.abs(theirs).max())
