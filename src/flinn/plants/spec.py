@@ -19,7 +19,7 @@ from .base import require_period
 from .checked import CheckedPlant
 from .system import SystemPlant
 
-__all__ = ["as_plant", "plant_from_spec", "require_dimensions"]
+__all__ = ["as_plant", "plant_from_spec", "require_dimensions", "spec_system"]
 
 _FORMS = "gymnasium:ENV_ID, path/to/file.py:NAME, or a built-in system (system:c1)"
 
@@ -47,19 +47,32 @@ def plant_from_spec(
         if not rest:
             raise PlantError(f"--plant {spec!r}: name the environment, e.g. gymnasium:Pendulum-v1")
         return as_plant(gymnasium_plant(rest, dt, seed=seed), dt)
-    if sep and kind == "system":
-        return as_plant(_system(rest, spec), dt, substeps)
+    system = spec_system(spec)
+    if system is not None:
+        return as_plant(system, dt, substeps)
     path, sep, name = text.rpartition(":")
     if sep and path.endswith(".py"):
         from .python_file import load_plant_file
 
         return as_plant(load_plant_file(path, name), dt)
-    if text and ":" not in text and not text.endswith(".py"):
-        return as_plant(_system(text, spec), dt, substeps)
     raise PlantError(f"--plant {spec!r}: give {_FORMS}")
 
 
-def _system(name: str, spec: str) -> Any:
+def spec_system(spec: str) -> ControlAffineSystem | None:
+    """The built-in system that ``spec`` names (``system:NAME`` or a bare ``NAME``), or None
+    where it names another kind of plant.
+
+    Raises:
+        PlantError: a system name that flinn does not know.
+    """
+    text = spec.strip()
+    kind, sep, rest = text.partition(":")
+    if sep and kind == "system":
+        name = rest
+    elif text and not sep and not text.endswith(".py"):
+        name = text
+    else:
+        return None
     try:
         return get_system(name)
     except KeyError as exc:
