@@ -2,14 +2,15 @@
 round, and the closed loop, as a user of a black-box simulator would run them.
 
     PYTHONPATH=src python benchmarks/pendulum_plant.py OUT_FOLDER
-    PYTHONPATH=src python benchmarks/pendulum_plant.py OUT_FOLDER --measure RUN
+    PYTHONPATH=src python benchmarks/pendulum_plant.py OUT_FOLDER --measure RUN [--json F]
 
 The first writes OUT_FOLDER/logs.npz (open loop) and OUT_FOLDER/train.toml, then prints the
 commands to run (train, control, collect, train --init, control). The second runs RUN's
 learned controller and the exact feedback linearization of the pendulum's own equations
 (``theta'' = 15 sin(theta) + 3 u``) side by side on the environment, from the same 20
 starts in half the box and in a tenth of it, poles -3, -4 /s, torque saturated at +-2 N m,
-and prints settled fraction and settling times (1 % of the box width, as flinn control).
+and prints settled fraction and settling times (1 % of the box width, as flinn control);
+``--json F`` also writes them as a table (``{"header", "rows"}``, docs/refresh.py's format).
 
 Pendulum-v1 steps at 0.05 s, the torque is limited to +-2 N m, and gravity needs
 5 sin(theta) N m: beyond 0.41 rad from upright no torque holds it, so loops from far out
@@ -20,6 +21,7 @@ must swing; flinn control starts within half the box
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 
@@ -60,8 +62,8 @@ def logs(count: int, duration: float, seed: int) -> Dataset:
     return Dataset(xs, us, data.dt, None, data.state_names, metadata=data.metadata)
 
 
-def measure(run: Path, poles: tuple[float, float] = (-3.0, -4.0)) -> None:
-    """The learned and the exact law on Pendulum-v1 (see the module docstring)."""
+def measure(run: Path, poles: tuple[float, float] = (-3.0, -4.0)) -> dict:
+    """The learned and the exact law on Pendulum-v1 (see the module docstring), as a table."""
     import torch
 
     from flinn.evaluation.closed_loop import simulate_closed_loop
@@ -89,6 +91,7 @@ def measure(run: Path, poles: tuple[float, float] = (-3.0, -4.0)) -> None:
         ),
         "exact FL": AnalyticController(exact, model.dt, poles=discrete, u_limit=2.0),
     }
+    rows = []
     for fraction in (0.5, 0.1):
         x0 = np.random.default_rng(0).uniform(-0.5, 0.5, (20, 2)) * width * fraction
         for name, law in laws.items():
@@ -99,6 +102,13 @@ def measure(run: Path, poles: tuple[float, float] = (-3.0, -4.0)) -> None:
                 f"{s['settled_fraction']:.0%}, median {s['settling_time_median_s']} s, "
                 f"max {s['settling_time_max_s']} s, offset max {s['offset_max']:.3g} box"
             )
+            times = [
+                "never" if t is None else t
+                for t in (s["settling_time_median_s"], s["settling_time_max_s"])
+            ]
+            rows.append([fraction, name, s["settled_fraction"], *times, s["offset_max"]])
+    header = ["starts in (share of the box)", "law", "settled", "settling median (s)"]
+    return {"header": [*header, "settling max (s)", "offset max (box)"], "rows": rows}
 
 
 def main() -> None:
@@ -107,9 +117,12 @@ def main() -> None:
     parser.add_argument("--trajectories", type=int, default=1000)
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--measure", type=Path, help="a trained run to measure")
+    parser.add_argument("--json", type=Path, help="with --measure: write the table here")
     args = parser.parse_args()
     if args.measure is not None:
-        measure(args.measure)
+        table = measure(args.measure)
+        if args.json is not None:
+            args.json.write_text(json.dumps(table, indent=1) + "\n", encoding="utf-8")
         return
     args.out.mkdir(parents=True, exist_ok=True)
     data = logs(args.trajectories, 2.0, seed=0)
