@@ -215,7 +215,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 50  # every variant's file is committed and tabled
+    assert len(_horizons()) == 56  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
@@ -225,6 +225,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         ("L-BFGS polish", "C3", "no prior"): 3,
         ("multiple shooting, S = 20", "C1", "no prior"): 3,
         ("multiple shooting, S = 20", "C3", "no prior"): 3,
+        ("300 runs of 0.2 s", "C1", "no prior"): 3,
     }
 
 
@@ -653,3 +654,40 @@ def test_what_the_same_load_c3_prior_run_says() -> None:
     for k, run in enumerate(plain):
         ref = json.loads((RESULTS / "ramp" / f"default-c3-seed{k}.json").read_text())["summary"]
         assert run["best_validation_error"] == ref["best_validation_error"]
+
+
+def _per_seed_over_analytic(stem: str, system: str, seeds: tuple[int, ...]) -> np.ndarray:
+    """Per seed, Algorithm 1's mean |error| over the analytic baseline's, (seeds, horizons,
+    states), from the horizons files ``<stem>-seed<K>.json`` (their hold: zoh)."""
+    analytic = json.loads((ROOT / f"docs/results/defaults/{system}-seed0.json").read_text())
+    base = np.asarray(analytic["analytic"]["mean_abs_error"])
+    files = [RESULTS / "horizons" / f"{stem}-seed{k}.json" for k in seeds]
+    return np.array([np.asarray(json.loads(f.read_text())["mean_abs_error"]["zoh"]) / base
+                     for f in files])  # fmt: skip
+
+
+def test_what_the_short_runs_section_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    h = _horizons()
+    x1, x2 = (h[("300 runs of 0.2 s", "C1", "no prior", s)] for s in ("x1", "x2"))
+    assert f"x1 at 0.1 s is {x1[8]:.4g}x the analytic baseline over the three seeds" in text
+    assert f"(the paper's data: {x1[9]:.3g}x; the target is at most 2x)" in text
+    per_seed = _per_seed_over_analytic("shortruns-default-c1", "c1", (0, 1, 2))
+    at_01 = ", ".join(f"{v:.4g}x" for v in per_seed[:-1, 0, 0])
+    assert f"below 2x: {at_01} and {per_seed[-1, 0, 0]:.4g}x" in text
+    assert per_seed[:, 0, 0].max() <= 2
+    assert f"(at most {per_seed[:, 1:, :].max():.3g}x on any seed)" in text
+    assert per_seed[:, 1:, :].max() < 1  # "every state at 0.5, 1 and 2 s stays below"
+    assert f"x1 improves at every horizon ({min(x1[4:8]):.2g}-{max(x1[4:8]):.2g}x" in text
+    assert max(x1[4:8]) < 1
+    assert f"x2 at 0.1 s ({x2[4]:.2f}x); x2 loses at 0.5, 1 and 2 s ({x2[5]:.2f}x," in text
+    assert f"{x2[6]:.2f}x and {x2[7]:.2f}x the recipe's)" in text
+    assert x2[4] < 1 < min(x2[5:8])
+    c3 = [h[("2,400 runs of 1 s", "C3", "no prior", s)] for s in ("x1", "x2", "x3", "x4")]
+    assert f"x1 at 0.1 s is {c3[0][8]:.4g}x the baseline against {c3[0][9]:.4g}x" in text
+    assert f"(up to {max(r[7] for r in c3):.3g}x the recipe's at 2 s)" in text
+    counts = {system: json.loads((RESULTS / "horizons" / f"shortruns-default-{system}-seed0.json")
+                                 .read_text())["run"] for system in ("c1", "c3")}  # fmt: skip
+    assert "--trajectories 300 --duration 0.2" in counts["c1"]
+    assert "--trajectories 2400 --duration 1" in counts["c3"]
+    assert "(60,300 against 60,030)" in text and 300 * 201 == 60_300 and 30 * 2001 == 60_030

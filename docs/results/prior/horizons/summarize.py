@@ -32,6 +32,11 @@ seed 0 unless the name says otherwise):
 * ``shooting-default-<system>-seed<K>.json``: the no-prior recipe with ``[loss] shooting =
   20`` (``shooting-20.toml``: L1 the mean of the window's one shot and its shots of 20
   steps, each from its measured start), against the recipe (C1 and C3: seeds 0, 1, 2).
+* ``shortruns-default-c1-seed<K>.json``: the no-prior recipe on other training data, 300 runs
+  of 0.2 s (``flinn simulate --system c1 --trajectories 300 --duration 0.2 --seed K``, then
+  ``flinn train --data`` on it with ``--system c1``) instead of the paper's 30 runs of 2 s:
+  as many samples, ten times the starts; against the recipe (seeds 0, 1, 2). C3 (seed 0):
+  2,400 runs of 1 s instead of 1,200 of 2 s (its recipe's windows are 100 steps, 0.5 s).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -66,6 +71,8 @@ VARIANTS = [
     ("L-BFGS polish", "lbfgs-default-c3", "zoh", "default-c3", "zoh"),
     ("multiple shooting, S = 20", "shooting-default-c1", "zoh", "default-c1", "zoh"),
     ("multiple shooting, S = 20", "shooting-default-c3", "zoh", "default-c3", "zoh"),
+    ("300 runs of 0.2 s", "shortruns-default-c1", "zoh", "default-c1", "zoh"),
+    ("2,400 runs of 1 s", "shortruns-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
 
