@@ -215,7 +215,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 56  # every variant's file is committed and tabled
+    assert len(_horizons()) == 58  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
@@ -226,6 +226,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         ("multiple shooting, S = 20", "C1", "no prior"): 3,
         ("multiple shooting, S = 20", "C3", "no prior"): 3,
         ("300 runs of 0.2 s", "C1", "no prior"): 3,
+        ("100 runs of 0.6 s", "C1", "no prior"): 3,
     }
 
 
@@ -691,3 +692,17 @@ def test_what_the_short_runs_section_says() -> None:
     assert "--trajectories 300 --duration 0.2" in counts["c1"]
     assert "--trajectories 2400 --duration 1" in counts["c3"]
     assert "(60,300 against 60,030)" in text and 300 * 201 == 60_300 and 30 * 2001 == 60_030
+
+
+def test_what_the_middle_design_bullet_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    h = _horizons()
+    x1, x2 = (h[("100 runs of 0.6 s", "C1", "no prior", s)] for s in ("x1", "x2"))
+    assert f"give x1 at 0.1 s {x1[8]:.4g}x the baseline over the seeds" in text
+    per_seed = _per_seed_over_analytic("midruns-default-c1", "c1", (0, 1, 2))
+    assert per_seed[2, 0, 0] > 2 and per_seed[:2, 0, 0].max() < 2
+    assert f"but seed 2 is above the target ({per_seed[2, 0, 0]:.4g}x)" in text
+    assert f"({x1[7]:.2f}x and {x2[7]:.2f}x the recipe's error)" in text
+    assert min(x1[7], x2[7]) > 1
+    short = h[("300 runs of 0.2 s", "C1", "no prior", "x1")]
+    assert short[8] < x1[8] < x1[9]  # "the gain at 0.1 s grows with the number of starts"

@@ -37,6 +37,8 @@ seed 0 unless the name says otherwise):
   ``flinn train --data`` on it with ``--system c1``) instead of the paper's 30 runs of 2 s:
   as many samples, ten times the starts; against the recipe (seeds 0, 1, 2). C3 (seed 0):
   2,400 runs of 1 s instead of 1,200 of 2 s (its recipe's windows are 100 steps, 0.5 s).
+* ``midruns-default-c1-seed<K>.json``: the same with 100 runs of 0.6 s (as many samples,
+  3.3 times the starts; seeds 0, 1, 2).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -72,6 +74,7 @@ VARIANTS = [
     ("multiple shooting, S = 20", "shooting-default-c1", "zoh", "default-c1", "zoh"),
     ("multiple shooting, S = 20", "shooting-default-c3", "zoh", "default-c3", "zoh"),
     ("300 runs of 0.2 s", "shortruns-default-c1", "zoh", "default-c1", "zoh"),
+    ("100 runs of 0.6 s", "midruns-default-c1", "zoh", "default-c1", "zoh"),
     ("2,400 runs of 1 s", "shortruns-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
