@@ -215,7 +215,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 58  # every variant's file is committed and tabled
+    assert len(_horizons()) == 64  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
@@ -706,3 +706,18 @@ def test_what_the_middle_design_bullet_says() -> None:
     assert min(x1[7], x2[7]) > 1
     short = h[("300 runs of 0.2 s", "C1", "no prior", "x1")]
     assert short[8] < x1[8] < x1[9]  # "the gain at 0.1 s grows with the number of starts"
+
+
+def test_what_the_pinned_output_bullet_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    h = _horizons()
+    c3 = [h[("phi's z1 pinned to x1", "C3", "no prior", s)] for s in ("x1", "x2", "x3", "x4")]
+    c1 = [h[("phi's z1 pinned to x1", "C1", "no prior", s)] for s in ("x1", "x2")]
+    assert f"x1 at 0.1 s goes from {c3[0][9]:.4g}x to {c3[0][8]:.4g}x the baseline" in text
+    others = [*c3[0][5:8], *(v for r in c3[1:] for v in r[4:8])]
+    assert f"but {sum(v > 1 for v in others)} of the other {len(others)} entries get worse" in text
+    assert f"(up to {max(others):.3g}x the recipe's)" in text
+    ratios = [v for r in c1 for v in r[4:8]]
+    assert (
+        min(ratios) > 1 and f"every entry gets worse ({min(ratios):.3g}-{max(ratios):.3g}x)" in text
+    )

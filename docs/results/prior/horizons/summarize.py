@@ -39,6 +39,9 @@ seed 0 unless the name says otherwise):
   2,400 runs of 1 s instead of 1,200 of 2 s (its recipe's windows are 100 steps, 0.5 s).
 * ``midruns-default-c1-seed<K>.json``: the same with 100 runs of 0.6 s (as many samples,
   3.3 times the starts; seeds 0, 1, 2).
+* ``pinned-default-<system>-seed0.json``: the no-prior recipe with phi's first coordinate
+  pinned to the output x1 (a prototype, ``pinned_output.py`` here), against the recipe
+  (C1 and C3, seed 0).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -75,6 +78,8 @@ VARIANTS = [
     ("multiple shooting, S = 20", "shooting-default-c3", "zoh", "default-c3", "zoh"),
     ("300 runs of 0.2 s", "shortruns-default-c1", "zoh", "default-c1", "zoh"),
     ("100 runs of 0.6 s", "midruns-default-c1", "zoh", "default-c1", "zoh"),
+    ("phi's z1 pinned to x1", "pinned-default-c1", "zoh", "default-c1", "zoh"),
+    ("phi's z1 pinned to x1", "pinned-default-c3", "zoh", "default-c3", "zoh"),
     ("2,400 runs of 1 s", "shortruns-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
