@@ -721,3 +721,12 @@ def test_what_the_pinned_output_bullet_says() -> None:
     assert (
         min(ratios) > 1 and f"every entry gets worse ({min(ratios):.3g}-{max(ratios):.3g}x)" in text
     )
+
+
+def test_the_plants_page_quotes_the_short_runs() -> None:
+    plants = " ".join((ROOT / "docs" / "plants.md").read_text(encoding="utf-8").split())
+    x1 = _horizons()[("300 runs of 0.2 s", "C1", "no prior", "x1")]
+    assert f"from {x1[9]:.3g}x to {x1[8]:.4g}x the analytic baseline's" in plants
+    heading = "## Many short runs instead of a few long ones: C1's short horizon is its data"
+    assert heading in DOC.read_text(encoding="utf-8")
+    assert "prior.md#many-short-runs-instead-of-a-few-long-ones-c1s-short-horizon" in plants
