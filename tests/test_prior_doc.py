@@ -215,7 +215,7 @@ def test_the_horizons_tables_are_computed_from_their_files() -> None:
         stored = json.loads((RESULTS / "horizons" / name).read_text())
         assert stored == json.loads(json.dumps(make())), name
         assert f"<!-- table: docs/results/prior/horizons/{name} -->" in text, name
-    assert len(_horizons()) == 64  # every variant's file is committed and tabled
+    assert len(_horizons()) == 68  # every variant's file is committed and tabled
     several = {k: v for k, v in _seeds().items() if v != 1}
     assert several == {
         ("the ramp", "C3", "no prior"): 3,
@@ -730,3 +730,15 @@ def test_the_plants_page_quotes_the_short_runs() -> None:
     heading = "## Many short runs instead of a few long ones: C1's short horizon is its data"
     assert heading in DOC.read_text(encoding="utf-8")
     assert "prior.md#many-short-runs-instead-of-a-few-long-ones-c1s-short-horizon" in plants
+
+
+def test_what_the_one_step_weight_bullet_says() -> None:
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    rows = [_horizons()[("a5 = 10", "C3", "no prior", s)] for s in ("x1", "x2", "x3", "x4")]
+    x1, x2 = rows[0], rows[1]
+    assert f"x1 at 0.1 s falls from {x1[9]:.4g}x to {x1[8]:.4g}x the baseline" in text
+    assert f"x2 at 0.1 s rises from {x2[9]:.4g}x to {x2[8]:.4g}x" in text
+    later = [v for r in rows for v in r[5:8]]
+    assert f"and {sum(v > 1 for v in later)} of the {len(later)} entries at 0.5-2 s" in text
+    assert f"get worse (up to {max(later):.3g}x the recipe's)" in text
+    assert round(x1[8] / 2) == 3  # "still 3x the target"

@@ -42,6 +42,8 @@ seed 0 unless the name says otherwise):
 * ``pinned-default-<system>-seed0.json``: the no-prior recipe with phi's first coordinate
   pinned to the output x1 (a prototype, ``pinned_output.py`` here), against the recipe
   (C1 and C3, seed 0).
+* ``a5-10-default-c3-seed0.json``: the no-prior recipe with ten times its one-step weight
+  (``[loss] a5 = 10``, ``a5-10.toml``; C3's default is 1), against the recipe (seed 0).
 
 Each model is scored with its own hold. Run from the repository root:
 ``python docs/results/prior/horizons/summarize.py``.
@@ -80,6 +82,7 @@ VARIANTS = [
     ("100 runs of 0.6 s", "midruns-default-c1", "zoh", "default-c1", "zoh"),
     ("phi's z1 pinned to x1", "pinned-default-c1", "zoh", "default-c1", "zoh"),
     ("phi's z1 pinned to x1", "pinned-default-c3", "zoh", "default-c3", "zoh"),
+    ("a5 = 10", "a5-10-default-c3", "zoh", "default-c3", "zoh"),
     ("2,400 runs of 1 s", "shortruns-default-c3", "zoh", "default-c3", "zoh"),
 ]
 
