@@ -89,6 +89,7 @@ def test_unbounded_states_start_at_zero_and_an_unbounded_input_needs_an_amplitud
         ({"duration": float("inf")}, "at least one period"),
         ({"start_fraction": 0.0}, "start_fraction must be in"),
         ({"amplitude": float("nan")}, "amplitude must be a positive number"),
+        ({"trajectories": 10**12}, "over half of this machine's memory"),
     ],
 )
 def test_bad_settings_are_one_line(kwargs: dict, message: str) -> None:

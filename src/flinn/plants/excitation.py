@@ -14,6 +14,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import PlantError
+from ..memory_budget import require_fits, trajectory_bytes
 from ..signals import MultiSine
 from .rollout import open_loop_data
 from .spec import as_plant
@@ -52,7 +53,8 @@ def multisine_data(
         up dropped, angle wraps cut), their metadata naming the plant and these settings.
 
     Raises:
-        PlantError: bad settings, an unbounded input range without ``amplitude`` (one line).
+        PlantError: bad settings, an unbounded input range without ``amplitude``, or logs
+            that would not fit in half this machine's memory (one line).
     """
     checked = as_plant(plant)
     if trajectories < 1:
@@ -62,6 +64,12 @@ def multisine_data(
     steps = round(duration / checked.dt) if np.isfinite(duration) else 0
     if steps < 1:
         raise PlantError(f"duration must be at least one period ({checked.dt:g} s), got {duration}")
+    require_fits(
+        trajectory_bytes(trajectories, duration, checked.dt, checked.n + checked.m + 1),
+        f"{trajectories} runs of {duration:g} s every {checked.dt:g} s",
+        "log fewer or shorter runs",
+        PlantError,
+    )
     rng = np.random.default_rng(seed)
     x0 = _starts(checked.state_box, start_fraction, trajectories, rng)
     center, scale = _input_scale(checked, amplitude)
