@@ -15,7 +15,7 @@ RESULTS = DOCS / "results" / "plants" / "pendulum_defaults"
 SECTION = (
     (DOCS / "plants.md")
     .read_text(encoding="utf-8")
-    .split("### From nothing to a loop on Pendulum-v1", 1)[1]
+    .split("## From nothing to a loop on Pendulum-v1", 1)[1]
     .split("\n## ", 1)[0]
 )
 TEXT = re.sub(r"\s+", " ", SECTION)
