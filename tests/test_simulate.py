@@ -637,3 +637,14 @@ def test_a_noisy_multi_input_dataset_records_its_noise() -> None:
 def _experiment(system: ControlAffineSystem, *args: object, **kwargs: object) -> Simulation:
     """The simulation of :func:`simulate_experiment` (the former ``simulate_multi_experiment``)."""
     return simulate_experiment(system, *args, **kwargs).simulation  # type: ignore[arg-type]
+
+
+def test_a_datasets_read_only_arrays_are_simulated_without_a_warning() -> None:
+    """x0 and logged inputs straight from a Dataset (read-only numpy arrays): the same
+    states as from writable copies, and no torch warning (the suite turns warnings into
+    errors)."""
+    data = simulate_dataset(C1(), trajectories=2, duration=0.05, rate=100.0, seed=0)
+    assert not data.x.flags.writeable and not data.u.flags.writeable
+    got = flinn.simulate.simulate(C1(), data.x[:, 0], data.u, dt=data.dt)
+    want = flinn.simulate.simulate(C1(), data.x[:, 0].copy(), data.u.copy(), dt=data.dt)
+    np.testing.assert_array_equal(got.x_true, want.x_true)

@@ -255,8 +255,16 @@ def measurement_noise(x_true: np.ndarray, variance: float, seed: int) -> np.ndar
     return x_true + rng.normal(0.0, math.sqrt(variance), x_true.shape)
 
 
+def _float64(values: Tensor | np.ndarray) -> Tensor:
+    """``values`` as a float64 tensor; a read-only numpy array (a :class:`~flinn.data.Dataset`'s)
+    is copied first, which torch would otherwise warn about."""
+    if isinstance(values, np.ndarray) and not values.flags.writeable:
+        values = values.copy()
+    return torch.as_tensor(values, dtype=torch.float64)
+
+
 def _initial_states(system: ControlAffineSystem, x0: Tensor | np.ndarray) -> Tensor:
-    x = torch.as_tensor(x0, dtype=torch.float64).detach()
+    x = _float64(x0).detach()
     if x.ndim != 2 or x.shape[1] != system.n:
         raise ArgumentError(
             f"x0 must have shape (N, {system.n}) for system {_system_label(system)!r}, "
@@ -282,7 +290,7 @@ class _Inputs:
         self.table: Tensor | None = None
         self.fn: InputFn | None = None
         if isinstance(inputs, (np.ndarray, Tensor)):
-            table = torch.as_tensor(inputs, dtype=torch.float64)
+            table = _float64(inputs)
             if table.ndim == 2 and m == 1:
                 table = table.unsqueeze(-1)
             if table.ndim != 3 or table.shape[0] != count or table.shape[2] != m:

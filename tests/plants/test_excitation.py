@@ -60,7 +60,7 @@ def test_a_built_in_system_as_the_plant_matches_its_simulator() -> None:
     """On C1 the plant path logs what flinn's own simulator gives for the same inputs."""
     plant = plant_from_spec("system:c1", dt=0.01)
     data = multisine_data(plant, trajectories=3, duration=0.5, seed=1, amplitude=2.0)
-    reference = simulate(C1(), data.x[:, 0].copy(), data.u.copy(), dt=0.01)
+    reference = simulate(C1(), data.x[:, 0], data.u, dt=0.01)  # read-only arrays
     np.testing.assert_allclose(data.x, reference.x_true, rtol=1e-9, atol=1e-9)
 
 
