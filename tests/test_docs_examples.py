@@ -174,6 +174,21 @@ def test_the_tutorial_writes_what_it_says(tutorial: Tutorial) -> None:
     assert "flinn_controller(" in source
 
 
+def test_the_tutorials_first_logs_command_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The tutorial's inline ``flinn simulate --plant`` (for a user without logs), as it
+    stands, on its plant file in a fresh folder: 100 runs of 2 s at the plant's period."""
+    section = " ".join(tutorial_section().split())
+    (command,) = re.findall(r"`flinn (simulate --plant [^`]+)`", section)
+    (tmp_path / "my_plant.py").write_text(plant_source(tutorial_section()), encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    assert main(shlex.split(command)) == 0
+    logs = flinn.Dataset.load(tmp_path / shlex.split(command)[-1])
+    assert logs.num_trajectories == 100 and logs.dt == pytest.approx(0.01)
+    assert logs.x.shape[1] == 201 and "100 open-loop runs of 2 s" in section
+
+
 def _tiny_config(**options: Any) -> flinn.TrainConfig:
     """``flinn.TrainConfig(**options)`` cut to one epoch of two steps, no wall clock."""
     config = flinn.TrainConfig(**options)
