@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from flinn.evaluation.report import update_results_tables
+from flinn.systems import C1
 from flinn.training.recipes import TUNED
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -691,7 +692,10 @@ def test_what_the_short_runs_section_says() -> None:
                                  .read_text())["run"] for system in ("c1", "c3")}  # fmt: skip
     assert "--trajectories 300 --duration 0.2" in counts["c1"]
     assert "--trajectories 2400 --duration 1" in counts["c3"]
-    assert "(60,300 against 60,030)" in text and 300 * 201 == 60_300 and 30 * 2001 == 60_030
+    paper = C1().paper  # the recipe's data: the paper's runs at its rate
+    short = round(300 * (0.2 * paper.rate + 1))
+    long = round(paper.trajectories * (paper.duration * paper.rate + 1))
+    assert f"as many samples ({short:,} against {long:,})" in text
 
 
 def test_what_the_middle_design_bullet_says() -> None:
