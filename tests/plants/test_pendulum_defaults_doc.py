@@ -78,7 +78,6 @@ def test_the_open_loop_errors_are_the_files(name: str, quoted: tuple[str, str]) 
     for text, value in zip(quoted, (theta, rate), strict=True):
         assert text in TEXT
         number = re.findall(r"[0-9.]+", text)[-1]
-        digits = len(number.split(".")[1])
         sig = len(number.replace(".", "").lstrip("0"))
-        assert float(f"{value:.{sig}g}") == pytest.approx(float(number)), (text, value, digits)
+        assert float(f"{value:.{sig}g}") == pytest.approx(float(number)), (text, value)
     assert f"On the {block['trajectories']} fresh test pieces" in TEXT
