@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import re
 from pathlib import Path
 
@@ -275,3 +276,128 @@ def test_the_end_to_end_run_is_the_copied_runs_record() -> None:
     assert fresh["training"]["control_model"] == copied["training"]["control_model"]
     assert round(fresh["training"]["wall_s"], -1) == 2420
     assert "2,420 s of wall time" in " ".join(NOTES.split())
+
+
+def _c1_design(design: str) -> dict[str, dict]:
+    """The verdicts of one C1 data design's records (docs/default_model.md, "C1's default
+    data"), by seed."""
+    summarize = _summarize()
+    return {
+        json.loads(p.read_text(encoding="utf-8"))["seed"]: summarize.verdict(
+            json.loads(p.read_text(encoding="utf-8"))
+        )
+        for p in summarize.control_model_files(summarize.C1_DATA / design)
+    }
+
+
+def _x1_at_01s(design: str) -> list[float]:
+    """Learned / analytic x1 error at 0.1 s of a design's predictor, per seed."""
+    out = []
+    for path in sorted((RESULTS / "c1_data" / design).glob("c1-seed*.json")):
+        ev = json.loads(path.read_text(encoding="utf-8"))["open_loop"]
+        i = ev["horizons"].index(0.1)
+        out.append(ev["learned"]["mean_abs_error"][i][0] / ev["analytic"]["mean_abs_error"][i][0])
+    return out
+
+
+def test_the_c1_data_designs_summaries_are_their_records() -> None:
+    summarize = _summarize()
+    for design in summarize.C1_DESIGNS:
+        folder = summarize.C1_DATA / design
+        stored = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+        files = summarize.control_model_files(folder)
+        assert stored == json.loads(json.dumps(summarize.summary(files)))
+        for path in files:
+            record = json.loads(path.read_text(encoding="utf-8"))
+            assert record["open_loop"]["learned"]["trajectories"] == 50
+            assert record["closed_loop"]["learned_model"] == "control"
+            assert len(record["closed_loop"]["initial_states"]) == 20
+    assert len(summarize.control_model_files(summarize.C1_DATA / "default")) == 3
+
+
+def test_c1s_default_data_meets_every_target_and_the_quoted_numbers_are_its_records() -> None:
+    notes = " ".join(NOTES.split())
+    default, short, mixed = (_c1_design(d) for d in ("default", "short_only", "mixed"))
+    assert sorted(default) == sorted(short) == [0, 1, 2] and sorted(mixed) == [0]
+    assert all(v["closed_loop_met"] and v["open_loop_met"] for v in default.values())
+    worst = max(v["settling_ratio"] for v in default.values())
+    assert f"at most {worst:.3f}x the exact law's median settling time" in notes
+    assert max(v["offset"] for v in default.values()) <= 7.4e-4 + 5e-6
+    assert f"(at most {max(v['open_loop_worst'] for v in default.values()):.3f}x)" in notes
+    # The predictor is the same in the default and short_only designs: the same open loop.
+    for seed in (0, 1, 2):
+        same = [
+            json.loads((RESULTS / "c1_data" / d / f"c1-seed{seed}.json").read_text())
+            for d in ("default", "short_only")
+        ]
+        assert same[0]["open_loop"] == same[1]["open_loop"]
+    x1 = _x1_at_01s("default")
+    mean = sum(x1) / len(x1)
+    assert mean <= 2.0 and max(x1) <= 2.0  # issue 24's target, every seed
+    assert (
+        f"x1 at 0.1 s is {mean:.3f}x the baseline over the seeds (at most {max(x1):.3f}x" in notes
+    )
+    # Both models on the short runs miss; the mixed set misses on its seed.
+    ratios = sorted(v["settling_ratio"] for v in short.values())
+    limits = sorted(v["offset_to_limit"] for v in short.values())
+    assert not any(v["closed_loop_met"] for v in (*short.values(), *mixed.values()))
+    assert f"{ratios[0]:.2f}-{ratios[-1]:.2f}x slower" in notes
+    assert f"offsets {limits[0]:.1f}-{limits[-1]:.1f}x the limit" in notes
+    assert short[2]["settled"] == 0.75
+    assert (
+        f"{mixed[0]['settling_ratio']:.3f}x and an offset {mixed[0]['offset_to_limit']:.2f}x"
+        in notes
+    )
+    # The same figures where other pages quote them.
+    pages = {
+        name: " ".join((ROOT / name).read_text(encoding="utf-8").split())
+        for name in ("README.md", "docs/results.md", "docs/plants.md", "docs/prior.md")
+    }
+    default_ratios = sorted(v["settling_ratio"] for v in default.values())
+    assert f"within {math.ceil(worst * 100) / 100:.2f}x the exact-model law's" in pages["README.md"]
+    assert (
+        f"within {math.ceil(mean * 100) / 100:.2f}x of the analytic law at 0.1 s"
+        in pages["README.md"]
+    )
+    assert (
+        f"it is {mean:.3f}x the baseline's error over the seeds (at most {max(x1):.3f}x"
+        in pages["docs/results.md"]
+    )
+    assert (
+        f"{ratios[0]:.2f}-{ratios[-1]:.2f}x slower than the exact law, against "
+        f"{default_ratios[0]:.2f}-{default_ratios[-1]:.2f}x" in pages["docs/plants.md"]
+    )
+    assert f"settled {ratios[0]:.2f}-{ratios[-1]:.2f}x slower" in pages["docs/prior.md"]
+
+
+def test_c1s_default_control_model_against_the_older_records_is_as_quoted() -> None:
+    notes = " ".join(NOTES.split())
+
+    def closed(folder: str, seed: int) -> dict:
+        path = RESULTS / folder / f"c1-seed{seed}.json"
+        return json.loads(path.read_text(encoding="utf-8"))["closed_loop"]
+
+    def gains(bench: dict) -> list[float]:
+        return bench["designs"]["origin/learned"]["K"][0]
+
+    new, old = closed("c1_data/default", 1), closed("control_model", 1)
+    assert new["u_bounds"][1] > old["u_bounds"][1]  # the control model's range is wider
+    assert f"inputs up to {new['u_bounds'][1]:.2f} against the predictor's " in notes
+    assert f"{old['u_bounds'][1]:.2f} on the paper's set" in notes
+    change = [
+        abs(a / b - 1)
+        for seed in (1, 2)
+        for a, b in zip(
+            gains(closed("c1_data/default", seed)),
+            gains(closed("control_model", seed)),
+            strict=True,
+        )
+    ]
+    assert f"differ by up to {round(100 * max(change))} %" in notes
+    same = [
+        abs(a / b - 1)
+        for a, b in zip(
+            gains(closed("c1_data/default", 0)), gains(closed("control_model", 0)), strict=True
+        )
+    ]
+    assert max(same) < 1e-14

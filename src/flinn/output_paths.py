@@ -32,6 +32,7 @@ RUN_FILE_NAMES = frozenset(
         "summary.json",
         "source.json",
         "data.npz",
+        "control-data.npz",
         "zero_input.npz",
         "init.safetensors",
         "prior.py",

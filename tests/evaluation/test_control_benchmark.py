@@ -165,3 +165,22 @@ def test_cli_control(tiny_run, tmp_path, capsys) -> None:  # noqa: ANN001
     both = f"designed -12, -4, -3 1/s (discrete {discrete} at dt = {dt:g} s); on the plant "
     assert printed.count(f"learned loop's poles: {both}") == 2
     assert main(argv[:5] + ["--lqr", "1", "2"]) == 2  # n + 1 = 3 numbers needed
+
+
+def test_the_benchmark_saturates_to_the_control_models_training_range(tiny_run) -> None:  # noqa: ANN001
+    # A run whose control model trained on other data than its predictor (C1's default run:
+    # the paper's set against 300 short runs) saturates to the range of the model that
+    # runs the law, as that model's own controller does.
+    import copy
+
+    model, _ = tiny_run
+    predictor, control = copy.deepcopy(model), copy.deepcopy(model)
+    with torch.no_grad():
+        control.u_min.fill_(-7.0)
+        control.u_max.fill_(6.0)
+    predictor.use_control_model(control)
+    bench = run_control_benchmark(
+        predictor, C1(), BenchmarkConfig(starts=1, duration=0.05, tracking=False)
+    )
+    assert bench.u_bounds == (-7.0, 6.0) != (float(model.u_min), float(model.u_max))
+    assert tuple(predictor.controller(poles_per_second=[-3.0, -4.0]).u_bounds) == (-7.0, 6.0)

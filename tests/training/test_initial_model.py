@@ -52,6 +52,22 @@ def test_a_run_with_a_control_model_gives_it_with_its_last_rounds_data(run: Path
     assert (file.role, file.data, file.config) == ("file", (), None)
 
 
+def test_a_control_model_with_its_own_data_gives_those(run: Path, tmp_path: Path) -> None:
+    # C1's default run: the control model trained on control-data.npz (the paper's set), the
+    # predictor on data.npz; --init on the run goes on from the control model's data.
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    shutil.copyfile(run.parent / "more.npz", copy / "control-data.npz")
+    source = json.loads((copy / "source.json").read_text())
+    (copy / "source.json").write_text(json.dumps({**source, "control_data": "control-data.npz"}))
+    start = initial_model(copy)
+    assert [p.name for p in start.data] == ["control-data.npz", "round2-logs.npz"]
+    (copy / "control-data.npz").unlink()  # moved: no data known, as for a moved data file
+    assert initial_model(copy).data == ()
+
+
 def test_init_fine_tunes_the_control_model_as_one_more_round(
     run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

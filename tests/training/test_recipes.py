@@ -19,6 +19,7 @@ from flinn.training.recipes import (
     RECIPES,
     choose_config,
     default_config,
+    default_training_set,
     paper_config,
 )
 from flinn.training.tuning import apply_params
@@ -62,8 +63,21 @@ def test_a_tuned_recipe_is_its_searchs_best_trial_with_that_trials_epochs(name: 
     assert min(t["validation_error"] for t in complete) == best["validation_error"]
 
 
+def test_c1s_default_set_is_the_papers_samples_from_ten_times_the_starts() -> None:
+    # docs/default_model.md, "C1's default data": the predictor's set of flinn train
+    # --system c1; the paper's set stays the control model's, the reproductions' and the
+    # searches'.
+    sizes, paper = default_training_set("c1"), get_system("c1").paper
+    assert sizes["trajectories"] == 10 * paper.trajectories
+    samples = sizes["trajectories"] * sizes["duration"]
+    assert samples == pytest.approx(paper.trajectories * paper.duration)
+    assert all(default_training_set(name) == {} for name in ("c2", "c3", "arm", "mixed"))
+    assert default_training_set("two-link-arm") == {}
+
+
 @pytest.mark.parametrize("name", TUNED)
 def test_the_search_ran_on_the_paper_training_set_a_default_run_simulates(name: str) -> None:
+    # The paper's set: the predictor's of a default run, or on C1 its control model's.
     record = _provenance(name)
     data = simulate_dataset(get_system(name), seed=default_config(name).seed)
     assert default_config(name).seed == paper_config(name).seed

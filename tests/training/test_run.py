@@ -389,3 +389,33 @@ def test_a_run_that_diverged_before_its_first_epoch_is_not_started_over(
     assert _train(files, out) == 2
     assert "saved no checkpoint" in _one_error_line(capsys)
     assert (out / "summary.json").read_text() == summary
+
+
+def test_a_c1_default_run_trains_its_predictor_on_short_runs_and_keeps_the_papers_set(
+    files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # flinn train --system c1: the predictor on 300 runs of 0.2 s, the control model on the
+    # paper's 30 runs of 2 s of the same seed (docs/default_model.md, "C1's default data").
+    import flinn.evaluation.control_model as control_module
+    from flinn.training import RunFolder
+    from flinn.training.problem import dataset_fingerprint
+
+    given = []
+    monkeypatch.setattr(
+        control_module, "train_control_model", lambda run, model, data, *a, **k: given.append(data)
+    )
+    run = tmp_path / "c1"
+    args = ["train", "--system", "c1", "--config", str(files["config"]), "--seed", "3"]
+    assert main([*args, "--out", str(run)]) == 0
+    folder = RunFolder(run)
+    data, control = Dataset.load(folder.data), Dataset.load(folder.control_data)
+    assert data.num_trajectories == 300 and data.x.shape[1] == 201
+    paper = simulate_dataset(C1(), seed=3)
+    assert dataset_fingerprint(control) == dataset_fingerprint(paper)
+    assert folder.control_training_data() == folder.control_data
+    assert folder.read_source()["control_data"] == "control-data.npz"
+    assert len(given) == 1 and dataset_fingerprint(given[0]) == dataset_fingerprint(paper)
+    # A run on the user's logs: one set for both models.
+    mine = RunFolder(files["run"])
+    assert mine.control_training_data() == mine.training_data() == files["data"].resolve()
+    assert not mine.control_data.exists()

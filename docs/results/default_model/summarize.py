@@ -13,7 +13,11 @@ the learned mean |error| below the analytic baseline's at 0.5, 1 and 2 s on ever
 
 The same table for ``flinn train``'s default since the control model (``measure.py NAME
 default ...``: the predictor judged open loop, its control model closed loop), over the
-records in ``control_model/`` (``NAME-seedSEED.json``), goes to ``control_model/summary.json``.
+records in ``control_model/`` (``NAME-seedSEED.json``), goes to ``control_model/summary.json``;
+that of each data design tried for C1's default run (``c1_data/DESIGN/``: ``default``, the
+predictor on 300 runs of 0.2 s and the control model on the paper's set; ``short_only``, both
+on the short runs; ``mixed``, both on 15 runs of 2 s plus 150 of 0.2 s) to
+``c1_data/DESIGN/summary.json``.
 
 Run: ``python docs/results/default_model/summarize.py``.
 """
@@ -27,6 +31,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 #: The records of the default with its control model.
 CONTROL_MODEL = HERE / "control_model"
+#: The records of the data designs tried for C1's default run, one folder per design.
+C1_DATA = HERE / "c1_data"
+C1_DESIGNS = ("default", "short_only", "mixed")
 #: The regulation scenarios the closed-loop targets name.
 SCENARIOS = ("origin", "equilibrium")
 #: The open-loop horizons (s) where the model must beat the analytic baseline.
@@ -137,6 +144,10 @@ if __name__ == "__main__":
     for out, files in (
         (HERE / "summary.json", record_files()),
         (CONTROL_MODEL / "summary.json", control_model_files()),
+        *(
+            (C1_DATA / d / "summary.json", control_model_files(C1_DATA / d))
+            for d in C1_DESIGNS
+        ),
     ):
         out.write_text(json.dumps(summary(files), indent=1) + "\n", encoding="utf-8")
         print(f"wrote {out}")

@@ -26,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="learn a feedback linearization")
     p.add_argument(
         "--system",
-        help="without --data: simulate this system's paper training set; with --data: the "
+        help="without --data: simulate this system's training set (the paper's; C1: 300 runs "
+        "of 0.2 s for the predictor and the paper's for the control model); with --data: the "
         "system the logs came from (its recipe, L1 weights and two-stage zero-input data)",
     )
     p.add_argument(

@@ -106,7 +106,7 @@ def _train(args: argparse.Namespace, run_dir: Path, spec: str) -> None:
 
     folder = RunFolder(run_dir)
     config = load_config(folder.config).replace(strategy="joint")
-    data_file = folder.training_data()
+    data_file = folder.control_training_data()
     if data_file is None:
         raise FlinnError(f"{run_dir}: its training data have moved, so no control model")
     predictor = load_run(run_dir).model

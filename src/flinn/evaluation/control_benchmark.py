@@ -44,6 +44,7 @@ import numpy as np
 
 from ..errors import ControlError
 from ..feedback import AnalyticController, LinearizingController, TrustRegion, input_bounds
+from ..feedback.learned_maps import controlling_model
 from ..memory_budget import require_fits, trajectory_bytes
 from ..plants import as_plant
 from ..systems.base import ControlAffineSystem
@@ -536,8 +537,10 @@ def run_control_benchmark(
         wrong_model = system.uncertain()
     low, high = (np.asarray(b, dtype=np.float64) for b in system.initial_box)
     m = int(getattr(system, "m", 1))
-    region = (
-        TrustRegion.of_model(model) if model is not None else TrustRegion.unbounded(system.n, m)
+    region = (  # the training domain of the model the learned law runs on
+        TrustRegion.of_model(controlling_model(model))
+        if model is not None
+        else TrustRegion.unbounded(system.n, m)
     )
     setup = _setup(cfg, poles_s, (low, high), region, m)
     outputs = tuple(system.output_states) if multi else (0,)
@@ -781,7 +784,8 @@ def _black_box_benchmark(
         raise ControlError(f"plant {plant.name!r} has no known model: give a learned model")
     poles_s = _design_poles(cfg, plant)
     n, m = plant.n, plant.m
-    setup = _setup(cfg, poles_s, start_box(plant, model), TrustRegion.of_model(model), m)
+    region = TrustRegion.of_model(controlling_model(model))
+    setup = _setup(cfg, poles_s, start_box(plant, model), region, m)
     width, x0 = setup.width, setup.x0
     limit = np.stack([setup.lo, setup.hi])
     plan = [("origin", np.zeros(n))]

@@ -69,6 +69,7 @@ def initial_model(path: str | Path) -> InitialModel:
         return InitialModel(
             checkpoint_path(path), () if own is None else (own,), config, "predictor"
         )
+    own = folder.control_training_data()
     data: tuple[Path, ...] = () if own is None else (own,)
     if control.parent.parent == (path / CONTROL_FOLDER).resolve():  # a round of control/
         logs = control.parent.with_name(f"{control.parent.name}-logs.npz")

@@ -3,7 +3,7 @@
 A tuned recipe is the best trial of a hyper-parameter search (``docs/recipes/tune_fast.py``:
 Optuna TPE with a median pruner, every trial the same minutes on one thread, scored on the
 validation split held out of the paper's training set) plus the epochs that trial ran, so
-``flinn train --system NAME`` (seed 0) repeats the trial exactly on any machine. Each
+the trial's settings on the paper's set (seed 0) repeat the trial exactly on any machine. Each
 search's record (space, every trial, the best score, the data's fingerprint) is
 ``docs/recipes/<name>/provenance.json``; a test checks that the recipe is its best trial.
 
@@ -11,6 +11,8 @@ A recipe may add the one-step loss term ``a5`` on top of its trial (:data:`DEFAU
 chosen afterwards from closed-loop and open-loop measurements over 3 seeds
 (docs/default_model.md): the searches scored open-loop prediction alone, with the paper's
 loss. :func:`paper_config` is the trial itself, with the paper's loss (``flinn reproduce``).
+A system's default run may also simulate another training set than the paper's for its
+predictor (:data:`TRAINING_SETS`); its control model keeps the paper's.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ __all__ = [
     "ChosenConfig",
     "choose_config",
     "default_config",
+    "default_training_set",
     "paper_config",
 ]
 
@@ -105,6 +108,21 @@ RECIPES: dict[str, dict] = {
     name: {**tuned, "loss": {"a5": DEFAULT_A5[name]}} if name in DEFAULT_A5 else tuned
     for name, tuned in TUNED.items()
 }
+
+
+#: The training set ``flinn train --system NAME`` simulates, where it is not the paper's:
+#: ``trajectories`` runs of ``duration`` s. C1: 300 runs of 0.2 s, as many samples as the
+#: paper's 30 of 2 s and ten times the starts; its x1 error at 0.1 s falls from 3.39x to
+#: about 1.2x the analytic baseline over 3 seeds, and every state stays below the baseline at
+#: 0.5-2 s (docs/default_model.md, "C1's default data"). The reproductions, the tuning
+#: searches and ``flinn simulate`` keep the paper's sets.
+TRAINING_SETS: dict[str, dict[str, int | float]] = {"c1": {"trajectories": 300, "duration": 0.2}}
+
+
+def default_training_set(system: str) -> dict[str, int | float]:
+    """``simulate_dataset``'s size arguments for the default run of a built-in system:
+    ``{"trajectories": N, "duration": seconds}``, or ``{}`` for the paper's own set."""
+    return dict(TRAINING_SETS.get(_system_name(system), {}))
 
 
 def default_config(system: str | None) -> TrainConfig:

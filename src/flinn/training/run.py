@@ -1,6 +1,6 @@
 """A training run as ``flinn train`` starts and resumes it: data, run folder, provenance.
 
-:func:`start_run` loads the user's data (or simulates the paper's training set), simulates
+:func:`start_run` loads the user's data (or simulates the system's default set), simulates
 the zero-input set a two-stage run needs, checks it all before creating the run folder, then
 records where the data came from (``source.json``) and trains. :func:`resume_run` reads that
 record back and continues.
@@ -31,6 +31,7 @@ from .lock import LOCK_NAME
 from .outputs import choose_outputs
 from .prior import SINDYC, PriorFit, fitted_prior, with_prior
 from .problem import check_training_data, dataset_fingerprint, paper_state_weights
+from .recipes import default_training_set
 from .run_folder import RunFolder, new_run_path
 from .trainer import TrainingResult, train
 from .zero_input import simulate_zero_input
@@ -64,8 +65,10 @@ def start_run(
         config: the training configuration.
         out: a new or empty folder; anything else is refused (RunFolderError).
         data: one or more ``.npz`` / ``.csv`` files of logged trajectories (several are
-            trained on together). Without it, the paper's training set of ``system`` is
-            simulated (with ``config.seed``) and saved in the run folder as ``data.npz``.
+            trained on together). Without it, the default set of ``system`` is simulated
+            with ``config.seed`` and saved in the run folder as ``data.npz``: the paper's
+            set, or the sizes of :func:`~flinn.training.recipes.default_training_set`, with
+            the paper's set beside it as ``control-data.npz`` for the control model.
         system: a built-in system name or a system: without ``data``, what to simulate;
             with it, the system the data came from (default: the one the data names), for
             the paper's L1 weights and the zero-input data of two-stage training.
@@ -182,6 +185,8 @@ def _start_run(
             held = True
             if source["data"] == folder.data.name:
                 folder.write(folder.data, dataset.save)
+            if source.get("control_data") == folder.control_data.name:
+                folder.write(folder.control_data, _paper_data(chosen, config.seed, say).save)
             if start is not None:
                 folder.write(folder.init, lambda path: shutil.copyfile(start.checkpoint, path))
             if zero_input is not None:
@@ -234,6 +239,32 @@ def _zero_input_data(
     )
 
 
+def _default_data(system: ControlAffineSystem, seed: int, progress: bool, say: Say) -> Dataset:
+    """The training set ``flinn train --system NAME`` simulates: the paper's, or the sizes of
+    :func:`~flinn.training.recipes.default_training_set`."""
+    from ..generation import simulate_dataset
+
+    sizes = default_training_set(system.name)
+    what = (
+        f"{sizes['trajectories']:g} runs of {sizes['duration']:g} s"
+        if sizes
+        else "the paper's training set"
+    )
+    say(f"simulating {what} for {system.name} ...")
+    return simulate_dataset(system, seed=seed, progress=progress, **sizes)
+
+
+def _paper_data(system: ControlAffineSystem, seed: int, say: Say) -> Dataset:
+    """The paper's training set of ``system``: its control model's data, where the default
+    set (the predictor's) is another. The closed loop needs the paper's long runs that
+    settle: on C1 a control model trained on the 300 short runs settled at 1.79-2.67x the
+    exact law's median time against 1.22-1.36x (docs/default_model.md)."""
+    from ..generation import simulate_dataset
+
+    say(f"simulating the paper's training set for {system.name}'s control model ...")
+    return simulate_dataset(system, seed=seed)
+
+
 def _new_training_data(
     files: list[str | Path],
     chosen: ControlAffineSystem | None,
@@ -243,13 +274,12 @@ def _new_training_data(
     say: Say,
 ) -> tuple[Dataset, dict]:
     """A new run's data and its ``source.json`` entry: the files given (checked against the
-    system given with them), else the paper's training set of ``chosen``, simulated."""
+    system given with them), else the default set of ``chosen``, simulated."""
     if not files:
-        say(f"simulating the paper's training set for {chosen.name} ...")
-        from ..generation import simulate_dataset
-
-        # relative: the folder can move
-        return simulate_dataset(chosen, seed=seed, progress=progress), {"data": folder.data.name}
+        source = {"data": folder.data.name}  # relative: the folder can move
+        if default_training_set(chosen.name):  # not the paper's: the control model's is
+            source["control_data"] = folder.control_data.name
+        return _default_data(chosen, seed, progress, say), source
     dataset = _load_all(files)
     source: dict = {"data": str(Path(files[0]).resolve())}
     if len(files) > 1:
@@ -409,11 +439,8 @@ def _fine_tuning_data(
             raise ArgumentError(
                 f"{init} does not say which data it trained on: give --data or --system"
             )
-        from ..generation import simulate_dataset
-
-        say(f"simulating the paper's training set for {system.name} ...")
-        parts.append(simulate_dataset(system, seed=config.seed, progress=progress))
-        sources.append(f"simulated: {system.name} paper set, seed {config.seed}")
+        parts.append(_default_data(system, config.seed, progress, say))
+        sources.append(f"simulated: {system.name} default set, seed {config.seed}")
     for f in files:
         parts.append(Dataset.load(f))
         sources.append(str(Path(f).resolve()))

@@ -35,7 +35,15 @@ MAX_JSON_BYTES = 1 << 20
 
 #: What a run may find in its folder before it starts: the files flinn writes for it first.
 _RUN_INPUTS = frozenset(
-    {LOCK_NAME, "source.json", "data.npz", "zero_input.npz", "init.safetensors", "prior.py"}
+    {
+        LOCK_NAME,
+        "source.json",
+        "data.npz",
+        "control-data.npz",
+        "zero_input.npz",
+        "init.safetensors",
+        "prior.py",
+    }
 )
 #: What a run writes when it starts, before its first epoch is saved: a run from a given
 #: model also saves that start as its best checkpoint (``best.safetensors`` with no epoch in
@@ -94,7 +102,9 @@ class RunFolder:
     ``config.toml``: the resolved configuration; ``metrics.jsonl``: one JSON line per epoch;
     ``best.safetensors`` / ``last.safetensors``: checkpoints; ``summary.json``: the outcome;
     ``source.json``: where the data came from; ``data.npz``: the training data when flinn
-    simulated or combined it; ``zero_input.npz``: stage 1's data (two-stage);
+    simulated or combined it; ``control-data.npz``: the control model's, where a built-in
+    system's default set is not the paper's (:func:`~flinn.training.recipes.default_training_set`);
+    ``zero_input.npz``: stage 1's data (two-stage);
     ``init.safetensors``: the model a fine-tuning run started from; ``prior.py``: the
     prior fitted to the run's data (``--prior sindyc``); ``.lock``: the lock.
     """
@@ -107,6 +117,7 @@ class RunFolder:
     last = _RunFile("last.safetensors")
     summary = _RunFile("summary.json")
     data = _RunFile("data.npz")
+    control_data = _RunFile("control-data.npz")
     source = _RunFile("source.json")
     zero_input = _RunFile("zero_input.npz")
     init = _RunFile("init.safetensors")
@@ -272,9 +283,9 @@ class RunFolder:
         return self._read_checked(self.summary, keys, _is_number, "a number or null")
 
     def read_source(self) -> dict[str, str]:
-        """source.json, checked: ``data``, ``system``, ``init`` and ``control_plant`` are
-        strings when present."""
-        keys = ("data", "system", "init", "control_plant")
+        """source.json, checked: ``data``, ``control_data``, ``system``, ``init`` and
+        ``control_plant`` are strings when present."""
+        keys = ("data", "control_data", "system", "init", "control_plant")
         return self._read_checked(self.source, keys, _is_name, "a file name or system name")
 
     def _read_checked(
@@ -299,6 +310,15 @@ class RunFolder:
         path = Path(recorded)
         path = path if path.is_absolute() else self.root / path
         return path if path.is_file() else None
+
+    def control_training_data(self) -> Path | None:
+        """The data the run's control model trains on: ``control-data.npz`` where
+        ``source.json`` names it (a built-in system's default run whose predictor's set is
+        not the paper's), else :meth:`training_data`; None where that file has moved."""
+        recorded = self.read_source().get("control_data") if self.source.is_file() else None
+        if not recorded:
+            return self.training_data()
+        return self.control_data if self.control_data.is_file() else None
 
     def read_metrics(self) -> list[dict[str, Any]]:
         """The rows of metrics.jsonl; RunFolderError names a damaged line."""
