@@ -21,6 +21,7 @@ from safetensors import SafetensorError
 
 from ..atomic import atomic_write_text, remove_orphan_temporaries, temporary_files
 from ..errors import RunFolderError
+from ..output_paths import RUN_FILE_NAMES
 from .lock import LOCK_NAME, assert_unlocked, hold_run_lock
 
 __all__ = ["CONTROL_FOLDER", "CONTROL_RECORD", "RunFolder", "finite_json", "new_run_path"]
@@ -33,22 +34,13 @@ CONTROL_RECORD = "control.json"
 #: Largest summary.json / source.json flinn reads back (they are a few hundred bytes).
 MAX_JSON_BYTES = 1 << 20
 
-#: What a run may find in its folder before it starts: the files flinn writes for it first.
-_RUN_INPUTS = frozenset(
-    {
-        LOCK_NAME,
-        "source.json",
-        "data.npz",
-        "control-data.npz",
-        "zero_input.npz",
-        "init.safetensors",
-        "prior.py",
-    }
-)
 #: What a run writes when it starts, before its first epoch is saved: a run from a given
 #: model also saves that start as its best checkpoint (``best.safetensors`` with no epoch in
 #: the log is always that one: an epoch logs its row before it saves a checkpoint).
 _FIRST_FILES = frozenset({"config.toml", "metrics.jsonl", "summary.json", "best.safetensors"})
+#: What a run may find in its folder before it starts: the files flinn writes for it first
+#: (the lock, source.json, the data, the start, the prior); every other name of a run's.
+_RUN_INPUTS = RUN_FILE_NAMES - _FIRST_FILES - {"last.safetensors"}
 #: The outcomes of a run stopped from outside (killed: still "running"; Ctrl-C).
 _STOPPED_FROM_OUTSIDE = (None, "running", "interrupted")
 
