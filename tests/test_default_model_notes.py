@@ -401,3 +401,36 @@ def test_c1s_default_control_model_against_the_older_records_is_as_quoted() -> N
         )
     ]
     assert max(same) < 1e-14
+
+
+def test_the_c3_control_stage_probes_are_as_quoted() -> None:
+    """docs/default_model.md, "C3's offset: two control-stage settings": worst offsets to the
+    limit and settling ratios over the origin and x_eq, per probe and seed."""
+    notes = " ".join(NOTES.split())
+    folder = RESULTS / "control_model" / "c3_probes"
+
+    def worst(name: str) -> tuple[float, float]:
+        bench = json.loads((folder / name).read_text(encoding="utf-8"))
+        scenarios = [bench["scenarios"][s] for s in ("origin", "equilibrium")]
+        offsets = [
+            s["learned"]["offset_max"] / (2 * s["analytic_exact"]["offset_max"]) for s in scenarios
+        ]
+        assert all(s["learned"]["settled_fraction"] == 1.0 for s in scenarios)
+        return max(offsets), max(s["learned_vs_exact"]["settling_time_median"] for s in scenarios)
+
+    summarize = _summarize()
+    for seed in (0, 1):  # today's stage repeats the records of "Two models in one run"
+        record = json.loads((RESULTS / f"control_model/c3-seed{seed}.json").read_text())
+        old = summarize.verdict(record)
+        offset, ratio = worst(f"a5-1-seed{seed}.json")
+        assert abs(offset - old["offset_to_limit"]) <= 0.01
+        assert abs(ratio - old["settling_ratio"]) <= 0.002
+    a1, a10, long = (
+        [worst(f"{p}-seed{k}.json") for k in (0, 1)] for p in ("a5-1", "a5-10", "rounds-5s")
+    )
+    assert f"{a10[0][0]:.2f}x and {a10[1][0]:.2f}x the limit" in notes
+    assert f"(today's stage: {a1[0][0]:.2f}x and {a1[1][0]:.2f}x)" in notes
+    assert f"reaches {max(r for _, r in a10):.2f} ({max(r for _, r in a1):.2f})" in notes
+    assert f"the worst offsets are {long[0][0]:.2f}x and {long[1][0]:.2f}x the limit" in notes
+    assert long[0][0] < a1[0][0] and long[1][0] > a1[1][0]  # seed 0 gains a little, 1 loses
+    assert all(o > 1 for o, _ in (*a10, *long))  # neither meets the target

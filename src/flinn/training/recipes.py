@@ -113,7 +113,7 @@ RECIPES: dict[str, dict] = {
 #: The training set ``flinn train --system NAME`` simulates, where it is not the paper's:
 #: ``trajectories`` runs of ``duration`` s. C1: 300 runs of 0.2 s, as many samples as the
 #: paper's 30 of 2 s and ten times the starts; its x1 error at 0.1 s falls from 3.39x to
-#: about 1.2x the analytic baseline over 3 seeds, and every state stays below the baseline at
+#: 1.167x the analytic baseline over 3 seeds, and every state stays below the baseline at
 #: 0.5-2 s (docs/default_model.md, "C1's default data"). The reproductions, the tuning
 #: searches and ``flinn simulate`` keep the paper's sets.
 TRAINING_SETS: dict[str, dict[str, int | float]] = {"c1": {"trajectories": 300, "duration": 0.2}}

@@ -258,7 +258,7 @@ def _paper_data(system: ControlAffineSystem, seed: int, say: Say) -> Dataset:
     """The paper's training set of ``system``: its control model's data, where the default
     set (the predictor's) is another. The closed loop needs the paper's long runs that
     settle: on C1 a control model trained on the 300 short runs settled at 1.79-2.67x the
-    exact law's median time against 1.22-1.36x (docs/default_model.md)."""
+    exact law's median time against 1.18-1.35x (docs/default_model.md)."""
     from ..generation import simulate_dataset
 
     say(f"simulating the paper's training set for {system.name}'s control model ...")
@@ -276,12 +276,12 @@ def _new_training_data(
     """A new run's data and its ``source.json`` entry: the files given (checked against the
     system given with them), else the default set of ``chosen``, simulated."""
     if not files:
-        source = {"data": folder.data.name}  # relative: the folder can move
+        source: dict = {"data": folder.data.name}  # relative: the folder can move
         if default_training_set(chosen.name):  # not the paper's: the control model's is
             source["control_data"] = folder.control_data.name
         return _default_data(chosen, seed, progress, say), source
     dataset = _load_all(files)
-    source: dict = {"data": str(Path(files[0]).resolve())}
+    source = {"data": str(Path(files[0]).resolve())}
     if len(files) > 1:
         source = {"data": folder.data.name, "sources": [str(Path(f).resolve()) for f in files]}
     if chosen is not None:
