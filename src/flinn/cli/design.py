@@ -55,6 +55,6 @@ def poles_both(design: dict) -> str:
 def poles_line(design: dict) -> str:
     """Designed poles, continuous (1/s) and discrete, and the continuous poles on the plant,
     of one design, for the terminal."""
-    plant = design["poles_on_plant"]
-    on_plant = plant if isinstance(plant, str) else show_poles(plant)
+    plant = design["poles_on_plant"]  # the poles, or why there are none (a sentence)
+    on_plant = f"({plant})" if isinstance(plant, str) else show_poles(plant)
     return f"designed {poles_both(design)}; on the plant {on_plant}"
