@@ -434,3 +434,35 @@ def test_the_c3_control_stage_probes_are_as_quoted() -> None:
     assert f"the worst offsets are {long[0][0]:.2f}x and {long[1][0]:.2f}x the limit" in notes
     assert long[0][0] < a1[0][0] and long[1][0] > a1[1][0]  # seed 0 gains a little, 1 loses
     assert all(o > 1 for o, _ in (*a10, *long))  # neither meets the target
+
+
+def test_c1s_default_predictor_and_times_are_as_quoted() -> None:
+    """The x2 ratios and the seconds that "C1's default data" quotes."""
+    notes = " ".join(NOTES.split())
+
+    def x2(folder: Path, files: list[str], key: str | None) -> list[float]:
+        out = []
+        for horizon in (0.1, 1.0, 2.0):
+            ratios = []
+            for name in files:
+                data = json.loads((folder / name).read_text(encoding="utf-8"))
+                ev = data[key] if key else data
+                i = ev["horizons"].index(horizon)
+                learned, analytic = ev["learned"], ev["analytic"]
+                ratios.append(learned["mean_abs_error"][i][1] / analytic["mean_abs_error"][i][1])
+            out.append(sum(ratios) / len(ratios))
+        return out
+
+    seeds = [f"c1-seed{k}.json" for k in (0, 1, 2)]
+    new = x2(RESULTS / "c1_data" / "default", seeds, "open_loop")
+    old = x2(ROOT / "docs/results/defaults", seeds, None)
+    assert f"x2 at 0.1 s {new[0]:.3f}x" in notes
+    assert f"({new[1]:.3f}x and {new[2]:.3g}x against {old[1]:.3g}x and {old[2]:.3g}x" in notes
+    training = [
+        json.loads((RESULTS / "c1_data/default" / s).read_text(encoding="utf-8"))["training"]
+        for s in seeds
+    ]
+    fit = sorted(t["seconds"] for t in training)
+    wall = sorted(t["wall_s"] for t in training)
+    assert f"trained in {fit[0]:.0f}-{fit[-1]:.0f} s" in notes
+    assert f"took {round(wall[0], -1):.0f}-{round(wall[-1], -1):.0f} s of wall time" in notes
