@@ -746,3 +746,44 @@ def test_what_the_one_step_weight_bullet_says() -> None:
     assert f"and {sum(v > 1 for v in later)} of the {len(later)} entries at 0.5-2 s" in text
     assert f"get worse (up to {max(later):.3g}x the recipe's)" in text
     assert round(x1[8] / 2) == 3  # "still 3x the target"
+
+
+def test_c1_with_the_prior_on_the_new_default_data_is_as_quoted() -> None:
+    """docs/prior.md, "C1's new default data, with the prior": the table is its script's
+    output, and the quoted figures are its rows and per-seed files."""
+    folder = RESULTS / "short_runs"
+    module = _script("prior_short_runs", folder / "summarize.py")
+    table = module.table()
+    assert json.loads((folder / "table.json").read_text()) == json.loads(json.dumps(table))
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    rows = {(r[0], r[1]): r[2:] for r in table["rows"]}
+    prior = [v[0] for v in rows.values()]
+    assert max(prior) < 1  # below the analytic baseline everywhere
+    analytic = np.asarray(
+        json.loads((ROOT / "docs/results/defaults/c1-seed0.json").read_text())["analytic"][
+            "mean_abs_error"
+        ]
+    )
+    per_seed = max(
+        float(
+            np.max(
+                np.asarray(
+                    json.loads((folder / f"c1-seed{k}.json").read_text())["mean_abs_error"]["foh"]
+                )
+                / analytic
+            )
+        )
+        for k in (0, 1, 2)
+    )
+    assert (
+        f"at most {max(prior):.3f}x over the seeds' mean (at most {per_seed:.3f}x on one seed)"
+        in text
+    )
+    x1, x1_long = rows[(0.1, "x1")], rows[(2.0, "x1")]
+    assert f"x1 at 0.1 s is {x1[0]:.3f}x against {x1[1]:.3f}x on the paper's data" in text
+    assert f"(x1 at 2 s {x1_long[0]:.3f}x against {x1_long[1]:.3f}x)" in text
+    # Below the no-prior default at 0.1 and 0.5 s, above it at 1 and 2 s, on both states;
+    # on the paper's data above it on x2 at 1 and 2 s and x1 at 2 s.
+    for (t, state), (new, paper, default_new, default_paper) in rows.items():
+        assert (new < default_new) == (t <= 0.5)
+        assert (paper > default_paper) == ((t, state) in {(1.0, "x2"), (2.0, "x1"), (2.0, "x2")})
