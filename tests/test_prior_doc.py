@@ -787,3 +787,24 @@ def test_c1_with_the_prior_on_the_new_default_data_is_as_quoted() -> None:
     for (t, state), (new, paper, default_new, default_paper) in rows.items():
         assert (new < default_new) == (t <= 0.5)
         assert (paper > default_paper) == ((t, state) in {(1.0, "x2"), (2.0, "x1"), (2.0, "x2")})
+
+
+def test_c1s_prior_loops_on_the_new_default_data_meet_the_control_targets() -> None:
+    """docs/prior.md, "C1's new default data, with the prior": the closed loop as quoted."""
+    text = " ".join(DOC.read_text(encoding="utf-8").split())
+    benches = [
+        json.loads((RESULTS / f"short_runs/control-c1-seed{k}.json").read_text()) for k in (0, 1, 2)
+    ]
+    ratios, offsets = {"origin": [], "equilibrium": []}, []
+    for bench in benches:
+        assert bench["learned_model"] == "predictor"
+        for name, scenario in bench["scenarios"].items():
+            assert scenario["learned"]["settled_fraction"] == 1.0, name
+            if name in ratios:
+                ratios[name].append(scenario["learned_vs_exact"]["settling_time_median"])
+                offsets.append(scenario["learned"]["offset_max"])
+    assert max(ratios["origin"]) <= 1.5 and max(offsets) <= 2e-3  # issue 21's C1 targets
+    assert f"at most {max(ratios['origin']):.2f}x the exact law's median settling time at" in text
+    assert f"the origin and {max(ratios['equilibrium']):.2f}x at the equilibrium" in text
+    mantissa, exponent = f"{max(offsets):.1e}".split("e")
+    assert f"offsets at most {mantissa}e{int(exponent)} box widths there" in text
