@@ -62,14 +62,14 @@ def initial_model(path: str | Path) -> InitialModel:
     if not path.is_dir():
         return InitialModel(path, (), None, "file")
     folder = RunFolder(path)
-    own = folder.training_data()
     control = control_checkpoint(path)
     if control is None:
+        own = folder.training_data()
         config = folder.config if folder.config.is_file() else None
         return InitialModel(
             checkpoint_path(path), () if own is None else (own,), config, "predictor"
         )
-    own = folder.control_training_data()
+    own = folder.control_training_data()  # the data the control model was trained on
     data: tuple[Path, ...] = () if own is None else (own,)
     if control.parent.parent == (path / CONTROL_FOLDER).resolve():  # a round of control/
         logs = control.parent.with_name(f"{control.parent.name}-logs.npz")
