@@ -36,7 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         nargs="+",
         required=True,
         metavar="X1",
-        help="values of the first output (x1; an arm: q1) to regulate to, in turn (others at 0)",
+        help="values of the first output (x1; an arm: q1) to regulate to, in turn (the other "
+        "states at the equilibrium: a built-in system's, else the model's steady state)",
     )
     p.add_argument("--runs", type=positive_int, default=40, help="loops in all (40)")
     p.add_argument("--duration", type=positive_float, default=2.0, help="seconds per loop (2)")

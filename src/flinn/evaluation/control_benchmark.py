@@ -777,26 +777,20 @@ def _black_box_benchmark(
 
     There is no analytic law (it needs ``f`` and ``g``), no plant-linearized poles and no
     tracking reference (a reference *state* trajectory needs the model), so it runs the
-    regulation to the origin and, when ``cfg.x_eq`` is given, to that state; starts and
-    box widths come from :func:`~flinn.evaluation.plant_targets.start_box`.
+    regulation to the origin (where it lies in the start box) and, when ``cfg.x_eq`` is
+    given, to that state; starts and box widths come from
+    :func:`~flinn.evaluation.plant_targets.start_box`.
     """
     if model is None:
         raise ControlError(f"plant {plant.name!r} has no known model: give a learned model")
     poles_s = _design_poles(cfg, plant)
-    n, m = plant.n, plant.m
+    m = plant.m
     region = TrustRegion.of_model(controlling_model(model))
-    setup = _setup(cfg, poles_s, start_box(plant, model), region, m)
+    box = start_box(plant, model)
+    plan, notes = _black_box_plan(plant, cfg, box)
+    setup = _setup(cfg, poles_s, box, region, m)
     width, x0 = setup.width, setup.x0
     limit = np.stack([setup.lo, setup.hi])
-    plan = [("origin", np.zeros(n))]
-    notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
-    if cfg.x_eq is not None:
-        x_eq = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
-        if x_eq.shape != (n,):
-            raise ControlError(f"x_eq: give {n} values, got {x_eq.size}")
-        plan.append(("equilibrium", x_eq))
-    else:
-        notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")
     if cfg.tracking:
         notes.append("tracking skipped: its reference states need the plant's model")
     scenarios, designs = [], {}
@@ -814,3 +808,33 @@ def _black_box_benchmark(
         metric = loop_metrics(res, target, width, cfg.radius, output=output)
         scenarios.append(ScenarioResult(label, target, {"learned": res}, {"learned": metric}))
     return setup.result(plant.name, float(model.dt), scenarios, designs, notes)
+
+
+def _black_box_plan(
+    plant: Any, cfg: BenchmarkConfig, box: tuple[np.ndarray, np.ndarray]
+) -> tuple[list[tuple[str, np.ndarray]], list[str]]:
+    """The black-box benchmark's scenarios ``(label, target (n,))`` and its notes: the
+    origin where it lies in the start ``box`` (a process's levels never reach 0), and
+    ``cfg.x_eq``; refused where neither is left."""
+    n = plant.n
+    notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
+    plan: list[tuple[str, np.ndarray]] = []
+    low, high = box
+    outside = [plant.state_names[i] for i in np.flatnonzero((low > 0.0) | (high < 0.0))]
+    if outside:
+        notes.append(f"the origin lies outside the plant's box in {outside}: no origin scenario")
+    else:
+        plan.append(("origin", np.zeros(n)))
+    if cfg.x_eq is not None:
+        x_eq = np.asarray(cfg.x_eq, dtype=np.float64).reshape(-1)
+        if x_eq.shape != (n,):
+            raise ControlError(f"x_eq: give {n} values, got {x_eq.size}")
+        plan.append(("equilibrium", x_eq))
+    elif outside:
+        raise ControlError(
+            f"the origin lies outside {plant.name}'s box in {outside}: give the state to "
+            f"regulate to, --x-eq ({n} values)"
+        )
+    else:
+        notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")
+    return plan, notes

@@ -18,10 +18,12 @@ from typing import Any
 
 from ..data import Dataset
 from ..models import FLNet
+from ..plants import as_plant
 from ..training import TrainConfig, TrainingResult, load_run, train
 from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD, RunFolder
 from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
 from .identification import identification_data
+from .plant_targets import start_box
 
 __all__ = [
     "CONTROL_A5",
@@ -73,17 +75,17 @@ def control_a5(name: str | None) -> float:
     return CONTROL_A5.get(name or "", DEFAULT_CONTROL_A5)
 
 
-def round_targets(name: str | None, box_width: float) -> list[float]:
-    """The first output's values the round regulates to: 0, +-v/2 and +-v, with ``v`` the
-    benchmark's non-zero equilibrium of a built-in system, else a tenth of the output's
-    training-box width ``box_width``."""
+def round_targets(name: str | None, box_width: float, centre: float = 0.0) -> list[float]:
+    """The first output's values the round regulates to: ``c``, ``c +- v/2`` and ``c +- v``,
+    with ``v`` the benchmark's non-zero equilibrium of a built-in system (``c = 0``), else a
+    tenth of the output's training-box width ``box_width`` around ``centre``."""
     if name in EQUILIBRIUM_OUTPUTS:
-        value = float(EQUILIBRIUM_OUTPUTS[name][0])
+        value, centre = float(EQUILIBRIUM_OUTPUTS[name][0]), 0.0
     elif name in EQUILIBRIUM_OUTPUT:
-        value = float(EQUILIBRIUM_OUTPUT[name])
+        value, centre = float(EQUILIBRIUM_OUTPUT[name]), 0.0
     else:
         value = 0.1 * float(box_width)
-    return [0.0, value / 2, -value / 2, value, -value]
+    return [centre + d for d in (0.0, value / 2, -value / 2, value, -value)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,7 +200,9 @@ def train_control_model(
         )
         _check_finished(first)
         model, record["first_epochs"] = first.model, stage.first_epochs
-    targets = model_round_targets(model, system) if stage.targets is None else list(stage.targets)
+    targets = (
+        model_round_targets(model, system, plant) if stage.targets is None else list(stage.targets)
+    )
     runs = []
     for k in range(1, stage.rounds + 1):
         log(
@@ -237,12 +241,18 @@ def train_control_model(
     return model
 
 
-def model_round_targets(model: FLNet, system: str | None) -> list[float]:
-    """:func:`round_targets` for ``model``'s first output (its width in the training box)."""
+def model_round_targets(model: FLNet, system: str | None, plant: Any = None) -> list[float]:
+    """:func:`round_targets` for ``model``'s first output (its width in the training box),
+    on a plant flinn does not know centred on 0 where the output's range (``plant``'s start
+    box) holds 0, else on the range's middle (a level or a temperature, say)."""
     outputs = model.config.outputs
     first = int(outputs[0]) if outputs else 0
     low, high = model.training_domain()[:2]
-    return round_targets(system, float(high[first] - low[first]))
+    centre = 0.0
+    if system is None and plant is not None:
+        lo, hi = (float(b[first]) for b in start_box(as_plant(plant, model.dt), model))
+        centre = 0.0 if lo <= 0.0 <= hi else (lo + hi) / 2
+    return round_targets(system, float(high[first] - low[first]), centre)
 
 
 def _check_finished(result: TrainingResult) -> None:

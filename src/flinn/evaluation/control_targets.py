@@ -30,6 +30,7 @@ __all__ = [
     "default_poles",
     "equilibrium_at",
     "equilibrium_at_outputs",
+    "gauss_newton",
     "reference_states",
     "reference_states_multi",
 ]
@@ -86,7 +87,7 @@ def equilibrium_at(
     if guess is not None:
         p[:n] = np.asarray(guess, dtype=np.float64)
     p[output] = value
-    p, res = _gauss_newton(equations, p, 1 + abs(value))
+    p, res = gauss_newton(equations, p, 1 + abs(value))
     if not np.abs(res).max() <= 1e-9 * (1 + abs(value)):
         raise FlinnError(
             f"no equilibrium of {system!r} with x[{output}] = {value} found "
@@ -121,7 +122,7 @@ def equilibrium_at_outputs(
     if guess is not None:
         p[:n] = np.asarray(guess, dtype=np.float64)
     p[outs] = target
-    p, res = _gauss_newton(equations, p, scale)
+    p, res = gauss_newton(equations, p, scale)
     if not np.abs(res).max() <= 1e-9 * scale:
         raise FlinnError(
             f"no equilibrium of {system!r} with outputs {target.tolist()} found "
@@ -130,7 +131,7 @@ def equilibrium_at_outputs(
     return p[:n].copy(), p[n:].copy()
 
 
-def _gauss_newton(
+def gauss_newton(
     equations: Callable[[torch.Tensor], torch.Tensor], p: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton on ``equations(p) = 0`` from ``p`` (n,), each step halved until

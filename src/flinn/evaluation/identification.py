@@ -48,7 +48,7 @@ def identification_data(
     ``start_fraction`` of the plant's box (default a quarter) around its equilibrium,
     clipped to the box (:func:`~flinn.evaluation.plant_targets.start_box`: the plant's
     ``state_box``, the model's training box where that is infinite). The equilibrium is the
-    known model's, or for a black box the target in the output and 0 elsewhere
+    known model's, or for a black box the learned model's steady state with that output
     (:func:`~flinn.evaluation.plant_targets.plant_equilibrium`). The controller has
     integral action and saturates to the model's training input range, and the dither
     (8 sines, 0.2-5 Hz, rms ``dither_rms`` in input units) is added before the clip.
@@ -75,7 +75,7 @@ def identification_data(
     us: list[np.ndarray] = []
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
         values = [float(target)] + [0.0] * (len(outputs) - 1)
-        x_eq = plant_equilibrium(plant, values, outputs)
+        x_eq = plant_equilibrium(plant, values, outputs, model)
         # One input: the model's own output (recorded in training, else x1).
         chosen_outputs = {"outputs": outputs} if plant.m > 1 else {}
         controller = LinearizingController(

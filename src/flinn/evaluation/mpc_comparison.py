@@ -257,6 +257,11 @@ def compare_mpc(
         if known is not None
         else start_box(plant, model)
     )
+    if cfg.x_eq is None and ((low > 0.0) | (high < 0.0)).any():
+        raise ControlError(
+            f"the origin lies outside {plant.name}'s box: give the state to regulate to, "
+            f"--x-eq ({plant.n} values)"
+        )
     x0 = box_starts(low, high, cfg.starts, cfg.seed)
     width = high - low
     period = cfg.period_s

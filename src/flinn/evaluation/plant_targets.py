@@ -5,25 +5,31 @@ box and its exact equilibria (:mod:`flinn.evaluation.control_targets`). A black 
 gymnasium environment, a user's plant) has only what it declares and what the model learned:
 
 * the start box is the plant's ``state_box`` where finite, else the model's training box;
-* the equilibrium with output ``x[out] = value`` is ``value`` there and 0 in every other
-  state: the rest state of a mechanical plant whose states are positions and velocities.
-  Where that is not an equilibrium of the plant, the controller's integrator still takes the
-  output to ``value`` and the other states settle where the plant holds it.
+* the equilibrium with output ``x[out] = value`` is the learned model's steady state there
+  (:func:`model_equilibrium`): ``phi(x) = A phi(x) + B v`` for some ``v``, found from
+  ``value`` in the output and the other states at 0 (clipped into the start box). On a
+  mechanical plant, whose states are positions and velocities, that is its rest state; on
+  a process (two tanks, whose levels are never 0), it is the levels the model holds still.
+  Without a model, or where the model has no steady state there, it is that start point:
+  the controller's integrator still takes the output to ``value``, and the other states
+  settle where the plant holds it.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import torch
 
 from ..errors import ControlError
 from ..feedback import TrustRegion
 from ..systems.registry import is_multi_input
-from .control_targets import equilibrium_at, equilibrium_at_outputs
+from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
 
-__all__ = ["plant_equilibrium", "start_box"]
+__all__ = ["model_equilibrium", "plant_equilibrium", "start_box"]
 
 
 def start_box(plant: Any, model: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -46,9 +52,12 @@ def start_box(plant: Any, model: Any = None) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def plant_equilibrium(plant: Any, values: Sequence[float], outputs: Sequence[int]) -> np.ndarray:
+def plant_equilibrium(
+    plant: Any, values: Sequence[float], outputs: Sequence[int], model: Any = None
+) -> np.ndarray:
     """The state ``(n,)`` to regulate to with ``x[outputs] = values`` (see the module
-    docstring): the known model's equilibrium, else ``values`` at ``outputs`` and 0 elsewhere."""
+    docstring): the known model's equilibrium, else the learned ``model``'s steady state,
+    else ``values`` at ``outputs`` and 0 elsewhere, clipped into the start box."""
     known = getattr(plant, "system", None)
     if known is not None:
         if is_multi_input(known):
@@ -56,4 +65,35 @@ def plant_equilibrium(plant: Any, values: Sequence[float], outputs: Sequence[int
         return equilibrium_at(known, float(values[0]), output=int(outputs[0]))[0]
     x_eq = np.zeros(plant.n)
     x_eq[list(outputs)] = np.asarray(values, dtype=np.float64)
-    return x_eq
+    if model is None:
+        return x_eq
+    low, high = start_box(plant, model)
+    guess = np.clip(x_eq, low, high)
+    guess[list(outputs)] = x_eq[list(outputs)]
+    steady = model_equilibrium(model, values, outputs, guess)
+    return guess if steady is None else steady
+
+
+def model_equilibrium(
+    model: Any, values: Sequence[float], outputs: Sequence[int], guess: np.ndarray
+) -> np.ndarray | None:
+    """The learned model's steady state ``x (n,)`` with ``x[outputs] = values``: ``x`` and
+    ``v (m,)`` with ``phi(x) = A phi(x) + B v``, by damped Gauss-Newton in float64 from
+    ``guess (n,)`` and ``v = 0``; None where it does not converge."""
+    twin = copy.deepcopy(model).double().eval()
+    n, m = int(twin.n), int(twin.m)
+    a = twin.A.detach() - torch.eye(n, dtype=torch.float64)
+    b = twin.B.detach().reshape(n, m)
+    outs = list(outputs)
+    target = torch.as_tensor(np.asarray(values, dtype=np.float64).reshape(-1))
+    scale = 1.0 + float(target.abs().max())
+
+    def equations(p: torch.Tensor) -> torch.Tensor:
+        z = twin.phi(p[:n][None])[0]
+        return torch.cat([a @ z + b @ p[n:], p[outs] - target])
+
+    start = np.concatenate([np.asarray(guess, dtype=np.float64), np.zeros(m)])
+    p, res = gauss_newton(equations, start, scale)
+    if not (np.isfinite(p).all() and np.abs(res).max() <= 1e-9 * scale):
+        return None
+    return p[:n]

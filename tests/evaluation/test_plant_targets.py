@@ -1,0 +1,126 @@
+"""What a plant flinn does not know regulates to: the learned model's steady states, round
+targets on the output's own range, and no origin scenario where the origin is outside the
+plant's box (two tanks, whose levels are never 0)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from flinn.analytic import AnalyticLinearization
+from flinn.errors import ControlError
+from flinn.evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
+from flinn.evaluation.control_model import model_round_targets
+from flinn.evaluation.control_targets import equilibrium_at
+from flinn.evaluation.mpc_comparison import ComparisonConfig, compare_mpc
+from flinn.evaluation.plant_targets import model_equilibrium, plant_equilibrium
+from flinn.models import FLNet, ModelConfig
+from flinn.plants import as_plant
+from flinn.plants.batch import LoopBatch
+from flinn.systems import C1, FunctionSystem
+
+DT = 0.05
+LOW, HIGH = 0.2, 2.0
+
+
+def _flows(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The outflows of the lower tank (x1 = h2) and the upper one (x2 = h1)."""
+    root = torch.sqrt(x.clamp(min=1e-9))
+    return 0.8 * root[:, 0], 0.8 * root[:, 1]
+
+
+def _tanks_f(x: torch.Tensor) -> torch.Tensor:
+    out2, out1 = _flows(x)
+    return torch.stack([out1 - out2, -out1], dim=1)
+
+
+def _tanks_g(x: torch.Tensor) -> torch.Tensor:
+    return torch.stack([torch.zeros_like(x[:, 0]), torch.ones_like(x[:, 0])], dim=1)
+
+
+TANKS = FunctionSystem(_tanks_f, _tanks_g, dim=2, names=("h2", "h1"), box=((LOW,) * 2, (HIGH,) * 2))
+
+
+class Tanks:
+    """Two tanks as a plant without a model: the output h2 first, the pumped tank h1 second."""
+
+    dt = DT
+    state_names = ("h2", "h1")
+    state_box = ([LOW, LOW], [HIGH, HIGH])
+    input_range = ([0.0], [2.0])
+
+    def reset(self, x0):  # noqa: ANN001, ANN201
+        self.x = np.array(x0, dtype=float)
+        return self.x.copy()
+
+    def step(self, u):  # noqa: ANN001, ANN201
+        q = float(np.clip(u[0], 0.0, 2.0))
+        for _ in range(10):
+            x = torch.as_tensor(self.x[None])
+            dx = (_tanks_f(x) + _tanks_g(x) * q)[0].numpy()
+            self.x = self.x + DT / 10 * dx
+        return self.x.copy()
+
+
+def _prior_model(system, seed: int = 0) -> FLNet:  # noqa: ANN001
+    """A float64 model whose prior is ``system`` itself (untrained: its exact
+    linearization), normalised on states drawn in the tanks' box."""
+    gen = torch.Generator().manual_seed(seed)
+    config = ModelConfig(
+        prior="nominal:test", dtype="float64", coupling_hidden=(8,), alpha_hidden=(8,)
+    )
+    model = FLNet(system.n, DT, config, prior=AnalyticLinearization(system))
+    x = LOW + (HIGH - LOW) * torch.rand(400, system.n, generator=gen, dtype=torch.float64)
+    model.from_data_statistics(x, 2.0 * torch.rand(400, generator=gen, dtype=torch.float64))
+    return model.eval()
+
+
+def test_the_steady_state_of_an_exact_model_is_the_systems_equilibrium() -> None:
+    model = _prior_model(C1())
+    expected = equilibrium_at(C1(), 0.3)[0]
+    got = model_equilibrium(model, [0.3], [0], np.array([0.3, 0.0]))
+    assert got is not None
+    np.testing.assert_allclose(got, expected, atol=1e-8)
+
+
+def test_a_tank_plant_regulates_to_levels_the_model_holds_still() -> None:
+    plant = as_plant(LoopBatch(Tanks), DT)
+    model = _prior_model(TANKS)
+    # From (1.2, LOW), the start clipped into the box, to the steady state h1 = h2.
+    np.testing.assert_allclose(plant_equilibrium(plant, [1.2], [0], model), [1.2, 1.2], atol=1e-8)
+    # Without a model: the output's value and 0 elsewhere, as before.
+    np.testing.assert_array_equal(plant_equilibrium(plant, [1.2], [0]), [1.2, 0.0])
+
+
+def test_round_targets_lie_on_the_outputs_own_range() -> None:
+    model = _prior_model(TANKS)
+    width = float(model.training_domain()[1][0] - model.training_domain()[0][0])
+    targets = model_round_targets(model, None, as_plant(LoopBatch(Tanks), DT))
+    centre = (LOW + HIGH) / 2
+    expected = [centre + d * 0.1 * width for d in (0.0, 0.5, -0.5, 1.0, -1.0)]
+    assert targets == pytest.approx(expected)
+    assert all(LOW < t < HIGH for t in targets)
+    # A range that holds 0 (a position) keeps the targets around 0.
+    assert model_round_targets(model, None)[0] == 0.0
+
+
+def test_the_benchmark_skips_an_origin_outside_the_box_and_asks_for_x_eq() -> None:
+    model = _prior_model(TANKS)
+    config = BenchmarkConfig(starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False)
+    with pytest.raises(ControlError, match="--x-eq"):
+        run_control_benchmark(model, LoopBatch(Tanks), config)
+    config = BenchmarkConfig(
+        starts=2, duration=10.0, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
+    )
+    result = run_control_benchmark(model, LoopBatch(Tanks), config)
+    assert [s.name for s in result.scenarios] == ["equilibrium"]
+    assert any("origin lies outside" in note for note in result.notes)
+    # The exact model's law holds both tanks at 1 m.
+    assert result.scenarios[0].metrics["learned"].settled_fraction == 1.0
+
+
+def test_mpc_on_a_plant_whose_box_excludes_the_origin_asks_for_x_eq() -> None:
+    config = ComparisonConfig(Q=np.eye(2), R=0.1, u_limit=1.0, nonlinear=False, starts=2)
+    with pytest.raises(ControlError, match="--x-eq"):
+        compare_mpc(_prior_model(TANKS), LoopBatch(Tanks), config)
