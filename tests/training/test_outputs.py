@@ -39,6 +39,12 @@ def _chains_3_1(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     )
 
 
+def _tanks(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Two tanks at levels ``1 + x``: the pump fills the first, which drains into the second."""
+    out1, out2 = (0.8 * np.sqrt(np.maximum(1.0 + x, 0.0))).T
+    return np.stack([0.5 * u[:, 0] - out1 + 0.8, out1 - out2], axis=1)
+
+
 def _all_driven(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Three first-order states, each driven by the inputs: no chain, no output to pick."""
     return np.stack([-x[:, 0] + u[:, 0], -x[:, 1] + u[:, 1], -x[:, 2] + u[:, 0] - u[:, 1]], axis=1)
@@ -51,11 +57,13 @@ def _simulate(
     noise: float = 0.0,
     gain: np.ndarray | None = None,
     dither: float = 1.0,
+    m: int = 2,
 ) -> Dataset:
-    """12 trajectories of 2 s at 100 Hz, RK4, inputs held over each sample: ``dither`` times
-    sums of sines, minus ``gain @ x`` (closed-loop logs) where a gain ``(2, n)`` is given."""
+    """12 trajectories of 2 s at 100 Hz, RK4, ``m`` inputs held over each sample: ``dither``
+    times sums of sines, minus ``gain @ x`` (closed-loop logs) where a gain ``(m, n)`` is
+    given."""
     rng = np.random.default_rng(0)
-    trajectories, steps, dt, m = 12, 200, 0.01, 2
+    trajectories, steps, dt = 12, 200, 0.01
     t = np.arange(steps + 1) * dt
     freq = rng.uniform(0.2, 3.0, size=(trajectories, m, 4))
     phase = rng.uniform(0, 2 * np.pi, size=(trajectories, m, 4))
@@ -75,7 +83,7 @@ def _simulate(
         k4 = rates(xk + dt * k3, uk)
         x[:, k + 1] = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     x = x + noise * rng.standard_normal(x.shape)
-    return Dataset(x, u, dt, state_names=names)
+    return Dataset(x, u if m > 1 else u[..., 0], dt, state_names=names)
 
 
 @pytest.fixture(scope="module")
@@ -254,3 +262,19 @@ def test_a_built_in_system_lends_its_outputs_only_to_its_own_columns(arm: Datase
     reordered = logs.with_state_order(("q1", "dq1", "q2", "dq2"))
     inferred = choose_outputs(reordered, system="two-link-arm")
     assert inferred.outputs == (0, 2) and inferred.how == "inferred from the data"
+
+
+def test_one_input_infers_its_output_where_it_is_not_the_first_state(tmp_path: Path) -> None:
+    tanks = _simulate(_tanks, 2, ("h1", "h2"), m=1)
+    choice = choose_outputs(tanks)
+    assert choice is not None and choice.outputs == (1,) and choice.chains == ((1, 0),)
+    assert choose_outputs(tanks.with_state_order(("h2", "h1"))) is None  # x1: as before
+    assert choose_outputs(tanks, system="c1") is None  # a built-in system's: x1
+    logs, config, run = tmp_path / "tanks.csv", tmp_path / "tiny.toml", tmp_path / "run"
+    tanks.to_csv(logs)
+    config.write_text(TINY)
+    assert main(["train", "--data", str(logs), "--config", str(config), "--out", str(run)]) == 0
+    assert json.loads((run / "source.json").read_text())["outputs"]["states"] == ["h2"]
+    model = load_run(run).model
+    assert model.config.outputs == (1,)
+    assert tuple(model.controller(poles=np.exp(np.array([-1.0, -1.5]) * model.dt)).outputs) == (1,)

@@ -794,13 +794,11 @@ def _black_box_benchmark(
     if cfg.tracking:
         notes.append("tracking skipped: its reference states need the plant's model")
     scenarios, designs = [], {}
-    output = 0
     for label, target in plan:
         ctrl = LinearizingController(
             model, x_eq=target, u_limit=limit, **{**setup.design, **cfg.learned_options}
         )
-        if m > 1:
-            output = int(ctrl.outputs[0])
+        output = int(ctrl.outputs[0])
         if progress:
             progress(f"{plant.name} {label}: learned")
         designs[f"{label}/learned"] = ctrl.describe()

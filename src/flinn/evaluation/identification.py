@@ -76,10 +76,8 @@ def identification_data(
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
         values = [float(target)] + [0.0] * (len(outputs) - 1)
         x_eq = plant_equilibrium(plant, values, outputs, model)
-        # One input: the model's own output (recorded in training, else x1).
-        chosen_outputs = {"outputs": outputs} if plant.m > 1 else {}
         controller = LinearizingController(
-            model, poles_per_second=chosen, x_eq=x_eq, **chosen_outputs
+            model, poles_per_second=chosen, x_eq=x_eq, outputs=outputs
         )
         offsets = rng.uniform(start_fraction * low, start_fraction * high, (count, plant.n))
         x0 = np.clip(x_eq + offsets, low, high)
@@ -120,10 +118,10 @@ def _check_request(targets: Sequence[float], runs: int, start_fraction: float) -
 
 def _outputs(model: FLNet, plant: Any) -> tuple[int, ...]:
     """The integrated outputs: a built-in system's ``output_states``, else the model's
-    controller's own (its recorded outputs or the first state of each chain); ``(0,)`` for
-    one input."""
+    controller's own (its recorded outputs or the first state of each chain); one input:
+    the model's recorded output, else ``(0,)``."""
     if plant.m == 1:
-        return (0,)
+        return tuple(int(i) for i in model.config.outputs or (0,))
     known = plant.system
     if known is not None and is_multi_input(known):
         return tuple(known.output_states)

@@ -128,16 +128,19 @@ def choose_outputs(
     infer: bool = True,
     system: str | None = None,
 ) -> OutputChoice | None:
-    """The outputs of a model of ``dataset`` (None for one input).
+    """The outputs of a model of ``dataset`` (None where none applies).
 
     ``given`` (names or indices, the config's ``outputs`` or ``--outputs``) comes first
     (it replaces ``recorded``: an edited config file, a fine-tuned model), then ``recorded``
     (the ``[model]`` table's ``outputs``), then a built-in system's ``output_states`` when
     the data (or else ``system``, the built-in the logs came from) name one, then, if
-    ``infer``, :func:`infer_outputs`; None where none applies.
+    ``infer``, :func:`infer_outputs`. One input: None (the controller integrates ``x1``)
+    unless given, recorded, or inferred as another state from the logs of a plant that is
+    not built in (:func:`_single_output`).
     """
-    if dataset.m == 1 and given is None:
-        return None
+    if dataset.m == 1 and given is None and recorded is None:
+        known = dataset.system or system
+        return _single_output(dataset) if infer and not known else None
     if given is not None:
         return OutputChoice(resolve_outputs(given, dataset.state_names, dataset.m), "given")
     if recorded is not None:
@@ -147,6 +150,17 @@ def choose_outputs(
     if lent is not None:
         return OutputChoice(lent, f"system {name}")
     return infer_outputs(dataset) if infer else None
+
+
+def _single_output(dataset: Dataset) -> OutputChoice | None:
+    """The inferred output of one-input logs where it is not ``x1`` (two tanks logged as
+    ``(h1, h2)``: the pumped level first, the output second); None where it is ``x1`` or
+    the logs do not decide it, so that the controller integrates ``x1`` as before."""
+    try:
+        choice = infer_outputs(dataset)
+    except ConfigError:
+        return None
+    return None if choice.outputs == (0,) else choice
 
 
 def _system_outputs(dataset: Dataset, name: str | None) -> tuple[int, ...] | None:

@@ -169,9 +169,11 @@ def _start_run(
     )
     if outputs is not None:
         source["outputs"] = outputs.to_json(dataset.state_names)
-        if outputs.how.startswith("system") and not dataset.system:
-            # Logs that do not name the system given with them (a CSV): training reads
-            # only the data, so it gets the system's outputs as the config's.
+        lent = outputs.how.startswith("system") and not dataset.system
+        if lent or dataset.m == 1:
+            # Logs that do not name the system given with them (a CSV), and one input's
+            # inferred output: training reads only the data and infers no single output,
+            # so it gets them as the config's.
             config = config.replace(outputs=outputs.outputs)
     prior_text = None
     if config.model.prior == SINDYC:
