@@ -281,6 +281,9 @@ def test_extreme_numbers_are_one_line_errors(
         ([*evaluate, "--horizons", "1e308"], "beyond the data"),
         ([*control, "--u-limit", "inf"], "--u-limit: must be a finite"),
         ([*control, "--u-limit", "1e308"], "--u-limit: must be at most 3.4"),
+        ([*control, "--u-limit", "2", "1"], "--u-limit: give L (|u| <= L) or LO HI with LO < HI"),
+        ([*control, "--u-limit", "-1"], "--u-limit: must be a finite positive"),
+        ([*control, "--u-limit", "0", "1e39"], "--u-limit: must be at most 3.4"),
         (
             [*simulate, "--trajectories", "1", "--duration", "0.05", "--process-noise", "1e300"],
             "non-finite",
@@ -376,3 +379,10 @@ def test_train_reads_a_gzipped_csv_and_refuses_other_gz_first(
     assert main(["train", "--data", str(bad), "--config", str(config), "--out", str(out)]) == 2
     captured = capsys.readouterr()
     assert ".csv.gz" in captured.err and "run folder" not in captured.out and not out.exists()
+
+
+def test_u_limit_lo_hi_is_one_pair_for_every_input() -> None:
+    from flinn.cli.options import u_limit_for
+
+    assert u_limit_for((0.0, 2.0), 2).tolist() == [[0.0, 0.0], [2.0, 2.0]]
+    assert u_limit_for((0.0, 2.0), 1) == (0.0, 2.0) and u_limit_for(3.0, 2) == 3.0

@@ -124,3 +124,18 @@ def test_mpc_on_a_plant_whose_box_excludes_the_origin_asks_for_x_eq() -> None:
     config = ComparisonConfig(Q=np.eye(2), R=0.1, u_limit=1.0, nonlinear=False, starts=2)
     with pytest.raises(ControlError, match="--x-eq"):
         compare_mpc(_prior_model(TANKS), LoopBatch(Tanks), config)
+
+
+def test_mpc_keeps_a_one_sided_input_limit() -> None:
+    # A pump's flow: 0 <= q <= 2, the steady input 0.8 sqrt(1.2) = 0.876 near the top of
+    # what a symmetric limit of 1 would allow.
+    config = ComparisonConfig(
+        Q=np.eye(2), R=0.1, u_limit=(0.0, 2.0), x_eq=(1.2, 1.2), nonlinear=False, starts=3,
+        duration=1.0,
+    )  # fmt: skip
+    result = compare_mpc(_prior_model(TANKS), LoopBatch(Tanks), config)
+    for name in ("mpc", "linear"):
+        u = result.results[name].u
+        assert float(np.nanmin(u)) >= 0.0 and float(np.nanmax(u)) <= 2.0
+        assert float(np.max(result.reports[name].u_violation)) == 0.0
+    assert float(np.nanmax(result.results["mpc"].u)) > 1.0  # the limit is not +-1

@@ -20,6 +20,7 @@ from .options import (
     positive_float,
     positive_int,
     seed,
+    u_limit_for,
 )
 from .output import check_out, write_json
 from .system_choice import load_plant
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         duration=args.duration,
         starts=args.starts,
         seed=args.seed,
-        u_limit=args.u_limit,
+        u_limit=u_limit_for(args.u_limit, inputs),
         tracking=not args.no_tracking,
     )
     fitted: list = []  # the peers' fit, once the benchmark has checked its settings

@@ -18,6 +18,7 @@ from .options import (
     positive_float,
     positive_int,
     seed,
+    u_limit_for,
 )
 from .output import check_out
 from .train_control import say_which_model
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.poles is None and args.lqr is None:
         raise FlinnError("a controller needs a design: give --poles (1/s) or --lqr")
-    options: dict = {"x_eq": args.x_eq, "u_limit": args.u_limit}
+    options: dict = {"x_eq": args.x_eq, "u_limit": u_limit_for(args.u_limit, int(model.m))}
     options.update(_export_outputs(model, args.outputs))
     if args.poles is not None:
         options["poles_per_second"] = stable_poles(args.poles)

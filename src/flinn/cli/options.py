@@ -23,10 +23,12 @@ __all__ = [
     "finish_parser",
     "finite_float",
     "input_limit",
+    "limit_bound",
     "nonnegative_float",
     "positive_float",
     "positive_int",
     "seed",
+    "u_limit_for",
 ]
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -80,11 +82,28 @@ def input_limit(text: str) -> float:
     return value
 
 
+def limit_bound(text: str) -> float:
+    """One bound of ``--u-limit LO HI``: finite, and within float32 in size."""
+    value = finite_float(text)
+    if abs(value) > _FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(f"must be at most {_FLOAT32_MAX:.4g}, got {text}")
+    return value
+
+
 # argparse names the type in "invalid <name> value: 'x'" (for text that is no number at all):
 # keep the names these messages have always shown.
-for _type in (positive_int, seed, finite_float, positive_float, nonnegative_float, input_limit):
+for _type in (
+    positive_int,
+    seed,
+    finite_float,
+    positive_float,
+    nonnegative_float,
+    input_limit,
+):
     _type.__name__ = f"_{_type.__name__}"
 del _type
+# --u-limit's values go through limit_bound: its message for "abc" stays as before.
+limit_bound.__name__ = "_input_limit"
 
 
 class FlinnArgumentParser(argparse.ArgumentParser):
@@ -182,11 +201,42 @@ def add_design(p: argparse.ArgumentParser, poles_text: str, lqr_text: str, x_eq_
     p.add_argument("--x-eq", type=finite_float, nargs="+", metavar="X", help=x_eq_text)
 
 
+class _InputLimit(argparse.Action):
+    """``--u-limit L`` (a positive float: ``|u| <= L``) or ``--u-limit LO HI`` (a pair
+    ``(lo, hi)``, ``lo < hi``), each on every input."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: ANN001
+        if len(values) == 1:
+            try:
+                value = input_limit(repr(values[0]))
+            except argparse.ArgumentTypeError as exc:
+                raise argparse.ArgumentError(self, str(exc)) from None
+        elif len(values) == 2 and values[0] < values[1]:
+            value = (float(values[0]), float(values[1]))
+        else:
+            raise argparse.ArgumentError(
+                self, f"give L (|u| <= L) or LO HI with LO < HI, got {' '.join(map(str, values))}"
+            )
+        setattr(namespace, self.dest, value)
+
+
 def add_u_limit(p: argparse.ArgumentParser) -> None:
-    """``--u-limit``: a controller's symmetric input limit."""
+    """``--u-limit``: a controller's input limit, ``L`` or ``LO HI`` (see :func:`u_limit_for`)."""
     p.add_argument(
         "--u-limit",
-        type=input_limit,
+        type=limit_bound,
+        nargs="+",
+        action=_InputLimit,
         default=None,
-        help="symmetric input limit (default: the model's training input range)",
+        metavar="L",
+        help="input limit on every input: L for |u| <= L, or LO HI (a pump's 0 2, say) "
+        "(default: the model's training input range)",
     )
+
+
+def u_limit_for(given: float | tuple[float, float] | None, m: int) -> object:
+    """``--u-limit`` as a controller's ``u_limit`` for ``m`` inputs: ``L`` as it is, ``(lo,
+    hi)`` as it is for one input and as ``(2, m)`` bounds for several."""
+    if isinstance(given, tuple) and m > 1:
+        return np.repeat(np.asarray(given, dtype=np.float64)[:, None], m, axis=1)
+    return given

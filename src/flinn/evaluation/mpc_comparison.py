@@ -47,7 +47,7 @@ __all__ = [
 @dataclass(frozen=True)
 class ComparisonConfig:
     """What the comparison runs: ``Q (n, n)``, ``R`` (a number, or ``m`` values: one per
-    input), the symmetric input limit (every input),
+    input), the input limit (every input: ``L`` for ``|u| <= L``, or ``(lo, hi)``),
     state limits ``{index: L or (lo, hi)}``, the horizon and move period (s), the target, the
     run length (s), the number of seeded starts (drawn as the control benchmark draws them).
     ``period_s`` None: a twentieth of the horizon, rounded to the model's sample period.
@@ -57,7 +57,7 @@ class ComparisonConfig:
 
     Q: Any
     R: Any
-    u_limit: float
+    u_limit: float | tuple[float, float]
     horizon_s: float = 1.0
     period_s: float | None = None
     x_limits: dict[int, Any] | None = None
@@ -195,6 +195,14 @@ def _realized_cost(
     return stage.sum(axis=1) * result.dt
 
 
+def _input_box(u_limit: float | tuple[float, float], m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo (m,), hi (m,))`` of a comparison's ``u_limit``: ``L`` for ``[-L, L]``, or
+    ``(lo, hi)``, on every input."""
+    given = np.asarray(u_limit, dtype=np.float64).reshape(-1)
+    lo, hi = (-given[0], given[0]) if given.size == 1 else (given[0], given[1])
+    return np.full(m, lo), np.full(m, hi)
+
+
 def _input_weight(r: Any, m: int) -> np.ndarray:
     """``R`` as ``(m, m)``: a number for every input, or ``m`` diagonal values."""
     values = np.asarray(r, dtype=np.float64).reshape(-1)
@@ -203,7 +211,8 @@ def _input_weight(r: Any, m: int) -> np.ndarray:
 
 def _report(result, cfg, q, r, x_eq, u_eq, x_lo, x_hi, width, solve_ms, cpu_ms, fb, fail):  # type: ignore[no-untyped-def]  # noqa: E501
     metrics = loop_metrics(result, x_eq, width, radius=0.01)
-    over = np.maximum(np.abs(result.u) - cfg.u_limit, 0.0).reshape(len(result.u), -1)
+    lo, hi = _input_box(cfg.u_limit, 1 if result.u.ndim == 2 else result.u.shape[-1])
+    over = np.maximum(np.maximum(result.u - hi, lo - result.u), 0.0).reshape(len(result.u), -1)
     u_violation = np.nanmax(over, axis=1)
     x_violation, x_pct, at_limit = {}, {}, {}
     for i in np.flatnonzero(np.isfinite(x_lo) | np.isfinite(x_hi)):
@@ -267,7 +276,8 @@ def compare_mpc(
     period = cfg.period_s
     if period is None:
         period = max(1, round(cfg.horizon_s / 20 / model.dt)) * model.dt
-    limit = cfg.u_limit if m == 1 else np.full(m, cfg.u_limit)
+    u_lo, u_hi = _input_box(cfg.u_limit, m)
+    limit = (float(u_lo[0]), float(u_hi[0])) if m == 1 else np.stack([u_lo, u_hi])
     mpc = MPCController(
         model, cfg.horizon_s, q, r, limit, x_limits=cfg.x_limits, x_eq=x_eq, period=period,
         hold=cfg.mpc_hold, input_model=cfg.mpc_input_model,
@@ -293,11 +303,11 @@ def compare_mpc(
     if cfg.nonlinear and known is not None:
         controllers["nmpc"] = TrueModelNMPC(
             known, model.dt, mpc.settings.period, mpc.moves, q, r,
-            (-cfg.u_limit, cfg.u_limit), x_lo, x_hi, x_eq,
+            (u_lo, u_hi), x_lo, x_hi, x_eq,
         )  # fmt: skip
     if koopman is not None:
         controllers["koopman"] = KoopmanMPC(
-            koopman, model.dt, cfg.horizon_s, q, r, (-cfg.u_limit, cfg.u_limit),
+            koopman, model.dt, cfg.horizon_s, q, r, (u_lo, u_hi),
             x_limits=cfg.x_limits, x_eq=x_eq, period=period, outputs=outputs,
         )  # fmt: skip
     reports, results = {}, {}
