@@ -33,9 +33,12 @@ def _rows(name: str) -> dict[tuple[str, str], dict]:
 
 def test_each_command_of_the_section_is_in_the_record() -> None:
     recorded = _load("commands.json")["commands"]
-    block = SECTION.split("```bash\n", 1)[1].split("```", 1)[0]
-    for line in block.splitlines():
-        assert any(r.startswith(line.strip()) for r in recorded), line
+    blocks = [b.split("```", 1)[0] for b in SECTION.split("```bash\n")[1:]]
+    for block in blocks:
+        for command in block.replace("\\\n", " ").splitlines():
+            words = command.split()
+            assert any(r.split()[: len(words)] == words for r in recorded), command
+    assert len(blocks) == 2
 
 
 def test_the_rounds_targets_before_and_after() -> None:
@@ -92,3 +95,20 @@ def test_the_open_loop_errors_are_the_files() -> None:
     assert f"At 2 s it is {last[0]:.3g} and {last[1]:.3g}" in TEXT
     assert f"EDMDc's is {edmdc[3][0]:.3g} and {edmdc[3][1]:.3g}" in TEXT
     assert edmdc[0][0] < first[0] and edmdc[3][1] < last[1]  # "the weak part"
+
+
+def test_the_mpc_paragraph_is_its_file() -> None:
+    result = _load("mpc_h1_limit_1p65.json")
+    assert result["command"] in _load("commands.json")["commands"]
+    mpc, linear, koopman = (result[k] for k in ("mpc", "linear", "koopman"))
+    assert "nmpc" not in result
+    u_eq = float(result["notes"][0].rsplit("u_eq = ", 1)[1])
+    assert f"`(1.5, 1.5)`, {u_eq:.3g}" in TEXT and abs(u_eq - 0.8 * 1.5**0.5) < 0.01
+    assert f"The learned MPC costs {mpc['cost_mean']:.3g}" in TEXT
+    assert f"at most {mpc['x_violation_pct_max']['0']:.2g} % of its width" in TEXT
+    assert f"on {mpc['x_at_limit_starts']['0']} of the 20 starts" in TEXT
+    assert f"linear law costs {linear['cost_mean']:.3g}" in TEXT
+    assert f"overshoots it by {linear['x_violation_pct_max']['0']:.2g} %" in TEXT
+    assert f"Koopman MPC on EDMDc costs {koopman['cost_mean']:.3g}" in TEXT
+    assert f"overshoots by {koopman['x_violation_pct_max']['0']:.2g} %" in TEXT
+    assert all(r["settled"] == 20 and r["u_violation_max"] == 0.0 for r in (mpc, linear, koopman))
