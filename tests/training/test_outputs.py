@@ -264,7 +264,9 @@ def test_a_built_in_system_lends_its_outputs_only_to_its_own_columns(arm: Datase
     assert inferred.outputs == (0, 2) and inferred.how == "inferred from the data"
 
 
-def test_one_input_infers_its_output_where_it_is_not_the_first_state(tmp_path: Path) -> None:
+def test_one_input_infers_its_output_where_it_is_not_the_first_state(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     tanks = _simulate(_tanks, 2, ("h1", "h2"), m=1)
     choice = choose_outputs(tanks)
     assert choice is not None and choice.outputs == (1,) and choice.chains == ((1, 0),)
@@ -278,3 +280,8 @@ def test_one_input_infers_its_output_where_it_is_not_the_first_state(tmp_path: P
     model = load_run(run).model
     assert model.config.outputs == (1,)
     assert tuple(model.controller(poles=np.exp(np.array([-1.0, -1.5]) * model.dt)).outputs) == (1,)
+    printed = capsys.readouterr().out
+    assert "integrated outputs: h2 (inferred from the data: h2 <- h1 <- u)" in printed
+    export = ["export", "--model", str(run), "--format", "numpy", "--poles", "-1", "-1.5"]
+    assert main([*export, "--out", str(tmp_path / "ctl.npz")]) == 0
+    assert "integrator on h2" in capsys.readouterr().out

@@ -101,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     from ..training import load_run
 
     check_out(args, args.out, "--out", {"the model": args.model})
-    model = load_run(args.model).model.eval()
+    loaded = load_run(args.model)
+    model = loaded.model.eval()
     dither = _dither_path(args, int(model.m), float(model.dt))
     if args.what == "model":
         path = export_model_parts(model, args.format, args.out)
@@ -129,9 +130,11 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         lo, hi = ctrl.u_bounds
+        names = loaded.info.get("state_names") or [f"x{i + 1}" for i in range(model.n)]
         print(
             f"wrote {path}: u from x at dt = {ctrl.dt:g} s, x_eq = {ctrl.x_eq.tolist()}, "
-            f"u in [{lo:.4g}, {hi:.4g}], integrator {'on' if ctrl.integral else 'off'}"
+            f"u in [{lo:.4g}, {hi:.4g}], "
+            + (f"integrator on {names[ctrl.outputs[0]]}" if ctrl.integral else "integrator off")
         )
     print(f"  poles: {poles_both(ctrl.describe())}")
     return 0
