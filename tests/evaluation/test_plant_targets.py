@@ -139,3 +139,32 @@ def test_mpc_keeps_a_one_sided_input_limit() -> None:
         assert float(np.nanmin(u)) >= 0.0 and float(np.nanmax(u)) <= 2.0
         assert float(np.max(result.reports[name].u_violation)) == 0.0
     assert float(np.nanmax(result.results["mpc"].u)) > 1.0  # the limit is not +-1
+
+
+class Heater:
+    """One state, a tank's temperature in 20-120 degC, the heater's duty in 0-1."""
+
+    dt = 0.1
+    state_names = ("T",)
+    state_box = ([20.0], [120.0])
+    input_range = ([0.0], [1.0])
+
+    def reset(self, x0):  # noqa: ANN001, ANN201
+        self.x = np.array(x0, dtype=float)
+        return self.x.copy()
+
+    def step(self, u):  # noqa: ANN001, ANN201
+        self.x = self.x + self.dt * (-0.2 * (self.x - 20.0) + 30.0 * float(u[0]))
+        return self.x.copy()
+
+
+def test_one_state_in_degrees_targets_the_middle_of_its_range() -> None:
+    gen = torch.Generator().manual_seed(0)
+    model = FLNet(1, 0.1, ModelConfig(coupling_hidden=(8,), alpha_hidden=(8,), beta_hidden=(8,)))
+    x = 20.0 + 100.0 * torch.rand(200, 1, generator=gen)
+    model.from_data_statistics(x, torch.rand(200, generator=gen))
+    targets = model_round_targets(model.eval(), None, as_plant(LoopBatch(Heater), 0.1))
+    assert targets[0] == pytest.approx(70.0) and all(20.0 < t < 120.0 for t in targets)
+    config = BenchmarkConfig(starts=2, duration=0.2, poles=(-1.0,), tracking=False)
+    with pytest.raises(ControlError, match=r"--x-eq \(1 value\)"):
+        run_control_benchmark(model, LoopBatch(Heater), config)

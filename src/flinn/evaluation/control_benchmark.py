@@ -831,7 +831,7 @@ def _black_box_plan(
     elif outside:
         raise ControlError(
             f"the origin lies outside {plant.name}'s box in {outside}: give the state to "
-            f"regulate to, --x-eq ({n} values)"
+            f"regulate to, --x-eq ({n} value{'s' if n > 1 else ''})"
         )
     else:
         notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")

@@ -269,7 +269,7 @@ def compare_mpc(
     if cfg.x_eq is None and ((low > 0.0) | (high < 0.0)).any():
         raise ControlError(
             f"the origin lies outside {plant.name}'s box: give the state to regulate to, "
-            f"--x-eq ({plant.n} values)"
+            f"--x-eq ({plant.n} value{'s' if plant.n > 1 else ''})"
         )
     x0 = box_starts(low, high, cfg.starts, cfg.seed)
     width = high - low
