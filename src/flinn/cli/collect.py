@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from .design import stable_poles
 from .options import (
@@ -79,10 +78,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         start_fraction=args.start_fraction,
     )
-    if Path(args.out).suffix == ".csv":
-        data.to_csv(args.out)
-    else:
-        data.save(args.out)
+    data.save(args.out)  # .npz, or .csv and .csv.gz by the suffix
     print(f"wrote {args.out}: {data.num_trajectories} closed-loop runs")
     print(f"fine-tune with: flinn train --init {args.model} --data {args.out}")
     return 0

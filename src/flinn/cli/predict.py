@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
@@ -48,10 +47,7 @@ def run(args: argparse.Namespace) -> int:
             "out_of_domain": domain,
         },
     )
-    if Path(args.out).suffix == ".csv":
-        out.to_csv(args.out)
-    else:
-        out.save(args.out)
+    out.save(args.out)  # .npz, or .csv and .csv.gz by the suffix
     print(f"wrote {args.out}: open-loop predictions of {len(preds)} trajectories")
     outside = ", ".join(
         f"{name} {f:.1%}" for name, f in zip(dataset.state_names, domain["x_fraction"], strict=True)

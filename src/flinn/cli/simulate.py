@@ -80,10 +80,7 @@ def run(args: argparse.Namespace) -> int:
     check_out(args, args.out)
     start = time.perf_counter()
     dataset = _plant_logs(args) if args.plant is not None else _simulated(args)
-    if out.suffix == ".csv":
-        dataset.to_csv(out)
-    else:
-        dataset.save(out)
+    dataset.save(out)  # .npz, or .csv and .csv.gz by the suffix
     print(f"{dataset.summary()}\nwrote {out} in {time.perf_counter() - start:.1f} s")
     return 0
 

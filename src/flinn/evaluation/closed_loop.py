@@ -34,6 +34,7 @@ __all__ = [
     "closed_loop_study",
     "dithered_closed_loop_data",
     "convergence_time",
+    "settling_times",
     "plant_logs",
     "plot_closed_loop",
     "simulate_closed_loop",
@@ -241,12 +242,18 @@ def convergence_time(
     if eq.shape != x.shape[-1:]:
         raise FlinnError(f"x_eq must have {x.shape[-1]} values, got {eq.shape[0]}")
     dist = np.linalg.norm(x - eq, ord=_NORMS[norm], axis=-1)  # (N, K+1)
-    outside = ~(dist <= radius)  # NaN counts as outside
+    return settling_times(dist, radius, np.asarray(result.times, dtype=np.float64))
+
+
+def settling_times(dist: np.ndarray, radius: float, times: np.ndarray) -> np.ndarray:
+    """``(N,)``: the time of the first sample after which each loop's distance ``dist``
+    ``(N, K+1)`` stays within ``radius`` (NaN counts as outside), s; inf where the last
+    sample is outside."""
+    outside = ~(dist <= radius)
     samples = outside.shape[1]
     # Index of the last sample outside the ball (-1 when there is none).
     last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
     last_out = np.where(outside.any(axis=1), last_out, -1)
-    times = np.asarray(result.times, dtype=np.float64)
     settled = last_out < samples - 1
     return np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
 

@@ -49,7 +49,7 @@ from ..memory_budget import require_fits, trajectory_bytes
 from ..plants import as_plant
 from ..systems.base import ControlAffineSystem
 from ..systems.registry import is_multi_input
-from .closed_loop import ClosedLoopResult, simulate_closed_loop
+from .closed_loop import ClosedLoopResult, settling_times, simulate_closed_loop
 from .control_targets import (
     EQUILIBRIUM_OUTPUT,
     EQUILIBRIUM_OUTPUTS,
@@ -182,7 +182,7 @@ def loop_metrics(
     else:
         peak_u = np.nanmax(np.abs(result.u[:, :-1]), axis=1)
     return LoopMetrics(
-        settling_time=_settling_time(dist, radius, result.times),
+        settling_time=settling_times(dist, radius, result.times),
         peak_u=peak_u,
         diverged=diverged,
         out_of_domain=_sample_fraction(result.out_of_domain, dist.shape),
@@ -190,17 +190,6 @@ def loop_metrics(
         peak_u_per_input=per_input,
         **figures,
     )
-
-
-def _settling_time(dist: np.ndarray, radius: float, times: np.ndarray) -> np.ndarray:
-    """``(N,)``: the first time after which each loop's distance ``dist`` ``(N, K+1)`` stays
-    within ``radius``, s (inf: never)."""
-    outside = ~(dist <= radius)
-    samples = outside.shape[1]
-    last_out = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
-    last_out = np.where(outside.any(axis=1), last_out, -1)
-    settled = last_out < samples - 1
-    return np.where(settled, times[np.minimum(last_out + 1, samples - 1)], np.inf)
 
 
 def _sample_fraction(flags: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -349,23 +338,18 @@ def _bounds_json(bounds: tuple[Any, Any]) -> list[Any]:
 
 
 def _ratios(learned: LoopMetrics, exact: LoopMetrics) -> dict[str, float | None]:
-    def ratio(a: float, b: float) -> float | None:
+    def ratio(field: str, stat: Callable[[np.ndarray], Any] = np.median) -> float | None:
+        a, b = (float(stat(getattr(m, field))) for m in (learned, exact))
         if not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
             return None
         return a / b
 
     out = {
-        "settling_time_median": ratio(
-            float(np.median(learned.settling_time)), float(np.median(exact.settling_time))
-        ),
-        "settling_time_max": ratio(
-            float(np.max(learned.settling_time)), float(np.max(exact.settling_time))
-        ),
+        "settling_time_median": ratio("settling_time"),
+        "settling_time_max": ratio("settling_time", np.max),
     }
     if learned.rms_tracking is not None and exact.rms_tracking is not None:
-        out["rms_tracking_median"] = ratio(
-            float(np.median(learned.rms_tracking)), float(np.median(exact.rms_tracking))
-        )
+        out["rms_tracking_median"] = ratio("rms_tracking")
     return out
 
 

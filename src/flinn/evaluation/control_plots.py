@@ -63,19 +63,7 @@ def plot_benchmark(
                 ax.plot(res.times, res.x[i, :, j], label=label, **style)
         ax.set_ylabel(names[j])
         ax.grid(alpha=0.3)
-    if m > 1:
-        _plot_inputs(axes[n:], sc, bench, shown)
-    else:
-        ax_u = axes[n]
-        for key, res in sc.runs.items():
-            for i in range(shown):
-                ax_u.plot(res.times[:-1], res.u[i, :-1], **_STYLE.get(key, {}))
-        for bound in bench.u_bounds:
-            if math.isfinite(bound):
-                ax_u.axhline(bound, color="k", lw=0.6, alpha=0.5)
-        ax_u.set_ylabel("u")
-        ax_u.set_xlabel("time (s)")
-        ax_u.grid(alpha=0.3)
+    _plot_inputs(axes[n:], sc, bench, shown)
     axes[0].legend(loc="upper right", fontsize=7)
     fig.suptitle(
         f"{bench.system}: {scenario}, target {np.round(sc.x_target, 3).tolist()}, "
@@ -86,14 +74,16 @@ def plot_benchmark(
 
 
 def _plot_inputs(axes: Any, sc: ScenarioResult, bench: ControlBenchmark, shown: int) -> None:
-    """One axis per input ``u_j`` with its saturation bounds (``m >= 2`` inputs)."""
+    """One axis per input ``u_j`` with its saturation bounds (one input: ``u``)."""
     for j, ax in enumerate(axes):
         for key, res in sc.runs.items():
+            u = res.u.reshape(*res.u.shape[:2], -1)  # (N, K+1, m)
             for i in range(shown):
-                ax.plot(res.times[:-1], res.u[i, :-1, j], **_STYLE.get(key, {}))
+                ax.plot(res.times[:-1], u[i, :-1, j], **_STYLE.get(key, {}))
         for side in bench.u_bounds:
-            if math.isfinite(float(side[j])):
-                ax.axhline(float(side[j]), color="k", lw=0.6, alpha=0.5)
-        ax.set_ylabel(f"u{j + 1}")
+            bound = float(np.ravel(side)[j])
+            if math.isfinite(bound):
+                ax.axhline(bound, color="k", lw=0.6, alpha=0.5)
+        ax.set_ylabel(f"u{j + 1}" if len(axes) > 1 else "u")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")

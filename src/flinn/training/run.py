@@ -129,7 +129,7 @@ def _start_run(
             else "--prior sindyc needs a fit of the training data (flinn train gives SINDYc's)"
         )
     files = _readable_files(data, system is not None or init is not None)
-    chosen = _system(system) if system is not None else None
+    chosen = named_system(system) if system is not None else None
     if chosen is not None or config.model.prior not in (None, "nominal"):
         config = with_prior(config, chosen.name if chosen is not None else None)  # early
     start = None if init is None else initial_model(init)
@@ -151,7 +151,7 @@ def _start_run(
     else:
         dataset, source = _new_training_data(files, chosen, folder, config.seed, progress, say)
     if chosen is None and dataset.system:
-        chosen = _known_system(dataset.system)
+        chosen = known_system(dataset.system)
     if chosen is not None:
         source["system"] = chosen.name
     if control_plant is not None:
@@ -344,7 +344,7 @@ def _train_recorded(
     """Train on the inputs the run folder records: resume its run when ``config`` is None,
     else start it (a torchrun rank other than 0, once rank 0 has written them)."""
     source = folder.read_source()
-    system = _known_system(source["system"], strict=True) if source.get("system") else None
+    system = known_system(source["system"], strict=True) if source.get("system") else None
     data_path = data if data is not None else source.get("data")
     if not data_path:
         raise RunFolderError(f"{folder.source} does not say which data it trained on: give --data")
@@ -511,7 +511,9 @@ def _check_data_system(dataset: Dataset, system: ControlAffineSystem) -> None:
         )
 
 
-def _system(system: str | ControlAffineSystem) -> ControlAffineSystem:
+def named_system(system: str | ControlAffineSystem) -> ControlAffineSystem:
+    """The built-in system ``system`` names (ArgumentError for an unknown name), or
+    ``system`` itself."""
     if isinstance(system, str):
         try:
             return get_system(system)
@@ -520,9 +522,11 @@ def _system(system: str | ControlAffineSystem) -> ControlAffineSystem:
     return system
 
 
-def _known_system(name: str, strict: bool = False) -> ControlAffineSystem | None:
+def known_system(name: str | None, strict: bool = False) -> ControlAffineSystem | None:
     """The built-in system a dataset or run names; None (or, if ``strict``, an error) when
-    flinn does not know it."""
+    flinn does not know it, and None for no name."""
+    if not name:
+        return None
     try:
         return get_system(name)
     except KeyError:

@@ -30,10 +30,11 @@ import numpy as np
 
 from ...data import Dataset
 from ...errors import ArgumentError, ConfigError, TrainingDiverged
-from ...systems import ControlAffineSystem, get_system
+from ...systems import ControlAffineSystem
 from ..config import TrainConfig
 from ..lock import worker_slot
 from ..problem import check_training_data, dataset_fingerprint, paper_state_weights
+from ..run import known_system, named_system
 from ..run_folder import RunFolder
 from ..trainer import train
 from .claims import BEST_CONFIG, PROVENANCE, TRIALS, check_out, claim, keep_simulated
@@ -244,12 +245,12 @@ def _training_data(
     what provenance.json says of them; checked as training would check them."""
     if data is not None:
         dataset = Dataset.load(data)
-        chosen = _known_system(dataset.system)
+        chosen = known_system(dataset.system)
         origin = {"file": str(Path(data).resolve())}
     else:
         from ...generation import simulate_dataset
 
-        chosen = _system(system)
+        chosen = named_system(system)
         say(f"simulating the paper's training set for {chosen.name} (seed {base.seed}) ...")
         dataset = simulate_dataset(chosen, seed=base.seed)
         origin = {"simulated": f"{chosen.name} paper training set, seed {base.seed}"}
@@ -354,23 +355,6 @@ def _sampler_seed(seed: int, existing: int, worker: int = 0, shared: bool = Fals
     if worker or shared:
         entropy += [worker, os.getpid(), zlib.crc32(socket.gethostname().encode())]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
-
-
-def _system(name: str) -> ControlAffineSystem:
-    try:
-        return get_system(name)
-    except KeyError as exc:
-        raise ArgumentError(exc.args[0] if exc.args else f"unknown system {name!r}") from None
-
-
-def _known_system(name: str | None) -> ControlAffineSystem | None:
-    """The built-in system a dataset names, for its paper L1 weights (None if unknown)."""
-    if not name:
-        return None
-    try:
-        return get_system(name)
-    except KeyError:
-        return None
 
 
 def _short(value: Any) -> str:
