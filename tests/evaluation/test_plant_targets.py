@@ -168,3 +168,20 @@ def test_one_state_in_degrees_targets_the_middle_of_its_range() -> None:
     config = BenchmarkConfig(starts=2, duration=0.2, poles=(-1.0,), tracking=False)
     with pytest.raises(ControlError, match=r"--x-eq \(1 value\)"):
         run_control_benchmark(model, LoopBatch(Heater), config)
+
+
+def test_a_data_only_peers_law_runs_beside_the_learned_one_on_a_black_box() -> None:
+    seen = []
+
+    def peers(plant):  # noqa: ANN001, ANN202
+        seen.append(plant)
+        return {"peer": TANKS}  # a peer whose identified model is the plant's own
+
+    config = BenchmarkConfig(
+        starts=2, duration=10.0, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
+    )
+    result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config, peer_models=peers)
+    assert len(seen) == 1 and seen[0].system is None
+    metrics = result.scenarios[0].metrics
+    assert set(metrics) == {"learned", "peer"} and result.peers == ("peer",)
+    assert metrics["peer"].settled_fraction == 1.0 == metrics["learned"].settled_fraction

@@ -63,7 +63,10 @@ def test_collect_train_init_and_control_on_a_users_plant(
     assert "no known model, so no analytic law to compare with" in capsys.readouterr().out
     result = json.loads(report.read_text())
     assert set(result["scenarios"]) == {"origin"}
-    assert set(result["scenarios"]["origin"]) == {"x_target", "learned"}
+    # The learned law, beside the data-only sindyc-fl where pysindy fits one (else a note).
+    rows = set(result["scenarios"]["origin"])
+    assert {"x_target", "learned"} <= rows <= {"x_target", "learned", "sindyc-fl"}
+    assert "sindyc-fl" in rows or any("sindyc-fl" in note for note in result["notes"])
     assert result["box_width"] == [2.0, 2.0]  # the plant's own state box
 
 

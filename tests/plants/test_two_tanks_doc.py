@@ -78,6 +78,12 @@ def test_the_closed_loop_ratios_are_the_table() -> None:
     assert learned["settled_fraction"] == 1.0 and "settles 20 of 20" in TEXT
     assert f"median {learned['settling_time_median_s']:.3g} s" in TEXT
     assert f"worst {learned['settling_time_max_s']:.3g} s" in TEXT
+    peer = _load("control.json")["scenarios"]["equilibrium"]["sindyc-fl"]
+    assert peer["settled_fraction"] == 1.0
+    assert (
+        f"`sindyc-fl` law on the same output settles 20 of 20, median {peer['settling_time_median_s']:.2g} s"
+        in TEXT
+    )  # noqa: E501
 
 
 def test_the_open_loop_errors_are_the_files() -> None:

@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         system,
         config,
         progress=print,
-        peer_models=None if args.no_sindyc_fl else lambda known: _peers(args, known, fitted),
+        peer_models=None if args.no_sindyc_fl else lambda known: _peers(args, known, model, fitted),
     )
     result = bench.to_dict()
     result["learned_model"] = which  # the run's control model, or its predictor
@@ -179,13 +179,19 @@ def _print_benchmark(result: dict) -> None:
             print(f"  learned loop's poles: {poles_line(design)}")
 
 
-def _peers(args: argparse.Namespace, known: object, fitted: list) -> dict:
+def _peers(args: argparse.Namespace, known: object, model: object, fitted: list) -> dict:
     """The data-only peers (``sindyc-fl``) fitted on ``args.model``'s training data for the
-    known plant model ``known``; the fit (or the note why there is none) goes to ``fitted``."""
+    plant ``known`` (a known model, or a plant without one), on the outputs the benchmark
+    integrates: a known multi-input system's, else the learned ``model``'s; the fit (or the
+    note why there is none) goes to ``fitted``."""
     from ..evaluation.control_peers import control_peers
+    from ..feedback import chain_outputs
 
-    m = int(getattr(known, "m", 1))
-    outputs = tuple(known.output_states) if m > 1 else (0,)  # type: ignore[attr-defined]
+    if int(getattr(known, "m", 1)) > 1 and hasattr(known, "output_states"):
+        outputs = tuple(known.output_states)
+    else:
+        recorded = model.config.outputs  # type: ignore[attr-defined]
+        outputs = tuple(recorded) if recorded else chain_outputs(model.indices)  # type: ignore[attr-defined]
     peers = control_peers(args.model, int(known.n), outputs, log=print)  # type: ignore[attr-defined]
     fitted.append(peers)
     return peers.models

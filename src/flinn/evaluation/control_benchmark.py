@@ -489,8 +489,9 @@ def run_control_benchmark(
             law runs beside the analytic ones, with the same design; a model whose
             linearization fails (no relative degree, a singular decoupling matrix) is left
             out with a note. Or a function of the true system that returns them, called
-            once the settings are checked (so that a bad argument costs no fit). Ignored on
-            a plant without a known model.
+            once the settings are checked (so that a bad argument costs no fit). On a
+            plant without a known model, a function gets the plant, and the peers' laws
+            integrate the learned controller's outputs.
         reuse: an earlier benchmark (of another learned model, say) whose analytic loops
             (``analytic_exact``, ``analytic_wrong``) are taken where they would run again
             unchanged: the same system, starts, duration, hold period, saturation and design
@@ -510,7 +511,7 @@ def run_control_benchmark(
         "ask for fewer --starts or a shorter --duration",
     )
     if plant.system is None:
-        return _black_box_benchmark(model, plant, cfg, progress)
+        return _black_box_benchmark(model, plant, cfg, progress, peer_models)
     system = plant.system
     multi = is_multi_input(system)
     name = getattr(system, "name", "") or type(system).__name__
@@ -756,8 +757,11 @@ def _black_box_benchmark(
     plant: Any,
     cfg: BenchmarkConfig,
     progress: Callable[[str], None] | None,
+    peer_models: Mapping[str, Any] | Callable[[Any], Mapping[str, Any]] | None = None,
 ) -> ControlBenchmark:
-    """The benchmark on a plant without a known model: the learned controller alone.
+    """The benchmark on a plant without a known model: the learned controller, beside the
+    textbook law of each data-only peer model (``peer_models``, or a function of the plant
+    that returns them), integrating the learned controller's outputs.
 
     There is no analytic law (it needs ``f`` and ``g``), no plant-linearized poles and no
     tracking reference (a reference *state* trajectory needs the model), so it runs the
@@ -777,19 +781,31 @@ def _black_box_benchmark(
     limit = np.stack([setup.lo, setup.hi])
     if cfg.tracking:
         notes.append("tracking skipped: its reference states need the plant's model")
+    peers = dict(peer_models(plant) if callable(peer_models) else peer_models or {})
     scenarios, designs = [], {}
     for label, target in plan:
-        ctrl = LinearizingController(
-            model, x_eq=target, u_limit=limit, **{**setup.design, **cfg.learned_options}
-        )
-        output = int(ctrl.outputs[0])
-        if progress:
-            progress(f"{plant.name} {label}: learned")
+        shared = {"x_eq": target, "u_limit": limit, **setup.design}
+        ctrl = LinearizingController(model, **{**shared, **cfg.learned_options})
+        controllers = {"learned": ctrl}
+        for key, peer in list(peers.items()):
+            try:
+                controllers[key] = AnalyticController(
+                    peer, float(model.dt), domain=region, outputs=ctrl.outputs, **shared
+                )
+            except ControlError as exc:
+                notes.append(f"{key} left out: its model has no linearization here ({exc})")
+                peers.pop(key)
         designs[f"{label}/learned"] = ctrl.describe()
-        res = simulate_closed_loop(plant, ctrl, x0, cfg.duration, on_blowup="mark")
-        metric = loop_metrics(res, target, width, cfg.radius, output=output)
-        scenarios.append(ScenarioResult(label, target, {"learned": res}, {"learned": metric}))
-    return setup.result(plant.name, float(model.dt), scenarios, designs, notes)
+        runs, metrics = {}, {}
+        for key, law in controllers.items():
+            if progress:
+                progress(f"{plant.name} {label}: {key}")
+            runs[key] = simulate_closed_loop(plant, law, x0, cfg.duration, on_blowup="mark")
+            metrics[key] = loop_metrics(
+                runs[key], target, width, cfg.radius, output=int(ctrl.outputs[0])
+            )
+        scenarios.append(ScenarioResult(label, target, runs, metrics))
+    return setup.result(plant.name, float(model.dt), scenarios, designs, notes, tuple(peers))
 
 
 def _black_box_plan(
