@@ -80,10 +80,8 @@ def test_the_closed_loop_ratios_are_the_table() -> None:
     assert f"worst {learned['settling_time_max_s']:.3g} s" in TEXT
     peer = _load("control.json")["scenarios"]["equilibrium"]["sindyc-fl"]
     assert peer["settled_fraction"] == 1.0
-    assert (
-        f"`sindyc-fl` law on the same output settles 20 of 20, median {peer['settling_time_median_s']:.2g} s"
-        in TEXT
-    )  # noqa: E501
+    median = f"{peer['settling_time_median_s']:.2g}"
+    assert f"`sindyc-fl` law on the same output settles 20 of 20, median {median} s" in TEXT
 
 
 def test_the_open_loop_errors_are_the_files() -> None:
