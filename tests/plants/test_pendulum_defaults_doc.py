@@ -4,25 +4,16 @@ closed-loop table (its rendering is checked by tests/test_readme.py)."""
 
 from __future__ import annotations
 
-import json
 import re
-from pathlib import Path
 
 import pytest
+from plants_page import load, section
 
-DOCS = Path(__file__).resolve().parents[2] / "docs"
-RESULTS = DOCS / "results" / "plants" / "pendulum_defaults"
-SECTION = (
-    (DOCS / "plants.md")
-    .read_text(encoding="utf-8")
-    .split("## From nothing to a loop on Pendulum-v1", 1)[1]
-    .split("\n## ", 1)[0]
-)
-TEXT = re.sub(r"\s+", " ", SECTION)
+SECTION, TEXT = section("From nothing to a loop on Pendulum-v1")
 
 
 def _load(name: str) -> dict:
-    return json.loads((RESULTS / name).read_text(encoding="utf-8"))
+    return load("pendulum_defaults", name)
 
 
 def _rows() -> dict[tuple[float, str], dict]:

@@ -5,25 +5,15 @@ tests/test_readme.py)."""
 
 from __future__ import annotations
 
-import json
-import re
-from pathlib import Path
+from plants_page import load, section
 
 from flinn.training.outputs import OutputChoice
 
-DOCS = Path(__file__).resolve().parents[2] / "docs"
-RESULTS = DOCS / "results" / "plants" / "two_tanks"
-SECTION = (
-    (DOCS / "plants.md")
-    .read_text(encoding="utf-8")
-    .split("## A process plant: two tanks", 1)[1]
-    .split("\n## ", 1)[0]
-)
-TEXT = re.sub(r"\s+", " ", SECTION)
+SECTION, TEXT = section("A process plant: two tanks")
 
 
 def _load(name: str) -> dict:
-    return json.loads((RESULTS / name).read_text(encoding="utf-8"))
+    return load("two_tanks", name)
 
 
 def _rows(name: str) -> dict[tuple[str, str], dict]:
