@@ -13,6 +13,7 @@ from flinn.errors import ControlError
 from flinn.evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
 from flinn.evaluation.control_model import model_round_targets
 from flinn.evaluation.control_targets import equilibrium_at
+from flinn.evaluation.identification import identification_data
 from flinn.evaluation.mpc_comparison import ComparisonConfig, compare_mpc
 from flinn.evaluation.plant_targets import model_equilibrium, plant_equilibrium
 from flinn.models import FLNet, ModelConfig
@@ -185,3 +186,38 @@ def test_a_data_only_peers_law_runs_beside_the_learned_one_on_a_black_box() -> N
     metrics = result.scenarios[0].metrics
     assert set(metrics) == {"learned", "peer"} and result.peers == ("peer",)
     assert metrics["peer"].settled_fraction == 1.0 == metrics["learned"].settled_fraction
+
+
+class Cascade:
+    """Two pumps, four tanks: u1 fills h1 -> h2, u2 fills h3 -> h4, and h2 drains into h4."""
+
+    dt = DT
+    state_names = ("h1", "h2", "h3", "h4")
+    state_box = ([LOW] * 4, [HIGH] * 4)
+    input_range = ([0.0, 0.0], [2.0, 2.0])
+
+    def reset(self, x0):  # noqa: ANN001, ANN201
+        self.x = np.array(x0, dtype=float)
+        return self.x.copy()
+
+    def step(self, u):  # noqa: ANN001, ANN201
+        r = 0.8 * np.sqrt(np.maximum(self.x, 0.0))
+        q = np.clip(np.asarray(u, dtype=float), 0.0, 2.0)
+        rates = [q[0] - r[0], r[0] - r[1], q[1] - r[2], r[2] + 0.5 * r[1] - r[3]]
+        self.x = self.x + DT * np.array(rates)
+        return self.x.copy()
+
+
+def test_a_two_input_round_holds_the_other_output_inside_its_range() -> None:
+    gen = torch.Generator().manual_seed(0)
+    config = ModelConfig(inputs=2, outputs=(1, 3), coupling_hidden=(8,), alpha_hidden=(8,))
+    model = FLNet(4, DT, config)
+    x = LOW + (HIGH - LOW) * torch.rand(300, 4, generator=gen)
+    model.from_data_statistics(x, 2.0 * torch.rand(300, 2, generator=gen))
+    logs = identification_data(
+        model.eval(), LoopBatch(Cascade), [1.0], runs=2, duration=0.1, start_fraction=0.01
+    )
+    # The first output at its target, the second (h4) in the middle of its range, not at 0.
+    first = np.stack([t.x[0] for t in logs])
+    np.testing.assert_allclose(first[:, 1], 1.0, atol=0.05)
+    np.testing.assert_allclose(first[:, 3], (LOW + HIGH) / 2, atol=0.05)

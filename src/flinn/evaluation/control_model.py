@@ -23,7 +23,7 @@ from ..training import TrainConfig, TrainingResult, load_run, train
 from ..training.run_folder import CONTROL_FOLDER, CONTROL_RECORD, RunFolder
 from .control_targets import EQUILIBRIUM_OUTPUT, EQUILIBRIUM_OUTPUTS
 from .identification import identification_data
-from .plant_targets import start_box
+from .plant_targets import range_centre, start_box
 
 __all__ = [
     "CONTROL_A5",
@@ -251,7 +251,7 @@ def model_round_targets(model: FLNet, system: str | None, plant: Any = None) -> 
     centre = 0.0
     if system is None and plant is not None:
         lo, hi = (float(b[first]) for b in start_box(as_plant(plant, model.dt), model))
-        centre = 0.0 if lo <= 0.0 <= hi else (lo + hi) / 2
+        centre = range_centre(lo, hi)
     return round_targets(system, float(high[first] - low[first]), centre)
 
 

@@ -23,7 +23,7 @@ from ..plants import as_plant
 from ..systems.registry import is_multi_input
 from .closed_loop import dithered_closed_loop_data, plant_logs
 from .control_targets import default_poles
-from .plant_targets import plant_equilibrium, start_box
+from .plant_targets import plant_equilibrium, range_centre, start_box
 
 __all__ = ["identification_data"]
 
@@ -57,8 +57,10 @@ def identification_data(
 
     A plant with ``m >= 2`` inputs: each target is the value of the first output (a built-in
     system's ``output_states[0]``, else the controller's first output), with the other
-    outputs at 0; the controller integrates every output, each input gets its own dither of
-    rms ``dither_rms``, and the logs hold ``u`` of shape ``(K+1, m)`` per run.
+    outputs at 0, or at the middle of a range that does not hold 0
+    (:func:`~flinn.evaluation.plant_targets.range_centre`); the controller integrates every
+    output, each input gets its own dither of rms ``dither_rms``, and the logs hold ``u`` of
+    shape ``(K+1, m)`` per run.
     """
     _check_request(targets, runs, start_fraction)
     plant = as_plant(system, model.dt)
@@ -74,7 +76,7 @@ def identification_data(
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
     for i, (target, count) in enumerate(zip(targets, _shares(runs, len(targets)), strict=True)):
-        values = [float(target)] + [0.0] * (len(outputs) - 1)
+        values = [float(target)] + [range_centre(low[o], high[o]) for o in outputs[1:]]
         x_eq = plant_equilibrium(plant, values, outputs, model)
         controller = LinearizingController(
             model, poles_per_second=chosen, x_eq=x_eq, outputs=outputs

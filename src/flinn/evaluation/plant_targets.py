@@ -7,12 +7,13 @@ gymnasium environment, a user's plant) has only what it declares and what the mo
 * the start box is the plant's ``state_box`` where finite, else the model's training box;
 * the equilibrium with output ``x[out] = value`` is the learned model's steady state there
   (:func:`model_equilibrium`): ``phi(x) = A phi(x) + B v`` for some ``v``, found from
-  ``value`` in the output and the other states at 0 (clipped into the start box). On a
+  ``value`` in the output and each other state at the :func:`range_centre` of its range in
+  the start box (0 where that range holds 0). On a
   mechanical plant, whose states are positions and velocities, that is its rest state; on
   a process (two tanks, whose levels are never 0), it is the levels the model holds still.
-  Without a model, or where the model has no steady state there, it is that start point:
-  the controller's integrator still takes the output to ``value``, and the other states
-  settle where the plant holds it.
+  Without a model, or where the model has no steady state there in the box, it is that
+  start point: the controller's integrator still takes the output to ``value``, and the
+  other states settle where the plant holds it.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from ..feedback import TrustRegion
 from ..systems.registry import is_multi_input
 from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
 
-__all__ = ["model_equilibrium", "plant_equilibrium", "start_box"]
+__all__ = ["model_equilibrium", "plant_equilibrium", "range_centre", "start_box"]
 
 
 def start_box(plant: Any, model: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -52,12 +53,19 @@ def start_box(plant: Any, model: Any = None) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+def range_centre(low: float, high: float) -> float:
+    """Where a state's set-points centre in its range ``[low, high]``: 0 where the range
+    holds 0 (a position, an angle), else its middle (a level, a temperature)."""
+    return 0.0 if low <= 0.0 <= high else (float(low) + float(high)) / 2
+
+
 def plant_equilibrium(
     plant: Any, values: Sequence[float], outputs: Sequence[int], model: Any = None
 ) -> np.ndarray:
     """The state ``(n,)`` to regulate to with ``x[outputs] = values`` (see the module
-    docstring): the known model's equilibrium, else the learned ``model``'s steady state,
-    else ``values`` at ``outputs`` and 0 elsewhere, clipped into the start box."""
+    docstring): the known model's equilibrium, else the learned ``model``'s steady state
+    where it lies in the start box, else ``values`` at ``outputs`` and elsewhere the
+    :func:`range_centre` of each state's range in the start box (0 without a model)."""
     known = getattr(plant, "system", None)
     if known is not None:
         if is_multi_input(known):
@@ -68,10 +76,11 @@ def plant_equilibrium(
     if model is None:
         return x_eq
     low, high = start_box(plant, model)
-    guess = np.clip(x_eq, low, high)
+    guess = np.array([range_centre(lo, hi) for lo, hi in zip(low, high, strict=True)])
     guess[list(outputs)] = x_eq[list(outputs)]
     steady = model_equilibrium(model, values, outputs, guess)
-    return guess if steady is None else steady
+    inside = steady is not None and bool(np.all((low <= steady) & (steady <= high)))
+    return steady if inside else guess
 
 
 def model_equilibrium(
