@@ -221,3 +221,17 @@ def test_a_two_input_round_holds_the_other_output_inside_its_range() -> None:
     first = np.stack([t.x[0] for t in logs])
     np.testing.assert_allclose(first[:, 1], 1.0, atol=0.05)
     np.testing.assert_allclose(first[:, 3], (LOW + HIGH) / 2, atol=0.05)
+
+
+def test_an_x_eq_that_is_no_steady_state_gets_the_one_the_model_holds() -> None:
+    config = BenchmarkConfig(
+        starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 0.5)
+    )
+    result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config)
+    # Both tanks rest at the same level: with h2 = 1 the model (the plant's own) holds h1 = 1.
+    assert any("give --x-eq 1 1 to judge" in note for note in result.notes), result.notes
+    config = BenchmarkConfig(
+        starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
+    )
+    result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config)
+    assert not any("steady state" in note for note in result.notes)
