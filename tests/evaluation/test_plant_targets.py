@@ -229,9 +229,22 @@ def test_an_x_eq_that_is_no_steady_state_gets_the_one_the_model_holds() -> None:
     )
     result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config)
     # Both tanks rest at the same level: with h2 = 1 the model (the plant's own) holds h1 = 1.
-    assert any("give --x-eq 1 1 to judge" in note for note in result.notes), result.notes
+    assert any("(--x-eq 1 1 regulates to it)" in note for note in result.notes), result.notes
     config = BenchmarkConfig(
         starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
     )
     result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config)
     assert not any("steady state" in note for note in result.notes)
+
+
+def test_flinn_export_says_when_x_eq_is_no_steady_state() -> None:
+    from flinn.cli.export import _steady_state_notes
+    from flinn.feedback import LinearizingController
+
+    model = _prior_model(TANKS)
+    design = {"poles_per_second": [-1.0, -1.5], "u_limit": (0.0, 2.0)}
+    wrong = LinearizingController(model, x_eq=(1.0, 0.5), **design)
+    (note,) = _steady_state_notes(model, wrong, {"state_names": ["h2", "h1"]})
+    assert "with h2 = 1 it holds x = (1 1)" in note
+    right = LinearizingController(model, x_eq=(1.0, 1.0), **design)
+    assert _steady_state_notes(model, right, {}) == []

@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
         options["lqr"] = lqr_weights(args.lqr, model.n, model.m)
     say_which_model(model, args.model)
     ctrl = model.controller(**options)
+    if args.x_eq is not None:
+        for note in _steady_state_notes(model, ctrl, loaded.info):
+            print(f"note: {note}")
     path = export_controller(ctrl, args.format, args.out)
     if dither is not None:
         _write_dither(args, dither, ctrl.dt, int(model.m))
@@ -138,6 +141,23 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"  poles: {poles_both(ctrl.describe())}")
     return 0
+
+
+def _steady_state_notes(model: object, ctrl: object, info: dict) -> list[str]:
+    """Where ``--x-eq`` is no steady state of the model the controller runs on, the state
+    it holds with the same outputs (:func:`~flinn.evaluation.plant_targets.steady_state_note`,
+    against the model's training box)."""
+    from ..evaluation.plant_targets import steady_state_note
+    from ..feedback import TrustRegion
+    from ..feedback.learned_maps import controlling_model
+
+    runs_on = controlling_model(model)
+    region = TrustRegion.of_model(runs_on)
+    if not region.known:
+        return []
+    names = info.get("state_names") or [f"x{i + 1}" for i in range(int(runs_on.n))]
+    width = np.asarray(region.x_max) - np.asarray(region.x_min)
+    return steady_state_note(runs_on, ctrl.x_eq, ctrl.outputs, width, names)  # type: ignore[attr-defined]
 
 
 def _dither_path(args: argparse.Namespace, m: int, dt: float) -> Path | None:

@@ -61,7 +61,7 @@ from .control_targets import (
     reference_states_multi,
 )
 from .plant_poles import plant_loop_poles
-from .plant_targets import model_equilibrium, start_box
+from .plant_targets import start_box, steady_state_note
 
 __all__ = [
     "BenchmarkConfig",
@@ -797,7 +797,9 @@ def _black_box_benchmark(
                 peers.pop(key)
         designs[f"{label}/learned"] = ctrl.describe()
         if label == "equilibrium":
-            notes.extend(_steady_state_note(model, plant, target, ctrl.outputs, width))
+            notes.extend(
+                steady_state_note(controlling_model(model), target, ctrl.outputs, width, plant)
+            )
         runs, metrics = {}, {}
         for key, law in controllers.items():
             if progress:
@@ -808,25 +810,6 @@ def _black_box_benchmark(
             )
         scenarios.append(ScenarioResult(label, target, runs, metrics))
     return setup.result(plant.name, float(model.dt), scenarios, designs, notes, tuple(peers))
-
-
-def _steady_state_note(
-    model: Any, plant: Any, x_eq: np.ndarray, outputs: Sequence[int], width: np.ndarray
-) -> list[str]:
-    """A note where ``x_eq`` is not a steady state of the learned model: the state it holds
-    with the same outputs, where the loops' other states settle instead (more than 1 % of
-    the box ``width`` away in some state); none where it is, or none is found."""
-    outs = list(outputs)
-    steady = model_equilibrium(controlling_model(model), x_eq[outs], outs, x_eq)
-    if steady is None or not np.any(np.abs(steady - x_eq) > 0.01 * width):
-        return []
-    names = plant.state_names
-    given = ", ".join(f"{names[i]} = {x_eq[i]:.4g}" for i in outs)
-    held = " ".join(f"{v:.4g}" for v in steady)
-    return [
-        f"--x-eq is not a steady state of the learned model: with {given} it holds x = "
-        f"({held}), where the other states settle (give --x-eq {held} to judge the loops there)"
-    ]
 
 
 def _black_box_plan(

@@ -30,7 +30,13 @@ from ..feedback import TrustRegion
 from ..systems.registry import is_multi_input
 from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
 
-__all__ = ["model_equilibrium", "plant_equilibrium", "range_centre", "start_box"]
+__all__ = [
+    "model_equilibrium",
+    "plant_equilibrium",
+    "range_centre",
+    "start_box",
+    "steady_state_note",
+]
 
 
 def start_box(plant: Any, model: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -106,3 +112,24 @@ def model_equilibrium(
     if not (np.isfinite(p).all() and np.abs(res).max() <= 1e-9 * scale):
         return None
     return p[:n]
+
+
+def steady_state_note(
+    model: Any, x_eq: np.ndarray, outputs: Sequence[int], width: np.ndarray, names: Any
+) -> list[str]:
+    """A note where ``x_eq`` ``(n,)`` is no steady state of ``model``: the state it holds with
+    the same ``outputs``, where a loop's other states settle instead (more than 1 % of the
+    box ``width`` ``(n,)`` away in some state); none where it is, or none is found.
+    ``names``: the state names, or anything with ``state_names``."""
+    outs = list(outputs)
+    x_eq = np.asarray(x_eq, dtype=np.float64)
+    steady = model_equilibrium(model, x_eq[outs], outs, x_eq)
+    if steady is None or not np.any(np.abs(steady - x_eq) > 0.01 * np.asarray(width)):
+        return []
+    names = list(getattr(names, "state_names", names))
+    given = ", ".join(f"{names[i]} = {x_eq[i]:.4g}" for i in outs)
+    held = " ".join(f"{v:.4g}" for v in steady)
+    return [
+        f"--x-eq is not a steady state of the learned model: with {given} it holds x = "
+        f"({held}), where a loop's other states settle (--x-eq {held} regulates to it)"
+    ]
