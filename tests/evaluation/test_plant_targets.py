@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from flinn.analytic import AnalyticLinearization
-from flinn.errors import ControlError
 from flinn.evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
 from flinn.evaluation.control_model import model_round_targets
 from flinn.evaluation.control_targets import equilibrium_at
@@ -106,11 +105,14 @@ def test_round_targets_lie_on_the_outputs_own_range() -> None:
     assert model_round_targets(model, None)[0] == 0.0
 
 
-def test_the_benchmark_skips_an_origin_outside_the_box_and_asks_for_x_eq() -> None:
+def test_the_benchmark_skips_an_origin_outside_the_box() -> None:
     model = _prior_model(TANKS)
     config = BenchmarkConfig(starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False)
-    with pytest.raises(ControlError, match="--x-eq"):
-        run_control_benchmark(model, LoopBatch(Tanks), config)
+    # No --x-eq: the model's steady state with its output (h2) mid-range, both at 1.1 m.
+    result = run_control_benchmark(model, LoopBatch(Tanks), config)
+    assert [s.name for s in result.scenarios] == ["equilibrium"]
+    np.testing.assert_allclose(result.scenarios[0].x_target, [1.1, 1.1], atol=1e-8)
+    assert any(note.startswith("no --x-eq: the equilibrium scenario") for note in result.notes)
     config = BenchmarkConfig(
         starts=2, duration=10.0, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
     )
@@ -121,10 +123,12 @@ def test_the_benchmark_skips_an_origin_outside_the_box_and_asks_for_x_eq() -> No
     assert result.scenarios[0].metrics["learned"].settled_fraction == 1.0
 
 
-def test_mpc_on_a_plant_whose_box_excludes_the_origin_asks_for_x_eq() -> None:
-    config = ComparisonConfig(Q=np.eye(2), R=0.1, u_limit=1.0, nonlinear=False, starts=2)
-    with pytest.raises(ControlError, match="--x-eq"):
-        compare_mpc(_prior_model(TANKS), LoopBatch(Tanks), config)
+def test_mpc_on_a_plant_whose_box_excludes_the_origin_regulates_mid_range() -> None:
+    config = ComparisonConfig(
+        Q=np.eye(2), R=0.1, u_limit=(0.0, 2.0), nonlinear=False, starts=2, duration=0.2
+    )
+    result = compare_mpc(_prior_model(TANKS), LoopBatch(Tanks), config)
+    assert any("mid-range, x = [1.1, 1.1]" in note for note in result.notes), result.notes
 
 
 def test_mpc_keeps_a_one_sided_input_limit() -> None:
@@ -167,8 +171,8 @@ def test_one_state_in_degrees_targets_the_middle_of_its_range() -> None:
     targets = model_round_targets(model.eval(), None, as_plant(LoopBatch(Heater), 0.1))
     assert targets[0] == pytest.approx(70.0) and all(20.0 < t < 120.0 for t in targets)
     config = BenchmarkConfig(starts=2, duration=0.2, poles=(-1.0,), tracking=False)
-    with pytest.raises(ControlError, match=r"--x-eq \(1 value\)"):
-        run_control_benchmark(model, LoopBatch(Heater), config)
+    result = run_control_benchmark(model, LoopBatch(Heater), config)
+    assert result.scenarios[0].x_target.tolist() == [pytest.approx(70.0)]
 
 
 def test_a_data_only_peers_law_runs_beside_the_learned_one_on_a_black_box() -> None:

@@ -61,7 +61,7 @@ from .control_targets import (
     reference_states_multi,
 )
 from .plant_poles import plant_loop_poles
-from .plant_targets import start_box, steady_state_note
+from .plant_targets import mid_range_target, start_box, steady_state_note
 
 __all__ = [
     "BenchmarkConfig",
@@ -775,7 +775,7 @@ def _black_box_benchmark(
     m = plant.m
     region = TrustRegion.of_model(controlling_model(model))
     box = start_box(plant, model)
-    plan, notes = _black_box_plan(plant, cfg, box)
+    plan, notes = _black_box_plan(plant, cfg, box, model)
     setup = _setup(cfg, poles_s, box, region, m)
     width, x0 = setup.width, setup.x0
     limit = np.stack([setup.lo, setup.hi])
@@ -813,11 +813,12 @@ def _black_box_benchmark(
 
 
 def _black_box_plan(
-    plant: Any, cfg: BenchmarkConfig, box: tuple[np.ndarray, np.ndarray]
+    plant: Any, cfg: BenchmarkConfig, box: tuple[np.ndarray, np.ndarray], model: Any
 ) -> tuple[list[tuple[str, np.ndarray]], list[str]]:
     """The black-box benchmark's scenarios ``(label, target (n,))`` and its notes: the
     origin where it lies in the start ``box`` (a process's levels never reach 0), and
-    ``cfg.x_eq``; refused where neither is left."""
+    ``cfg.x_eq``; where neither is there, ``model``'s mid-range steady state
+    (:func:`~flinn.evaluation.plant_targets.mid_range_target`)."""
     n = plant.n
     notes = [f"{plant.name}: no known model, so no analytic law to compare with"]
     plan: list[tuple[str, np.ndarray]] = []
@@ -833,10 +834,12 @@ def _black_box_plan(
             raise ControlError(f"x_eq: give {n} values, got {x_eq.size}")
         plan.append(("equilibrium", x_eq))
     elif outside:
-        raise ControlError(
-            f"the origin lies outside {plant.name}'s box in {outside}: give the state to "
-            f"regulate to, --x-eq ({n} value{'s' if n > 1 else ''})"
+        x_eq = mid_range_target(model, plant)
+        notes.append(
+            "no --x-eq: the equilibrium scenario regulates to the learned model's steady state "
+            f"with its outputs mid-range, x = {np.round(x_eq, 4).tolist()}"
         )
+        plan.append(("equilibrium", x_eq))
     else:
         notes.append("no --x-eq: the non-zero equilibrium scenario is skipped")
     return plan, notes

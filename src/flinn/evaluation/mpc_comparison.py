@@ -32,7 +32,7 @@ from .closed_loop import ClosedLoopResult, simulate_closed_loop
 from .control_benchmark import box_starts, loop_metrics
 from .koopman_mpc import KoopmanMPC
 from .nmpc import TrueModelNMPC, equilibrium_input
-from .plant_targets import start_box
+from .plant_targets import mid_range_target, start_box
 
 __all__ = [
     "ComparisonConfig",
@@ -260,17 +260,22 @@ def compare_mpc(
     r = _input_weight(cfg.R, m)
     plant = as_plant(system, float(model.dt))
     known = plant.system  # None: a black box (no nonlinear MPC, no true equilibrium input)
-    x_eq = np.zeros(plant.n) if cfg.x_eq is None else np.asarray(cfg.x_eq, np.float64)
     low, high = (
         (np.asarray(b, dtype=np.float64) for b in known.initial_box)
         if known is not None
         else start_box(plant, model)
     )
-    if cfg.x_eq is None and ((low > 0.0) | (high < 0.0)).any():
-        raise ControlError(
-            f"the origin lies outside {plant.name}'s box: give the state to regulate to, "
-            f"--x-eq ({plant.n} value{'s' if plant.n > 1 else ''})"
+    notes: list[str] = []
+    if cfg.x_eq is not None:
+        x_eq = np.asarray(cfg.x_eq, np.float64)
+    elif ((low > 0.0) | (high < 0.0)).any():  # a black box whose box leaves out the origin
+        x_eq = mid_range_target(model, plant)
+        notes.append(
+            "no --x-eq: regulating to the learned model's steady state with its outputs "
+            f"mid-range, x = {np.round(x_eq, 4).tolist()}"
         )
+    else:
+        x_eq = np.zeros(plant.n)
     x0 = box_starts(low, high, cfg.starts, cfg.seed)
     width = high - low
     period = cfg.period_s
@@ -284,7 +289,6 @@ def compare_mpc(
     )  # fmt: skip
     outputs = mpc.settings.outputs
     x_lo, x_hi = mpc.settings.x_lo, mpc.settings.x_hi
-    notes: list[str] = []
     if known is not None:
         u_eq = equilibrium_input(known, x_eq)
     else:

@@ -26,13 +26,15 @@ import numpy as np
 import torch
 
 from ..errors import ControlError
-from ..feedback import TrustRegion
+from ..feedback import TrustRegion, chain_outputs
+from ..feedback.learned_maps import controlling_model
 from ..systems.registry import is_multi_input
 from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
 
 __all__ = [
     "model_equilibrium",
     "plant_equilibrium",
+    "mid_range_target",
     "range_centre",
     "start_box",
     "steady_state_note",
@@ -63,6 +65,17 @@ def range_centre(low: float, high: float) -> float:
     """Where a state's set-points centre in its range ``[low, high]``: 0 where the range
     holds 0 (a position, an angle), else its middle (a level, a temperature)."""
     return 0.0 if low <= 0.0 <= high else (float(low) + float(high)) / 2
+
+
+def mid_range_target(model: Any, plant: Any) -> np.ndarray:
+    """A black box's default set-point ``(n,)`` where its box leaves out the origin: the
+    learned model's steady state (:func:`plant_equilibrium`) with each output the model's
+    controller integrates at the :func:`range_centre` of its range in the start box."""
+    runs_on = controlling_model(model)
+    outputs = tuple(runs_on.config.outputs or chain_outputs(runs_on.indices))
+    low, high = start_box(plant, model)
+    values = [range_centre(low[o], high[o]) for o in outputs]
+    return plant_equilibrium(plant, values, outputs, runs_on)
 
 
 def plant_equilibrium(
