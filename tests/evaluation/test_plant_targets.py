@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from flinn.analytic import AnalyticLinearization
+from flinn.errors import ControlError
 from flinn.evaluation.control_benchmark import BenchmarkConfig, run_control_benchmark
 from flinn.evaluation.control_model import model_round_targets
 from flinn.evaluation.control_targets import equilibrium_at
@@ -233,7 +234,8 @@ def test_an_x_eq_that_is_no_steady_state_gets_the_one_the_model_holds() -> None:
     )
     result = run_control_benchmark(_prior_model(TANKS), LoopBatch(Tanks), config)
     # Both tanks rest at the same level: with h2 = 1 the model (the plant's own) holds h1 = 1.
-    assert any("(--x-eq 1 1 regulates to it)" in note for note in result.notes), result.notes
+    wanted = "with h2 = 1 is x = (1 1), not --x-eq"
+    assert any(wanted in note for note in result.notes), result.notes
     config = BenchmarkConfig(
         starts=2, duration=0.2, poles=(-1.0, -1.5), tracking=False, x_eq=(1.0, 1.0)
     )
@@ -249,6 +251,18 @@ def test_flinn_export_says_when_x_eq_is_no_steady_state() -> None:
     design = {"poles_per_second": [-1.0, -1.5], "u_limit": (0.0, 2.0)}
     wrong = LinearizingController(model, x_eq=(1.0, 0.5), **design)
     (note,) = _steady_state_notes(model, wrong, {"state_names": ["h2", "h1"]})
-    assert "with h2 = 1 it holds x = (1 1)" in note
+    assert "with h2 = 1 is x = (1 1), not --x-eq" in note
     right = LinearizingController(model, x_eq=(1.0, 1.0), **design)
     assert _steady_state_notes(model, right, {}) == []
+
+
+def test_no_default_set_point_without_a_steady_state_in_the_box(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import flinn.evaluation.plant_targets as targets
+
+    plant, model = as_plant(LoopBatch(Tanks), DT), _prior_model(TANKS)
+    np.testing.assert_allclose(targets.mid_range_target(model, plant), [1.1, 1.1], atol=1e-8)
+    monkeypatch.setattr(targets, "model_equilibrium", lambda *a: np.array([1.1, 0.05]))
+    with pytest.raises(ControlError, match="holds no state inside it with h2 = 1.1: give"):
+        targets.mid_range_target(model, plant)

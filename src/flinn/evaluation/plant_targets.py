@@ -69,13 +69,23 @@ def range_centre(low: float, high: float) -> float:
 
 def mid_range_target(model: Any, plant: Any) -> np.ndarray:
     """A black box's default set-point ``(n,)`` where its box leaves out the origin: the
-    learned model's steady state (:func:`plant_equilibrium`) with each output the model's
-    controller integrates at the :func:`range_centre` of its range in the start box."""
+    learned model's steady state (:func:`model_equilibrium`) with each output the model's
+    controller integrates at the :func:`range_centre` of its range in the start box.
+    ControlError where that state is not found inside the box (ask for ``--x-eq``)."""
     runs_on = controlling_model(model)
     outputs = tuple(runs_on.config.outputs or chain_outputs(runs_on.indices))
     low, high = start_box(plant, model)
     values = [range_centre(low[o], high[o]) for o in outputs]
-    return plant_equilibrium(plant, values, outputs, runs_on)
+    guess = np.array([range_centre(lo, hi) for lo, hi in zip(low, high, strict=True)])
+    steady = model_equilibrium(runs_on, values, outputs, guess)
+    if steady is None or not np.all((low <= steady) & (steady <= high)):
+        pairs = zip(outputs, values, strict=True)
+        named = ", ".join(f"{plant.state_names[o]} = {v:.4g}" for o, v in pairs)
+        raise ControlError(
+            f"the origin lies outside {plant.name}'s box, and the learned model holds no "
+            f"state inside it with {named}: give the state to regulate to, --x-eq"
+        )
+    return steady
 
 
 def plant_equilibrium(
@@ -143,6 +153,7 @@ def steady_state_note(
     given = ", ".join(f"{names[i]} = {x_eq[i]:.4g}" for i in outs)
     held = " ".join(f"{v:.4g}" for v in steady)
     return [
-        f"--x-eq is not a steady state of the learned model: with {given} it holds x = "
-        f"({held}), where a loop's other states settle (--x-eq {held} regulates to it)"
+        f"the learned model's steady state with {given} is x = ({held}), not --x-eq: "
+        "where --x-eq is not the plant's own steady state either, a loop's other states "
+        "settle elsewhere"
     ]
