@@ -1,6 +1,8 @@
 """What a plant flinn does not know regulates to: the learned model's steady states, round
 targets on the output's own range, and no origin scenario where the origin is outside the
-plant's box (two tanks, whose levels are never 0)."""
+plant's box (two tanks, whose levels are never 0; a heater in degC; a two-pump cascade);
+with them MPC's one-sided input limit, a data-only peer's law beside the learned one, and
+the note for an ``--x-eq`` that is no steady state."""
 
 from __future__ import annotations
 
