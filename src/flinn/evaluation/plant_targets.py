@@ -8,9 +8,9 @@ gymnasium environment, a user's plant) has only what it declares and what the mo
 * the equilibrium with output ``x[out] = value`` is the learned model's steady state there
   (:func:`model_equilibrium`): ``phi(x) = A phi(x) + B v`` for some ``v``, found from
   ``value`` in the output and each other state at the :func:`range_centre` of its range in
-  the start box (0 where that range holds 0). On a
-  mechanical plant, whose states are positions and velocities, that is its rest state; on
-  a process (two tanks, whose levels are never 0), it is the levels the model holds still.
+  the start box (0 where that range holds 0). On a mechanical plant, whose states are
+  positions and velocities, that is its rest state; on a process (two tanks, whose levels
+  are never 0), it is the levels the model holds still.
   Without a model, or where the model has no steady state there in the box, it is that
   start point: the controller's integrator still takes the output to ``value``, and the
   other states settle where the plant holds it.
@@ -32,9 +32,9 @@ from ..systems.registry import is_multi_input
 from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
 
 __all__ = [
+    "mid_range_target",
     "model_equilibrium",
     "plant_equilibrium",
-    "mid_range_target",
     "range_centre",
     "start_box",
     "steady_state_note",
