@@ -185,13 +185,12 @@ def _peers(args: argparse.Namespace, known: object, model: object, fitted: list)
     integrates: a known multi-input system's, else the learned ``model``'s; the fit (or the
     note why there is none) goes to ``fitted``."""
     from ..evaluation.control_peers import control_peers
-    from ..feedback import chain_outputs
+    from ..feedback import default_outputs
 
     if int(getattr(known, "m", 1)) > 1 and hasattr(known, "output_states"):
         outputs = tuple(known.output_states)
     else:
-        recorded = model.config.outputs  # type: ignore[attr-defined]
-        outputs = tuple(recorded) if recorded else chain_outputs(model.indices)  # type: ignore[attr-defined]
+        outputs = default_outputs(model)
     peers = control_peers(args.model, int(known.n), outputs, log=print)  # type: ignore[attr-defined]
     fitted.append(peers)
     return peers.models

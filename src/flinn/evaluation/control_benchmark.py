@@ -542,12 +542,7 @@ def run_control_benchmark(
         out["analytic_exact"] = AnalyticController(system, dt, domain=region, **shared)
         if wrong_model is not None:
             out["analytic_wrong"] = AnalyticController(wrong_model, dt, domain=region, **shared)
-        for key, peer in list(peers.items()):
-            try:
-                out[key] = AnalyticController(peer, dt, domain=region, **shared)
-            except ControlError as exc:
-                notes.append(f"{key} left out: its model has no linearization here ({exc})")
-                peers.pop(key)
+        out.update(_peer_laws(peers, dt, region, shared, notes))
         return out
 
     # A wrong model of the caller's is not known to be the same as another call's.
@@ -786,20 +781,11 @@ def _black_box_benchmark(
     for label, target in plan:
         shared = {"x_eq": target, "u_limit": limit, **setup.design}
         ctrl = LinearizingController(model, **{**shared, **cfg.learned_options})
-        controllers = {"learned": ctrl}
-        for key, peer in list(peers.items()):
-            try:
-                controllers[key] = AnalyticController(
-                    peer, float(model.dt), domain=region, outputs=ctrl.outputs, **shared
-                )
-            except ControlError as exc:
-                notes.append(f"{key} left out: its model has no linearization here ({exc})")
-                peers.pop(key)
+        laws = {"outputs": ctrl.outputs, **shared}
+        controllers = {"learned": ctrl, **_peer_laws(peers, float(model.dt), region, laws, notes)}
         designs[f"{label}/learned"] = ctrl.describe()
         if label == "equilibrium":
-            notes.extend(
-                steady_state_note(controlling_model(model), target, ctrl.outputs, width, plant)
-            )
+            notes.extend(steady_state_note(model, target, ctrl.outputs, width, plant))
         runs, metrics = {}, {}
         for key, law in controllers.items():
             if progress:
@@ -810,6 +796,21 @@ def _black_box_benchmark(
             )
         scenarios.append(ScenarioResult(label, target, runs, metrics))
     return setup.result(plant.name, float(model.dt), scenarios, designs, notes, tuple(peers))
+
+
+def _peer_laws(
+    peers: dict[str, Any], dt: float, region: TrustRegion, design: dict[str, Any], notes: list[str]
+) -> dict[str, Any]:
+    """The textbook law of each peer model with the shared ``design``; a peer whose model
+    has no linearization there is dropped from ``peers`` with a line in ``notes``."""
+    laws = {}
+    for key, peer in list(peers.items()):
+        try:
+            laws[key] = AnalyticController(peer, dt, domain=region, **design)
+        except ControlError as exc:
+            notes.append(f"{key} left out: its model has no linearization here ({exc})")
+            peers.pop(key)
+    return laws
 
 
 def _black_box_plan(

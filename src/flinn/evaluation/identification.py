@@ -8,7 +8,6 @@ fine-tunes the model on them together with its own data (docs/closed_loop_notes.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import ControlError
-from ..feedback import LinearizingController
+from ..feedback import LinearizingController, default_outputs
 from ..memory_budget import require_fits, trajectory_bytes
 from ..models import FLNet
 from ..plants import as_plant
@@ -119,17 +118,12 @@ def _check_request(targets: Sequence[float], runs: int, start_fraction: float) -
 
 
 def _outputs(model: FLNet, plant: Any) -> tuple[int, ...]:
-    """The integrated outputs: a built-in system's ``output_states``, else the model's
-    controller's own (its recorded outputs or the first state of each chain); one input:
-    the model's recorded output, else ``(0,)``."""
-    if plant.m == 1:
-        return tuple(int(i) for i in model.config.outputs or (0,))
+    """The integrated outputs: a built-in multi-input system's ``output_states``, else the
+    model's controller's own (:func:`~flinn.feedback.default_outputs`)."""
     known = plant.system
-    if known is not None and is_multi_input(known):
+    if plant.m > 1 and known is not None and is_multi_input(known):
         return tuple(known.output_states)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # only the outputs are read: x_eq does not matter
-        return tuple(LinearizingController(model).outputs)
+    return default_outputs(model)
 
 
 def _shares(total: int, count: int) -> list[int]:

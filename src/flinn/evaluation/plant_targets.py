@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ..errors import ControlError
-from ..feedback import TrustRegion, chain_outputs
+from ..feedback import TrustRegion, default_outputs
 from ..feedback.learned_maps import controlling_model
 from ..systems.registry import is_multi_input
 from .control_targets import equilibrium_at, equilibrium_at_outputs, gauss_newton
@@ -72,13 +72,11 @@ def mid_range_target(model: Any, plant: Any) -> np.ndarray:
     learned model's steady state (:func:`model_equilibrium`) with each output the model's
     controller integrates at the :func:`range_centre` of its range in the start box.
     ControlError where that state is not found inside the box (ask for ``--x-eq``)."""
-    runs_on = controlling_model(model)
-    outputs = tuple(runs_on.config.outputs or chain_outputs(runs_on.indices))
+    outputs = default_outputs(model)
     low, high = start_box(plant, model)
     values = [range_centre(low[o], high[o]) for o in outputs]
-    guess = np.array([range_centre(lo, hi) for lo, hi in zip(low, high, strict=True)])
-    steady = model_equilibrium(runs_on, values, outputs, guess)
-    if steady is None or not np.all((low <= steady) & (steady <= high)):
+    steady = _steady_state_in_box(model, values, outputs, low, high)[1]
+    if steady is None:
         pairs = zip(outputs, values, strict=True)
         named = ", ".join(f"{plant.state_names[o]} = {v:.4g}" for o, v in pairs)
         raise ControlError(
@@ -104,21 +102,31 @@ def plant_equilibrium(
     x_eq[list(outputs)] = np.asarray(values, dtype=np.float64)
     if model is None:
         return x_eq
-    low, high = start_box(plant, model)
+    guess, steady = _steady_state_in_box(model, values, outputs, *start_box(plant, model))
+    return guess if steady is None else steady
+
+
+def _steady_state_in_box(
+    model: Any, values: Sequence[float], outputs: Sequence[int], low: np.ndarray, high: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The search's start ``(n,)`` (``values`` at ``outputs``, every other state at the
+    :func:`range_centre` of its range in ``[low, high]``) and ``model``'s steady state from
+    there (:func:`model_equilibrium`), None where none is found inside ``[low, high]``."""
     guess = np.array([range_centre(lo, hi) for lo, hi in zip(low, high, strict=True)])
-    guess[list(outputs)] = x_eq[list(outputs)]
+    guess[list(outputs)] = np.asarray(values, dtype=np.float64)
     steady = model_equilibrium(model, values, outputs, guess)
     inside = steady is not None and bool(np.all((low <= steady) & (steady <= high)))
-    return steady if inside else guess
+    return guess, steady if inside else None
 
 
 def model_equilibrium(
     model: Any, values: Sequence[float], outputs: Sequence[int], guess: np.ndarray
 ) -> np.ndarray | None:
     """The learned model's steady state ``x (n,)`` with ``x[outputs] = values``: ``x`` and
-    ``v (m,)`` with ``phi(x) = A phi(x) + B v``, by damped Gauss-Newton in float64 from
-    ``guess (n,)`` and ``v = 0``; None where it does not converge."""
-    twin = copy.deepcopy(model).double().eval()
+    ``v (m,)`` with ``phi(x) = A phi(x) + B v`` for the model the controllers run on
+    (:func:`~flinn.feedback.learned_maps.controlling_model`), by damped Gauss-Newton in
+    float64 from ``guess (n,)`` and ``v = 0``; None where it does not converge."""
+    twin = copy.deepcopy(controlling_model(model)).double().eval()
     n, m = int(twin.n), int(twin.m)
     a = twin.A.detach() - torch.eye(n, dtype=torch.float64)
     b = twin.B.detach().reshape(n, m)

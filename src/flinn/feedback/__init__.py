@@ -17,6 +17,7 @@ from .design import (
     place_gain,
     poles_from_continuous,
 )
+from .learned_maps import default_outputs
 from .model import ControllableFLNet
 from .mpc import MPCController, MPCFlags
 from .servo import MultiServoController, ServoController, chain_outputs
@@ -38,6 +39,7 @@ __all__ = [
     "augment_integral",
     "chain_outputs",
     "controllability_rank",
+    "default_outputs",
     "input_bounds",
     "lqr_gain",
     "place_gain",

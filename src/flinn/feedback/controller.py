@@ -10,8 +10,8 @@ import torch
 from torch import Tensor
 
 from .design import _pair
-from .learned_maps import LearnedMaps, controlling_model
-from .servo import ServoController, ServoDesign, chain_outputs
+from .learned_maps import LearnedMaps, controlling_model, default_outputs
+from .servo import ServoController, ServoDesign
 
 if TYPE_CHECKING:  # typing.Unpack is Python 3.11+; annotations are strings here
     from typing_extensions import Unpack
@@ -22,7 +22,8 @@ __all__ = ["LinearizingController", "MultiLinearizingController"]
 class LinearizingController(LearnedMaps, ServoController):
     """``u = sat(alpha(x) + beta(x) (v_eq + K (phi(x) - phi(x_eq)) + K_i q))`` for a learned
     model with ``m >= 1`` inputs, with ``q`` the integrals of the output errors
-    ``x[outputs] - x_eq[outputs]`` (default ``x1`` for one input).
+    ``x[outputs] - x_eq[outputs]`` (default :func:`~flinn.feedback.default_outputs`: the
+    model's recorded outputs, else ``x1`` for one input).
 
     Through the model the closed loop is the linear ``z[k+1] = A z[k] + B v[k]`` under the
     designed state feedback; see :class:`~flinn.feedback.servo.ServoController` for the
@@ -89,7 +90,7 @@ class LinearizingController(LearnedMaps, ServoController):
         model = controlling_model(model)
         region = self._bind_model(model, dt)
         if design.get("outputs") is None and design.get("output") is None:
-            design["outputs"] = _default_outputs(model)
+            design["outputs"] = default_outputs(model)
         super().__init__(_pair(model), float(model.dt), region, K, **design)
         self._warn_outside(region)
 
@@ -119,12 +120,3 @@ class LinearizingController(LearnedMaps, ServoController):
 
 #: The ``m >= 2`` spelling of :class:`LinearizingController` (one class for every ``m``).
 MultiLinearizingController = LinearizingController
-
-
-def _default_outputs(model: Any) -> tuple[int, ...]:
-    """The model's recorded outputs, else the first state of each of its chains."""
-    recorded = getattr(getattr(model, "config", None), "outputs", None)
-    if recorded is not None:
-        return tuple(recorded)
-    indices = getattr(model, "indices", None)
-    return chain_outputs(indices) if indices is not None else (0,)

@@ -17,6 +17,7 @@ from torch import Tensor
 
 from ..errors import ControlError
 from .design import _as_numpy
+from .servo import chain_outputs
 from .trust_region import TrustRegion
 
 __all__ = ["LearnedMaps", "controlling_model"]
@@ -27,6 +28,18 @@ def controlling_model(model: Any) -> Any:
     loaded model carries (``model.control_model``, see :mod:`flinn.evaluation.control_model`),
     else ``model`` itself."""
     return getattr(model, "control_model", None) or model
+
+
+def default_outputs(model: Any) -> tuple[int, ...]:
+    """The states a controller of ``model`` integrates unless told: those the model it runs
+    on (:func:`controlling_model`) records, else the first state of each of its chains
+    (``(0,)`` for one input)."""
+    model = controlling_model(model)
+    recorded = getattr(getattr(model, "config", None), "outputs", None)
+    if recorded is not None:
+        return tuple(int(i) for i in recorded)
+    indices = getattr(model, "indices", None)
+    return chain_outputs(indices) if indices is not None else (0,)
 
 
 class LearnedMaps:

@@ -20,10 +20,9 @@ from torch import Tensor
 
 from ..errors import ControlError
 from .design import _as_numpy, _pair
-from .learned_maps import LearnedMaps, controlling_model
+from .learned_maps import LearnedMaps, controlling_model, default_outputs
 from .mpc_core import MPCCore, MPCSettings, MPCStep
 from .qp import QP_SOLVERS, SolverMissing, _solver_module
-from .servo import chain_outputs
 from .trust_region import DomainFlags, input_bounds
 
 __all__ = ["MPCController", "MPCFlags", "TorchMaps", "mpc_settings", "state_limits"]
@@ -206,8 +205,8 @@ class MPCController:
         x_limits: state limits, see :func:`state_limits` (None: none).
         x_eq: the target ``(n,)``, default the origin.
         period: seconds between solves, a whole number of ``model.dt`` (default ``dt``).
-        outputs: the ``m`` state indices held offset-free (default ``x1`` for one input, the
-            model's outputs for several).
+        outputs: the ``m`` state indices held offset-free (default: the model's own, as
+            the linearizing controller's, :func:`~flinn.feedback.default_outputs`).
         disturbance_time: the disturbance estimator's time constant, s (0: dead-beat;
             ``math.inf``: no estimate, not offset-free).
         disturbance: the disturbance model, ``"input"`` (default: ``d = B d_v``, offset-free
@@ -293,10 +292,7 @@ class MPCController:
 
     def _outputs(self, outputs: Sequence[int] | None) -> tuple[int, ...]:
         if outputs is None:
-            if self.m == 1:
-                return (0,)
-            recorded = getattr(getattr(self.model, "config", None), "outputs", None)
-            return tuple(recorded) if recorded is not None else chain_outputs(self.model.indices)
+            return default_outputs(self.model)
         out = tuple(outputs)
         if (
             len(out) != self.m
